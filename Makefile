@@ -1,0 +1,33 @@
+# The two commands of the README. Each sets up .venv when needed (pinned versions from pyproject.toml),
+# builds the FMUs into dist/fmus/, then runs the default scenario or the whole test suite.
+PYTHON ?= python3.11
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+FMU_SOURCES := $(shell find fmus -name '*.py' -not -path '*/__pycache__/*')
+SCENARIO ?= ch2-p2p-pid
+
+.PHONY: run test setup fmus clean
+
+run: fmus
+	$(BIN)/orchestrate run $(SCENARIO)
+
+test: fmus
+	$(BIN)/pytest -q
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+fmus: dist/fmus/.stamp
+
+dist/fmus/.stamp: $(STAMP) $(FMU_SOURCES)
+	$(BIN)/orchestrate build
+	touch $@
+
+clean:
+	rm -rf dist runs

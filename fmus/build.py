@@ -1,0 +1,68 @@
+"""Build every FMU into ``dist/fmus/`` (``orchestrate build`` or ``python -m fmus.build``).
+
+Each FMU gets its adapter script (unique module name: all Python FMUs in a process share one module
+cache) and a byte-identical copy of the whole ``fmus`` package.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parent
+#: FMU name -> adapter script, relative to the package
+FMUS = {
+    "Plant": "plant/plant_fmu.py",
+    "Trajectory": "trajectory/trajectory_fmu.py",
+    "Controller": "controller/controller_fmu.py",
+}
+DEFAULT_DEST = PACKAGE.parent / "dist" / "fmus"
+
+log = logging.getLogger(__name__)
+
+
+def _clean_copy(dest: Path) -> Path:
+    """A copy of the package without caches or build leftovers."""
+    target = dest / "fmus"
+    shutil.copytree(PACKAGE, target, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    return target
+
+
+def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Path]:
+    from pythonfmu.builder import FmuBuilder
+
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    built = []
+    for name in names or list(FMUS):
+        if name not in FMUS:
+            raise ValueError(f"unknown FMU {name!r}; known: {', '.join(FMUS)}")
+        with tempfile.TemporaryDirectory(prefix="sarc_build_") as tmp:
+            pkg = _clean_copy(Path(tmp))
+            script = pkg / FMUS[name]
+            sys.path.insert(0, tmp)
+            try:
+                out = FmuBuilder.build_FMU(script, dest=dest / f"{name}.fmu", project_files=[pkg])
+            finally:
+                sys.path.remove(tmp)
+        log.info("built %s", out)
+        built.append(Path(out))
+    return built
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dest", type=Path, default=DEFAULT_DEST)
+    ap.add_argument("names", nargs="*", help=f"FMUs to build (default all: {', '.join(FMUS)})")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    for path in build(args.dest, args.names or None):
+        print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

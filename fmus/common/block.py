@@ -1,0 +1,181 @@
+"""The contract every core component follows, and the parameter specs it declares.
+
+A core is a plain Python object with explicit state. It declares
+
+* ``PARAMS``: :class:`Param` specs (name, default, unit, range, description) — the single source for
+  validation, for the FMU's parameter variables and for the documentation;
+* ``INPUTS`` / ``OUTPUTS``: :class:`Port` specs; the values live as attributes of the same name;
+* ``FEEDTHROUGH``: whether the outputs at ``t_k`` depend on the inputs at ``t_k`` (sampled controllers
+  and estimators) or only on the state (plant, trajectory).
+
+and implements ``initialize(t0)`` and ``step(t, h)``. Timing convention (spec §0.4):
+
+* feed-through block: ``step(t_k, h)`` reads the inputs at ``t_k``, writes the outputs valid over
+  ``[t_k, t_k+h)`` and advances its state to ``k+1``;
+* state block: the outputs already describe ``t_k``; ``step(t_k, h)`` advances to ``t_k+h`` using the
+  inputs held constant (zero-order hold) and writes the outputs at ``t_k+h``.
+
+The FMU adapters (:mod:`fmus.adapter`) and the in-process master path drive the very same methods, so
+both give the same numbers.
+"""
+from __future__ import annotations
+
+import copy
+import math
+from collections import namedtuple
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+
+class ParameterError(ValueError):
+    """A parameter value is out of its allowed range, of the wrong kind, or inconsistent.
+
+    ``name`` is the parameter (``component.param`` where known), ``value`` the rejected value and
+    ``allowed`` a human-readable statement of what is accepted.
+    """
+
+    def __init__(self, name: str, value: Any, allowed: str):
+        self.name = name
+        self.value = value
+        self.allowed = allowed
+        super().__init__(f"parameter '{name}' = {value!r} is invalid: allowed {allowed}")
+
+
+@dataclass(frozen=True)
+class Param:
+    """Specification of one parameter."""
+
+    name: str
+    default: Any
+    unit: str = ""
+    description: str = ""
+    min: float | None = None
+    max: float | None = None
+    #: ``min``/``max`` exclusive (e.g. a mass must be > 0)
+    open_min: bool = False
+    open_max: bool = False
+    #: for string parameters: the accepted values
+    choices: tuple[str, ...] | None = None
+    #: fixed = set before initialization only; tunable = may change during a run
+    tunable: bool = False
+
+    @property
+    def kind(self) -> str:
+        if isinstance(self.default, bool):
+            return "boolean"
+        if isinstance(self.default, int):
+            return "integer"
+        if isinstance(self.default, str):
+            return "string"
+        return "real"
+
+    def allowed(self) -> str:
+        if self.choices is not None:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        if self.kind == "boolean":
+            return "true or false"
+        lo = "(" if self.open_min else "["
+        hi = ")" if self.open_max else "]"
+        a = "-inf" if self.min is None else f"{self.min:g}"
+        b = "inf" if self.max is None else f"{self.max:g}"
+        unit = f" {self.unit}" if self.unit else ""
+        return f"a finite {'integer' if self.kind == 'integer' else 'number'} in {lo}{a}, {b}{hi}{unit}"
+
+    def check(self, value: Any, prefix: str = "") -> Any:
+        """Return ``value`` converted to this parameter's kind, or raise :class:`ParameterError`."""
+        name = prefix + self.name
+        kind = self.kind
+        if kind == "string":
+            if not isinstance(value, str) or (self.choices is not None and value not in self.choices):
+                raise ParameterError(name, value, self.allowed())
+            return value
+        if kind == "boolean":
+            if isinstance(value, bool):
+                return value
+            if isinstance(value, (int, float)) and value in (0, 1):
+                return bool(value)
+            raise ParameterError(name, value, self.allowed())
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            raise ParameterError(name, value, self.allowed()) from None
+        if isinstance(value, bool) or not math.isfinite(x):
+            raise ParameterError(name, value, self.allowed())
+        if kind == "integer":
+            if x != int(x):
+                raise ParameterError(name, value, self.allowed())
+            x = int(x)
+        if self.min is not None and (x < self.min or (self.open_min and x == self.min)):
+            raise ParameterError(name, value, self.allowed())
+        if self.max is not None and (x > self.max or (self.open_max and x == self.max)):
+            raise ParameterError(name, value, self.allowed())
+        return x
+
+
+@dataclass(frozen=True)
+class Port:
+    """An input or output signal."""
+
+    name: str
+    unit: str = ""
+    description: str = ""
+    start: float = 0.0
+
+
+def check_params(specs: tuple[Param, ...], values: dict[str, Any], owner: str) -> dict[str, Any]:
+    """Validate ``values`` against ``specs``; unknown names are errors. Returns the full set."""
+    by_name = {p.name: p for p in specs}
+    unknown = sorted(set(values) - set(by_name))
+    if unknown:
+        raise ParameterError(unknown[0], values[unknown[0]],
+                             f"a parameter of {owner}: " + ", ".join(sorted(by_name)))
+    out = {}
+    for p in specs:
+        out[p.name] = p.check(values[p.name], ) if p.name in values else p.default
+    return out
+
+
+class Block:
+    """Base class of every core component (see the module docstring)."""
+
+    PARAMS: ClassVar[tuple[Param, ...]] = ()
+    INPUTS: ClassVar[tuple[Port, ...]] = ()
+    OUTPUTS: ClassVar[tuple[Port, ...]] = ()
+    FEEDTHROUGH: ClassVar[bool] = False
+    _config_types: ClassVar[dict] = {}
+
+    def __init__(self, **params: Any):
+        cls = type(self)
+        values = check_params(cls.PARAMS, params, cls.__name__)
+        self.validate(values)
+        cfg_type = cls._config_types.get(cls)
+        if cfg_type is None:
+            cfg_type = namedtuple(f"{cls.__name__}Config", [p.name.replace(".", "__") for p in cls.PARAMS])
+            cls._config_types[cls] = cfg_type
+        #: the frozen, validated parameter set (dots in names become double underscores)
+        self.cfg = cfg_type(**{k.replace(".", "__"): v for k, v in values.items()})
+        for port in cls.INPUTS + cls.OUTPUTS:
+            setattr(self, port.name, port.start)
+
+    def validate(self, values: dict[str, Any]) -> None:
+        """Cross-parameter consistency checks; raise :class:`ParameterError`. Override as needed."""
+
+    def initialize(self, t0: float) -> None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def step(self, t: float, h: float) -> None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    # Full internal state, for FMU get/set state and deterministic reruns.
+    def get_state(self) -> dict:
+        return copy.deepcopy({k: v for k, v in self.__dict__.items() if k != "cfg"})
+
+    def set_state(self, state: dict) -> None:
+        self.__dict__.update(copy.deepcopy(state))
+
+    @classmethod
+    def param(cls, name: str) -> Param:
+        for p in cls.PARAMS:
+            if p.name == name:
+                return p
+        raise KeyError(name)

@@ -1,0 +1,95 @@
+"""The controller block: backward-difference velocity, the selected law, the software input limit.
+
+Per sample k (spec §0.4): x2m(k) = (x1m(k) - x1m(k-1)) / h with x2m(0) = 0 (or the ``v_true`` input
+when ``velocity_source = "input"``, as the Ch. 5 scenarios do); u_c = law(sample); u = sat(u_c, u_limit),
+held by the plant over [t_k, t_k+1).
+"""
+from __future__ import annotations
+
+import dataclasses
+from types import SimpleNamespace
+
+from fmus.common.block import Block, Param, ParameterError, Port, check_params
+from fmus.controller.laws import LAWS
+
+COMMON = (
+    Param("law", "pid", description="control law", choices=tuple(LAWS)),
+    Param("m", 3.34, "kg", "nominal moving mass used by the law", min=0.0, open_min=True, max=1e4),
+    Param("Kf", 27.79, "N/V", "nominal force constant used by the law", min=0.0, open_min=True, max=1e5),
+    Param("u_limit", 10.0, "V", "software limit on the output voltage", min=0.0, open_min=True, max=1e4),
+    Param("velocity_source", "difference", description="velocity used by the law: backward difference of "
+          "x_meas, or the v_true input", choices=("difference", "input")),
+)
+
+
+def _prefixed(law) -> tuple[Param, ...]:
+    return tuple(dataclasses.replace(p, name=f"{law.NAME}.{p.name}") for p in law.PARAMS)
+
+
+class Controller(Block):
+    PARAMS = COMMON + tuple(p for law in LAWS.values() for p in _prefixed(law))
+    INPUTS = (
+        Port("x_meas", "m", "measured position"),
+        Port("x_d", "m", "desired position"),
+        Port("v_d", "m/s", "desired velocity"),
+        Port("a_d", "m/s2", "desired acceleration"),
+        Port("v_true", "m/s", "velocity measurement, used when velocity_source = input"),
+        Port("m_hat", "kg", "online mass estimate (sarc_um)"),
+        Port("m_star", "kg", "batch mass estimate (sarc_um)"),
+        Port("m_star_valid", "", "1 once m_star is valid (sarc_um)"),
+        Port("B_hat", "N.s/m", "viscous-friction estimate from the estimator"),
+        Port("Fsc_hat", "N", "Coulomb-friction estimate from the estimator"),
+        Port("d0_hat", "N", "constant-disturbance estimate from the estimator"),
+    )
+    OUTPUTS = (
+        Port("u", "V", "voltage command after the software limit"),
+        Port("u_demand", "V", "voltage demanded by the law before the software limit"),
+        Port("v_meas", "m/s", "velocity used by the law"),
+        Port("z1", "m", "position tracking error x_meas - x_d"),
+        Port("z2", "m/s", "second error variable of the law (velocity discrepancy)"),
+        Port("theta_hat_1", "", "first adapted parameter of the law (law-dependent unit)"),
+        Port("theta_hat_2", "", "second adapted parameter of the law (law-dependent unit)"),
+        Port("theta_hat_3", "", "third adapted parameter of the law (law-dependent unit)"),
+        Port("theta_hat_4", "", "fourth adapted parameter of the law (law-dependent unit)"),
+        Port("f_hat", "N", "friction-force estimate (LuGre ARC)"),
+        Port("zf_hat1", "m", "first bristle-state observer (LuGre ARC)"),
+        Port("zf_hat2", "m", "second bristle-state observer (LuGre ARC)"),
+        Port("m_used", "kg", "mass used in the model compensation"),
+        Port("stage", "", "adaptation stage (sarc_um: 1 before, 2 after m_star)"),
+    )
+    FEEDTHROUGH = True
+
+    def validate(self, p: dict) -> None:
+        law = LAWS[p["law"]]
+        prefix = law.NAME + "."
+        own = {k[len(prefix):]: v for k, v in p.items() if k.startswith(prefix)}
+        try:
+            law.validate(own, p)
+        except ParameterError as e:
+            if not e.name.startswith(prefix) and e.name not in p:
+                e = ParameterError(prefix + e.name, e.value, e.allowed)
+            raise e from None
+
+    def initialize(self, t0: float) -> None:
+        c = self.cfg
+        cfg = c._asdict()
+        law = LAWS[c.law]
+        own = {p.name: cfg[f"{law.NAME}__{p.name}"] for p in law.PARAMS}
+        common = SimpleNamespace(**{p.name: cfg[p.name] for p in COMMON})
+        self.law = law(own, common)
+        self._use_v_true = c.velocity_source == "input"
+        self._x_prev = None
+        self.m_used = c.m
+        self.stage = 1.0
+
+    def step(self, t: float, h: float) -> None:
+        x = self.x_meas
+        if self._use_v_true:
+            self.v_meas = self.v_true
+        else:
+            self.v_meas = 0.0 if self._x_prev is None else (x - self._x_prev) / h
+        self._x_prev = x
+        u = self.law.update(self, h)
+        self.u_demand = u
+        lim = self.cfg.u_limit
+        self.u = lim if u > lim else -lim if u < -lim else u

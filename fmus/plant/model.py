@@ -1,0 +1,180 @@
+"""Linear-motor stage (spec §1): m dv/dt = Kf sat(u + u_dist) - F_fric + d0 + F_ext + F_cog(x) + F_noise.
+
+Friction is either Coulomb–viscous, F_fric = B v + Fsc S_f(v) (2.1), or LuGre (5.5)–(5.7),
+F_fric = sigma0 z + sigma1 dz/dt + alpha2 v with dz/dt = v - |v| z / g(v).
+
+Integration: classical RK4 with the input held over the communication step (ZOH). The number of
+sub-steps is ``substeps`` or more: it is raised, per communication step, so that the sub-step times the
+fastest local rate (Coulomb slope Fsc S_f'(0)/m, bristle rate |v|/g(v)) stays below 0.25, which keeps
+LuGre with physical bristle stiffness (sigma0 ~ 1e5 N/m) accurate and stable at 0.4 ms.
+
+Sensor (§1.4): x_meas = q round((x + n)/q), n ~ N(0, noise_std^2) seeded; q = 0 gives an ideal sensor.
+"""
+from __future__ import annotations
+
+import math
+import random
+
+from fmus.common.block import Block, Param, ParameterError, Port
+from fmus.common.friction import SF_GAIN, smooth_sign
+
+_TWO_PI = 2.0 * math.pi
+_SF_K = 2.0 / math.pi
+_SF_SLOPE0 = 2.0 * SF_GAIN / math.pi
+#: largest (sub-step x local rate) accepted before the sub-step count is raised
+_MAX_RATE_STEP = 0.25
+
+
+class LinearMotor(Block):
+    """Reference plant of spec §1.5 by default (no load, Coulomb–viscous, 1 µm encoder)."""
+
+    PARAMS = (
+        Param("friction_model", "coulomb_viscous", description="friction model",
+              choices=("coulomb_viscous", "lugre")),
+        Param("m", 3.34, "kg", "moving mass (coil assembly + payload)", min=0.0, open_min=True, max=1e4),
+        Param("Kf", 27.79, "N/V", "force constant (amplifier input voltage to force)", min=0.0, open_min=True,
+              max=1e5),
+        Param("B", 49.63, "N.s/m", "viscous friction coefficient (Coulomb–viscous model)", min=0.0, max=1e6),
+        Param("Fsc", 7.615, "N", "Coulomb friction level (Coulomb–viscous model)", min=0.0, max=1e5),
+        Param("d0", -1.536, "N", "constant force disturbance (canonical + sign, spec §0.3)", min=-1e5, max=1e5),
+        Param("u_max", 10.0, "V", "hardware voltage range of the amplifier input", min=0.0, open_min=True,
+              max=1e4),
+        Param("encoder_resolution", 1e-6, "m", "encoder quantum q; 0 = unquantized", min=0.0, max=1e-2),
+        Param("noise_std", 0.0, "m", "std of white position-measurement noise (before quantization)",
+              min=0.0, max=1e-2),
+        Param("force_noise_std", 0.0, "N", "std of a white force disturbance held over each step",
+              min=0.0, max=1e5),
+        Param("noise_seed", 0, "", "seed of the measurement- and force-noise generator", min=0, max=2**31 - 1),
+        Param("cogging_amplitude", 0.0, "N", "amplitude A_c of the cogging/ripple force A_c sin(2 pi x/lambda_c)",
+              min=0.0, max=1e5),
+        Param("cogging_period", 0.03, "m", "spatial period lambda_c of the cogging/ripple force",
+              min=0.0, open_min=True, max=1e3),
+        Param("sigma0", 1e5, "N/m", "LuGre bristle stiffness", min=0.0, open_min=True, max=1e10),
+        Param("sigma1", 500.0, "N.s/m", "LuGre bristle damping", min=0.0, max=1e8),
+        Param("alpha2", 49.63, "N.s/m", "LuGre viscous coefficient", min=0.0, max=1e6),
+        Param("alpha0", 7.615e-5, "m", "LuGre Coulomb level / sigma0", min=0.0, open_min=True, max=10.0),
+        Param("alpha1", 3.8e-5, "m", "LuGre stiction excess / sigma0", min=0.0, max=10.0),
+        Param("v_s", 0.01, "m/s", "LuGre Stribeck velocity", min=0.0, open_min=True, max=100.0),
+        Param("substeps", 10, "", "minimum RK4 sub-steps per communication step", min=1, max=100000),
+        Param("x0", 0.0, "m", "initial position", min=-100.0, max=100.0),
+        Param("v0", 0.0, "m/s", "initial velocity", min=-100.0, max=100.0),
+        Param("z0", 0.0, "m", "initial LuGre bristle deflection", min=-10.0, max=10.0),
+    )
+    INPUTS = (
+        Port("u", "V", "amplifier input voltage demanded by the controller"),
+        Port("u_dist", "V", "voltage disturbance added before the amplifier limit (spec §1.3)"),
+        Port("F_ext", "N", "external force on the stage"),
+    )
+    OUTPUTS = (
+        Port("x_meas", "m", "encoder position measurement"),
+        Port("x", "m", "true position"),
+        Port("v", "m/s", "true velocity"),
+        Port("a", "m/s2", "true acceleration"),
+        Port("F_fric", "N", "friction force"),
+        Port("z", "m", "LuGre bristle deflection (0 for Coulomb–viscous)"),
+        Port("u_amp", "V", "voltage actually applied after the amplifier limit"),
+    )
+    FEEDTHROUGH = False
+
+    def validate(self, p: dict) -> None:
+        zmax = p["alpha0"] + p["alpha1"]
+        if p["friction_model"] == "lugre" and abs(p["z0"]) > zmax:
+            raise ParameterError("z0", p["z0"], f"|z0| <= alpha0 + alpha1 = {zmax:g} m (bristle bound, spec §1.6)")
+
+    def initialize(self, t0: float) -> None:
+        c = self.cfg
+        self._rng = random.Random(c.noise_seed)
+        self._lugre = c.friction_model == "lugre"
+        self.x, self.v, self.z = c.x0, c.v0, (c.z0 if self._lugre else 0.0)
+        self._f_noise = 0.0
+        self._publish()
+
+    # -- dynamics -----------------------------------------------------------------------------------
+    def _accel_cv(self, x: float, v: float, f_in: float) -> float:
+        c = self.cfg
+        f = f_in - c.B * v - c.Fsc * _SF_K * math.atan(SF_GAIN * v)
+        if c.cogging_amplitude:
+            f += c.cogging_amplitude * math.sin(_TWO_PI * x / c.cogging_period)
+        return f / c.m
+
+    def _rates_lugre(self, x: float, v: float, z: float, f_in: float) -> tuple[float, float, float]:
+        c = self.cfg
+        r = v / c.v_s
+        g = c.alpha0 + c.alpha1 * math.exp(-r * r)
+        dz = v - abs(v) * z / g
+        f_fric = c.sigma0 * z + c.sigma1 * dz + c.alpha2 * v
+        f = f_in - f_fric
+        if c.cogging_amplitude:
+            f += c.cogging_amplitude * math.sin(_TWO_PI * x / c.cogging_period)
+        return f / c.m, dz, f_fric
+
+    def _local_rate(self) -> float:
+        c = self.cfg
+        if self._lugre:
+            v = self.v
+            r = v / c.v_s
+            g = c.alpha0 + c.alpha1 * math.exp(-r * r)
+            # bristle rate while sliding; damping and stiffness of the pre-sliding oscillation
+            return max(abs(v) / g, (c.sigma1 + c.alpha2) / c.m, math.sqrt(c.sigma0 / c.m))
+        return max(c.Fsc * _SF_SLOPE0 / c.m, c.B / c.m)
+
+    def step(self, t: float, h: float) -> None:
+        c = self.cfg
+        ua = self.u + self.u_dist
+        if ua > c.u_max:
+            ua = c.u_max
+        elif ua < -c.u_max:
+            ua = -c.u_max
+        self.u_amp = ua
+        if c.force_noise_std:
+            self._f_noise = self._rng.gauss(0.0, c.force_noise_std)
+        f_in = c.Kf * ua + c.d0 + self.F_ext + self._f_noise
+        n = c.substeps
+        need = math.ceil(h * self._local_rate() / _MAX_RATE_STEP)
+        if need > n:
+            n = need
+        hs = h / n
+        x, v, z = self.x, self.v, self.z
+        if self._lugre:
+            rates = self._rates_lugre
+            for _ in range(n):
+                a1, dz1, _f = rates(x, v, z, f_in)
+                a2, dz2, _f = rates(x + 0.5 * hs * v, v + 0.5 * hs * a1, z + 0.5 * hs * dz1, f_in)
+                v2 = v + 0.5 * hs * a1
+                a3, dz3, _f = rates(x + 0.5 * hs * v2, v + 0.5 * hs * a2, z + 0.5 * hs * dz2, f_in)
+                v3 = v + 0.5 * hs * a2
+                a4, dz4, _f = rates(x + hs * v3, v + hs * a3, z + hs * dz3, f_in)
+                v4 = v + hs * a3
+                x += hs / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+                v += hs / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+                z += hs / 6.0 * (dz1 + 2.0 * dz2 + 2.0 * dz3 + dz4)
+        else:
+            acc = self._accel_cv
+            for _ in range(n):
+                a1 = acc(x, v, f_in)
+                v2 = v + 0.5 * hs * a1
+                a2 = acc(x + 0.5 * hs * v, v2, f_in)
+                v3 = v + 0.5 * hs * a2
+                a3 = acc(x + 0.5 * hs * v2, v3, f_in)
+                v4 = v + hs * a3
+                a4 = acc(x + hs * v3, v4, f_in)
+                x += hs / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+                v += hs / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        self.x, self.v, self.z = x, v, z
+        self._publish(f_in)
+
+    def _publish(self, f_in: float | None = None) -> None:
+        """Outputs at the current time; acceleration and friction with the input last applied."""
+        c = self.cfg
+        if f_in is None:
+            f_in = c.Kf * self.u_amp + c.d0 + self.F_ext
+        if self._lugre:
+            self.a, dz, self.F_fric = self._rates_lugre(self.x, self.v, self.z, f_in)
+        else:
+            self.a = self._accel_cv(self.x, self.v, f_in)
+            self.F_fric = c.B * self.v + c.Fsc * smooth_sign(self.v)
+        xm = self.x
+        if c.noise_std:
+            xm += self._rng.gauss(0.0, c.noise_std)
+        q = c.encoder_resolution
+        self.x_meas = q * math.floor(xm / q + 0.5) if q > 0.0 else xm
