@@ -1,0 +1,46 @@
+"""Shared test helpers."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fmus.controller.block import Controller
+from fmus.plant.model import LinearMotor
+from fmus.trajectory.profiles import Trajectory
+
+H = 1.0 / 2500.0
+
+
+def run_cores(plant: dict | None = None, traj: dict | None = None, ctrl: dict | None = None,
+              stop_time: float = 2.0, h: float = H, u_dist=None) -> dict[str, np.ndarray]:
+    """Step plant, trajectory and controller cores in the standard closed loop, Gauss–Seidel.
+
+    Test-only oracle wiring (the master's SSP-driven core path is checked against it). ``u_dist`` is a
+    function of time giving the voltage disturbance. Returns arrays keyed by signal name, sampled at
+    t_k = k h, k = 0..N-1 (row k: plant/trajectory at t_k and the command computed from them).
+    """
+    p, tr, c = LinearMotor(**(plant or {})), Trajectory(**(traj or {})), Controller(**(ctrl or {}))
+    for b in (p, tr, c):
+        b.initialize(0.0)
+    n = int(round(stop_time / h))
+    names = ("x", "x_meas", "v", "x_d", "v_d", "a_d", "u", "u_demand", "z1", "z2", "u_amp")
+    out = {k: np.empty(n) for k in ("t",) + names}
+    for k in range(n):
+        t = k * h
+        c.x_meas, c.x_d, c.v_d, c.a_d, c.v_true = p.x_meas, tr.x_d, tr.v_d, tr.a_d, p.v
+        c.step(t, h)
+        p.u = c.u
+        p.u_dist = u_dist(t) if u_dist else 0.0
+        row = dict(t=t, x=p.x, x_meas=p.x_meas, v=p.v, x_d=tr.x_d, v_d=tr.v_d, a_d=tr.a_d, u=c.u,
+                   u_demand=c.u_demand, z1=c.z1, z2=c.z2)
+        p.step(t, h)
+        tr.step(t, h)
+        row["u_amp"] = p.u_amp
+        for key, val in row.items():
+            out[key][k] = val
+    return out
+
+
+@pytest.fixture
+def core_loop():
+    return run_cores
