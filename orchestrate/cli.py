@@ -1,0 +1,125 @@
+"""``orchestrate``: build the FMUs, list and run scenarios (and the chapter tools registered below).
+
+Errors a user can fix (unknown scenario, bad parameter, malformed system) are printed as one message
+naming what is wrong, with exit status 2; a run that fails midway keeps its results, writes
+``failure.json`` and exits with status 1. No tracebacks unless ``--debug``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from orchestrate.master import ConfigurationError
+from orchestrate.scenario import ScenarioError, parse_set
+from orchestrate.ssp import SSPError
+
+log = logging.getLogger("orchestrate")
+USER_ERRORS = (ConfigurationError, ScenarioError, SSPError)
+
+
+def _cmd_list(args) -> int:
+    from orchestrate import scenario
+
+    for name in scenario.names():
+        s = scenario.load(name)
+        print(f"{name:28s} {s.description}")
+    return 0
+
+
+def _cmd_build(args) -> int:
+    from fmus import build
+
+    for path in build.build(args.dest, args.names or None):
+        print(path)
+    return 0
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--stop-time", type=float, help="simulated time [s] (default: the scenario's)")
+    p.add_argument("--step-size", type=float, help="communication step [s] (default: the scenario's, 1/2500)")
+    p.add_argument("--set", action="append", default=[], metavar="COMP.PARAM=VALUE",
+                   help="override a parameter (repeatable)")
+    p.add_argument("--replace", action="append", default=[], metavar="COMP=PATH.fmu",
+                   help="replace a component's FMU by a compatible one (repeatable)")
+    p.add_argument("--add", action="append", default=[], metavar="NAME=PATH.fmu",
+                   help="add a component (repeatable)")
+    p.add_argument("--connect", action="append", default=[], metavar="'A.OUT->B.IN'",
+                   help="connect an output to an input, replacing any connection into that input (repeatable)")
+    p.add_argument("--scheme", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
+                   help="stepping order (default gauss-seidel: no extra delay from controller to plant)")
+    p.add_argument("--backend", choices=("fmu", "core"), default="fmu",
+                   help="run the FMUs through fmpy (default) or the same cores in-process")
+    p.add_argument("--fmu-dir", type=Path, help="where the system's resources/*.fmu are (default dist/fmus)")
+
+
+def _run_options(args, out: Path | None):
+    from orchestrate.run import RunOptions
+
+    return RunOptions(out=out, stop_time=args.stop_time, step_size=args.step_size, set=parse_set(args.set),
+                      replace=tuple(args.replace), add=tuple(args.add), connect=tuple(args.connect),
+                      scheme=args.scheme, backend=args.backend, fmu_dir=args.fmu_dir)
+
+
+def _cmd_run(args) -> int:
+    from orchestrate import run, scenario
+
+    scen = scenario.load(args.scenario)
+    out = args.out or Path("runs") / scen.name
+    outcome = run.run(scen, _run_options(args, out))
+    print(json.dumps(outcome.metrics, indent=2))
+    print(f"results in {out}/ (results.csv, metrics.json" + (", tracking.png" if (out / "tracking.png").exists()
+                                                             else "") + ")")
+    if not outcome.ok:
+        f = outcome.result.failure
+        print(f"error: run failed: {f['message']}", file=sys.stderr)
+        for line in f["last_log_messages"][-5:]:
+            print(f"  {f['component']}: {line}", file=sys.stderr)
+        print(f"partial results ({outcome.result.steps} steps) and failure.json kept in {out}/", file=sys.stderr)
+        return 1
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="orchestrate", description=__doc__.splitlines()[0])
+    ap.add_argument("--debug", action="store_true", help="show tracebacks and FMU debug messages")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("list", help="list the bundled scenarios")
+    p.set_defaults(func=_cmd_list)
+
+    from fmus.build import DEFAULT_DEST
+
+    p = sub.add_parser("build", help="build the FMUs into dist/fmus/")
+    p.add_argument("--dest", type=Path, default=DEFAULT_DEST)
+    p.add_argument("names", nargs="*")
+    p.set_defaults(func=_cmd_build)
+
+    p = sub.add_parser("run", help="run a scenario (name from 'orchestrate list', or a .toml path)")
+    p.add_argument("scenario")
+    p.add_argument("--out", type=Path, help="output folder (default runs/SCENARIO)")
+    _add_run_options(p)
+    p.set_defaults(func=_cmd_run)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.debug else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return args.func(args)
+    except USER_ERRORS as e:
+        if args.debug:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

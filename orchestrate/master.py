@@ -1,0 +1,596 @@
+"""Fixed-step co-simulation master for a flat SSP system of FMI 2.0 co-simulation FMUs.
+
+Phases: check the whole configuration (every problem at once) → instantiate → set parameters →
+initialize → loop → terminate and free (always, in ``finally``).
+
+Stepping order (``scheme="gauss-seidel"``, the default). At each communication point t_k = t0 + k h:
+
+1. feed-through components (outputs at t_k depend on inputs at t_k, from the FMUs' declared
+   ModelStructure dependencies: controllers, estimators) are stepped in topological order; each reads its
+   inputs just before its own doStep, so the controller's command at t_k is computed from the
+   measurement at t_k and held over [t_k, t_k+1) (zero-order hold, no extra delay);
+2. all other components (plant, trajectory) read their inputs, the row for t_k is recorded, then they
+   are stepped to t_k+1.
+
+A cycle among feed-through dependencies is an algebraic loop and is refused, naming the components and
+connections. ``scheme="jacobi"`` reads every input from the outputs of the previous exchange, then steps
+all components: what OSP libcosim does.
+
+Components are backed by FMUs through fmpy (``backend="fmu"``), or — for this project's own FMUs — by
+the very same core objects in-process (``backend="core"``), with identical wiring and ordering.
+"""
+from __future__ import annotations
+
+import bisect
+import ctypes
+import logging
+import math
+import shutil
+import tempfile
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from orchestrate.ssp import Connection, SSPError, SystemStructure
+
+log = logging.getLogger("orchestrate")
+
+#: our FMUs' model names -> core class path, for the in-process backend
+CORES = {
+    "Plant": "fmus.plant.model:LinearMotor",
+    "Trajectory": "fmus.trajectory.profiles:Trajectory",
+    "Controller": "fmus.controller.block:Controller",
+    "Estimator": "fmus.estimator.block:Estimator",
+}
+
+
+class ConfigurationError(ValueError):
+    """The system cannot be run as configured; ``problems`` lists every problem found."""
+
+    def __init__(self, problems: list[str]):
+        self.problems = problems
+        super().__init__(problems[0] if len(problems) == 1 else
+                         f"{len(problems)} problems:\n  - " + "\n  - ".join(problems))
+
+
+class SimulationError(RuntimeError):
+    """A component failed during the run. Carries what is needed for ``failure.json``."""
+
+    def __init__(self, component: str, call: str, time: float, message: str, log_messages: list[str]):
+        self.component, self.call, self.time, self.log_messages = component, call, time, log_messages
+        super().__init__(f"{component}: {call} failed at t = {time:.6g} s: {message}")
+
+    def as_dict(self) -> dict:
+        return {"component": self.component, "call": self.call, "time_s": self.time,
+                "message": str(self), "last_log_messages": self.log_messages}
+
+
+@dataclass(frozen=True)
+class Signal:
+    """A piecewise-constant signal applied to an unconnected input: value[i] from times[i] on."""
+
+    target: str
+    times: tuple[float, ...]
+    values: tuple[float, ...]
+
+    def __post_init__(self):
+        if len(self.times) != len(self.values) or not self.times:
+            raise ValueError(f"signal {self.target}: times and values must be non-empty and of equal length")
+        if any(b < a for a, b in zip(self.times, self.times[1:])):
+            raise ValueError(f"signal {self.target}: times must be non-decreasing")
+
+    def at(self, t: float) -> float:
+        i = bisect.bisect_right(self.times, t + 1e-12) - 1
+        return 0.0 if i < 0 else self.values[i]
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    stop_time: float
+    step_size: float = 1.0 / 2500.0
+    start_time: float = 0.0
+    scheme: str = "gauss-seidel"
+    backend: str = "fmu"
+    signals: tuple[Signal, ...] = ()
+    fmu_dir: Path | None = None
+    #: forward FMU log messages of status OK too (debug)
+    verbose_fmu_log: bool = False
+
+    def __post_init__(self):
+        problems = []
+        if not (math.isfinite(self.step_size) and self.step_size > 0):
+            problems.append(f"step_size = {self.step_size!r}: must be a finite number > 0 s")
+        if not (math.isfinite(self.stop_time) and self.stop_time > self.start_time):
+            problems.append(f"stop_time = {self.stop_time!r}: must be finite and > start_time = {self.start_time}")
+        if self.scheme not in ("gauss-seidel", "jacobi"):
+            problems.append(f"scheme = {self.scheme!r}: allowed 'gauss-seidel' or 'jacobi'")
+        if self.backend not in ("fmu", "core"):
+            problems.append(f"backend = {self.backend!r}: allowed 'fmu' or 'core'")
+        if problems:
+            raise ConfigurationError(problems)
+
+    @property
+    def n_steps(self) -> int:
+        return int(round((self.stop_time - self.start_time) / self.step_size))
+
+
+@dataclass
+class Result:
+    """Recorded signals: row k is the communication point t_k = t0 + k h."""
+
+    time: np.ndarray
+    columns: list[str]
+    data: np.ndarray
+    steps: int
+    wall_s: float
+    failure: dict | None = None
+    log_messages: dict[str, list[str]] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.data[:, self.columns.index(name)]
+        except ValueError:
+            raise KeyError(f"no signal {name!r}; recorded: {', '.join(self.columns)}") from None
+
+    def write_csv(self, path: Path) -> None:
+        header = ",".join(["time"] + self.columns)
+        np.savetxt(path, np.column_stack([self.time, self.data]), delimiter=",", header=header,
+                   comments="", fmt="%.10g")
+
+
+# ---------------------------------------------------------------------------------------------------
+# Component backends. Both expose: inputs, outputs, input_deps (inputs the outputs depend on at the
+# same instant), set_parameters, initialize, push (inputs), step, pull (outputs into .out).
+
+class _FmuLog:
+    """FMI logger callback routing messages to Python logging and keeping the last ones per instance."""
+
+    def __init__(self, verbose: bool):
+        from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+        from fmpy.fmi1 import calloc, free
+
+        self.verbose = verbose
+        self.last: dict[str, deque] = {}
+        self.callbacks = fmi2CallbackFunctions()
+        self.callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
+        from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
+
+        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:  # formats printf-style messages, as fmpy's default callbacks do
+            from fmpy.logging import addLoggerProxy
+
+            addLoggerProxy(ctypes.byref(self.callbacks))
+        except Exception as e:  # noqa: BLE001 - proxy is optional; raw messages still arrive
+            log.debug("FMI logger proxy unavailable: %s", e)
+
+    def _log(self, env, instance, status, category, message):
+        name = instance.decode("utf-8", "replace") if instance else "?"
+        text = message.decode("utf-8", "replace") if message else ""
+        label = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"][status] if 0 <= status < 6 else "?"
+        self.last.setdefault(name, deque(maxlen=20)).append(f"[{label}] {text}")
+        level = {0: logging.DEBUG if not self.verbose else logging.INFO, 1: logging.WARNING,
+                 2: logging.WARNING}.get(status, logging.ERROR)
+        logging.getLogger(f"orchestrate.fmu.{name}").log(level, "%s", text)
+
+    def messages(self, name: str) -> list[str]:
+        return list(self.last.get(name, ()))
+
+
+class FmuComponent:
+    def __init__(self, name: str, path: Path, logger: _FmuLog, workdir: Path):
+        from fmpy import extract, read_model_description
+
+        self.name, self.path, self.logger = name, path, logger
+        self.md = read_model_description(str(path))
+        if self.md.coSimulation is None:
+            raise ConfigurationError([f"component '{name}': {path.name} is not a co-simulation FMU"])
+        self.model_name = self.md.modelName
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.inputs = [v.name for v in self.md.modelVariables if v.causality == "input"]
+        self.outputs = [v.name for v in self.md.modelVariables if v.causality == "output"]
+        deps: set[str] = set()
+        for unknown in self.md.outputs:
+            if unknown.dependencies is None:  # FMI 2.0: absent = depends on all inputs
+                deps.update(self.inputs)
+            else:
+                deps.update(d.name for d in unknown.dependencies if d.causality == "input")
+        self.input_deps = deps
+        self._unzip = extract(str(path), unzipdir=str(workdir / name))
+        self.slave = None
+
+    def var(self, name: str):
+        return self.vars.get(name)
+
+    def instantiate(self):
+        from fmpy.fmi2 import FMU2Slave
+
+        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzip,
+                               modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
+        self.slave.instantiate(callbacks=self.logger.callbacks, loggingOn=True)
+
+    def set_parameters(self, values: dict):
+        s = self.slave
+        for name, value in values.items():
+            v = self.vars[name]
+            vr = [v.valueReference]
+            if v.type == "Real":
+                s.setReal(vr, [float(value)])
+            elif v.type in ("Integer", "Enumeration"):
+                s.setInteger(vr, [int(value)])
+            elif v.type == "Boolean":
+                s.setBoolean(vr, [bool(value)])
+            else:
+                s.setString(vr, [str(value)])
+
+    def initialize(self, t0: float, t_end: float):
+        self.slave.setupExperiment(startTime=t0, stopTime=t_end)
+        self.slave.enterInitializationMode()
+        self.slave.exitInitializationMode()
+
+    def bind(self, in_names: list[str], out_names: list[str]):
+        """Resolve value references once and preallocate the exchange buffers."""
+        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+
+        self._n_in, self._n_out = len(in_names), len(out_names)
+        self._in_vr = (fmi2ValueReference * self._n_in)(*[self.vars[n].valueReference for n in in_names])
+        self._in_val = (fmi2Real * self._n_in)()
+        self._out_vr = (fmi2ValueReference * self._n_out)(*[self.vars[n].valueReference for n in out_names])
+        self._out_buf = (fmi2Real * self._n_out)()
+        self.inbuf = self._in_val
+        self.out = self._out_buf
+        self.out_np = np.ctypeslib.as_array(self._out_buf) if self._n_out else np.empty(0)
+        comp = self.slave.component
+        set_real, get_real, do_step = self.slave.fmi2SetReal, self.slave.fmi2GetReal, self.slave.fmi2DoStep
+        in_vr, in_val, n_in = self._in_vr, self._in_val, self._n_in
+        out_vr, out_buf, n_out = self._out_vr, self._out_buf, self._n_out
+        # fmpy's wrapped C functions check the status and raise FMICallException naming the function
+        self.push = (lambda: set_real(comp, in_vr, n_in, in_val)) if n_in else (lambda: None)
+        self.pull = (lambda: get_real(comp, out_vr, n_out, out_buf)) if n_out else (lambda: None)
+        self.step = lambda t, h: do_step(comp, t, h, 1)
+
+    def terminate(self):
+        if self.slave is not None:
+            self.slave.terminate()
+
+    def free(self):
+        if self.slave is not None:
+            # fmi2FreeInstance only: pythonfmu leaves Python objects whose code lives in its shared
+            # library, so unloading the library (fmpy's freeInstance) crashes the interpreter at exit.
+            self.slave.fmi2FreeInstance(self.slave.component)
+            self.slave = None
+
+
+class CoreComponent:
+    """The same component, in-process: the core object the FMU wraps, without FMI."""
+
+    def __init__(self, name: str, fmu: FmuComponent):
+        import importlib
+
+        module, cls = CORES[fmu.model_name].split(":")
+        self.cls = getattr(importlib.import_module(module), cls)
+        self.name, self.model_name, self.vars = name, fmu.model_name, fmu.vars
+        self.inputs, self.outputs, self.input_deps = fmu.inputs, fmu.outputs, fmu.input_deps
+        self.params: dict = {}
+        self.core = None
+
+    def var(self, name: str):
+        return self.vars.get(name)
+
+    def instantiate(self):
+        pass
+
+    def set_parameters(self, values: dict):
+        self.params.update(values)
+
+    def initialize(self, t0: float, t_end: float):
+        self.core = self.cls(**self.params)
+        self.core.initialize(t0)
+
+    def bind(self, in_names: list[str], out_names: list[str]):
+        core = self.core
+        self.inbuf = [0.0] * len(in_names)
+        self.out_np = np.zeros(len(out_names))
+        self.out = self.out_np
+        inbuf, out = self.inbuf, self.out_np
+        pairs_in = list(enumerate(in_names))
+        pairs_out = list(enumerate(out_names))
+
+        def push():
+            for i, n in pairs_in:
+                setattr(core, n, inbuf[i])
+
+        def pull():
+            for i, n in pairs_out:
+                out[i] = getattr(core, n)
+
+        self.push, self.pull, self.step = push, pull, core.step
+
+    def terminate(self):
+        pass
+
+    def free(self):
+        self.core = None
+
+
+# ---------------------------------------------------------------------------------------------------
+
+def _resolve_source(system: SystemStructure, comp, fmu_dir: Path | None, workdir: Path) -> Path | None:
+    src = comp.source or ""
+    p = Path(src)
+    if p.is_absolute():
+        return p if p.exists() else None
+    if system.base is None:  # inside an .ssp archive: extracted next to the workdir
+        q = workdir / "_ssp" / src
+        return q if q.exists() else None
+    for cand in (system.base / src, (fmu_dir / p.name) if fmu_dir else None):
+        if cand is not None and cand.exists():
+            return cand
+    return None
+
+
+def _order(comps: dict, conns: list[Connection]) -> tuple[list[str], list[str]]:
+    """Feed-through components in topological order, then the others. Raises on algebraic loops."""
+    ft = [n for n, c in comps.items() if c.input_deps]
+    edges = {n: set() for n in ft}
+    via = {}
+    for k in conns:
+        if k.start_element in edges and k.end_element in edges and \
+                k.end_connector in comps[k.end_element].input_deps:
+            edges[k.start_element].add(k.end_element)
+            via.setdefault((k.start_element, k.end_element), str(k))
+    order, state = [], {n: 0 for n in ft}
+
+    def visit(n, stack):
+        if state[n] == 2:
+            return
+        if state[n] == 1:
+            cyc = stack[stack.index(n):] + [n]
+            links = ", ".join(via[(a, b)] for a, b in zip(cyc, cyc[1:]))
+            raise ConfigurationError([f"algebraic loop: {' -> '.join(cyc)} (via {links}); break it with a "
+                                      "component whose outputs do not depend on its inputs at the same instant"])
+        state[n] = 1
+        for m in sorted(edges[n]):
+            visit(m, stack + [n])
+        state[n] = 2
+        order.append(n)
+
+    for n in ft:
+        visit(n, [])
+    order.reverse()
+    return order, [n for n in comps if n not in edges]
+
+
+class Master:
+    """Runs one system. ``parameters``: component -> {name: value} applied on top of the .ssd bindings."""
+
+    def __init__(self, system: SystemStructure, config: RunConfig, parameters: dict | None = None,
+                 ssp_archive: Path | None = None):
+        self.system, self.config = system, config
+        self.overrides = parameters or {}
+        self.ssp_archive = ssp_archive
+
+    # -- phase 0: check everything before anything runs -----------------------------------------------
+    def _load(self, workdir: Path, logger: _FmuLog) -> dict:
+        cfg, system = self.config, self.system
+        if self.ssp_archive is not None:
+            shutil.unpack_archive(str(self.ssp_archive), str(workdir / "_ssp"), "zip")
+        problems, comps = [], {}
+        for comp in system.components:
+            path = _resolve_source(system, comp, cfg.fmu_dir, workdir)
+            if path is None:
+                problems.append(f"component '{comp.name}': FMU '{comp.source}' not found"
+                                + (f" (looked in {system.base} and {cfg.fmu_dir})" if system.base else ""))
+                continue
+            try:
+                fmu = FmuComponent(comp.name, path, logger, workdir)
+            except ConfigurationError as e:
+                problems.extend(e.problems)
+                continue
+            except Exception as e:  # noqa: BLE001 - any unreadable FMU is reported with the others
+                problems.append(f"component '{comp.name}': cannot read {path}: {e}")
+                continue
+            if cfg.backend == "core":
+                if fmu.model_name not in CORES:
+                    problems.append(f"component '{comp.name}': backend 'core' needs one of this project's "
+                                    f"FMUs ({', '.join(CORES)}), not '{fmu.model_name}'")
+                    continue
+                comps[comp.name] = CoreComponent(comp.name, fmu)
+            else:
+                comps[comp.name] = fmu
+        for comp in system.components:
+            c = comps.get(comp.name)
+            if c is None:
+                continue
+            params = dict(comp.parameters)
+            params.update(self.overrides.get(comp.name, {}))
+            for pname in params:
+                v = c.var(pname)
+                if v is None or v.causality != "parameter":
+                    known = sorted(n for n, x in c.vars.items() if x.causality == "parameter")
+                    problems.append(f"component '{comp.name}': no parameter '{pname}' (parameters: "
+                                    f"{', '.join(known)})")
+        for name in self.overrides:
+            if name not in {c.name for c in system.components}:
+                problems.append(f"--set names unknown component '{name}'")
+        seen_inputs = {}
+        for k in system.connections:
+            for elem, conn, kind in ((k.start_element, k.start_connector, "output"),
+                                     (k.end_element, k.end_connector, "input")):
+                if elem not in {c.name for c in system.components}:
+                    problems.append(f"connection {k}: no component '{elem}'")
+                    continue
+                c = comps.get(elem)
+                if c is None:
+                    continue
+                v = c.var(conn)
+                if v is None:
+                    problems.append(f"connection {k}: component '{elem}' has no variable '{conn}' "
+                                    f"({kind}s: {', '.join(c.outputs if kind == 'output' else c.inputs)})")
+                elif v.causality != kind:
+                    problems.append(f"connection {k}: '{elem}.{conn}' is an {v.causality}, not an {kind}")
+                elif v.type != "Real":
+                    problems.append(f"connection {k}: '{elem}.{conn}' is of type {v.type}; only Real "
+                                    "signals can be connected")
+            key = (k.end_element, k.end_connector)
+            if key in seen_inputs:
+                problems.append(f"input '{k.end_element}.{k.end_connector}' is connected twice "
+                                f"({seen_inputs[key]} and {k})")
+            seen_inputs[key] = str(k)
+        for s in cfg.signals:
+            elem, _, conn = s.target.partition(".")
+            c = comps.get(elem)
+            if elem not in {c.name for c in system.components}:
+                problems.append(f"signal {s.target}: no component '{elem}'")
+            elif c is not None and (c.var(conn) is None or c.var(conn).causality != "input"):
+                problems.append(f"signal {s.target}: '{conn}' is not an input of '{elem}'")
+            elif (elem, conn) in seen_inputs:
+                problems.append(f"signal {s.target}: the input is already connected ({seen_inputs[(elem, conn)]})")
+        if problems:
+            raise ConfigurationError(problems)
+        return comps
+
+    # -- the run ------------------------------------------------------------------------------------------
+    def run(self) -> Result:
+        cfg = self.config
+        logger = _FmuLog(cfg.verbose_fmu_log)
+        workdir = Path(tempfile.mkdtemp(prefix="sarc_run_"))
+        comps: dict = {}
+        live: list = []
+        rows_done = 0
+        data = None
+        columns: list[str] = []
+        failure = None
+        wall0 = time.perf_counter()
+        phase, current, t = "load", None, cfg.start_time
+        try:
+            comps = self._load(workdir, logger)
+            ft_order, others = _order(comps, self.system.connections)
+            phase = "fmi2Instantiate"
+            for name, c in comps.items():
+                current = name
+                c.instantiate()
+                live.append(c)
+            phase = "fmi2SetReal/String (parameters)"
+            for comp in self.system.components:
+                current = comp.name
+                params = dict(comp.parameters)
+                params.update(self.overrides.get(comp.name, {}))
+                comps[comp.name].set_parameters(params)
+            phase = "fmi2ExitInitializationMode"
+            t_end = cfg.start_time + cfg.n_steps * cfg.step_size
+            for name in ft_order + others:
+                current = name
+                comps[name].initialize(cfg.start_time, t_end)
+
+            # routing tables, resolved once
+            signals = {tuple(s.target.split(".", 1)): s for s in cfg.signals}
+            routes = {}
+            for name, c in comps.items():
+                ins = [k for k in self.system.connections if k.end_element == name]
+                in_names = [k.end_connector for k in ins] + [conn for (e, conn) in signals if e == name]
+                c.bind(in_names, c.outputs)
+                routes[name] = ins
+            for name, c in comps.items():
+                c.pull()
+            columns = [f"{n}.{o}" for n, c in comps.items() for o in c.outputs]
+            columns += [s.target for s in cfg.signals]
+            spans, pos = {}, 0
+            for n, c in comps.items():
+                spans[n] = (pos, pos + len(c.outputs))
+                pos += len(c.outputs)
+            n = cfg.n_steps
+            data = np.full((n, len(columns)), np.nan)
+
+            def gather(name):
+                c = comps[name]
+                buf = c.inbuf
+                plan = []
+                for i, k in enumerate(routes[name]):
+                    src = comps[k.start_element]
+                    plan.append((i, src.out, src.outputs.index(k.start_connector), k.factor, k.offset))
+                sig = [(len(routes[name]) + j, s) for j, ((e, _), s) in
+                       enumerate((key, s) for key, s in signals.items() if key[0] == name)]
+                return buf, plan, sig
+
+            plans = {name: gather(name) for name in comps}
+            seq_ft = [(name, comps[name], plans[name]) for name in ft_order]
+            seq_st = [(name, comps[name], plans[name]) for name in others]
+            sig_cols = [(len(columns) - len(cfg.signals) + j, s) for j, s in enumerate(cfg.signals)]
+            span_list = [(comps[name].out_np, spans[name][0], spans[name][1]) for name in comps]
+            t0, h, jacobi = cfg.start_time, cfg.step_size, cfg.scheme == "jacobi"
+
+            def load_inputs(buf, plan, sig, t):
+                for i, out, j, f, o in plan:
+                    buf[i] = out[j] * f + o if (f != 1.0 or o != 0.0) else out[j]
+                for i, s in sig:
+                    buf[i] = s.at(t)
+
+            phase = "fmi2DoStep"
+            for k in range(n):
+                t = t0 + k * h
+                if jacobi:
+                    for name, c, (buf, plan, sig) in seq_ft + seq_st:
+                        load_inputs(buf, plan, sig, t)
+                    for name, c, _ in seq_ft:
+                        current = name
+                        c.push()
+                        c.step(t, h)
+                        c.pull()
+                    row = data[k]
+                    for out, a, b in span_list:
+                        row[a:b] = out
+                    for name, c, _ in seq_st:
+                        current = name
+                        c.push()
+                        c.step(t, h)
+                        c.pull()
+                else:
+                    for name, c, (buf, plan, sig) in seq_ft:
+                        current = name
+                        load_inputs(buf, plan, sig, t)
+                        c.push()
+                        c.step(t, h)
+                        c.pull()
+                    for name, c, (buf, plan, sig) in seq_st:
+                        load_inputs(buf, plan, sig, t)
+                        c.push()
+                    row = data[k]
+                    for out, a, b in span_list:
+                        row[a:b] = out
+                    for name, c, _ in seq_st:
+                        current = name
+                        c.step(t, h)
+                        c.pull()
+                for col, s in sig_cols:
+                    row[col] = s.at(t)
+                rows_done = k + 1
+        except (ConfigurationError, SSPError):
+            raise
+        except Exception as e:  # noqa: BLE001 - every runtime failure becomes a recorded failure
+            name = current or "?"
+            call = getattr(e, "function", None) or phase
+            err = SimulationError(name, call, t, str(e), logger.messages(name))
+            failure = err.as_dict()
+            log.error("%s", err)
+        finally:
+            for c in live:
+                try:
+                    c.terminate()
+                except Exception as e:  # noqa: BLE001 - keep freeing the others
+                    log.warning("%s: fmi2Terminate failed: %s", c.name, e)
+            for c in live:
+                try:
+                    c.free()
+                except Exception as e:  # noqa: BLE001
+                    log.warning("%s: fmi2FreeInstance failed: %s", c.name, e)
+            shutil.rmtree(workdir, ignore_errors=True)
+        wall = time.perf_counter() - wall0
+        if data is None:
+            data = np.empty((0, len(columns)))
+        times = cfg.start_time + np.arange(rows_done) * cfg.step_size
+        return Result(times, columns, data[:rows_done], rows_done, wall, failure,
+                      {n: logger.messages(n) for n in comps})
