@@ -1,9 +1,17 @@
 """Thin pythonfmu adapter: turns a core :class:`~fmus.common.block.Block` into an FMI 2.0 co-simulation slave.
 
-An FMU script only says which core it wraps::
+An FMU script only says which core it wraps (see ``fmus/plant/plant_fmu.py``)::
 
-    class Plant(BlockSlave):
-        CORE = LinearMotor
+    class Plant(adapter.BlockSlave):
+        CORE = model.LinearMotor
+
+        def __init__(self, **kwargs):  # required, see below
+            super().__init__(**kwargs)
+
+The script's class must define at least one function. pythonfmu 0.7.0's binary re-executes the script on
+every fmi2Instantiate and releases one reference too many to the module's ``__dict__``; a function
+defined in the class body (kept alive by another of its leaks) holds that reference back. Without one,
+the second instantiation in a process crashes.
 
 The adapter declares one FMI variable per parameter and port of the core (with unit, range and
 description), maps inputs and outputs straight onto the core's attributes, and at

@@ -180,9 +180,30 @@ class _FmuLog:
         return list(self.last.get(name, ()))
 
 
+_EXTRACTED: dict[tuple, str] = {}
+_EXTRACT_ROOT: Path | None = None
+
+
+def _extract_once(path: Path) -> str:
+    """One extraction per FMU file (path, mtime, size) and process, reused by later runs (sweeps)."""
+    global _EXTRACT_ROOT
+    from fmpy import extract
+
+    st = path.stat()
+    key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
+    if key not in _EXTRACTED:
+        if _EXTRACT_ROOT is None:
+            import atexit
+
+            _EXTRACT_ROOT = Path(tempfile.mkdtemp(prefix="sarc_fmus_"))
+            atexit.register(shutil.rmtree, _EXTRACT_ROOT, True)
+        _EXTRACTED[key] = extract(str(path), unzipdir=str(_EXTRACT_ROOT / f"{len(_EXTRACTED)}_{path.stem}"))
+    return _EXTRACTED[key]
+
+
 class FmuComponent:
     def __init__(self, name: str, path: Path, logger: _FmuLog, workdir: Path):
-        from fmpy import extract, read_model_description
+        from fmpy import read_model_description
 
         self.name, self.path, self.logger = name, path, logger
         self.md = read_model_description(str(path))
@@ -199,7 +220,7 @@ class FmuComponent:
             else:
                 deps.update(d.name for d in unknown.dependencies if d.causality == "input")
         self.input_deps = deps
-        self._unzip = extract(str(path), unzipdir=str(workdir / name))
+        self._unzip = _extract_once(path)
         self.slave = None
 
     def var(self, name: str):
@@ -258,9 +279,7 @@ class FmuComponent:
 
     def free(self):
         if self.slave is not None:
-            # fmi2FreeInstance only: pythonfmu leaves Python objects whose code lives in its shared
-            # library, so unloading the library (fmpy's freeInstance) crashes the interpreter at exit.
-            self.slave.fmi2FreeInstance(self.slave.component)
+            self.slave.freeInstance()
             self.slave = None
 
 

@@ -1,7 +1,7 @@
 """Thesis-style figures: tracking error [µm] and control input [V] against time.
 
-Figures are made with matplotlib's object API (no pyplot): pyplot's global state, once created before
-pythonfmu FMUs were loaded in the process, crashes the interpreter's final garbage collection.
+Figures use matplotlib's object API (no pyplot global state), so that long-lived processes (sweeps,
+reports) do not accumulate figures.
 """
 from __future__ import annotations
 

@@ -44,3 +44,13 @@ def run_cores(plant: dict | None = None, traj: dict | None = None, ctrl: dict | 
 @pytest.fixture
 def core_loop():
     return run_cores
+
+
+@pytest.fixture(scope="session")
+def fmu_dir(tmp_path_factory):
+    """All FMUs, built once per test session into a temporary folder (second-tier tests)."""
+    from fmus.build import build
+
+    dest = tmp_path_factory.mktemp("fmus")
+    build(dest)
+    return dest

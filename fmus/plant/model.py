@@ -6,7 +6,10 @@ F_fric = sigma0 z + sigma1 dz/dt + alpha2 v with dz/dt = v - |v| z / g(v).
 Integration: classical RK4 with the input held over the communication step (ZOH). The number of
 sub-steps is ``substeps`` or more: it is raised, per communication step, so that the sub-step times the
 fastest local rate (Coulomb slope Fsc S_f'(0)/m, bristle rate |v|/g(v)) stays below 0.25, which keeps
-LuGre with physical bristle stiffness (sigma0 ~ 1e5 N/m) accurate and stable at 0.4 ms.
+LuGre with physical bristle stiffness (sigma0 ~ 1e5 N/m) stable at 0.4 ms. The automatic minimum is 40
+for LuGre because the |v| kink of the bristle dynamics makes RK4 locally low-order at each velocity
+reversal: on the 2 s square-wave test, 10 sub-steps give 2.3e-9 m against a Radau reference, 40 give
+5.9e-10 m, 160 give 1.8e-11 m (Coulomb–viscous with 10: 4.4e-11 m).
 
 Sensor (§1.4): x_meas = q round((x + n)/q), n ~ N(0, noise_std^2) seeded; q = 0 gives an ideal sensor.
 """
@@ -55,7 +58,8 @@ class LinearMotor(Block):
         Param("alpha0", 7.615e-5, "m", "LuGre Coulomb level / sigma0", min=0.0, open_min=True, max=10.0),
         Param("alpha1", 3.8e-5, "m", "LuGre stiction excess / sigma0", min=0.0, max=10.0),
         Param("v_s", 0.01, "m/s", "LuGre Stribeck velocity", min=0.0, open_min=True, max=100.0),
-        Param("substeps", 10, "", "minimum RK4 sub-steps per communication step", min=1, max=100000),
+        Param("substeps", 0, "", "minimum RK4 sub-steps per communication step; 0 = automatic (10 for "
+              "Coulomb–viscous, 40 for LuGre)", min=0, max=100000),
         Param("x0", 0.0, "m", "initial position", min=-100.0, max=100.0),
         Param("v0", 0.0, "m/s", "initial velocity", min=-100.0, max=100.0),
         Param("z0", 0.0, "m", "initial LuGre bristle deflection", min=-10.0, max=10.0),
@@ -129,7 +133,7 @@ class LinearMotor(Block):
         if c.force_noise_std:
             self._f_noise = self._rng.gauss(0.0, c.force_noise_std)
         f_in = c.Kf * ua + c.d0 + self.F_ext + self._f_noise
-        n = c.substeps
+        n = c.substeps or (40 if self._lugre else 10)
         need = math.ceil(h * self._local_rate() / _MAX_RATE_STEP)
         if need > n:
             n = need

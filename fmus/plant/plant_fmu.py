@@ -1,7 +1,10 @@
-"""Plant FMU: the linear-motor stage of :mod:`fmus.plant.model`."""
-from fmus.adapter import BlockSlave
-from fmus.plant.model import LinearMotor
+"""Plant FMU: the core ``LinearMotor`` of :mod:`fmus.plant.model`, through :class:`fmus.adapter.BlockSlave`."""
+from fmus import adapter
+from fmus.plant import model
 
 
-class Plant(BlockSlave):
-    CORE = LinearMotor
+class Plant(adapter.BlockSlave):
+    CORE = model.LinearMotor
+
+    def __init__(self, **kwargs):  # must exist: see fmus.adapter (pythonfmu reference-count bug)
+        super().__init__(**kwargs)

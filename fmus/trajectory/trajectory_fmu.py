@@ -1,7 +1,10 @@
-"""Trajectory FMU: the reference generator of :mod:`fmus.trajectory.profiles`."""
-from fmus.adapter import BlockSlave
-from fmus.trajectory.profiles import Trajectory as TrajectoryCore
+"""Trajectory FMU: the core ``Trajectory`` of :mod:`fmus.trajectory.profiles`, through :class:`fmus.adapter.BlockSlave`."""
+from fmus import adapter
+from fmus.trajectory import profiles
 
 
-class Trajectory(BlockSlave):
-    CORE = TrajectoryCore
+class Trajectory(adapter.BlockSlave):
+    CORE = profiles.Trajectory
+
+    def __init__(self, **kwargs):  # must exist: see fmus.adapter (pythonfmu reference-count bug)
+        super().__init__(**kwargs)

@@ -1,0 +1,111 @@
+"""Second tier: the FMUs through fmpy, the SSP-driven master, and the CLI as a user sees it."""
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from fmpy.validation import validate_fmu
+
+from conftest import run_cores
+from orchestrate import scenario
+from orchestrate.master import ConfigurationError
+from orchestrate.run import RunOptions, run
+
+pytestmark = pytest.mark.fmu
+
+
+def test_every_fmu_validates(fmu_dir):
+    fmus = sorted(fmu_dir.glob("*.fmu"))
+    assert {f.stem for f in fmus} >= {"Plant", "Trajectory", "Controller"}
+    for f in fmus:
+        assert validate_fmu(str(f)) == [], f.name
+
+
+def test_fmu_path_equals_core_path_and_oracle(fmu_dir):
+    scen = scenario.load("ch2-p2p-pid")
+    a = run(scen, RunOptions(stop_time=1.0, fmu_dir=fmu_dir))
+    b = run(scen, RunOptions(stop_time=1.0, fmu_dir=fmu_dir, backend="core"))
+    assert a.ok and b.ok and a.result.columns == b.result.columns
+    assert np.array_equal(a.result.data, b.result.data)
+    ref = run_cores(stop_time=1.0)
+    assert np.array_equal(a.result["plant.x"], ref["x"])
+    assert np.array_equal(a.result["controller.u"], ref["u"])
+
+
+def test_pid_tracks_p2p_like_the_prototype(fmu_dir):
+    out = run(scenario.load("ch2-p2p-pid"), RunOptions(stop_time=4.0, fmu_dir=fmu_dir, backend="core"))
+    # Appendix A prototype: eM = 17.2 um on the ideal plant; accept within x1.5
+    assert 17.2 / 1.5 <= out.metrics["eM_um"] <= 17.2 * 1.5
+
+
+@pytest.mark.slow
+def test_pid_diverges_under_the_strike(fmu_dir):
+    out = run(scenario.load("ch2-strike6v-pid"), RunOptions(fmu_dir=fmu_dir))
+    e = out.result["plant.x_meas"] - out.result["trajectory.x_d"]
+    before = np.abs(e[out.result.time < 3.0]).max()
+    assert before < 1e-4 and np.abs(e).max() > 0.5  # windup: error grows to metres
+    assert np.abs(out.result["controller.u"]).max() == pytest.approx(4.0)
+
+
+def test_jacobi_adds_one_step_of_delay(fmu_dir):
+    scen = scenario.load("ch2-p2p-pid")
+    gs = run(scen, RunOptions(stop_time=0.2, fmu_dir=fmu_dir, backend="core"))
+    ja = run(scen, RunOptions(stop_time=0.2, fmu_dir=fmu_dir, backend="core", scheme="jacobi"))
+    # in Jacobi the plant applies the command computed one step earlier
+    assert np.array_equal(ja.result["plant.u_amp"][2:], ja.result["controller.u"][:-2])
+    assert np.array_equal(gs.result["plant.u_amp"][1:], gs.result["controller.u"][:-1])
+
+
+def test_algebraic_loop_is_named(fmu_dir):
+    with pytest.raises(ConfigurationError, match="algebraic loop: controller -> controller"):
+        run(scenario.load("ch2-p2p-pid"), RunOptions(stop_time=0.1, fmu_dir=fmu_dir,
+                                                     connect=("controller.u->controller.x_meas",)))
+
+
+def cli(args, fmu_dir, cwd):
+    env = dict(os.environ, SARC_FMU_DIR=str(fmu_dir))
+    return subprocess.run([sys.executable, "-m", "orchestrate.cli"] + args, capture_output=True, text=True,
+                          env=env, cwd=cwd, timeout=300)
+
+
+@pytest.mark.parametrize("args,code,needle", [
+    (["run", "ch2-p2p-pid", "--set", "plant.m=0"], 1, "parameter 'm' = 0"),
+    (["run", "ch2-p2p-pid", "--set", "plant.m=-3.3"], 1, "parameter 'm' = -3.3"),
+    (["run", "ch2-p2p-pid", "--set", "plant.B=nan"], 1, "parameter 'B' = nan"),
+    (["run", "ch2-p2p-pid", "--set", "plant.mass=3"], 2, "no parameter 'mass'"),
+    (["run", "no-such-scenario"], 2, "unknown scenario 'no-such-scenario'"),
+    (["run", "ch2-p2p-pid", "--connect", "plant.x_meas-controller.x_meas"], 2, "expected 'component.output"),
+])
+def test_cli_bad_input_is_named_without_traceback(fmu_dir, tmp_path, args, code, needle):
+    p = cli(args + ["--stop-time", "0.05", "--out", str(tmp_path / "o")], fmu_dir, tmp_path)
+    assert p.returncode == code, p.stderr
+    assert needle in p.stderr and "Traceback" not in p.stderr
+
+
+def test_failure_midway_keeps_partial_results(fmu_dir, tmp_path):
+    toml = tmp_path / "nan-strike.toml"
+    system = scenario.SCENARIO_DIR / "systems" / "p2p_loop.ssd"
+    toml.write_text(f'description = "NaN disturbance at 0.1 s"\nsystem = "{system}"\nstop_time = 1.0\n'
+                    '[[signals]]\ntarget = "plant.u_dist"\ntimes = [0.0, 0.1]\nvalues = [0.0, nan]\n')
+    out = tmp_path / "o"
+    p = cli(["run", str(toml), "--out", str(out)], fmu_dir, tmp_path)
+    assert p.returncode == 1 and "Traceback" not in p.stderr
+    failure = json.loads((out / "failure.json").read_text())
+    assert failure["component"] == "plant" and failure["call"] == "fmi2DoStep"
+    assert failure["time_s"] == pytest.approx(0.1)
+    assert any("u_dist" in m for m in failure["last_log_messages"])
+    rows = (out / "results.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + 250  # header + t = 0 .. 0.0996 s
+
+
+def test_cli_run_writes_results(fmu_dir, tmp_path):
+    out = tmp_path / "o"
+    p = cli(["run", "ch2-p2p-pid", "--stop-time", "0.5", "--out", str(out)], fmu_dir, tmp_path)
+    assert p.returncode == 0, p.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert {"eM_um", "eF_um", "L2e_um", "L2u_V", "Cu", "steps", "wall_s"} <= set(m)
+    header = (out / "results.csv").read_text().splitlines()[0].split(",")
+    assert header[0] == "time" and "plant.x" in header and "controller.u" in header
+    assert (out / "tracking.png").stat().st_size > 10000
