@@ -206,12 +206,13 @@ class BlockSlave(Fmi2Slave):
     def to_xml(self, model_options=dict()) -> Element:  # noqa: B006 - signature of the base class
         root = super().to_xml(model_options)
         used = sorted({v.unit for v in self.vars.values() if isinstance(v, _UnitReal) and v.unit})
-        units = Element("UnitDefinitions")
-        for name in used:
-            unit = SubElement(units, "Unit", name=name)
-            SubElement(unit, "BaseUnit", {k: str(e) for k, e in UNITS[name].items()})
-        cosim = root.find("CoSimulation")
-        root.insert(list(root).index(cosim) + 1, units)
+        if used:
+            units = Element("UnitDefinitions")
+            for name in used:
+                unit = SubElement(units, "Unit", name=name)
+                SubElement(unit, "BaseUnit", {k: str(e) for k, e in UNITS[name].items()})
+            cosim = root.find("CoSimulation")
+            root.insert(list(root).index(cosim) + 1, units)
 
         index = {v.value_reference: i + 1 for i, v in enumerate(self.vars.values())}
         inputs = [index[v.value_reference] for v in self.vars.values() if v.causality == Fmi2Causality.input]

@@ -82,6 +82,15 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_export(args) -> int:
+    from orchestrate import export, scenario
+
+    scen = scenario.load(args.scenario)
+    out = export.export(scen, args.out, _run_options(args, None))
+    print(out)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="orchestrate", description=__doc__.splitlines()[0])
     ap.add_argument("--debug", action="store_true", help="show tracebacks and FMU debug messages")
@@ -102,6 +111,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="output folder (default runs/SCENARIO)")
     _add_run_options(p)
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("export", help="write a scenario as a self-contained SSP archive")
+    p.add_argument("scenario")
+    p.add_argument("--out", type=Path, required=True, help="the .ssp file to write")
+    _add_run_options(p)
+    p.set_defaults(func=_cmd_export)
     return ap
 
 

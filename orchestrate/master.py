@@ -44,6 +44,7 @@ CORES = {
     "Trajectory": "fmus.trajectory.profiles:Trajectory",
     "Controller": "fmus.controller.block:Controller",
     "Estimator": "fmus.estimator.block:Estimator",
+    "Signal": "fmus.signal.source:SignalSource",
 }
 
 
@@ -83,6 +84,7 @@ class Signal:
             raise ValueError(f"signal {self.target}: times must be non-decreasing")
 
     def at(self, t: float) -> float:
+        # same rule as fmus.signal.source.SignalSource, which carries the schedule in exported SSPs
         i = bisect.bisect_right(self.times, t + 1e-12) - 1
         return 0.0 if i < 0 else self.values[i]
 

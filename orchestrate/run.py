@@ -72,7 +72,8 @@ def run(scenario: Scenario, opts: RunOptions = RunOptions()) -> Outcome:
                     step_size=opts.step_size if opts.step_size is not None else scenario.step_size,
                     scheme=opts.scheme, backend=opts.backend, signals=scenario.signals,
                     fmu_dir=opts.fmu_dir or fmu_dir())
-    result = Master(system, cfg, scen.parameters).run()
+    archive = scenario.system_path if scenario.system_path.suffix == ".ssp" else None
+    result = Master(system, cfg, scen.parameters, ssp_archive=archive).run()
     m = compute_metrics(scenario, result)
     out = None
     if opts.out is not None:

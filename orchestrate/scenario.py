@@ -63,8 +63,21 @@ def names() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
+def from_ssp(path: Path) -> Scenario:
+    """An exported archive run as it is: its own bindings, DefaultExperiment and step annotation."""
+    system = ssp.read(path)
+    if system.stop_time is None:
+        raise ScenarioError(f"{path}: no DefaultExperiment stopTime; give --stop-time")
+    return Scenario(name=path.stem, description=f"SSP archive {path.name}", system_path=path,
+                    stop_time=system.stop_time, step_size=system.step_size or DEFAULT_STEP)
+
+
 def load(name_or_path: str) -> Scenario:
     path = Path(name_or_path)
+    if path.suffix == ".ssp":
+        if not path.is_file():
+            raise ScenarioError(f"SSP archive {path} does not exist")
+        return from_ssp(path)
     if path.suffix != ".toml":
         path = SCENARIO_DIR / f"{name_or_path}.toml"
     if not path.exists():

@@ -20,6 +20,8 @@ NS = {
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
 }
 _SCHEMA = None
+#: annotation type carrying the fixed communication step (SSP 1.0 has no standard attribute for it)
+STEP_ANNOTATION = "org.sarc-fmi.fixedstep"
 
 
 class SSPError(ValueError):
@@ -62,6 +64,7 @@ class SystemStructure:
     connections: list[Connection]
     start_time: float | None = None
     stop_time: float | None = None
+    step_size: float | None = None
     #: folder against which relative component sources are resolved
     base: Path | None = None
 
@@ -140,7 +143,12 @@ def parse_ssd(data: bytes, source: str, base: Path | None = None) -> SystemStruc
     de = root.find("ssd:DefaultExperiment", NS)
     start = float(de.get("startTime")) if de is not None and de.get("startTime") else None
     stop = float(de.get("stopTime")) if de is not None and de.get("stopTime") else None
-    return SystemStructure(system.get("name"), components, connections, start, stop, base)
+    step = None
+    if de is not None:
+        fs = de.find(f"ssd:Annotations/ssc:Annotation[@type='{STEP_ANNOTATION}']/FixedStep", NS)
+        if fs is not None and fs.get("stepSize"):
+            step = float(fs.get("stepSize"))
+    return SystemStructure(system.get("name"), components, connections, start, stop, step, base)
 
 
 def read(path: str | Path) -> SystemStructure:
@@ -169,8 +177,7 @@ def _ssv_value(parent, value) -> None:
         etree.SubElement(parent, f"{{{NS['ssv']}}}String", value=str(value))
 
 
-def to_xml(system: SystemStructure, connector_kinds: dict[str, dict[str, tuple[str, str]]] | None = None,
-           step_size: float | None = None) -> bytes:
+def to_xml(system: SystemStructure, connector_kinds: dict[str, dict[str, tuple[str, str]]] | None = None) -> bytes:
     """Serialize to a schema-valid .ssd. ``connector_kinds``: component -> connector -> (kind, type)."""
     ssd, ssc, ssv = NS["ssd"], NS["ssc"], NS["ssv"]
     root = etree.Element(f"{{{ssd}}}SystemStructureDescription", nsmap=NS, version="1.0", name=system.name)
@@ -207,10 +214,10 @@ def to_xml(system: SystemStructure, connector_kinds: dict[str, dict[str, tuple[s
         if system.stop_time is not None:
             attrs["stopTime"] = repr(system.stop_time)
         de = etree.SubElement(root, f"{{{ssd}}}DefaultExperiment", **attrs)
-        if step_size is not None:
+        if system.step_size is not None:
             ann = etree.SubElement(etree.SubElement(de, f"{{{ssd}}}Annotations"), f"{{{ssc}}}Annotation",
-                                   type="org.sarc-fmi.fixedstep")
-            etree.SubElement(ann, "FixedStep", stepSize=repr(step_size))
+                                   type=STEP_ANNOTATION)
+            etree.SubElement(ann, "FixedStep", stepSize=repr(system.step_size))
     data = etree.tostring(root, pretty_print=True, xml_declaration=True, encoding="UTF-8")
     _schema().assertValid(etree.fromstring(data))
     return data

@@ -109,3 +109,19 @@ def test_cli_run_writes_results(fmu_dir, tmp_path):
     header = (out / "results.csv").read_text().splitlines()[0].split(",")
     assert header[0] == "time" and "plant.x" in header and "controller.u" in header
     assert (out / "tracking.png").stat().st_size > 10000
+
+
+def test_export_is_self_contained_and_reruns_identically(fmu_dir, tmp_path):
+    from orchestrate.export import export
+
+    scen = scenario.load("ch2-p2p-dist1v-pid")
+    opts = RunOptions(stop_time=3.5, fmu_dir=fmu_dir, set={"plant": {"m": 3.5}})
+    archive = export(scen, tmp_path / "x.ssp", opts)
+    moved = tmp_path / "elsewhere" / "x.ssp"
+    moved.parent.mkdir()
+    archive.rename(moved)
+    again = run(scenario.load(str(moved)), RunOptions(fmu_dir=tmp_path / "no-fmus-here"))
+    direct = run(scen, opts)
+    assert again.ok and direct.ok and again.result.steps == direct.result.steps
+    assert np.array_equal(again.result["plant.x"], direct.result["plant.x"])
+    assert again.result["signal_plant_u_dist.y"][-1] == 1.0

@@ -1,0 +1,10 @@
+"""Signal FMU: the piecewise-constant source of :mod:`fmus.signal.source`, through :class:`fmus.adapter.BlockSlave`."""
+from fmus import adapter
+from fmus.signal import source
+
+
+class Signal(adapter.BlockSlave):
+    CORE = source.SignalSource
+
+    def __init__(self, **kwargs):  # must exist: see fmus.adapter (pythonfmu reference-count bug)
+        super().__init__(**kwargs)
