@@ -91,6 +91,15 @@ def _cmd_export(args) -> int:
     return 0
 
 
+def _cmd_report(args) -> int:
+    from orchestrate import report
+
+    out = args.out or Path("runs") / f"report-{args.chapter}"
+    path = report.generate(args.chapter, out, _run_options(args, None))
+    print(path)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="orchestrate", description=__doc__.splitlines()[0])
     ap.add_argument("--debug", action="store_true", help="show tracebacks and FMU debug messages")
@@ -117,6 +126,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="the .ssp file to write")
     _add_run_options(p)
     p.set_defaults(func=_cmd_export)
+
+    p = sub.add_parser("report", help="run a chapter's scenarios and write report.md with the thesis's numbers beside ours")
+    p.add_argument("chapter", help="ch2, ch3, ch4 or ch5")
+    p.add_argument("--out", type=Path, help="output folder (default runs/report-CHAPTER)")
+    _add_run_options(p)
+    p.set_defaults(func=_cmd_report)
     return ap
 
 
