@@ -10,6 +10,7 @@ import dataclasses
 from types import SimpleNamespace
 
 from fmus.common.block import Block, Param, ParameterError, Port, check_params
+from fmus.controller.design import check_law
 from fmus.controller.laws import LAWS
 
 COMMON = (
@@ -19,6 +20,8 @@ COMMON = (
     Param("u_limit", 10.0, "V", "software limit on the output voltage", min=0.0, open_min=True, max=1e4),
     Param("velocity_source", "difference", description="velocity used by the law: backward difference of "
           "x_meas, or the v_true input", choices=("difference", "input")),
+    Param("guub_check", "warn", description="GUUB design constraints of the law (spec §3.2–§3.6): warn = "
+          "report failures via init_warnings, strict = refuse initialization", choices=("warn", "strict")),
 )
 
 
@@ -69,6 +72,11 @@ class Controller(Block):
             if not e.name.startswith(prefix) and e.name not in p:
                 e = ParameterError(prefix + e.name, e.value, e.allowed)
             raise e from None
+        if p["guub_check"] == "strict":
+            rep = check_law(law.NAME, own, p)
+            if rep is not None and rep.failed():
+                raise ParameterError("guub_check", "strict", "a law whose GUUB constraints hold; failed: "
+                                     + rep.summary_of_failures())
 
     def initialize(self, t0: float) -> None:
         c = self.cfg
@@ -81,6 +89,10 @@ class Controller(Block):
         self._x_prev = None
         self.m_used = c.m
         self.stage = 1.0
+
+    def init_warnings(self, h: float) -> list[str]:
+        """Warnings for the FMI logger at initialization (GUUB failures, sampling caveats)."""
+        return self.law.warnings(h)
 
     def step(self, t: float, h: float) -> None:
         x = self.x_meas

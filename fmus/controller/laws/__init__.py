@@ -35,7 +35,16 @@ class Law:
     def update(self, io, h: float) -> float:  # pragma: no cover - interface
         raise NotImplementedError
 
+    def warnings(self, h: float) -> list[str]:
+        """Human-readable initialization warnings at sampling period ``h`` (for the FMI logger)."""
+        return []
+
 
 from fmus.controller.laws.pid import Pid  # noqa: E402
+from fmus.controller.laws.sarc import Sarc  # noqa: E402
+from fmus.controller.laws.sdcarc import Sdcarc  # noqa: E402
+from fmus.controller.laws.darc import Darc  # noqa: E402
+from fmus.controller.laws.sarc_um import SarcUm  # noqa: E402
+from fmus.controller.laws.lugre_arc import LugreArc  # noqa: E402
 
-LAWS: dict[str, type[Law]] = {cls.NAME: cls for cls in (Pid,)}
+LAWS: dict[str, type[Law]] = {cls.NAME: cls for cls in (Pid, Sarc, Sdcarc, Darc, SarcUm, LugreArc)}

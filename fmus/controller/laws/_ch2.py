@@ -1,0 +1,101 @@
+"""Shared pieces of the Chapter 2 (known-mass, normalized) laws: SARC, SDCARC and the direct ARC.
+
+Parameters in normalized units (spec §1.1 (2.2)): theta = [B_m, F_scm, d_0m] = [B, F_sc, d_0]/m, the
+input u_n = K_f u / m. The design-dependent constants (M1, u_abd, M2, L22) are computed once at reset
+from the parameters, the controller's m, K_f, u_limit and the design-trajectory limits v_d_max, a_d_max.
+"""
+from __future__ import annotations
+
+from fmus.common.block import Param, ParameterError
+from fmus.common.saturation import sigma1_m1, sigma2_l22
+from fmus.controller.design import check_law
+from fmus.controller.laws import Law
+
+
+def sigma_params(L11, L12, k1, L21, k21, k22) -> tuple[Param, ...]:
+    return (
+        Param("L11", L11, "m", "sigma1 linear-region half-width L11", min=0.0, open_min=True, max=1.0),
+        Param("L12", L12, "m", "sigma1 saturation onset L12 (> L11)", min=0.0, open_min=True, max=1.0),
+        Param("k1", k1, "1/s", "sigma1 slope k1 (position-loop gain)", min=0.0, open_min=True, max=1e6),
+        Param("L21", L21, "m/s", "sigma2 first-slope width L21", min=0.0, open_min=True, max=100.0),
+        Param("k21", k21, "1/s", "sigma2 first slope k21 (normal-operation gain)", min=0.0, open_min=True,
+              max=1e7),
+        Param("k22", k22, "1/s", "sigma2 second slope k22 (transient gain)", min=0.0, open_min=True, max=1e7),
+        Param("M2", 0.0, "m/s2", "sigma2 plateau M2; 0 = 0.99 (u_bd - u_abd) (spec §3.4)", min=0.0, max=1e6),
+        Param("bounded_sigma2", False, "", "use the bounded sigma2 (plateau M2 beyond L22) instead of the "
+              "unbounded hardware variant (spec §2.2)"),
+    )
+
+
+def box_params(gammas, gamma_units=("1/m2", "1/s2", "1/s2")) -> tuple[Param, ...]:
+    g1, g2, g3 = gammas
+    return (
+        Param("B_min", 2.0, "1/s", "lower bound of B_m = B/m", min=-1e6, max=1e6),
+        Param("B_max", 20.0, "1/s", "upper bound of B_m", min=-1e6, max=1e6),
+        Param("Fsc_min", 0.3, "m/s2", "lower bound of F_scm = F_sc/m", min=-1e6, max=1e6),
+        Param("Fsc_max", 4.7, "m/s2", "upper bound of F_scm", min=-1e6, max=1e6),
+        Param("d0_min", -10.0, "m/s2", "lower bound of d_0m = d_0/m (canonical + sign)", min=-1e6, max=1e6),
+        Param("d0_max", 10.0, "m/s2", "upper bound of d_0m", min=-1e6, max=1e6),
+        Param("B_0", 11.0, "1/s", "initial estimate of B_m", min=-1e6, max=1e6),
+        Param("Fsc_0", 2.5, "m/s2", "initial estimate of F_scm", min=-1e6, max=1e6),
+        Param("d0_0", 0.0, "m/s2", "initial estimate of d_0m", min=-1e6, max=1e6),
+        Param("gamma_B", g1, gamma_units[0], "adaptation rate of B_m", min=0.0, max=1e12),
+        Param("gamma_Fsc", g2, gamma_units[1], "adaptation rate of F_scm", min=0.0, max=1e12),
+        Param("gamma_d0", g3, gamma_units[2], "adaptation rate of d_0m (acts as the integral gain)", min=0.0,
+              max=1e12),
+    )
+
+
+DESIGN_PARAMS = (
+    Param("v_d_max", 1.0, "m/s", "design-trajectory speed limit max|x2d| used in u_abd (spec §2.4)", min=0.0,
+          max=100.0),
+    Param("a_d_max", 12.0, "m/s2", "design-trajectory acceleration limit max|a_d| used in u_abd", min=0.0,
+          max=1e6),
+    Param("h_design", 5.0, "m/s2", "design bound h of the z2-channel mismatch, for check (c) only (spec §2.5)",
+          min=0.0, max=1e6),
+)
+
+
+def check_box(p: dict, names=("B", "Fsc", "d0")) -> None:
+    for n in names:
+        lo, hi, x0 = p[f"{n}_min"], p[f"{n}_max"], p[f"{n}_0"]
+        if lo > hi:
+            raise ParameterError(f"{n}_min", lo, f"<= {n}_max = {hi:g}")
+        if not lo <= x0 <= hi:
+            raise ParameterError(f"{n}_0", x0, f"in [{n}_min, {n}_max] = [{lo:g}, {hi:g}] (projection, §2.3)")
+
+
+def check_sigma(p: dict, bounded: bool, M2: float, L22: float) -> None:
+    if p["L12"] <= p["L11"]:
+        raise ParameterError("L12", p["L12"], f"> L11 = {p['L11']:g} m")
+    if bounded and not L22 > p["L21"]:
+        raise ParameterError("M2", M2, f"> k21 L21 = {p['k21'] * p['L21']:g} m/s2 for the bounded sigma2 "
+                             f"(its second slope must reach M2; L22 = {L22:g} m/s <= L21)")
+
+
+class Ch2Law(Law):
+    """Common constants of the known-mass laws; subclasses implement ``update``."""
+
+    @classmethod
+    def design(cls, p: dict, common) -> "DesignReport":  # noqa: F821
+        return check_law(cls.NAME, p, common)
+
+    @classmethod
+    def validate(cls, p: dict, common: dict) -> None:
+        check_box(p)
+        rep = cls.design(p, common)
+        check_sigma(p, p["bounded_sigma2"], rep.derived["M2"], rep.derived["L22"])
+
+    def reset(self) -> None:
+        p = self.p
+        rep = self.design(p, self.common)
+        self.report = rep
+        self.M1 = sigma1_m1(p["k1"], p["L11"], p["L12"])
+        self.M2 = rep.derived["M2"]
+        self.L22 = sigma2_l22(p["k21"], p["k22"], p["L21"], self.M2)
+        self.th1, self.th2, self.th3 = p["B_0"], p["Fsc_0"], p["d0_0"]
+        self.scale = self.common.m / self.common.Kf
+
+    def warnings(self, h: float) -> list[str]:
+        return [f"{self.NAME}: GUUB constraint {c.id} {c.text} not met (lhs {c.lhs:.6g}, rhs {c.rhs:.6g})"
+                for c in self.report.failed()]

@@ -1,0 +1,78 @@
+"""Direct ARC (spec §3.1 (2.7), §3.7 structure): the unsaturated-regressor baseline of the SARC family.
+
+Same sigma1/alpha1/z1/z2/sigma2 and Ch. 2 SARC gains as SARC, but with the full regressor of (2.7),
+phi = [-x2m, -S_f(x2m), 1] (measured velocity, unbounded), in the compensation and in the projection
+adaptation tau = phi z2. ``regressor = "bounded"`` uses alpha1 instead of x2m (the §3.7 choice).
+
+``adapt_b`` (§3.7, certainty equivalence in b = K_f/m): u_c = u_n / b_hat, b_hat adapted with the extra
+regressor u (tau_4 = u z2; DERIVED in §3.7) within [b_min, b_max]; u is the command after the software
+limit (the input that actually acts). Without it (default) u_c = (m/K_f) u_n with the controller's m, K_f.
+Parameter defaults = §3.4 SARC set = §3.7 DARC set (Gamma = diag(200, 200, 3e4[, 200]), §1.5 box and
+initial values). Diagnostics: theta_hat_1..3 = [B_m, F_scm, d_0m], theta_hat_4 = b_hat (adapt_b) or K_f/m.
+"""
+from fmus.common.block import Param, ParameterError
+from fmus.common.friction import smooth_sign
+from fmus.common.saturation import sigma1, sigma2
+from fmus.controller.laws._ch2 import DESIGN_PARAMS, Ch2Law, box_params, sigma_params
+
+
+class Darc(Ch2Law):
+    NAME = "darc"
+    DESCRIPTION = "direct adaptive robust control with the full (unbounded) regressor (spec (2.7), §3.7)"
+    PARAMS = (sigma_params(L11=50e-6, L12=70e-6, k1=500.0, L21=0.015, k21=1100.0, k22=1300.0)
+              + box_params((200.0, 200.0, 3e4)) + DESIGN_PARAMS + (
+        Param("regressor", "full", description="velocity in the regressor: measured x2m (full, (2.7)) or "
+              "alpha1 (bounded, §3.7)", choices=("full", "bounded")),
+        Param("adapt_b", False, "", "adapt the input gain b = K_f/m (certainty equivalence, §3.7)"),
+        Param("b_min", 1.0, "m/(s2.V)", "lower bound of b (keeps 1/b_hat finite)", min=0.0, open_min=True,
+              max=1e6),
+        Param("b_max", 10.0, "m/(s2.V)", "upper bound of b", min=0.0, open_min=True, max=1e6),
+        Param("b_0", 5.5, "m/(s2.V)", "initial estimate of b", min=0.0, open_min=True, max=1e6),
+        Param("gamma_b", 200.0, "1/(s2.V2)", "adaptation rate of b", min=0.0, max=1e12),
+    ))
+
+    @classmethod
+    def validate(cls, p: dict, common: dict) -> None:
+        super().validate(p, common)
+        if p["b_min"] > p["b_max"]:
+            raise ParameterError("b_min", p["b_min"], f"<= b_max = {p['b_max']:g}")
+        if not p["b_min"] <= p["b_0"] <= p["b_max"]:
+            raise ParameterError("b_0", p["b_0"], f"in [b_min, b_max] = [{p['b_min']:g}, {p['b_max']:g}]")
+
+    def reset(self) -> None:
+        super().reset()
+        self.b = self.p["b_0"]
+        self._full = self.p["regressor"] == "full"
+
+    def update(self, io, h: float) -> float:
+        p = self.p
+        z1 = io.x_meas - io.x_d
+        s1, ds1 = sigma1(z1, p["k1"], p["L11"], p["L12"])
+        a1 = io.v_d - s1
+        x2 = io.v_meas
+        z2 = x2 - a1
+        sf = smooth_sign(x2)
+        v_reg = x2 if self._full else a1
+        th1, th2, th3 = self.th1, self.th2, self.th3
+        u_n = (th1 * v_reg + th2 * sf - th3 + io.a_d + ds1 * s1
+               - sigma2(z2, p["k21"], p["k22"], p["L21"], self.L22, p["bounded_sigma2"]))
+        io.z1, io.z2 = z1, z2
+        io.theta_hat_1, io.theta_hat_2, io.theta_hat_3 = th1, th2, th3
+        if p["adapt_b"]:
+            b = self.b
+            u = u_n / b
+            lim = self.common.u_limit
+            ua = lim if u > lim else -lim if u < -lim else u
+            x = b + h * p["gamma_b"] * ua * z2
+            self.b = p["b_min"] if x < p["b_min"] else p["b_max"] if x > p["b_max"] else x
+            io.theta_hat_4 = b
+        else:
+            u = self.scale * u_n
+            io.theta_hat_4 = 1.0 / self.scale
+        x = th1 - h * p["gamma_B"] * v_reg * z2
+        self.th1 = p["B_min"] if x < p["B_min"] else p["B_max"] if x > p["B_max"] else x
+        x = th2 - h * p["gamma_Fsc"] * sf * z2
+        self.th2 = p["Fsc_min"] if x < p["Fsc_min"] else p["Fsc_max"] if x > p["Fsc_max"] else x
+        x = th3 + h * p["gamma_d0"] * z2
+        self.th3 = p["d0_min"] if x < p["d0_min"] else p["d0_max"] if x > p["d0_max"] else x
+        return u

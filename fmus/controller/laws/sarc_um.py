@@ -1,0 +1,139 @@
+"""SARC with unknown mass (spec §3.6, (3.2)–(3.28)); forces in N, u_c = u_F / K_f.
+
+Per sample (§3.6 algorithm):
+1. z1, sigma1, sigma1', alpha1 = x2d - sigma1(z1), z2 = x2m - alpha1 with the current stage's gains;
+2. m_c = m_hat (stage 1, clipped to [m_l, m_u]; (m_l + m_u)/2 while the input is still <= 0) or m* (stage 2);
+3. u_F = B_hat alpha1 + Fsc_hat S_f(x2m) - d0_hat - dl_hat + m_c (a_d + sigma1' sigma1) - sigma2(z2)   (3.7)/(3.27)
+   with theta_hat = [B_hat, Fsc_hat, d0_hat] taken from the estimator inputs (RLS, §4.2), clipped to the box;
+4. dl_hat <- clip(dl_hat + T gamma_dl z2, [dl_min, dl_max])   (3.28), forward Euler.
+
+Gains: stage 1 from the §3.6 design rule with m_d = m_u (fmus.controller.design.design_ch3); when the
+input ``m_star_valid`` rises (>= 0.5) the law switches, once, at that sample boundary: m* is clipped to
+[m_l, m_u], the gains are recomputed with the design mass (1 + mu) m* (mass margin, PROPOSED option of §3.6)
+and u_abd recomputed, and from that same sample on (3.27) uses m_c = m* (the clipped estimate itself).
+
+Bumpless behaviour (our choice; the thesis describes an instantaneous switch): sigma1 and sigma2 are
+static functions, so there is no filter or integrator state to re-initialize; dl_hat is KEPT (it is an
+estimate of a physical constant force and provides the integral action, which would otherwise have to
+be rebuilt — the thesis credits it with the zero dwell error), and the RLS estimates come from the
+estimator unchanged. The command therefore jumps only by the change of m_c and of the gains, i.e. the
+thesis' instantaneous switch. A later fall of m_star_valid does not switch back.
+
+Diagnostics: theta_hat_1..3 = the estimator's [B, F_sc, d0] used, theta_hat_4 = dl_hat, m_used = m_c,
+stage = 1 or 2. ``reports`` holds the stage design reports (a3)–(d3), then (a4)–(d4).
+"""
+from fmus.common.block import Param, ParameterError
+from fmus.common.friction import smooth_sign
+from fmus.common.saturation import sigma1, sigma2
+from fmus.controller.design import Ch3Box, design_ch3
+from fmus.controller.laws import Law
+
+
+class SarcUm(Law):
+    NAME = "sarc_um"
+    DESCRIPTION = "SARC with unknown mass: RLS + batch mass estimate, gain switch (spec §3.6)"
+    PARAMS = (
+        Param("m_l", 1.0, "kg", "lower mass bound m_l", min=0.0, open_min=True, max=1e4),
+        Param("m_u", 4.0, "kg", "upper mass bound m_u (stage-1 design mass)", min=0.0, open_min=True, max=1e4),
+        Param("B_min", 6.7, "N.s/m", "lower bound of B (box for the estimator and u_abd)", min=-1e6, max=1e6),
+        Param("B_max", 67.0, "N.s/m", "upper bound of B", min=-1e6, max=1e6),
+        Param("Fsc_min", 1.0, "N", "lower bound of F_sc", min=-1e6, max=1e6),
+        Param("Fsc_max", 16.0, "N", "upper bound of F_sc", min=-1e6, max=1e6),
+        Param("d0_min", -33.0, "N", "lower bound of d0 (canonical + sign)", min=-1e6, max=1e6),
+        Param("d0_max", 33.0, "N", "upper bound of d0", min=-1e6, max=1e6),
+        Param("dl_min", -10.0, "N", "lower bound of the directly adapted d_l", min=-1e6, max=1e6),
+        Param("dl_max", 10.0, "N", "upper bound of d_l", min=-1e6, max=1e6),
+        Param("dl_0", 0.0, "N", "initial dl_hat", min=-1e6, max=1e6),
+        Param("gamma_dl", 2e5, "N/m", "adaptation rate of dl_hat (3.28)", min=0.0, max=1e12),
+        Param("h_design", 10.0, "N", "uncertainty bound used by the gain design rule (spec §2.5, §3.6)",
+              min=0.0, max=1e6),
+        Param("mu", 0.0, "", "mass margin: stage-2 gains designed for (1 + mu) m*", min=0.0, max=10.0),
+        Param("L11", 50e-6, "m", "sigma1 L11 of the design rule", min=0.0, open_min=True, max=1.0),
+        Param("L12", 70e-6, "m", "sigma1 L12 of the design rule (> L11)", min=0.0, open_min=True, max=1.0),
+        Param("v_d_max", 1.0, "m/s", "design-trajectory speed limit used in u_abd", min=0.0, max=100.0),
+        Param("a_d_max", 12.0, "m/s2", "design-trajectory acceleration limit used in u_abd", min=0.0, max=1e6),
+        Param("bounded_sigma2", False, "", "use the bounded sigma2 instead of the unbounded variant"),
+    )
+
+    @classmethod
+    def validate(cls, p: dict, common: dict) -> None:
+        if p["m_l"] > p["m_u"]:
+            raise ParameterError("m_l", p["m_l"], f"<= m_u = {p['m_u']:g} kg")
+        if p["L12"] <= p["L11"]:
+            raise ParameterError("L12", p["L12"], f"> L11 = {p['L11']:g} m")
+        for n in ("B", "Fsc", "d0", "dl"):
+            if p[f"{n}_min"] > p[f"{n}_max"]:
+                raise ParameterError(f"{n}_min", p[f"{n}_min"], f"<= {n}_max = {p[f'{n}_max']:g}")
+        if not p["dl_min"] <= p["dl_0"] <= p["dl_max"]:
+            raise ParameterError("dl_0", p["dl_0"], f"in [dl_min, dl_max] = [{p['dl_min']:g}, {p['dl_max']:g}] N")
+
+    def _box(self) -> Ch3Box:
+        p = self.p
+        return Ch3Box(p["B_max"], p["Fsc_max"], max(abs(p["d0_min"]), abs(p["d0_max"])),
+                      max(abs(p["dl_min"]), abs(p["dl_max"])))
+
+    def _design(self, m_d: float, stage: int):
+        p = self.p
+        g, rep = design_ch3(m_d, u_bd=self.common.Kf * self.common.u_limit, v_d_max=p["v_d_max"],
+                            a_d_max=p["a_d_max"], box=self._box(), h_design=p["h_design"], stage=stage,
+                            L11=p["L11"], L12=p["L12"])
+        self.gains = g
+        self.reports.append(rep)
+        self._k1, self._L11, self._L12 = g.k1, g.L11, g.L12
+        self._k21, self._k22, self._L21, self._L22 = g.k21, g.k22, g.L21, g.L22
+
+    def reset(self) -> None:
+        p = self.p
+        self.reports = []
+        self._design(p["m_u"], 1)
+        self.stage = 1
+        self.m_star = None
+        self.t_switch = None
+        self.dl = p["dl_0"]
+        self._m_mid = 0.5 * (p["m_l"] + p["m_u"])
+
+    def switch(self, m_star: float, t: float | None = None) -> None:
+        """Stage 2 with the batch estimate m* (clipped to [m_l, m_u]); gains for (1 + mu) m*."""
+        p = self.p
+        m = p["m_l"] if m_star < p["m_l"] else p["m_u"] if m_star > p["m_u"] else m_star
+        self.m_star = m
+        self._design((1.0 + p["mu"]) * m, 2)
+        self.stage = 2
+        self.t_switch = t
+
+    def update(self, io, h: float) -> float:
+        p = self.p
+        if self.stage == 1 and io.m_star_valid >= 0.5:
+            self.switch(io.m_star, getattr(io, "t", None))
+        if self.stage == 1:
+            m = io.m_hat
+            m_c = self._m_mid if m <= 0.0 else p["m_l"] if m < p["m_l"] else p["m_u"] if m > p["m_u"] else m
+        else:
+            m_c = self.m_star
+        z1 = io.x_meas - io.x_d
+        s1, ds1 = sigma1(z1, self._k1, self._L11, self._L12)
+        a1 = io.v_d - s1
+        x2 = io.v_meas
+        z2 = x2 - a1
+        dl = self.dl
+        # the estimator projects already; clipping again keeps u_abd a valid bound if it is not wired
+        B, Fsc, d0 = io.B_hat, io.Fsc_hat, io.d0_hat
+        B = p["B_min"] if B < p["B_min"] else p["B_max"] if B > p["B_max"] else B
+        Fsc = p["Fsc_min"] if Fsc < p["Fsc_min"] else p["Fsc_max"] if Fsc > p["Fsc_max"] else Fsc
+        d0 = p["d0_min"] if d0 < p["d0_min"] else p["d0_max"] if d0 > p["d0_max"] else d0
+        u_F = (B * a1 + Fsc * smooth_sign(x2) - d0 - dl + m_c * (io.a_d + ds1 * s1)
+               - sigma2(z2, self._k21, self._k22, self._L21, self._L22, p["bounded_sigma2"]))
+        io.z1, io.z2 = z1, z2
+        io.theta_hat_1, io.theta_hat_2, io.theta_hat_3, io.theta_hat_4 = B, Fsc, d0, dl
+        io.m_used, io.stage = m_c, float(self.stage)
+        x = dl + h * p["gamma_dl"] * z2
+        self.dl = p["dl_min"] if x < p["dl_min"] else p["dl_max"] if x > p["dl_max"] else x
+        return u_F / self.common.Kf
+
+    def warnings(self, h: float) -> list[str]:
+        out = []
+        for rep in self.reports:
+            for c in rep.failed():
+                out.append(f"{self.NAME} {rep.law}: GUUB constraint {c.id} {c.text} not met "
+                           f"(lhs {c.lhs:.6g}, rhs {c.rhs:.6g})")
+        return out

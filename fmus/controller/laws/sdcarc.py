@@ -1,0 +1,57 @@
+"""SDCARC — saturated desired-compensation ARC (spec §3.3, (2.32)–(2.45)); Ch. 2 SDCARC set of §3.4.
+
+Same sigma1, alpha1, z1, z2 and sigma2 as SARC, but the regressor uses the desired trajectory,
+phi_d = [-x2d, -S_f(x2d), 1], in the compensation u_n = -phi_d' theta_hat + a_d + sigma1' sigma1 - sigma2(z2)
+and in the adaptation, which is the position-only digital form (2.45) (E15: dot z1):
+theta_j <- clip(theta_j + gamma_j (I1 + I2 - I3)) over [t_{i-1}, t_i] with the trapezoidal rule
+(PROPOSED): I1 = T/2 [phi_dj sigma1]_{i-1,i}, I2 = [phi_dj z1]_i - [phi_dj z1]_{i-1},
+I3 = T/2 [dphi_dj z1]_{i-1,i}, dphi_d = [-a_d, -S_f'(x2d) a_d, 0]. The increment is formed at t_i from
+the samples i-1 and i and is used in u_n at t_i already (spec §3.3); at the first sample there is none.
+"""
+from fmus.common.friction import smooth_sign, smooth_sign_derivative
+from fmus.common.saturation import sigma1, sigma2
+from fmus.controller.laws._ch2 import DESIGN_PARAMS, Ch2Law, box_params, sigma_params
+
+
+class Sdcarc(Ch2Law):
+    NAME = "sdcarc"
+    DESCRIPTION = "saturated desired-compensation ARC with position-only adaptation (spec §3.3)"
+    PARAMS = (sigma_params(L11=25e-6, L12=30e-6, k1=750.0, L21=0.0094, k21=1350.0, k22=1550.0)
+              + box_params((500.0, 500.0, 6e4)) + DESIGN_PARAMS)
+
+    def reset(self) -> None:
+        super().reset()
+        self._have_prev = False
+        # previous sample: phi_d1, phi_d2 (phi_d3 = 1), dphi_d1, dphi_d2 (dphi_d3 = 0), z1, sigma1
+        self._p1 = self._p2 = self._dp1 = self._dp2 = self._z1 = self._s1 = 0.0
+
+    def update(self, io, h: float) -> float:
+        p = self.p
+        z1 = io.x_meas - io.x_d
+        s1, ds1 = sigma1(z1, p["k1"], p["L11"], p["L12"])
+        vd, ad = io.v_d, io.a_d
+        a1 = vd - s1
+        z2 = io.v_meas - a1
+        sfd = smooth_sign(vd)
+        p1, p2 = -vd, -sfd
+        dp1, dp2 = -ad, -smooth_sign_derivative(vd) * ad
+        if self._have_prev:
+            hh = 0.5 * h
+            q1, q2, z1o, s1o = self._p1, self._p2, self._z1, self._s1
+            inc1 = hh * (p1 * s1 + q1 * s1o) + (p1 * z1 - q1 * z1o) - hh * (dp1 * z1 + self._dp1 * z1o)
+            inc2 = hh * (p2 * s1 + q2 * s1o) + (p2 * z1 - q2 * z1o) - hh * (dp2 * z1 + self._dp2 * z1o)
+            inc3 = hh * (s1 + s1o) + (z1 - z1o)
+            x = self.th1 + p["gamma_B"] * inc1
+            self.th1 = p["B_min"] if x < p["B_min"] else p["B_max"] if x > p["B_max"] else x
+            x = self.th2 + p["gamma_Fsc"] * inc2
+            self.th2 = p["Fsc_min"] if x < p["Fsc_min"] else p["Fsc_max"] if x > p["Fsc_max"] else x
+            x = self.th3 + p["gamma_d0"] * inc3
+            self.th3 = p["d0_min"] if x < p["d0_min"] else p["d0_max"] if x > p["d0_max"] else x
+        self._have_prev = True
+        self._p1, self._p2, self._dp1, self._dp2, self._z1, self._s1 = p1, p2, dp1, dp2, z1, s1
+        th1, th2, th3 = self.th1, self.th2, self.th3
+        u_n = (th1 * vd + th2 * sfd - th3 + ad + ds1 * s1
+               - sigma2(z2, p["k21"], p["k22"], p["L21"], self.L22, p["bounded_sigma2"]))
+        io.z1, io.z2 = z1, z2
+        io.theta_hat_1, io.theta_hat_2, io.theta_hat_3 = th1, th2, th3
+        return self.scale * u_n
