@@ -269,6 +269,7 @@ def test_sarc_um_switches_once_at_sample_boundary_and_keeps_dl():
     g_ref, _ = design_ch3(3.27, u_bd=277.9, v_d_max=0.8, a_d_max=4.0, box=Ch3Box(), stage=2)
     assert c.law.gains == g_ref and c.law.gains.k1 == 500 and round(c.law.gains.k21) == 3597
     assert [r.law for r in c.law.reports] == ["sarc_um stage 1", "sarc_um stage 2"]
+    assert c.law.t_switch == pytest.approx(1.0)
     assert c.law.reports[0].derived["k1"] == 250 and c.law.reports[0].ok and c.law.reports[1].ok
 
 

@@ -3,6 +3,10 @@
 Per sample k (spec §0.4): x2m(k) = (x1m(k) - x1m(k-1)) / h with x2m(0) = 0 (or the ``v_true`` input
 when ``velocity_source = "input"``, as the Ch. 5 scenarios do); u_c = law(sample); u = sat(u_c, u_limit),
 held by the plant over [t_k, t_k+1).
+
+``guub_check`` (spec §2.5): the law's GUUB design constraints (fmus.controller.design.check_law) are
+advisory by default — ``init_warnings(h)`` lists failures (and sampling caveats) for the FMI logger —
+or, with ``strict``, a failure refuses the parameter set, naming the constraint and its values.
 """
 from __future__ import annotations
 

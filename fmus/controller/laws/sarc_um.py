@@ -91,6 +91,7 @@ class SarcUm(Law):
         self.t_switch = None
         self.dl = p["dl_0"]
         self._m_mid = 0.5 * (p["m_l"] + p["m_u"])
+        self._t = 0.0   # time since initialization, for t_switch (laws are not given t)
 
     def switch(self, m_star: float, t: float | None = None) -> None:
         """Stage 2 with the batch estimate m* (clipped to [m_l, m_u]); gains for (1 + mu) m*."""
@@ -104,7 +105,7 @@ class SarcUm(Law):
     def update(self, io, h: float) -> float:
         p = self.p
         if self.stage == 1 and io.m_star_valid >= 0.5:
-            self.switch(io.m_star, getattr(io, "t", None))
+            self.switch(io.m_star, self._t)
         if self.stage == 1:
             m = io.m_hat
             m_c = self._m_mid if m <= 0.0 else p["m_l"] if m < p["m_l"] else p["m_u"] if m > p["m_u"] else m
@@ -128,6 +129,7 @@ class SarcUm(Law):
         io.m_used, io.stage = m_c, float(self.stage)
         x = dl + h * p["gamma_dl"] * z2
         self.dl = p["dl_min"] if x < p["dl_min"] else p["dl_max"] if x > p["dl_max"] else x
+        self._t += h
         return u_F / self.common.Kf
 
     def warnings(self, h: float) -> list[str]:
