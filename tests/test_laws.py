@@ -368,3 +368,13 @@ def test_lugre_observers_and_friction_estimate_short_run():
         pl.step(t, H)
         tr.step(t, H)
     assert zmax <= 0.04 and fmax < 0.4          # thesis Figs. 5.4/5.5: observers within ±0.02 of z, f_hat close
+
+
+def test_lugre_set2_at_2k5_is_a_saturated_limit_cycle():
+    """§3.8.6: k_s T/m = 2.17 > 1 — the sampled p-loop is unstable; only the ±10 V amplifier limit bounds it."""
+    o = run_cores(plant=CH5_PLANT, ctrl={**CH5_CTRL, **SET2}, stop_time=0.5)
+    late = o["t"] > 0.25
+    du = np.diff(o["u"][late])
+    assert np.abs(o["u"][late]).max() == pytest.approx(10.0)
+    assert np.mean(du[1:] * du[:-1] < 0) > 0.5          # sample-to-sample alternation of the command
+    assert np.abs(o["x"] - o["x_d"]).max() > 1e-6       # an order of magnitude worse than at 10 kHz
