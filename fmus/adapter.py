@@ -129,6 +129,7 @@ class BlockSlave(Fmi2Slave):
         self._params = {p.name: p.default for p in core.PARAMS}
         self.core = core()
         self._initialized = False
+        self._advised = False
         for p in core.PARAMS:
             self.register_variable(self._param_variable(p))
         for port in core.INPUTS:
@@ -204,6 +205,11 @@ class BlockSlave(Fmi2Slave):
                          f"t = {current_time:.6g} s is not finite; step refused", Fmi2Status.discard,
                          "logStatusError")
                 return False
+        if not self._advised:
+            # design checks that depend on the step (e.g. k_s T/m of the LuGre law) are known only now
+            self._advised = True
+            for text in getattr(core, "init_warnings", lambda h: [])(step_size):
+                self.log(f"{self.instance_name}: {text}", Fmi2Status.warning, "logStatusWarning")
         core.step(current_time, step_size)
         return True
 
