@@ -19,6 +19,7 @@ first, category ``logStatusError``, as ``<instance>: parameter '<name>' = <value
 from __future__ import annotations
 
 import math
+import sys
 from typing import ClassVar
 from xml.etree.ElementTree import Element, SubElement
 
@@ -56,6 +57,9 @@ UNITS: dict[str, dict[str, int]] = {
     "kg/s": {"kg": 1, "s": -1},
     "rad/s": {"s": -1},
 }
+
+
+_PINNED_MODULE_DICTS: list[dict] = []
 
 
 class _UnitReal(Real):
@@ -108,6 +112,17 @@ class BlockSlave(Fmi2Slave):
         "logStatusFatal": "Messages with fmi2Fatal status.",
         "logAll": "All messages, including informational ones.",
     }
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        # pythonfmu 0.7.0's fmi2Instantiate (findClass) re-executes the FMU script in its module's
+        # __dict__ and then Py_DECREFs that dict, a borrowed reference: the dict is freed while the module
+        # still uses it and the next instantiation in the process crashes (upstream issue #228). Each
+        # execution of the script's class statement lands here first, so one reference kept per
+        # execution balances that DECREF. Kept forever, like the module itself.
+        module = sys.modules.get(cls.__module__)
+        if module is not None:
+            _PINNED_MODULE_DICTS.append(module.__dict__)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -27,15 +27,23 @@ log = logging.getLogger(__name__)
 def _clean_copy(dest: Path) -> Path:
     """A copy of the package without caches or build leftovers."""
     target = dest / "fmus"
-    shutil.copytree(PACKAGE, target, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    shutil.copytree(PACKAGE, target, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "native"))
     return target
 
 
 def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Path]:
     from pythonfmu.builder import FmuBuilder
 
+    from fmus import native
+
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
+    launcher_dir = tempfile.TemporaryDirectory(prefix="sarc_launcher_")
+    try:  # non-Python hosts need the launcher; without it the FMUs still work under fmpy
+        launcher = native.compile_launcher(Path(launcher_dir.name) / "launcher.so")
+    except native.LauncherUnavailable as exc:
+        log.warning("FMUs will load in Python hosts only: %s", exc)
+        launcher = None
     built = []
     for name in names or list(FMUS):
         if name not in FMUS:
@@ -48,8 +56,11 @@ def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Pat
                 out = FmuBuilder.build_FMU(script, dest=dest / f"{name}.fmu", project_files=[pkg])
             finally:
                 sys.path.remove(tmp)
+        if launcher is not None:
+            native.add_launcher(Path(out), launcher)
         log.info("built %s", out)
         built.append(Path(out))
+    launcher_dir.cleanup()
     return built
 
 

@@ -1,0 +1,287 @@
+/*
+ * Native launcher for pythonfmu FMUs: lets non-Python FMI hosts (FMI Library based tools, OSP libcosim,
+ * plain C programs) load a pythonfmu 0.7.0 FMU.
+ *
+ * Why it is needed: pythonfmu's binary does not link libpython (it expects to live inside a Python
+ * process). A C host gets "undefined symbol: _Py_NoneStruct"; adding libpython as a needed library is
+ * not enough either, because a host that dlopen()s the FMU with RTLD_LOCAL keeps Python's symbols out of
+ * the global scope, and Python's own extension modules (math, _random, ...) then fail to load.
+ *
+ * What it does: it is installed as binaries/linux64/<modelIdentifier>.so; the original pythonfmu binary
+ * sits beside it as <modelIdentifier>_pythonfmu.so. On the first fmi2Instantiate it
+ *   1. reuses a Python already in the process (fmpy and other Python hosts: Py_IsInitialized is found in
+ *      the global scope), else dlopen()s libpython with RTLD_GLOBAL, so extension modules resolve;
+ *   2. initializes the interpreter if nobody has (isolated config: the host's environment variables and
+ *      signal handlers are left alone; program name = the build venv's python, so sys.prefix and
+ *      site-packages are those of the venv that built the FMU, like running that python);
+ *   3. releases the GIL (pythonfmu takes it per call with PyGILState_Ensure, from any thread);
+ *   4. dlopen()s the pythonfmu binary RTLD_LOCAL and forwards every FMI 2.0 co-simulation function to it.
+ * Python is never finalized nor unloaded: extension modules cannot be unloaded safely, and several FMUs
+ * share one interpreter.
+ *
+ * Where libpython is looked for, first hit wins: $SARC_FMU_LIBPYTHON; the path recorded at build time
+ * (SARC_LIBPYTHON); the sonames SARC_LIBPYTHON_SONAME and libpython3.X.so through the loader's search.
+ * Every Python call goes through dlsym() so this library has no undefined Python symbols (it is linked
+ * with -z defs); Python.h is used only for types, which fixes the interpreter's minor version.
+ */
+#define _GNU_SOURCE 1
+#include <Python.h>
+#include <dlfcn.h>
+#include <libgen.h>
+#include <pthread.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#include "fmi2/fmi2Functions.h"
+
+#ifndef SARC_LIBPYTHON
+#define SARC_LIBPYTHON ""
+#endif
+#ifndef SARC_LIBPYTHON_SONAME
+#define SARC_LIBPYTHON_SONAME ""
+#endif
+#ifndef SARC_PYTHON_EXE
+#define SARC_PYTHON_EXE ""
+#endif
+#ifndef SARC_PYTHON_HOME
+#define SARC_PYTHON_HOME ""
+#endif
+
+#define STR_(x) #x
+#define STR(x) STR_(x)
+#define PYLIB_GENERIC "libpython" STR(PY_MAJOR_VERSION) "." STR(PY_MINOR_VERSION) ".so"
+
+/* The inner binary's entry points; filled once by load_inner(). */
+#define FMI2_CS_FUNCTIONS(X)                                                                        \
+    X(SetDebugLogging) X(Instantiate) X(FreeInstance) X(SetupExperiment)                            \
+    X(EnterInitializationMode) X(ExitInitializationMode) X(Terminate) X(Reset) X(GetReal)           \
+    X(GetInteger) X(GetBoolean) X(GetString) X(SetReal) X(SetInteger) X(SetBoolean) X(SetString)    \
+    X(GetFMUstate) X(SetFMUstate) X(FreeFMUstate) X(SerializedFMUstateSize) X(SerializeFMUstate)    \
+    X(DeSerializeFMUstate) X(GetDirectionalDerivative) X(SetRealInputDerivatives)                   \
+    X(GetRealOutputDerivatives) X(DoStep) X(CancelStep) X(GetStatus) X(GetRealStatus)               \
+    X(GetIntegerStatus) X(GetBooleanStatus) X(GetStringStatus)
+
+static struct {
+#define X(name) fmi2##name##TYPE *name;
+    FMI2_CS_FUNCTIONS(X)
+#undef X
+} inner;
+
+static pthread_once_t load_once = PTHREAD_ONCE_INIT;
+static int loaded;          /* 1 once every entry point is resolved */
+static char load_error[2048];
+
+static void fail(const char *fmt, ...)
+{
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(load_error, sizeof load_error, fmt, ap);
+    va_end(ap);
+}
+
+/* Python in the global scope, or NULL: found when the host is a Python process (executable linked to
+ * libpython or exporting its symbols), or when a previous launcher loaded libpython RTLD_GLOBAL. */
+static void *global_python(void)
+{
+    return dlsym(RTLD_DEFAULT, "Py_IsInitialized");
+}
+
+static void *open_libpython(char *tried, size_t n)
+{
+    const char *candidates[] = {getenv("SARC_FMU_LIBPYTHON"), SARC_LIBPYTHON, SARC_LIBPYTHON_SONAME,
+                                PYLIB_GENERIC};
+    tried[0] = '\0';
+    for (size_t i = 0; i < sizeof candidates / sizeof *candidates; i++) {
+        const char *c = candidates[i];
+        if (c == NULL || c[0] == '\0')
+            continue;
+        /* RTLD_GLOBAL also promotes a libpython the host already loaded RTLD_LOCAL. */
+        void *h = dlopen(c, RTLD_NOW | RTLD_GLOBAL);
+        if (h != NULL)
+            return h;
+        size_t used = strlen(tried);
+        snprintf(tried + used, n - used, "%s%s (%s)", used ? "; " : "", c, dlerror());
+    }
+    return NULL;
+}
+
+#define PYSYM(lib, var, name)                                                                       \
+    __typeof__(&name) var = (__typeof__(&name))dlsym(lib, #name);                                   \
+    if (var == NULL) {                                                                              \
+        fail("libpython lacks %s", #name);                                                          \
+        return 0;                                                                                   \
+    }
+
+static int path_exists(const char *p) { return p[0] != '\0' && access(p, F_OK) == 0; }
+
+static int ensure_python(void)
+{
+    void *lib = RTLD_DEFAULT;
+    if (global_python() == NULL) {
+        char tried[1536];
+        lib = open_libpython(tried, sizeof tried);
+        if (lib == NULL) {
+            fail("cannot load libpython; tried: %s. Set SARC_FMU_LIBPYTHON to the shared libpython "
+                 "of Python %d.%d.",
+                 tried, PY_MAJOR_VERSION, PY_MINOR_VERSION);
+            return 0;
+        }
+    }
+    PYSYM(lib, is_initialized, Py_IsInitialized);
+    if (is_initialized())
+        return 1;
+
+    PYSYM(lib, init_isolated, PyConfig_InitIsolatedConfig);
+    PYSYM(lib, set_string, PyConfig_SetBytesString);
+    PYSYM(lib, init_from_config, Py_InitializeFromConfig);
+    PYSYM(lib, config_clear, PyConfig_Clear);
+    PYSYM(lib, status_exception, PyStatus_Exception);
+    PYSYM(lib, save_thread, PyEval_SaveThread);
+
+    PyConfig config;
+    init_isolated(&config);
+    PyStatus st = {0};
+    if (path_exists(SARC_PYTHON_EXE))
+        st = set_string(&config, &config.program_name, SARC_PYTHON_EXE);
+    else if (path_exists(SARC_PYTHON_HOME))
+        st = set_string(&config, &config.home, SARC_PYTHON_HOME);
+    if (!status_exception(st))
+        st = init_from_config(&config);
+    config_clear(&config);
+    if (status_exception(st)) {
+        fail("Python initialization failed: %s%s%s", st.func ? st.func : "", st.func ? ": " : "",
+             st.err_msg ? st.err_msg : "(no message)");
+        return 0;
+    }
+    /* Leave the GIL free: pythonfmu acquires it per call. The main thread state is kept forever. */
+    save_thread();
+    return 1;
+}
+
+static void load_inner(void)
+{
+    Dl_info self;
+    if (dladdr((void *)&load_inner, &self) == 0 || self.dli_fname == NULL) {
+        fail("dladdr cannot locate the launcher library");
+        return;
+    }
+    /* <dir>/<modelIdentifier>.so -> <dir>/<modelIdentifier>_pythonfmu.so */
+    char path[4096];
+    size_t len = strlen(self.dli_fname);
+    if (len < 3 || strcmp(self.dli_fname + len - 3, ".so") != 0 || len + 16 > sizeof path) {
+        fail("unexpected launcher file name %s", self.dli_fname);
+        return;
+    }
+    memcpy(path, self.dli_fname, len - 3);
+    strcpy(path + len - 3, "_pythonfmu.so");
+
+    if (!ensure_python())
+        return;
+    void *h = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (h == NULL) {
+        fail("cannot load %s: %s", path, dlerror());
+        return;
+    }
+#define X(name)                                                                                     \
+    inner.name = (fmi2##name##TYPE *)dlsym(h, "fmi2" #name);                                        \
+    if (inner.name == NULL) {                                                                       \
+        fail("%s does not export fmi2" #name, path);                                                \
+        return;                                                                                     \
+    }
+    FMI2_CS_FUNCTIONS(X)
+#undef X
+    loaded = 1;
+}
+
+/* ---- FMI 2.0 entry points ---------------------------------------------------------------------- */
+
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+
+const char *fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                              fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
+                              fmi2Boolean visible, fmi2Boolean loggingOn)
+{
+    pthread_once(&load_once, load_inner);
+    if (!loaded) {
+        if (functions != NULL && functions->logger != NULL)
+            functions->logger(functions->componentEnvironment, instanceName, fmi2Fatal,
+                              "logStatusFatal", "pythonfmu launcher: %s", load_error);
+        else
+            fprintf(stderr, "pythonfmu launcher (%s): %s\n", instanceName ? instanceName : "?",
+                    load_error);
+        return NULL;
+    }
+    return inner.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, functions, visible,
+                             loggingOn);
+}
+
+/* Every other function needs a component, hence a successful fmi2Instantiate: no load check. */
+#define FORWARD(name, params, args)                                                                 \
+    fmi2Status fmi2##name params { return inner.name args; }
+
+void fmi2FreeInstance(fmi2Component c)
+{
+    if (loaded && c != NULL)
+        inner.FreeInstance(c);
+}
+
+FORWARD(SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]),
+        (c, on, n, cat))
+FORWARD(SetupExperiment,
+        (fmi2Component c, fmi2Boolean tolDef, fmi2Real tol, fmi2Real t0, fmi2Boolean stopDef,
+         fmi2Real tStop),
+        (c, tolDef, tol, t0, stopDef, tStop))
+FORWARD(EnterInitializationMode, (fmi2Component c), (c))
+FORWARD(ExitInitializationMode, (fmi2Component c), (c))
+FORWARD(Terminate, (fmi2Component c), (c))
+FORWARD(Reset, (fmi2Component c), (c))
+FORWARD(GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]),
+        (c, vr, n, v))
+FORWARD(GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]),
+        (c, vr, n, v))
+FORWARD(GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]),
+        (c, vr, n, v))
+FORWARD(GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]),
+        (c, vr, n, v))
+FORWARD(SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]),
+        (c, vr, n, v))
+FORWARD(SetInteger,
+        (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]),
+        (c, vr, n, v))
+FORWARD(SetBoolean,
+        (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]),
+        (c, vr, n, v))
+FORWARD(SetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]),
+        (c, vr, n, v))
+FORWARD(GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))
+FORWARD(SetFMUstate, (fmi2Component c, fmi2FMUstate s), (c, s))
+FORWARD(FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))
+FORWARD(SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *size), (c, s, size))
+FORWARD(SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size),
+        (c, s, b, size))
+FORWARD(DeSerializeFMUstate, (fmi2Component c, const fmi2Byte b[], size_t size, fmi2FMUstate *s),
+        (c, b, size, s))
+FORWARD(GetDirectionalDerivative,
+        (fmi2Component c, const fmi2ValueReference vu[], size_t nu, const fmi2ValueReference vk[],
+         size_t nk, const fmi2Real dvk[], fmi2Real dvu[]),
+        (c, vu, nu, vk, nk, dvk, dvu))
+FORWARD(SetRealInputDerivatives,
+        (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer order[],
+         const fmi2Real v[]),
+        (c, vr, n, order, v))
+FORWARD(GetRealOutputDerivatives,
+        (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer order[],
+         fmi2Real v[]),
+        (c, vr, n, order, v))
+FORWARD(DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior), (c, t, h, noSetPrior))
+FORWARD(CancelStep, (fmi2Component c), (c))
+FORWARD(GetStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Status *v), (c, k, v))
+FORWARD(GetRealStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Real *v), (c, k, v))
+FORWARD(GetIntegerStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Integer *v), (c, k, v))
+FORWARD(GetBooleanStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v), (c, k, v))
+FORWARD(GetStringStatus, (fmi2Component c, const fmi2StatusKind k, fmi2String *v), (c, k, v))

@@ -1,0 +1,217 @@
+"""The FMUs run in a native (non-Python) FMI host, through the launcher of :mod:`fmus.native`.
+
+``tests/native/host.c`` is compiled here with the system C compiler; it dlopen()s each FMU binary
+``RTLD_LOCAL`` like FMI Library based tools and libcosim, and is run with an empty environment, so
+nothing (PATH, PYTHONHOME, a virtualenv) helps Python start. The same fixed-step program is run in
+process through fmpy, against both the launcher and the bare pythonfmu binary, and must give the same
+numbers bit for bit; the closed loop must also equal the in-process core oracle of ``conftest``.
+"""
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+
+from fmus import build, native
+from conftest import H
+
+pytestmark = pytest.mark.fmu
+
+HOST_SRC = Path(__file__).resolve().parent / "native" / "host.c"
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    """Built FMUs, unzipped: name -> (directory, model description)."""
+    if shutil.which("gcc") is None:
+        pytest.skip("no gcc: the launcher cannot be compiled")
+    try:
+        native.python_runtime()
+    except native.LauncherUnavailable as exc:
+        pytest.skip(str(exc))
+    dest = tmp_path_factory.mktemp("fmus")
+    out = {}
+    for fmu in build.build(dest):
+        d = extract(str(fmu), str(dest / fmu.stem))
+        out[fmu.stem] = (Path(d), read_model_description(d))
+    return out
+
+
+@pytest.fixture(scope="module")
+def host(tmp_path_factory):
+    exe = tmp_path_factory.mktemp("host") / "host"
+    subprocess.run(["gcc", "-O1", "-Wall", "-Werror", f"-I{native.SOURCE.parent / 'fmi2'}", "-o", str(exe),
+                    str(HOST_SRC), "-ldl"], check=True)
+    return exe
+
+
+def _vr(md, name):
+    return next(v.valueReference for v in md.modelVariables if v.name == name)
+
+
+class Program:
+    """A fixed-step co-simulation program in the vocabulary of ``host.c``, by variable names."""
+
+    def __init__(self, fmus, names, binary="{id}.so"):
+        self.fmus, self.names, self.binary = fmus, names, binary
+        self.sets, self.body, self.outs = [], [], []
+
+    def set(self, fmu, var, value):
+        self.sets.append((fmu, var, value))
+        return self
+
+    def copy(self, src, svar, dst, dvar):
+        self.body.append(("copy", src, svar, dst, dvar))
+        return self
+
+    def step(self, fmu):
+        self.body.append(("step", fmu))
+        return self
+
+    def print(self):
+        self.body.append(("print",))
+        return self
+
+    def out(self, fmu, var):
+        self.outs.append((fmu, var))
+        return self
+
+    def _md(self, name):
+        return self.fmus[name][1]
+
+    def argv(self, host, h, n):
+        args = [str(host), repr(h), str(n)]
+        for name in self.names:
+            d, md = self.fmus[name]
+            mid = md.coSimulation.modelIdentifier
+            args += ["fmu", name, str(d / "binaries" / "linux64" / self.binary.format(id=mid)),
+                     (d / "resources").as_uri(), md.guid]
+        for fmu, var, value in self.sets:
+            args += ["set", fmu, str(_vr(self._md(fmu), var)), repr(value)]
+        for item in self.body:
+            if item[0] == "copy":
+                _, s, sv, t, tv = item
+                args += ["copy", s, str(_vr(self._md(s), sv)), t, str(_vr(self._md(t), tv))]
+            else:
+                args += list(item[:1]) + list(item[1:])
+        for fmu, var in self.outs:
+            args += ["out", fmu, str(_vr(self._md(fmu), var))]
+        return args
+
+    def run_native(self, host, h, n):
+        res = subprocess.run(self.argv(host, h, n), env={}, capture_output=True, text=True, timeout=120)
+        assert res.returncode == 0, res.stderr
+        return np.loadtxt(res.stdout.splitlines(), ndmin=2)
+
+    def run_fmpy(self, h, n, binary=None):
+        """The same program in this process through fmpy; ``binary`` picks the library by identifier."""
+        slaves = {}
+        for name in self.names:
+            d, md = self.fmus[name]
+            mid = md.coSimulation.modelIdentifier
+            s = FMU2Slave(guid=md.guid, unzipDirectory=str(d), instanceName=name,
+                          modelIdentifier=(binary or "{id}").format(id=mid))
+            s.instantiate()
+            s.setupExperiment(startTime=0.0)
+            s.enterInitializationMode()
+            slaves[name] = s
+        for fmu, var, value in self.sets:
+            slaves[fmu].setReal([_vr(self._md(fmu), var)], [value])
+        for s in slaves.values():
+            s.exitInitializationMode()
+        body = []
+        for item in self.body:
+            if item[0] == "copy":
+                _, src, svar, dst, dvar = item
+                body.append(("copy", slaves[src], _vr(self._md(src), svar), slaves[dst],
+                             _vr(self._md(dst), dvar)))
+            else:
+                body.append((item[0], slaves.get(item[1]) if len(item) > 1 else None))
+        outs = [(slaves[f], _vr(self._md(f), v)) for f, v in self.outs]
+        rows = []
+        for k in range(n):
+            t = k * h
+            for kind, a, *rest in body:
+                if kind == "copy":
+                    rest[1].setReal([rest[2]], a.getReal([rest[0]]))
+                elif kind == "step":
+                    a.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+                else:
+                    rows.append([t] + [s.getReal([vr])[0] for s, vr in outs])
+        for s in slaves.values():
+            s.terminate()
+            s.freeInstance()
+        return np.array(rows)
+
+
+def test_launcher_replaces_the_pythonfmu_binary(fmus):
+    for name, (d, md) in fmus.items():
+        lib = d / "binaries" / "linux64"
+        mid = md.coSimulation.modelIdentifier
+        assert (lib / f"{mid}{native.INNER_SUFFIX}").is_file(), name
+        # the launcher carries no Python dependency of its own: loadable by any host
+        nm = subprocess.run(["nm", "-D", "--undefined-only", str(lib / f"{mid}.so")],
+                            capture_output=True, text=True, check=True).stdout
+        assert " Py" not in nm and "_Py" not in nm, nm
+
+
+def test_plant_open_loop_in_native_host(fmus, host):
+    """Constant voltage: the stage accelerates one way, and the native and fmpy numbers agree exactly."""
+    prog = Program(fmus, ["Plant"]).set("Plant", "u", 1.0).print().step("Plant").out("Plant", "x") \
+        .out("Plant", "v").out("Plant", "x_meas")
+    n = 500
+    native_rows = prog.run_native(host, H, n)
+    assert native_rows.shape == (n, 4)
+    t, x, v, x_meas = native_rows.T
+    np.testing.assert_allclose(t, np.arange(n) * H, rtol=0, atol=1e-15)
+    assert np.all(np.isfinite(native_rows))
+    assert v[-1] > 0 and x[-1] > 1e-5, "1 V must drive the stage forward"
+    assert np.all(np.diff(x[n // 10:]) > 0), "position must increase once moving"
+    assert np.max(np.abs(x_meas - x)) <= 1e-6, "encoder quantization is 1 µm"
+    via_launcher = prog.run_fmpy(H, n)
+    via_pythonfmu = prog.run_fmpy(H, n, binary="{id}" + native.INNER_SUFFIX[:-3])
+    np.testing.assert_array_equal(native_rows, via_launcher)
+    np.testing.assert_array_equal(via_launcher, via_pythonfmu)
+
+
+def test_closed_loop_of_three_fmus_in_native_host(fmus, host, core_loop):
+    """Plant, trajectory and controller in one native process equal the in-process core oracle."""
+    n = 1000
+    prog = Program(fmus, ["Plant", "Trajectory", "Controller"])
+    for src, svar, dvar in [("Plant", "x_meas", "x_meas"), ("Trajectory", "x_d", "x_d"),
+                            ("Trajectory", "v_d", "v_d"), ("Trajectory", "a_d", "a_d"),
+                            ("Plant", "v", "v_true")]:
+        prog.copy(src, svar, "Controller", dvar)
+    prog.step("Controller").copy("Controller", "u", "Plant", "u").print() \
+        .step("Plant").step("Trajectory")
+    for fmu, var in [("Plant", "x"), ("Trajectory", "x_d"), ("Controller", "u"), ("Controller", "z1")]:
+        prog.out(fmu, var)
+    rows = prog.run_native(host, H, n)
+    oracle = core_loop(stop_time=n * H)
+    for col, key in enumerate(["t", "x", "x_d", "u", "z1"]):
+        np.testing.assert_array_equal(rows[:, col], oracle[key], err_msg=key)
+    assert np.max(np.abs(rows[:, 2])) > 0, "the reference must move in the default scenario"
+
+
+def test_fmu_instantiated_repeatedly_in_one_process(fmus):
+    """pythonfmu 0.7.0 frees the script module's dict on instantiation; the adapter compensates."""
+    d, md = fmus["Trajectory"]
+    live = []
+    for i in range(3):
+        s = FMU2Slave(guid=md.guid, unzipDirectory=str(d), instanceName=f"T{i}",
+                      modelIdentifier=md.coSimulation.modelIdentifier)
+        s.instantiate()
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        s.doStep(currentCommunicationPoint=0.0, communicationStepSize=H)
+        live.append((s, s.getReal([_vr(md, "x_d")])[0]))
+    assert len({x for _, x in live}) == 1, "identical instances must give identical outputs"
+    for s, _ in live:
+        s.terminate()
+        s.freeInstance()
