@@ -1,0 +1,127 @@
+"""Run an SSP system with OSP libcosim (through ``libcosimpy``) and return sampled signals.
+
+An alternative engine to the fmpy master: libcosim parses the .ssp/.ssd itself, loads the FMUs from
+C++ (hence the native launcher of :mod:`fmus.native`, although inside this Python process the running
+interpreter is found and reused) and steps them with its fixed-step algorithm.
+
+What libcosim (libcosimpy 0.0.6) does with an SSP, checked by ``tests/test_libcosim_engine.py``:
+
+* Elements are ``ssd:Component`` with ``source`` relative to the .ssd; connectors need an explicit
+  ``ssc:Real``/``ssc:Integer``/``ssc:Boolean``/``ssc:String`` type child (no Enumeration/Binary). The
+  namespace prefixes ``ssd:``, ``ssc:``, ``ssv:``, ``osp:`` are matched literally (property-tree parser),
+  so a file that binds the same namespaces to other prefixes is not understood.
+* ``ssd:ParameterBindings`` are applied: inline ``ssd:ParameterValues/ssv:ParameterSet`` and external
+  ``source="x.ssv"`` files, the first set by default; ``ssd:ParameterMapping`` is not read. A parameter
+  that does not exist or is not a parameter/input only gives a libcosim *warning*, never an error.
+* ``ssd:DefaultExperiment`` gives ``startTime`` (``stopTime`` is read but not used to stop); the step size
+  comes only from an OSP annotation (``ssc:Annotation type="com.opensimulationplatform"`` holding
+  ``osp:Algorithm/osp:FixedStepAlgorithm baseStepSize=...``) or from the caller (``step_size`` here,
+  which wins). Without either, no execution is created.
+* The fixed-step algorithm is Jacobi: all components step from t_k in parallel worker threads, then
+  outputs are copied to the connected inputs, so each component sees the others' outputs of t_k only
+  (never values computed during the same macro step). Before the first step, initial outputs are
+  propagated along the connections during initialization.
+
+Times are integers in nanoseconds inside libcosim; ``step_size`` must be a whole number of them.
+"""
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+
+import numpy as np
+
+NS = 1_000_000_000
+
+
+class LibcosimError(RuntimeError):
+    """libcosim refused the system or failed while running it; the message is libcosim's."""
+
+
+def _last_error() -> str:
+    from libcosimpy._internal import get_last_error_message
+
+    return str(get_last_error_message() or "(no message)")
+
+
+def _real_samples(observer, slave: int, vr: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(time [s], value) of up to ``n`` samples from step 0 on.
+
+    libcosimpy's ``time_series_real_samples`` drops every sample whose step number is 0 when it trims
+    its result; the C function's return value is the true count.
+    """
+    from libcosimpy._internal import libcosimc, wrap_function
+    from libcosimpy.CosimObserver import CosimObserver
+
+    values = (ctypes.c_double * n)()
+    steps = (ctypes.c_int64 * n)()
+    times = (ctypes.c_int64 * n)()
+    get = wrap_function(libcosimc(), "cosim_observer_slave_get_real_samples", ctypes.c_int64,
+                        [ctypes.POINTER(CosimObserver), ctypes.c_int, ctypes.c_uint32, ctypes.c_int64,
+                         ctypes.c_size_t, ctypes.c_double * n, ctypes.c_int64 * n, ctypes.c_int64 * n])
+    count = get(observer.ptr(), slave, vr, 0, n, values, steps, times)
+    if count < 0:
+        raise LibcosimError(f"reading samples of slave {slave} vr {vr}: {_last_error()}")
+    return np.array(times[:count], dtype=np.int64) / NS, np.array(values[:count])
+
+
+def run_ssp(ssp_path: str | Path, stop_time: float, step_size: float,
+            signals: list[tuple[str, str]]) -> dict[str, np.ndarray]:
+    """Simulate ``ssp_path`` (.ssp archive, .ssd file or a directory holding SystemStructure.ssd).
+
+    Returns ``"t"`` (s) and ``"<component>.<variable>"`` for each requested real signal, sampled at
+    t_k = k step_size, k = 0..N with N = stop_time / step_size (row 0 holds the initialized values).
+    Raises ``ValueError`` for a bad time argument or an unknown component/variable, and
+    :class:`LibcosimError` when libcosim fails.
+    """
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+
+    log_output_level(CosimLogLevel.WARNING)  # its default prints every FMI call
+
+    h_ns = int(round(step_size * NS))
+    if h_ns <= 0 or abs(h_ns - step_size * NS) > 1e-3:
+        raise ValueError(f"step_size = {step_size!r} s must be a positive whole number of nanoseconds")
+    n = int(round(stop_time / step_size))
+    if n < 1 or abs(n * step_size - stop_time) > 1e-9 * max(1.0, stop_time):
+        raise ValueError(f"stop_time = {stop_time!r} s must be a positive multiple of step_size = "
+                         f"{step_size!r} s")
+    path = Path(ssp_path).resolve()
+    if not path.exists():
+        raise ValueError(f"ssp_path {str(path)!r} does not exist")
+    try:
+        execution = CosimExecution.from_ssp_file(str(path), step_size=h_ns)
+    except AssertionError as exc:  # libcosimpy reports a NULL execution with assert
+        raise LibcosimError(f"cannot load {path}: {_last_error()}") from exc
+
+    slaves = {info.name.decode(): info.index for info in execution.slave_infos()}
+    observer = CosimObserver.create_time_series(buffer_size=n + 1)
+    execution.add_observer(observer)
+    refs = []
+    for comp, var in signals:
+        if comp not in slaves:
+            raise ValueError(f"component {comp!r} is not in {path.name}; components: {sorted(slaves)}")
+        by_name = {v.name.decode(): v for v in execution.slave_variables(slaves[comp])}
+        if var not in by_name or by_name[var].type != CosimVariableType.REAL.value:
+            raise ValueError(f"{comp!r} has no real variable {var!r}")
+        vr = by_name[var].reference
+        if not observer.start_time_series(slaves[comp], vr, CosimVariableType.REAL):
+            raise LibcosimError(f"cannot observe {comp}.{var}: {_last_error()}")
+        refs.append((f"{comp}.{var}", slaves[comp], vr))
+
+    if not execution.simulate_until(n * h_ns):
+        raise LibcosimError(f"simulation of {path.name} failed: {_last_error()}")
+    status = execution.status()
+    if status.error_code != 0:
+        raise LibcosimError(f"simulation of {path.name} ended with error: {_last_error()}")
+
+    out: dict[str, np.ndarray] = {}
+    for key, slave, vr in refs:
+        t, v = _real_samples(observer, slave, vr, n + 1)
+        out.setdefault("t", t)
+        if len(v) != n + 1 or not np.array_equal(t, out["t"]):
+            raise LibcosimError(f"{key}: got {len(v)} samples, expected {n + 1} on a common time grid")
+        out[key] = v
+    return out
