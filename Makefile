@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed-stamp
 FMU_SOURCES := $(shell find fmus -name '*.py' -not -path '*/__pycache__/*')
 SCENARIO ?= ch2-p2p-pid
 
-.PHONY: run test setup fmus clean
+.PHONY: run test setup fmus amp clean
 
 run: fmus
 	$(BIN)/orchestrate run $(SCENARIO)
@@ -28,6 +28,18 @@ fmus: dist/fmus/.stamp
 dist/fmus/.stamp: $(STAMP) $(FMU_SOURCES)
 	$(BIN)/orchestrate build
 	touch $@
+
+# Third-party native amplifier FMU (qfmu pins old numpy/scipy, hence its own venv)
+QFMU_VENV := .venv-qfmu
+amp: dist/fmus/CurrentAmp.fmu
+
+$(QFMU_VENV)/.installed-stamp:
+	test -x $(QFMU_VENV)/bin/python || $(PYTHON) -m venv $(QFMU_VENV)
+	$(QFMU_VENV)/bin/python -m pip install -q qfmu==0.2.9
+	touch $@
+
+dist/fmus/CurrentAmp.fmu: $(QFMU_VENV)/.installed-stamp tools/current_amp.py
+	$(QFMU_VENV)/bin/python tools/current_amp.py --dest $@
 
 clean:
 	rm -rf dist runs

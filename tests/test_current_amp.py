@@ -1,0 +1,56 @@
+"""The third-party amplifier FMU made by qfmu (``make amp``, ``tools/current_amp.py``).
+
+Built here into a temporary directory with the qfmu venv, when it exists (``make amp`` creates it).
+"""
+from __future__ import annotations
+
+import math
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import read_model_description, simulate_fmu
+from fmpy.validation import validate_fmu
+
+pytestmark = pytest.mark.fmu
+
+ROOT = Path(__file__).resolve().parents[1]
+QFMU_PYTHON = ROOT / ".venv-qfmu" / "bin" / "python"
+T = 1.0 / 2500.0
+TAU = 1.0 / (2.0 * math.pi * 1500.0)
+
+
+@pytest.fixture(scope="module")
+def amp(tmp_path_factory):
+    if not QFMU_PYTHON.exists():
+        pytest.skip("no .venv-qfmu: run `make amp`")
+    dest = tmp_path_factory.mktemp("amp") / "CurrentAmp.fmu"
+    subprocess.run([str(QFMU_PYTHON), str(ROOT / "tools" / "current_amp.py"), "--dest", str(dest)],
+                   check=True, capture_output=True, text=True)
+    return dest
+
+
+def test_model_description_is_valid_and_declares_no_feedthrough(amp):
+    assert validate_fmu(str(amp)) == []
+    md = read_model_description(str(amp))
+    assert md.coSimulation.modelIdentifier == "CurrentAmp"
+    assert md.coSimulation.canBeInstantiatedOnlyOncePerProcess
+    ports = {v.name: v.causality for v in md.modelVariables if v.causality in ("input", "output")}
+    assert ports == {"u1": "input", "y1": "output"}
+    (out,) = md.outputs
+    assert out.variable.name == "y1" and out.dependencies == []
+    assert float(md.defaultExperiment.stepSize) == pytest.approx(T)
+
+
+def test_step_response_has_the_current_loop_time_constant(amp):
+    n = 10
+    inp = np.array([(0.0, 1.0), (1.0, 1.0)], dtype=[("time", float), ("u1", float)])
+    res = simulate_fmu(str(amp), stop_time=n * T, step_size=T, output_interval=T, input=inp,
+                       output=["y1"])
+    t, y = res["time"], res["y1"]
+    assert y[0] == 0.0, "strictly proper: the step does not reach y1 at t = 0"
+    tau_est = -t[1:4] / np.log1p(-y[1:4])
+    np.testing.assert_allclose(tau_est, TAU, rtol=1e-6)
+    np.testing.assert_allclose(y, 1.0 - np.exp(-t / TAU), rtol=0, atol=1e-9)
+    assert y[-1] == pytest.approx(1.0, abs=1e-12), "unit DC gain"

@@ -1,0 +1,100 @@
+"""Generate ``CurrentAmp.fmu``: the amplifier current loop as a third-party native C FMU made by qfmu.
+
+Run with the Python of ``.venv-qfmu`` (``make amp``): qfmu 0.2.9 pins numpy 1.24 / scipy 1.10, which
+cannot share the project venv. Only the standard library is used here, plus the ``qfmu`` command.
+
+Model (spec §1.1: current-loop bandwidth above 1.5 kHz, neglected in the thesis): unit DC gain, first
+order, ``tau = 1 / (2 pi f_bw)``, ``y1' = (u1 - y1) / tau``; input ``u1`` [V], output ``y1`` [V] (the
+equivalent voltage, so the block can sit between ``Controller.u`` and ``Plant.u``).
+
+qfmu 0.2.9's co-simulation ``fmi2DoStep`` evaluates the derivative once and then applies it over the
+whole communication step in ``-dt`` sized pieces, i.e. it is one forward-Euler step of size h whatever
+``-dt`` says. With h = 0.4 ms and tau = 0.106 ms that diverges (|1 - h/tau| = 2.8). The state-space
+matrices handed to qfmu are therefore chosen so that one Euler step of size T equals the exact
+zero-order-hold discretization: ``A = (Phi - 1) / T``, ``B = (1 - Phi) / T`` with ``Phi = exp(-T/tau)``,
+``C = 1``, ``D = 0``. The FMU is exact at the communication step T (default 0.4 ms, written as its
+DefaultExperiment stepSize) and wrong at any other step; qfmu already declares
+``canHandleVariableCommunicationStepSize="false"``.
+
+Two fixes to qfmu's modelDescription.xml: ``y1`` gets ``dependencies=""`` (D = 0: no direct feedthrough;
+qfmu writes no dependencies attribute, which in FMI 2.0 means "depends on all inputs"), and
+``canBeInstantiatedOnlyOncePerProcess="true"`` (qfmu's C code keeps one static ModelInstance).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import zipfile
+from pathlib import Path
+
+IDENTIFIER = "CurrentAmp"
+
+
+def discrete_matrices(bandwidth_hz: float, step: float) -> tuple[float, float]:
+    """(A, B) whose single Euler step of size ``step`` is the exact ZOH step of the first-order loop."""
+    if not bandwidth_hz > 0 or not step > 0:
+        raise ValueError(f"bandwidth_hz = {bandwidth_hz!r} and step = {step!r} must both be > 0")
+    tau = 1.0 / (2.0 * math.pi * bandwidth_hz)
+    phi = math.exp(-step / tau)
+    return (phi - 1.0) / step, (1.0 - phi) / step
+
+
+def _patch_model_description(xml: str, step: float) -> str:
+    y1 = re.search(r'<ScalarVariable\s+name="y1"', xml)
+    if y1 is None:
+        raise RuntimeError("qfmu's modelDescription.xml has no variable y1")
+    index = xml[: y1.start()].count("<ScalarVariable") + 1
+    outputs = re.search(r"<Outputs>(.*?)</Outputs>", xml, re.S)
+    unknown = f'<Unknown index="{index}" />'
+    if outputs is None or unknown not in outputs.group(1):
+        raise RuntimeError(f"qfmu's ModelStructure/Outputs does not list y1 as {unknown}")
+    body = outputs.group(1).replace(unknown, f'<Unknown index="{index}" dependencies="" />')
+    xml = xml[: outputs.start(1)] + body + xml[outputs.end(1):]
+    xml = xml.replace('canHandleVariableCommunicationStepSize="false"',
+                      'canHandleVariableCommunicationStepSize="false"\n    '
+                      'canBeInstantiatedOnlyOncePerProcess="true"', 1)
+    xml, n = re.subn(r"<DefaultExperiment[^>]*/>",
+                     f'<DefaultExperiment startTime="0.0" stopTime="1.0" stepSize="{step!r}"/>', xml)
+    if n != 1:
+        raise RuntimeError("qfmu's modelDescription.xml has no DefaultExperiment to complete")
+    return xml
+
+
+def build(dest: Path, bandwidth_hz: float = 1500.0, step: float = 1.0 / 2500.0,
+          qfmu: str | None = None) -> Path:
+    qfmu = qfmu or shutil.which("qfmu") or str(Path(sys.executable).with_name("qfmu"))
+    a, b = discrete_matrices(bandwidth_hz, step)
+    dest = Path(dest)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="current_amp_") as tmp:
+        raw = Path(tmp) / f"{IDENTIFIER}.fmu"  # qfmu takes the model identifier from the file name
+        cmd = [qfmu, "ss", "-A", json.dumps([[a]]), "-B", json.dumps([[b]]), "-C", "[[1.0]]",
+               "-D", "[[0.0]]", "-o", str(raw)]
+        subprocess.run(cmd, check=True, cwd=tmp, capture_output=True, text=True)
+        with zipfile.ZipFile(raw) as zin, zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zout:
+            for info in zin.infolist():
+                data = zin.read(info)
+                if info.filename == "modelDescription.xml":
+                    data = _patch_model_description(data.decode("utf-8"), step).encode("utf-8")
+                zout.writestr(info, data)
+    return dest
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dest", type=Path, default=Path("dist/fmus") / f"{IDENTIFIER}.fmu")
+    ap.add_argument("--bandwidth", type=float, default=1500.0, help="current-loop bandwidth [Hz]")
+    ap.add_argument("--step", type=float, default=1.0 / 2500.0, help="communication step [s]")
+    args = ap.parse_args(argv)
+    print(build(args.dest, args.bandwidth, args.step))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
