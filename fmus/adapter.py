@@ -5,13 +5,8 @@ An FMU script only says which core it wraps (see ``fmus/plant/plant_fmu.py``)::
     class Plant(adapter.BlockSlave):
         CORE = model.LinearMotor
 
-        def __init__(self, **kwargs):  # required, see below
-            super().__init__(**kwargs)
-
-The script's class must define at least one function. pythonfmu 0.7.0's binary re-executes the script on
-every fmi2Instantiate and releases one reference too many to the module's ``__dict__``; a function
-defined in the class body (kept alive by another of its leaks) holds that reference back. Without one,
-the second instantiation in a process crashes.
+pythonfmu 0.7.0 frees the script module's namespace on every instantiation; ``BlockSlave.__init_subclass__``
+balances that (see there), so scripts need nothing special.
 
 The adapter declares one FMI variable per parameter and port of the core (with unit, range and
 description), maps inputs and outputs straight onto the core's attributes, and at

@@ -52,6 +52,11 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
                    help="stepping order (default gauss-seidel: no extra delay from controller to plant)")
     p.add_argument("--backend", choices=("fmu", "core"), default="fmu",
                    help="run the FMUs through fmpy (default) or the same cores in-process")
+    p.add_argument("--engine", choices=("ours", "libcosim"), default="ours",
+                   help="this master (default) or OSP libcosim on the exported SSP (Jacobi)")
+    p.add_argument("--record-all", action="store_true",
+                   help="write every output of every component to results.csv (default: connected signals, "
+                   "scheduled inputs, index signals and the scenario's record list)")
     p.add_argument("--fmu-dir", type=Path, help="where the system's resources/*.fmu are (default dist/fmus)")
 
 
@@ -60,7 +65,8 @@ def _run_options(args, out: Path | None):
 
     return RunOptions(out=out, stop_time=args.stop_time, step_size=args.step_size, set=parse_set(args.set),
                       replace=tuple(args.replace), add=tuple(args.add), connect=tuple(args.connect),
-                      scheme=args.scheme, backend=args.backend, fmu_dir=args.fmu_dir)
+                      scheme=args.scheme, backend=args.backend, engine=args.engine, fmu_dir=args.fmu_dir,
+                      record_all=args.record_all)
 
 
 def _cmd_run(args) -> int:

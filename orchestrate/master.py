@@ -137,10 +137,13 @@ class Result:
         except ValueError:
             raise KeyError(f"no signal {name!r}; recorded: {', '.join(self.columns)}") from None
 
-    def write_csv(self, path: Path) -> None:
-        header = ",".join(["time"] + self.columns)
-        np.savetxt(path, np.column_stack([self.time, self.data]), delimiter=",", header=header,
-                   comments="", fmt="%.10g")
+    def write_csv(self, path: Path, columns: list[str] | None = None) -> None:
+        """``time`` then the given columns (default all), 15 significant digits (1e-15 m at 1 m)."""
+        cols = self.columns if columns is None else [c for c in self.columns if c in set(columns)]
+        idx = [self.columns.index(c) for c in cols]
+        header = ",".join(["time"] + cols)
+        np.savetxt(path, np.column_stack([self.time, self.data[:, idx]]), delimiter=",", header=header,
+                   comments="", fmt="%.15g")
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -4,6 +4,8 @@ from __future__ import annotations
 import json
 import logging
 import os
+
+import numpy as np
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,7 +36,12 @@ class RunOptions:
     connect: tuple[str, ...] = ()
     scheme: str = "gauss-seidel"
     backend: str = "fmu"
+    #: "ours" (this master) or "libcosim" (the scenario exported to SSP and run by OSP libcosim)
+    engine: str = "ours"
     plot: bool = True
+    #: write every output of every component to results.csv (default: the connected signals, scheduled
+    #: inputs, the index signals and the scenario's ``record`` list)
+    record_all: bool = False
     fmu_dir: Path | None = None
 
 
@@ -48,6 +55,14 @@ class Outcome:
     @property
     def ok(self) -> bool:
         return self.result.failure is None
+
+
+def recorded_columns(scenario: Scenario, result: Result) -> list[str]:
+    system = scenario.system()
+    cols = {f"{k.start_element}.{k.start_connector}" for k in system.connections}
+    cols |= {s.target for s in scenario.signals} | set(scenario.metrics.values()) | set(scenario.record)
+    cols |= {c for c in result.columns if c.startswith("signal_")}
+    return [c for c in result.columns if c in cols]
 
 
 def compute_metrics(scenario: Scenario, result: Result) -> dict:
@@ -65,7 +80,47 @@ def compute_metrics(scenario: Scenario, result: Result) -> dict:
     return m
 
 
+def _run_libcosim(scenario: Scenario, opts: RunOptions) -> Result:
+    """Export, then run in OSP libcosim (Jacobi). Row k is libcosim's sample at t_k, k = 0..N-1."""
+    import tempfile
+    import time as _time
+
+    from fmpy import read_model_description
+
+    from orchestrate import libcosim
+    from orchestrate.export import build_system, export
+
+    if opts.scheme != "gauss-seidel" or opts.backend != "fmu":
+        raise ConfigurationError(["--engine libcosim runs the exported FMUs with libcosim's own (Jacobi) "
+                                  "algorithm; --scheme and --backend do not apply"])
+    system, files = build_system(scenario, opts)
+    signals = []
+    for comp in system.components:
+        md = read_model_description(str(files[comp.name]))
+        signals += [(comp.name, v.name) for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+    stop = system.stop_time
+    with tempfile.TemporaryDirectory(prefix="sarc_libcosim_") as tmp:
+        archive = export(scenario, Path(tmp) / f"{scenario.name}.ssp", opts)
+        t0 = _time.perf_counter()
+        failure = None
+        try:
+            data = libcosim.run_ssp(archive, stop, system.step_size, signals)
+        except (libcosim.LibcosimError, ValueError) as e:
+            data, failure = None, {"component": "libcosim", "call": "simulate_until", "time_s": None,
+                                   "message": str(e), "last_log_messages": []}
+        wall = _time.perf_counter() - t0
+    if data is None:
+        return Result(np.empty(0), [], np.empty((0, 0)), 0, wall, failure)
+    cols = [f"{c}.{v}" for c, v in signals]
+    n = len(data["t"]) - 1
+    return Result(data["t"][:n], cols, np.column_stack([data[c][:n] for c in cols]), n, wall)
+
+
 def run(scenario: Scenario, opts: RunOptions = RunOptions()) -> Outcome:
+    if opts.engine == "libcosim":
+        return _finish(scenario, _run_libcosim(scenario, opts), opts)
+    if opts.engine != "ours":
+        raise ConfigurationError([f"engine = {opts.engine!r}: allowed 'ours' or 'libcosim'"])
     system = edit_system(scenario.system(), list(opts.replace), list(opts.add), list(opts.connect))
     scen = scenario.with_parameters(opts.set)
     cfg = RunConfig(stop_time=opts.stop_time if opts.stop_time is not None else scenario.stop_time,
@@ -74,12 +129,16 @@ def run(scenario: Scenario, opts: RunOptions = RunOptions()) -> Outcome:
                     fmu_dir=opts.fmu_dir or fmu_dir())
     archive = scenario.system_path if scenario.system_path.suffix == ".ssp" else None
     result = Master(system, cfg, scen.parameters, ssp_archive=archive).run()
+    return _finish(scenario, result, opts)
+
+
+def _finish(scenario: Scenario, result: Result, opts: RunOptions) -> Outcome:
     m = compute_metrics(scenario, result)
     out = None
     if opts.out is not None:
         out = Path(opts.out)
         out.mkdir(parents=True, exist_ok=True)
-        result.write_csv(out / "results.csv")
+        result.write_csv(out / "results.csv", None if opts.record_all else recorded_columns(scenario, result))
         (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
         for name in ("failure.json",):
             (out / name).unlink(missing_ok=True)

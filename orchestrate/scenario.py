@@ -13,6 +13,7 @@
     target = "plant.u_dist"
     times = [0.0, 3.0]
     values = [0.0, 1.0]
+    record = ["plant.z"]                # also written to results.csv (connected signals always are)
     [metrics]                           # which signals the indices use (these are the defaults)
     position = "plant.x_meas"
     reference = "trajectory.x_d"
@@ -47,6 +48,8 @@ class Scenario:
     signals: tuple[Signal, ...] = ()
     metrics: dict = field(default_factory=lambda: {"position": "plant.x_meas", "reference": "trajectory.x_d",
                                                    "input": "controller.u"})
+    #: signals written to results.csv besides the connected ones (``component.variable``)
+    record: tuple[str, ...] = ()
     extra: dict = field(default_factory=dict)
 
     def system(self) -> ssp.SystemStructure:
@@ -88,7 +91,7 @@ def load(name_or_path: str) -> Scenario:
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{path}: {e}") from None
     allowed = {"description", "thesis", "system", "stop_time", "step_size", "parameters", "signals", "metrics",
-               "extra"}
+               "record", "extra"}
     unknown = sorted(set(raw) - allowed)
     if unknown:
         raise ScenarioError(f"{path}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
@@ -105,7 +108,7 @@ def load(name_or_path: str) -> Scenario:
     return Scenario(name=path.stem, description=raw.get("description", ""), system_path=path.parent / raw["system"],
                     stop_time=float(raw["stop_time"]), step_size=float(raw.get("step_size", DEFAULT_STEP)),
                     thesis=raw.get("thesis", ""), parameters=raw.get("parameters", {}), signals=signals,
-                    metrics=metrics, extra=raw.get("extra", {}))
+                    metrics=metrics, record=tuple(raw.get("record", ())), extra=raw.get("extra", {}))
 
 
 # -- command-line edits of the wiring: all are data edits of the system structure -----------------------

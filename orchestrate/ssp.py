@@ -18,10 +18,11 @@ NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+    "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
 }
 _SCHEMA = None
-#: annotation type carrying the fixed communication step (SSP 1.0 has no standard attribute for it)
-STEP_ANNOTATION = "org.sarc-fmi.fixedstep"
+#: SSP 1.0 has no attribute for the communication step; the OSP annotation is the one libcosim reads
+STEP_ANNOTATION = "com.opensimulationplatform"
 
 
 class SSPError(ValueError):
@@ -145,9 +146,10 @@ def parse_ssd(data: bytes, source: str, base: Path | None = None) -> SystemStruc
     stop = float(de.get("stopTime")) if de is not None and de.get("stopTime") else None
     step = None
     if de is not None:
-        fs = de.find(f"ssd:Annotations/ssc:Annotation[@type='{STEP_ANNOTATION}']/FixedStep", NS)
-        if fs is not None and fs.get("stepSize"):
-            step = float(fs.get("stepSize"))
+        fs = de.find(f"ssd:Annotations/ssc:Annotation[@type='{STEP_ANNOTATION}']/osp:Algorithm/"
+                     "osp:FixedStepAlgorithm", NS)
+        if fs is not None and fs.get("baseStepSize"):
+            step = float(fs.get("baseStepSize"))
     return SystemStructure(system.get("name"), components, connections, start, stop, step, base)
 
 
@@ -217,7 +219,8 @@ def to_xml(system: SystemStructure, connector_kinds: dict[str, dict[str, tuple[s
         if system.step_size is not None:
             ann = etree.SubElement(etree.SubElement(de, f"{{{ssd}}}Annotations"), f"{{{ssc}}}Annotation",
                                    type=STEP_ANNOTATION)
-            etree.SubElement(ann, "FixedStep", stepSize=repr(system.step_size))
+            alg = etree.SubElement(ann, f"{{{NS['osp']}}}Algorithm")
+            etree.SubElement(alg, f"{{{NS['osp']}}}FixedStepAlgorithm", baseStepSize=repr(system.step_size))
     data = etree.tostring(root, pretty_print=True, xml_declaration=True, encoding="UTF-8")
     _schema().assertValid(etree.fromstring(data))
     return data

@@ -1,4 +1,4 @@
-"""OSP libcosim runs our FMUs from a hand-written SSP (``orchestrate_libcosim.run_ssp``).
+"""OSP libcosim runs our FMUs from a hand-written SSP (``orchestrate.libcosim.run_ssp``).
 
 The .ssp holds the three FMUs in the standard loop (trajectory -> controller, plant.x_meas ->
 controller, controller.u -> plant.u) with two inline parameter bindings. The libcosim result must equal,
@@ -21,9 +21,7 @@ from fmpy.fmi2 import FMU2Slave  # noqa: E402
 
 from fmus import build  # noqa: E402
 
-# orchestrate_libcosim.py sits at the repository top level until it moves into the orchestrate package
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from orchestrate_libcosim import LibcosimError, run_ssp  # noqa: E402
+from orchestrate.libcosim import LibcosimError, run_ssp  # noqa: E402
 
 pytestmark = pytest.mark.fmu
 

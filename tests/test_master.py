@@ -107,7 +107,7 @@ def test_cli_run_writes_results(fmu_dir, tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert {"eM_um", "eF_um", "L2e_um", "L2u_V", "Cu", "steps", "wall_s"} <= set(m)
     header = (out / "results.csv").read_text().splitlines()[0].split(",")
-    assert header[0] == "time" and "plant.x" in header and "controller.u" in header
+    assert header[0] == "time" and "plant.x_meas" in header and "controller.u" in header
     assert (out / "tracking.png").stat().st_size > 10000
 
 

@@ -5,6 +5,3 @@ from fmus.controller import block
 
 class Controller(adapter.BlockSlave):
     CORE = block.Controller
-
-    def __init__(self, **kwargs):  # must exist: see fmus.adapter (pythonfmu reference-count bug)
-        super().__init__(**kwargs)

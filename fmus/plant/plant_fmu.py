@@ -5,6 +5,3 @@ from fmus.plant import model
 
 class Plant(adapter.BlockSlave):
     CORE = model.LinearMotor
-
-    def __init__(self, **kwargs):  # must exist: see fmus.adapter (pythonfmu reference-count bug)
-        super().__init__(**kwargs)

@@ -5,6 +5,3 @@ from fmus.signal import source
 
 class Signal(adapter.BlockSlave):
     CORE = source.SignalSource
-
-    def __init__(self, **kwargs):  # must exist: see fmus.adapter (pythonfmu reference-count bug)
-        super().__init__(**kwargs)

@@ -5,6 +5,3 @@ from fmus.trajectory import profiles
 
 class Trajectory(adapter.BlockSlave):
     CORE = profiles.Trajectory
-
-    def __init__(self, **kwargs):  # must exist: see fmus.adapter (pythonfmu reference-count bug)
-        super().__init__(**kwargs)
