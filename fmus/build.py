@@ -18,6 +18,7 @@ FMUS = {
     "Plant": "plant/plant_fmu.py",
     "Trajectory": "trajectory/trajectory_fmu.py",
     "Controller": "controller/controller_fmu.py",
+    "Estimator": "estimator/estimator_fmu.py",
 }
 DEFAULT_DEST = PACKAGE.parent / "dist" / "fmus"
 
