@@ -3,7 +3,9 @@
 * ``p2p``: repeated back-and-forth point-to-point moves with a sine-squared acceleration profile (§5.1,
   §5.2 with the reduced limits), dwell at both ends;
 * ``step``: the step reference of §5.3 (x_d jumps to the set point, v_d is a short velocity pulse,
-  a_d = 0: x_d and v_d are deliberately inconsistent, as in the thesis).
+  a_d = 0: x_d and v_d are deliberately inconsistent, as in the thesis);
+* ``steplike``: the bang–coast–bang transfer of §5.4 with online replanning when the batch mass estimate
+  m* arrives (inputs ``m_star``, ``m_star_valid``; see :class:`BangCoastBang` and :class:`Trajectory`).
 """
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 from fmus.common.block import Block, Param, ParameterError, Port
+from fmus.trajectory.steplike import BangCoastBang
 
 
 @dataclass(frozen=True)
@@ -61,10 +64,16 @@ class SineSquaredMove:
 
 
 class Trajectory(Block):
-    """Publishes the desired position, velocity and acceleration."""
+    """Publishes the desired position, velocity and acceleration.
+
+    The ``m_star``/``m_star_valid`` inputs are used by the ``steplike`` profile only. The outputs never
+    depend on the inputs at the same instant: ``step(t_k, h)`` reads them at t_k and a replanning takes
+    effect from t_k+1 (the plan is restarted from the desired state at t_k, so x_d and v_d stay
+    continuous) — hence ``FEEDTHROUGH = False`` although the block has inputs.
+    """
 
     PARAMS = (
-        Param("profile", "p2p", description="trajectory kind", choices=("p2p", "step")),
+        Param("profile", "p2p", description="trajectory kind", choices=("p2p", "step", "steplike")),
         Param("distance", 0.4, "m", "P2P travel D", min=0.0, open_min=True, max=100.0),
         Param("v_max", 1.0, "m/s", "P2P peak velocity V", min=0.0, open_min=True, max=100.0),
         Param("a_max", 12.0, "m/s2", "P2P peak acceleration A", min=0.0, open_min=True, max=1e5),
@@ -74,6 +83,20 @@ class Trajectory(Block):
         Param("step_position", 0.1, "m", "step reference: set point (relative to x_start)", min=-100.0, max=100.0),
         Param("step_velocity", 1.36, "m/s", "step reference: velocity pulse height", min=-100.0, max=100.0),
         Param("step_duration", 0.076, "s", "step reference: velocity pulse length", min=0.0, max=100.0),
+        Param("steplike_distance", 0.4, "m", "step-like transfer length D (relative to x_start)", min=0.0,
+              open_min=True, max=100.0),
+        Param("steplike_velocity", 1.36, "m/s", "step-like cruise speed V", min=0.0, open_min=True, max=100.0),
+        Param("u_bd", 277.9, "N", "step-like: force authority (K_f times the voltage limit)", min=0.0,
+              open_min=True, max=1e7),
+        Param("kappa", 1.0, "", "step-like: fraction of the authority used, A = kappa u_bd / m_d", min=0.0,
+              open_min=True, max=1.0),
+        Param("m_u", 12.4, "kg", "step-like: design mass before identification (upper mass bound)", min=0.0,
+              open_min=True, max=1e4),
+        Param("replan", True, "", "step-like: replan when m_star_valid rises"),
+    )
+    INPUTS = (
+        Port("m_star", "kg", "batch mass estimate (steplike replanning)"),
+        Port("m_star_valid", "", "1 once m_star is valid (steplike replanning)"),
     )
     OUTPUTS = (
         Port("x_d", "m", "desired position"),
@@ -90,15 +113,45 @@ class Trajectory(Block):
         c = self.cfg
         self._move = SineSquaredMove(c.distance, c.v_max, c.a_max)
         self._period = 2.0 * (self._move.Tm + c.dwell)
+        if c.profile == "steplike":
+            self._plan = BangCoastBang(c.start_time, 0.0, 0.0, c.steplike_distance, c.steplike_velocity,
+                                       c.kappa * c.u_bd / c.m_u)
+            self._valid_prev = False
+            #: time of the replanning and the acceleration used afterwards (None: not replanned)
+            self.replanned_at = None
         self._publish(t0)
 
     def step(self, t: float, h: float) -> None:
         # the caller passes t = t0 + n h; the new time is formed once, from that
+        if self.cfg.profile == "steplike":
+            self._maybe_replan(t)
         self._publish(t + h)
+
+    def _maybe_replan(self, t: float) -> None:
+        """§5.4: on the rising edge of m_star_valid, restart the plan from the desired state at t."""
+        c = self.cfg
+        valid = self.m_star_valid > 0.5
+        rising = valid and not self._valid_prev
+        self._valid_prev = valid
+        if not (rising and c.replan and self.replanned_at is None):
+            return
+        m = self.m_star
+        # clipped at the upper bound (range (c)): nothing to gain, keep the conservative plan
+        if not (0.0 < m < c.m_u * (1.0 - 1e-9)):
+            return
+        if self._plan.decelerating(t) or self._plan.finished(t):
+            return
+        x, v, _ = self._plan.at(t)
+        self._plan = BangCoastBang(t, x, v, c.steplike_distance, c.steplike_velocity, c.kappa * c.u_bd / m)
+        self.replanned_at = t
 
     def _publish(self, t: float) -> None:
         c = self.cfg
         tau = t - c.start_time
+        if c.profile == "steplike":
+            x, v, a = self._plan.at(t)
+            self.x_d, self.v_d, self.a_d = c.x_start + x, v, a
+            return
         if c.profile == "step":
             if tau < 0.0:
                 x, v = 0.0, 0.0
@@ -125,5 +178,7 @@ class Trajectory(Block):
         c = self.cfg
         if c.profile == "step":
             return abs(c.step_velocity), 0.0
+        if c.profile == "steplike":  # before replanning; a replanning raises A to kappa u_bd / m*
+            return c.steplike_velocity, c.kappa * c.u_bd / c.m_u
         mv = SineSquaredMove(c.distance, c.v_max, c.a_max)
         return mv.V_eff, c.a_max
