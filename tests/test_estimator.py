@@ -278,3 +278,24 @@ def test_fixed_mode_retries_when_singular():
     for _ in range(250):
         b.update(0.0, 0.0, 0.0)
     assert not b.valid and b._next == 300
+
+
+@pytest.mark.fmu
+def test_estimator_fmu_builds_validates_and_runs(tmp_path):
+    from fmpy import simulate_fmu
+    from fmpy.validation import validate_fmu
+
+    from fmus.build import build
+
+    (path,) = build(tmp_path, ["Estimator"])
+    assert validate_fmu(str(path)) == []
+    u, x = open_loop(1e-6, 1.0)
+    t = np.arange(len(u)) * H
+    sig = np.zeros(len(t), dtype=[("time", float), ("u", float), ("x_meas", float), ("v_d", float),
+                                  ("a_d", float)])
+    sig["time"], sig["u"], sig["x_meas"], sig["v_d"], sig["a_d"] = t, u, x, 1.0, 1.0
+    r = simulate_fmu(str(path), stop_time=0.8, step_size=H, output_interval=H, input=sig, output=["m_hat", "B_hat"],
+                     start_values={"gating": False, "batch_mode": "off", "m_l": 1.0, "m_0": 5.0})
+    # same numbers as the core fed the same samples
+    e = feed(dict(gating=False, batch_mode="off", m_l=1.0, m_0=5.0), u, x, n=len(r) - 1)
+    assert r["m_hat"][-1] == pytest.approx(e.m_hat, rel=1e-9)
