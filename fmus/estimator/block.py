@@ -39,7 +39,9 @@ m_hat and the estimator reading u that declaration would be a loop, so it is not
 
 Batch mass m* (§4.4, §8.1): :mod:`fmus.estimator.methods.batch_mass`, ``batch_mode`` off | fixed | auto.
 In auto mode only samples with a moving reference (|v_d| > gate_v or |a_d| > gate_a), or at most
-``auto_holdover`` after one, are accumulated.
+``auto_holdover`` after one, are accumulated. The auto defaults suit P2P runs (they wait for a braking
+phase); for step-like runs, where m* must arrive before braking, use ``auto_balance = 0`` and a short
+``auto_settle_window`` (e.g. 125 samples), or the fixed N = 175 of §4.4.
 """
 from __future__ import annotations
 

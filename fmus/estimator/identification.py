@@ -152,6 +152,11 @@ def chapter4(make_unloaded: Factory, make_loaded: Factory, dm: float = 9.06, h: 
     K_f = dm / (m_kl - m_k) from the 1 s-segment means of the "normal" records, as in the thesis; then the
     physical parameters of both configurations from their "normal" 1 s-segment means. ``ranges`` gives,
     per configuration, the min/max of each physical parameter over the non-lumped inputs.
+
+    Known limitation of the "one_direction" input (lumped fit): during the 0 V half the stage brakes to
+    rest, so S_f(x2) is not constant over the record and the lumped model is biased (on the reference
+    plant: B_k 3.02 instead of 1.79 V.s/m over 22–32 s); its 1 s segments contain no velocity change and
+    their mean is meaningless. It is therefore left out of ``ranges``.
     """
     if "normal" not in inputs:
         raise ValueError("the 'normal' input is needed for K_f (§4.5 step 5)")
