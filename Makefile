@@ -12,7 +12,7 @@ SCENARIO ?= ch2-p2p-pid
 run: fmus
 	$(BIN)/orchestrate run $(SCENARIO)
 
-test: fmus
+test: fmus amp
 	$(BIN)/pytest -q
 
 setup: $(STAMP)

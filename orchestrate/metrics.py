@@ -22,3 +22,35 @@ def indices(t: np.ndarray, e: np.ndarray, u: np.ndarray, final_window: float = 2
         "L2u_V": l2u,
         "Cu": float(np.sqrt(np.mean(du ** 2)) / l2u) if l2u > 0 else float("nan"),
     }
+
+
+def mass_switch(t: np.ndarray, e: np.ndarray, valid: np.ndarray, m_star: np.ndarray, x: np.ndarray,
+                x_ref: np.ndarray | None = None, band: float = 5e-6) -> dict[str, float | None]:
+    """Chapter 3 extras (spec §7): m*, the time it became valid, max |e| before/after, 5 µm settling.
+
+    ``t_m_star_s`` is the first sample with ``m_star_valid`` set (the controller switches its gains at
+    that sample boundary); eM_before/after are max |e| over [0, t_sw) and [t_sw, T_f]. ``ts5um_s``
+    (step-like runs, ``x_ref`` given): time from motion start until |x - x_set| stays within ``band``,
+    x_set the final reference; None if it never settles.
+    """
+    on = np.nonzero(valid >= 0.5)[0]
+    out: dict[str, float | None] = {"m_star_kg": None, "t_m_star_s": None, "eM_before_um": None,
+                                    "eM_after_um": None}
+    if on.size:
+        k = int(on[0])
+        out["m_star_kg"] = float(m_star[k])
+        out["t_m_star_s"] = float(t[k])
+        out["eM_before_um"] = float(np.max(np.abs(e[:k])) * 1e6) if k > 0 else None
+        out["eM_after_um"] = float(np.max(np.abs(e[k:])) * 1e6)
+    if x_ref is not None:
+        x_set = x_ref[-1]
+        outside = np.nonzero(np.abs(x - x_set) > band)[0]
+        moving = np.nonzero(np.abs(np.diff(x_ref)) > 0)[0]
+        t0 = t[moving[0]] if moving.size else t[0]
+        if outside.size == 0:
+            out["ts5um_s"] = 0.0
+        elif outside[-1] + 1 < len(t):
+            out["ts5um_s"] = float(t[outside[-1] + 1] - t0)
+        else:
+            out["ts5um_s"] = None
+    return out

@@ -33,13 +33,24 @@ class Claim:
 class Chapter:
     name: str
     title: str
-    #: (scenario, controller label, condition label)
-    runs: tuple[tuple[str, str, str], ...]
+    #: (scenario, controller label, condition label[, {component: {param: value}} overrides[, key]])
+    runs: tuple[tuple, ...]
     #: (controller, condition) -> thesis index values
     thesis: dict = field(default_factory=dict)
     claims: tuple[Claim, ...] = ()
     notes: str = ""
     figures: Callable[[dict[str, Outcome], Path], list[tuple[str, str]]] | None = None
+    #: extra markdown tables made from the runs
+    tables: Callable[[dict[str, Outcome]], list[str]] | None = None
+    #: further metrics keys stored in report.json
+    extra_indices: tuple[tuple[str, str], ...] = ()
+
+
+def _spec(r: tuple) -> tuple[str, str, str, str, dict]:
+    name, ctrl, cond = r[:3]
+    over = r[3] if len(r) > 3 else {}
+    key = r[4] if len(r) > 4 else name
+    return key, name, ctrl, cond, over
 
 
 def _err(o: Outcome) -> np.ndarray:
@@ -196,7 +207,244 @@ CH5 = Chapter(
     figures=_lugre_figures,
 )
 
-CHAPTERS: dict[str, Chapter] = {"ch2": CH2, "ch5": CH5}
+# -- chapter 3 ---------------------------------------------------------------------------------------
+
+TABLE_3_1 = {  # m* [kg], eM_before [µm], eM_after [µm], ts5um [s]
+    "ch3-p2p-mass-a": (3.27, 35.5, 11.8, None), "ch3-p2p-mass-b": (3.08, 85.7, 13.6, None),
+    "ch3-p2p-mass-c": (3.22, 154.0, 18.0, None), "ch3-steplike-mass-a": (4.06, 76.7, 351.0, 0.342),
+    "ch3-steplike-mass-b": (4.18, 3850.0, 303.0, 0.320), "ch3-steplike-mass-c": (4.0, 8000.0, 723.0, 0.321),
+}
+TRUE_MASS = 3.34
+AUTO_P2P = {"estimator": {"batch_mode": "auto"}}
+#: step-like: m* must come before braking, so no braking-balance requirement and a short settling window
+AUTO_STEPLIKE = {"estimator": {"batch_mode": "auto", "auto_balance": 0.0, "auto_settle_window": 125}}
+NO_REPLAN = {"trajectory": {"replan": False}}
+
+_CH3_RUNS = []
+for _r in "abc":
+    _CH3_RUNS += [(f"ch3-p2p-mass-{_r}", "SARC, unknown mass", f"P2P ({_r}), fixed N = 2500"),
+                  (f"ch3-p2p-mass-{_r}", "SARC, unknown mass", f"P2P ({_r}), automatic N", AUTO_P2P,
+                   f"ch3-p2p-mass-{_r}+auto")]
+for _r in "abc":
+    _CH3_RUNS += [(f"ch3-steplike-mass-{_r}", "SARC, unknown mass", f"step-like ({_r}), fixed N = 175"),
+                  (f"ch3-steplike-mass-{_r}", "SARC, unknown mass", f"step-like ({_r}), automatic N", AUTO_STEPLIKE,
+                   f"ch3-steplike-mass-{_r}+auto"),
+                  (f"ch3-steplike-mass-{_r}", "SARC, unknown mass", f"step-like ({_r}), N = 175, no replanning",
+                   NO_REPLAN, f"ch3-steplike-mass-{_r}+noreplan")]
+
+
+def _num(x, fmt="{:.4g}"):
+    return "–" if x is None else fmt.format(x)
+
+
+def _ch3_tables(outs: dict[str, Outcome]) -> list[str]:
+    rows = ["## Table 3.1: ours (fixed N | automatic N) beside the thesis", "",
+            "| run | m* [kg] fixed / auto / thesis | t(m*) [s] fixed / auto | e_M,bef [µm] fixed / auto / thesis "
+            "| e_M,aft [µm] fixed / auto / thesis | t_s,5µm [s] fixed / auto / thesis |", "|---|---|---|---|---|---|"]
+    for name, ref in TABLE_3_1.items():
+        f, a = outs[name].metrics, outs[name + "+auto"].metrics
+        rows.append(f"| `{name}` | {_num(f.get('m_star_kg'))} / {_num(a.get('m_star_kg'))} / {ref[0]} | "
+                    f"{_num(f.get('t_m_star_s'))} / {_num(a.get('t_m_star_s'))} | "
+                    f"{_num(f.get('eM_before_um'))} / {_num(a.get('eM_before_um'))} / {ref[1]} | "
+                    f"{_num(f.get('eM_after_um'))} / {_num(a.get('eM_after_um'))} / {ref[2]} | "
+                    f"{_num(f.get('ts5um_s'))} / {_num(a.get('ts5um_s'))} / {_num(ref[3])} |")
+    rows += ["", f"Errors of m* against the plant's true mass {TRUE_MASS} kg:", "",
+             "| run | fixed N | automatic N |", "|---|---|---|"]
+    for name in TABLE_3_1:
+        errs = []
+        for key in (name, name + "+auto"):
+            mk = outs[key].metrics.get("m_star_kg")
+            errs.append("never valid" if mk is None else f"{(mk - TRUE_MASS) / TRUE_MASS * 100:+.1f} %")
+        rows.append(f"| `{name}` | {errs[0]} | {errs[1]} |")
+    rows += ["", "Step-like moves with and without replanning (N = 175):", "",
+             "| range | t_s,5µm with replanning [s] | without [s] | move end with / without [s] |", "|---|---|---|---|"]
+    for r in "abc":
+        w, wo = outs[f"ch3-steplike-mass-{r}"], outs[f"ch3-steplike-mass-{r}+noreplan"]
+        rows.append(f"| ({r}) | {_num(w.metrics.get('ts5um_s'))} | {_num(wo.metrics.get('ts5um_s'))} | "
+                    f"{_move_end(w):.4g} / {_move_end(wo):.4g} |")
+    return rows
+
+
+def _move_end(o: Outcome) -> float:
+    v = o.result["trajectory.v_d"]
+    moving = np.nonzero(np.abs(v) > 0)[0]
+    return float(o.result.time[moving[-1] + 1]) if moving.size and moving[-1] + 1 < len(v) else float("nan")
+
+
+def _p2p_mass(outs, auto: bool) -> tuple[bool, str]:
+    details, ok = [], True
+    for r in "abc":
+        m = outs[f"ch3-p2p-mass-{r}" + ("+auto" if auto else "")].metrics
+        mk, tk = m.get("m_star_kg"), m.get("t_m_star_s")
+        good = mk is not None and abs(mk - TRUE_MASS) <= 0.1 * TRUE_MASS and tk <= 1.5
+        ok &= good
+        details.append(f"({r}) {_num(mk)} kg at {_num(tk)} s")
+    return ok, "; ".join(details)
+
+
+def _p2p_after_below_before(outs) -> tuple[bool, str]:
+    details, ok = [], True
+    for r in "abc":
+        m = outs[f"ch3-p2p-mass-{r}"].metrics
+        b, a = m.get("eM_before_um"), m.get("eM_after_um")
+        ok &= b is not None and a is not None and a < b
+        details.append(f"({r}) {_num(b)} → {_num(a)} µm")
+    return ok, "; ".join(details)
+
+
+def _replan_shortens(outs) -> tuple[bool, str]:
+    details, ok = [], True
+    for r in "abc":
+        w, wo = _move_end(outs[f"ch3-steplike-mass-{r}"]), _move_end(outs[f"ch3-steplike-mass-{r}+noreplan"])
+        m = outs[f"ch3-steplike-mass-{r}"].metrics.get("m_star_kg")
+        clipped = m is not None and m >= {"a": 12.4, "b": 6.0, "c": 4.0}[r] - 1e-9
+        if not clipped:
+            ok &= w < wo
+        details.append(f"({r}) {w:.4g} s vs {wo:.4g} s" + (" (m* clipped at m_u: no replanning by design)" if clipped else ""))
+    return ok, "; ".join(details)
+
+
+def _settling(outs) -> tuple[bool, str]:
+    vals = [outs[f"ch3-steplike-mass-{r}"].metrics.get("ts5um_s") for r in "abc"]
+    ok = all(v is not None for v in vals)
+    return ok, ", ".join(f"({r}) {_num(v)} s" for r, v in zip("abc", vals)) + " (thesis 0.342 / 0.320 / 0.321 s)"
+
+
+def _mass_figures(outs: dict[str, Outcome], out: Path) -> list[tuple[str, str]]:
+    figs = []
+    for kind in ("p2p", "steplike"):
+        fig, axes = plots.figure(2, size=(8, 6), sharex=False)
+        for r in "abc":
+            for key, ls in ((f"ch3-{kind}-mass-{r}", "-"), (f"ch3-{kind}-mass-{r}+auto", "--")):
+                o = outs[key]
+                t = o.result.time
+                axes[0, 0].plot(t, o.result["estimator.m_star_running"], ls=ls, lw=0.8, label=f"{key}")
+                axes[1, 0].plot(t, _err(o) * 1e6, ls=ls, lw=0.6, label=key)
+        axes[0, 0].axhline(TRUE_MASS, color="k", lw=0.6)
+        axes[0, 0].set_ylim(0, 8)
+        axes[0, 0].set_ylabel("running batch m [kg]")
+        axes[0, 0].legend(fontsize=6, ncol=2)
+        axes[1, 0].set_ylabel("tracking error [µm]")
+        axes[1, 0].set_xlabel("time [s]")
+        if kind == "p2p":
+            axes[0, 0].set_xlim(0, 3)
+        for ax in axes[:, 0]:
+            ax.grid(True, alpha=0.3)
+        path = out / f"ch3-{kind}-mass.png"
+        fig.savefig(path, dpi=120)
+        figs.append((f"{kind}: running batch mass estimate (fixed N solid, automatic dashed) and tracking error",
+                     path.name))
+    return figs
+
+
+CH3 = Chapter(
+    name="ch3",
+    title="Chapter 3: SARC with unknown mass — batch mass estimate, gain switch, step-like replanning (Table 3.1)",
+    runs=tuple(_CH3_RUNS),
+    tables=_ch3_tables,
+    extra_indices=(("m_star_kg", ""), ("t_m_star_s", ""), ("eM_before_um", ""), ("eM_after_um", ""), ("ts5um_s", "")),
+    claims=(
+        Claim("P2P: m* arrives within about 1 s and within 10 % of 3.34 kg for all three ranges (fixed N)",
+              lambda o: _p2p_mass(o, False)),
+        Claim("P2P: the same with the automatic N", lambda o: _p2p_mass(o, True)),
+        Claim("P2P: the maximum error after the switch is below the one before", _p2p_after_below_before),
+        Claim("Step-like: replanning on m* shortens the move", _replan_shortens),
+        Claim("Step-like: the 5 µm settling time is reached (thesis 0.32–0.34 s)", _settling),
+    ),
+    figures=_mass_figures,
+)
+
+
+# -- chapter 4 ---------------------------------------------------------------------------------------
+
+TABLE_4_2 = {"no load": (14.86, 2.28, -0.46, 8.32), "9.06 kg load": (3.05, 0.83, -0.04, 2.24)}
+_CH4_SIGNALS = {  # estimate signals per law: theta1 [1/s], theta2 [m/s2], theta3 [m/s2], b [m/(s2 V)]
+    "darc": ("controller.theta_hat_1", "controller.theta_hat_2", "controller.theta_hat_3", "controller.theta_hat_4"),
+    "iarc": ("estimator.theta1_hat", "estimator.theta2_hat", "estimator.theta3_hat", "estimator.b_hat"),
+    "diarc": ("estimator.theta1_hat", "estimator.theta2_hat", "estimator.theta3_hat", "estimator.b_hat"),
+}
+_CH4_RUNS = tuple((f"ch4-online-{law}{sfx}", law.upper(), cond)
+                  for sfx, cond in (("", "no load"), ("-load", "9.06 kg load")) for law in ("darc", "iarc", "diarc"))
+
+
+def _plant_truth(o: Outcome) -> tuple[float, float, float, float]:
+    """The plant's own θ = [B/m, Fsc/m, d0/m, Kf/m] (the estimates' targets)."""
+    from fmus.plant.model import LinearMotor
+
+    sysp = o.scenario.system().component("plant").parameters
+    p = LinearMotor(**{**sysp, **o.scenario.parameters.get("plant", {})}).cfg
+    return p.B / p.m, p.Fsc / p.m, p.d0 / p.m, p.Kf / p.m
+
+
+def _ch4_tables(outs: dict[str, Outcome]) -> list[str]:
+    rows = ["## Final estimates (mean over the last 2 s) against the plant's true values and Table 4.2", "",
+            "| run | θ1 = B/m [1/s] | θ2 = Fsc/m [m/s²] | θ3 = d0/m [m/s²] | b = Kf/m [m/(s²V)] |", "|---|---|---|---|---|"]
+    for name, ctrl, cond in _CH4_RUNS:
+        o = outs[name]
+        truth = _plant_truth(o)
+        t = o.result.time
+        cells = []
+        for sig, tv, thesis in zip(_CH4_SIGNALS[name.split("-")[2]], truth, TABLE_4_2[cond]):
+            final = float(np.mean(o.result[sig][t >= t[-1] - 2.0]))
+            cells.append(f"{final:.3g} (true {tv:.3g}, thesis {thesis}; error {final - tv:+.3g})")
+        rows.append(f"| `{name}` | " + " | ".join(cells) + " |")
+    return rows
+
+
+def _ch4_figures(outs: dict[str, Outcome], out: Path) -> list[tuple[str, str]]:
+    figs = []
+    labels = ("θ1 = B/m [1/s]", "θ2 = Fsc/m [m/s²]", "θ3 = d0/m [m/s²]", "b = Kf/m [m/(s²V)]")
+    for sfx, cond in (("", "no load"), ("-load", "9.06 kg load")):
+        fig, axes = plots.figure(4, size=(8, 9))
+        truth = None
+        for law in ("darc", "iarc", "diarc"):
+            o = outs[f"ch4-online-{law}{sfx}"]
+            truth = _plant_truth(o)
+            for i, sig in enumerate(_CH4_SIGNALS[law]):
+                axes[i, 0].plot(o.result.time, o.result[sig], lw=0.8, label=law.upper())
+        for i in range(4):
+            axes[i, 0].axhline(truth[i], color="k", lw=0.8, ls="--", label="true")
+            axes[i, 0].set_ylabel(labels[i], fontsize=8)
+            axes[i, 0].grid(True, alpha=0.3)
+        axes[0, 0].legend(fontsize=7, ncol=4)
+        axes[0, 0].set_title(f"online estimates, {cond} (as Figs. 4.7–4.8)", fontsize=9)
+        axes[3, 0].set_xlabel("time [s]")
+        path = out / f"ch4-estimates{sfx or '-noload'}.png"
+        fig.savefig(path, dpi=120)
+        figs.append((f"estimate histories, {cond}", path.name))
+    return figs
+
+
+def _rls_closer(outs) -> tuple[bool, str]:
+    """Thesis: direct estimates seldom converge; gated RLS converges (not exactly, because of Δ)."""
+    details, ok = [], True
+    for sfx in ("", "-load"):
+        errs = {}
+        for law in ("darc", "iarc"):
+            o = outs[f"ch4-online-{law}{sfx}"]
+            truth = _plant_truth(o)
+            t = o.result.time
+            finals = [float(np.mean(o.result[s][t >= t[-1] - 2.0])) for s in _CH4_SIGNALS[law]]
+            errs[law] = float(np.mean([abs(f - tv) / abs(tv) for f, tv in zip(finals, truth) if abs(tv) > 0.1]))
+        ok &= errs["iarc"] < errs["darc"]
+        details.append(f"{'loaded' if sfx else 'no load'}: mean relative error IARC {errs['iarc']:.2f}, "
+                       f"DARC {errs['darc']:.2f}")
+    return ok, "; ".join(details)
+
+
+CH4 = Chapter(
+    name="ch4",
+    title="Chapter 4: online identification — direct (DARC), indirect (IARC) and integrated (DIARC) (Figs. 4.7–4.8)",
+    runs=_CH4_RUNS,
+    tables=_ch4_tables,
+    figures=_ch4_figures,
+    notes=("Controller (PROPOSED, spec §3.7): DARC is the `darc` law adapting b by the tracking-error gradient; "
+           "IARC and DIARC are the `sarc_um` law fed by the estimator's gated RLS in the ϑ form (no batch "
+           "mass), DIARC adding the directly adapted d_l of (3.28)."),
+    claims=(Claim("Gated RLS (IARC) ends closer to the true parameters than direct adaptation (DARC)", _rls_closer),),
+)
+
+CHAPTERS: dict[str, Chapter] = {"ch2": CH2, "ch3": CH3, "ch4": CH4, "ch5": CH5}
 
 
 def register(ch: Chapter) -> None:
@@ -210,27 +458,29 @@ def generate(chapter: str, out: Path, opts: RunOptions = RunOptions(), extra_sec
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     outs: dict[str, Outcome] = {}
-    for name, ctrl, cond in ch.runs:
-        log.warning("report %s: running %s", chapter, name)
-        o = run(scenario.load(name), replace(opts, out=out / name))
-        outs[name] = o
+    runs = [_spec(r) for r in ch.runs]
+    for key, name, ctrl, cond, over in runs:
+        log.warning("report %s: running %s", chapter, key)
+        merged = {c: {**opts.set.get(c, {}), **v} for c, v in over.items()}
+        merged = {**opts.set, **merged}
+        outs[key] = run(scenario.load(name), replace(opts, out=out / key, set=merged))
     lines = [f"# {ch.title}", "",
              f"Generated by `orchestrate report {chapter}`; every number below was measured in this run "
              f"(backend `{opts.backend}`). Figures and raw results are in the sub-folders.", ""]
     if ch.notes:
         lines += [ch.notes, ""]
     lines += ["## Runs", "", "| scenario | controller | condition | thesis ref. | steps | wall [s] |", "|---|---|---|---|---|---|"]
-    for name, ctrl, cond in ch.runs:
-        o = outs[name]
+    for key, name, ctrl, cond, over in runs:
+        o = outs[key]
         status = "" if o.ok else f" **FAILED: {o.result.failure['message']}**"
-        lines.append(f"| `{name}` | {ctrl} | {cond} | {o.scenario.thesis} | {o.result.steps} | "
+        lines.append(f"| `{key}` | {ctrl} | {cond} | {o.scenario.thesis} | {o.result.steps} | "
                      f"{o.metrics.get('wall_s', 0):.1f}{status} |")
     lines += ["", "## Indices (ours, thesis, ratio ours/thesis)", "",
               "| controller | condition | " + " | ".join(h for _, h in INDICES) + " |",
               "|---|---|" + "---|" * len(INDICES)]
     table = {}
-    for name, ctrl, cond in ch.runs:
-        m = outs[name].metrics
+    for key, name, ctrl, cond, over in runs:
+        m = outs[key].metrics
         ref = ch.thesis.get((ctrl, cond))
         cells = []
         for i, (key, _) in enumerate(INDICES):
@@ -240,7 +490,9 @@ def generate(chapter: str, out: Path, opts: RunOptions = RunOptions(), extra_sec
             else:
                 cells.append(_fmt(ours))
         lines.append(f"| {ctrl} | {cond} | " + " | ".join(cells) + " |")
-        table[name] = {k: m.get(k) for k, _ in INDICES}
+        table[key] = {k: m.get(k) for k, _ in INDICES + ch.extra_indices}
+    for section in ch.tables(outs) if ch.tables else ():
+        lines += ["", section]
     lines += ["", "## Claims of the thesis (spec §6.1), checked", "", "| claim | measured | holds |", "|---|---|---|"]
     verdicts = []
     for c in ch.claims:
@@ -251,9 +503,9 @@ def generate(chapter: str, out: Path, opts: RunOptions = RunOptions(), extra_sec
         verdicts.append({"claim": c.text, "holds": bool(ok), "measured": detail})
         lines.append(f"| {c.text} | {detail} | {'yes' if ok else 'no'} |")
     lines += ["", "## Figures", ""]
-    for name, ctrl, cond in ch.runs:
-        if (out / name / "tracking.png").exists():
-            lines.append(f"**{name}** ({ctrl}, {cond})\n\n![{name}]({name}/tracking.png)\n")
+    for key, name, ctrl, cond, over in runs:
+        if (out / key / "tracking.png").exists():
+            lines.append(f"**{key}** ({ctrl}, {cond})\n\n![{key}]({key}/tracking.png)\n")
     if ch.figures:
         for caption, fname in ch.figures(outs, out):
             lines.append(f"**{caption}**\n\n![{caption}]({fname})\n")

@@ -77,6 +77,11 @@ def compute_metrics(scenario: Scenario, result: Result) -> dict:
         return m
     if result.steps >= 2:
         m.update(metrics_mod.indices(result.time, e, u))
+        if "estimator.m_star_valid" in result.columns:
+            steplike = scenario.parameters.get("trajectory", {}).get("profile") == "steplike"
+            m.update(metrics_mod.mass_switch(result.time, e, result["estimator.m_star_valid"],
+                                             result["estimator.m_star"], result[scenario.metrics["position"]],
+                                             result[scenario.metrics["reference"]] if steplike else None))
     return m
 
 
