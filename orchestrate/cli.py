@@ -160,6 +160,17 @@ def _cmd_design(args) -> int:
     return 0
 
 
+def _cmd_identify(args) -> int:
+    from orchestrate import identify
+
+    parts = tuple(args.only) if args.only else ("ch4", "lugre")
+    out = args.out or Path("runs") / "identify"
+    result = identify.run(out, backend=args.backend, fmu_dir=args.fmu_dir, parts=parts)
+    print(identify.table(result))
+    print(f"saved {out / 'identify.json'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="orchestrate", description=__doc__.splitlines()[0])
     ap.add_argument("--debug", action="store_true", help="show tracebacks and FMU debug messages")
@@ -198,6 +209,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario")
     p.add_argument("--set", action="append", default=[], metavar="COMP.PARAM=VALUE")
     p.set_defaults(func=_cmd_design)
+
+    p = sub.add_parser("identify", help="offline identification: Ch. 4 square-wave LS (and Kf from the added "
+                       "load), Ch. 6 LuGre procedure; estimates against the plant's true values")
+    p.add_argument("--out", type=Path, help="output folder (default runs/identify)")
+    p.add_argument("--only", action="append", choices=("ch4", "lugre"), help="run only this part (repeatable)")
+    p.add_argument("--backend", choices=("fmu", "core"), default="fmu")
+    p.add_argument("--fmu-dir", type=Path)
+    p.set_defaults(func=_cmd_identify)
     return ap
 
 

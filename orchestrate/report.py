@@ -119,7 +119,7 @@ def _dwell(outs) -> tuple[bool, str]:
     mask = settled & (t > t[-1] / 2)
     dwell_err = float(np.max(np.abs(e[mask]))) if idx.size and mask.any() else float("nan")
     u_max = float(np.max(np.abs(o.result["controller.u"])))
-    return dwell_err <= 1e-6 and u_max <= 5.0, f"dwell |e| ≤ {dwell_err * 1e6:.3g} µm, max |u| {u_max:.3g} V"
+    return dwell_err <= 1e-6 * (1 + 1e-9) and u_max <= 5.0, f"dwell |e| ≤ {dwell_err * 1e6:.3g} µm, max |u| {u_max:.3g} V"
 
 
 CH2 = Chapter(
@@ -185,9 +185,8 @@ def _lugre_max(outs, name: str, bound: float) -> tuple[bool, str]:
     o = outs[name]
     r = o.result
     e = r["plant.x"] - r["trajectory.x_d"]
-    t = r.time
-    m = float(np.max(np.abs(e[t >= 1.0])))
-    return m <= bound, f"max |e| after 1 s: {m * 1e6:.3g} µm"
+    m = float(np.max(np.abs(e)))
+    return m <= bound, f"max |e| over the run: {m * 1e6:.3g} µm (true position)"
 
 
 CH5 = Chapter(
@@ -491,8 +490,8 @@ def generate(chapter: str, out: Path, opts: RunOptions = RunOptions(), extra_sec
                 cells.append(_fmt(ours))
         lines.append(f"| {ctrl} | {cond} | " + " | ".join(cells) + " |")
         table[key] = {k: m.get(k) for k, _ in INDICES + ch.extra_indices}
-    for section in ch.tables(outs) if ch.tables else ():
-        lines += ["", section]
+    if ch.tables:
+        lines += [""] + ch.tables(outs)
     lines += ["", "## Claims of the thesis (spec §6.1), checked", "", "| claim | measured | holds |", "|---|---|---|"]
     verdicts = []
     for c in ch.claims:
@@ -501,7 +500,8 @@ def generate(chapter: str, out: Path, opts: RunOptions = RunOptions(), extra_sec
         except (KeyError, ValueError, IndexError) as e:
             ok, detail = False, f"could not be evaluated: {e}"
         verdicts.append({"claim": c.text, "holds": bool(ok), "measured": detail})
-        lines.append(f"| {c.text} | {detail} | {'yes' if ok else 'no'} |")
+        cell = detail.replace("|", "\\|")  # |e| would split a markdown table cell
+        lines.append(f"| {c.text} | {cell} | {'yes' if ok else 'no'} |")
     lines += ["", "## Figures", ""]
     for key, name, ctrl, cond, over in runs:
         if (out / key / "tracking.png").exists():

@@ -125,3 +125,17 @@ def test_export_is_self_contained_and_reruns_identically(fmu_dir, tmp_path):
     assert again.ok and direct.ok and again.result.steps == direct.result.steps
     assert np.array_equal(again.result["plant.x"], direct.result["plant.x"])
     assert again.result["signal_plant_u_dist.y"][-1] == 1.0
+
+
+@pytest.mark.slow
+def test_identify_cli_recovers_the_plant(fmu_dir, tmp_path):
+    """`orchestrate identify` (Ch. 4 part, core backend for speed) prints and saves estimates within 5 %."""
+    out = tmp_path / "id"
+    p = cli(["identify", "--only", "ch4", "--backend", "core", "--out", str(out)], fmu_dir, tmp_path)
+    assert p.returncode == 0, p.stderr
+    r = json.loads((out / "identify.json").read_text())["ch4"]
+    assert abs(r["Kf"]["estimate"] / r["Kf"]["true"] - 1) < 0.05
+    for load in ("unloaded", "loaded"):
+        for k in ("m", "B", "Fsc"):
+            assert abs(r[load][k]["estimate"] / r[load][k]["true"] - 1) < 0.05, (load, k)
+    assert "Kf" in p.stdout and "estimate" in p.stdout
