@@ -5,7 +5,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 FMU_SOURCES := $(shell find fmus -name '*.py' -not -path '*/__pycache__/*')
-SCENARIO ?= ch2-p2p-pid
+SCENARIO ?= ch2-p2p-sdcarc
 
 .PHONY: run test setup fmus amp clean
 

@@ -29,15 +29,17 @@ def test_fmu_path_equals_core_path_and_oracle(fmu_dir):
     b = run(scen, RunOptions(stop_time=1.0, fmu_dir=fmu_dir, backend="core"))
     assert a.ok and b.ok and a.result.columns == b.result.columns
     assert np.array_equal(a.result.data, b.result.data)
-    ref = run_cores(stop_time=1.0)
+    plant = scen.system().component("plant").parameters
+    ref = run_cores(plant=plant, stop_time=1.0)
     assert np.array_equal(a.result["plant.x"], ref["x"])
     assert np.array_equal(a.result["controller.u"], ref["u"])
 
 
-def test_pid_tracks_p2p_like_the_prototype(fmu_dir):
-    out = run(scenario.load("ch2-p2p-pid"), RunOptions(stop_time=4.0, fmu_dir=fmu_dir, backend="core"))
-    # Appendix A prototype: eM = 17.2 um on the ideal plant; accept within x1.5
-    assert 17.2 / 1.5 <= out.metrics["eM_um"] <= 17.2 * 1.5
+def test_pid_tracks_p2p_like_the_prototype():
+    # Appendix A prototype: eM = 17.2 um on the ideal reference plant (1 um encoder); accept within x1.5
+    r = run_cores(stop_time=4.0)
+    e_m = np.max(np.abs(r["x_meas"] - r["x_d"])) * 1e6
+    assert 17.2 / 1.5 <= e_m <= 17.2 * 1.5
 
 
 @pytest.mark.slow
