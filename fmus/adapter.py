@@ -20,13 +20,44 @@ pythonfmu leaves out is completed here when the model description is written: ``
 ``unit``/``min``/``max`` on every variable, ``ModelStructure`` output dependencies (so a master can
 order the components) and ``InitialUnknowns``.
 
-What a host sees on bad input (pythonfmu maps any Python exception to fmi2Fatal): the refusal is logged
-first, category ``logStatusError``, as ``<instance>: parameter '<name>' = <value> is invalid: allowed
-<range>``, then the call returns fmi2Fatal. A ``do_step`` that cannot be taken returns fmi2Discard.
+Call sequence. The adapter keeps the FMI 2.0 co-simulation state (instantiated → initialization mode →
+stepping → terminated, plus *failed* after a step raised) and refuses what the standard forbids, with a
+message through the FMI logger. pythonfmu 0.7.0 offers only two non-OK statuses: a Python exception in
+any call becomes ``fmi2Fatal`` (its own log line ``Fatal py exception encountered: [<call>] ...``
+follows ours), and ``do_step`` returning False becomes ``fmi2Discard``. So:
+
+* refused parameter (out of range, NaN/inf, wrong kind, inconsistent with another one) →
+  ``fmi2ExitInitializationMode`` returns fmi2Fatal after logging ``<instance>: parameter '<name>' =
+  <value> is invalid: allowed <range>`` (status fmi2Error, category ``logStatusError``); a tunable
+  parameter set during the run is checked the same way by the ``fmi2Set*`` call, which returns
+  fmi2Fatal and keeps the old value; a fixed one set after initialization is refused likewise;
+* a step that cannot be taken (doStep before initialization or after terminate, a communication point
+  other than the previous one plus its step, a step size that is not finite and > 0, a non-finite input,
+  an instance that failed earlier) → ``fmi2DoStep`` returns fmi2Discard after an fmi2Error message, and
+  the internal state is left exactly as it was (the step is not taken);
+* an exception inside the core's ``step`` → fmi2Discard with the exception's text; the instance is then
+  *failed* and refuses further steps until ``fmi2SetFMUstate`` or ``fmi2Reset``;
+* any other call out of sequence (``fmi2Set*`` after terminate, a second exitInitializationMode) →
+  fmi2Fatal after a message naming the call and the state; the instance stays usable by fmi2Reset.
+  ``fmi2Get*`` after terminate is allowed, as FMI 2.0 allows it (final values).
+
+pythonfmu 0.7.0 forwards messages only when the instance was created with ``loggingOn = fmi2True``
+(``fmi2SetDebugLogging`` is a no-op): without it the host sees the status alone.
+
+State. ``fmi2GetFMUstate``/``fmi2SetFMUstate`` save and restore the complete internal state (the core's
+``get_state``: every attribute, random generators and nested law/filter objects included; the
+parameter values; the call-sequence state and the expected next communication point), so a rerun from a
+restored state is bit-identical. Serialized states are a versioned header naming the model plus a
+pickle, read back by an unpickler that only accepts classes from this package and a few standard ones.
+``fmi2Reset`` is pythonfmu's: it creates a fresh Python instance (parameters back to their defaults).
 """
 from __future__ import annotations
 
+import copy
+import io
 import math
+import operator
+import pickle
 from typing import ClassVar
 from xml.etree.ElementTree import Element, SubElement
 
@@ -102,6 +133,79 @@ class _RangedInteger(Integer):
         return node
 
 
+#: call-sequence states of an instance (FMI 2.0 co-simulation, as far as the adapter must tell them apart)
+INSTANTIATED = "instantiated"
+INIT_MODE = "initialization mode"
+STEPPING = "stepping"
+TERMINATED = "terminated"
+FAILED = "failed"
+_INITIALIZED = (STEPPING, TERMINATED, FAILED)
+
+#: header of a serialized FMU state; the model name and a newline follow, then the pickle
+STATE_MAGIC = b"SARC-FMU-STATE/1\n"
+#: what a serialized state may refer to besides this package's own classes
+_STATE_GLOBALS = frozenset({
+    ("random", "Random"), ("types", "SimpleNamespace"), ("collections", "OrderedDict"),
+    ("collections", "deque"), ("builtins", "set"), ("builtins", "frozenset"), ("builtins", "complex"),
+    ("builtins", "range"), ("builtins", "slice"), ("builtins", "bytearray"), ("builtins", "object"),
+    ("copyreg", "_reconstructor"),
+})
+
+
+_KINDS = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
+
+
+class CallSequenceError(RuntimeError):
+    """An FMI function was called in a state where FMI 2.0 does not allow it."""
+
+
+#: Objects pythonfmu 0.7.0 releases once too often. After a Python exception in any call, its
+#: ``handle_py_exception`` runs ``cleanPyObject()``, which Py_DECREFs the Python instance, its class and its
+#: log queue but keeps using the pointers: the next exception, the cyclic garbage collector or
+#: fmi2FreeInstance then frees them under the host's feet (a segfault one or two calls later). Every
+#: exception the adapter lets through first stores one more reference to each here. An instance that has
+#: refused a call is therefore never freed (a few kB).
+_BALANCE: list = []
+
+
+def _reported(err: BaseException) -> bool:
+    return getattr(err, "_sarc_reported", False)
+
+
+def _guarded(call: str):
+    """Any unexpected exception in an FMI entry point is logged and balanced like a deliberate refusal."""
+    def wrap(fn):
+        def entry(self, *args):
+            try:
+                return fn(self, *args)
+            except Exception as err:  # noqa: BLE001 - reported to the host, then raised as pythonfmu wants
+                if _reported(err):
+                    raise
+                self._refuse(RuntimeError(f"{call} failed: {type(err).__name__}: {err}"))
+        entry.__name__, entry.__doc__ = fn.__name__, fn.__doc__
+        return entry
+    return wrap
+
+
+class _StateUnpickler(pickle.Unpickler):
+    # a state comes from a host; it must not be able to name arbitrary callables
+    def find_class(self, module, name):
+        if module == "fmus" or module.startswith("fmus.") or (module, name) in _STATE_GLOBALS:
+            return super().find_class(module, name)
+        raise pickle.UnpicklingError(f"serialized FMU state refers to {module}.{name}, which no state of "
+                                     "this FMU contains")
+
+
+def _tuple_getter(names: tuple[str, ...]):
+    """obj -> tuple of the named attributes, in one C call (outputs are checked after every step)."""
+    if not names:
+        return lambda obj: ()
+    if len(names) == 1:
+        name = names[0]
+        return lambda obj: (getattr(obj, name),)
+    return operator.attrgetter(*names)
+
+
 class BlockSlave(Fmi2Slave):
     """Generic FMI adapter for one core block; subclasses set ``CORE`` (and may add a description)."""
 
@@ -112,7 +216,7 @@ class BlockSlave(Fmi2Slave):
     default_experiment = DefaultExperiment(start_time=0.0, step_size=0.0004)
     log_categories = {
         "logStatusWarning": "Messages with fmi2Warning status (e.g. advisory design checks).",
-        "logStatusError": "Messages with fmi2Error status (refused parameters or inputs).",
+        "logStatusError": "Messages with fmi2Error status (refused parameters, inputs or calls).",
         "logStatusFatal": "Messages with fmi2Fatal status.",
         "logAll": "All messages, including informational ones.",
     }
@@ -123,7 +227,16 @@ class BlockSlave(Fmi2Slave):
         self.description = (core.__doc__ or core.__name__).strip().splitlines()[0]
         self._params = {p.name: p.default for p in core.PARAMS}
         self.core = core()
-        self._initialized = False
+        self._phase = INSTANTIATED
+        self._t0 = 0.0
+        #: the communication point the next doStep must start at
+        self._t_next = 0.0
+        #: why the instance is FAILED (repeated on every refused doStep)
+        self._failure = ""
+        self._in_names = tuple(p.name for p in core.INPUTS)
+        self._out_names = tuple(p.name for p in core.OUTPUTS)
+        self._inputs_of = _tuple_getter(self._in_names)
+        self._outputs_of = _tuple_getter(self._out_names)
         for p in core.PARAMS:
             self.register_variable(self._param_variable(p))
         for port in core.INPUTS:
@@ -149,9 +262,13 @@ class BlockSlave(Fmi2Slave):
         get = lambda: params[p.name]  # noqa: E731
 
         def put(value, p=p):
-            if self._initialized and not p.tunable:
-                self._refuse(ParameterError(p.name, value, "no change after initialization (fixed parameter)"))
-            params[p.name] = value
+            phase = self._phase
+            if phase is INSTANTIATED or phase is INIT_MODE:
+                params[p.name] = value  # checked with all the others at exitInitializationMode
+            elif not p.tunable:
+                self._refuse(ParameterError(p.name, value, "no change after initialization (fixed parameter: set it before fmi2ExitInitializationMode)"))
+            else:
+                self._retune(p, value)
 
         common = dict(causality=Fmi2Causality.parameter,
                       variability=Fmi2Variability.tunable if p.tunable else Fmi2Variability.fixed,
@@ -167,40 +284,234 @@ class BlockSlave(Fmi2Slave):
         common["description"] = desc
         return String(p.name, **common)
 
+    def _retune(self, p: Param, value) -> None:
+        """A tunable parameter set during the run: the same checks as at initialization, then applied."""
+        new = dict(self._params)
+        new[p.name] = value
+        try:
+            checked = self.CORE(**new)
+        except ParameterError as err:
+            self._refuse(err)
+        value = getattr(checked.cfg, p.name.replace(".", "__"))
+        self.core.retune(p.name, value)
+        self._params[p.name] = value
+
     def _refuse(self, err: Exception):
+        """Log ``err`` through the FMI logger, then raise it (pythonfmu returns fmi2Fatal)."""
         self.log(f"{self.instance_name}: {err}", Fmi2Status.error, "logStatusError")
+        _BALANCE.extend((self, type(self), self.log_queue))
+        err._sarc_reported = True
         raise err
 
-    # -- FMI calls -----------------------------------------------------------------------------------
-    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        self._t0 = start_time
+    def _discard(self, t: float, why: str) -> bool:
+        self.log(f"{self.instance_name}: doStep at t = {t!r} s refused: {why}", Fmi2Status.error,
+                 "logStatusError")
+        return False
 
+    def _sequence_error(self, call: str, allowed: str):
+        self._refuse(CallSequenceError(f"{call} is not allowed in state '{self._phase}'; {allowed}"))
+
+    def _bad_reference(self, call: str, vrs, kind: str, setting: bool):
+        for vr in vrs:
+            var = self.vars.get(vr)
+            if var is None:
+                self._refuse(ValueError(f"{call}: no variable with value reference {vr} "
+                                      f"(valid: 0..{len(self.vars) - 1})"))
+            if not isinstance(var, _KINDS[kind]):
+                self._refuse(TypeError(f"{call}: variable '{var.name}' (value reference {vr}) is not of type "
+                                       f"{kind}"))
+            if setting and var.setter is None:
+                self._refuse(TypeError(f"{call}: variable '{var.name}' is an {var.causality.name} and cannot "
+                                       "be set"))
+
+    # -- get/set: the base versions, with named refusals instead of bare KeyError/TypeError ------------
+    def _set(self, base, call, kind, vrs, values):
+        if self._phase is TERMINATED:
+            self._sequence_error(call, "after fmi2Terminate only fmi2Get*, fmi2Reset and fmi2FreeInstance are")
+        try:
+            base(self, vrs, values)
+        except Exception as err:  # noqa: BLE001 - see _guarded
+            if _reported(err):
+                raise
+            self._bad_reference(call, vrs, kind, True)
+            self._refuse(RuntimeError(f"{call} failed: {type(err).__name__}: {err}"))
+
+    def _get(self, base, call, kind, vrs):
+        try:
+            return base(self, vrs)
+        except Exception as err:  # noqa: BLE001 - see _guarded
+            if _reported(err):
+                raise
+            self._bad_reference(call, vrs, kind, False)
+            self._refuse(RuntimeError(f"{call} failed: {type(err).__name__}: {err}"))
+
+    def set_real(self, vrs, values):
+        self._set(Fmi2Slave.set_real, "fmi2SetReal", "Real", vrs, values)
+
+    def set_integer(self, vrs, values):
+        self._set(Fmi2Slave.set_integer, "fmi2SetInteger", "Integer", vrs, values)
+
+    def set_boolean(self, vrs, values):
+        self._set(Fmi2Slave.set_boolean, "fmi2SetBoolean", "Boolean", vrs, values)
+
+    def set_string(self, vrs, values):
+        self._set(Fmi2Slave.set_string, "fmi2SetString", "String", vrs, values)
+
+    def get_real(self, vrs):
+        return self._get(Fmi2Slave.get_real, "fmi2GetReal", "Real", vrs)
+
+    def get_integer(self, vrs):
+        return self._get(Fmi2Slave.get_integer, "fmi2GetInteger", "Integer", vrs)
+
+    def get_boolean(self, vrs):
+        return self._get(Fmi2Slave.get_boolean, "fmi2GetBoolean", "Boolean", vrs)
+
+    def get_string(self, vrs):
+        return self._get(Fmi2Slave.get_string, "fmi2GetString", "String", vrs)
+
+    # -- FMI calls -----------------------------------------------------------------------------------
+    @_guarded("fmi2SetupExperiment")
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        if self._phase is not INSTANTIATED and self._phase is not INIT_MODE:
+            self._sequence_error("fmi2SetupExperiment", "it belongs before fmi2EnterInitializationMode")
+        if not math.isfinite(start_time):
+            self._refuse(ValueError(f"fmi2SetupExperiment: startTime = {start_time!r} s: allowed a finite "
+                                    "number"))
+        self._t0 = float(start_time)
+
+    @_guarded("fmi2EnterInitializationMode")
+    def enter_initialization_mode(self):
+        if self._phase is not INSTANTIATED:
+            self._sequence_error("fmi2EnterInitializationMode",
+                                 "it is allowed once, after fmi2Instantiate or fmi2Reset")
+        self._phase = INIT_MODE
+
+    @_guarded("fmi2ExitInitializationMode")
     def exit_initialization_mode(self):
+        if self._phase is not INIT_MODE:
+            self._sequence_error("fmi2ExitInitializationMode", "it must follow fmi2EnterInitializationMode")
         old = self.core
         try:
             core = self.CORE(**self._params)
         except ParameterError as err:
             self._refuse(err)
-        for port in self.CORE.INPUTS:
-            setattr(core, port.name, getattr(old, port.name))
-        core.initialize(getattr(self, "_t0", 0.0))
+        for name in self._in_names:
+            setattr(core, name, getattr(old, name))
+        try:
+            core.initialize(self._t0)
+        except ParameterError as err:
+            self._refuse(err)
+        except Exception as err:  # noqa: BLE001 - reported to the host, never a silent bad instance
+            self._refuse(RuntimeError(f"initialization of {type(core).__name__} failed: "
+                                      f"{type(err).__name__}: {err}"))
+        out = self._outputs_of(core)
+        if not math.isfinite(sum(out)):
+            bad = next(n for n, v in zip(self._out_names, out) if not math.isfinite(v))
+            self._refuse(RuntimeError(f"initialization gave output '{bad}' = {getattr(core, bad)!r}; the "
+                                      "parameter values are inconsistent"))
         self.core = core
-        self._initialized = True
+        self._phase = STEPPING
+        self._t_next = self._t0
         self.log(f"{self.instance_name}: initialized {type(core).__name__}", Fmi2Status.ok, "logAll")
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if not self._initialized:
-            self.log(f"{self.instance_name}: doStep before initialization", Fmi2Status.error, "logStatusError")
-            return False
+        try:
+            return self._do_step(current_time, step_size)
+        except Exception as err:  # noqa: BLE001 - Discard and the reason, never an exception (see _BALANCE)
+            self._phase = FAILED
+            self._failure = f"step from t = {current_time!r} s failed: {type(err).__name__}: {err}"
+            return self._discard(current_time, self._failure)
+
+    def _do_step(self, current_time: float, step_size: float) -> bool:
+        if self._phase is not STEPPING:
+            return self._discard(current_time, {
+                INSTANTIATED: "the instance is not initialized (call fmi2EnterInitializationMode and "
+                              "fmi2ExitInitializationMode first)",
+                INIT_MODE: "the instance is not initialized (fmi2ExitInitializationMode did not succeed)",
+                TERMINATED: "the instance is terminated",
+                FAILED: f"the instance failed earlier ({self._failure}); restore a state with "
+                        "fmi2SetFMUstate or call fmi2Reset",
+            }[self._phase])
+        if not 0.0 < step_size < math.inf:
+            return self._discard(current_time, f"communicationStepSize = {step_size!r} s: allowed a finite "
+                                               "number > 0")
+        t_next = self._t_next
+        # the host's own t0 + k h differs from our t_prev + h by rounding only
+        if not abs(current_time - t_next) <= 1e-6 * step_size + 1e-12 * abs(t_next):
+            return self._discard(current_time, f"the expected communication point is t = {t_next!r} s (the "
+                                               "previous one plus its step); this FMU does not skip or repeat "
+                                               "time except through fmi2SetFMUstate")
         core = self.core
-        for port in self.CORE.INPUTS:
-            if not math.isfinite(getattr(core, port.name)):
-                self.log(f"{self.instance_name}: input '{port.name}' = {getattr(core, port.name)!r} at "
-                         f"t = {current_time:.6g} s is not finite; step refused", Fmi2Status.discard,
-                         "logStatusError")
-                return False
-        core.step(current_time, step_size)
+        if self._in_names:
+            ins = self._inputs_of(core)
+            if not math.isfinite(sum(ins)):
+                bad = next(n for n, v in zip(self._in_names, ins) if not math.isfinite(v))
+                return self._discard(current_time, f"input '{bad}' = {getattr(core, bad)!r} is not finite "
+                                                   "(state unchanged)")
+        core.step(current_time, step_size)  # an exception here: FAILED, see do_step
+        if not math.isfinite(sum(self._outputs_of(core))):
+            out = self._outputs_of(core)
+            bad = next(n for n, v in zip(self._out_names, out) if not math.isfinite(v))
+            self._phase = FAILED
+            self._failure = f"the step from t = {current_time!r} s gave output '{bad}' = {getattr(core, bad)!r}"
+            return self._discard(current_time, self._failure)
+        self._t_next = current_time + step_size
         return True
+
+    def terminate(self):
+        self._phase = TERMINATED
+
+    # -- FMU state -----------------------------------------------------------------------------------
+    @_guarded("fmi2GetFMUstate")
+    def _get_fmu_state(self) -> dict:
+        return {"model": type(self).__name__, "phase": self._phase, "t0": self._t0, "t_next": self._t_next,
+                "failure": self._failure, "params": copy.deepcopy(self._params), "core": self.core.get_state()}
+
+    @_guarded("fmi2SetFMUstate")
+    def _set_fmu_state(self, state: dict):
+        if isinstance(state, dict) and "invalid" in state:
+            self._refuse(ValueError(f"fmi2SetFMUstate: {state['invalid']}"))
+        if not isinstance(state, dict) or state.get("model") != type(self).__name__ or "core" not in state:
+            found = state.get("model") if isinstance(state, dict) else type(state).__name__
+            self._refuse(ValueError(f"fmi2SetFMUstate: not a state of FMU '{type(self).__name__}' "
+                                    f"(got {found!r})"))
+        phase = state["phase"]
+        try:
+            core = self.CORE(**state["params"]) if phase in _INITIALIZED else self.CORE()
+        except ParameterError as err:
+            self._refuse(err)
+        core.set_state(state["core"])
+        self.core = core
+        self._params = copy.deepcopy(state["params"])
+        self._phase = {p: p for p in (INSTANTIATED, INIT_MODE, STEPPING, TERMINATED, FAILED)}[phase]
+        self._t0, self._t_next, self._failure = state["t0"], state["t_next"], state["failure"]
+
+    # pythonfmu calls these two on the class, where an exception cannot be balanced (see _BALANCE): they
+    # never raise. A state that cannot be written or read becomes a marker that fmi2SetFMUstate refuses,
+    # with the reason.
+    @classmethod
+    def _fmu_state_to_bytes(cls, state: dict) -> bytes:
+        head = STATE_MAGIC + cls.__name__.encode() + b"\n"
+        try:
+            return head + pickle.dumps(state, pickle.HIGHEST_PROTOCOL)
+        except Exception as err:  # noqa: BLE001
+            return head + b"!" + f"the state could not be serialized: {type(err).__name__}: {err}".encode()
+
+    @classmethod
+    def _fmu_state_from_bytes(cls, data: bytes) -> dict:
+        if not data.startswith(STATE_MAGIC):
+            return {"invalid": f"the {len(data)} bytes given to fmi2DeSerializeFMUstate are not a serialized "
+                               f"state of FMU '{cls.__name__}' (bad header)"}
+        name, _, body = data[len(STATE_MAGIC):].partition(b"\n")
+        if name != cls.__name__.encode():
+            return {"invalid": f"the serialized state is one of FMU {name.decode(errors='replace')!r}, not "
+                               f"{cls.__name__!r}"}
+        if body.startswith(b"!"):
+            return {"invalid": body[1:].decode(errors="replace")}
+        try:
+            return _StateUnpickler(io.BytesIO(body)).load()
+        except Exception as err:  # noqa: BLE001
+            return {"invalid": f"the serialized state is damaged: {type(err).__name__}: {err}"}
 
     # -- model description completion ----------------------------------------------------------------
     def to_xml(self, model_options=dict()) -> Element:  # noqa: B006 - signature of the base class

@@ -45,7 +45,8 @@ def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Pat
             script = pkg / FMUS[name]
             sys.path.insert(0, tmp)
             try:
-                out = FmuBuilder.build_FMU(script, dest=dest / f"{name}.fmu", project_files=[pkg])
+                out = FmuBuilder.build_FMU(script, dest=dest / f"{name}.fmu", project_files=[pkg],
+                                           canGetAndSetFMUstate=True, canSerializeFMUstate=True)
             finally:
                 sys.path.remove(tmp)
         log.info("built %s", out)

@@ -166,6 +166,11 @@ class Block:
     def step(self, t: float, h: float) -> None:  # pragma: no cover - interface
         raise NotImplementedError
 
+    def retune(self, name: str, value: Any) -> None:
+        """Apply a new, already validated value of a tunable parameter during a run. Cores that derive
+        other quantities from it at ``initialize`` override this."""
+        self.cfg = self.cfg._replace(**{name.replace(".", "__"): value})
+
     # Full internal state, for FMU get/set state and deterministic reruns.
     def get_state(self) -> dict:
         return copy.deepcopy({k: v for k, v in self.__dict__.items() if k != "cfg"})
