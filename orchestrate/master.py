@@ -351,6 +351,50 @@ def _resolve_source(system: SystemStructure, comp, fmu_dir: Path | None, workdir
     return None
 
 
+def _value_problem(v, value) -> str | None:
+    """Why ``value`` cannot be given to FMI variable ``v`` (its type), or None. Range checks are the FMU's."""
+    kind = v.type
+    if kind == "Real":
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    elif kind in ("Integer", "Enumeration"):
+        ok = (isinstance(value, int) and not isinstance(value, bool)) or \
+            (isinstance(value, float) and math.isfinite(value) and value == int(value))
+    elif kind == "Boolean":
+        ok = isinstance(value, bool) or value in (0, 1)
+    else:
+        ok = isinstance(value, str)
+    return None if ok else f"{value!r} is not a{'n' if kind[0] in 'IE' else ''} {kind} value"
+
+
+def _connector_problems(comp, c) -> list[str]:
+    """The .ssd's declared connectors against the FMU's variables: name, kind and type must agree."""
+    problems = []
+    kinds = {"input": ("input",), "output": ("output",), "parameter": ("parameter",),
+             "calculatedParameter": ("calculatedParameter",), "inout": ("input", "output")}
+    for name, (kind, typ) in comp.connectors.items():
+        v = c.var(name)
+        if v is None:  # only a problem if connected (reported with the connection): --replace may drop it
+            continue
+        if kind in kinds and v.causality not in kinds[kind]:
+            problems.append(f"component '{comp.name}': connector '{name}' is declared {kind} in the .ssd but "
+                            f"is an {v.causality} of {c.model_name}")
+        if typ is not None and typ != v.type and not (typ == "Enumeration" and v.type == "Integer"):
+            problems.append(f"component '{comp.name}': connector '{name}' is declared {typ} in the .ssd but "
+                            f"is of type {v.type} in {c.model_name}")
+    return problems
+
+
+def _unit_problems(k: Connection, comps: dict) -> list[str]:
+    """A connection without a conversion between variables of different declared units."""
+    a, b = comps.get(k.start_element), comps.get(k.end_element)
+    va = a.var(k.start_connector) if a is not None else None
+    vb = b.var(k.end_connector) if b is not None else None
+    ua, ub = getattr(va, "unit", None), getattr(vb, "unit", None)
+    if ua and ub and ua != ub and k.factor == 1.0 and k.offset == 0.0:
+        return [f"connection {k}: unit mismatch, {ua} into {ub} (give a LinearTransformation if intended)"]
+    return []
+
+
 def _order(comps: dict, conns: list[Connection]) -> tuple[list[str], list[str]]:
     """Feed-through components in topological order, then the others. Raises on algebraic loops."""
     ft = [n for n, c in comps.items() if c.input_deps]
@@ -432,6 +476,9 @@ class Master:
                     known = sorted(n for n, x in c.vars.items() if x.causality == "parameter")
                     problems.append(f"component '{comp.name}': no parameter '{pname}' (parameters: "
                                     f"{', '.join(known)})")
+                elif (why := _value_problem(v, params[pname])) is not None:
+                    problems.append(f"component '{comp.name}': parameter '{pname}' = {why}")
+            problems.extend(_connector_problems(comp, c))
         for name in self.overrides:
             if name not in {c.name for c in system.components}:
                 problems.append(f"--set names unknown component '{name}'")
@@ -454,6 +501,7 @@ class Master:
                 elif v.type != "Real":
                     problems.append(f"connection {k}: '{elem}.{conn}' is of type {v.type}; only Real "
                                     "signals can be connected")
+            problems.extend(_unit_problems(k, comps))
             key = (k.end_element, k.end_connector)
             if key in seen_inputs:
                 problems.append(f"input '{k.end_element}.{k.end_connector}' is connected twice "

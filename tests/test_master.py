@@ -61,7 +61,7 @@ def test_jacobi_adds_one_step_of_delay(fmu_dir):
 def test_algebraic_loop_is_named(fmu_dir):
     with pytest.raises(ConfigurationError, match="algebraic loop: controller -> controller"):
         run(scenario.load("ch2-p2p-pid"), RunOptions(stop_time=0.1, fmu_dir=fmu_dir,
-                                                     connect=("controller.u->controller.x_meas",)))
+                                                     connect=("controller.z1->controller.x_meas",)))
 
 
 def cli(args, fmu_dir, cwd):
