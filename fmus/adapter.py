@@ -161,10 +161,12 @@ class CallSequenceError(RuntimeError):
 
 #: Objects pythonfmu 0.7.0 releases once too often. After a Python exception in any call, its
 #: ``handle_py_exception`` runs ``cleanPyObject()``, which Py_DECREFs the Python instance, its class and its
-#: log queue but keeps using the pointers: the next exception, the cyclic garbage collector or
-#: fmi2FreeInstance then frees them under the host's feet (a segfault one or two calls later). Every
-#: exception the adapter lets through first stores one more reference to each here. An instance that has
-#: refused a call is therefore never freed (a few kB).
+#: log queue but keeps using the pointers: a later call, the cyclic garbage collector or fmi2FreeInstance
+#: then touches freed objects (a segfault of the host one or more calls later). Every exception the
+#: adapter lets through first stores extra references here: one per object is what the refcounts show
+#: per exception, but with one only, a host mixing several FMUs, fmi2Reset and garbage collections still
+#: crashed (tests/test_reliability.py found it); two on the instance never did. An instance that has
+#: refused a call is therefore never freed (a few kB per refusal).
 _BALANCE: list = []
 
 
@@ -299,7 +301,7 @@ class BlockSlave(Fmi2Slave):
     def _refuse(self, err: Exception):
         """Log ``err`` through the FMI logger, then raise it (pythonfmu returns fmi2Fatal)."""
         self.log(f"{self.instance_name}: {err}", Fmi2Status.error, "logStatusError")
-        _BALANCE.extend((self, type(self), self.log_queue))
+        _BALANCE.extend((self, self, type(self), self.log_queue))
         err._sarc_reported = True
         raise err
 

@@ -11,8 +11,8 @@ Request: ``{"fmu": "Plant", "logging": true, "calls": [[name, *args], ...]}``. C
 ``getvr KIND VR``, ``setup T0``, ``enter``, ``exit``, ``init`` (setup 0, enter, exit), ``step T H``,
 ``terminate``, ``reset``, ``debuglog ON``, ``getstate SLOT``, ``setstate SLOT``, ``freestate SLOT``,
 ``serialize SLOT`` (bytes kept in the slot ``SLOT.bytes``), ``deserialize SLOT SRC`` (SRC: a slot name
-holding bytes, or a hex string), ``drive T0 H N SEED`` (N steps from T0; every input set before each
-step to a deterministic function of (step, SEED); returns every output after every step),
+holding bytes, or a hex string), ``drive T0 H N SEED`` (N steps t_k = k H from T0; every input set before
+each step to a deterministic function of (k, SEED); returns every output after every step),
 ``gc`` (force a garbage collection in the host).
 """
 from __future__ import annotations
@@ -149,14 +149,23 @@ def _call(s, name, args, variables, slots, inputs, outputs):
         in_vr = [v.valueReference for v in inputs]
         out_vr = [v.valueReference for v in outputs]
         trace = []
-        for k in range(n):
+        k0 = int(round(t0 / h))
+        for k in range(k0, k0 + n):
             if in_vr:
                 s.setReal(in_vr, [_signal(k, j, seed) for j in range(len(in_vr))])
-            s.doStep(t0 + k * h, h)
+            s.doStep(k * h, h)
             trace.append(list(s.getReal(out_vr)) if out_vr else [])
         return trace
     elif name == "gc":
         gc.collect()
+    elif name == "refs":  # debugging aid: reference counts of the live adapter instances
+        out = []
+        for o in gc.get_objects():
+            if type(o).__name__ in ("Plant", "Trajectory", "Controller") and hasattr(o, "log_queue"):
+                mod = sys.modules.get(type(o).__module__)
+                out.append([type(o).__name__, id(o), sys.getrefcount(o), sys.getrefcount(type(o)),
+                            sys.getrefcount(o.log_queue), sys.getrefcount(mod.__dict__) if mod else None])
+        return out
     else:
         raise ValueError(f"unknown call {name!r}")
     return None
@@ -175,8 +184,11 @@ class Host:
     def __init__(self, fmu_dir: Path):
         self.fmu_dir = Path(fmu_dir)
         self.proc = None
+        #: requests sent to the current worker (replayed by hand to reproduce a crash)
+        self.history: list[str] = []
 
     def _start(self):
+        self.history = []
         env = dict(os.environ, PYTHONFAULTHANDLER="1")
         # stderr to a file: a pipe nobody reads would fill up with the progress lines and block the worker
         self.err = tempfile.TemporaryFile("w+")
@@ -187,6 +199,7 @@ class Host:
         if self.proc is None or self.proc.poll() is not None:
             self._start()
         req = json.dumps({"fmu": fmu, "calls": calls, "logging": logging})
+        self.history.append(req)
         try:
             self.proc.stdin.write(req + "\n")
             self.proc.stdin.flush()
@@ -203,6 +216,9 @@ class Host:
             err = self.err.read()
             code = self.proc.returncode
             self.proc = None
+            if os.environ.get("SARC_HOST_HISTORY"):
+                Path(os.environ["SARC_HOST_HISTORY"]).write_text("\n".join(self.history) + "\n")
+            self.history = []
             last = [ln for ln in err.splitlines() if ln.startswith('{"progress"')][-1:]
             raise HostCrashed(f"host process died (exit status {code}) running {fmu} {calls}; last call "
                               f"{last}; stderr tail:\n" + "\n".join(err.splitlines()[-15:]))

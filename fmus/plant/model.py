@@ -26,6 +26,8 @@ _SF_K = 2.0 / math.pi
 _SF_SLOPE0 = 2.0 * SF_GAIN / math.pi
 #: largest (sub-step x local rate) accepted before the sub-step count is raised
 _MAX_RATE_STEP = 0.25
+#: most sub-steps one communication step may take (about 0.3 s of computing)
+_MAX_SUBSTEPS = 100_000
 
 
 class LinearMotor(Block):
@@ -137,6 +139,10 @@ class LinearMotor(Block):
         need = math.ceil(h * self._local_rate() / _MAX_RATE_STEP)
         if need > n:
             n = need
+            if n > _MAX_SUBSTEPS:  # refuse (before any state change) rather than stall the host for hours
+                raise ValueError(f"a step of h = {h!r} s needs {n} RK4 sub-steps, more than {_MAX_SUBSTEPS}, "
+                                 f"for the fastest local rate {self._local_rate():.3g} 1/s; shorten the step "
+                                 "or use less stiff parameters (m, B, Fsc, sigma0, sigma1)")
         hs = h / n
         x, v, z = self.x, self.v, self.z
         if self._lugre:

@@ -1,0 +1,306 @@
+"""What a host tool sees for bad parameters, bad inputs and bad call sequences; FMU state and resets.
+
+Every FMU of ``fmus.build.FMUS`` is covered. The FMI calls run in a separate host process
+(``fmi_host.Host``): a crash of the host fails the test instead of killing pytest.
+"""
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from fmpy import read_model_description
+
+from fmi_host import Host
+from fmus.build import FMUS
+from orchestrate import master as master_mod
+from orchestrate import scenario, ssp
+from orchestrate.master import ConfigurationError, Master, RunConfig
+from orchestrate.run import RunOptions, run
+
+pytestmark = pytest.mark.fmu
+H = 0.0004
+OK, DISCARD, ERROR, FATAL = 0, 2, 3, 4
+#: parameters that exercise more of the internal state (random generators, extra state variables)
+RICH = {
+    "Plant": {"friction_model": "lugre", "noise_std": 2e-6, "force_noise_std": 0.3, "noise_seed": 7},
+}
+
+
+@pytest.fixture(scope="module")
+def host(fmu_dir):
+    h = Host(fmu_dir)
+    yield h
+    h.close()
+
+
+def variables(fmu_dir, name):
+    return {v.name: v for v in read_model_description(str(fmu_dir / f"{name}.fmu")).modelVariables}
+
+
+def messages(result, status=None):
+    return [m[2] for m in result["log"] if status is None or m[0] == status]
+
+
+def rich_calls(name):
+    return [["set", k, v] for k, v in RICH.get(name, {}).items()]
+
+
+# -- 1. bad parameters and inputs ------------------------------------------------------------------
+
+def bad_parameter_cases(vs):
+    """(name, value, fragment of the allowed range) for every kind of bad value the FMU declares."""
+    cases = []
+    reals = [v for v in vs.values() if v.causality == "parameter" and v.type == "Real"]
+    cases.append((reals[0].name, math.nan, "a finite number"))
+    cases.append((reals[-1].name, math.inf, "a finite number"))
+    bounded = [v for v in reals if v.max is not None]
+    if bounded:
+        v = bounded[0]
+        cases.append((v.name, float(v.max) * 10 + 1, "a finite number in"))
+    lower = [v for v in reals if v.min is not None]
+    if lower:
+        v = lower[-1]
+        cases.append((v.name, float(v.min) - 1.0, "a finite number in"))
+    strings = [v for v in vs.values() if v.causality == "parameter" and v.type == "String"]
+    if strings:
+        cases.append((strings[0].name, "no-such-choice", "one of"))
+    return cases
+
+
+@pytest.mark.parametrize("name", list(FMUS))
+def test_bad_parameter_is_refused_at_initialization_with_its_name(host, fmu_dir, name):
+    for pname, value, allowed in bad_parameter_cases(variables(fmu_dir, name)):
+        r = host.run(name, [["set", pname, value], ["init"], ["step", 0.0, H], ["gc"], ["reset"], ["init"],
+                            ["step", 0.0, H]])
+        assert [x["status"] for x in r] == [OK, FATAL, DISCARD, OK, OK, OK, OK], (pname, value)
+        refusal = messages(r[1], ERROR)
+        assert len(refusal) == 1 and f"parameter '{pname}' = {value!r}" in refusal[0] \
+            and f"is invalid: allowed {allowed}" in refusal[0], refusal
+        assert any("Fatal py exception" in m for m in messages(r[1], FATAL))  # pythonfmu's own line follows
+        assert "not initialized" in messages(r[2], ERROR)[0]
+
+
+def test_inconsistent_parameters_are_refused_naming_one(host):
+    # LuGre bristle deflection beyond its bound alpha0 + alpha1 (spec §1.6)
+    r = host.run("Plant", [["set", "friction_model", "lugre"], ["set", "z0", 1e-3], ["init"]])
+    assert r[-1]["status"] == FATAL
+    assert "parameter 'z0' = 0.001 is invalid: allowed |z0| <= alpha0 + alpha1" in messages(r[-1], ERROR)[0]
+
+
+@pytest.mark.parametrize("name", [n for n in FMUS if n != "Trajectory"])
+def test_nonfinite_input_is_refused_and_leaves_the_state_alone(host, fmu_dir, name):
+    vs = variables(fmu_dir, name)
+    inp = next(v.name for v in vs.values() if v.causality == "input")
+    outs = [v.name for v in vs.values() if v.causality == "output"]
+    good = host.run(name, [["init"], ["drive", 0.0, H, 5, 1], ["drive", 5 * H, H, 5, 1]])
+    bad = host.run(name, [["init"], ["drive", 0.0, H, 5, 1], ["set", inp, math.nan], ["step", 5 * H, H],
+                          ["set", inp, -math.inf], ["step", 5 * H, H], ["drive", 5 * H, H, 5, 1]]
+                   + [["get", o] for o in outs])
+    assert [x["status"] for x in bad[:7]] == [OK, OK, OK, DISCARD, OK, DISCARD, OK]
+    assert f"input '{inp}' = nan is not finite (state unchanged)" in messages(bad[3], ERROR)[0]
+    assert f"input '{inp}' = -inf is not finite" in messages(bad[5], ERROR)[0]
+    assert bad[6]["value"] == good[2]["value"]  # bit-identical: the refused steps changed nothing
+
+
+# -- 2. call sequences ------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", list(FMUS))
+def test_call_sequence_errors_are_named_and_never_crash_the_host(host, fmu_dir, name):
+    vs = variables(fmu_dir, name)
+    fixed = next(v for v in vs.values() if v.causality == "parameter" and v.type == "Real"
+                 and v.variability == "fixed")
+    out = next(v.name for v in vs.values() if v.causality == "output")
+    settable = next((v.name for v in vs.values() if v.causality == "input"), fixed.name)
+    n_vars = len(vs)
+    seq = [
+        ["step", 0.0, H],                       # 0 before initialization
+        ["exit"],                               # 1 exit without enter
+        ["setup", 0.0], ["enter"], ["enter"],   # 4 enter twice
+        ["exit"],                               # 5 ok
+        ["exit"],                               # 6 exit twice
+        ["step", 0.0, -H],                      # 7 negative step
+        ["step", 0.0, 0.0],                     # 8 zero step
+        ["step", 0.0, math.nan],                # 9 NaN step
+        ["step", 0.5, H],                       # 10 not the expected communication point
+        ["step", 0.0, H],                       # 11 ok
+        ["step", 0.0, H],                       # 12 repeated point
+        ["step", H * (1 + 1e-12), H],           # 13 ok: rounding of t0 + k h is tolerated
+        ["set", fixed.name, 1.0],               # 14 fixed parameter after initialization
+        ["setvr", "Real", n_vars + 100, 1.0],   # 15 unknown value reference
+        ["set", out, 1.0],                      # 16 output
+        ["getvr", "Boolean", vs[out].valueReference],  # 17 wrong type
+        ["gc"],                                 # 18 the host's garbage collector after 8 exceptions
+        ["terminate"],                          # 19
+        ["get", out],                           # 20 allowed after terminate (FMI 2.0)
+        ["set", settable, 0.0],                 # 21 set after terminate
+        ["step", 2 * H, H],                     # 22 step after terminate
+        ["gc"], ["reset"], ["init"], ["step", 0.0, H], ["terminate"],
+    ]
+    r = host.run(name, seq)
+    status = [x["status"] for x in r]
+    want = {0: DISCARD, 1: FATAL, 4: FATAL, 5: OK, 6: FATAL, 7: DISCARD, 8: DISCARD, 9: DISCARD, 10: DISCARD,
+            11: OK, 12: DISCARD, 13: OK, 14: FATAL, 15: FATAL, 16: FATAL, 17: FATAL, 19: OK, 20: OK, 21: FATAL,
+            22: DISCARD, 24: OK, 25: OK, 26: OK, 27: OK}
+    assert {i: status[i] for i in want} == want, status
+    needles = {
+        0: "the instance is not initialized",
+        1: "fmi2ExitInitializationMode is not allowed in state 'instantiated'",
+        4: "fmi2EnterInitializationMode is not allowed in state 'initialization mode'",
+        6: "fmi2ExitInitializationMode is not allowed in state 'stepping'",
+        7: f"communicationStepSize = {-H!r} s: allowed a finite number > 0",
+        8: "communicationStepSize = 0.0 s",
+        9: "communicationStepSize = nan s",
+        10: "doStep at t = 0.5 s refused: the expected communication point is t = 0.0 s",
+        12: f"the expected communication point is t = {H!r} s",
+        14: f"parameter '{fixed.name}' = 1.0 is invalid: allowed no change after initialization",
+        15: f"no variable with value reference {n_vars + 100}",
+        16: f"variable '{out}' is an output and cannot be set",
+        17: f"variable '{out}' (value reference {vs[out].valueReference}) is not of type Boolean",
+        21: "fmi2SetReal is not allowed in state 'terminated'",
+        22: "the instance is terminated",
+    }
+    for i, needle in needles.items():
+        errs = messages(r[i], ERROR)
+        assert errs and needle in errs[0], (i, r[i]["call"], errs)
+
+
+def test_messages_need_logging_on_or_set_debug_logging(host):
+    quiet = host.run("Plant", [["set", "m", -1.0], ["init"]], logging=False)
+    assert quiet[1]["status"] == FATAL and quiet[1]["log"] == []
+    switched = host.run("Plant", [["debuglog", 1], ["set", "m", -1.0], ["init"]], logging=False)
+    assert switched[2]["status"] == FATAL
+    assert "parameter 'm' = -1.0 is invalid" in messages(switched[2], ERROR)[0]
+
+
+def test_step_exception_fails_the_instance_until_restored(host):
+    # a 1e6 s step needs more RK4 sub-steps than the plant accepts: the core raises, the host gets Discard
+    r = host.run("Plant", [["init"], ["getstate", "s"], ["step", 0.0, 1e6], ["step", 1e6, H], ["setstate", "s"],
+                           ["step", 0.0, H]])
+    assert [x["status"] for x in r] == [OK, OK, DISCARD, DISCARD, OK, OK]
+    assert "failed" in messages(r[2], ERROR)[0] and "sub-steps" in messages(r[2], ERROR)[0]
+    assert "the instance failed earlier" in messages(r[3], ERROR)[0]
+
+
+# -- 3. state -----------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", list(FMUS))
+def test_state_restore_serialization_and_reset_rerun_bit_identically(host, name):
+    n1, n2 = 40, 60
+    r = host.run(name, rich_calls(name) + [
+        ["init"], ["drive", 0.0, H, n1, 3], ["getstate", "s1"], ["serialize", "s1"],
+        ["drive", n1 * H, H, n2, 3],                      # -> A
+        ["setstate", "s1"], ["drive", n1 * H, H, n2, 3],  # -> B
+        ["setstate", "s1"], ["drive", n1 * H, H, n2, 3],  # -> B again: a state can be restored twice
+        ["freestate", "s1"],
+        ["reset"], ["init"], ["drive", 0.0, H, 5, 9],     # another instance history, defaults
+        ["deserialize", "d", "s1.bytes"], ["setstate", "d"], ["drive", n1 * H, H, n2, 3],  # -> C
+        ["reset"]] + rich_calls(name) + [["init"], ["drive", 0.0, H, n1 + n2, 3]],          # -> full rerun
+    )
+    assert all(x["status"] == OK for x in r), [(x["call"][:2], x["status"], x["log"]) for x in r if x["status"]]
+    drives = [x["value"] for x in r if x["call"][0] == "drive"]
+    first, a, b, b2, _, c, rerun = drives
+    assert a == b == b2 == c
+    assert rerun == first + a
+    assert any(v != 0.0 for row in a for v in row)  # the trace is not trivially constant
+
+
+def test_noise_seed_makes_runs_repeatable_and_distinct(host):
+    def trace(seed):
+        r = host.run("Plant", [["set", "noise_std", 1e-6], ["set", "force_noise_std", 0.5],
+                               ["set", "noise_seed", seed], ["init"], ["drive", 0.0, H, 50, 0]])
+        return r[-1]["value"]
+
+    assert trace(1) == trace(1)
+    assert trace(1) != trace(2)
+
+
+def test_damaged_or_foreign_state_is_refused_by_set_state(host):
+    r = host.run("Trajectory", [["init"], ["getstate", "s"], ["serialize", "s"],
+                                ["deserialize", "bad", "00ff"], ["setstate", "bad"], ["gc"],
+                                ["deserialize", "cut", "53415243"], ["setstate", "cut"], ["step", 0.0, H]])
+    assert [x["status"] for x in r] == [OK, OK, OK, OK, FATAL, OK, OK, FATAL, OK]
+    assert "not a serialized state of FMU 'Trajectory' (bad header)" in messages(r[4], ERROR)[0]
+
+
+def test_state_unpickler_refuses_foreign_globals():
+    import pickle
+
+    from fmus.adapter import STATE_MAGIC, BlockSlave
+
+    class Probe(BlockSlave):
+        pass
+
+    evil = STATE_MAGIC + b"Probe\n" + pickle.dumps({"x": print})
+    assert "builtins.print" in Probe._fmu_state_from_bytes(evil)["invalid"]
+
+
+# -- 4. master faults ----------------------------------------------------------------------------------
+
+def test_fatal_mid_run_writes_partial_results_and_failure(fmu_dir, tmp_path, monkeypatch):
+    from fmpy.fmi1 import FMICallException
+
+    bind = master_mod.FmuComponent.bind
+
+    def failing_bind(self, ins, outs):
+        bind(self, ins, outs)
+        if self.name == "controller":
+            step = self.step
+
+            def step_then_fail(t, h):
+                if t >= 0.02 - 1e-12:
+                    raise FMICallException("fmi2DoStep", 4)
+                return step(t, h)
+            self.step = step_then_fail
+
+    monkeypatch.setattr(master_mod.FmuComponent, "bind", failing_bind)
+    out = run(scenario.load("ch2-p2p-pid"), RunOptions(stop_time=0.1, fmu_dir=fmu_dir, out=tmp_path, plot=False))
+    assert not out.ok
+    f = json.loads((tmp_path / "failure.json").read_text())
+    assert f["component"] == "controller" and f["call"] == "fmi2DoStep"
+    assert f["time_s"] == pytest.approx(0.02)
+    assert any("initialized Controller" in m for m in f["last_log_messages"])
+    assert len((tmp_path / "results.csv").read_text().splitlines()) == 1 + 50
+
+
+def test_every_configuration_problem_is_listed_before_anything_runs(fmu_dir, tmp_path):
+    src = (scenario.SCENARIO_DIR / "systems" / "p2p_loop.ssd").read_text()
+    bad = (src.replace('source="resources/Plant.fmu"', 'source="resources/Missing.fmu"')
+              .replace('<ssd:Connector name="v_d" kind="output"><ssc:Real unit="m/s"/>',
+                       '<ssd:Connector name="v_d" kind="input"><ssc:Integer/>')
+              .replace('endConnector="a_d"', 'endConnector="a_dd"', 1))
+    path = tmp_path / "bad.ssd"
+    path.write_text(bad)
+    system = ssp.read(path)
+    cfg = RunConfig(stop_time=0.1, fmu_dir=fmu_dir)
+    params = {"controller": {"Kf": "abc", "law": 3}, "trajectory": {"dwell": True}}
+    with pytest.raises(ConfigurationError) as e:
+        Master(system, cfg, params).run()
+    text = str(e.value)
+    for needle in ("component 'plant': FMU 'resources/Missing.fmu' not found",
+                   "connector 'v_d' is declared input in the .ssd but is an output of Trajectory",
+                   "connector 'v_d' is declared Integer in the .ssd but is of type Real",
+                   "has no variable 'a_dd'",
+                   "parameter 'Kf' = 'abc' is not a Real value",
+                   "parameter 'law' = 3 is not a String value",
+                   "parameter 'dwell' = True is not a Real value"):
+        assert needle in text, text
+    assert len(e.value.problems) >= 7
+
+
+def test_malformed_ssd_is_one_message(tmp_path):
+    path = tmp_path / "broken.ssd"
+    path.write_text("<ssd:SystemStructureDescription")
+    with pytest.raises(ssp.SSPError, match="not well-formed XML"):
+        ssp.read(path)
+    src = (scenario.SCENARIO_DIR / "systems" / "p2p_loop.ssd").read_text()
+    path.write_text(src.replace('kind="output"', 'kind="sideways"', 2))
+    with pytest.raises(ssp.SSPError) as e:
+        ssp.read(path)
+    assert len(e.value.problems) == 2 and all("sideways" in p for p in e.value.problems)
+
+
+def test_unit_mismatch_is_a_configuration_error(fmu_dir):
+    with pytest.raises(ConfigurationError, match=r"unit mismatch, m/s into m"):
+        run(scenario.load("ch2-p2p-pid"), RunOptions(stop_time=0.1, fmu_dir=fmu_dir,
+                                                     connect=("plant.v->controller.x_meas",)))
