@@ -102,6 +102,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="output folder (default runs/SCENARIO)")
     _add_run_options(p)
     p.set_defaults(func=_cmd_run)
+
+    from orchestrate import soak
+
+    soak.add_parser(sub)
     return ap
 
 

@@ -235,5 +235,47 @@ class Host:
         self.proc = None
 
 
+def _cycles(fmu_dir: Path, name: str, n: int, warmup: int) -> None:
+    """n instantiate/initialize/step/terminate/free cycles; prints RSS [MB] after warm-up and at the end."""
+    import time
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    def rss():
+        with open("/proc/self/status") as f:
+            return next(int(ln.split()[1]) / 1024.0 for ln in f if ln.startswith("VmRSS:"))
+
+    path = str(fmu_dir / f"{name}.fmu")
+    md = read_model_description(path)
+    unzip = extract(path)
+    marks = {}
+    t0 = time.perf_counter()
+    for i in range(n):
+        if i == warmup:
+            gc.collect()
+            marks["rss_after_warmup_mb"], t0 = rss(), time.perf_counter()
+        s = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName=f"i{i}")
+        s.instantiate(loggingOn=False)
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        s.doStep(0.0, 0.0004)
+        s.doStep(0.0004, 0.0004)
+        s.terminate()
+        s.freeInstance()
+    gc.collect()
+    marks["rss_end_mb"] = rss()
+    marks["cycles_measured"] = n - warmup
+    marks["ms_per_cycle"] = 1e3 * (time.perf_counter() - t0) / (n - warmup)
+    marks["growth_mb"] = marks["rss_end_mb"] - marks["rss_after_warmup_mb"]
+    marks["growth_kb_per_cycle"] = 1024 * marks["growth_mb"] / (n - warmup)
+    print(json.dumps(marks))
+
+
 if __name__ == "__main__":
-    _worker(Path(sys.argv[1]))
+    if len(sys.argv) > 2 and sys.argv[2] == "--cycles":
+        _cycles(Path(sys.argv[1]), sys.argv[3], int(sys.argv[4]), int(sys.argv[5]))
+    else:
+        _worker(Path(sys.argv[1]))

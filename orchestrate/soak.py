@@ -1,0 +1,202 @@
+"""Soak test: the closed loop for a long simulated time, watching memory, step time and tracking error.
+
+``orchestrate soak --sim-time 3600`` runs a scenario (default ch2-p2p-pid, through the FMUs) for one
+simulated hour and reports, per window of ``--window`` simulated seconds, the resident memory, the wall
+time per step and the largest |tracking error|; then whether memory and step time stayed flat and the
+error bounded, comparing the first and the last windows. Exit status 1 if not.
+
+The loop is the master's Gauss–Seidel scheme over the master's own components (same loading, checks,
+ordering, parameter setting, initialization and exchange buffers), but it streams: the master records
+every step in memory (one hour at 2.5 kHz is 9e6 rows), which a soak must not do.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+#: a soak passes if, from the first window to the last, memory grows less than this [MB] ...
+RSS_GROWTH_MB = 10.0
+#: ... the wall time per step grows by less than this factor ...
+STEP_TIME_RATIO = 1.25
+#: ... and the largest |error| of the last window is within this factor of the first windows' largest
+ERROR_RATIO = 1.5
+
+
+class SoakError(RuntimeError):
+    """The closed loop failed during the soak (a component refused a step)."""
+
+
+def rss_mb() -> float:
+    """Resident set size of this process [MB], from /proc/self/status."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def soak(scenario_name: str = "ch2-p2p-pid", sim_time: float = 3600.0, window: float = 60.0,
+         fmu_dir: Path | None = None, backend: str = "fmu", progress=None) -> dict:
+    from orchestrate import scenario as scenario_mod
+    from orchestrate.master import ConfigurationError, Master, RunConfig, _FmuLog, _order
+    from orchestrate.run import fmu_dir as default_fmu_dir
+
+    scen = scenario_mod.load(scenario_name)
+    system = scen.system()
+    h = scen.step_size
+    cfg = RunConfig(stop_time=sim_time, step_size=h, backend=backend, signals=scen.signals,
+                    fmu_dir=fmu_dir or default_fmu_dir())
+    master = Master(system, cfg, scen.parameters)
+    logger = _FmuLog(False)
+    workdir = Path(tempfile.mkdtemp(prefix="sarc_soak_"))
+    live = []
+    try:
+        comps = master._load(workdir, logger)
+        ft_order, others = _order(comps, system.connections)
+        for c in comps.values():
+            c.instantiate()
+            live.append(c)
+        for comp in system.components:
+            params = dict(comp.parameters)
+            params.update(master.overrides.get(comp.name, {}))
+            comps[comp.name].set_parameters(params)
+        n = cfg.n_steps
+        for name in ft_order + others:
+            comps[name].initialize(cfg.start_time, cfg.start_time + n * h)
+        signals = {tuple(s.target.split(".", 1)): s for s in cfg.signals}
+        plans = {}
+        for name, c in comps.items():
+            ins = [k for k in system.connections if k.end_element == name]
+            sig = [s for (e, _), s in signals.items() if e == name]
+            c.bind([k.end_connector for k in ins] + [conn for (e, conn) in signals if e == name], c.outputs)
+            plans[name] = [(i, comps[k.start_element], comps[k.start_element].outputs.index(k.start_connector),
+                            k.factor, k.offset) for i, k in enumerate(ins)], \
+                [(len(ins) + j, s) for j, s in enumerate(sig)]
+        for c in comps.values():
+            c.pull()
+        pos_comp, pos_var = scen.metrics["position"].split(".", 1)
+        ref_comp, ref_var = scen.metrics["reference"].split(".", 1)
+        pos = (comps[pos_comp], comps[pos_comp].outputs.index(pos_var))
+        ref = (comps[ref_comp], comps[ref_comp].outputs.index(ref_var))
+        seq_ft = [(comps[name], plans[name]) for name in ft_order]
+        seq_st = [(comps[name], plans[name]) for name in others]
+
+        def load(c, plan, t):
+            buf = c.inbuf
+            for i, src, j, f, o in plan[0]:
+                buf[i] = src.out[j] * f + o
+            for i, s in plan[1]:
+                buf[i] = s.at(t)
+
+        per_window = max(1, int(round(window / h)))
+        windows = []
+        k = 0
+        rss0 = rss_mb()
+        t = cfg.start_time
+        while k < n:
+            k_end = min(n, k + per_window)
+            e_max = 0.0
+            w0 = time.perf_counter()
+            for kk in range(k, k_end):
+                t = cfg.start_time + kk * h
+                for c, plan in seq_ft:
+                    load(c, plan, t)
+                    c.push()
+                    c.step(t, h)
+                    c.pull()
+                for c, plan in seq_st:
+                    load(c, plan, t)
+                    c.push()
+                e = abs(pos[0].out[pos[1]] - ref[0].out[ref[1]])
+                if not e <= e_max:  # also catches NaN
+                    e_max = e
+                for c, _ in seq_st:
+                    c.step(t, h)
+                    c.pull()
+            wall = time.perf_counter() - w0
+            windows.append({"t_end_s": round(cfg.start_time + k_end * h, 6), "steps": k_end - k,
+                            "us_per_step": round(1e6 * wall / (k_end - k), 2),
+                            "max_abs_error_um": e_max * 1e6, "rss_mb": round(rss_mb(), 2)})
+            if progress is not None:
+                progress(windows[-1])
+            k = k_end
+    except Exception as e:  # noqa: BLE001 - one line for the user, like a failed run
+        if isinstance(e, ConfigurationError):
+            raise
+        raise SoakError(f"soak failed at t = {t:.6g} s: {type(e).__name__}: {e}") from e
+    finally:
+        for c in live:
+            try:
+                c.terminate()
+            except Exception:  # noqa: BLE001 - free the others regardless
+                pass
+            try:
+                c.free()
+            except Exception:  # noqa: BLE001
+                pass
+        shutil.rmtree(workdir, ignore_errors=True)
+    return _report(scenario_name, backend, sim_time, window, rss0, windows)
+
+
+def _report(scenario_name, backend, sim_time, window, rss0, windows) -> dict:
+    first, last = windows[0], windows[-1]
+    head = windows[: max(1, len(windows) // 10)]
+    # the first window includes warm-up (imports, caches): memory is judged from its end on
+    growth = last["rss_mb"] - first["rss_mb"]
+    ratio = last["us_per_step"] / first["us_per_step"]
+    e_head = max(w["max_abs_error_um"] for w in head)
+    e_all = max(w["max_abs_error_um"] for w in windows)
+    checks = {
+        "memory_flat": growth < RSS_GROWTH_MB,
+        "step_time_flat": ratio < STEP_TIME_RATIO,
+        "error_bounded": e_all == e_all and last["max_abs_error_um"] <= ERROR_RATIO * e_head,
+    }
+    return {"scenario": scenario_name, "backend": backend, "sim_time_s": sim_time, "window_s": window,
+            "rss_mb_before_loop": round(rss0, 2), "rss_mb_first_window": first["rss_mb"],
+            "rss_mb_last_window": last["rss_mb"], "rss_growth_mb": round(growth, 2),
+            "us_per_step_first_window": first["us_per_step"], "us_per_step_last_window": last["us_per_step"],
+            "step_time_ratio": round(ratio, 3),
+            "max_abs_error_um_first_windows": e_head, "max_abs_error_um_last_window": last["max_abs_error_um"],
+            "max_abs_error_um_overall": e_all, "checks": checks, "ok": all(checks.values()), "windows": windows}
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("soak", help="run the closed loop for a long simulated time; report memory, step "
+                                    "time and error at start and end")
+    p.add_argument("--scenario", default="ch2-p2p-pid")
+    p.add_argument("--sim-time", type=float, default=3600.0, help="simulated time [s] (default 3600)")
+    p.add_argument("--window", type=float, default=60.0, help="report window [s of simulated time]")
+    p.add_argument("--backend", choices=("fmu", "core"), default="fmu")
+    p.add_argument("--fmu-dir", type=Path)
+    p.add_argument("--out", type=Path, help="write the report as JSON here")
+    p.set_defaults(func=_cmd_soak)
+
+
+def _cmd_soak(args) -> int:
+    def show(w):
+        print(f"t = {w['t_end_s']:9.1f} s  {w['us_per_step']:7.2f} us/step  max|e| = "
+              f"{w['max_abs_error_um']:8.3f} um  RSS = {w['rss_mb']:7.2f} MB", flush=True)
+
+    try:
+        rep = soak(args.scenario, args.sim_time, args.window, args.fmu_dir, args.backend, show)
+    except SoakError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    summary = {k: v for k, v in rep.items() if k != "windows"}
+    print(json.dumps(summary, indent=2))
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(rep, indent=2) + "\n")
+    return 0 if rep["ok"] else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="orchestrate-soak")
+    add_parser(ap.add_subparsers(dest="command", required=True))
+    args = ap.parse_args(["soak"] + (argv or []))
+    return args.func(args)
