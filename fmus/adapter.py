@@ -41,8 +41,10 @@ follows ours), and ``do_step`` returning False becomes ``fmi2Discard``. So:
   fmi2Fatal after a message naming the call and the state; the instance stays usable by fmi2Reset.
   ``fmi2Get*`` after terminate is allowed, as FMI 2.0 allows it (final values).
 
-pythonfmu 0.7.0 forwards messages only when the instance was created with ``loggingOn = fmi2True``
-(``fmi2SetDebugLogging`` is a no-op): without it the host sees the status alone.
+pythonfmu 0.7.0 forwards messages only while logging is on (``loggingOn = fmi2True`` at fmi2Instantiate,
+or ``fmi2SetDebugLogging(fmi2True)`` later): otherwise the host sees the status alone. After a refusal
+that returned fmi2Fatal the instance still answers (fmi2Reset, or a corrected value and a second
+exitInitializationMode), although FMI 2.0 only allows fmi2FreeInstance then. See ``docs/errors.md``.
 
 State. ``fmi2GetFMUstate``/``fmi2SetFMUstate`` save and restore the complete internal state (the core's
 ``get_state``: every attribute, random generators and nested law/filter objects included; the
