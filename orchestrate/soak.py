@@ -3,7 +3,8 @@
 ``orchestrate soak --sim-time 3600`` runs a scenario (default ch2-p2p-pid, through the FMUs) for one
 simulated hour and reports, per window of ``--window`` simulated seconds, the resident memory, the wall
 time per step and the largest |tracking error|; then whether memory and step time stayed flat and the
-error bounded, comparing the first and the last windows. Exit status 1 if not.
+error bounded, comparing the first and the last windows (step time as process CPU time, which the load
+of a shared machine does not distort). Exit status 1 if not.
 
 The loop is the master's Gauss–Seidel scheme over the master's own components (same loading, checks,
 ordering, parameter setting, initialization and exchange buffers), but it streams: the master records
@@ -101,7 +102,7 @@ def soak(scenario_name: str = "ch2-p2p-pid", sim_time: float = 3600.0, window: f
         while k < n:
             k_end = min(n, k + per_window)
             e_max = 0.0
-            w0 = time.perf_counter()
+            w0, c0 = time.perf_counter(), time.process_time()
             for kk in range(k, k_end):
                 t = cfg.start_time + kk * h
                 for c, plan in seq_ft:
@@ -118,9 +119,10 @@ def soak(scenario_name: str = "ch2-p2p-pid", sim_time: float = 3600.0, window: f
                 for c, _ in seq_st:
                     c.step(t, h)
                     c.pull()
-            wall = time.perf_counter() - w0
+            wall, cpu = time.perf_counter() - w0, time.process_time() - c0
             windows.append({"t_end_s": round(cfg.start_time + k_end * h, 6), "steps": k_end - k,
                             "us_per_step": round(1e6 * wall / (k_end - k), 2),
+                            "cpu_us_per_step": round(1e6 * cpu / (k_end - k), 2),
                             "max_abs_error_um": e_max * 1e6, "rss_mb": round(rss_mb(), 2)})
             if progress is not None:
                 progress(windows[-1])
@@ -148,7 +150,8 @@ def _report(scenario_name, backend, sim_time, window, rss0, windows) -> dict:
     head = windows[: max(1, len(windows) // 10)]
     # the first window includes warm-up (imports, caches): memory is judged from its end on
     growth = last["rss_mb"] - first["rss_mb"]
-    ratio = last["us_per_step"] / first["us_per_step"]
+    # CPU time, not wall time: on a shared machine the wall time per step follows the load
+    ratio = last["cpu_us_per_step"] / first["cpu_us_per_step"]
     e_head = max(w["max_abs_error_um"] for w in head)
     e_all = max(w["max_abs_error_um"] for w in windows)
     checks = {
@@ -160,6 +163,8 @@ def _report(scenario_name, backend, sim_time, window, rss0, windows) -> dict:
             "rss_mb_before_loop": round(rss0, 2), "rss_mb_first_window": first["rss_mb"],
             "rss_mb_last_window": last["rss_mb"], "rss_growth_mb": round(growth, 2),
             "us_per_step_first_window": first["us_per_step"], "us_per_step_last_window": last["us_per_step"],
+            "cpu_us_per_step_first_window": first["cpu_us_per_step"],
+            "cpu_us_per_step_last_window": last["cpu_us_per_step"],
             "step_time_ratio": round(ratio, 3),
             "max_abs_error_um_first_windows": e_head, "max_abs_error_um_last_window": last["max_abs_error_um"],
             "max_abs_error_um_overall": e_all, "checks": checks, "ok": all(checks.values()), "windows": windows}
@@ -179,7 +184,7 @@ def add_parser(sub) -> None:
 
 def _cmd_soak(args) -> int:
     def show(w):
-        print(f"t = {w['t_end_s']:9.1f} s  {w['us_per_step']:7.2f} us/step  max|e| = "
+        print(f"t = {w['t_end_s']:9.1f} s  {w['us_per_step']:7.2f} us/step ({w['cpu_us_per_step']:.2f} CPU)  max|e| = "
               f"{w['max_abs_error_um']:8.3f} um  RSS = {w['rss_mb']:7.2f} MB", flush=True)
 
     try:
