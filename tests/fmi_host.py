@@ -13,7 +13,8 @@ Request: ``{"fmu": "Plant", "logging": true, "calls": [[name, *args], ...]}``. C
 ``serialize SLOT`` (bytes kept in the slot ``SLOT.bytes``), ``deserialize SLOT SRC`` (SRC: a slot name
 holding bytes, or a hex string), ``drive T0 H N SEED`` (N steps t_k = k H from T0; every input set before
 each step to a deterministic function of (k, SEED); returns every output after every step),
-``gc`` (force a garbage collection in the host).
+``gc`` (force a garbage collection in the host), ``refs`` (reference counts of the live adapter
+instances, their classes, log queues and module dicts: a debugging aid for pythonfmu's refcount bugs).
 """
 from __future__ import annotations
 
@@ -161,7 +162,7 @@ def _call(s, name, args, variables, slots, inputs, outputs):
     elif name == "refs":  # debugging aid: reference counts of the live adapter instances
         out = []
         for o in gc.get_objects():
-            if type(o).__name__ in ("Plant", "Trajectory", "Controller") and hasattr(o, "log_queue"):
+            if hasattr(type(o), "CORE") and hasattr(o, "log_queue"):
                 mod = sys.modules.get(type(o).__module__)
                 out.append([type(o).__name__, id(o), sys.getrefcount(o), sys.getrefcount(type(o)),
                             sys.getrefcount(o.log_queue), sys.getrefcount(mod.__dict__) if mod else None])

@@ -103,6 +103,37 @@ def test_nonfinite_input_is_refused_and_leaves_the_state_alone(host, fmu_dir, na
     assert bad[6]["value"] == good[2]["value"]  # bit-identical: the refused steps changed nothing
 
 
+def test_tunable_parameter_is_checked_and_applied_during_the_run():
+    # no FMU has a tunable parameter yet: the adapter path, in-process, on a plant whose d0 is tunable
+    import dataclasses
+
+    from fmus.adapter import BlockSlave
+    from fmus.common.block import ParameterError
+    from fmus.plant.model import LinearMotor
+
+    class TunableMotor(LinearMotor):
+        PARAMS = tuple(dataclasses.replace(p, tunable=True) if p.name == "d0" else p for p in LinearMotor.PARAMS)
+
+    class Slave(BlockSlave):
+        CORE = TunableMotor
+
+    s = Slave(instance_name="t")
+    vr = {v.name: v.value_reference for v in s.vars.values()}
+    s.setup_experiment(0.0)
+    s.enter_initialization_mode()
+    s.exit_initialization_mode()
+    s.set_real([vr["d0"]], [2.5])
+    assert s.core.cfg.d0 == 2.5 and s.get_real([vr["d0"]]) == [2.5]
+    with pytest.raises(ParameterError, match=r"parameter 'd0' = 1e\+300 is invalid"):
+        s.set_real([vr["d0"]], [1e300])
+    with pytest.raises(ParameterError, match="parameter 'm' = 1.0 is invalid: allowed no change"):
+        s.set_real([vr["m"]], [1.0])
+    assert s.core.cfg.d0 == 2.5 and s.core.cfg.m == LinearMotor.param("m").default  # old values kept
+    assert "t: parameter 'd0' = 1e+300 is invalid: allowed a finite number in [-100000, 100000] N" in \
+        [m.msg for m in s.log_queue]
+    assert s.do_step(0.0, H)
+
+
 # -- 2. call sequences ------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("name", list(FMUS))
