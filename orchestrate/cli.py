@@ -217,6 +217,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=("fmu", "core"), default="fmu")
     p.add_argument("--fmu-dir", type=Path)
     p.set_defaults(func=_cmd_identify)
+
+    from orchestrate import soak
+
+    soak.add_parser(sub)
     return ap
 
 
