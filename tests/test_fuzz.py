@@ -117,9 +117,10 @@ def call_sequences(name, core):
     ins = [p.name for p in core.INPUTS]
     outs = [p.name for p in core.OUTPUTS]
     real_params = [p.name for p in core.PARAMS if p.kind == "real"]
-    extra = [st.tuples(st.just("set"), st.sampled_from(real_params),
-                       st.sampled_from([math.nan, -1e30, 1e30, 1.0])).map(list),
-             st.tuples(st.just("get"), st.sampled_from(outs)).map(list)]
+    extra = [st.tuples(st.just("get"), st.sampled_from(outs)).map(list)]
+    if real_params:  # the Signal FMU has a string parameter only
+        extra.append(st.tuples(st.just("set"), st.sampled_from(real_params),
+                               st.sampled_from([math.nan, -1e30, 1e30, 1.0])).map(list))
     if ins:
         extra.append(st.tuples(st.just("set"), st.sampled_from(ins),
                                st.sampled_from([0.0, 0.5, math.nan, math.inf])).map(list))

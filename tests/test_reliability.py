@@ -24,6 +24,7 @@ OK, DISCARD, ERROR, FATAL = 0, 2, 3, 4
 #: parameters that exercise more of the internal state (random generators, extra state variables)
 RICH = {
     "Plant": {"friction_model": "lugre", "noise_std": 2e-6, "force_noise_std": 0.3, "noise_seed": 7},
+    "Signal": {"schedule": "0:0.5 0.0008:1.5 0.002:-2"},
 }
 
 
@@ -52,8 +53,9 @@ def bad_parameter_cases(vs):
     """(name, value, fragment of the allowed range) for every kind of bad value the FMU declares."""
     cases = []
     reals = [v for v in vs.values() if v.causality == "parameter" and v.type == "Real"]
-    cases.append((reals[0].name, math.nan, "a finite number"))
-    cases.append((reals[-1].name, math.inf, "a finite number"))
+    if reals:
+        cases.append((reals[0].name, math.nan, "a finite number"))
+        cases.append((reals[-1].name, math.inf, "a finite number"))
     bounded = [v for v in reals if v.max is not None]
     if bounded:
         v = bounded[0]
@@ -63,8 +65,11 @@ def bad_parameter_cases(vs):
         v = lower[-1]
         cases.append((v.name, float(v.min) - 1.0, "a finite number in"))
     strings = [v for v in vs.values() if v.causality == "parameter" and v.type == "String"]
-    if strings:
+    if strings and "schedule" not in vs:
         cases.append((strings[0].name, "no-such-choice", "one of"))
+    if "schedule" in vs:  # the Signal FMU's only parameter: a free-form string with a grammar
+        cases.append(("schedule", "3 then 1", "'time:value ...' pairs"))
+    assert cases, "no bad-parameter case for this FMU"
     return cases
 
 
@@ -88,7 +93,7 @@ def test_inconsistent_parameters_are_refused_naming_one(host):
     assert "parameter 'z0' = 0.001 is invalid: allowed |z0| <= alpha0 + alpha1" in messages(r[-1], ERROR)[0]
 
 
-@pytest.mark.parametrize("name", [n for n in FMUS if n != "Trajectory"])
+@pytest.mark.parametrize("name", [n for n in FMUS if n not in ("Trajectory", "Signal")])  # no inputs
 def test_nonfinite_input_is_refused_and_leaves_the_state_alone(host, fmu_dir, name):
     vs = variables(fmu_dir, name)
     inp = next(v.name for v in vs.values() if v.causality == "input")
@@ -139,10 +144,13 @@ def test_tunable_parameter_is_checked_and_applied_during_the_run():
 @pytest.mark.parametrize("name", list(FMUS))
 def test_call_sequence_errors_are_named_and_never_crash_the_host(host, fmu_dir, name):
     vs = variables(fmu_dir, name)
-    fixed = next(v for v in vs.values() if v.causality == "parameter" and v.type == "Real"
-                 and v.variability == "fixed")
+    fixed = next((v for v in vs.values() if v.causality == "parameter" and v.type == "Real"
+                  and v.variability == "fixed"),
+                 next(v for v in vs.values() if v.causality == "parameter" and v.variability == "fixed"))
+    fixed_value = 1.0 if fixed.type == "Real" else "0:1"
     out = next(v.name for v in vs.values() if v.causality == "output")
-    settable = next((v.name for v in vs.values() if v.causality == "input"), fixed.name)
+    settable = next((v for v in vs.values() if v.causality == "input"), fixed)
+    settable_value = 0.0 if settable.type == "Real" else "0:2"
     n_vars = len(vs)
     seq = [
         ["step", 0.0, H],                       # 0 before initialization
@@ -157,14 +165,14 @@ def test_call_sequence_errors_are_named_and_never_crash_the_host(host, fmu_dir, 
         ["step", 0.0, H],                       # 11 ok
         ["step", 0.0, H],                       # 12 repeated point
         ["step", H * (1 + 1e-12), H],           # 13 ok: rounding of t0 + k h is tolerated
-        ["set", fixed.name, 1.0],               # 14 fixed parameter after initialization
+        ["set", fixed.name, fixed_value],       # 14 fixed parameter after initialization
         ["setvr", "Real", n_vars + 100, 1.0],   # 15 unknown value reference
         ["set", out, 1.0],                      # 16 output
         ["getvr", "Boolean", vs[out].valueReference],  # 17 wrong type
         ["gc"],                                 # 18 the host's garbage collector after 8 exceptions
         ["terminate"],                          # 19
         ["get", out],                           # 20 allowed after terminate (FMI 2.0)
-        ["set", settable, 0.0],                 # 21 set after terminate
+        ["set", settable.name, settable_value],  # 21 set after terminate
         ["step", 2 * H, H],                     # 22 step after terminate
         ["gc"], ["reset"], ["init"], ["step", 0.0, H], ["terminate"],
     ]
@@ -184,11 +192,11 @@ def test_call_sequence_errors_are_named_and_never_crash_the_host(host, fmu_dir, 
         9: "communicationStepSize = nan s",
         10: "doStep at t = 0.5 s refused: the expected communication point is t = 0.0 s",
         12: f"the expected communication point is t = {H!r} s",
-        14: f"parameter '{fixed.name}' = 1.0 is invalid: allowed no change after initialization",
+        14: f"parameter '{fixed.name}' = {fixed_value!r} is invalid: allowed no change after initialization",
         15: f"no variable with value reference {n_vars + 100}",
         16: f"variable '{out}' is an output and cannot be set",
         17: f"variable '{out}' (value reference {vs[out].valueReference}) is not of type Boolean",
-        21: "fmi2SetReal is not allowed in state 'terminated'",
+        21: f"fmi2Set{settable.type} is not allowed in state 'terminated'",
         22: "the instance is terminated",
     }
     for i, needle in needles.items():
