@@ -91,6 +91,7 @@ class LinearMotor(Block):
         self._lugre = c.friction_model == "lugre"
         self.x, self.v, self.z = c.x0, c.v0, (c.z0 if self._lugre else 0.0)
         self._f_noise = 0.0
+        self._n_for_h, self._n_cv = None, 0
         self._publish()
 
     # -- dynamics -----------------------------------------------------------------------------------
@@ -123,6 +124,9 @@ class LinearMotor(Block):
         return max(c.Fsc * _SF_SLOPE0 / c.m, c.B / c.m)
 
     def step(self, t: float, h: float) -> None:
+        # The RK4 loops are written out with the constants hoisted (no method call or cfg lookup per
+        # stage); every expression keeps the evaluation order of _accel_cv / _rates_lugre, so the
+        # numbers are bit-identical to calling them.
         c = self.cfg
         ua = self.u + self.u_dist
         if ua > c.u_max:
@@ -133,37 +137,86 @@ class LinearMotor(Block):
         if c.force_noise_std:
             self._f_noise = self._rng.gauss(0.0, c.force_noise_std)
         f_in = c.Kf * ua + c.d0 + self.F_ext + self._f_noise
-        n = c.substeps or (40 if self._lugre else 10)
-        need = math.ceil(h * self._local_rate() / _MAX_RATE_STEP)
-        if need > n:
-            n = need
-        hs = h / n
-        x, v, z = self.x, self.v, self.z
         if self._lugre:
-            rates = self._rates_lugre
+            n = c.substeps or 40
+            need = math.ceil(h * self._local_rate() / _MAX_RATE_STEP)
+            if need > n:
+                n = need
+        elif h == self._n_for_h:
+            n = self._n_cv
+        else:  # the Coulomb–viscous rate bound is constant: count the sub-steps once per step size
+            n = c.substeps or 10
+            need = math.ceil(h * self._local_rate() / _MAX_RATE_STEP)
+            if need > n:
+                n = need
+            self._n_for_h, self._n_cv = h, n
+        hs = h / n
+        hh = 0.5 * hs
+        hs6 = hs / 6.0
+        x, v, z = self.x, self.v, self.z
+        m, atan, sin = c.m, math.atan, math.sin
+        cog, lam = c.cogging_amplitude, c.cogging_period
+        if self._lugre:
+            exp = math.exp
+            vs, al0, al1, s0, s1, al2 = c.v_s, c.alpha0, c.alpha1, c.sigma0, c.sigma1, c.alpha2
             for _ in range(n):
-                a1, dz1, _f = rates(x, v, z, f_in)
-                a2, dz2, _f = rates(x + 0.5 * hs * v, v + 0.5 * hs * a1, z + 0.5 * hs * dz1, f_in)
-                v2 = v + 0.5 * hs * a1
-                a3, dz3, _f = rates(x + 0.5 * hs * v2, v + 0.5 * hs * a2, z + 0.5 * hs * dz2, f_in)
-                v3 = v + 0.5 * hs * a2
-                a4, dz4, _f = rates(x + hs * v3, v + hs * a3, z + hs * dz3, f_in)
+                r = v / vs
+                dz1 = v - abs(v) * z / (al0 + al1 * exp(-r * r))
+                f = f_in - (s0 * z + s1 * dz1 + al2 * v)
+                if cog:
+                    f += cog * sin(_TWO_PI * x / lam)
+                a1 = f / m
+                v2 = v + hh * a1
+                z2 = z + hh * dz1
+                r = v2 / vs
+                dz2 = v2 - abs(v2) * z2 / (al0 + al1 * exp(-r * r))
+                f = f_in - (s0 * z2 + s1 * dz2 + al2 * v2)
+                if cog:
+                    f += cog * sin(_TWO_PI * (x + hh * v) / lam)
+                a2 = f / m
+                v3 = v + hh * a2
+                z3 = z + hh * dz2
+                r = v3 / vs
+                dz3 = v3 - abs(v3) * z3 / (al0 + al1 * exp(-r * r))
+                f = f_in - (s0 * z3 + s1 * dz3 + al2 * v3)
+                if cog:
+                    f += cog * sin(_TWO_PI * (x + hh * v2) / lam)
+                a3 = f / m
                 v4 = v + hs * a3
-                x += hs / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
-                v += hs / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-                z += hs / 6.0 * (dz1 + 2.0 * dz2 + 2.0 * dz3 + dz4)
+                z4 = z + hs * dz3
+                r = v4 / vs
+                dz4 = v4 - abs(v4) * z4 / (al0 + al1 * exp(-r * r))
+                f = f_in - (s0 * z4 + s1 * dz4 + al2 * v4)
+                if cog:
+                    f += cog * sin(_TWO_PI * (x + hs * v3) / lam)
+                a4 = f / m
+                x += hs6 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+                v += hs6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+                z += hs6 * (dz1 + 2.0 * dz2 + 2.0 * dz3 + dz4)
         else:
-            acc = self._accel_cv
-            for _ in range(n):
-                a1 = acc(x, v, f_in)
-                v2 = v + 0.5 * hs * a1
-                a2 = acc(x + 0.5 * hs * v, v2, f_in)
-                v3 = v + 0.5 * hs * a2
-                a3 = acc(x + 0.5 * hs * v2, v3, f_in)
-                v4 = v + hs * a3
-                a4 = acc(x + hs * v3, v4, f_in)
-                x += hs / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
-                v += hs / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            B, K = c.B, c.Fsc * _SF_K
+            if cog:
+                for _ in range(n):
+                    a1 = (f_in - B * v - K * atan(SF_GAIN * v) + cog * sin(_TWO_PI * x / lam)) / m
+                    v2 = v + hh * a1
+                    a2 = (f_in - B * v2 - K * atan(SF_GAIN * v2) + cog * sin(_TWO_PI * (x + hh * v) / lam)) / m
+                    v3 = v + hh * a2
+                    a3 = (f_in - B * v3 - K * atan(SF_GAIN * v3) + cog * sin(_TWO_PI * (x + hh * v2) / lam)) / m
+                    v4 = v + hs * a3
+                    a4 = (f_in - B * v4 - K * atan(SF_GAIN * v4) + cog * sin(_TWO_PI * (x + hs * v3) / lam)) / m
+                    x += hs6 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+                    v += hs6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            else:
+                for _ in range(n):
+                    a1 = (f_in - B * v - K * atan(SF_GAIN * v)) / m
+                    v2 = v + hh * a1
+                    a2 = (f_in - B * v2 - K * atan(SF_GAIN * v2)) / m
+                    v3 = v + hh * a2
+                    a3 = (f_in - B * v3 - K * atan(SF_GAIN * v3)) / m
+                    v4 = v + hs * a3
+                    a4 = (f_in - B * v4 - K * atan(SF_GAIN * v4)) / m
+                    x += hs6 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+                    v += hs6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         self.x, self.v, self.z = x, v, z
         self._publish(f_in)
 
