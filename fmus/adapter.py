@@ -27,6 +27,7 @@ first, category ``logStatusError``, as ``<instance>: parameter '<name>' = <value
 from __future__ import annotations
 
 import math
+import operator
 from typing import ClassVar
 from xml.etree.ElementTree import Element, SubElement
 
@@ -136,6 +137,9 @@ class BlockSlave(Fmi2Slave):
                 port.name, port.unit, causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
                 description=port.description, initial=Fmi2Initial.calculated,
                 getter=self._attr_getter(port.name)))
+        names = [port.name for port in core.INPUTS]
+        self._input_values = (operator.attrgetter(*names) if len(names) > 1 else
+                              (lambda c, n=names[0]: (getattr(c, n),)) if names else (lambda c: ()))
 
     # -- variable plumbing ---------------------------------------------------------------------------
     def _attr_getter(self, name):
@@ -172,6 +176,30 @@ class BlockSlave(Fmi2Slave):
         raise err
 
     # -- FMI calls -----------------------------------------------------------------------------------
+    # pythonfmu's get_real/set_real test every variable with isinstance(var, Real), which for a subclass
+    # of Real (our _UnitReal) goes through ABCMeta.__instancecheck__: ~0.2 µs a variable, several µs per
+    # closed-loop step. Same behaviour here with the accessors looked up once; any other reference
+    # falls back to pythonfmu's own method and its TypeError.
+    def get_real(self, vrs):
+        get = self.__dict__.get("_real_getters")
+        if get is None:
+            get = self._real_getters = {vr: v.getter for vr, v in self.vars.items() if isinstance(v, Real)}
+        try:
+            return [float(get[vr]()) for vr in vrs]
+        except KeyError:
+            return super().get_real(vrs)
+
+    def set_real(self, vrs, values):
+        put = self.__dict__.get("_real_setters")
+        if put is None:
+            put = self._real_setters = {vr: v.setter for vr, v in self.vars.items()
+                                        if isinstance(v, Real) and v.setter is not None}
+        try:
+            for vr, value in zip(vrs, values):
+                put[vr](value)
+        except KeyError:
+            super().set_real(vrs, values)
+
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self._t0 = start_time
 
@@ -193,6 +221,9 @@ class BlockSlave(Fmi2Slave):
             self.log(f"{self.instance_name}: doStep before initialization", Fmi2Status.error, "logStatusError")
             return False
         core = self.core
+        if all(map(math.isfinite, self._input_values(core))):
+            core.step(current_time, step_size)
+            return True
         for port in self.CORE.INPUTS:
             if not math.isfinite(getattr(core, port.name)):
                 self.log(f"{self.instance_name}: input '{port.name}' = {getattr(core, port.name)!r} at "

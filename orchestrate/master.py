@@ -98,6 +98,8 @@ class RunConfig:
     fmu_dir: Path | None = None
     #: forward FMU log messages of status OK too (debug)
     verbose_fmu_log: bool = False
+    #: keep every step's wall time in ``Result.step_wall`` (benchmarks)
+    record_step_times: bool = False
 
     def __post_init__(self):
         problems = []
@@ -128,6 +130,10 @@ class Result:
     wall_s: float
     failure: dict | None = None
     log_messages: dict[str, list[str]] = field(default_factory=dict)
+    #: wall time of the stepping loop alone (no instantiation, initialization or teardown) [s]
+    loop_s: float | None = None
+    #: wall time of each step [s], when ``RunConfig.record_step_times``
+    step_wall: np.ndarray | None = None
 
     def __getitem__(self, name: str) -> np.ndarray:
         try:
@@ -222,6 +228,7 @@ class FmuComponent:
         self.input_deps = deps
         self._unzip = _extract_once(path)
         self.slave = None
+        self.fatal = False
 
     def var(self, name: str):
         return self.vars.get(name)
@@ -252,35 +259,107 @@ class FmuComponent:
         self.slave.enterInitializationMode()
         self.slave.exitInitializationMode()
 
-    def bind(self, in_names: list[str], out_names: list[str]):
-        """Resolve value references once and preallocate the exchange buffers."""
+    def bind(self, in_names: list[str], out_names: list[str], cur, offset: int, routes: list, h: float):
+        """Preallocate the exchange and build the per-step closures (see :func:`_route_plan`).
+
+        Outputs are read by fmi2GetReal straight into ``cur[offset:offset + len(out_names)]``; inputs are
+        gathered from ``cur`` along ``routes`` into one preallocated array and sent with one fmi2SetReal.
+        The FMI functions are called through their raw ctypes pointers (fmpy's wrappers rebuild
+        arguments and look up loggers on every call); the status is checked here and a failure raises
+        fmpy's FMICallException naming the function, as fmpy's wrappers would.
+        """
+        from fmpy.fmi1 import FMICallException
         from fmpy.fmi2 import fmi2Real, fmi2ValueReference
 
-        self._n_in, self._n_out = len(in_names), len(out_names)
-        self._in_vr = (fmi2ValueReference * self._n_in)(*[self.vars[n].valueReference for n in in_names])
-        self._in_val = (fmi2Real * self._n_in)()
-        self._out_vr = (fmi2ValueReference * self._n_out)(*[self.vars[n].valueReference for n in out_names])
-        self._out_buf = (fmi2Real * self._n_out)()
-        self.inbuf = self._in_val
-        self.out = self._out_buf
-        self.out_np = np.ctypeslib.as_array(self._out_buf) if self._n_out else np.empty(0)
-        comp = self.slave.component
-        set_real, get_real, do_step = self.slave.fmi2SetReal, self.slave.fmi2GetReal, self.slave.fmi2DoStep
-        in_vr, in_val, n_in = self._in_vr, self._in_val, self._n_in
-        out_vr, out_buf, n_out = self._out_vr, self._out_buf, self._n_out
-        # fmpy's wrapped C functions check the status and raise FMICallException naming the function
-        self.push = (lambda: set_real(comp, in_vr, n_in, in_val)) if n_in else (lambda: None)
-        self.pull = (lambda: get_real(comp, out_vr, n_out, out_buf)) if n_out else (lambda: None)
-        self.step = lambda t, h: do_step(comp, t, h, 1)
+        n_in, n_out = len(in_names), len(out_names)
+        in_vr = (fmi2ValueReference * n_in)(*[self.vars[n].valueReference for n in in_names])
+        ib = (fmi2Real * n_in)()
+        out_vr = (fmi2ValueReference * n_out)(*[self.vars[n].valueReference for n in out_names])
+        ob = (fmi2Real * n_out).from_buffer(cur, offset * ctypes.sizeof(fmi2Real))
+        self.inbuf, self.out = ib, ob
+        real_io = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(fmi2ValueReference),
+                                   ctypes.c_size_t, ctypes.POINTER(fmi2Real))
+        step_t = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+        dll = self.slave.dll
+        set_real, get_real = real_io(("fmi2SetReal", dll)), real_io(("fmi2GetReal", dll))
+        do_step = step_t(("fmi2DoStep", dll))
+        comp = ctypes.c_void_p(self.slave.component)
+        load = _fmu_loader(ib, routes, cur)
 
+        def push():
+            if n_in:
+                st = set_real(comp, in_vr, n_in, ib)
+                if st > 1:
+                    raise FMICallException("fmi2SetReal", st)
+
+        def pull():
+            if n_out:
+                st = get_real(comp, out_vr, n_out, ob)
+                if st > 1:
+                    raise FMICallException("fmi2GetReal", st)
+
+        def step(t, h=h):
+            st = do_step(comp, t, h, 1)
+            if st > 1:
+                raise FMICallException("fmi2DoStep", st)
+
+        # the hot-loop closures: one Python call per component and phase
+        def load_push():
+            load()
+            if n_in:
+                st = set_real(comp, in_vr, n_in, ib)
+                if st > 1:
+                    raise FMICallException("fmi2SetReal", st)
+
+        def step_pull(t):
+            st = do_step(comp, t, h, 1)
+            if st > 1:
+                raise FMICallException("fmi2DoStep", st)
+            if n_out:
+                st = get_real(comp, out_vr, n_out, ob)
+                if st > 1:
+                    raise FMICallException("fmi2GetReal", st)
+
+        def push_step_pull(t):
+            if n_in:
+                st = set_real(comp, in_vr, n_in, ib)
+                if st > 1:
+                    raise FMICallException("fmi2SetReal", st)
+            st = do_step(comp, t, h, 1)
+            if st > 1:
+                raise FMICallException("fmi2DoStep", st)
+            if n_out:
+                st = get_real(comp, out_vr, n_out, ob)
+                if st > 1:
+                    raise FMICallException("fmi2GetReal", st)
+
+        def exchange(t):
+            load()
+            if n_in:
+                st = set_real(comp, in_vr, n_in, ib)
+                if st > 1:
+                    raise FMICallException("fmi2SetReal", st)
+            st = do_step(comp, t, h, 1)
+            if st > 1:
+                raise FMICallException("fmi2DoStep", st)
+            if n_out:
+                st = get_real(comp, out_vr, n_out, ob)
+                if st > 1:
+                    raise FMICallException("fmi2GetReal", st)
+
+        self.load, self.push, self.step, self.pull = load, push, step, pull
+        self.load_push, self.step_pull, self.push_step_pull, self.exchange = load_push, step_pull, push_step_pull, exchange
+
+    # After fmi2Fatal the FMI standard allows no further call on the instance; pythonfmu's binary
+    # crashes (intermittently) on fmi2Terminate after a fatal exitInitializationMode. Leak it instead.
     def terminate(self):
-        if self.slave is not None:
+        if self.slave is not None and not self.fatal:
             self.slave.terminate()
 
     def free(self):
-        if self.slave is not None:
+        if self.slave is not None and not self.fatal:
             self.slave.freeInstance()
-            self.slave = None
+        self.slave = None
 
 
 class CoreComponent:
@@ -309,24 +388,47 @@ class CoreComponent:
         self.core = self.cls(**self.params)
         self.core.initialize(t0)
 
-    def bind(self, in_names: list[str], out_names: list[str]):
+    def bind(self, in_names: list[str], out_names: list[str], cur, offset: int, routes: list, h: float):
+        """Same closures as :meth:`FmuComponent.bind`; inputs are set on the core's attributes directly."""
+        import operator
+
         core = self.core
-        self.inbuf = [0.0] * len(in_names)
-        self.out_np = np.zeros(len(out_names))
-        self.out = self.out_np
-        inbuf, out = self.inbuf, self.out_np
-        pairs_in = list(enumerate(in_names))
-        pairs_out = list(enumerate(out_names))
+        n_out = len(out_names)
+        ob = (ctypes.c_double * n_out).from_buffer(cur, offset * ctypes.sizeof(ctypes.c_double))
+        self.inbuf, self.out = None, ob
+        load = _core_loader(core, in_names, routes, cur)
+        core_step = core.step
+        if n_out > 1:
+            outputs = operator.attrgetter(*out_names)
+
+            def pull():
+                ob[:] = outputs(core)
+        elif n_out == 1:
+            name = out_names[0]
+
+            def pull():
+                ob[0] = getattr(core, name)
+        else:
+            def pull():
+                pass
 
         def push():
-            for i, n in pairs_in:
-                setattr(core, n, inbuf[i])
+            pass
 
-        def pull():
-            for i, n in pairs_out:
-                out[i] = getattr(core, n)
+        def step(t, h=h):
+            core_step(t, h)
 
-        self.push, self.pull, self.step = push, pull, core.step
+        def step_pull(t):
+            core_step(t, h)
+            pull()
+
+        def exchange(t):
+            load()
+            core_step(t, h)
+            pull()
+
+        self.load, self.push, self.step, self.pull = load, push, step, pull
+        self.load_push, self.step_pull, self.push_step_pull, self.exchange = load, step_pull, step_pull, exchange
 
     def terminate(self):
         pass
@@ -381,6 +483,68 @@ def _order(comps: dict, conns: list[Connection]) -> tuple[list[str], list[str]]:
         visit(n, [])
     order.reverse()
     return order, [n for n in comps if n not in edges]
+
+
+def _fmu_loader(ib, routes: list, cur):
+    """``load()`` copying the routed values ``cur[j] * factor + offset`` into the input array ``ib``."""
+    import operator
+
+    plain = [(i, j) for i, j, f, o in routes if f == 1.0 and o == 0.0]
+    lin = [(i, j, f, o) for i, j, f, o in routes if not (f == 1.0 and o == 0.0)]
+    if not routes:
+        def load():
+            pass
+    elif not lin and len(plain) >= 2 and [i for i, _ in plain] == list(range(len(ib))):
+        gather = operator.itemgetter(*[j for _, j in plain])
+
+        def load():
+            ib[:] = gather(cur)
+    else:
+        def load():
+            for i, j in plain:
+                ib[i] = cur[j]
+            for i, j, f, o in lin:
+                ib[i] = cur[j] * f + o
+    return load
+
+
+def _core_loader(core, in_names: list[str], routes: list, cur):
+    """``load()`` setting the routed values on the core's input attributes."""
+    plain = [(in_names[i], j) for i, j, f, o in routes if f == 1.0 and o == 0.0]
+    lin = [(in_names[i], j, f, o) for i, j, f, o in routes if not (f == 1.0 and o == 0.0)]
+
+    def load():
+        for name, j in plain:
+            setattr(core, name, cur[j])
+        for name, j, f, o in lin:
+            setattr(core, name, cur[j] * f + o)
+    return load
+
+
+def _signal_events(signals, cols: list[int], t0: float, h: float, n: int) -> list[tuple[int, list]]:
+    """Steps at which some signal changes value: [(k, [(column, value), ...]), ...], k ascending.
+
+    ``Signal.at(t0 + k h)`` is piecewise constant and its piece index non-decreasing in k, so the change
+    points are found by bisection on k with ``Signal.at``'s own rule: exactly the values a per-step
+    call would give, without a per-step call.
+    """
+    by_k: dict[int, list] = {}
+    for s, c in zip(signals, cols):
+        def piece(k, s=s):
+            return bisect.bisect_right(s.times, t0 + k * h + 1e-12)
+
+        k = 0
+        while k < n:
+            by_k.setdefault(k, []).append((c, s.at(t0 + k * h)))
+            p, lo, hi = piece(k), k, n  # piece(lo) == p; find the first k with a later piece
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                if piece(mid) > p:
+                    hi = mid
+                else:
+                    lo = mid
+            k = hi
+    return sorted(by_k.items())
 
 
 class Master:
@@ -483,6 +647,7 @@ class Master:
         data = None
         columns: list[str] = []
         failure = None
+        stamps = loop0 = loop1 = None
         wall0 = time.perf_counter()
         phase, current, t = "load", None, cfg.start_time
         try:
@@ -505,92 +670,85 @@ class Master:
                 current = name
                 comps[name].initialize(cfg.start_time, t_end)
 
-            # routing tables, resolved once
-            signals = {tuple(s.target.split(".", 1)): s for s in cfg.signals}
-            routes = {}
-            for name, c in comps.items():
-                ins = [k for k in self.system.connections if k.end_element == name]
-                in_names = [k.end_connector for k in ins] + [conn for (e, conn) in signals if e == name]
-                c.bind(in_names, c.outputs)
-                routes[name] = ins
-            for name, c in comps.items():
-                c.pull()
+            # Exchange layout, resolved once: ``cur`` holds every output (component by component, in
+            # column order) and then the signal values; the FMUs read their outputs straight into it,
+            # the inputs are gathered from it, and row k of the record is one copy of it.
             columns = [f"{n}.{o}" for n, c in comps.items() for o in c.outputs]
             columns += [s.target for s in cfg.signals]
-            spans, pos = {}, 0
-            for n, c in comps.items():
-                spans[n] = (pos, pos + len(c.outputs))
-                pos += len(c.outputs)
-            n = cfg.n_steps
-            data = np.full((n, len(columns)), np.nan)
-
-            def gather(name):
-                c = comps[name]
-                buf = c.inbuf
-                plan = []
-                for i, k in enumerate(routes[name]):
-                    src = comps[k.start_element]
-                    plan.append((i, src.out, src.outputs.index(k.start_connector), k.factor, k.offset))
-                sig = [(len(routes[name]) + j, s) for j, ((e, _), s) in
-                       enumerate((key, s) for key, s in signals.items() if key[0] == name)]
-                return buf, plan, sig
-
-            plans = {name: gather(name) for name in comps}
-            seq_ft = [(name, comps[name], plans[name]) for name in ft_order]
-            seq_st = [(name, comps[name], plans[name]) for name in others]
-            sig_cols = [(len(columns) - len(cfg.signals) + j, s) for j, s in enumerate(cfg.signals)]
-            span_list = [(comps[name].out_np, spans[name][0], spans[name][1]) for name in comps]
-            t0, h, jacobi = cfg.start_time, cfg.step_size, cfg.scheme == "jacobi"
-
-            def load_inputs(buf, plan, sig, t):
-                for i, out, j, f, o in plan:
-                    buf[i] = out[j] * f + o if (f != 1.0 or o != 0.0) else out[j]
-                for i, s in sig:
-                    buf[i] = s.at(t)
+            col = {name: i for i, name in enumerate(columns)}
+            cur = (ctypes.c_double * len(columns))()
+            t0, h, jacobi, n = cfg.start_time, cfg.step_size, cfg.scheme == "jacobi", cfg.n_steps
+            offset = 0
+            for name, c in comps.items():
+                ins = [k for k in self.system.connections if k.end_element == name]
+                sig = [s for s in cfg.signals if s.target.split(".", 1)[0] == name]
+                in_names = [k.end_connector for k in ins] + [s.target.split(".", 1)[1] for s in sig]
+                routes = [(i, col[f"{k.start_element}.{k.start_connector}"], k.factor, k.offset)
+                          for i, k in enumerate(ins)]
+                routes += [(len(ins) + i, col[s.target], 1.0, 0.0) for i, s in enumerate(sig)]
+                c.bind(in_names, c.outputs, cur, offset, routes, h)
+                offset += len(c.outputs)
+            for name, c in comps.items():
+                current = name
+                c.pull()
+            current = None
+            events = _signal_events(cfg.signals, [col[s.target] for s in cfg.signals], t0, h, n)
+            data = np.full((max(n, 1), len(columns)), np.nan)
+            # row k of ``data`` seen as a ctypes array, so recording is one memory copy
+            rec = (type(cur) * data.shape[0]).from_buffer(data) if columns else None
+            ft = [(name, comps[name]) for name in ft_order]
+            st = [(name, comps[name]) for name in others]
+            if jacobi:
+                seq_a = [(name, c.load) for name, c in ft + st]  # every input from the last exchange
+                seq_b = [(name, c.push_step_pull) for name, c in ft]
+                seq_c = [(name, c.push_step_pull) for name, c in st]
+            else:
+                seq_a = []
+                seq_b = [(name, c.exchange) for name, c in ft]  # each reads its inputs just before it steps
+                seq_c = [(name, c.load_push) for name, c in st]
+            seq_d = [] if jacobi else [(name, c.step_pull) for name, c in st]
+            record = rec is not None
+            stamps = np.empty(n) if cfg.record_step_times else None
+            clock = time.perf_counter
+            ev_iter = iter(events)
+            next_ev, ev_values = next(ev_iter, (n, ()))
 
             phase = "fmi2DoStep"
+            loop0 = clock()
             for k in range(n):
                 t = t0 + k * h
+                if k == next_ev:
+                    for j, v in ev_values:
+                        cur[j] = v
+                    next_ev, ev_values = next(ev_iter, (n, ()))
+                for current, load in seq_a:
+                    load()
+                for current, fn in seq_b:
+                    fn(t)
                 if jacobi:
-                    for name, c, (buf, plan, sig) in seq_ft + seq_st:
-                        load_inputs(buf, plan, sig, t)
-                    for name, c, _ in seq_ft:
-                        current = name
-                        c.push()
-                        c.step(t, h)
-                        c.pull()
-                    row = data[k]
-                    for out, a, b in span_list:
-                        row[a:b] = out
-                    for name, c, _ in seq_st:
-                        current = name
-                        c.push()
-                        c.step(t, h)
-                        c.pull()
+                    if record:
+                        rec[k] = cur
+                    for current, fn in seq_c:
+                        fn(t)
                 else:
-                    for name, c, (buf, plan, sig) in seq_ft:
-                        current = name
-                        load_inputs(buf, plan, sig, t)
-                        c.push()
-                        c.step(t, h)
-                        c.pull()
-                    for name, c, (buf, plan, sig) in seq_st:
-                        load_inputs(buf, plan, sig, t)
-                        c.push()
-                    row = data[k]
-                    for out, a, b in span_list:
-                        row[a:b] = out
-                    for name, c, _ in seq_st:
-                        current = name
-                        c.step(t, h)
-                        c.pull()
-                for col, s in sig_cols:
-                    row[col] = s.at(t)
+                    for current, fn in seq_c:
+                        fn()
+                    if record:
+                        rec[k] = cur
+                    for current, fn in seq_d:
+                        fn(t)
                 rows_done = k + 1
+                if stamps is not None:
+                    stamps[k] = clock()
+            loop1 = clock()
         except (ConfigurationError, SSPError):
             raise
         except Exception as e:  # noqa: BLE001 - every runtime failure becomes a recorded failure
+            if loop0 is not None and loop1 is None:
+                loop1 = time.perf_counter()
             name = current or "?"
+            if getattr(e, "status", None) == 4 and name in comps:  # fmi2Fatal
+                comps[name].fatal = True
             call = getattr(e, "function", None) or phase
             err = SimulationError(name, call, t, str(e), logger.messages(name))
             failure = err.as_dict()
@@ -611,5 +769,9 @@ class Master:
         if data is None:
             data = np.empty((0, len(columns)))
         times = cfg.start_time + np.arange(rows_done) * cfg.step_size
+        step_wall = None
+        if stamps is not None:
+            step_wall = np.diff(np.concatenate(([loop0], stamps[:rows_done])))
         return Result(times, columns, data[:rows_done], rows_done, wall, failure,
-                      {n: logger.messages(n) for n in comps})
+                      {n: logger.messages(n) for n in comps},
+                      loop_s=(loop1 - loop0) if loop0 is not None else None, step_wall=step_wall)
