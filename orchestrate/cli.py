@@ -82,6 +82,24 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_bench(args) -> int:
+    from orchestrate import bench
+
+    name = args.scenario or bench.default_scenario()
+    print(f"bench scenario: {name}", flush=True)
+    report = bench.run_bench(name, stop_time=args.stop_time, out=args.out, fmu_dir=args.fmu_dir,
+                             repeat=args.repeat, progress=lambda m: print(f"  {m}", file=sys.stderr, flush=True))
+    print(bench.table(report))
+    print(f"written {args.out / 'bench.json'}")
+    return 0
+
+
+def _cmd_sweep(args) -> int:
+    from orchestrate import sweep
+
+    return sweep.main(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="orchestrate", description=__doc__.splitlines()[0])
     ap.add_argument("--debug", action="store_true", help="show tracebacks and FMU debug messages")
@@ -102,6 +120,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="output folder (default runs/SCENARIO)")
     _add_run_options(p)
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("bench", help="time the closed loop against the FMI floor, fmpy, the cores and libcosim")
+    p.add_argument("--out", type=Path, default=Path("runs") / "bench", help="folder for bench.json")
+    p.add_argument("--scenario", help="default ch2-p2p-sdcarc when bundled, else ch2-p2p-pid")
+    p.add_argument("--stop-time", type=float, default=20.0, help="simulated time per row [s] (default 20)")
+    p.add_argument("--repeat", type=int, default=3, help="runs per row, fastest kept (default 3)")
+    p.add_argument("--fmu-dir", type=Path, help="where the FMUs are (default dist/fmus)")
+    p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser("sweep", help="run a grid / Monte-Carlo sweep (SPEC.toml) on parallel workers")
+    p.add_argument("spec", help="sweep spec: a .toml path or a bundled name (orchestrate/sweeps/)")
+    p.add_argument("--workers", type=int, default=None, help="local worker processes (default: CPU count)")
+    p.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://host:8786")
+    p.add_argument("--backend", choices=("dask", "processes"), default="dask",
+                   help="local executor: a Dask LocalCluster (default) or a process pool")
+    p.add_argument("--out", type=Path, help="output folder (default runs/sweeps/SPEC)")
+    p.add_argument("--fresh", action="store_true", help="discard earlier results instead of resuming")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--fmu-dir", type=Path, help="where the FMUs are (default dist/fmus)")
+    p.set_defaults(func=_cmd_sweep)
     return ap
 
 
