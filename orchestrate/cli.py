@@ -97,7 +97,13 @@ def _cmd_bench(args) -> int:
 def _cmd_sweep(args) -> int:
     from orchestrate import sweep
 
-    return sweep.main(args)
+    try:
+        return sweep.main(args)
+    except sweep.SweepError as e:
+        if args.debug:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return 2
 
 
 def build_parser() -> argparse.ArgumentParser:

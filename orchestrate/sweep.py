@@ -1,0 +1,446 @@
+"""``orchestrate sweep SPEC.toml``: many closed-loop runs of one scenario over a parameter grid or a seeded
+Monte-Carlo sample, in parallel worker processes (each with its own FMU instances).
+
+Spec (``orchestrate/sweeps/*.toml`` are bundled examples)::
+
+    description = "..."
+    scenario = ["ch2-p2p-sdcarc", "ch2-p2p-pid"]   # a name or .toml path; a list: the first that exists
+    stop_time = 10.0                   # optional, default the scenario's
+    backend = "fmu"                    # or "core" (the same cores in-process, faster)
+    metrics = ["eM_um", "eF_um"]       # columns of the summary plot (all indices are recorded)
+    samples = 20                       # Monte-Carlo draws (only with [random]); default 1
+    seed = 1                           # seed of the draws
+    [[signals]]                        # optional: replace (same target) or add scenario signals
+    target = "plant.u_dist"
+    times = [0.0, 3.0]
+    values = [0.0, 1.0]
+    [grid]                             # cartesian product of the lists
+    "plant.m" = [1.5, 3.0, 4.5, 6.0]
+    "signal.plant.u_dist.values.1" = [0.5, 1.0]
+    [random]                           # drawn per run from numpy's default_rng(seed)
+    "plant.noise_seed" = { integers = [0, 1000] }
+    "signal.plant.u_dist.times.1" = { uniform = [2.0, 4.0] }
+
+Parameter keys: ``component.parameter`` (as ``--set``; e.g. ``plant.m``, ``controller.pid.Kp``,
+``plant.noise_seed``) or ``signal.<component>.<input>.values.<i>`` / ``.times.<i>`` (entry i of a
+signal: amplitude and timing of a disturbance). Distributions: ``uniform = [lo, hi]``,
+``normal = [mean, std]``, ``integers = [lo, hi]`` (inclusive), ``choice = [...]``.
+
+Runs = grid points × samples, in a fixed order; each has an id derived from its parameters. Results go
+to ``OUT/results.csv`` (one row per run: id, parameters, status, error, metrics), appended as runs
+finish, so an interrupted sweep resumes where it stopped (rows with status ok or failed are kept, runs
+that errored are retried). A run that fails is a row with its error, never a lost sweep. At the end
+``results.parquet`` is written too when pyarrow is installed, and ``summary.png`` plots the metrics.
+
+Executors: a local Dask cluster (``--workers N`` processes, one thread each: pythonfmu FMUs of one
+process share one interpreter), a plain process pool (``--backend processes``), or an existing Dask
+distributed cluster (``--scheduler tcp://host:8786``), whose workers must have this package installed
+and the FMU folder at the same path.
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import itertools
+import json
+import logging
+import math
+import os
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+log = logging.getLogger("orchestrate")
+SWEEP_DIR = Path(__file__).resolve().parent / "sweeps"
+METRICS = ("eM_um", "eF_um", "L2e_um", "L2u_V", "Cu", "steps", "wall_s", "us_per_step")
+FIXED = ("run_id", "status", "error")
+
+
+class SweepError(ValueError):
+    """Malformed sweep spec; names the key and what is allowed."""
+
+
+@dataclass
+class Spec:
+    name: str
+    scenario: str
+    description: str = ""
+    stop_time: float | None = None
+    backend: str = "fmu"
+    metrics: tuple[str, ...] = ("eM_um", "eF_um")
+    samples: int = 1
+    seed: int = 0
+    signals: list = field(default_factory=list)
+    grid: dict = field(default_factory=dict)
+    random: dict = field(default_factory=dict)
+
+    @property
+    def keys(self) -> list[str]:
+        return list(self.grid) + [k for k in self.random if k not in self.grid]
+
+
+def _check_key(key: str, where: str) -> None:
+    if key.startswith("signal."):
+        parts = key.split(".")
+        if len(parts) != 5 or parts[3] not in ("values", "times") or not parts[4].isdigit():
+            raise SweepError(f"{where} key {key!r}: expected 'signal.<component>.<input>.values.<i>' or "
+                             "'.times.<i>'")
+    else:
+        comp, dot, param = key.partition(".")
+        if not dot or not comp or not param:
+            raise SweepError(f"{where} key {key!r}: expected 'component.parameter' or 'signal.<component>."
+                             "<input>.values.<i>'")
+
+
+_DISTS = {"uniform": 2, "normal": 2, "integers": 2, "choice": None}
+
+
+def load_spec(name_or_path: str) -> Spec:
+    from orchestrate import scenario as scenario_mod
+
+    path = Path(name_or_path)
+    if path.suffix != ".toml":
+        path = SWEEP_DIR / f"{name_or_path}.toml"
+    if not path.exists():
+        known = sorted(p.stem for p in SWEEP_DIR.glob("*.toml"))
+        raise SweepError(f"unknown sweep {name_or_path!r}; bundled: {', '.join(known)}")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise SweepError(f"{path}: {e}") from None
+    allowed = {"description", "scenario", "stop_time", "backend", "metrics", "samples", "seed", "signals", "grid",
+               "random"}
+    unknown = sorted(set(raw) - allowed)
+    if unknown:
+        raise SweepError(f"{path}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
+    cands = raw.get("scenario")
+    if cands is None:
+        raise SweepError(f"{path}: missing 'scenario'")
+    cands = [cands] if isinstance(cands, str) else list(cands)
+    chosen = None
+    for c in cands:
+        p = Path(c)
+        if (p.suffix == ".toml" and (p if p.is_absolute() else path.parent / p).exists()) or \
+                (scenario_mod.SCENARIO_DIR / f"{c}.toml").exists():
+            chosen = str(p if p.suffix != ".toml" or p.is_absolute() else path.parent / p)
+            break
+    if chosen is None:
+        raise SweepError(f"{path}: none of the scenarios {cands} exists; known: {', '.join(scenario_mod.names())}")
+    spec = Spec(name=path.stem, scenario=chosen, description=raw.get("description", ""),
+                stop_time=float(raw["stop_time"]) if "stop_time" in raw else None,
+                backend=raw.get("backend", "fmu"), metrics=tuple(raw.get("metrics", ("eM_um", "eF_um"))),
+                samples=int(raw.get("samples", 1)), seed=int(raw.get("seed", 0)),
+                signals=list(raw.get("signals", [])), grid=dict(raw.get("grid", {})),
+                random=dict(raw.get("random", {})))
+    if spec.backend not in ("fmu", "core"):
+        raise SweepError(f"{path}: backend = {spec.backend!r}: allowed 'fmu' or 'core'")
+    if spec.samples < 1:
+        raise SweepError(f"{path}: samples = {spec.samples}: must be >= 1")
+    if spec.samples > 1 and not spec.random:
+        raise SweepError(f"{path}: samples = {spec.samples} needs a [random] table")
+    for key, values in spec.grid.items():
+        _check_key(key, "[grid]")
+        if not isinstance(values, list) or not values:
+            raise SweepError(f"{path}: [grid] {key!r} must be a non-empty list of values")
+    for key, dist in spec.random.items():
+        _check_key(key, "[random]")
+        if not isinstance(dist, dict) or len(dist) != 1 or next(iter(dist)) not in _DISTS:
+            raise SweepError(f"{path}: [random] {key!r} must be one of {{uniform = [lo, hi]}}, {{normal = [mean, "
+                             "std]}, {integers = [lo, hi]}, {choice = [...]}")
+        kind, args = next(iter(dist.items()))
+        if not isinstance(args, list) or (_DISTS[kind] is not None and len(args) != _DISTS[kind]) or not args:
+            raise SweepError(f"{path}: [random] {key!r}: {kind} needs a list of "
+                             f"{_DISTS[kind] or 'one or more'} values, got {args!r}")
+    for s in spec.signals:
+        if not {"target", "times", "values"} <= set(s):
+            raise SweepError(f"{path}: [[signals]] entries need target, times and values")
+    return spec
+
+
+def runs(spec: Spec) -> list[dict]:
+    """Every run's parameters, in a fixed order (grid order, then sample index)."""
+    import numpy as np
+
+    rng = np.random.default_rng(spec.seed)
+    points = [dict(zip(spec.grid, combo)) for combo in itertools.product(*spec.grid.values())] or [{}]
+    out = []
+    for point in points:
+        for _ in range(spec.samples if spec.random else 1):
+            params = dict(point)
+            for key, dist in spec.random.items():
+                kind, a = next(iter(dist.items()))
+                if kind == "uniform":
+                    v = float(rng.uniform(a[0], a[1]))
+                elif kind == "normal":
+                    v = float(rng.normal(a[0], a[1]))
+                elif kind == "integers":
+                    v = int(rng.integers(a[0], a[1], endpoint=True))
+                else:
+                    v = a[int(rng.integers(len(a)))]
+                params[key] = v
+            out.append(params)
+    return out
+
+
+def run_id(params: dict) -> str:
+    return hashlib.sha1(json.dumps(params, sort_keys=True).encode()).hexdigest()[:12]
+
+
+# -- one run (executed in a worker process) -------------------------------------------------------------
+
+def run_one(scenario: str, params: dict, stop_time: float | None, backend: str, signals: list,
+            fmu_dir: str | None) -> dict:
+    """One run: returns its row (parameters, status, error, metrics). Never raises for a bad run."""
+    row = {"run_id": run_id(params), **params, "status": "ok", "error": ""}
+    try:
+        from orchestrate import run as run_mod
+        from orchestrate import scenario as scenario_mod
+        from orchestrate.master import Signal
+
+        scen = scenario_mod.load(scenario)
+        sigs = {s.target: [list(s.times), list(s.values)] for s in scen.signals}
+        for s in signals:
+            sigs[s["target"]] = [[float(x) for x in s["times"]], [float(x) for x in s["values"]]]
+        overrides: dict = {}
+        for key, value in params.items():
+            if key.startswith("signal."):
+                _, comp, port, what, idx = key.split(".")
+                target = f"{comp}.{port}"
+                if target not in sigs:
+                    raise KeyError(f"{key}: the scenario has no signal into {target} "
+                                   f"(signals: {', '.join(sigs) or 'none'})")
+                seq = sigs[target][0 if what == "times" else 1]
+                if int(idx) >= len(seq):
+                    raise IndexError(f"{key}: signal {target} has {len(seq)} {what}")
+                seq[int(idx)] = float(value)
+            else:
+                comp, _, param = key.partition(".")
+                overrides.setdefault(comp, {})[param] = value
+        import dataclasses
+
+        scen = dataclasses.replace(scen, signals=tuple(Signal(t, tuple(ts), tuple(vs))
+                                                       for t, (ts, vs) in sigs.items()))
+        outcome = run_mod.run(scen, run_mod.RunOptions(stop_time=stop_time, set=overrides, backend=backend,
+                                                       plot=False,
+                                                       fmu_dir=Path(fmu_dir) if fmu_dir else None))
+        failure = outcome.result.failure
+        if failure is not None:
+            # the FMU's own last complaint says why (e.g. which parameter it refused)
+            said = [m for m in failure["last_log_messages"] if not m.startswith("[OK]")][-2:]
+            row["status"], row["error"] = "failed", " | ".join([failure["message"]] + said)
+        for key in METRICS:
+            if key in outcome.metrics:
+                row[key] = outcome.metrics[key]
+    except Exception as e:  # noqa: BLE001 - a bad run is a row with its error
+        row["status"], row["error"] = "error", f"{type(e).__name__}: {e}"
+    return row
+
+
+# -- results table ---------------------------------------------------------------------------------------
+
+def _columns(spec: Spec) -> list[str]:
+    return ["run_id"] + spec.keys + ["status", "error"] + list(METRICS)
+
+
+def read_results(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+class ResultsTable:
+    """CSV appended one row at a time (flushed), so that an interrupted sweep can resume."""
+
+    def __init__(self, path: Path, columns: list[str], fresh: bool):
+        self.path, self.columns = path, columns
+        done = [] if fresh else read_results(path)
+        if done and list(done[0].keys()) != columns:
+            raise SweepError(f"{path}: its columns differ from this spec's; use --fresh or another --out")
+        #: rows kept from earlier sessions: completed runs (ok or failed); errored ones are retried
+        self.kept = {r["run_id"]: r for r in done if r["status"] in ("ok", "failed")}
+        self.f = path.open("w", newline="")
+        self.w = csv.DictWriter(self.f, fieldnames=columns, extrasaction="ignore")
+        self.w.writeheader()
+        for r in self.kept.values():
+            self.w.writerow(r)
+        self.f.flush()
+
+    def add(self, row: dict) -> None:
+        self.w.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in self.columns})
+        self.f.flush()
+
+    def close(self) -> None:
+        self.f.close()
+
+
+# -- executors -----------------------------------------------------------------------------------------
+
+def _execute(tasks: list[tuple], workers: int | None, scheduler: str | None, backend: str, progress: bool,
+             on_row) -> None:
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(tasks), disable=not progress, unit="run", file=sys.stderr, dynamic_ncols=True)
+    try:
+        if backend == "processes" and scheduler is None:
+            import concurrent.futures as cf
+            import multiprocessing
+
+            with cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                        max_tasks_per_child=None) as pool:
+                futures = [pool.submit(run_one, *t) for t in tasks]
+                for fut in cf.as_completed(futures):
+                    on_row(fut.result())
+                    bar.update()
+            return
+        from dask.distributed import Client, LocalCluster, as_completed
+
+        if not log.isEnabledFor(logging.DEBUG):  # distributed logs every worker start and stop at INFO
+            logging.getLogger("distributed").setLevel(logging.ERROR)
+
+        if scheduler is not None:
+            client, cluster = Client(scheduler, timeout=30), None
+        else:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                                   silence_logs=logging.ERROR)
+            client = Client(cluster)
+        try:
+            token = os.urandom(4).hex()
+            futures = [client.submit(run_one, *t, pure=False, key=f"sweep-{token}-{i}-{run_id(t[1])}")
+                       for i, t in enumerate(tasks)]
+            for fut in as_completed(futures):
+                try:
+                    row = fut.result()
+                except Exception as e:  # noqa: BLE001 - a lost worker is an error row, not a lost sweep
+                    i = futures.index(fut)
+                    row = {"run_id": run_id(tasks[i][1]), **tasks[i][1], "status": "error",
+                           "error": f"{type(e).__name__}: {e}"}
+                on_row(row)
+                bar.update()
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    finally:
+        bar.close()
+
+
+def sweep(spec: Spec, out: Path, workers: int | None = None, scheduler: str | None = None,
+          backend: str = "dask", fresh: bool = False, progress: bool = True, fmu_dir: Path | None = None) -> dict:
+    """Run (or resume) the sweep; returns a summary (counts, wall time, paths)."""
+    from orchestrate.run import fmu_dir as default_fmu_dir
+
+    if workers is not None and workers < 1:
+        raise SweepError(f"--workers = {workers}: must be >= 1")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    all_runs = runs(spec)
+    table = ResultsTable(out / "results.csv", _columns(spec), fresh)
+    todo = [p for p in all_runs if run_id(p) not in table.kept]
+    fmu = str(Path(fmu_dir or default_fmu_dir()).resolve())
+    tasks = [(spec.scenario, p, spec.stop_time, spec.backend, spec.signals, fmu) for p in todo]
+    counts = {"ok": 0, "failed": 0, "error": 0}
+    for r in table.kept.values():
+        counts[r["status"]] += 1
+
+    def on_row(row):
+        counts[row["status"]] = counts.get(row["status"], 0) + 1
+        table.add(row)
+
+    t0 = time.perf_counter()
+    try:
+        if tasks:
+            _execute(tasks, workers or os.cpu_count() or 1, scheduler, backend, progress, on_row)
+    finally:
+        table.close()
+    wall = time.perf_counter() - t0
+    rows = read_results(out / "results.csv")
+    order = {run_id(p): i for i, p in enumerate(all_runs)}
+    rows.sort(key=lambda r: order.get(r["run_id"], len(order)))
+    _rewrite(out / "results.csv", rows, _columns(spec))
+    parquet = _write_parquet(out / "results.parquet", rows, spec)
+    plot = summary_plot(spec, rows, out / "summary.png")
+    summary = {"spec": spec.name, "scenario": spec.scenario, "runs": len(all_runs), "ran_now": len(tasks),
+               "resumed": len(all_runs) - len(tasks), **counts, "wall_s": round(wall, 3),
+               "workers": None if scheduler else (workers or os.cpu_count()), "scheduler": scheduler,
+               "results": str(out / "results.csv"), "parquet": str(parquet) if parquet else None,
+               "plot": str(plot) if plot else None}
+    (out / "sweep.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _rewrite(path: Path, rows: list[dict], columns: list[str]) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _num(v):
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _write_parquet(path: Path, rows: list[dict], spec: Spec) -> Path | None:
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        return None
+    cols = {}
+    for c in _columns(spec):
+        vals = [r.get(c, "") for r in rows]
+        cols[c] = vals if c in FIXED else [_num(v) for v in vals]
+    pq.write_table(pa.table(cols), path)
+    return path
+
+
+def summary_plot(spec: Spec, rows: list[dict], path: Path) -> Path | None:
+    """Each metric against the first swept parameter, one line per value of the second (grid), or a
+    scatter coloured by it (Monte Carlo)."""
+    from matplotlib.figure import Figure
+
+    keys = spec.keys
+    ok = [r for r in rows if r["status"] == "ok"]
+    if not keys or not ok:
+        return None
+    x_key, c_key = keys[0], (keys[1] if len(keys) > 1 else None)
+    fig = Figure(figsize=(5.5 * len(spec.metrics), 4.2), layout="constrained")
+    axes = fig.subplots(1, len(spec.metrics), squeeze=False)[0]
+    for ax, metric in zip(axes, spec.metrics):
+        if c_key is not None and c_key in spec.grid and not spec.random:
+            for cv in spec.grid[c_key]:
+                pts = sorted((_num(r[x_key]), _num(r.get(metric))) for r in ok if _num(r[c_key]) == _num(cv))
+                if pts:
+                    ax.plot(*zip(*pts), marker="o", label=f"{c_key} = {cv}")
+            ax.legend(fontsize=8)
+        else:
+            xs = [_num(r[x_key]) for r in ok]
+            ys = [_num(r.get(metric)) for r in ok]
+            if c_key is not None:
+                sc = ax.scatter(xs, ys, c=[_num(r[c_key]) for r in ok], cmap="viridis", s=18)
+                fig.colorbar(sc, ax=ax, label=c_key)
+            else:
+                ax.scatter(xs, ys, s=18)
+        ax.set_xlabel(x_key)
+        ax.set_ylabel(metric)
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(f"{spec.name} on {Path(spec.scenario).stem}: {spec.description}"[:120], fontsize=9)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def main(args) -> int:
+    spec = load_spec(args.spec)
+    out = args.out or Path("runs") / "sweeps" / spec.name
+    where = args.scheduler or f"{args.workers or os.cpu_count()} local worker(s) ({args.backend})"
+    n = len(runs(spec))
+    print(f"sweep {spec.name}: scenario {spec.scenario}, {n} runs, backend {spec.backend}, on {where}", flush=True)
+    summary = sweep(spec, out, workers=args.workers, scheduler=args.scheduler, backend=args.backend,
+                    fresh=args.fresh, progress=not args.no_progress, fmu_dir=args.fmu_dir)
+    print(json.dumps(summary, indent=2))
+    return 0 if summary["error"] == 0 else 1
