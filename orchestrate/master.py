@@ -389,46 +389,46 @@ class CoreComponent:
         self.core.initialize(t0)
 
     def bind(self, in_names: list[str], out_names: list[str], cur, offset: int, routes: list, h: float):
-        """Same closures as :meth:`FmuComponent.bind`; inputs are set on the core's attributes directly."""
+        """Same closures as :meth:`FmuComponent.bind`; inputs are set on the core's attributes directly.
+
+        The closures are generated as straight-line code (one attribute store per routed input, one
+        C-level gather of all outputs): in-process, the exchange itself is most of what a step costs
+        besides the cores' arithmetic.
+        """
+        import keyword
         import operator
 
         core = self.core
         n_out = len(out_names)
         ob = (ctypes.c_double * n_out).from_buffer(cur, offset * ctypes.sizeof(ctypes.c_double))
         self.inbuf, self.out = None, ob
-        load = _core_loader(core, in_names, routes, cur)
-        core_step = core.step
+        env = {"core": core, "cur": cur, "ob": ob, "core_step": core.step, "h": h, "setattr": setattr}
+        load = []
+        for n, (i, j, f, o) in enumerate(routes):
+            value = f"cur[{int(j)}]" if (f == 1.0 and o == 0.0) else f"cur[{int(j)}] * f{n} + o{n}"
+            env[f"f{n}"], env[f"o{n}"], env[f"name{n}"] = f, o, in_names[i]
+            name = in_names[i]
+            load.append(f"core.{name} = {value}" if name.isidentifier() and not keyword.iskeyword(name)
+                        else f"setattr(core, name{n}, {value})")
         if n_out > 1:
-            outputs = operator.attrgetter(*out_names)
-
-            def pull():
-                ob[:] = outputs(core)
+            env["outputs"] = operator.attrgetter(*out_names)
+            pull = ["ob[:] = outputs(core)"]
         elif n_out == 1:
-            name = out_names[0]
-
-            def pull():
-                ob[0] = getattr(core, name)
+            env["out0"] = out_names[0]
+            pull = ["ob[0] = getattr(core, out0)"]
         else:
-            def pull():
-                pass
-
-        def push():
-            pass
-
-        def step(t, h=h):
-            core_step(t, h)
-
-        def step_pull(t):
-            core_step(t, h)
-            pull()
-
-        def exchange(t):
-            load()
-            core_step(t, h)
-            pull()
-
-        self.load, self.push, self.step, self.pull = load, push, step, pull
-        self.load_push, self.step_pull, self.push_step_pull, self.exchange = load, step_pull, step_pull, exchange
+            pull = []
+        src = {"load": ([], load), "pull": ([], pull), "push": ([], []), "step": (["t"], ["core_step(t, h)"]),
+               "step_pull": (["t"], ["core_step(t, h)"] + pull),
+               "exchange": (["t"], load + ["core_step(t, h)"] + pull)}
+        fns = {}
+        for fname, (args, body) in src.items():
+            code = f"def {fname}({', '.join(args)}):\n" + "".join(f"    {line}\n" for line in body or ["pass"])
+            exec(compile(code, f"<core exchange {self.name}.{fname}>", "exec"), env)  # noqa: S102 - own code
+            fns[fname] = env[fname]
+        self.load, self.push, self.step, self.pull = fns["load"], fns["push"], fns["step"], fns["pull"]
+        self.load_push, self.step_pull = fns["load"], fns["step_pull"]
+        self.push_step_pull, self.exchange = fns["step_pull"], fns["exchange"]
 
     def terminate(self):
         pass
@@ -505,19 +505,6 @@ def _fmu_loader(ib, routes: list, cur):
                 ib[i] = cur[j]
             for i, j, f, o in lin:
                 ib[i] = cur[j] * f + o
-    return load
-
-
-def _core_loader(core, in_names: list[str], routes: list, cur):
-    """``load()`` setting the routed values on the core's input attributes."""
-    plain = [(in_names[i], j) for i, j, f, o in routes if f == 1.0 and o == 0.0]
-    lin = [(in_names[i], j, f, o) for i, j, f, o in routes if not (f == 1.0 and o == 0.0)]
-
-    def load():
-        for name, j in plain:
-            setattr(core, name, cur[j])
-        for name, j, f, o in lin:
-            setattr(core, name, cur[j] * f + o)
     return load
 
 

@@ -92,6 +92,9 @@ class LinearMotor(Block):
         self.x, self.v, self.z = c.x0, c.v0, (c.z0 if self._lugre else 0.0)
         self._f_noise = 0.0
         self._n_for_h, self._n_cv = None, 0
+        # the constants step() reads, in one tuple (one attribute load instead of one per constant)
+        self._consts = (c.u_max, c.Kf, c.d0, c.m, c.cogging_amplitude, c.cogging_period, c.B, c.Fsc * _SF_K, c.Fsc,
+                        c.encoder_resolution, c.force_noise_std)
         self._publish()
 
     # -- dynamics -----------------------------------------------------------------------------------
@@ -128,15 +131,16 @@ class LinearMotor(Block):
         # stage); every expression keeps the evaluation order of _accel_cv / _rates_lugre, so the
         # numbers are bit-identical to calling them.
         c = self.cfg
+        u_max, Kf, d0, m, cog, lam, B, K, Fsc, q, f_std = self._consts
         ua = self.u + self.u_dist
-        if ua > c.u_max:
-            ua = c.u_max
-        elif ua < -c.u_max:
-            ua = -c.u_max
+        if ua > u_max:
+            ua = u_max
+        elif ua < -u_max:
+            ua = -u_max
         self.u_amp = ua
-        if c.force_noise_std:
-            self._f_noise = self._rng.gauss(0.0, c.force_noise_std)
-        f_in = c.Kf * ua + c.d0 + self.F_ext + self._f_noise
+        if f_std:
+            self._f_noise = self._rng.gauss(0.0, f_std)
+        f_in = Kf * ua + d0 + self.F_ext + self._f_noise
         if self._lugre:
             n = c.substeps or 40
             need = math.ceil(h * self._local_rate() / _MAX_RATE_STEP)
@@ -154,8 +158,7 @@ class LinearMotor(Block):
         hh = 0.5 * hs
         hs6 = hs / 6.0
         x, v, z = self.x, self.v, self.z
-        m, atan, sin = c.m, math.atan, math.sin
-        cog, lam = c.cogging_amplitude, c.cogging_period
+        atan, sin = math.atan, math.sin
         if self._lugre:
             exp = math.exp
             vs, al0, al1, s0, s1, al2 = c.v_s, c.alpha0, c.alpha1, c.sigma0, c.sigma1, c.alpha2
@@ -194,7 +197,6 @@ class LinearMotor(Block):
                 v += hs6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
                 z += hs6 * (dz1 + 2.0 * dz2 + 2.0 * dz3 + dz4)
         else:
-            B, K = c.B, c.Fsc * _SF_K
             if cog:
                 for _ in range(n):
                     a1 = (f_in - B * v - K * atan(SF_GAIN * v) + cog * sin(_TWO_PI * x / lam)) / m
@@ -218,7 +220,17 @@ class LinearMotor(Block):
                     x += hs6 * (v + 2.0 * v2 + 2.0 * v3 + v4)
                     v += hs6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         self.x, self.v, self.z = x, v, z
-        self._publish(f_in)
+        if self._lugre or c.noise_std:
+            self._publish(f_in)
+            return
+        # _publish for the Coulomb–viscous model without sensor noise, same expressions
+        s = atan(SF_GAIN * v)
+        f = f_in - B * v - K * s
+        if cog:
+            f += cog * sin(_TWO_PI * x / lam)
+        self.a = f / m
+        self.F_fric = B * v + Fsc * (_SF_K * s)
+        self.x_meas = q * math.floor(x / q + 0.5) if q > 0.0 else x
 
     def _publish(self, f_in: float | None = None) -> None:
         """Outputs at the current time; acceleration and friction with the input last applied."""

@@ -31,10 +31,12 @@ class SineSquaredMove:
         object.__setattr__(self, "Ta", Ta)
         object.__setattr__(self, "Tc", (D - V * Ta) / V)
         object.__setattr__(self, "Tm", 2.0 * Ta + (D - V * Ta) / V)
+        # per-sample constants, computed once (same expressions as before, so the same numbers)
+        object.__setattr__(self, "_w", 2.0 * math.pi / Ta)
+        object.__setattr__(self, "_x_cruise0", self._acc_phase(Ta)[0])
 
     def _acc_phase(self, t: float) -> tuple[float, float, float]:
-        A, Ta = self.A, self.Ta
-        w = 2.0 * math.pi / Ta
+        A, Ta, w = self.A, self.Ta, self._w
         s = math.sin(math.pi * t / Ta)
         a = A * s * s
         v = A * (t / 2.0 - math.sin(w * t) / (2.0 * w))
@@ -52,8 +54,7 @@ class SineSquaredMove:
         if t < self.Ta:
             x, v, a = self._acc_phase(t)
         elif t < self.Ta + self.Tc:
-            x0, _, _ = self._acc_phase(self.Ta)
-            x, v, a = x0 + self.V_eff * (t - self.Ta), self.V_eff, 0.0
+            x, v, a = self._x_cruise0 + self.V_eff * (t - self.Ta), self.V_eff, 0.0
         else:
             xs, vs, as_ = self._acc_phase(self.Tm - t)
             x, v, a = D - xs, vs, -as_
@@ -90,6 +91,7 @@ class Trajectory(Block):
         c = self.cfg
         self._move = SineSquaredMove(c.distance, c.v_max, c.a_max)
         self._period = 2.0 * (self._move.Tm + c.dwell)
+        self._half = self._move.Tm + c.dwell
         self._publish(t0)
 
     def step(self, t: float, h: float) -> None:
@@ -112,7 +114,7 @@ class Trajectory(Block):
             x, v, a = 0.0, 0.0, 0.0
         else:
             tau = math.fmod(tau, self._period)
-            half = mv.Tm + c.dwell
+            half = self._half
             if tau < half:
                 x, v, a = mv.at(tau)
             else:
