@@ -118,13 +118,14 @@ def build_noop_fmus(system: SystemStructure, fmu_dir: Path | None, dest: Path) -
     The rewired system keeps the connections, drops the parameter bindings (the no-op FMUs have no
     parameters) and points every component at its no-op FMU.
     """
+    import subprocess
+
     from fmpy import read_model_description
-    from pythonfmu.builder import FmuBuilder
 
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
     out = replace(system, components=[replace(c, parameters={}) for c in system.components])
-    problems = []
+    problems, scripts = [], []
     for comp in out.components:
         path = _resolve_source(system, comp, fmu_dir, dest)
         if path is None:
@@ -140,10 +141,17 @@ def build_noop_fmus(system: SystemStructure, fmu_dir: Path | None, dest: Path) -
         script = dest / "src" / f"noop_{comp.name.lower()}_fmu.py"
         script.parent.mkdir(parents=True, exist_ok=True)
         script.write_text(noop_script(cls, path.name, inputs, outputs, feedthrough))
-        fmu = FmuBuilder.build_FMU(script, dest=dest / f"{cls}.fmu")
-        comp.source = str(Path(fmu).resolve())
+        scripts.append((str(script), str((dest / f"{cls}.fmu").resolve())))
+        comp.source = scripts[-1][1]
     if problems:
         raise ConfigurationError(problems)
+    # Built in a fresh interpreter: once a Python FMU has run in this process, ``import pythonfmu`` may
+    # resolve to the copy inside that FMU's resources, which has no binaries to package.
+    code = ("import sys, json\nfrom pythonfmu.builder import FmuBuilder\n"
+            "for script, fmu in json.loads(sys.argv[1]):\n    FmuBuilder.build_FMU(script, dest=fmu)\n")
+    p = subprocess.run([sys.executable, "-c", code, json.dumps(scripts)], capture_output=True, text=True)
+    if p.returncode != 0:
+        raise BenchError(f"building the no-op FMUs failed: {p.stderr.strip()[-2000:]}")
     return out
 
 
@@ -162,9 +170,11 @@ class Row:
     steps: int = 0
     unavailable: str | None = None
     result: object = None
+    cpu_us_per_step: float | None = None
 
     def as_dict(self) -> dict:
-        d = {"description": self.description, "us_per_step": self.us_per_step, "rtf": self.rtf, "steps": self.steps}
+        d = {"description": self.description, "us_per_step": self.us_per_step, "rtf": self.rtf, "steps": self.steps,
+             "cpu_us_per_step": self.cpu_us_per_step}
         if self.unavailable is not None:
             d["unavailable"] = self.unavailable
         return d
@@ -183,14 +193,15 @@ def _master_row(name, description, system, parameters, cfg: RunConfig) -> Row:
         raise BenchError(f"{name}: the run failed: {result.failure['message']}")
     row = _timed(Row(name, description), result.loop_s, result.steps, cfg.step_size)
     row.result = result
+    row.cpu_us_per_step = 1e6 * result.loop_cpu_s / result.steps
     return row
 
 
-def fmpy_plain(system: SystemStructure, parameters: dict, cfg: RunConfig) -> tuple[float, np.ndarray]:
+def fmpy_plain(system: SystemStructure, parameters: dict, cfg: RunConfig) -> tuple[float, float, np.ndarray]:
     """The loop as a user script would drive it: fmpy's setReal/getReal/doStep with Python lists.
 
     Same FMUs, parameters, Gauss–Seidel order, signals and recorded columns as the master; returns
-    (stepping wall time [s], recorded data).
+    (stepping wall time [s], its CPU time [s], recorded data).
     """
     logger = _FmuLog(False)
     workdir = Path(tempfile.mkdtemp(prefix="sarc_plain_"))
@@ -236,7 +247,7 @@ def fmpy_plain(system: SystemStructure, parameters: dict, cfg: RunConfig) -> tup
                 values += [s.at(t) for s in sig]
                 slaves[name].setReal(vrs, values)
 
-        clock0 = time.perf_counter()
+        cpu0, clock0 = time.process_time(), time.perf_counter()
         for k in range(n):
             t = t0 + k * h
             for name in ft_order:
@@ -252,8 +263,8 @@ def fmpy_plain(system: SystemStructure, parameters: dict, cfg: RunConfig) -> tup
             for name in others:
                 slaves[name].doStep(t, h)
                 outs[name] = slaves[name].getReal(out_vrs[name])
-        loop_s = time.perf_counter() - clock0
-        return loop_s, data
+        loop_s, cpu_s = time.perf_counter() - clock0, time.process_time() - cpu0
+        return loop_s, cpu_s, data
     finally:
         for c in comps.values():
             if c.slave is not None:
@@ -340,9 +351,10 @@ def run_bench(scenario: str | None = None, stop_time: float = 20.0, out: Path | 
                 _master_row("core", f"{name} in-process on the core objects (master, core backend)", system,
                             scen.parameters, replace(cfg, backend="core")),
             ]
-            loop_s, plain_data = fmpy_plain(system, scen.parameters, replace(cfg, record_step_times=False))
+            loop_s, cpu_s, plain_data = fmpy_plain(system, scen.parameters, replace(cfg, record_step_times=False))
             rows.append(_timed(Row("fmpy_plain", "the same loop through fmpy's FMU2Slave setReal/getReal/doStep"),
                                loop_s, cfg.n_steps, cfg.step_size))
+            rows[-1].cpu_us_per_step = 1e6 * cpu_s / cfg.n_steps
             for row in rows:
                 if row.name not in best or row.us_per_step < best[row.name].us_per_step:
                     best[row.name] = row
@@ -360,6 +372,12 @@ def run_bench(scenario: str | None = None, stop_time: float = 20.0, out: Path | 
 
     ratios = {"loop_over_floor": ratio("loop", "floor"), "libcosim_over_loop": ratio("libcosim", "loop"),
               "loop_over_core": ratio("loop", "core"), "plain_over_loop": ratio("fmpy_plain", "loop")}
+    # the same ratios from CPU time: when other processes share the machine, wall time also counts the
+    # time this process waited for a core; CPU time does not
+    cpu = {k: r.cpu_us_per_step for k, r in best.items()}
+    ratios_cpu = {k: (cpu[a] / cpu[b] if cpu.get(a) and cpu.get(b) else None)
+                  for k, (a, b) in {"loop_over_floor": ("loop", "floor"), "loop_over_core": ("loop", "core"),
+                                    "plain_over_loop": ("fmpy_plain", "loop")}.items()}
     lat = 1e6 * loop.step_wall
     latency = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
     checks = dict(ratios, p99_us=latency["p99"])
@@ -374,7 +392,7 @@ def run_bench(scenario: str | None = None, stop_time: float = 20.0, out: Path | 
         "step_size_s": scen.step_size, "steps": cfg.n_steps, "repeat": repeat,
         "components": [c.name for c in system.components],
         "rows": {k: best[k].as_dict() for k in order},
-        "ratios": ratios, "latency_us": latency, "targets": targets,
+        "ratios": ratios, "ratios_cpu_time": ratios_cpu, "latency_us": latency, "targets": targets,
         "core_equals_loop": True, "fmpy_plain_equals_loop": plain_equal,
         "python": sys.version.split()[0], "machine": _machine(),
     }
@@ -401,15 +419,17 @@ def table(report: dict) -> str:
     """The bench table as Markdown (the README shows it)."""
     lines = [f"scenario {report['scenario']}, {report['stop_time_s']:g} s at {1 / report['step_size_s']:g} Hz "
              f"({report['steps']} steps), best of {report['repeat']}",
-             "", "| row | µs/step | real-time factor | note |", "|---|---:|---:|---|"]
+             "", "| row | µs/step | real-time factor | CPU µs/step | note |", "|---|---:|---:|---:|---|"]
     for name, r in report["rows"].items():
         note = f"unavailable: {r['unavailable']}" if r.get("unavailable") else r["description"]
-        lines.append(f"| {name} | {_fmt(r['us_per_step'], '.1f')} | {_fmt(r['rtf'], '.1f')} | {note} |")
-    lines += ["", "| ratio / latency | value | target |", "|---|---:|---|"]
+        lines.append(f"| {name} | {_fmt(r['us_per_step'], '.1f')} | {_fmt(r['rtf'], '.1f')} | "
+                     f"{_fmt(r.get('cpu_us_per_step'), '.1f')} | {note} |")
+    lines += ["", "| ratio / latency | value | from CPU time | target |", "|---|---:|---:|---|"]
     for key, v in report["ratios"].items():
         t = report["targets"].get(key)
-        lines.append(f"| {key} | {_fmt(v, '.2f')} | {t['target'] + (' met' if t['met'] else ' NOT met' if t['met'] is not None else '') if t else ''} |")
+        verdict = "" if not t else t["target"] + ("" if t["met"] is None else " met" if t["met"] else " NOT met")
+        lines.append(f"| {key} | {_fmt(v, '.2f')} | {_fmt(report['ratios_cpu_time'].get(key), '.2f')} | {verdict} |")
     lat, t = report["latency_us"], report["targets"]["p99_us"]
-    lines.append(f"| loop step p50 / p99 / max [µs] | {lat['p50']:.1f} / {lat['p99']:.1f} / {lat['max']:.0f} | "
+    lines.append(f"| loop step p50 / p99 / max [µs] | {lat['p50']:.1f} / {lat['p99']:.1f} / {lat['max']:.0f} | | "
                  f"p99 {t['target']}{' met' if t['met'] else ' NOT met'} |")
     return "\n".join(lines)

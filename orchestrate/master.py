@@ -132,6 +132,8 @@ class Result:
     log_messages: dict[str, list[str]] = field(default_factory=dict)
     #: wall time of the stepping loop alone (no instantiation, initialization or teardown) [s]
     loop_s: float | None = None
+    #: CPU time of this process over the stepping loop [s] (insensitive to other processes' load)
+    loop_cpu_s: float | None = None
     #: wall time of each step [s], when ``RunConfig.record_step_times``
     step_wall: np.ndarray | None = None
 
@@ -634,7 +636,7 @@ class Master:
         data = None
         columns: list[str] = []
         failure = None
-        stamps = loop0 = loop1 = None
+        stamps = loop0 = loop1 = cpu0 = cpu1 = None
         wall0 = time.perf_counter()
         phase, current, t = "load", None, cfg.start_time
         try:
@@ -701,6 +703,7 @@ class Master:
             next_ev, ev_values = next(ev_iter, (n, ()))
 
             phase = "fmi2DoStep"
+            cpu0 = time.process_time()
             loop0 = clock()
             for k in range(n):
                 t = t0 + k * h
@@ -728,6 +731,7 @@ class Master:
                 if stamps is not None:
                     stamps[k] = clock()
             loop1 = clock()
+            cpu1 = time.process_time()
         except (ConfigurationError, SSPError):
             raise
         except Exception as e:  # noqa: BLE001 - every runtime failure becomes a recorded failure
@@ -761,4 +765,5 @@ class Master:
             step_wall = np.diff(np.concatenate(([loop0], stamps[:rows_done])))
         return Result(times, columns, data[:rows_done], rows_done, wall, failure,
                       {n: logger.messages(n) for n in comps},
-                      loop_s=(loop1 - loop0) if loop0 is not None else None, step_wall=step_wall)
+                      loop_s=(loop1 - loop0) if loop0 is not None else None,
+                      loop_cpu_s=(cpu1 - cpu0) if cpu1 is not None else None, step_wall=step_wall)
