@@ -5,13 +5,8 @@ An FMU script only says which core it wraps (see ``fmus/plant/plant_fmu.py``)::
     class Plant(adapter.BlockSlave):
         CORE = model.LinearMotor
 
-        def __init__(self, **kwargs):  # required, see below
-            super().__init__(**kwargs)
-
-The script's class must define at least one function. pythonfmu 0.7.0's binary re-executes the script on
-every fmi2Instantiate and releases one reference too many to the module's ``__dict__``; a function
-defined in the class body (kept alive by another of its leaks) holds that reference back. Without one,
-the second instantiation in a process crashes.
+pythonfmu 0.7.0 frees the script module's namespace on every instantiation; ``BlockSlave.__init_subclass__``
+balances that (see there), so scripts need nothing special.
 
 The adapter declares one FMI variable per parameter and port of the core (with unit, range and
 description), maps inputs and outputs straight onto the core's attributes, and at
@@ -28,6 +23,7 @@ from __future__ import annotations
 
 import math
 import operator
+import sys
 from typing import ClassVar
 from xml.etree.ElementTree import Element, SubElement
 
@@ -64,7 +60,15 @@ UNITS: dict[str, dict[str, int]] = {
     "m/(s2.V)": {"kg": -1, "m": -1, "s": 1, "A": 1},
     "kg/s": {"kg": 1, "s": -1},
     "rad/s": {"s": -1},
+    "1/(s2.V2)": {"kg": -2, "m": -4, "s": 4, "A": 2},
+    "V.m/s": {"kg": 1, "m": 3, "s": -4, "A": -1},
+    "m/(s.V)": {"kg": -1, "m": -1, "s": 2, "A": 1},
+    "V/m3": {"kg": 1, "m": -1, "s": -3, "A": -1},
+    "V.s2/m3": {"kg": 1, "m": -1, "s": -1, "A": -1},
 }
+
+
+_PINNED_MODULE_DICTS: list[dict] = []
 
 
 class _UnitReal(Real):
@@ -118,6 +122,17 @@ class BlockSlave(Fmi2Slave):
         "logAll": "All messages, including informational ones.",
     }
 
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        # pythonfmu 0.7.0's fmi2Instantiate (findClass) re-executes the FMU script in its module's
+        # __dict__ and then Py_DECREFs that dict, a borrowed reference: the dict is freed while the module
+        # still uses it and the next instantiation in the process crashes (upstream issue #228). Each
+        # execution of the script's class statement lands here first, so one reference kept per
+        # execution balances that DECREF. Kept forever, like the module itself.
+        module = sys.modules.get(cls.__module__)
+        if module is not None:
+            _PINNED_MODULE_DICTS.append(module.__dict__)
+
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         core = self.CORE
@@ -125,6 +140,7 @@ class BlockSlave(Fmi2Slave):
         self._params = {p.name: p.default for p in core.PARAMS}
         self.core = core()
         self._initialized = False
+        self._advised = False
         for p in core.PARAMS:
             self.register_variable(self._param_variable(p))
         for port in core.INPUTS:
@@ -221,15 +237,18 @@ class BlockSlave(Fmi2Slave):
             self.log(f"{self.instance_name}: doStep before initialization", Fmi2Status.error, "logStatusError")
             return False
         core = self.core
-        if all(map(math.isfinite, self._input_values(core))):
-            core.step(current_time, step_size)
-            return True
-        for port in self.CORE.INPUTS:
-            if not math.isfinite(getattr(core, port.name)):
-                self.log(f"{self.instance_name}: input '{port.name}' = {getattr(core, port.name)!r} at "
-                         f"t = {current_time:.6g} s is not finite; step refused", Fmi2Status.discard,
-                         "logStatusError")
-                return False
+        if not all(map(math.isfinite, self._input_values(core))):  # one C-level pass; names the input below
+            for port in self.CORE.INPUTS:
+                if not math.isfinite(getattr(core, port.name)):
+                    self.log(f"{self.instance_name}: input '{port.name}' = {getattr(core, port.name)!r} at "
+                             f"t = {current_time:.6g} s is not finite; step refused", Fmi2Status.discard,
+                             "logStatusError")
+                    return False
+        if not self._advised:
+            # design checks that depend on the step (e.g. k_s T/m of the LuGre law) are known only now
+            self._advised = True
+            for text in getattr(core, "init_warnings", lambda h: [])(step_size):
+                self.log(f"{self.instance_name}: {text}", Fmi2Status.warning, "logStatusWarning")
         core.step(current_time, step_size)
         return True
 
@@ -237,12 +256,13 @@ class BlockSlave(Fmi2Slave):
     def to_xml(self, model_options=dict()) -> Element:  # noqa: B006 - signature of the base class
         root = super().to_xml(model_options)
         used = sorted({v.unit for v in self.vars.values() if isinstance(v, _UnitReal) and v.unit})
-        units = Element("UnitDefinitions")
-        for name in used:
-            unit = SubElement(units, "Unit", name=name)
-            SubElement(unit, "BaseUnit", {k: str(e) for k, e in UNITS[name].items()})
-        cosim = root.find("CoSimulation")
-        root.insert(list(root).index(cosim) + 1, units)
+        if used:
+            units = Element("UnitDefinitions")
+            for name in used:
+                unit = SubElement(units, "Unit", name=name)
+                SubElement(unit, "BaseUnit", {k: str(e) for k, e in UNITS[name].items()})
+            cosim = root.find("CoSimulation")
+            root.insert(list(root).index(cosim) + 1, units)
 
         index = {v.value_reference: i + 1 for i, v in enumerate(self.vars.values())}
         inputs = [index[v.value_reference] for v in self.vars.values() if v.causality == Fmi2Causality.input]

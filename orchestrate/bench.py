@@ -171,12 +171,15 @@ class Row:
     unavailable: str | None = None
     result: object = None
     cpu_us_per_step: float | None = None
+    walls_s: list | None = None
 
     def as_dict(self) -> dict:
         d = {"description": self.description, "us_per_step": self.us_per_step, "rtf": self.rtf, "steps": self.steps,
              "cpu_us_per_step": self.cpu_us_per_step}
         if self.unavailable is not None:
             d["unavailable"] = self.unavailable
+        if self.walls_s is not None:
+            d["child_walls_s"] = [round(w, 4) for w in self.walls_s]
         return d
 
 
@@ -275,9 +278,17 @@ def fmpy_plain(system: SystemStructure, parameters: dict, cfg: RunConfig) -> tup
         shutil.rmtree(workdir, ignore_errors=True)
 
 
-def _libcosim_row(system: SystemStructure, parameters: dict, cfg: RunConfig, workdir: Path) -> Row:
-    """OSP libcosim on the exported .ssp, if the engine is there; never an estimate."""
-    row = Row("libcosim", "the exported .ssp in OSP libcosim (orchestrate.libcosim.run_ssp)")
+def _libcosim_row(scen, cfg: RunConfig, workdir: Path) -> Row:
+    """OSP libcosim on the scenario exported by ``orchestrate export``, if the engine is there.
+
+    ``orchestrate.libcosim.run_ssp`` runs libcosim in a child process and reports no timing, so the
+    per-step cost is the marginal one: (wall(full horizon) - wall(a tenth of it)) / (steps between),
+    which cancels process start, loading and instantiation. libcosim observes only the signals the
+    metrics use (its cheapest setting; our master records every output). Never an estimate: any
+    failure makes the row unavailable with the reason.
+    """
+    row = Row("libcosim", "the exported .ssp in OSP libcosim (orchestrate.libcosim.run_ssp, marginal "
+              "cost between a 1/10 and a full horizon)")
     try:
         import libcosimpy  # noqa: F401
     except Exception as e:  # noqa: BLE001 - any import failure makes the row unavailable
@@ -288,29 +299,36 @@ def _libcosim_row(system: SystemStructure, parameters: dict, cfg: RunConfig, wor
     except Exception as e:  # noqa: BLE001
         row.unavailable = f"no engine orchestrate.libcosim.run_ssp ({type(e).__name__}: {e})"
         return row
-    from orchestrate.ssp import write_ssp
-
-    exported = replace(system, components=[replace(c) for c in system.components])
-    files = {}
-    for comp in exported.components:
-        path = _resolve_source(system, comp, cfg.fmu_dir, workdir)
-        comp.parameters = {**comp.parameters, **parameters.get(comp.name, {})}
-        files[comp.name] = path
-        comp.source = f"resources/{path.name}"
-    ssp_path = write_ssp(exported, files, workdir / "bench.ssp", step_size=cfg.step_size)
     try:
-        out = run_ssp(ssp_path, cfg.stop_time, cfg.step_size, cfg.signals)
-    except Exception as e:  # noqa: BLE001 - report, do not fake
-        row.unavailable = f"run_ssp failed ({type(e).__name__}: {e})"
+        from orchestrate import export
+        from orchestrate.run import RunOptions
+
+        ssp_path = export.export(scen, workdir / "bench.ssp", RunOptions(stop_time=cfg.stop_time,
+                                                                        step_size=cfg.step_size,
+                                                                        fmu_dir=cfg.fmu_dir))
+    except Exception as e:  # noqa: BLE001
+        row.unavailable = f"export to SSP failed ({type(e).__name__}: {e})"
         return row
-    wall = out if isinstance(out, (int, float)) else (
-        out.get("loop_s", out.get("wall_s")) if isinstance(out, dict) else
-        getattr(out, "loop_s", None) or getattr(out, "wall_s", None))
-    steps = (out.get("steps") if isinstance(out, dict) else getattr(out, "steps", None)) or cfg.n_steps
-    if not isinstance(wall, (int, float)) or not wall > 0:
-        row.unavailable = f"run_ssp returned no wall time ({out!r:.80})"
+    observed = sorted({tuple(scen.metrics[k].split(".", 1)) for k in ("position", "reference", "input")})
+    n = cfg.n_steps
+    n_short = max(1, n // 10)
+    walls = []
+    for steps in (n_short, n):
+        t0 = time.perf_counter()
+        try:
+            out = run_ssp(ssp_path, steps * cfg.step_size, cfg.step_size, observed)
+        except Exception as e:  # noqa: BLE001 - report, do not fake
+            row.unavailable = f"run_ssp failed ({type(e).__name__}: {str(e)[:200]})"
+            return row
+        walls.append(time.perf_counter() - t0)
+        if len(out.get("t", ())) != steps + 1:
+            row.unavailable = f"run_ssp returned {len(out.get('t', ()))} samples for {steps} steps"
+            return row
+    if n == n_short or walls[1] <= walls[0]:
+        row.unavailable = f"no marginal cost measurable (walls {walls[0]:.3f} s, {walls[1]:.3f} s)"
         return row
-    return _timed(row, float(wall), int(steps), cfg.step_size)
+    row.walls_s = walls
+    return _timed(row, (walls[1] - walls[0]) * n / (n - n_short), n, cfg.step_size)
 
 
 def _first_difference(a: np.ndarray, b: np.ndarray, columns: list[str]) -> str:
@@ -363,7 +381,7 @@ def run_bench(scenario: str | None = None, stop_time: float = 20.0, out: Path | 
             raise BenchError("core and loop rows differ: " + _first_difference(loop.data, core.data, loop.columns))
         plain_equal = bool(np.array_equal(loop.data, plain_data, equal_nan=True))
         say("libcosim")
-        best["libcosim"] = _libcosim_row(system, scen.parameters, replace(cfg, record_step_times=False), tmp)
+        best["libcosim"] = _libcosim_row(scen, cfg, tmp)
 
     us = {k: r.us_per_step for k, r in best.items()}
 

@@ -52,6 +52,11 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
                    help="stepping order (default gauss-seidel: no extra delay from controller to plant)")
     p.add_argument("--backend", choices=("fmu", "core"), default="fmu",
                    help="run the FMUs through fmpy (default) or the same cores in-process")
+    p.add_argument("--engine", choices=("ours", "libcosim"), default="ours",
+                   help="this master (default) or OSP libcosim on the exported SSP (Jacobi)")
+    p.add_argument("--record-all", action="store_true",
+                   help="write every output of every component to results.csv (default: connected signals, "
+                   "scheduled inputs, index signals and the scenario's record list)")
     p.add_argument("--fmu-dir", type=Path, help="where the system's resources/*.fmu are (default dist/fmus)")
 
 
@@ -60,7 +65,8 @@ def _run_options(args, out: Path | None):
 
     return RunOptions(out=out, stop_time=args.stop_time, step_size=args.step_size, set=parse_set(args.set),
                       replace=tuple(args.replace), add=tuple(args.add), connect=tuple(args.connect),
-                      scheme=args.scheme, backend=args.backend, fmu_dir=args.fmu_dir)
+                      scheme=args.scheme, backend=args.backend, engine=args.engine, fmu_dir=args.fmu_dir,
+                      record_all=args.record_all)
 
 
 def _cmd_run(args) -> int:
@@ -104,6 +110,76 @@ def _cmd_sweep(args) -> int:
             raise
         print(f"error: {e}", file=sys.stderr)
         return 2
+def _cmd_export(args) -> int:
+    from orchestrate import export, scenario
+
+    scen = scenario.load(args.scenario)
+    out = export.export(scen, args.out, _run_options(args, None))
+    print(out)
+    return 0
+
+
+def _cmd_report(args) -> int:
+    from orchestrate import report
+
+    out = args.out or Path("runs") / f"report-{args.chapter}"
+    path = report.generate(args.chapter, out, _run_options(args, None))
+    print(path)
+    return 0
+
+
+def design_report(scen, overrides: dict | None = None, h: float | None = None):
+    """The controller's GUUB design check for a scenario, with the trajectory's own limits.
+
+    Returns (report or None, notes). The controller FMU runs the same check with its own
+    ``<law>.v_d_max``/``a_d_max``; a note says when those differ from the trajectory's limits.
+    """
+    from fmus.controller.block import COMMON, Controller
+    from fmus.controller.design import check_law
+    from fmus.controller.laws import LAWS
+    from fmus.trajectory.profiles import Trajectory
+
+    system = scen.system()
+    merged = scen.with_parameters(overrides or {}).parameters
+    values = {}
+    for name in ("controller", "trajectory"):
+        try:
+            comp = system.component(name)
+        except KeyError:
+            raise ConfigurationError([f"scenario {scen.name}: no component '{name}' to design for"]) from None
+        values[name] = {**comp.parameters, **merged.get(name, {})}
+    ctrl = Controller(**values["controller"])
+    cfg = ctrl.cfg._asdict()
+    law = LAWS[cfg["law"]]
+    own = {p.name: cfg[f"{law.NAME}__{p.name}"] for p in law.PARAMS}
+    common = {p.name: cfg[p.name] for p in COMMON}
+    notes = []
+    traj = Trajectory(**values["trajectory"])
+    v_max, a_max = traj.limits()
+    if "v_d_max" in own:
+        if (own["v_d_max"], own["a_d_max"]) != (v_max, a_max):
+            notes.append(f"the law's design limits ({law.NAME}.v_d_max = {own['v_d_max']:g} m/s, a_d_max = "
+                         f"{own['a_d_max']:g} m/s2) differ from the trajectory's ({v_max:g} m/s, {a_max:g} m/s2); "
+                         "the check below uses the trajectory's, the controller FMU uses its own")
+        own = {**own, "v_d_max": v_max, "a_d_max": a_max}
+    return check_law(law.NAME, own, common, h=h), notes
+
+
+def _cmd_design(args) -> int:
+    from orchestrate import scenario
+
+    scen = scenario.load(args.scenario)
+    rep, notes = design_report(scen, parse_set(args.set), h=scen.step_size)
+    print(f"scenario {scen.name}: {scen.description}")
+    for n in notes:
+        print(f"note: {n}")
+    if rep is None:
+        print("this law has no GUUB design constraints")
+        return 0
+    print(rep.table())
+    failed = rep.failed()
+    print(f"{len(failed)} constraint(s) not met" if failed else "all constraints met")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -146,6 +222,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--fmu-dir", type=Path, help="where the FMUs are (default dist/fmus)")
     p.set_defaults(func=_cmd_sweep)
+    p = sub.add_parser("export", help="write a scenario as a self-contained SSP archive")
+    p.add_argument("scenario")
+    p.add_argument("--out", type=Path, required=True, help="the .ssp file to write")
+    _add_run_options(p)
+    p.set_defaults(func=_cmd_export)
+
+    p = sub.add_parser("report", help="run a chapter's scenarios and write report.md with the thesis's numbers beside ours")
+    p.add_argument("chapter", help="ch2, ch3, ch4 or ch5")
+    p.add_argument("--out", type=Path, help="output folder (default runs/report-CHAPTER)")
+    _add_run_options(p)
+    p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser("design", help="GUUB design check of a scenario's controller: u_abd, M2, L22, tolerable h, "
+                       "constraints with margins")
+    p.add_argument("scenario")
+    p.add_argument("--set", action="append", default=[], metavar="COMP.PARAM=VALUE")
+    p.set_defaults(func=_cmd_design)
     return ap
 
 
