@@ -237,7 +237,8 @@ class BlockSlave(Fmi2Slave):
             self.log(f"{self.instance_name}: doStep before initialization", Fmi2Status.error, "logStatusError")
             return False
         core = self.core
-        if not all(map(math.isfinite, self._input_values(core))):  # one C-level pass; names the input below
+        # one C-level sum: NaN or inf if any input is (or on overflow); the loop then names the input
+        if not math.isfinite(sum(self._input_values(core))):
             for port in self.CORE.INPUTS:
                 if not math.isfinite(getattr(core, port.name)):
                     self.log(f"{self.instance_name}: input '{port.name}' = {getattr(core, port.name)!r} at "

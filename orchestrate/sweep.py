@@ -429,7 +429,7 @@ def summary_plot(spec: Spec, rows: list[dict], path: Path) -> Path | None:
         ax.set_xlabel(x_key)
         ax.set_ylabel(metric)
         ax.grid(True, alpha=0.3)
-    fig.suptitle(f"{spec.name} on {Path(spec.scenario).stem}: {spec.description}"[:120], fontsize=9)
+    fig.suptitle(f"{spec.name} on {Path(spec.scenario).stem}\n{spec.description}", fontsize=9)
     fig.savefig(path, dpi=110)
     return path
 
