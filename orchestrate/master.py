@@ -26,6 +26,7 @@ import ctypes
 import logging
 import math
 import shutil
+import struct
 import tempfile
 import time
 from collections import deque
@@ -399,8 +400,8 @@ class CoreComponent:
         """Same closures as :meth:`FmuComponent.bind`; inputs are set on the core's attributes directly.
 
         The closures are generated as straight-line code (one attribute store per routed input, one
-        C-level gather of all outputs): in-process, the exchange itself is most of what a step costs
-        besides the cores' arithmetic.
+        C-level gather and pack of all outputs): in-process, the exchange itself is most of what a step
+        costs besides the cores' arithmetic.
         """
         import keyword
         import operator
@@ -417,12 +418,15 @@ class CoreComponent:
             name = in_names[i]
             load.append(f"core.{name} = {value}" if name.isidentifier() and not keyword.iskeyword(name)
                         else f"setattr(core, name{n}, {value})")
+        # struct.pack_into converts like c_double does, at half the cost of a ctypes slice assignment
+        env["pack"] = struct.Struct(f"{n_out}d").pack_into
+        env["at"] = offset * ctypes.sizeof(ctypes.c_double)
         if n_out > 1:
             env["outputs"] = operator.attrgetter(*out_names)
-            pull = ["ob[:] = outputs(core)"]
+            pull = ["pack(cur, at, *outputs(core))"]
         elif n_out == 1:
             env["out0"] = out_names[0]
-            pull = ["ob[0] = getattr(core, out0)"]
+            pull = ["pack(cur, at, getattr(core, out0))"]
         else:
             pull = []
         src = {"load": ([], load), "pull": ([], pull), "push": ([], []), "step": (["t"], ["core_step(t, h)"]),
