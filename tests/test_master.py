@@ -29,15 +29,17 @@ def test_fmu_path_equals_core_path_and_oracle(fmu_dir):
     b = run(scen, RunOptions(stop_time=1.0, fmu_dir=fmu_dir, backend="core"))
     assert a.ok and b.ok and a.result.columns == b.result.columns
     assert np.array_equal(a.result.data, b.result.data)
-    ref = run_cores(stop_time=1.0)
+    plant = scen.system().component("plant").parameters
+    ref = run_cores(plant=plant, stop_time=1.0)
     assert np.array_equal(a.result["plant.x"], ref["x"])
     assert np.array_equal(a.result["controller.u"], ref["u"])
 
 
-def test_pid_tracks_p2p_like_the_prototype(fmu_dir):
-    out = run(scenario.load("ch2-p2p-pid"), RunOptions(stop_time=4.0, fmu_dir=fmu_dir, backend="core"))
-    # Appendix A prototype: eM = 17.2 um on the ideal plant; accept within x1.5
-    assert 17.2 / 1.5 <= out.metrics["eM_um"] <= 17.2 * 1.5
+def test_pid_tracks_p2p_like_the_prototype():
+    # Appendix A prototype: eM = 17.2 um on the ideal reference plant (1 um encoder); accept within x1.5
+    r = run_cores(stop_time=4.0)
+    e_m = np.max(np.abs(r["x_meas"] - r["x_d"])) * 1e6
+    assert 17.2 / 1.5 <= e_m <= 17.2 * 1.5
 
 
 @pytest.mark.slow
@@ -125,3 +127,17 @@ def test_export_is_self_contained_and_reruns_identically(fmu_dir, tmp_path):
     assert again.ok and direct.ok and again.result.steps == direct.result.steps
     assert np.array_equal(again.result["plant.x"], direct.result["plant.x"])
     assert again.result["signal_plant_u_dist.y"][-1] == 1.0
+
+
+@pytest.mark.slow
+def test_identify_cli_recovers_the_plant(fmu_dir, tmp_path):
+    """`orchestrate identify` (Ch. 4 part, core backend for speed) prints and saves estimates within 5 %."""
+    out = tmp_path / "id"
+    p = cli(["identify", "--only", "ch4", "--backend", "core", "--out", str(out)], fmu_dir, tmp_path)
+    assert p.returncode == 0, p.stderr
+    r = json.loads((out / "identify.json").read_text())["ch4"]
+    assert abs(r["Kf"]["estimate"] / r["Kf"]["true"] - 1) < 0.05
+    for load in ("unloaded", "loaded"):
+        for k in ("m", "B", "Fsc"):
+            assert abs(r[load][k]["estimate"] / r[load][k]["true"] - 1) < 0.05, (load, k)
+    assert "Kf" in p.stdout and "estimate" in p.stdout
