@@ -346,8 +346,8 @@ def run_bench(scenario: str | None = None, stop_time: float = 20.0, out: Path | 
 
     if repeat < 1:
         raise ValueError(f"repeat = {repeat!r}: must be an integer >= 1")
-    name = scenario or default_scenario()
-    scen = scenario_mod.load(name)
+    scen = scenario_mod.load(scenario or default_scenario())
+    name = scen.name
     fmu_dir = Path(fmu_dir or default_fmu_dir())
     system = scen.system()
     cfg = RunConfig(stop_time=stop_time, step_size=scen.step_size, signals=scen.signals, fmu_dir=fmu_dir,

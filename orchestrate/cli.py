@@ -92,7 +92,7 @@ def _cmd_bench(args) -> int:
     from orchestrate import bench
 
     name = args.scenario or bench.default_scenario()
-    print(f"bench scenario: {name}", flush=True)
+    print(f"bench scenario: {name}", flush=True)  # which loop was used, before the long run
     report = bench.run_bench(name, stop_time=args.stop_time, out=args.out, fmu_dir=args.fmu_dir,
                              repeat=args.repeat, progress=lambda m: print(f"  {m}", file=sys.stderr, flush=True))
     print(bench.table(report))
