@@ -328,6 +328,31 @@ class BlockSlave(Fmi2Slave):
                  "logStatusError")
         return False
 
+    # -- FMI calls -----------------------------------------------------------------------------------
+    # pythonfmu's get_real/set_real test every variable with isinstance(var, Real), which for a subclass
+    # of Real (our _UnitReal) goes through ABCMeta.__instancecheck__: ~0.2 µs a variable, several µs per
+    # closed-loop step. Same behaviour here with the accessors looked up once; any other reference
+    # falls back to pythonfmu's own method and its TypeError.
+    def get_real(self, vrs):
+        get = self.__dict__.get("_real_getters")
+        if get is None:
+            get = self._real_getters = {vr: v.getter for vr, v in self.vars.items() if isinstance(v, Real)}
+        try:
+            return [float(get[vr]()) for vr in vrs]
+        except KeyError:
+            return super().get_real(vrs)
+
+    def set_real(self, vrs, values):
+        put = self.__dict__.get("_real_setters")
+        if put is None:
+            put = self._real_setters = {vr: v.setter for vr, v in self.vars.items()
+                                        if isinstance(v, Real) and v.setter is not None}
+        try:
+            for vr, value in zip(vrs, values):
+                put[vr](value)
+        except KeyError:
+            super().set_real(vrs, values)
+
     def _sequence_error(self, call: str, allowed: str):
         self._refuse(CallSequenceError(f"{call} is not allowed in state '{self._phase}'; {allowed}"))
 
