@@ -103,6 +103,10 @@ class RunConfig:
     verbose_fmu_log: bool = False
     #: keep every step's wall time in ``Result.step_wall`` (benchmarks)
     record_step_times: bool = False
+    #: streaming (long runs, soak): keep only ``window_steps`` rows in memory and hand every full window,
+    #: and the last partial one, to ``on_window(first_row_index, rows)``; ``Result.data`` is then empty
+    window_steps: int = 0
+    on_window: object = None
 
     def __post_init__(self):
         problems = []
@@ -114,6 +118,9 @@ class RunConfig:
             problems.append(f"scheme = {self.scheme!r}: allowed 'gauss-seidel' or 'jacobi'")
         if self.backend not in ("fmu", "core"):
             problems.append(f"backend = {self.backend!r}: allowed 'fmu' or 'core'")
+        if self.window_steps < 0 or (self.window_steps > 0) != (self.on_window is not None):
+            problems.append("window_steps > 0 and on_window go together (streaming); window_steps = "
+                            f"{self.window_steps!r}")
         if problems:
             raise ConfigurationError(problems)
 
@@ -689,7 +696,7 @@ class Master:
         workdir = Path(tempfile.mkdtemp(prefix="sarc_run_"))
         comps: dict = {}
         live: list = []
-        rows_done = 0
+        rows_done = base = 0
         data = None
         columns: list[str] = []
         failure = None
@@ -739,7 +746,8 @@ class Master:
                 c.pull()
             current = None
             events = _signal_events(cfg.signals, [col[s.target] for s in cfg.signals], t0, h, n)
-            data = np.full((max(n, 1), len(columns)), np.nan)
+            streaming = cfg.window_steps > 0
+            data = np.full((cfg.window_steps if streaming else max(n, 1), len(columns)), np.nan)
             # row k of ``data`` seen as a ctypes array, so recording is one memory copy
             rec = (type(cur) * data.shape[0]).from_buffer(data) if columns else None
             ft = [(name, comps[name]) for name in ft_order]
@@ -758,6 +766,7 @@ class Master:
             clock = time.perf_counter
             ev_iter = iter(events)
             next_ev, ev_values = next(ev_iter, (n, ()))
+            base, flush_at = 0, (cfg.window_steps if streaming else n + 1)
 
             phase = "fmi2DoStep"
             cpu0 = time.process_time()
@@ -774,17 +783,20 @@ class Master:
                     fn(t)
                 if jacobi:
                     if record:
-                        rec[k] = cur
+                        rec[k - base] = cur
                     for current, fn in seq_c:
                         fn(t)
                 else:
                     for current, fn in seq_c:
                         fn()
                     if record:
-                        rec[k] = cur
+                        rec[k - base] = cur
                     for current, fn in seq_d:
                         fn(t)
                 rows_done = k + 1
+                if rows_done == flush_at:
+                    cfg.on_window(base, data)
+                    base, flush_at = rows_done, rows_done + cfg.window_steps
                 if stamps is not None:
                     stamps[k] = clock()
             loop1 = clock()
@@ -813,6 +825,10 @@ class Master:
                 except Exception as e:  # noqa: BLE001
                     log.warning("%s: fmi2FreeInstance failed: %s", c.name, e)
             shutil.rmtree(workdir, ignore_errors=True)
+        if data is not None and cfg.window_steps > 0:
+            if rows_done > base:
+                cfg.on_window(base, data[:rows_done - base])
+            data = data[:0]
         wall = time.perf_counter() - wall0
         if data is None:
             data = np.empty((0, len(columns)))
@@ -820,6 +836,8 @@ class Master:
         step_wall = None
         if stamps is not None:
             step_wall = np.diff(np.concatenate(([loop0], stamps[:rows_done])))
+        if cfg.window_steps > 0:
+            times = times[:0]
         return Result(times, columns, data[:rows_done], rows_done, wall, failure,
                       {n: logger.messages(n) for n in comps},
                       loop_s=(loop1 - loop0) if loop0 is not None else None,

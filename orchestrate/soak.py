@@ -6,19 +6,18 @@ time per step and the largest |tracking error|; then whether memory and step tim
 error bounded, comparing the first and the last windows (step time as process CPU time, which the load
 of a shared machine does not distort). Exit status 1 if not.
 
-The loop is the master's Gauss–Seidel scheme over the master's own components (same loading, checks,
-ordering, parameter setting, initialization and exchange buffers), but it streams: the master records
-every step in memory (one hour at 2.5 kHz is 9e6 rows), which a soak must not do.
+The run is the master itself in streaming mode (``RunConfig.window_steps``): one hour at 2.5 kHz is 9e6
+rows, so only one window is kept in memory and summarized as it completes.
 """
 from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 #: a soak passes if, from the first window to the last, memory grows less than this [MB] ...
 RSS_GROWTH_MB = 10.0
@@ -44,105 +43,61 @@ def rss_mb() -> float:
 def soak(scenario_name: str = "ch2-p2p-pid", sim_time: float = 3600.0, window: float = 60.0,
          fmu_dir: Path | None = None, backend: str = "fmu", progress=None) -> dict:
     from orchestrate import scenario as scenario_mod
-    from orchestrate.master import ConfigurationError, Master, RunConfig, _FmuLog, _order
+    from orchestrate.master import Master, RunConfig
     from orchestrate.run import fmu_dir as default_fmu_dir
 
     scen = scenario_mod.load(scenario_name)
-    system = scen.system()
     h = scen.step_size
+    per_window = max(1, int(round(window / h)))
+    windows: list[dict] = []
+    clock = {"wall": time.perf_counter(), "cpu": time.process_time()}
+    cols: dict = {}
+
+    def on_window(first: int, rows) -> None:
+        wall, cpu = time.perf_counter(), time.process_time()
+        if not cols:
+            cols["pos"] = master_columns.index(scen.metrics["position"])
+            cols["ref"] = master_columns.index(scen.metrics["reference"])
+        e = rows[:, cols["pos"]] - rows[:, cols["ref"]]
+        n = len(rows)
+        e_max = float(np.max(np.abs(e))) if np.all(np.isfinite(e)) else float("nan")
+        windows.append({"t_end_s": round(scen_start + (first + n) * h, 6), "steps": n,
+                        "us_per_step": round(1e6 * (wall - clock["wall"]) / n, 2),
+                        "cpu_us_per_step": round(1e6 * (cpu - clock["cpu"]) / n, 2),
+                        "max_abs_error_um": e_max * 1e6, "rss_mb": round(rss_mb(), 2)})
+        clock["wall"], clock["cpu"] = time.perf_counter(), time.process_time()
+        if progress is not None:
+            progress(windows[-1])
+
+    scen_start = 0.0
     cfg = RunConfig(stop_time=sim_time, step_size=h, backend=backend, signals=scen.signals,
-                    fmu_dir=fmu_dir or default_fmu_dir())
+                    fmu_dir=fmu_dir or default_fmu_dir(), window_steps=per_window, on_window=on_window)
+    system = scen.system()
     master = Master(system, cfg, scen.parameters)
-    logger = _FmuLog(False)
-    workdir = Path(tempfile.mkdtemp(prefix="sarc_soak_"))
-    live = []
-    try:
-        comps = master._load(workdir, logger)
-        ft_order, others = _order(comps, system.connections)
-        for c in comps.values():
-            c.instantiate()
-            live.append(c)
-        for comp in system.components:
-            params = dict(comp.parameters)
-            params.update(master.overrides.get(comp.name, {}))
-            comps[comp.name].set_parameters(params)
-        n = cfg.n_steps
-        for name in ft_order + others:
-            comps[name].initialize(cfg.start_time, cfg.start_time + n * h)
-        signals = {tuple(s.target.split(".", 1)): s for s in cfg.signals}
-        plans = {}
-        for name, c in comps.items():
-            ins = [k for k in system.connections if k.end_element == name]
-            sig = [s for (e, _), s in signals.items() if e == name]
-            c.bind([k.end_connector for k in ins] + [conn for (e, conn) in signals if e == name], c.outputs)
-            plans[name] = [(i, comps[k.start_element], comps[k.start_element].outputs.index(k.start_connector),
-                            k.factor, k.offset) for i, k in enumerate(ins)], \
-                [(len(ins) + j, s) for j, s in enumerate(sig)]
-        for c in comps.values():
-            c.pull()
-        pos_comp, pos_var = scen.metrics["position"].split(".", 1)
-        ref_comp, ref_var = scen.metrics["reference"].split(".", 1)
-        pos = (comps[pos_comp], comps[pos_comp].outputs.index(pos_var))
-        ref = (comps[ref_comp], comps[ref_comp].outputs.index(ref_var))
-        seq_ft = [(comps[name], plans[name]) for name in ft_order]
-        seq_st = [(comps[name], plans[name]) for name in others]
-
-        def load(c, plan, t):
-            buf = c.inbuf
-            for i, src, j, f, o in plan[0]:
-                buf[i] = src.out[j] * f + o
-            for i, s in plan[1]:
-                buf[i] = s.at(t)
-
-        per_window = max(1, int(round(window / h)))
-        windows = []
-        k = 0
-        rss0 = rss_mb()
-        t = cfg.start_time
-        while k < n:
-            k_end = min(n, k + per_window)
-            e_max = 0.0
-            w0, c0 = time.perf_counter(), time.process_time()
-            for kk in range(k, k_end):
-                t = cfg.start_time + kk * h
-                for c, plan in seq_ft:
-                    load(c, plan, t)
-                    c.push()
-                    c.step(t, h)
-                    c.pull()
-                for c, plan in seq_st:
-                    load(c, plan, t)
-                    c.push()
-                e = abs(pos[0].out[pos[1]] - ref[0].out[ref[1]])
-                if not e <= e_max:  # also catches NaN
-                    e_max = e
-                for c, _ in seq_st:
-                    c.step(t, h)
-                    c.pull()
-            wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-            windows.append({"t_end_s": round(cfg.start_time + k_end * h, 6), "steps": k_end - k,
-                            "us_per_step": round(1e6 * wall / (k_end - k), 2),
-                            "cpu_us_per_step": round(1e6 * cpu / (k_end - k), 2),
-                            "max_abs_error_um": e_max * 1e6, "rss_mb": round(rss_mb(), 2)})
-            if progress is not None:
-                progress(windows[-1])
-            k = k_end
-    except Exception as e:  # noqa: BLE001 - one line for the user, like a failed run
-        if isinstance(e, ConfigurationError):
-            raise
-        raise SoakError(f"soak failed at t = {t:.6g} s: {type(e).__name__}: {e}") from e
-    finally:
-        for c in live:
-            try:
-                c.terminate()
-            except Exception:  # noqa: BLE001 - free the others regardless
-                pass
-            try:
-                c.free()
-            except Exception:  # noqa: BLE001
-                pass
-        shutil.rmtree(workdir, ignore_errors=True)
+    # the column layout is the master's: every output, component by component, then the signals
+    master_columns = _columns(master, system, cfg)
+    rss0 = rss_mb()
+    result = master.run()
+    if result.failure is not None:
+        raise SoakError(f"soak failed: {result.failure['message']}")
+    if not windows:
+        raise SoakError("soak produced no window")
     return _report(scenario_name, backend, sim_time, window, rss0, windows)
+
+
+def _columns(master, system, cfg) -> list[str]:
+    from fmpy import read_model_description
+
+    from orchestrate.master import _resolve_source
+
+    cols = []
+    for comp in system.components:
+        path = _resolve_source(system, comp, cfg.fmu_dir, Path("."))
+        if path is None:
+            raise SoakError(f"component '{comp.name}': FMU '{comp.source}' not found")
+        md = read_model_description(str(path))
+        cols += [f"{comp.name}.{v.name}" for v in md.modelVariables if v.causality == "output"]
+    return cols + [s.target for s in cfg.signals]
 
 
 def _report(scenario_name, backend, sim_time, window, rss0, windows) -> dict:

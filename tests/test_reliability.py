@@ -281,16 +281,16 @@ def test_fatal_mid_run_writes_partial_results_and_failure(fmu_dir, tmp_path, mon
 
     bind = master_mod.FmuComponent.bind
 
-    def failing_bind(self, ins, outs):
-        bind(self, ins, outs)
-        if self.name == "controller":
-            step = self.step
+    def failing_bind(self, *args, **kwargs):
+        bind(self, *args, **kwargs)
+        if self.name == "controller":  # Gauss–Seidel steps a feed-through component through ``exchange``
+            exchange = self.exchange
 
-            def step_then_fail(t, h):
+            def exchange_then_fail(t):
                 if t >= 0.02 - 1e-12:
                     raise FMICallException("fmi2DoStep", 4)
-                return step(t, h)
-            self.step = step_then_fail
+                return exchange(t)
+            self.exchange = exchange_then_fail
 
     monkeypatch.setattr(master_mod.FmuComponent, "bind", failing_bind)
     out = run(scenario.load("ch2-p2p-pid"), RunOptions(stop_time=0.1, fmu_dir=fmu_dir, out=tmp_path, plot=False))
