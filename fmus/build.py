@@ -21,7 +21,22 @@ FMUS = {
     "Estimator": "estimator/estimator_fmu.py",
     "Signal": "signal/signal_fmu.py",
 }
+#: FMU name -> the core it wraps ("module:Class"): the in-process backend of the master runs these
+CORES = {
+    "Plant": "fmus.plant.model:LinearMotor",
+    "Trajectory": "fmus.trajectory.profiles:Trajectory",
+    "Controller": "fmus.controller.block:Controller",
+    "Estimator": "fmus.estimator.block:Estimator",
+    "Signal": "fmus.signal.source:SignalSource",
+}
 DEFAULT_DEST = PACKAGE.parent / "dist" / "fmus"
+
+
+def core_class(name: str):
+    import importlib
+
+    module, cls = CORES[name].split(":")
+    return getattr(importlib.import_module(module), cls)
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +71,8 @@ def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Pat
             sys.path.insert(0, tmp)
             try:
                 out = FmuBuilder.build_FMU(script, dest=dest / f"{name}.fmu", project_files=[pkg],
-                                           canGetAndSetFMUstate=True, canSerializeFMUstate=True)
+                                           canGetAndSetFMUstate=True, canSerializeFMUstate=True,
+                                           canHandleVariableCommunicationStepSize=core_class(name).VARIABLE_STEP)
             finally:
                 sys.path.remove(tmp)
         if launcher is not None:

@@ -35,18 +35,10 @@ from pathlib import Path
 
 import numpy as np
 
+from fmus.build import CORES  # our FMUs' model names -> their cores (in-process backend)
 from orchestrate.ssp import Connection, SSPError, SystemStructure
 
 log = logging.getLogger("orchestrate")
-
-#: our FMUs' model names -> core class path, for the in-process backend
-CORES = {
-    "Plant": "fmus.plant.model:LinearMotor",
-    "Trajectory": "fmus.trajectory.profiles:Trajectory",
-    "Controller": "fmus.controller.block:Controller",
-    "Estimator": "fmus.estimator.block:Estimator",
-    "Signal": "fmus.signal.source:SignalSource",
-}
 
 
 class ConfigurationError(ValueError):
@@ -381,10 +373,9 @@ class CoreComponent:
     """The same component, in-process: the core object the FMU wraps, without FMI."""
 
     def __init__(self, name: str, fmu: FmuComponent):
-        import importlib
+        from fmus.build import core_class
 
-        module, cls = CORES[fmu.model_name].split(":")
-        self.cls = getattr(importlib.import_module(module), cls)
+        self.cls = core_class(fmu.model_name)
         self.name, self.model_name, self.vars = name, fmu.model_name, fmu.vars
         self.inputs, self.outputs, self.input_deps = fmu.inputs, fmu.outputs, fmu.input_deps
         self.params: dict = {}

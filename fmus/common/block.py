@@ -142,6 +142,9 @@ class Block:
     INPUTS: ClassVar[tuple[Port, ...]] = ()
     OUTPUTS: ClassVar[tuple[Port, ...]] = ()
     FEEDTHROUGH: ClassVar[bool] = False
+    #: whether the block accepts a communication step that changes during a run (FMI
+    #: canHandleVariableCommunicationStepSize); the estimator's discretized filters do not
+    VARIABLE_STEP: ClassVar[bool] = True
     _config_types: ClassVar[dict] = {}
 
     def __init__(self, **params: Any):

@@ -175,6 +175,7 @@ class Estimator(Block):
         Port("eps", "", "a-priori prediction error of the regression (N or m/s2)"),
     )
     FEEDTHROUGH = False
+    VARIABLE_STEP = False  # the Tustin filters are discretized once, at the first step
 
     def validate(self, p: dict) -> None:
         for lo_name, hi_name, x0_name in _BOXES["mass"] + _BOXES["vartheta"]:
