@@ -342,17 +342,7 @@ class FmuComponent:
 
         def exchange(t):
             load()
-            if n_in:
-                st = set_real(comp, in_vr, n_in, ib)
-                if st > 1:
-                    raise FMICallException("fmi2SetReal", st)
-            st = do_step(comp, t, h, 1)
-            if st > 1:
-                raise FMICallException("fmi2DoStep", st)
-            if n_out:
-                st = get_real(comp, out_vr, n_out, ob)
-                if st > 1:
-                    raise FMICallException("fmi2GetReal", st)
+            push_step_pull(t)
 
         self.load, self.push, self.step, self.pull = load, push, step, pull
         self.load_push, self.step_pull, self.push_step_pull, self.exchange = load_push, step_pull, push_step_pull, exchange
