@@ -124,6 +124,12 @@ def _dwell(outs) -> tuple[bool, str]:
 
 CH2 = Chapter(
     name="ch2",
+    notes=("All runs use the hardware-like stage `systems/ch2_stage.ssd`: the reference plant plus one set of "
+           "unmodelled effects, the same for every controller and condition — LuGre friction with a Stribeck peak "
+           "(the controllers assume Coulomb–viscous friction), 0.1 µm encoder noise before the 1 µm quantization, a "
+           "1 N white force disturbance, and a ripple force A_c sin(2πx/30 mm) with A_c = 21.87 N calibrated on ONE "
+           "number of Table 2.1, SARC's e_M = 27.6 µm (`tools/calibrate_stage.py`); every other number below is a "
+           "prediction of that stage."),
     title="Chapter 2: PID, SARC and SDCARC with known mass (Table 2.1, Figs. 2.6–2.24)",
     runs=(("ch2-p2p-pid", "PID", "no disturbance"), ("ch2-p2p-sarc", "SARC", "no disturbance"),
           ("ch2-p2p-sdcarc", "SDCARC", "no disturbance"), ("ch2-p2p-dist1v-pid", "PID", "1 V disturbance"),
@@ -340,6 +346,12 @@ CH3 = Chapter(
     name="ch3",
     title="Chapter 3: SARC with unknown mass — batch mass estimate, gain switch, step-like replanning (Table 3.1)",
     runs=tuple(_CH3_RUNS),
+    notes=("These runs use the reference plant of spec §1.5 (Coulomb–viscous friction, 1 µm encoder, no other "
+           "unmodelled effect; the hardware-like stage is calibrated for Chapter 2 only), so the tracking errors "
+           "are far below the thesis's hardware numbers; the mass estimates and their timing are the point of "
+           "comparison. Automatic N (spec §8.1): m* becomes valid once the filtered data are informative (energy, "
+           "conditioning, both signs of acceleration) and the running estimate has settled; step-like runs drop the "
+           "braking-balance test and use a 125-sample settling window, because m* must come before braking."),
     tables=_ch3_tables,
     extra_indices=(("m_star_kg", ""), ("t_m_star_s", ""), ("eM_before_um", ""), ("eM_after_um", ""), ("ts5um_s", "")),
     claims=(
@@ -437,7 +449,8 @@ CH4 = Chapter(
     runs=_CH4_RUNS,
     tables=_ch4_tables,
     figures=_ch4_figures,
-    notes=("Controller (PROPOSED, spec §3.7): DARC is the `darc` law adapting b by the tracking-error gradient; "
+    notes=("Reference plant of spec §1.5 without and with the 9.06 kg load (no unmodelled effects). "
+           "Controller (PROPOSED, spec §3.7): DARC is the `darc` law adapting b by the tracking-error gradient; "
            "IARC and DIARC are the `sarc_um` law fed by the estimator's gated RLS in the ϑ form (no batch "
            "mass), DIARC adding the directly adapted d_l of (3.28)."),
     claims=(Claim("Gated RLS (IARC) ends closer to the true parameters than direct adaptation (DARC)", _rls_closer),),
