@@ -83,13 +83,33 @@ def _best(outs, cond_prefix: str, key: str) -> tuple[bool, str]:
 
 
 def _strike(outs, name: str, law_saturates: bool) -> tuple[bool, str]:
+    """Saturation at the 4 V limit, peak error, and the error at steady state after the strike.
+
+    Steady state = the last dwell phase of the run (v_d = 0), seconds after the strike, as the thesis's
+    zoom on the set point long after the strike (S2.8, 35–41 s for a strike at 25.9 s). Recovery itself
+    takes seconds at the 4 V limit: sigma1 caps the return speed at M1 (20–30 mm/s) for a 50 mm error.
+    """
     o = outs[name]
     e, t, u = _err(o), o.result.time, o.result["controller.u"]
     peak = float(np.max(np.abs(e)))
     sat = bool(np.max(np.abs(u)) >= 4.0 - 1e-9)
-    tail = float(np.max(np.abs(e[t >= t[-1] - 2.0])))
-    ok = sat and 0.01 <= peak <= 0.5 and tail <= 2e-6 if law_saturates else peak > 1.0
-    return ok, f"peak |e| {peak * 1e3:.3g} mm, saturated at 4 V: {sat}, max |e| over the last 2 s {tail * 1e6:.3g} µm"
+    dwell = _last_dwell(o.result["trajectory.v_d"] == 0.0, t)
+    tail = float(np.max(np.abs(e[dwell]))) if dwell.any() else float("nan")
+    ok = (sat and 0.01 <= peak <= 0.5 and tail <= 2e-6 * (1 + 1e-9)) if law_saturates else peak > 1.0
+    span = f"{t[dwell][0]:.3g}–{t[dwell][-1]:.3g} s" if dwell.any() else "none"
+    return ok, (f"peak |e| {peak * 1e3:.3g} mm, saturated at 4 V: {sat}, max |e| in the last dwell ({span}) "
+                f"{tail * 1e6:.3g} µm")
+
+
+def _last_dwell(still: np.ndarray, t: np.ndarray, min_s: float = 0.5) -> np.ndarray:
+    """Mask of the last run of ``still`` samples lasting at least ``min_s``."""
+    mask = np.zeros_like(still)
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], still.astype(np.int8), [0]))))
+    for a, b in reversed(list(zip(edges[::2], edges[1::2]))):
+        if t[b - 1] - t[a] >= min_s:
+            mask[a:b] = True
+            break
+    return mask
 
 
 def _step(outs) -> tuple[bool, str]:
