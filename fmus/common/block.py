@@ -131,7 +131,7 @@ def check_params(specs: tuple[Param, ...], values: dict[str, Any], owner: str) -
                              f"a parameter of {owner}: " + ", ".join(sorted(by_name)))
     out = {}
     for p in specs:
-        out[p.name] = p.check(values[p.name], ) if p.name in values else p.default
+        out[p.name] = p.check(values[p.name]) if p.name in values else p.default
     return out
 
 
