@@ -7,7 +7,8 @@ from the parameters, the controller's m, K_f, u_limit and the design-trajectory 
 from __future__ import annotations
 
 from fmus.common.block import Param, ParameterError
-from fmus.common.saturation import sigma1_m1, sigma2_l22
+from fmus.common.friction import smooth_sign
+from fmus.common.saturation import sigma1, sigma1_m1, sigma2, sigma2_l22
 from fmus.controller.design import check_law
 from fmus.controller.laws import Law
 
@@ -95,6 +96,34 @@ class Ch2Law(Law):
         self.L22 = sigma2_l22(p["k21"], p["k22"], p["L21"], self.M2)
         self.th1, self.th2, self.th3 = p["B_0"], p["Fsc_0"], p["d0_0"]
         self.scale = self.common.m / self.common.Kf
+
+    def _sarc_step(self, io, h: float, full_regressor: bool) -> tuple[float, float]:
+        """One sample of (2.4)–(2.12) in the normalized input: returns (u_n, z2).
+
+        The regressor's first entry is -x2m (the full regressor of the direct ARC (2.7)) or -alpha1 (the
+        bounded phi_b of SARC). The estimate used in u_n is the current one; the clipped gradient update
+        theta_hat <- clip(theta_hat + T Gamma phi z2), (2.8)/(2.9), takes effect from the next sample.
+        """
+        p = self.p
+        z1 = io.x_meas - io.x_d
+        s1, ds1 = sigma1(z1, p["k1"], p["L11"], p["L12"])
+        a1 = io.v_d - s1
+        x2 = io.v_meas
+        z2 = x2 - a1
+        sf = smooth_sign(x2)
+        v_reg = x2 if full_regressor else a1
+        th1, th2, th3 = self.th1, self.th2, self.th3
+        u_n = (th1 * v_reg + th2 * sf - th3 + io.a_d + ds1 * s1
+               - sigma2(z2, p["k21"], p["k22"], p["L21"], self.L22, p["bounded_sigma2"]))
+        io.z1, io.z2 = z1, z2
+        io.theta_hat_1, io.theta_hat_2, io.theta_hat_3 = th1, th2, th3
+        x = th1 - h * p["gamma_B"] * v_reg * z2
+        self.th1 = p["B_min"] if x < p["B_min"] else p["B_max"] if x > p["B_max"] else x
+        x = th2 - h * p["gamma_Fsc"] * sf * z2
+        self.th2 = p["Fsc_min"] if x < p["Fsc_min"] else p["Fsc_max"] if x > p["Fsc_max"] else x
+        x = th3 + h * p["gamma_d0"] * z2
+        self.th3 = p["d0_min"] if x < p["d0_min"] else p["d0_max"] if x > p["d0_max"] else x
+        return u_n, z2
 
     def warnings(self, h: float) -> list[str]:
         return [f"{self.NAME}: GUUB constraint {c.id} {c.text} not met (lhs {c.lhs:.6g}, rhs {c.rhs:.6g})"

@@ -11,8 +11,6 @@ Parameter defaults = §3.4 SARC set = §3.7 DARC set (Gamma = diag(200, 200, 3e4
 initial values). Diagnostics: theta_hat_1..3 = [B_m, F_scm, d_0m], theta_hat_4 = b_hat (adapt_b) or K_f/m.
 """
 from fmus.common.block import Param, ParameterError
-from fmus.common.friction import smooth_sign
-from fmus.common.saturation import sigma1, sigma2
 from fmus.controller.laws._ch2 import DESIGN_PARAMS, Ch2Law, box_params, sigma_params
 
 
@@ -45,19 +43,8 @@ class Darc(Ch2Law):
         self._full = self.p["regressor"] == "full"
 
     def update(self, io, h: float) -> float:
+        u_n, z2 = self._sarc_step(io, h, full_regressor=self._full)
         p = self.p
-        z1 = io.x_meas - io.x_d
-        s1, ds1 = sigma1(z1, p["k1"], p["L11"], p["L12"])
-        a1 = io.v_d - s1
-        x2 = io.v_meas
-        z2 = x2 - a1
-        sf = smooth_sign(x2)
-        v_reg = x2 if self._full else a1
-        th1, th2, th3 = self.th1, self.th2, self.th3
-        u_n = (th1 * v_reg + th2 * sf - th3 + io.a_d + ds1 * s1
-               - sigma2(z2, p["k21"], p["k22"], p["L21"], self.L22, p["bounded_sigma2"]))
-        io.z1, io.z2 = z1, z2
-        io.theta_hat_1, io.theta_hat_2, io.theta_hat_3 = th1, th2, th3
         if p["adapt_b"]:
             b = self.b
             u = u_n / b
@@ -66,13 +53,6 @@ class Darc(Ch2Law):
             x = b + h * p["gamma_b"] * ua * z2
             self.b = p["b_min"] if x < p["b_min"] else p["b_max"] if x > p["b_max"] else x
             io.theta_hat_4 = b
-        else:
-            u = self.scale * u_n
-            io.theta_hat_4 = 1.0 / self.scale
-        x = th1 - h * p["gamma_B"] * v_reg * z2
-        self.th1 = p["B_min"] if x < p["B_min"] else p["B_max"] if x > p["B_max"] else x
-        x = th2 - h * p["gamma_Fsc"] * sf * z2
-        self.th2 = p["Fsc_min"] if x < p["Fsc_min"] else p["Fsc_max"] if x > p["Fsc_max"] else x
-        x = th3 + h * p["gamma_d0"] * z2
-        self.th3 = p["d0_min"] if x < p["d0_min"] else p["d0_max"] if x > p["d0_max"] else x
-        return u
+            return u
+        io.theta_hat_4 = 1.0 / self.scale
+        return self.scale * u_n
