@@ -129,15 +129,10 @@ def _dwell(outs) -> tuple[bool, str]:
     vd = o.result["trajectory.v_d"]
     # dwell samples at least 0.5 s after a move ended, in the second half of the run
     still = np.abs(vd) == 0.0
-    idx = np.nonzero(still)[0]
-    settled = np.zeros_like(still)
-    k_half = int(0.5 / (t[1] - t[0]))
-    run_len = 0
-    for k in range(len(still)):
-        run_len = run_len + 1 if still[k] else 0
-        settled[k] = run_len > k_half
-    mask = settled & (t > t[-1] / 2)
-    dwell_err = float(np.max(np.abs(e[mask]))) if idx.size and mask.any() else float("nan")
+    k = np.arange(len(still))
+    since_move = k - np.maximum.accumulate(np.where(still, -1, k))  # samples since the last moving one
+    mask = still & (since_move > int(0.5 / (t[1] - t[0]))) & (t > t[-1] / 2)
+    dwell_err = float(np.max(np.abs(e[mask]))) if mask.any() else float("nan")
     u_max = float(np.max(np.abs(o.result["controller.u"])))
     return dwell_err <= 1e-6 * (1 + 1e-9) and u_max <= 5.0, f"dwell |e| ≤ {dwell_err * 1e6:.3g} µm, max |u| {u_max:.3g} V"
 
@@ -477,10 +472,6 @@ CH4 = Chapter(
 )
 
 CHAPTERS: dict[str, Chapter] = {"ch2": CH2, "ch3": CH3, "ch4": CH4, "ch5": CH5}
-
-
-def register(ch: Chapter) -> None:
-    CHAPTERS[ch.name] = ch
 
 
 def generate(chapter: str, out: Path, opts: RunOptions = RunOptions(), extra_sections=None) -> Path:

@@ -57,8 +57,8 @@ class Outcome:
         return self.result.failure is None
 
 
-def recorded_columns(scenario: Scenario, result: Result) -> list[str]:
-    system = scenario.system()
+def recorded_columns(scenario: Scenario, system, result: Result) -> list[str]:
+    """The connected signals of the system as run (after --add/--connect edits), plus the requested ones."""
     cols = {f"{k.start_element}.{k.start_connector}" for k in system.connections}
     cols |= {s.target for s in scenario.signals} | set(scenario.metrics.values()) | set(scenario.record)
     cols |= {c for c in result.columns if c.startswith("signal_")}
@@ -85,7 +85,7 @@ def compute_metrics(scenario: Scenario, result: Result) -> dict:
     return m
 
 
-def _run_libcosim(scenario: Scenario, opts: RunOptions) -> Result:
+def _run_libcosim(scenario: Scenario, opts: RunOptions) -> tuple[Result, object]:
     """Export, then run in OSP libcosim (Jacobi). Row k is libcosim's sample at t_k, k = 0..N-1."""
     import tempfile
     import time as _time
@@ -115,15 +115,16 @@ def _run_libcosim(scenario: Scenario, opts: RunOptions) -> Result:
                                    "message": str(e), "last_log_messages": []}
         wall = _time.perf_counter() - t0
     if data is None:
-        return Result(np.empty(0), [], np.empty((0, 0)), 0, wall, failure)
+        return Result(np.empty(0), [], np.empty((0, 0)), 0, wall, failure), system
     cols = [f"{c}.{v}" for c, v in signals]
     n = len(data["t"]) - 1
-    return Result(data["t"][:n], cols, np.column_stack([data[c][:n] for c in cols]), n, wall)
+    return Result(data["t"][:n], cols, np.column_stack([data[c][:n] for c in cols]), n, wall), system
 
 
 def run(scenario: Scenario, opts: RunOptions = RunOptions()) -> Outcome:
     if opts.engine == "libcosim":
-        return _finish(scenario, _run_libcosim(scenario, opts), opts)
+        result, system = _run_libcosim(scenario, opts)
+        return _finish(scenario, system, result, opts)
     if opts.engine != "ours":
         raise ConfigurationError([f"engine = {opts.engine!r}: allowed 'ours' or 'libcosim'"])
     system = edit_system(scenario.system(), list(opts.replace), list(opts.add), list(opts.connect))
@@ -134,19 +135,18 @@ def run(scenario: Scenario, opts: RunOptions = RunOptions()) -> Outcome:
                     fmu_dir=opts.fmu_dir or fmu_dir())
     archive = scenario.system_path if scenario.system_path.suffix == ".ssp" else None
     result = Master(system, cfg, scen.parameters, ssp_archive=archive).run()
-    return _finish(scenario, result, opts)
+    return _finish(scenario, system, result, opts)
 
 
-def _finish(scenario: Scenario, result: Result, opts: RunOptions) -> Outcome:
+def _finish(scenario: Scenario, system, result: Result, opts: RunOptions) -> Outcome:
     m = compute_metrics(scenario, result)
     out = None
     if opts.out is not None:
         out = Path(opts.out)
         out.mkdir(parents=True, exist_ok=True)
-        result.write_csv(out / "results.csv", None if opts.record_all else recorded_columns(scenario, result))
+        result.write_csv(out / "results.csv", None if opts.record_all else recorded_columns(scenario, system, result))
         (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
-        for name in ("failure.json",):
-            (out / name).unlink(missing_ok=True)
+        (out / "failure.json").unlink(missing_ok=True)  # from an earlier run into the same folder
         if result.failure is not None:
             (out / "failure.json").write_text(json.dumps(result.failure, indent=2) + "\n")
         if opts.plot and result.steps >= 2 and "eM_um" in m:

@@ -56,7 +56,7 @@ def test_step_response_has_the_current_loop_time_constant(amp):
     assert y[-1] == pytest.approx(1.0, abs=1e-12), "unit DC gain"
 
 
-def test_inserted_between_controller_and_plant_from_the_command_line(amp, fmu_dir):
+def test_inserted_between_controller_and_plant_from_the_command_line(amp, fmu_dir, tmp_path):
     """The wiring is data: --add and two --connect edits insert the third-party FMU; nothing else changes."""
     from orchestrate import scenario
     from orchestrate.run import RunOptions, run
@@ -65,13 +65,19 @@ def test_inserted_between_controller_and_plant_from_the_command_line(amp, fmu_di
     base = dict(stop_time=2.0, fmu_dir=fmu_dir)
     plain = run(scen, RunOptions(**base))
     with_amp = run(scen, RunOptions(add=(f"amp={amp}",), connect=("controller.u->amp.u1", "amp.y1->plant.u"),
-                                    **base))
+                                    out=tmp_path, plot=False, **base))
     assert plain.ok and with_amp.ok, with_amp.result.failure
+    # results.csv records the signals of the edited wiring
+    assert "amp.y1" in (tmp_path / "results.csv").read_text().splitlines()[0].split(",")
     r = with_amp.result
     # the plant applies over [t_k, t_k+1) what the amplifier delivers at t_k (plant.u_amp of row k+1 is the
     # voltage applied over the previous interval); the amplifier follows the controller's command
     assert np.array_equal(r["plant.u_amp"][1:], np.clip(r["amp.y1"][:-1], -10, 10))
     assert np.max(np.abs(r["amp.y1"][1:] - r["controller.u"][:-1])) < 0.1 * np.max(np.abs(r["controller.u"]))
+    # and it is exactly the zero-order-hold first-order current loop: y(t_k+1) = Phi y(t_k) + (1 - Phi) u_k
+    phi = math.exp(-T / TAU)
+    y, u = r["amp.y1"], r["controller.u"]
+    np.testing.assert_allclose(y[1:], phi * y[:-1] + (1.0 - phi) * u[:-1], rtol=0, atol=1e-9)
     print("indices plain:", {k: round(plain.metrics[k], 4) for k in ("eM_um", "eF_um", "L2e_um", "L2u_V", "Cu")})
     print("indices amp:  ", {k: round(with_amp.metrics[k], 4) for k in ("eM_um", "eF_um", "L2e_um", "L2u_V", "Cu")})
     assert with_amp.metrics["L2e_um"] != plain.metrics["L2e_um"]  # the amplifier lag is seen in the loop
