@@ -256,6 +256,10 @@ class BlockSlave(Fmi2Slave):
         self._in_names = tuple(p.name for p in core.INPUTS)
         self._out_names = tuple(p.name for p in core.OUTPUTS)
         self._inputs_of = _tuple_getter(self._in_names)
+        self._get_cache: dict = {}
+        #: see do_step: False whenever the next step must run every check
+        self._steady = False
+        self._set_cache: dict = {}
         self._outputs_of = _tuple_getter(self._out_names)
         for p in core.PARAMS:
             self.register_variable(self._param_variable(p))
@@ -269,6 +273,9 @@ class BlockSlave(Fmi2Slave):
                 port.name, port.unit, causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
                 description=port.description, initial=Fmi2Initial.calculated,
                 getter=self._attr_getter(port.name)))
+        ports = set(self._in_names + self._out_names)
+        self._port_names = {vr: v.name for vr, v in self.vars.items() if v.name in ports}
+        self._port_names_in = {vr: n for vr, n in self._port_names.items() if n in self._in_names}
 
     # -- variable plumbing ---------------------------------------------------------------------------
     def _attr_getter(self, name):
@@ -329,29 +336,49 @@ class BlockSlave(Fmi2Slave):
         return False
 
     # -- FMI calls -----------------------------------------------------------------------------------
-    # pythonfmu's get_real/set_real test every variable with isinstance(var, Real), which for a subclass
-    # of Real (our _UnitReal) goes through ABCMeta.__instancecheck__: ~0.2 µs a variable, several µs per
-    # closed-loop step. Same behaviour here with the accessors looked up once; any other reference
-    # falls back to pythonfmu's own method and its TypeError.
-    def get_real(self, vrs):
-        get = self.__dict__.get("_real_getters")
-        if get is None:
-            get = self._real_getters = {vr: v.getter for vr, v in self.vars.items() if isinstance(v, Real)}
+    # The hot path of a co-simulation: the same fmi2GetReal/fmi2SetReal request (the same value
+    # references, in the same order) every step. pythonfmu's own get_real/set_real look every variable
+    # up, test isinstance(var, Real) (for our _UnitReal subclass an ABCMeta check, ~0.2 µs) and call a
+    # getter lambda per variable. Here a request made only of ports is resolved once to a C-level
+    # attrgetter (get) or a name tuple (set) on the core and cached by its value references; anything
+    # else (parameters, unknown references) goes through the checked generic path below.
+    def _port_request(self, key: tuple, setting: bool):
+        names = self._port_names_in if setting else self._port_names
         try:
-            return [float(get[vr]()) for vr in vrs]
-        except KeyError:
-            return super().get_real(vrs)
+            fields = tuple(names[vr] for vr in key)
+        except (KeyError, TypeError):
+            return None
+        if setting:
+            return fields
+        if len(fields) == 1:
+            name = fields[0]
+            return lambda core: [getattr(core, name)]
+        getter = operator.attrgetter(*fields)
+        return lambda core: list(getter(core))
+
+    def get_real(self, vrs):
+        key = tuple(vrs)
+        fast = self._get_cache.get(key, False)
+        if fast is False:
+            fast = self._get_cache[key] = self._port_request(key, False) if key else None
+        if fast is not None:
+            return fast(self.core)
+        return self._get(Fmi2Slave.get_real, "fmi2GetReal", "Real", vrs)
 
     def set_real(self, vrs, values):
-        put = self.__dict__.get("_real_setters")
-        if put is None:
-            put = self._real_setters = {vr: v.setter for vr, v in self.vars.items()
-                                        if isinstance(v, Real) and v.setter is not None}
-        try:
-            for vr, value in zip(vrs, values):
-                put[vr](value)
-        except KeyError:
-            super().set_real(vrs, values)
+        key = tuple(vrs)
+        fields = self._set_cache.get(key, False)
+        if fields is False:
+            fields = self._set_cache[key] = self._port_request(key, True) if key else None
+        if fields is not None and self._phase is not TERMINATED:
+            core = self.core
+            for name, value in zip(fields, values):
+                setattr(core, name, value)
+            if not math.isfinite(sum(values)):
+                self._steady = False
+            return
+        self._steady = False
+        self._set(Fmi2Slave.set_real, "fmi2SetReal", "Real", vrs, values)
 
     def _sequence_error(self, call: str, allowed: str):
         self._refuse(CallSequenceError(f"{call} is not allowed in state '{self._phase}'; {allowed}"))
@@ -390,9 +417,6 @@ class BlockSlave(Fmi2Slave):
             self._bad_reference(call, vrs, kind, False)
             self._refuse(RuntimeError(f"{call} failed: {type(err).__name__}: {err}"))
 
-    def set_real(self, vrs, values):
-        self._set(Fmi2Slave.set_real, "fmi2SetReal", "Real", vrs, values)
-
     def set_integer(self, vrs, values):
         self._set(Fmi2Slave.set_integer, "fmi2SetInteger", "Integer", vrs, values)
 
@@ -401,9 +425,6 @@ class BlockSlave(Fmi2Slave):
 
     def set_string(self, vrs, values):
         self._set(Fmi2Slave.set_string, "fmi2SetString", "String", vrs, values)
-
-    def get_real(self, vrs):
-        return self._get(Fmi2Slave.get_real, "fmi2GetReal", "Real", vrs)
 
     def get_integer(self, vrs):
         return self._get(Fmi2Slave.get_integer, "fmi2GetInteger", "Integer", vrs)
@@ -455,19 +476,34 @@ class BlockSlave(Fmi2Slave):
             self._refuse(RuntimeError(f"initialization gave output '{bad}' = {getattr(core, bad)!r}; the "
                                       "parameter values are inconsistent"))
         self.core = core
+        self._steady = False
         self._phase = STEPPING
         self._t_next = self._t0
         self.log(f"{self.instance_name}: initialized {type(core).__name__}", Fmi2Status.ok, "logAll")
 
     def do_step(self, current_time: float, step_size: float) -> bool:
+        # 2500 calls a simulated second: while nothing changed since the last fully checked step
+        # (``_steady``: stepping, every input set since then finite, first-step advisories logged), only
+        # the step size and the communication point are checked before the step, the outputs after it.
         try:
-            return self._do_step(current_time, step_size)
+            if self._steady and 0.0 < step_size < math.inf:
+                t_next = self._t_next
+                # the host's own t0 + k h differs from our t_prev + h by rounding only
+                if abs(current_time - t_next) <= 1e-6 * step_size + 1e-12 * abs(t_next):
+                    core = self.core
+                    core.step(current_time, step_size)
+                    if math.isfinite(sum(self._outputs_of(core))):
+                        self._t_next = current_time + step_size
+                        return True
+                    return self._bad_output(current_time)
+            return self._checked_step(current_time, step_size)
         except Exception as err:  # noqa: BLE001 - Discard and the reason, never an exception (see _BALANCE)
             self._phase = FAILED
+            self._steady = False
             self._failure = f"step from t = {current_time!r} s failed: {type(err).__name__}: {err}"
             return self._discard(current_time, self._failure)
 
-    def _do_step(self, current_time: float, step_size: float) -> bool:
+    def _checked_step(self, current_time: float, step_size: float) -> bool:
         if self._phase is not STEPPING:
             return self._discard(current_time, {
                 INSTANTIATED: "the instance is not initialized (call fmi2EnterInitializationMode and "
@@ -481,18 +517,16 @@ class BlockSlave(Fmi2Slave):
             return self._discard(current_time, f"communicationStepSize = {step_size!r} s: allowed a finite "
                                                "number > 0")
         t_next = self._t_next
-        # the host's own t0 + k h differs from our t_prev + h by rounding only
         if not abs(current_time - t_next) <= 1e-6 * step_size + 1e-12 * abs(t_next):
             return self._discard(current_time, f"the expected communication point is t = {t_next!r} s (the "
                                                "previous one plus its step); this FMU does not skip or repeat "
                                                "time except through fmi2SetFMUstate")
         core = self.core
-        if self._in_names:
-            ins = self._inputs_of(core)
-            if not math.isfinite(sum(ins)):
-                bad = next(n for n, v in zip(self._in_names, ins) if not math.isfinite(v))
-                return self._discard(current_time, f"input '{bad}' = {getattr(core, bad)!r} is not finite "
-                                                   "(state unchanged)")
+        ins = self._inputs_of(core)
+        if not math.isfinite(sum(ins)):
+            bad = next(n for n, v in zip(self._in_names, ins) if not math.isfinite(v))
+            return self._discard(current_time, f"input '{bad}' = {getattr(core, bad)!r} is not finite "
+                                               "(state unchanged)")
         if not self._advised:
             # design checks that depend on the step (e.g. k_s T/m of the LuGre law) are known only now
             self._advised = True
@@ -500,16 +534,23 @@ class BlockSlave(Fmi2Slave):
                 self.log(f"{self.instance_name}: {text}", Fmi2Status.warning, "logStatusWarning")
         core.step(current_time, step_size)  # an exception here: FAILED, see do_step
         if not math.isfinite(sum(self._outputs_of(core))):
-            out = self._outputs_of(core)
-            bad = next(n for n, v in zip(self._out_names, out) if not math.isfinite(v))
-            self._phase = FAILED
-            self._failure = f"the step from t = {current_time!r} s gave output '{bad}' = {getattr(core, bad)!r}"
-            return self._discard(current_time, self._failure)
+            return self._bad_output(current_time)
         self._t_next = current_time + step_size
+        self._steady = True
         return True
+
+    def _bad_output(self, current_time: float) -> bool:
+        core = self.core
+        out = self._outputs_of(core)
+        bad = next(n for n, v in zip(self._out_names, out) if not math.isfinite(v))
+        self._phase = FAILED
+        self._steady = False
+        self._failure = f"the step from t = {current_time!r} s gave output '{bad}' = {getattr(core, bad)!r}"
+        return self._discard(current_time, self._failure)
 
     def terminate(self):
         self._phase = TERMINATED
+        self._steady = False
 
     # -- FMU state -----------------------------------------------------------------------------------
     @_guarded("fmi2GetFMUstate")
@@ -532,6 +573,7 @@ class BlockSlave(Fmi2Slave):
             self._refuse(err)
         core.set_state(state["core"])
         self.core = core
+        self._steady = False
         self._params = copy.deepcopy(state["params"])
         self._phase = {p: p for p in (INSTANTIATED, INIT_MODE, STEPPING, TERMINATED, FAILED)}[phase]
         self._t0, self._t_next, self._failure = state["t0"], state["t_next"], state["failure"]

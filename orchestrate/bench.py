@@ -38,16 +38,17 @@ from orchestrate.ssp import SystemStructure
 
 log = logging.getLogger("orchestrate")
 
-PREFERRED_SCENARIO = "ch2-p2p-sdcarc"
-FALLBACK_SCENARIO = "ch2-p2p-pid"
+#: the loop the performance targets are stated for: ch2-p2p-sdcarc with the estimator connected
+PREFERRED_SCENARIO = str(Path(__file__).resolve().parent.parent / "benchmarks" / "ch2-p2p-sdcarc-estimator.toml")
+FALLBACK_SCENARIO = "ch2-p2p-sdcarc"
 #: targets of the performance issue, checked (and reported) on the full run only
 TARGETS = {"loop_over_floor": ("<=", 1.5), "libcosim_over_loop": (">=", 5.0), "loop_over_core": (">=", 3.0),
            "p99_us": ("<", 400.0)}
 
 
 def default_scenario() -> str:
-    """ch2-p2p-sdcarc once it is bundled, else the PID loop."""
-    if (scenario_mod.SCENARIO_DIR / f"{PREFERRED_SCENARIO}.toml").exists():
+    """benchmarks/ch2-p2p-sdcarc-estimator.toml in a source checkout, else ch2-p2p-sdcarc."""
+    if Path(PREFERRED_SCENARIO).exists():
         return PREFERRED_SCENARIO
     return FALLBACK_SCENARIO
 

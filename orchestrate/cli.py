@@ -216,7 +216,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="time the closed loop against the FMI floor, fmpy, the cores and libcosim")
     p.add_argument("--out", type=Path, default=Path("runs") / "bench", help="folder for bench.json")
-    p.add_argument("--scenario", help="default ch2-p2p-sdcarc when bundled, else ch2-p2p-pid")
+    p.add_argument("--scenario", help="scenario name or .toml (default benchmarks/ch2-p2p-sdcarc-estimator.toml: "
+                   "ch2-p2p-sdcarc with the estimator connected)")
     p.add_argument("--stop-time", type=float, default=20.0, help="simulated time per row [s] (default 20)")
     p.add_argument("--repeat", type=int, default=3, help="runs per row, fastest kept (default 3)")
     p.add_argument("--fmu-dir", type=Path, help="where the FMUs are (default dist/fmus)")

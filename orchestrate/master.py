@@ -284,9 +284,9 @@ class FmuComponent:
         out_vr = (fmi2ValueReference * n_out)(*[self.vars[n].valueReference for n in out_names])
         ob = (fmi2Real * n_out).from_buffer(cur, offset * ctypes.sizeof(fmi2Real))
         self.inbuf, self.out = ib, ob
-        real_io = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(fmi2ValueReference),
+        real_io = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(fmi2ValueReference),
                                    ctypes.c_size_t, ctypes.POINTER(fmi2Real))
-        step_t = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+        step_t = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
         dll = self.slave.dll
         set_real, get_real = real_io(("fmi2SetReal", dll)), real_io(("fmi2GetReal", dll))
         do_step = step_t(("fmi2DoStep", dll))

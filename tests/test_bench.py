@@ -13,6 +13,22 @@ from orchestrate.master import Master, RunConfig
 pytestmark = pytest.mark.fmu
 
 
+def test_bench_loop_is_ch2_p2p_sdcarc_with_the_estimator():
+    """The default bench loop: ch2-p2p-sdcarc's controller, trajectory and hardware-like stage, plus the
+    estimator wired as in um_loop.ssd. Its plant parameters are a copy of ch2_stage.ssd's binding."""
+    bench_scen = scenario.load(bench.default_scenario())
+    ch2 = scenario.load("ch2-p2p-sdcarc")
+    stage, ref = ch2.system().component("plant").parameters, bench_scen.system().component("plant").parameters
+    assert {**ref, **bench_scen.parameters["plant"]} == stage
+    for name in ("trajectory", "controller"):
+        assert bench_scen.system().component(name).parameters == ch2.system().component(name).parameters
+    assert bench_scen.parameters["controller"] == ch2.parameters["controller"]
+    assert (bench_scen.stop_time, bench_scen.step_size) == (ch2.stop_time, ch2.step_size)
+    assert [c.name for c in bench_scen.system().components] == ["trajectory", "controller", "plant", "estimator"]
+    ch2_links = {str(k) for k in ch2.system().connections}
+    assert ch2_links < {str(k) for k in bench_scen.system().connections}
+
+
 def test_noop_fmus_mirror_the_interfaces_and_order(fmu_dir, tmp_path):
     from fmpy import read_model_description
 
@@ -42,7 +58,8 @@ def test_bench_smoke_core_equals_loop(fmu_dir, tmp_path):
     expected = bench.default_scenario()
     assert f"bench scenario: {expected}" in p.stdout
     report = json.loads((tmp_path / "b" / "bench.json").read_text())
-    assert report["scenario"] == expected and report["steps"] == 500
+    assert report["scenario"] == scenario.load(expected).name and report["steps"] == 500
+    assert report["estimator_connected"] is True
     assert report["core_equals_loop"] is True
     # the plain fmpy loop drives the same FMUs in the same order: the same numbers as well
     assert report["fmpy_plain_equals_loop"] is True

@@ -67,7 +67,31 @@ def reference(params, stop=2.0):
 def test_plant_matches_stiff_reference(model):
     params = {"friction_model": model}
     err = np.max(np.abs(simulate_core(params) - reference(params)))
-    assert err <= 1e-9, f"{model}: max |dx| = {err:.3e} m over 2 s"
+    # measured: 4.4e-11 m (Coulomb–viscous), 5.3e-11 m (LuGre, 10 sub-steps refined 8x at reversals)
+    assert err <= 1e-10, f"{model}: max |dx| = {err:.3e} m over 2 s"
+
+
+def test_lugre_reversal_refinement_is_where_the_accuracy_comes_from():
+    """Uniform 10 sub-steps lose two orders at the |v| kink; refining only the sub-steps that straddle a
+    reversal recovers them (4x refined = uniform 40, sub-step for sub-step at the reversals)."""
+    ref = reference({"friction_model": "lugre"})
+
+    def err(**kw):
+        return np.max(np.abs(simulate_core({"friction_model": "lugre", **kw}) - ref))
+
+    uniform10, uniform40 = err(reversal_refine=1), err(reversal_refine=1, substeps=40)
+    refined4 = err(reversal_refine=4)
+    assert uniform10 > 3 * uniform40
+    assert refined4 == pytest.approx(uniform40, rel=0.05)
+    p = LinearMotor(friction_model="lugre", encoder_resolution=0.0)
+    p.initialize(0.0)
+    taken = []
+    for k in range(2500):
+        p.u = square_wave(k * H)
+        p.step(k * H, H)
+        taken.append(p.substeps_taken)
+    assert min(taken) == 10 and max(taken) > 10  # refined only at some steps
+    assert np.mean(taken) < 20
 
 
 def test_lugre_with_physical_stiffness_stays_bounded():

@@ -21,14 +21,19 @@ class Sdcarc(Ch2Law):
 
     def reset(self) -> None:
         super().reset()
+        p = self.p
+        # the constants update() reads, in one tuple (one attribute load instead of ~20 dict lookups)
+        self._c = (p["k1"], p["L11"], p["L12"], p["gamma_B"], p["B_min"], p["B_max"], p["gamma_Fsc"],
+                   p["Fsc_min"], p["Fsc_max"], p["gamma_d0"], p["d0_min"], p["d0_max"], p["k21"], p["k22"],
+                   p["L21"], p["bounded_sigma2"])
         self._have_prev = False
         # previous sample: phi_d1, phi_d2 (phi_d3 = 1), dphi_d1, dphi_d2 (dphi_d3 = 0), z1, sigma1
         self._p1 = self._p2 = self._dp1 = self._dp2 = self._z1 = self._s1 = 0.0
 
     def update(self, io, h: float) -> float:
-        p = self.p
+        k1, L11, L12, g_B, B_min, B_max, g_F, F_min, F_max, g_d, d_min, d_max, k21, k22, L21, bounded = self._c
         z1 = io.x_meas - io.x_d
-        s1, ds1 = sigma1(z1, p["k1"], p["L11"], p["L12"])
+        s1, ds1 = sigma1(z1, k1, L11, L12)
         vd, ad = io.v_d, io.a_d
         a1 = vd - s1
         z2 = io.v_meas - a1
@@ -41,17 +46,17 @@ class Sdcarc(Ch2Law):
             inc1 = hh * (p1 * s1 + q1 * s1o) + (p1 * z1 - q1 * z1o) - hh * (dp1 * z1 + self._dp1 * z1o)
             inc2 = hh * (p2 * s1 + q2 * s1o) + (p2 * z1 - q2 * z1o) - hh * (dp2 * z1 + self._dp2 * z1o)
             inc3 = hh * (s1 + s1o) + (z1 - z1o)
-            x = self.th1 + p["gamma_B"] * inc1
-            self.th1 = p["B_min"] if x < p["B_min"] else p["B_max"] if x > p["B_max"] else x
-            x = self.th2 + p["gamma_Fsc"] * inc2
-            self.th2 = p["Fsc_min"] if x < p["Fsc_min"] else p["Fsc_max"] if x > p["Fsc_max"] else x
-            x = self.th3 + p["gamma_d0"] * inc3
-            self.th3 = p["d0_min"] if x < p["d0_min"] else p["d0_max"] if x > p["d0_max"] else x
+            x = self.th1 + g_B * inc1
+            self.th1 = B_min if x < B_min else B_max if x > B_max else x
+            x = self.th2 + g_F * inc2
+            self.th2 = F_min if x < F_min else F_max if x > F_max else x
+            x = self.th3 + g_d * inc3
+            self.th3 = d_min if x < d_min else d_max if x > d_max else x
         self._have_prev = True
         self._p1, self._p2, self._dp1, self._dp2, self._z1, self._s1 = p1, p2, dp1, dp2, z1, s1
         th1, th2, th3 = self.th1, self.th2, self.th3
         u_n = (th1 * vd + th2 * sfd - th3 + ad + ds1 * s1
-               - sigma2(z2, p["k21"], p["k22"], p["L21"], self.L22, p["bounded_sigma2"]))
+               - sigma2(z2, k21, k22, L21, self.L22, bounded))
         io.z1, io.z2 = z1, z2
         io.theta_hat_1, io.theta_hat_2, io.theta_hat_3 = th1, th2, th3
         return self.scale * u_n

@@ -48,7 +48,10 @@ class Rls:
 
     def trace(self) -> float:
         P = self.P
-        return sum(P[i][i] for i in range(self.n))
+        tr = 0.0  # the same left-to-right sum as sum() on Python 3.11, without a generator per sample
+        for i in range(self.n):
+            tr += P[i][i]
+        return tr
 
     def update(self, phi: Sequence[float], y: float, active: Sequence[int]) -> float:
         """One gated update; returns the a-priori prediction error y - phi^T theta."""
