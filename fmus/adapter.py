@@ -340,7 +340,7 @@ class BlockSlave(Fmi2Slave):
     # references, in the same order) every step. pythonfmu's own get_real/set_real look every variable
     # up, test isinstance(var, Real) (for our _UnitReal subclass an ABCMeta check, ~0.2 µs) and call a
     # getter lambda per variable. Here a request made only of ports is resolved once to a C-level
-    # attrgetter (get) or a name tuple (set) on the core and cached by its value references; anything
+    # attrgetter (get) or one dict update (set) on the core and cached by its value references; anything
     # else (parameters, unknown references) goes through the checked generic path below.
     def _port_request(self, key: tuple, setting: bool):
         names = self._port_names_in if setting else self._port_names
@@ -349,7 +349,13 @@ class BlockSlave(Fmi2Slave):
         except (KeyError, TypeError):
             return None
         if setting:
-            return fields
+            cls = type(self.core)
+            if any(hasattr(getattr(cls, n, None), "__set__") for n in fields):  # a property: go through it
+                def put(core, values):
+                    for name, value in zip(fields, values):
+                        setattr(core, name, value)
+                return put
+            return lambda core, values: core.__dict__.update(zip(fields, values))
         if len(fields) == 1:
             name = fields[0]
             return lambda core: [getattr(core, name)]
@@ -367,13 +373,11 @@ class BlockSlave(Fmi2Slave):
 
     def set_real(self, vrs, values):
         key = tuple(vrs)
-        fields = self._set_cache.get(key, False)
-        if fields is False:
-            fields = self._set_cache[key] = self._port_request(key, True) if key else None
-        if fields is not None and self._phase is not TERMINATED:
-            core = self.core
-            for name, value in zip(fields, values):
-                setattr(core, name, value)
+        put = self._set_cache.get(key, False)
+        if put is False:
+            put = self._set_cache[key] = self._port_request(key, True) if key else None
+        if put is not None and self._phase is not TERMINATED:
+            put(self.core, values)
             if not math.isfinite(sum(values)):
                 self._steady = False
             return

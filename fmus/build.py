@@ -41,6 +41,58 @@ def core_class(name: str):
 log = logging.getLogger(__name__)
 
 
+#: pure-Python modules compiled by Cython (pure Python mode) into C extensions next to their source
+KERNELS = ("plant/rk4.py", "common/filters.py")
+
+
+class KernelBuildError(RuntimeError):
+    """A kernel module could not be compiled (no C compiler, Cython missing, or a compile error)."""
+
+
+def compile_kernels(force: bool = False) -> list[Path]:
+    """Compile :data:`KERNELS` in place (``fmus/plant/rk4.cpython-311-...so``); skipped while up to date.
+
+    ``-ffp-contract=off``: no fused multiply-add, so the compiled arithmetic rounds exactly like the
+    interpreted source (tests/test_kernels.py). ``cdivision``: IEEE division without Python's zero
+    check; the kernels' divisors (m, v_s, g(v), lambda_c, the step) are > 0 by the parameter ranges. The extension lands beside its source, so the in-process
+    core backend imports it and every FMU's copy of the package carries it.
+    """
+    import sysconfig
+
+    suffix = sysconfig.get_config_var("EXT_SUFFIX")
+    out = []
+    for rel in KERNELS:
+        src = PACKAGE / rel
+        target = src.with_name(src.stem + suffix)
+        if not force and target.exists() and target.stat().st_mtime >= src.stat().st_mtime:
+            out.append(target)
+            continue
+        try:
+            from Cython.Build import cythonize
+            from setuptools import Distribution, Extension
+            from setuptools.command.build_ext import build_ext
+        except ImportError as exc:
+            raise KernelBuildError(f"compiling {rel} needs Cython and setuptools: {exc}") from exc
+        module = "fmus." + rel[:-3].replace("/", ".")
+        with tempfile.TemporaryDirectory(prefix="sarc_kernel_") as tmp:
+            ext = Extension(module, [str(src)], extra_compile_args=["-O2", "-ffp-contract=off"])
+            try:
+                mods = cythonize([ext], build_dir=tmp, quiet=True,
+                                 compiler_directives={"language_level": 3, "binding": False,
+                                                      "cdivision": True})
+                cmd = build_ext(Distribution({"ext_modules": mods}))
+                cmd.build_lib, cmd.build_temp = str(Path(tmp) / "lib"), str(Path(tmp) / "tmp")
+                cmd.ensure_finalized()
+                cmd.run()
+            except Exception as exc:  # noqa: BLE001 - compiler and Cython errors, with their message
+                raise KernelBuildError(f"compiling {rel} failed: {exc}") from exc
+            built = Path(tmp) / "lib" / Path(*module.split(".")[:-1]) / (src.stem + suffix)
+            shutil.copy2(built, target)
+        log.info("compiled %s", target.relative_to(PACKAGE.parent))
+        out.append(target)
+    return out
+
+
 def _clean_copy(dest: Path) -> Path:
     """A copy of the package without caches or build leftovers."""
     target = dest / "fmus"
@@ -55,6 +107,10 @@ def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Pat
 
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
+    try:  # without them the FMUs compute the same numbers, interpreted (several times slower)
+        compile_kernels()
+    except KernelBuildError as exc:
+        log.warning("the FMUs' kernels stay interpreted: %s", exc)
     launcher_dir = tempfile.TemporaryDirectory(prefix="sarc_launcher_")
     try:  # non-Python hosts need the launcher; without it the FMUs still work under fmpy
         launcher = native.compile_launcher(Path(launcher_dir.name) / "launcher.so")

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import bisect
 import ctypes
+import gc
 import logging
 import math
 import shutil
@@ -682,6 +683,7 @@ class Master:
         columns: list[str] = []
         failure = None
         stamps = loop0 = loop1 = cpu0 = cpu1 = None
+        frozen = False
         wall0 = time.perf_counter()
         phase, current, t = "load", None, cfg.start_time
         try:
@@ -750,6 +752,11 @@ class Master:
             base, flush_at = 0, (cfg.window_steps if streaming else n + 1)
 
             phase = "fmi2DoStep"
+            # Everything allocated so far (modules, FMU instances, buffers) lives for the whole run: moved
+            # out of the collector's view, the cyclic GC's periodic full passes during the loop only scan
+            # what the loop itself allocates (they took ~5 % of a closed-loop step's time otherwise).
+            gc.freeze()
+            frozen = True
             cpu0 = time.process_time()
             loop0 = clock()
             for k in range(n):
@@ -795,6 +802,8 @@ class Master:
             failure = err.as_dict()
             log.error("%s", err)
         finally:
+            if frozen:
+                gc.unfreeze()
             for c in live:
                 try:
                     c.terminate()

@@ -13,15 +13,27 @@ scalar pure Python with explicit state (no numpy: they run once per sample per s
 have direct feed-through (bilinear transform), the previous input is part of the state. States start at
 zero, as §4.4 prescribes.
 """
-from __future__ import annotations
-
 import math
 
+import cython
 
+
+@cython.cclass
 class LowPass2:
     """H_f1 = w^2/(s^2 + 2 zeta w s + w^2), Tustin at step ``h``; outputs ``y`` and ``dy``."""
 
-    __slots__ = ("omega", "zeta", "h", "y", "dy", "_x", "_a11", "_a12", "_a21", "_a22", "_b1", "_b2")
+    omega = cython.declare(cython.double, visibility="public")
+    zeta = cython.declare(cython.double, visibility="public")
+    h = cython.declare(cython.double, visibility="public")
+    y = cython.declare(cython.double, visibility="public")
+    dy = cython.declare(cython.double, visibility="public")
+    _x = cython.declare(cython.double, visibility="public")
+    _a11 = cython.declare(cython.double, visibility="public")
+    _a12 = cython.declare(cython.double, visibility="public")
+    _a21 = cython.declare(cython.double, visibility="public")
+    _a22 = cython.declare(cython.double, visibility="public")
+    _b1 = cython.declare(cython.double, visibility="public")
+    _b2 = cython.declare(cython.double, visibility="public")
 
     def __init__(self, omega: float, zeta: float, h: float):
         if not (omega > 0.0 and math.isfinite(omega)):
@@ -54,7 +66,9 @@ class LowPass2:
         self.dy = 0.0
         self._x = 0.0
 
-    def step(self, x: float) -> float:
+    @cython.ccall
+    @cython.locals(x=cython.double, s=cython.double, y=cython.double, dy=cython.double)
+    def step(self, x) -> cython.double:
         s = self._x + x
         y, dy = self.y, self.dy
         self.y = self._a11 * y + self._a12 * dy + self._b1 * s
@@ -63,10 +77,16 @@ class LowPass2:
         return self.y
 
 
+@cython.cclass
 class HighPass1:
     """H_f2 = tau s/(tau s + 1), Tustin at step ``h``."""
 
-    __slots__ = ("tau", "h", "y", "_x", "_a", "_b")
+    tau = cython.declare(cython.double, visibility="public")
+    h = cython.declare(cython.double, visibility="public")
+    y = cython.declare(cython.double, visibility="public")
+    _x = cython.declare(cython.double, visibility="public")
+    _a = cython.declare(cython.double, visibility="public")
+    _b = cython.declare(cython.double, visibility="public")
 
     def __init__(self, tau: float, h: float):
         if not (tau > 0.0 and math.isfinite(tau)):
@@ -83,7 +103,9 @@ class HighPass1:
         self.y = 0.0
         self._x = 0.0
 
-    def step(self, x: float) -> float:
+    @cython.ccall
+    @cython.locals(x=cython.double)
+    def step(self, x) -> cython.double:
         self.y = self._a * self.y + self._b * (x - self._x)
         self._x = x
         return self.y

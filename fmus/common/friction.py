@@ -3,13 +3,14 @@ import math
 
 #: slope of S_f at zero, 1/(m/s); S_f(v) = (2/pi) atan(SF_GAIN v)  (spec §1.2, PROPOSED)
 SF_GAIN = 900.0
-_SF_K = 2.0 / math.pi
+#: 2/pi, the scale of S_f
+SF_K = 2.0 / math.pi
 _SF_D = 2.0 * SF_GAIN / math.pi
 
 
 def smooth_sign(v: float) -> float:
     """S_f(v): continuous, non-decreasing approximation of sgn(v), |S_f| < 1."""
-    return _SF_K * math.atan(SF_GAIN * v)
+    return SF_K * math.atan(SF_GAIN * v)
 
 
 def smooth_sign_derivative(v: float) -> float:

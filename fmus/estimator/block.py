@@ -49,7 +49,7 @@ import math
 
 from fmus.common.block import Block, Param, ParameterError, Port
 from fmus.common.filters import LowPass2
-from fmus.common.friction import smooth_sign
+from fmus.common.friction import SF_GAIN, SF_K
 from fmus.estimator.methods.batch_mass import BatchMass
 from fmus.estimator.methods.diarc import DirectConstant
 from fmus.estimator.methods.gradient import Gradient
@@ -235,6 +235,7 @@ class Estimator(Block):
     def _start(self, h: float) -> None:
         c = self.cfg
         self._h = h
+        self._consts = (c.Kf, c.gate_v, c.gate_a, c.auto_holdover)
         self._filters = tuple(LowPass2(c.omega_f, c.zeta_f, h) for _ in range(4))
         self._batch = BatchMass(c.batch_mode, c.N, c.m_l, c.m_u, c.tau_f, h, c.cond_max, c.auto_energy_a,
                                 c.auto_energy_v, c.auto_info_min, c.auto_settle_tol, c.auto_settle_window,
@@ -246,13 +247,13 @@ class Estimator(Block):
         elif abs(h - self._h) > 1e-9 * self._h:
             raise ValueError(f"communication step h = {h!r} s differs from the first step {self._h!r} s; the "
                              "estimator's discrete filters assume a fixed step")
-        c = self.cfg
+        Kf, gate_v, gate_a, holdover = self._consts
         x = self.x_meas
         v = 0.0 if self._x_prev is None else (x - self._x_prev) / h
         self._x_prev = x
         u_prev = self._u_prev
         self._u_prev = self.u
-        sf = smooth_sign(v)
+        sf = SF_K * math.atan(SF_GAIN * v)  # smooth_sign(v)
         f_v, f_s, f_1, f_u = self._filters
         f_v.step(v)
         vf, af = f_v.y, f_v.dy
@@ -262,13 +263,13 @@ class Estimator(Block):
         phi = self._phi
         if self._mass:
             phi[0], phi[1], phi[2], phi[3] = af, vf, sff, -one
-            y = c.Kf * uf
+            y = Kf * uf
         else:
             phi[0], phi[1], phi[2], phi[3] = -vf, -sff, one, uf
             y = af
         vd, ad = self.v_d, self.a_d
-        va = vd > c.gate_v or vd < -c.gate_v
-        aa = ad > c.gate_a or ad < -c.gate_a
+        va = vd > gate_v or vd < -gate_v
+        aa = ad > gate_a or ad < -gate_a
         active = self._active[(va, aa)]
         if self._rls is not None:
             self.eps = self._rls.update(phi, y, active)
@@ -286,8 +287,7 @@ class Estimator(Block):
         b = self._batch
         if va or aa:
             self._t_moving = t
-        gate = t - self._t_moving <= c.auto_holdover
-        if b.update(af, vf, c.Kf * uf, gate=gate):
+        if b.update(af, vf, Kf * uf, t - self._t_moving <= holdover):
             self.m_star, self.m_star_valid, self.t_m_star = b.m_star, 1.0, t + h
         mr = b.m_running
         self.m_star_running = mr if math.isfinite(mr) else 0.0

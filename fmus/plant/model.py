@@ -12,7 +12,7 @@ sub-step whose stage velocities straddle zero is redone as ``reversal_refine`` (
 the 2 s square-wave test against a Radau reference: uniform 10 sub-steps give 2.3e-9 m, uniform 40
 5.9e-10 m, uniform 160 1.8e-11 m; 10 refined 4x at reversals give the same 5.9e-10 m as uniform 40,
 refined 8x 5.3e-11 m. On the Ch. 2 stage that is 13.6 sub-steps per step on average instead of 40
-(Coulomb–viscous with uniform 10: 4.4e-11 m). The loops are compiled (fmus.common.jit).
+(Coulomb–viscous with uniform 10: 4.4e-11 m). The loops are in :mod:`fmus.plant.rk4`, compiled with Cython at build time.
 
 Sensor (§1.4): x_meas = q round((x + n)/q), n ~ N(0, noise_std^2) seeded; q = 0 gives an ideal sensor.
 """
@@ -22,11 +22,10 @@ import math
 import random
 
 from fmus.common.block import Block, Param, ParameterError, Port
-from fmus.common.friction import SF_GAIN, smooth_sign
-from fmus.common.jit import kernel
+from fmus.common.friction import SF_GAIN, SF_K, smooth_sign
+from fmus.plant.rk4 import lugre_step as _lugre_step, rk4_cv as _rk4_cv
 
 _TWO_PI = 2.0 * math.pi
-_SF_K = 2.0 / math.pi
 _SF_SLOPE0 = 2.0 * SF_GAIN / math.pi
 #: largest (sub-step x local rate) accepted before the sub-step count is raised
 _MAX_RATE_STEP = 0.25
@@ -96,30 +95,31 @@ class LinearMotor(Block):
     def initialize(self, t0: float) -> None:
         c = self.cfg
         self._rng = random.Random(c.noise_seed)
+        self._zbuf, self._zi = [], 0
         self._lugre = c.friction_model == "lugre"
         self.x, self.v, self.z = c.x0, c.v0, (c.z0 if self._lugre else 0.0)
         self._f_noise = 0.0
         self._n_for_h, self._n_cv = None, 0
         self.substeps_taken = 0  # last step's RK4 sub-steps (diagnostic: refinement at reversals)
         # the constants step() reads, in one tuple (one attribute load instead of one per constant)
-        self._consts = (c.u_max, c.Kf, c.d0, c.m, c.cogging_amplitude, c.cogging_period, c.B, c.Fsc * _SF_K, c.Fsc,
+        self._consts = (c.u_max, c.Kf, c.d0, c.m, c.cogging_amplitude, c.cogging_period, c.B, c.Fsc * SF_K, c.Fsc,
                         c.encoder_resolution, c.force_noise_std)
-        # the kernels' constant arguments, as floats: one compiled specialization whatever the caller gave
+        # the kernels' constant arguments (typed C doubles in the compiled kernels)
         if self._lugre:
             self._kargs = tuple(map(float, (c.m, c.cogging_amplitude, c.cogging_period, c.v_s, c.alpha0,
                                             c.alpha1, c.sigma0, c.sigma1, c.alpha2)))
-            self._rate_min = max((c.sigma1 + c.alpha2) / c.m, math.sqrt(c.sigma0 / c.m))
-            _rk4_lugre(0, 1, 1.0, 0.0, 0.0, 0.0, 0.0, *self._kargs)  # compiles now (or loads the cache)
+            # minimum sub-steps, refinement, and the pre-sliding rates the bristle rate is held against
+            self._lugre_n = (c.substeps or 10, c.reversal_refine,
+                             max((c.sigma1 + c.alpha2) / c.m, math.sqrt(c.sigma0 / c.m)))
         else:
-            self._kargs = tuple(map(float, (c.m, c.cogging_amplitude, c.cogging_period, c.B, c.Fsc * _SF_K,
+            self._kargs = tuple(map(float, (c.m, c.cogging_amplitude, c.cogging_period, c.B, c.Fsc * SF_K,
                                             c.Fsc)))
-            _rk4_cv(0, 1.0, 0.0, 0.0, 0.0, *self._kargs)
         self._publish()
 
     # -- dynamics -----------------------------------------------------------------------------------
     def _accel_cv(self, x: float, v: float, f_in: float) -> float:
         c = self.cfg
-        f = f_in - c.B * v - c.Fsc * _SF_K * math.atan(SF_GAIN * v)
+        f = f_in - c.B * v - c.Fsc * SF_K * math.atan(SF_GAIN * v)
         if c.cogging_amplitude:
             f += c.cogging_amplitude * math.sin(_TWO_PI * x / c.cogging_period)
         return f / c.m
@@ -162,19 +162,15 @@ class LinearMotor(Block):
             ua = -u_max
         self.u_amp = ua
         if f_std:
-            self._f_noise = self._rng.gauss(0.0, f_std)
+            self._f_noise = 0.0 + self._normal() * f_std  # = self._rng.gauss(0.0, f_std)
         f_in = Kf * ua + d0 + self.F_ext + self._f_noise
         if self._lugre:
-            # _local_rate inline: the bristle rate |v|/g(v) against the constant pre-sliding rates
-            v = self.v
-            r = v / self._kargs[3]
-            rate = abs(v) / (self._kargs[4] + self._kargs[5] * math.exp(-r * r))
-            n = c.substeps or 10
-            need = math.ceil(h * (rate if rate > self._rate_min else self._rate_min) / _MAX_RATE_STEP)
-            if need > n:
-                n = self._checked_substeps(need, h)
-            self.x, self.v, self.z, self.a, self.F_fric, self.substeps_taken = _rk4_lugre(
-                n, c.reversal_refine, h / n, self.x, v, self.z, f_in, *self._kargs)
+            n_min, refine, rate_min = self._lugre_n
+            res = _lugre_step(h, n_min, refine, rate_min, _MAX_SUBSTEPS, self.x, self.v, self.z, f_in,
+                              *self._kargs)
+            if not res[5]:
+                self._checked_substeps(int(res[0]), h)  # raises: nothing was integrated
+            self.x, self.v, self.z, self.a, self.F_fric, self.substeps_taken = res
         else:
             if h != self._n_for_h:  # the Coulomb–viscous rate bound is constant: count once per step size
                 n = c.substeps or 10
@@ -186,8 +182,19 @@ class LinearMotor(Block):
             self.x, self.v, self.a, self.F_fric = _rk4_cv(n, h / n, self.x, self.v, f_in, *self._kargs)
         xm = self.x
         if c.noise_std:
-            xm += self._rng.gauss(0.0, c.noise_std)
+            xm += 0.0 + self._normal() * c.noise_std  # = self._rng.gauss(0.0, noise_std)
         self.x_meas = q * math.floor(xm / q + 0.5) if q > 0.0 else xm
+
+    def _normal(self) -> float:
+        """The next N(0, 1) draw of the seeded generator, in order. random.gauss costs ~0.4 µs a call, so
+        draws are made 256 at a time; 0 + z s equals random.gauss(0, s) bit for bit (same stream)."""
+        i = self._zi
+        if i == len(self._zbuf):
+            gauss = self._rng.gauss
+            self._zbuf = [gauss(0.0, 1.0) for _ in range(256)]
+            i = 0
+        self._zi = i + 1
+        return self._zbuf[i]
 
     def _publish(self, f_in: float | None = None) -> None:
         """Outputs at the current time; acceleration and friction with the input last applied."""
@@ -201,126 +208,6 @@ class LinearMotor(Block):
             self.F_fric = c.B * self.v + c.Fsc * smooth_sign(self.v)
         xm = self.x
         if c.noise_std:
-            xm += self._rng.gauss(0.0, c.noise_std)
+            xm += 0.0 + self._normal() * c.noise_std
         q = c.encoder_resolution
         self.x_meas = q * math.floor(xm / q + 0.5) if q > 0.0 else xm
-
-
-# -- the RK4 loops (compiled when numba is there, see fmus.common.jit) ---------------------------------
-# Written out with every constant an argument; each expression keeps the evaluation order of
-# LinearMotor._accel_cv / _rates_lugre, so the numbers are bit-identical to calling those per stage.
-
-@kernel
-def _lugre_rk4_step(hs, x, v, z, f_in, m, cog, lam, vs, al0, al1, s0, s1, al2):
-    """One RK4 step of length hs of (x, v, z) under LuGre friction, input force f_in held.
-
-    Returns (x, v, z, crossed); crossed: some stage velocity has the opposite sign of v, i.e. the step
-    straddles the |v| kink of the bristle dynamics, where RK4 is locally low-order.
-    exp(-r^2) is exactly 0.0 for r^2 >= 746, so it is not evaluated there (same numbers, faster sliding).
-    """
-    hh = 0.5 * hs
-    r = v / vs
-    rr = r * r
-    dz1 = v - abs(v) * z / (al0 + al1 * math.exp(-rr) if rr < 746.0 else al0)
-    f = f_in - (s0 * z + s1 * dz1 + al2 * v)
-    if cog:
-        f += cog * math.sin(_TWO_PI * x / lam)
-    a1 = f / m
-    v2 = v + hh * a1
-    z2 = z + hh * dz1
-    r = v2 / vs
-    rr = r * r
-    dz2 = v2 - abs(v2) * z2 / (al0 + al1 * math.exp(-rr) if rr < 746.0 else al0)
-    f = f_in - (s0 * z2 + s1 * dz2 + al2 * v2)
-    if cog:
-        f += cog * math.sin(_TWO_PI * (x + hh * v) / lam)
-    a2 = f / m
-    v3 = v + hh * a2
-    z3 = z + hh * dz2
-    r = v3 / vs
-    rr = r * r
-    dz3 = v3 - abs(v3) * z3 / (al0 + al1 * math.exp(-rr) if rr < 746.0 else al0)
-    f = f_in - (s0 * z3 + s1 * dz3 + al2 * v3)
-    if cog:
-        f += cog * math.sin(_TWO_PI * (x + hh * v2) / lam)
-    a3 = f / m
-    v4 = v + hs * a3
-    z4 = z + hs * dz3
-    r = v4 / vs
-    rr = r * r
-    dz4 = v4 - abs(v4) * z4 / (al0 + al1 * math.exp(-rr) if rr < 746.0 else al0)
-    f = f_in - (s0 * z4 + s1 * dz4 + al2 * v4)
-    if cog:
-        f += cog * math.sin(_TWO_PI * (x + hs * v3) / lam)
-    a4 = f / m
-    hs6 = hs / 6.0
-    vn = v + hs6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-    crossed = v * v2 < 0.0 or v * v3 < 0.0 or v * v4 < 0.0 or v * vn < 0.0
-    return (x + hs6 * (v + 2.0 * v2 + 2.0 * v3 + v4), vn, z + hs6 * (dz1 + 2.0 * dz2 + 2.0 * dz3 + dz4),
-            crossed)
-
-
-@kernel
-def _rk4_lugre(n, refine, hs, x, v, z, f_in, m, cog, lam, vs, al0, al1, s0, s1, al2):
-    """n RK4 sub-steps of length hs under LuGre friction; a sub-step that straddles a velocity reversal
-    is replaced by ``refine`` sub-steps of hs/refine.
-
-    Returns (x, v, z, a, F_fric, sub-steps taken), a and F_fric at the final state
-    (LinearMotor._rates_lugre).
-    """
-    taken = 0
-    for _ in range(n):
-        x1, v1, z1, crossed = _lugre_rk4_step(hs, x, v, z, f_in, m, cog, lam, vs, al0, al1, s0, s1, al2)
-        if crossed and refine > 1:
-            hr = hs / refine
-            for _ in range(refine):
-                x, v, z, crossed = _lugre_rk4_step(hr, x, v, z, f_in, m, cog, lam, vs, al0, al1, s0, s1, al2)
-            taken += refine
-        else:
-            x, v, z = x1, v1, z1
-            taken += 1
-    r = v / vs
-    rr = r * r
-    dz = v - abs(v) * z / (al0 + al1 * math.exp(-rr) if rr < 746.0 else al0)
-    f_fric = s0 * z + s1 * dz + al2 * v
-    f = f_in - f_fric
-    if cog:
-        f += cog * math.sin(_TWO_PI * x / lam)
-    return x, v, z, f / m, f_fric, taken
-
-
-@kernel
-def _rk4_cv(n, hs, x, v, f_in, m, cog, lam, B, K, Fsc):
-    """n RK4 sub-steps of length hs of (x, v) under Coulomb–viscous friction (K = Fsc 2/pi).
-
-    Returns (x, v, a, F_fric), the last two at the final state (LinearMotor._accel_cv, (2.1)).
-    """
-    hh = 0.5 * hs
-    hs6 = hs / 6.0
-    if cog:
-        for _ in range(n):
-            a1 = (f_in - B * v - K * math.atan(SF_GAIN * v) + cog * math.sin(_TWO_PI * x / lam)) / m
-            v2 = v + hh * a1
-            a2 = (f_in - B * v2 - K * math.atan(SF_GAIN * v2) + cog * math.sin(_TWO_PI * (x + hh * v) / lam)) / m
-            v3 = v + hh * a2
-            a3 = (f_in - B * v3 - K * math.atan(SF_GAIN * v3) + cog * math.sin(_TWO_PI * (x + hh * v2) / lam)) / m
-            v4 = v + hs * a3
-            a4 = (f_in - B * v4 - K * math.atan(SF_GAIN * v4) + cog * math.sin(_TWO_PI * (x + hs * v3) / lam)) / m
-            x += hs6 * (v + 2.0 * v2 + 2.0 * v3 + v4)
-            v += hs6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-    else:
-        for _ in range(n):
-            a1 = (f_in - B * v - K * math.atan(SF_GAIN * v)) / m
-            v2 = v + hh * a1
-            a2 = (f_in - B * v2 - K * math.atan(SF_GAIN * v2)) / m
-            v3 = v + hh * a2
-            a3 = (f_in - B * v3 - K * math.atan(SF_GAIN * v3)) / m
-            v4 = v + hs * a3
-            a4 = (f_in - B * v4 - K * math.atan(SF_GAIN * v4)) / m
-            x += hs6 * (v + 2.0 * v2 + 2.0 * v3 + v4)
-            v += hs6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-    s = math.atan(SF_GAIN * v)
-    f = f_in - B * v - K * s
-    if cog:
-        f += cog * math.sin(_TWO_PI * x / lam)
-    return x, v, f / m, B * v + Fsc * (_SF_K * s)
