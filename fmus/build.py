@@ -41,16 +41,13 @@ def core_class(name: str):
 log = logging.getLogger(__name__)
 
 
-#: pure-Python modules compiled by Cython (pure Python mode) into C extensions next to their source
-KERNELS = ("plant/rk4.py", "common/filters.py")
-
 
 class KernelBuildError(RuntimeError):
     """A kernel module could not be compiled (no C compiler, Cython missing, or a compile error)."""
 
 
 def compile_kernels(force: bool = False) -> list[Path]:
-    """Compile :data:`KERNELS` in place (``fmus/plant/rk4.cpython-311-...so``); skipped while up to date.
+    """Compile :data:`fmus.KERNELS` in place (``fmus/plant/rk4.cpython-311-...so``); skipped while up to date.
 
     ``-ffp-contract=off``: no fused multiply-add, so the compiled arithmetic rounds exactly like the
     interpreted source (tests/test_kernels.py). ``cdivision``: IEEE division without Python's zero
@@ -61,6 +58,8 @@ def compile_kernels(force: bool = False) -> list[Path]:
 
     suffix = sysconfig.get_config_var("EXT_SUFFIX")
     out = []
+    from fmus import KERNELS
+
     for rel in KERNELS:
         src = PACKAGE / rel
         target = src.with_name(src.stem + suffix)

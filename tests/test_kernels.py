@@ -105,3 +105,21 @@ def test_whole_runs_equal_compiled_and_interpreted(fmu_dir, compiled):
         runs[mode] = pickle.loads(p.stdout)
     for name in names:
         assert np.array_equal(runs["compiled"][name], runs["interpreted"][name], equal_nan=True), name
+
+
+def test_a_kernel_edited_after_compiling_is_reported(tmp_path):
+    import os
+    import sysconfig
+
+    import fmus
+
+    suffix = sysconfig.get_config_var("EXT_SUFFIX")
+    for rel in fmus.KERNELS:
+        src = tmp_path / rel
+        src.parent.mkdir(parents=True, exist_ok=True)
+        src.write_text("")
+        src.with_name(src.stem + suffix).write_bytes(b"")
+    assert fmus._stale_kernels(tmp_path) == []
+    edited = tmp_path / fmus.KERNELS[0]
+    os.utime(edited, (edited.stat().st_mtime + 10, edited.stat().st_mtime + 10))
+    assert fmus._stale_kernels(tmp_path) == [fmus.KERNELS[0]]
