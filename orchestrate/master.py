@@ -273,8 +273,10 @@ class FmuComponent:
         Outputs are read by fmi2GetReal straight into ``cur[offset:offset + len(out_names)]``; inputs are
         gathered from ``cur`` along ``routes`` into one preallocated array and sent with one fmi2SetReal.
         The FMI functions are called through their raw ctypes pointers (fmpy's wrappers rebuild
-        arguments and look up loggers on every call); the status is checked here and a failure raises
-        fmpy's FMICallException naming the function, as fmpy's wrappers would.
+        arguments and look up loggers on every call), as ``PYFUNCTYPE``: the GIL stays held, since the
+        master is single-threaded and a Python FMU would take it back at once (≈ 0.1 µs a call saved).
+        The status is checked here and a failure raises fmpy's FMICallException naming the function,
+        as fmpy's wrappers would.
         """
         from fmpy.fmi1 import FMICallException
         from fmpy.fmi2 import fmi2Real, fmi2ValueReference

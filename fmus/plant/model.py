@@ -12,7 +12,8 @@ sub-step whose stage velocities straddle zero is redone as ``reversal_refine`` (
 the 2 s square-wave test against a Radau reference: uniform 10 sub-steps give 2.3e-9 m, uniform 40
 5.9e-10 m, uniform 160 1.8e-11 m; 10 refined 4x at reversals give the same 5.9e-10 m as uniform 40,
 refined 8x 5.3e-11 m. On the Ch. 2 stage that is 13.6 sub-steps per step on average instead of 40
-(Coulomb–viscous with uniform 10: 4.4e-11 m). The loops are in :mod:`fmus.plant.rk4`, compiled with Cython at build time.
+(Coulomb–viscous with uniform 10: 4.4e-11 m). The loops are in :mod:`fmus.plant.rk4`, compiled with
+Cython at build time.
 
 Sensor (§1.4): x_meas = q round((x + n)/q), n ~ N(0, noise_std^2) seeded; q = 0 gives an ideal sensor.
 """
@@ -102,8 +103,7 @@ class LinearMotor(Block):
         self._n_for_h, self._n_cv = None, 0
         self.substeps_taken = 0  # last step's RK4 sub-steps (diagnostic: refinement at reversals)
         # the constants step() reads, in one tuple (one attribute load instead of one per constant)
-        self._consts = (c.u_max, c.Kf, c.d0, c.m, c.cogging_amplitude, c.cogging_period, c.B, c.Fsc * SF_K, c.Fsc,
-                        c.encoder_resolution, c.force_noise_std)
+        self._consts = (c.u_max, c.Kf, c.d0, c.encoder_resolution, c.force_noise_std)
         # the kernels' constant arguments (typed C doubles in the compiled kernels)
         if self._lugre:
             self._kargs = tuple(map(float, (c.m, c.cogging_amplitude, c.cogging_period, c.v_s, c.alpha0,
@@ -154,7 +154,7 @@ class LinearMotor(Block):
 
     def step(self, t: float, h: float) -> None:
         c = self.cfg
-        u_max, Kf, d0, m, cog, lam, B, K, Fsc, q, f_std = self._consts
+        u_max, Kf, d0, q, f_std = self._consts
         ua = self.u + self.u_dist
         if ua > u_max:
             ua = u_max
