@@ -102,6 +102,10 @@ UNITS: dict[str, dict[str, int]] = {
 
 _PINNED_MODULE_DICTS: list[dict] = []
 
+#: distinct get/set requests (value-reference lists) remembered per instance; a host cycling through
+#: more still works, resolving the rest each call
+_CACHED_REQUESTS = 64
+
 
 class _UnitReal(Real):
     """pythonfmu's Real plus unit/min/max, which it does not emit."""
@@ -366,7 +370,9 @@ class BlockSlave(Fmi2Slave):
         key = tuple(vrs)
         fast = self._get_cache.get(key, False)
         if fast is False:
-            fast = self._get_cache[key] = self._port_request(key, False) if key else None
+            fast = self._port_request(key, False) if key else None
+            if len(self._get_cache) < _CACHED_REQUESTS:
+                self._get_cache[key] = fast
         if fast is not None:
             return fast(self.core)
         return self._get(Fmi2Slave.get_real, "fmi2GetReal", "Real", vrs)
@@ -375,7 +381,9 @@ class BlockSlave(Fmi2Slave):
         key = tuple(vrs)
         put = self._set_cache.get(key, False)
         if put is False:
-            put = self._set_cache[key] = self._port_request(key, True) if key else None
+            put = self._port_request(key, True) if key else None
+            if len(self._set_cache) < _CACHED_REQUESTS:
+                self._set_cache[key] = put
         if put is not None and self._phase is not TERMINATED:
             put(self.core, values)
             if not math.isfinite(sum(values)):

@@ -343,3 +343,31 @@ def test_unit_mismatch_is_a_configuration_error(fmu_dir):
     with pytest.raises(ConfigurationError, match=r"unit mismatch, m/s into m"):
         run(scenario.load("ch2-p2p-pid"), RunOptions(stop_time=0.1, fmu_dir=fmu_dir,
                                                      connect=("plant.v->controller.x_meas",)))
+
+
+def test_port_requests_are_cached_and_a_nonfinite_input_still_refuses_the_step():
+    """The adapter's cached get/set requests behave like pythonfmu's: any mix of ports, in any order, any
+    number of distinct requests; a NaN arriving through the cached path makes the next doStep a Discard."""
+    import itertools
+
+    from fmus.controller.controller_fmu import Controller
+
+    s = Controller(instance_name="c")
+    vr = {v.name: v.value_reference for v in s.vars.values()}
+    s.setup_experiment(0.0)
+    s.enter_initialization_mode()
+    s.exit_initialization_mode()
+    ins = [p.name for p in s.CORE.INPUTS]
+    outs = [p.name for p in s.CORE.OUTPUTS]
+    for k, names in enumerate(itertools.islice(itertools.permutations(ins, 3), 100)):  # > the cache size
+        s.set_real([vr[n] for n in names], [1e-6 * (k + i) for i in range(3)])
+        assert [getattr(s.core, n) for n in names] == [1e-6 * (k + i) for i in range(3)]
+    assert s.do_step(0.0, H)
+    got = s.get_real([vr[n] for n in reversed(outs)])
+    assert got == [getattr(s.core, n) for n in reversed(outs)]
+    assert s.get_real([vr["m"], vr["u"]]) == [s.core.cfg.m, s.core.u]  # parameter + port: generic path
+    s.set_real([vr["x_meas"]], [math.nan])
+    assert not s.do_step(H, H)  # Discard, state unchanged
+    assert any("input 'x_meas' = nan is not finite" in m.msg for m in s.log_queue)
+    s.set_real([vr["x_meas"]], [0.0])
+    assert s.do_step(H, H)
