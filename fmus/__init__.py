@@ -7,7 +7,7 @@ __version__ = "0.1.0"
 
 #: pure-Python modules that ``orchestrate build`` (fmus.build.compile_kernels) compiles with Cython into C
 #: extensions next to their source
-KERNELS = ("plant/rk4.py", "common/filters.py")
+KERNELS = ("plant/rk4.py", "common/filters.py", "estimator/methods/rls.py")
 
 
 def _stale_kernels(root=None) -> list[str]:

@@ -26,12 +26,17 @@ def _interpreted(rel: str, name: str):
 
 @pytest.fixture(scope="module")
 def compiled():
+    import importlib
+
+    import fmus
+
     build.compile_kernels()  # no-op when up to date (make fmus already did it)
+    for rel in fmus.KERNELS:
+        mod = importlib.import_module("fmus." + rel[:-3].replace("/", "."))
+        assert mod.__file__.endswith(".so"), f"{mod.__name__} is not the compiled extension: {mod.__file__}"
     from fmus.common import filters
     from fmus.plant import rk4
 
-    for mod in (rk4, filters):
-        assert mod.__file__.endswith(".so"), f"{mod.__name__} is not the compiled extension: {mod.__file__}"
     return rk4, filters
 
 
@@ -71,17 +76,19 @@ def test_filters_match_the_source(compiled):
 _RUN = """
 import importlib.abc, importlib.util, pickle, sys
 from pathlib import Path
+import fmus
+kernels = {"fmus." + rel[:-3].replace("/", "."): rel for rel in fmus.KERNELS}
 if sys.argv[2] == "interpreted":  # import the kernels from their .py source, not the extensions
     root = Path(sys.argv[3])
     class Source(importlib.abc.MetaPathFinder):
         def find_spec(self, name, path, target=None):
-            rel = {"fmus.plant.rk4": "plant/rk4.py", "fmus.common.filters": "common/filters.py"}.get(name)
+            rel = kernels.get(name)
             return importlib.util.spec_from_file_location(name, root / rel) if rel else None
     sys.meta_path.insert(0, Source())
 from orchestrate import scenario
 from orchestrate.master import Master, RunConfig
-import fmus.plant.rk4, fmus.common.filters
-assert fmus.plant.rk4.__file__.endswith(".py" if sys.argv[2] == "interpreted" else ".so")
+for name in kernels:
+    assert importlib.import_module(name).__file__.endswith(".py" if sys.argv[2] == "interpreted" else ".so")
 out = {}
 for name in sys.argv[4:]:
     s = scenario.load(name)
@@ -95,8 +102,8 @@ sys.stdout.buffer.write(pickle.dumps(out))
 
 @pytest.mark.fmu
 def test_whole_runs_equal_compiled_and_interpreted(fmu_dir, compiled):
-    names = ["ch2-p2p-sdcarc", "ch3-p2p-mass-a", "ch5-lugre-set1", str(ROOT.parent / "benchmarks" /
-                                                                         "ch2-p2p-sdcarc-estimator.toml")]
+    names = ["ch2-p2p-sdcarc", "ch3-p2p-mass-a", "ch4-online-diarc", "ch5-lugre-set1",
+             str(ROOT.parent / "benchmarks" / "ch2-p2p-sdcarc-estimator.toml")]
     runs = {}
     for mode in ("compiled", "interpreted"):
         p = subprocess.run([sys.executable, "-c", _RUN, str(fmu_dir), mode, str(ROOT), *names],

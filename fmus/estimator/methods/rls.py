@@ -15,11 +15,14 @@ the estimates driven to their bounds within two P2P cycles). Zeroing the couplin
 P = blockdiag(P_AA, P_notA,notA) positive definite, and the frozen estimates and their covariance stay
 untouched. Forgetting (lam < 1) is suspended on a sample whose update would
 take tr P above ``trace_max`` (the upper bound of §4.2). Scalar Python on nested lists: at most four
-parameters, and numpy's per-call overhead would dominate at 2.5 kHz.
+parameters, and numpy's per-call overhead would dominate at 2.5 kHz. ``orchestrate build`` compiles the
+module with Cython (the ``cython.locals`` types of ``update``), bit-identical to the interpreted source.
 """
 from __future__ import annotations
 
 from collections.abc import Sequence
+
+import cython
 
 
 class Rls:
@@ -53,11 +56,15 @@ class Rls:
             tr += P[i][i]
         return tr
 
+    @cython.locals(th=list, P=list, pp=list, row=list, lo=list, hi=list, e=cython.double, denom=cython.double,
+                   s=cython.double, g=cython.double, v=cython.double, inv=cython.double, tr=cython.double,
+                   a=cython.double, i=cython.Py_ssize_t, j=cython.Py_ssize_t, n=cython.Py_ssize_t)
     def update(self, phi: Sequence[float], y: float, active: Sequence[int]) -> float:
         """One gated update; returns the a-priori prediction error y - phi^T theta."""
         th, P, pp = self.theta, self.P, self._pp
+        n = self.n
         e = y
-        for i in range(self.n):
+        for i in range(n):
             e -= phi[i] * th[i]
         self.eps = e
         if not active:
@@ -90,7 +97,7 @@ class Rls:
             a = pp[i] / denom
             for j in active:
                 row[j] = (row[j] - a * pp[j]) * inv
-        if len(active) < self.n:
+        if len(active) < n:
             frozen = self._frozen.get(active)
             if frozen is None:
                 frozen = self._frozen[active] = tuple(j for j in range(self.n) if j not in active)
