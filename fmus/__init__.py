@@ -30,9 +30,10 @@ def _stale_kernels(root=None) -> list[str]:
     return stale
 
 
-if _stale_kernels():
+_STALE = _stale_kernels()
+if _STALE:
     import logging
 
     logging.getLogger(__name__).warning(
         "compiled kernels older than their source: %s; they run the old code until `orchestrate build` "
-        "(or `make fmus`) recompiles them", ", ".join(_stale_kernels()))
+        "(or `make fmus`) recompiles them", ", ".join(_STALE))

@@ -22,10 +22,8 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import sys
 import tempfile
-import textwrap
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path

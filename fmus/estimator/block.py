@@ -49,7 +49,7 @@ import math
 
 from fmus.common.block import Block, Param, ParameterError, Port
 from fmus.common.filters import LowPass2
-from fmus.common.friction import SF_GAIN, SF_K
+from fmus.common.friction import smooth_sign
 from fmus.estimator.methods.batch_mass import BatchMass
 from fmus.estimator.methods.diarc import DirectConstant
 from fmus.estimator.methods.gradient import Gradient
@@ -253,7 +253,7 @@ class Estimator(Block):
         self._x_prev = x
         u_prev = self._u_prev
         self._u_prev = self.u
-        sf = SF_K * math.atan(SF_GAIN * v)  # smooth_sign(v)
+        sf = smooth_sign(v)
         f_v, f_s, f_1, f_u = self._filters
         f_v.step(v)
         vf, af = f_v.y, f_v.dy

@@ -23,10 +23,9 @@ import math
 import random
 
 from fmus.common.block import Block, Param, ParameterError, Port
-from fmus.common.friction import SF_GAIN, SF_K, smooth_sign
-from fmus.plant.rk4 import lugre_step as _lugre_step, rk4_cv as _rk4_cv
+from fmus.common.friction import SF_GAIN, SF_K
+from fmus.plant.rk4 import lugre_step as _lugre_step, rk4_cv as _rk4_cv, rk4_lugre as _rk4_lugre
 
-_TWO_PI = 2.0 * math.pi
 _SF_SLOPE0 = 2.0 * SF_GAIN / math.pi
 #: largest (sub-step x local rate) accepted before the sub-step count is raised
 _MAX_RATE_STEP = 0.25
@@ -117,24 +116,6 @@ class LinearMotor(Block):
         self._publish()
 
     # -- dynamics -----------------------------------------------------------------------------------
-    def _accel_cv(self, x: float, v: float, f_in: float) -> float:
-        c = self.cfg
-        f = f_in - c.B * v - c.Fsc * SF_K * math.atan(SF_GAIN * v)
-        if c.cogging_amplitude:
-            f += c.cogging_amplitude * math.sin(_TWO_PI * x / c.cogging_period)
-        return f / c.m
-
-    def _rates_lugre(self, x: float, v: float, z: float, f_in: float) -> tuple[float, float, float]:
-        c = self.cfg
-        r = v / c.v_s
-        g = c.alpha0 + c.alpha1 * math.exp(-r * r)
-        dz = v - abs(v) * z / g
-        f_fric = c.sigma0 * z + c.sigma1 * dz + c.alpha2 * v
-        f = f_in - f_fric
-        if c.cogging_amplitude:
-            f += c.cogging_amplitude * math.sin(_TWO_PI * x / c.cogging_period)
-        return f / c.m, dz, f_fric
-
     def _local_rate(self) -> float:
         c = self.cfg
         if self._lugre:
@@ -196,16 +177,16 @@ class LinearMotor(Block):
         self._zi = i + 1
         return self._zbuf[i]
 
-    def _publish(self, f_in: float | None = None) -> None:
-        """Outputs at the current time; acceleration and friction with the input last applied."""
+    def _publish(self) -> None:
+        """Outputs at the initial state: the kernels with zero sub-steps give a and F_fric there (the
+        friction and acceleration formulas exist once, in fmus.plant.rk4)."""
         c = self.cfg
-        if f_in is None:
-            f_in = c.Kf * self.u_amp + c.d0 + self.F_ext
+        f_in = c.Kf * self.u_amp + c.d0 + self.F_ext
         if self._lugre:
-            self.a, dz, self.F_fric = self._rates_lugre(self.x, self.v, self.z, f_in)
+            self.x, self.v, self.z, self.a, self.F_fric, _ = _rk4_lugre(0, 1, 1.0, self.x, self.v, self.z, f_in,
+                                                                       *self._kargs)
         else:
-            self.a = self._accel_cv(self.x, self.v, f_in)
-            self.F_fric = c.B * self.v + c.Fsc * smooth_sign(self.v)
+            self.x, self.v, self.a, self.F_fric = _rk4_cv(0, 1.0, self.x, self.v, f_in, *self._kargs)
         xm = self.x
         if c.noise_std:
             xm += 0.0 + self._normal() * c.noise_std

@@ -10,8 +10,8 @@ Both give the same numbers bit for bit: C double arithmetic in the order written
 Why compiled: the LuGre stage takes 10-22 RK4 sub-steps of four stages per 0.4 ms step, ~20 µs
 interpreted and ~2 µs compiled, while the rest of a closed-loop step is a few µs of scalar Python.
 
-Each expression keeps the evaluation order of LinearMotor._accel_cv / _rates_lugre, so the numbers
-are those of calling them per stage.
+The friction and acceleration formulas of the plant live here only: LinearMotor takes the initial
+outputs from these functions with zero sub-steps.
 """
 import math
 
@@ -103,7 +103,7 @@ def rk4_lugre(n, refine, hs, x, v, z, f_in, m, cog, lam, vs, al0, al1, s0, s1, a
     is replaced by ``refine`` sub-steps of hs/refine.
 
     Returns (x, v, z, a, F_fric, sub-steps taken), a and F_fric at the final state
-    (LinearMotor._rates_lugre).
+    (also the outputs at the initial state, with n = 0).
     """
     taken = 0
     for i in range(n):
@@ -163,7 +163,7 @@ def lugre_step(h, n_min, refine, rate_min, max_sub, x, v, z, f_in, m, cog, lam, 
 def rk4_cv(n, hs, x, v, f_in, m, cog, lam, B, K, Fsc) -> tuple:
     """n RK4 sub-steps of length hs of (x, v) under Coulomb–viscous friction (K = Fsc 2/pi).
 
-    Returns (x, v, a, F_fric), the last two at the final state (LinearMotor._accel_cv, (2.1)).
+    Returns (x, v, a, F_fric), the last two at the final state ((2.1); with n = 0, at the initial state).
     """
     hh = 0.5 * hs
     hs6 = hs / 6.0
