@@ -14,29 +14,14 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent
 #: FMU name -> adapter script, relative to the package
-FMUS = {
+SCRIPTS = {
     "Plant": "plant/plant_fmu.py",
     "Trajectory": "trajectory/trajectory_fmu.py",
     "Controller": "controller/controller_fmu.py",
     "Estimator": "estimator/estimator_fmu.py",
     "Signal": "signal/signal_fmu.py",
 }
-#: FMU name -> the core it wraps ("module:Class"): the in-process backend of the master runs these
-CORES = {
-    "Plant": "fmus.plant.model:LinearMotor",
-    "Trajectory": "fmus.trajectory.profiles:Trajectory",
-    "Controller": "fmus.controller.block:Controller",
-    "Estimator": "fmus.estimator.block:Estimator",
-    "Signal": "fmus.signal.source:SignalSource",
-}
 DEFAULT_DEST = PACKAGE.parent / "dist" / "fmus"
-
-
-def core_class(name: str):
-    import importlib
-
-    module, cls = CORES[name].split(":")
-    return getattr(importlib.import_module(module), cls)
 
 log = logging.getLogger(__name__)
 
@@ -103,6 +88,7 @@ def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Pat
     from pythonfmu.builder import FmuBuilder
 
     from fmus import native
+    from fmus.registry import FMUS
 
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
@@ -122,12 +108,12 @@ def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Pat
             raise ValueError(f"unknown FMU {name!r}; known: {', '.join(FMUS)}")
         with tempfile.TemporaryDirectory(prefix="sarc_build_") as tmp:
             pkg = _clean_copy(Path(tmp))
-            script = pkg / FMUS[name]
+            script = pkg / SCRIPTS[name]
             sys.path.insert(0, tmp)
             try:
                 out = FmuBuilder.build_FMU(script, dest=dest / f"{name}.fmu", project_files=[pkg],
                                            canGetAndSetFMUstate=True, canSerializeFMUstate=True,
-                                           canHandleVariableCommunicationStepSize=core_class(name).VARIABLE_STEP)
+                                           canHandleVariableCommunicationStepSize=FMUS[name].core_class().VARIABLE_STEP)
             finally:
                 sys.path.remove(tmp)
         if launcher is not None:
@@ -139,6 +125,8 @@ def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Pat
 
 
 def main(argv: list[str] | None = None) -> int:
+    from fmus.registry import FMUS
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dest", type=Path, default=DEFAULT_DEST)
     ap.add_argument("names", nargs="*", help=f"FMUs to build (default all: {', '.join(FMUS)})")

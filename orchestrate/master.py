@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fmus.build import CORES  # our FMUs' model names -> their cores (in-process backend)
+from fmus.registry import FMUS as CORES  # our FMUs' model names -> their cores (in-process backend)
 from orchestrate.ssp import Connection, SSPError, SystemStructure
 
 log = logging.getLogger("orchestrate")
@@ -366,7 +366,7 @@ class CoreComponent:
     """The same component, in-process: the core object the FMU wraps, without FMI."""
 
     def __init__(self, name: str, fmu: FmuComponent):
-        from fmus.build import core_class
+        from fmus.registry import core_class
 
         self.cls = core_class(fmu.model_name)
         self.name, self.model_name, self.vars = name, fmu.model_name, fmu.vars

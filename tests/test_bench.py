@@ -94,6 +94,8 @@ def test_bench_refuses_a_core_path_that_differs(fmu_dir, monkeypatch):
     from orchestrate import master
 
     # the FMUs share this interpreter's module cache, so only the core backend's class is swapped
-    monkeypatch.setitem(master.CORES, "Controller", f"{__name__}:NudgedController")
+    from fmus.registry import FmuEntry
+
+    monkeypatch.setitem(master.CORES, "Controller", FmuEntry("Controller", f"{__name__}:NudgedController"))
     with pytest.raises(bench.BenchError, match="core and loop rows differ: row 0, column controller.u"):
         bench.run_bench("ch2-p2p-pid", stop_time=0.01, fmu_dir=fmu_dir, repeat=1)

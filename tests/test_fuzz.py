@@ -9,7 +9,6 @@ SARC_FUZZ_EXAMPLES=N to explore further.
 """
 from __future__ import annotations
 
-import importlib
 import math
 import os
 import re
@@ -19,8 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fmi_host import Host
-from fmus.adapter import BlockSlave
-from fmus.build import FMUS
+from fmus.registry import FMUS
 
 pytestmark = pytest.mark.fmu
 H = 0.0004
@@ -32,10 +30,7 @@ REFUSAL = re.compile(r"parameter '([^']+)' = ")
 
 
 def core_of(name: str):
-    module = importlib.import_module("fmus." + FMUS[name][:-3].replace("/", "."))
-    slave = next(v for v in vars(module).values()
-                 if isinstance(v, type) and issubclass(v, BlockSlave) and v is not BlockSlave)
-    return slave.CORE
+    return FMUS[name].core_class()
 
 
 _HOST: Host | None = None

@@ -12,7 +12,7 @@ import pytest
 from fmpy import read_model_description
 
 from fmi_host import Host
-from fmus.build import FMUS
+from fmus.registry import FMUS
 from orchestrate import master as master_mod
 from orchestrate import scenario, ssp
 from orchestrate.master import ConfigurationError, Master, RunConfig

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from fmus.build import FMUS
+from fmus.registry import FMUS
 from orchestrate.soak import RSS_GROWTH_MB, soak
 
 pytestmark = pytest.mark.fmu
