@@ -300,7 +300,7 @@ def _libcosim_row(scen, cfg: RunConfig, workdir: Path) -> Row:
         return row
     try:
         from orchestrate import export
-        from orchestrate.run import RunOptions
+        from orchestrate.scenario import RunOptions
 
         ssp_path = export.export(scen, workdir / "bench.ssp", RunOptions(stop_time=cfg.stop_time,
                                                                         step_size=cfg.step_size,
@@ -341,7 +341,7 @@ def run_bench(scenario: str | None = None, stop_time: float = 20.0, out: Path | 
               fmu_dir: Path | None = None, repeat: int = 3, progress=None) -> dict:
     """Run every row ``repeat`` times (interleaved, so a load burst on the machine hits all rows alike)
     and keep each row's fastest run; the latency percentiles come from the loop row's fastest run."""
-    from orchestrate.run import fmu_dir as default_fmu_dir
+    from orchestrate.scenario import fmu_dir as default_fmu_dir
 
     if repeat < 1:
         raise ValueError(f"repeat = {repeat!r}: must be an integer >= 1")

@@ -1,45 +1,51 @@
-"""``orchestrate``: build the FMUs, list and run scenarios (and the chapter tools registered below).
+"""``orchestrate``: the command line, a thin layer over the Python API (:mod:`orchestrate.api`) and tools.
 
-Errors a user can fix (unknown scenario, bad parameter, malformed system) are printed as one message
-naming what is wrong, with exit status 2; a run that fails midway keeps its results, writes
-``failure.json`` and exits with status 1. No tracebacks unless ``--debug``.
+Every subcommand is one function ``(args) -> exit status`` registered with :func:`command`, which also
+names the argument groups its parser takes. Errors a user can fix (``api.USER_ERRORS``: unknown
+scenario, bad parameter, malformed system or sweep spec) are printed as one message naming what is
+wrong, with exit status 2; a run that fails midway keeps its results, writes ``failure.json`` and exits
+with status 1. No tracebacks unless ``--debug``.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
+from typing import Callable
 
-from orchestrate.master import ConfigurationError
-from orchestrate.scenario import ScenarioError, parse_set
-from orchestrate.ssp import SSPError
+from orchestrate import api
+from orchestrate.scenario import RunOptions, parse_set
+
+__all__ = ["main", "build_parser"]
 
 log = logging.getLogger("orchestrate")
-USER_ERRORS = (ConfigurationError, ScenarioError, SSPError)
+
+Handler = Callable[[argparse.Namespace], int]
+_COMMANDS: list[tuple[str, str, tuple[Callable[[argparse.ArgumentParser], None], ...], Handler]] = []
 
 
-def _cmd_list(args) -> int:
-    from orchestrate import scenario
-
-    for name in scenario.names():
-        s = scenario.load(name)
-        print(f"{name:28s} {s.description}")
-    return 0
-
-
-def _cmd_build(args) -> int:
-    from fmus import build
-
-    for path in build.build(args.dest, args.names or None):
-        print(path)
-    return 0
+def command(name: str, help: str, *arguments: Callable[[argparse.ArgumentParser], None]):
+    """Register the decorated function as subcommand ``name``; ``arguments`` add its options."""
+    def register(fn: Handler) -> Handler:
+        _COMMANDS.append((name, help, arguments, fn))
+        return fn
+    return register
 
 
-def _add_run_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--stop-time", type=float, help="simulated time [s] (default: the scenario's)")
-    p.add_argument("--step-size", type=float, help="communication step [s] (default: the scenario's, 1/2500)")
+# -- argument groups -----------------------------------------------------------------------------------
+
+def _scenario(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="a bundled scenario (orchestrate list), or a .toml, .ssd or .ssp file")
+
+
+def _fmu_dir(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--fmu-dir", type=Path, help="where the FMUs are (default dist/fmus)")
+
+
+def _edits(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", default=[], metavar="COMP.PARAM=VALUE",
                    help="override a parameter (repeatable)")
     p.add_argument("--replace", action="append", default=[], metavar="COMP=PATH.fmu",
@@ -48,127 +54,105 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
                    help="add a component (repeatable)")
     p.add_argument("--connect", action="append", default=[], metavar="'A.OUT->B.IN'",
                    help="connect an output to an input, replacing any connection into that input (repeatable)")
+
+
+def _run_options(p: argparse.ArgumentParser) -> None:
+    _edits(p)
+    p.add_argument("--stop-time", type=float, help="simulated time [s] (default: the scenario's)")
+    p.add_argument("--step-size", type=float, help="communication step [s] (default: the scenario's, 1/2500)")
     p.add_argument("--scheme", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
                    help="stepping order (default gauss-seidel: no extra delay from controller to plant)")
     p.add_argument("--backend", choices=("fmu", "core"), default="fmu",
-                   help="run the FMUs through fmpy (default) or the same cores in-process")
+                   help="run the FMUs (default) or the same cores in-process")
     p.add_argument("--engine", choices=("ours", "libcosim"), default="ours",
                    help="this master (default) or OSP libcosim on the exported SSP (Jacobi)")
     p.add_argument("--record-all", action="store_true",
                    help="write every output of every component to results.csv (default: connected signals, "
                    "scheduled inputs, index signals and the scenario's record list)")
-    p.add_argument("--fmu-dir", type=Path, help="where the system's resources/*.fmu are (default dist/fmus)")
+    _fmu_dir(p)
 
 
-def _run_options(args, out: Path | None):
-    from orchestrate.run import RunOptions
-
-    return RunOptions(out=out, stop_time=args.stop_time, step_size=args.step_size, set=parse_set(args.set),
-                      replace=tuple(args.replace), add=tuple(args.add), connect=tuple(args.connect),
-                      scheme=args.scheme, backend=args.backend, engine=args.engine, fmu_dir=args.fmu_dir,
-                      record_all=args.record_all)
+def _edited(args) -> api.Scenario:
+    """The scenario named on the command line with its --set/--replace/--add/--connect edits."""
+    return api.load(args.scenario).edited(set=parse_set(args.set), replace=tuple(args.replace),
+                                          add=tuple(args.add), connect=tuple(args.connect))
 
 
+def _options(args, out: Path | None) -> RunOptions:
+    return RunOptions(out=out, stop_time=args.stop_time, step_size=args.step_size, scheme=args.scheme,
+                      backend=args.backend, engine=args.engine, fmu_dir=args.fmu_dir, record_all=args.record_all)
+
+
+# -- subcommands ---------------------------------------------------------------------------------------
+
+@command("list", "list the bundled scenarios")
+def _cmd_list(args) -> int:
+    for name in api.scenarios():
+        print(f"{name:28s} {api.load(name).description}")
+    return 0
+
+
+def _build_args(p: argparse.ArgumentParser) -> None:
+    from fmus.build import DEFAULT_DEST
+
+    p.add_argument("--dest", type=Path, default=DEFAULT_DEST)
+    p.add_argument("names", nargs="*", help="FMUs to build (default all)")
+
+
+@command("build", "build the FMUs into dist/fmus/", _build_args)
+def _cmd_build(args) -> int:
+    from fmus import build
+
+    for path in build.build(args.dest, args.names or None):
+        print(path)
+    return 0
+
+
+def _out(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, help="output folder (default runs/SCENARIO)")
+
+
+@command("run", "run a scenario (name from 'orchestrate list', or a .toml/.ssd/.ssp path)", _scenario, _out,
+         _run_options)
 def _cmd_run(args) -> int:
-    from orchestrate import run, scenario
-
-    scen = scenario.load(args.scenario)
+    scen = _edited(args)
     out = args.out or Path("runs") / scen.name
-    outcome = run.run(scen, _run_options(args, out))
-    print(json.dumps(outcome.metrics, indent=2))
-    print(f"results in {out}/ (results.csv, metrics.json" + (", tracking.png" if (out / "tracking.png").exists()
-                                                             else "") + ")")
-    if not outcome.ok:
-        f = outcome.result.failure
-        print(f"error: run failed: {f['message']}", file=sys.stderr)
-        for line in f["last_log_messages"][-5:]:
-            print(f"  {f['component']}: {line}", file=sys.stderr)
-        print(f"partial results ({outcome.result.steps} steps) and failure.json kept in {out}/", file=sys.stderr)
-        return 1
-    return 0
-
-
-def _cmd_bench(args) -> int:
-    from orchestrate import bench
-
-    name = args.scenario or bench.default_scenario()
-    print(f"bench scenario: {name}", flush=True)  # which loop was used, before the long run
-    report = bench.run_bench(name, stop_time=args.stop_time, out=args.out, fmu_dir=args.fmu_dir,
-                             repeat=args.repeat, progress=lambda m: print(f"  {m}", file=sys.stderr, flush=True))
-    print(bench.table(report))
-    print(f"written {args.out / 'bench.json'}")
-    return 0
-
-
-def _cmd_sweep(args) -> int:
-    from orchestrate import sweep
-
     try:
-        return sweep.main(args)
-    except sweep.SweepError as e:
-        if args.debug:
-            raise
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        res = api.simulate(scen, _options(args, out))
+    except api.SimulationError as err:
+        res = err.result
+        print(json.dumps(res.metrics, indent=2))
+        print(f"error: run failed: {err}", file=sys.stderr)
+        for line in err.log_messages[-5:]:
+            print(f"  {err.component}: {line}", file=sys.stderr)
+        print(f"partial results ({res.steps} steps) and failure.json kept in {out}/", file=sys.stderr)
+        return 1
+    print(json.dumps(res.metrics, indent=2))
+    files = ["results.csv", "metrics.json"] + (["tracking.png"] if (out / "tracking.png").exists() else [])
+    print(f"results in {out}/ ({', '.join(files)})")
+    return 0
+
+
+def _export_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, required=True, help="the .ssp file to write")
+
+
+@command("export", "write a scenario as a self-contained SSP archive", _scenario, _export_args, _run_options)
 def _cmd_export(args) -> int:
-    from orchestrate import export, scenario
-
-    scen = scenario.load(args.scenario)
-    out = export.export(scen, args.out, _run_options(args, None))
-    print(out)
+    print(api.export_ssp(_edited(args), args.out, _options(args, None)))
     return 0
 
 
-def _cmd_report(args) -> int:
-    from orchestrate import report
-
-    out = args.out or Path("runs") / f"report-{args.chapter}"
-    path = report.generate(args.chapter, out, _run_options(args, None))
-    print(path)
-    return 0
+def _design_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--set", action="append", default=[], metavar="COMP.PARAM=VALUE")
 
 
-def design_report(scen, overrides: dict | None = None, h: float | None = None):
-    """The controller's GUUB design check for a scenario, with the trajectory's own limits.
-
-    Returns (report or None, notes). The controller FMU runs the same check with its own
-    ``<law>.v_d_max``/``a_d_max``; a note says when those differ from the trajectory's limits.
-    """
-    from fmus.controller.block import COMMON, Controller
-    from fmus.controller.design import check_law
-    from fmus.controller.laws import LAWS
-    from fmus.trajectory.profiles import Trajectory
-
-    system = scen.system()
-    merged = scen.with_parameters(overrides or {}).parameters
-    values = {}
-    for name in ("controller", "trajectory"):
-        try:
-            comp = system.component(name)
-        except KeyError:
-            raise ConfigurationError([f"scenario {scen.name}: no component '{name}' to design for"]) from None
-        values[name] = {**comp.parameters, **merged.get(name, {})}
-    ctrl = Controller(**values["controller"])
-    cfg = ctrl.cfg._asdict()
-    law = LAWS[cfg["law"]]
-    own = {p.name: cfg[f"{law.NAME}__{p.name}"] for p in law.PARAMS}
-    common = {p.name: cfg[p.name] for p in COMMON}
-    notes = []
-    traj = Trajectory(**values["trajectory"])
-    v_max, a_max = traj.limits()
-    if "v_d_max" in own:
-        if (own["v_d_max"], own["a_d_max"]) != (v_max, a_max):
-            notes.append(f"the law's design limits ({law.NAME}.v_d_max = {own['v_d_max']:g} m/s, a_d_max = "
-                         f"{own['a_d_max']:g} m/s2) differ from the trajectory's ({v_max:g} m/s, {a_max:g} m/s2); "
-                         "the check below uses the trajectory's, the controller FMU uses its own")
-        own = {**own, "v_d_max": v_max, "a_d_max": a_max}
-    return check_law(law.NAME, own, common, h=h), notes
-
-
+@command("design", "GUUB design check of a scenario's controller: u_abd, M2, L22, tolerable h, constraints "
+         "with margins", _scenario, _design_args)
 def _cmd_design(args) -> int:
-    from orchestrate import scenario
+    from orchestrate.design import design_report
 
-    scen = scenario.load(args.scenario)
+    scen = api.load(args.scenario)
     rep, notes = design_report(scen, parse_set(args.set), h=scen.step_size)
     print(f"scenario {scen.name}: {scen.description}")
     for n in notes:
@@ -182,6 +166,31 @@ def _cmd_design(args) -> int:
     return 0
 
 
+def _report_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("chapter", help="ch2, ch3, ch4 or ch5")
+    p.add_argument("--out", type=Path, help="output folder (default runs/report-CHAPTER)")
+
+
+@command("report", "run a chapter's scenarios and write report.md with the thesis's numbers beside ours",
+         _report_args, _run_options)
+def _cmd_report(args) -> int:
+    from orchestrate import report
+
+    out = args.out or Path("runs") / f"report-{args.chapter}"
+    edits = dict(set=parse_set(args.set), replace=tuple(args.replace), add=tuple(args.add),
+                 connect=tuple(args.connect))
+    print(report.generate(args.chapter, out, _options(args, None), edit=lambda s: s.edited(**edits)))
+    return 0
+
+
+def _identify_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, help="output folder (default runs/identify)")
+    p.add_argument("--only", action="append", choices=("ch4", "lugre"), help="run only this part (repeatable)")
+    p.add_argument("--backend", choices=("fmu", "core"), default="fmu")
+
+
+@command("identify", "offline identification: Ch. 4 square-wave LS (and Kf from the added load), Ch. 6 LuGre "
+         "procedure; estimates against the plant's true values", _identify_args, _fmu_dir)
 def _cmd_identify(args) -> int:
     from orchestrate import identify
 
@@ -193,37 +202,29 @@ def _cmd_identify(args) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="orchestrate", description=__doc__.splitlines()[0])
-    ap.add_argument("--debug", action="store_true", help="show tracebacks and FMU debug messages")
-    sub = ap.add_subparsers(dest="command", required=True)
-
-    p = sub.add_parser("list", help="list the bundled scenarios")
-    p.set_defaults(func=_cmd_list)
-
-    from fmus.build import DEFAULT_DEST
-
-    p = sub.add_parser("build", help="build the FMUs into dist/fmus/")
-    p.add_argument("--dest", type=Path, default=DEFAULT_DEST)
-    p.add_argument("names", nargs="*")
-    p.set_defaults(func=_cmd_build)
-
-    p = sub.add_parser("run", help="run a scenario (name from 'orchestrate list', or a .toml path)")
-    p.add_argument("scenario")
-    p.add_argument("--out", type=Path, help="output folder (default runs/SCENARIO)")
-    _add_run_options(p)
-    p.set_defaults(func=_cmd_run)
-
-    p = sub.add_parser("bench", help="time the closed loop against the FMI floor, fmpy, the cores and libcosim")
+def _bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("runs") / "bench", help="folder for bench.json")
     p.add_argument("--scenario", help="scenario name or .toml (default benchmarks/ch2-p2p-sdcarc-estimator.toml: "
                    "ch2-p2p-sdcarc with the estimator connected)")
     p.add_argument("--stop-time", type=float, default=20.0, help="simulated time per row [s] (default 20)")
     p.add_argument("--repeat", type=int, default=3, help="runs per row, fastest kept (default 3)")
-    p.add_argument("--fmu-dir", type=Path, help="where the FMUs are (default dist/fmus)")
-    p.set_defaults(func=_cmd_bench)
 
-    p = sub.add_parser("sweep", help="run a grid / Monte-Carlo sweep (SPEC.toml) on parallel workers")
+
+@command("bench", "time the closed loop against the FMI floor, fmpy, the cores and libcosim", _bench_args,
+         _fmu_dir)
+def _cmd_bench(args) -> int:
+    from orchestrate import bench
+
+    name = args.scenario or bench.default_scenario()
+    print(f"bench scenario: {name}", flush=True)  # which loop was used, before the long run
+    report = bench.run_bench(name, stop_time=args.stop_time, out=args.out, fmu_dir=args.fmu_dir,
+                             repeat=args.repeat, progress=lambda m: print(f"  {m}", file=sys.stderr, flush=True))
+    print(bench.table(report))
+    print(f"written {args.out / 'bench.json'}")
+    return 0
+
+
+def _sweep_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("spec", help="sweep spec: a .toml path or a bundled name (orchestrate/sweeps/)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: CPU count)")
     p.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://host:8786")
@@ -232,37 +233,63 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="output folder (default runs/sweeps/SPEC)")
     p.add_argument("--fresh", action="store_true", help="discard earlier results instead of resuming")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--fmu-dir", type=Path, help="where the FMUs are (default dist/fmus)")
-    p.set_defaults(func=_cmd_sweep)
-    p = sub.add_parser("export", help="write a scenario as a self-contained SSP archive")
-    p.add_argument("scenario")
-    p.add_argument("--out", type=Path, required=True, help="the .ssp file to write")
-    _add_run_options(p)
-    p.set_defaults(func=_cmd_export)
 
-    p = sub.add_parser("report", help="run a chapter's scenarios and write report.md with the thesis's numbers beside ours")
-    p.add_argument("chapter", help="ch2, ch3, ch4 or ch5")
-    p.add_argument("--out", type=Path, help="output folder (default runs/report-CHAPTER)")
-    _add_run_options(p)
-    p.set_defaults(func=_cmd_report)
 
-    p = sub.add_parser("design", help="GUUB design check of a scenario's controller: u_abd, M2, L22, tolerable h, "
-                       "constraints with margins")
-    p.add_argument("scenario")
-    p.add_argument("--set", action="append", default=[], metavar="COMP.PARAM=VALUE")
-    p.set_defaults(func=_cmd_design)
+@command("sweep", "run a grid / Monte-Carlo sweep (SPEC.toml) on parallel workers", _sweep_args, _fmu_dir)
+def _cmd_sweep(args) -> int:
+    from orchestrate import sweep
 
-    p = sub.add_parser("identify", help="offline identification: Ch. 4 square-wave LS (and Kf from the added "
-                       "load), Ch. 6 LuGre procedure; estimates against the plant's true values")
-    p.add_argument("--out", type=Path, help="output folder (default runs/identify)")
-    p.add_argument("--only", action="append", choices=("ch4", "lugre"), help="run only this part (repeatable)")
+    spec = sweep.load_spec(args.spec)
+    out = args.out or Path("runs") / "sweeps" / spec.name
+    where = args.scheduler or f"{args.workers or os.cpu_count()} local worker(s) ({args.backend})"
+    print(f"sweep {spec.name}: scenario {spec.scenario}, {len(sweep.runs(spec))} runs, backend {spec.backend}, "
+          f"on {where}", flush=True)
+    summary = sweep.sweep(spec, out, workers=args.workers, scheduler=args.scheduler, backend=args.backend,
+                          fresh=args.fresh, progress=not args.no_progress, fmu_dir=args.fmu_dir)
+    print(json.dumps(summary, indent=2))
+    return 0 if summary["error"] == 0 else 1
+
+
+def _soak_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", default="ch2-p2p-pid")
+    p.add_argument("--sim-time", type=float, default=3600.0, help="simulated time [s] (default 3600)")
+    p.add_argument("--window", type=float, default=60.0, help="report window [s of simulated time]")
     p.add_argument("--backend", choices=("fmu", "core"), default="fmu")
-    p.add_argument("--fmu-dir", type=Path)
-    p.set_defaults(func=_cmd_identify)
+    p.add_argument("--out", type=Path, help="write the report as JSON here")
 
+
+@command("soak", "run the closed loop for a long simulated time; report memory, step time and error at start "
+         "and end", _soak_args, _fmu_dir)
+def _cmd_soak(args) -> int:
     from orchestrate import soak
 
-    soak.add_parser(sub)
+    def show(w):
+        print(f"t = {w['t_end_s']:9.1f} s  {w['us_per_step']:7.2f} us/step ({w['cpu_us_per_step']:.2f} CPU)  "
+              f"max|e| = {w['max_abs_error_um']:8.3f} um  RSS = {w['rss_mb']:7.2f} MB", flush=True)
+
+    try:
+        rep = soak.soak(args.scenario, args.sim_time, args.window, args.fmu_dir, args.backend, show)
+    except soak.SoakError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    print(json.dumps({k: v for k, v in rep.items() if k != "windows"}, indent=2))
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(rep, indent=2) + "\n")
+    return 0 if rep["ok"] else 1
+
+
+# -- the parser and the entry point --------------------------------------------------------------------
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="orchestrate", description=__doc__.splitlines()[0])
+    ap.add_argument("--debug", action="store_true", help="show tracebacks and FMU debug messages")
+    sub = ap.add_subparsers(dest="command", required=True)
+    for name, help_, arguments, fn in _COMMANDS:
+        p = sub.add_parser(name, help=help_)
+        for add in arguments:
+            add(p)
+        p.set_defaults(func=fn)
     return ap
 
 
@@ -272,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     try:
         return args.func(args)
-    except USER_ERRORS as e:
+    except api.USER_ERRORS as e:
         if args.debug:
             raise
         print(f"error: {e}", file=sys.stderr)

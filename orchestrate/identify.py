@@ -69,7 +69,7 @@ def _factory(params: dict, backend: str, fmu_dir: Path, live: list):
 
 
 def run(out: Path | None, backend: str = "fmu", fmu_dir: Path | None = None, parts=("ch4", "lugre")) -> dict:
-    from orchestrate.run import fmu_dir as default_fmu_dir
+    from orchestrate.scenario import fmu_dir as default_fmu_dir
 
     fmu_dir = fmu_dir or default_fmu_dir()
     live: list[FmuPlant] = []

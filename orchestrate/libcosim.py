@@ -163,3 +163,39 @@ def run_ssp(ssp_path: str | Path, stop_time: float, step_size: float,
             raise LibcosimError(p.stderr.strip() or f"libcosim child exited with status {p.returncode}")
         with np.load(out) as z:
             return {k: z[k] for k in z.files}
+
+
+def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.master.Result, imported lazily
+    """A prepared scenario (:func:`orchestrate.scenario.prepare`) exported and run by libcosim (Jacobi).
+
+    Row k of the returned record is libcosim's sample at t_k, k = 0..N-1, of every Real output of every
+    component; a libcosim failure is the record's ``failure`` (component ``libcosim``).
+    """
+    import tempfile
+    import time
+
+    from fmpy import read_model_description
+
+    from orchestrate.export import build_system, write_archive
+    from orchestrate.master import Result
+
+    system, files = build_system(prep)
+    signals = []
+    for comp in system.components:
+        md = read_model_description(str(files[comp.name]))
+        signals += [(comp.name, v.name) for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+    with tempfile.TemporaryDirectory(prefix="sarc_libcosim_") as tmp:
+        archive = write_archive(prep, Path(tmp) / f"{prep.scenario.name}.ssp")
+        t0 = time.perf_counter()
+        failure = None
+        try:
+            data = run_ssp(archive, system.stop_time, system.step_size, signals)
+        except (LibcosimError, ValueError) as e:
+            data, failure = None, {"component": "libcosim", "call": "simulate_until", "time_s": None,
+                                   "message": str(e), "last_log_messages": []}
+        wall = time.perf_counter() - t0
+    if data is None:
+        return Result(np.empty(0), [], np.empty((0, 0)), 0, wall, failure)
+    cols = [f"{c}.{v}" for c, v in signals]
+    n = len(data["t"]) - 1
+    return Result(data["t"][:n], cols, np.column_stack([data[c][:n] for c in cols]), n, wall)

@@ -58,9 +58,21 @@ class SimulationError(RuntimeError):
         self.component, self.call, self.time, self.log_messages = component, call, time, log_messages
         super().__init__(f"{component}: {call} failed at t = {time:.6g} s: {message}")
 
+    #: the partial result of the run that failed, where the caller keeps one (the public API does)
+    result = None
+
     def as_dict(self) -> dict:
         return {"component": self.component, "call": self.call, "time_s": self.time,
                 "message": str(self), "last_log_messages": self.log_messages}
+
+    @classmethod
+    def from_failure(cls, failure: dict, result=None) -> "SimulationError":
+        """The error a failure record (``as_dict``, ``failure.json``) describes, carrying ``result``."""
+        err = cls.__new__(cls)
+        RuntimeError.__init__(err, failure["message"])
+        err.component, err.call, err.time = failure["component"], failure["call"], failure["time_s"]
+        err.log_messages, err.result = list(failure["last_log_messages"]), result
+        return err
 
 
 @dataclass(frozen=True)

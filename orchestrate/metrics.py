@@ -54,3 +54,25 @@ def mass_switch(t: np.ndarray, e: np.ndarray, valid: np.ndarray, m_star: np.ndar
         else:
             out["ts5um_s"] = None
     return out
+
+
+def of_run(scenario, result, step_size: float) -> dict:
+    """``metrics.json`` of one run: run statistics, the indices on the scenario's index signals and, with
+    an estimator that reports m*, the Chapter 3 extras. ``step_size`` is the step the run actually used."""
+    m = {"steps": result.steps, "wall_s": round(result.wall_s, 4),
+         "us_per_step": round(1e6 * result.wall_s / max(result.steps, 1), 2),
+         "sim_time_s": round(result.steps * step_size, 6)}
+    try:
+        e = result[scenario.metrics["position"]] - result[scenario.metrics["reference"]]
+        u = result[scenario.metrics["input"]]
+    except KeyError as err:
+        m["metrics_error"] = str(err)
+        return m
+    if result.steps >= 2:
+        m.update(indices(result.time, e, u))
+        if "estimator.m_star_valid" in result.columns:
+            steplike = scenario.parameters.get("trajectory", {}).get("profile") == "steplike"
+            m.update(mass_switch(result.time, e, result["estimator.m_star_valid"],
+                                 result["estimator.m_star"], result[scenario.metrics["position"]],
+                                 result[scenario.metrics["reference"]] if steplike else None))
+    return m

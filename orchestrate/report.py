@@ -15,7 +15,9 @@ from typing import Callable
 import numpy as np
 
 from orchestrate import plots, scenario
-from orchestrate.run import Outcome, RunOptions, run
+from orchestrate import api
+from orchestrate.api import SimulationResult as Outcome
+from orchestrate.scenario import RunOptions
 
 log = logging.getLogger("orchestrate")
 
@@ -55,7 +57,7 @@ def _spec(r: tuple) -> tuple[str, str, str, str, dict]:
 
 def _err(o: Outcome) -> np.ndarray:
     s = o.scenario.metrics
-    return o.result[s["position"]] - o.result[s["reference"]]
+    return o[s["position"]] - o[s["reference"]]
 
 
 def _fmt(x) -> str:
@@ -90,10 +92,10 @@ def _strike(outs, name: str, law_saturates: bool) -> tuple[bool, str]:
     takes seconds at the 4 V limit: sigma1 caps the return speed at M1 (20–30 mm/s) for a 50 mm error.
     """
     o = outs[name]
-    e, t, u = _err(o), o.result.time, o.result["controller.u"]
+    e, t, u = _err(o), o.time, o["controller.u"]
     peak = float(np.max(np.abs(e)))
     sat = bool(np.max(np.abs(u)) >= 4.0 - 1e-9)
-    dwell = _last_dwell(o.result["trajectory.v_d"] == 0.0, t)
+    dwell = _last_dwell(o["trajectory.v_d"] == 0.0, t)
     tail = float(np.max(np.abs(e[dwell]))) if dwell.any() else float("nan")
     ok = (sat and 0.01 <= peak <= 0.5 and tail <= 2e-6 * (1 + 1e-9)) if law_saturates else peak > 1.0
     span = f"{t[dwell][0]:.3g}–{t[dwell][-1]:.3g} s" if dwell.any() else "none"
@@ -114,7 +116,7 @@ def _last_dwell(still: np.ndarray, t: np.ndarray, min_s: float = 0.5) -> np.ndar
 
 def _step(outs) -> tuple[bool, str]:
     o = outs["ch2-step-sarc"]
-    e, t, u = _err(o), o.result.time, o.result["controller.u"]
+    e, t, u = _err(o), o.time, o["controller.u"]
     full = bool(np.max(u) >= 10.0 - 1e-9 and np.min(u) <= -10.0 + 1e-9)
     outside = np.nonzero(np.abs(e) > 10e-6)[0]
     t_in = float(t[outside[-1] + 1]) if len(outside) and outside[-1] + 1 < len(t) else float("nan")
@@ -125,15 +127,15 @@ def _step(outs) -> tuple[bool, str]:
 
 def _dwell(outs) -> tuple[bool, str]:
     o = outs["ch2-p2p-sarc"]
-    e, t = _err(o), o.result.time
-    vd = o.result["trajectory.v_d"]
+    e, t = _err(o), o.time
+    vd = o["trajectory.v_d"]
     # dwell samples at least 0.5 s after a move ended, in the second half of the run
     still = np.abs(vd) == 0.0
     k = np.arange(len(still))
     since_move = k - np.maximum.accumulate(np.where(still, -1, k))  # samples since the last moving one
     mask = still & (since_move > int(0.5 / (t[1] - t[0]))) & (t > t[-1] / 2)
     dwell_err = float(np.max(np.abs(e[mask]))) if mask.any() else float("nan")
-    u_max = float(np.max(np.abs(o.result["controller.u"])))
+    u_max = float(np.max(np.abs(o["controller.u"])))
     return dwell_err <= 1e-6 * (1 + 1e-9) and u_max <= 5.0, f"dwell |e| ≤ {dwell_err * 1e6:.3g} µm, max |u| {u_max:.3g} V"
 
 
@@ -178,7 +180,7 @@ def _lugre_figures(outs: dict[str, Outcome], out: Path) -> list[tuple[str, str]]
     for name in ("ch5-lugre-set1", "ch5-lugre-set2"):
         if name not in outs or not outs[name].ok:
             continue
-        r = outs[name].result
+        r = outs[name]
         fig, axes = plots.figure(3, size=(8, 7))
         t = r.time
         axes[0, 0].plot(t, r["plant.z"], lw=0.8, label="z (plant)")
@@ -204,7 +206,7 @@ def _lugre_figures(outs: dict[str, Outcome], out: Path) -> list[tuple[str, str]]
 
 def _lugre_max(outs, name: str, bound: float) -> tuple[bool, str]:
     o = outs[name]
-    r = o.result
+    r = o
     e = r["plant.x"] - r["trajectory.x_d"]
     m = float(np.max(np.abs(e)))
     return m <= bound, f"max |e| over the run: {m * 1e6:.3g} µm (true position)"
@@ -286,9 +288,9 @@ def _ch3_tables(outs: dict[str, Outcome]) -> list[str]:
 
 
 def _move_end(o: Outcome) -> float:
-    v = o.result["trajectory.v_d"]
+    v = o["trajectory.v_d"]
     moving = np.nonzero(np.abs(v) > 0)[0]
-    return float(o.result.time[moving[-1] + 1]) if moving.size and moving[-1] + 1 < len(v) else float("nan")
+    return float(o.time[moving[-1] + 1]) if moving.size and moving[-1] + 1 < len(v) else float("nan")
 
 
 def _p2p_mass(outs, auto: bool) -> tuple[bool, str]:
@@ -337,8 +339,8 @@ def _mass_figures(outs: dict[str, Outcome], out: Path) -> list[tuple[str, str]]:
         for r in "abc":
             for key, ls in ((f"ch3-{kind}-mass-{r}", "-"), (f"ch3-{kind}-mass-{r}+auto", "--")):
                 o = outs[key]
-                t = o.result.time
-                axes[0, 0].plot(t, o.result["estimator.m_star_running"], ls=ls, lw=0.8, label=f"{key}")
+                t = o.time
+                axes[0, 0].plot(t, o["estimator.m_star_running"], ls=ls, lw=0.8, label=f"{key}")
                 axes[1, 0].plot(t, _err(o) * 1e6, ls=ls, lw=0.6, label=key)
         axes[0, 0].axhline(TRUE_MASS, color="k", lw=0.6)
         axes[0, 0].set_ylim(0, 8)
@@ -408,10 +410,10 @@ def _ch4_tables(outs: dict[str, Outcome]) -> list[str]:
     for name, ctrl, cond in _CH4_RUNS:
         o = outs[name]
         truth = _plant_truth(o)
-        t = o.result.time
+        t = o.time
         cells = []
         for sig, tv, thesis in zip(_CH4_SIGNALS[name.split("-")[2]], truth, TABLE_4_2[cond]):
-            final = float(np.mean(o.result[sig][t >= t[-1] - 2.0]))
+            final = float(np.mean(o[sig][t >= t[-1] - 2.0]))
             cells.append(f"{final:.3g} (true {tv:.3g}, thesis {thesis}; error {final - tv:+.3g})")
         rows.append(f"| `{name}` | " + " | ".join(cells) + " |")
     return rows
@@ -427,7 +429,7 @@ def _ch4_figures(outs: dict[str, Outcome], out: Path) -> list[tuple[str, str]]:
             o = outs[f"ch4-online-{law}{sfx}"]
             truth = _plant_truth(o)
             for i, sig in enumerate(_CH4_SIGNALS[law]):
-                axes[i, 0].plot(o.result.time, o.result[sig], lw=0.8, label=law.upper())
+                axes[i, 0].plot(o.time, o[sig], lw=0.8, label=law.upper())
         for i in range(4):
             axes[i, 0].axhline(truth[i], color="k", lw=0.8, ls="--", label="true")
             axes[i, 0].set_ylabel(labels[i], fontsize=8)
@@ -449,8 +451,8 @@ def _rls_closer(outs) -> tuple[bool, str]:
         for law in ("darc", "iarc"):
             o = outs[f"ch4-online-{law}{sfx}"]
             truth = _plant_truth(o)
-            t = o.result.time
-            finals = [float(np.mean(o.result[s][t >= t[-1] - 2.0])) for s in _CH4_SIGNALS[law]]
+            t = o.time
+            finals = [float(np.mean(o[s][t >= t[-1] - 2.0])) for s in _CH4_SIGNALS[law]]
             errs[law] = float(np.mean([abs(f - tv) / abs(tv) for f, tv in zip(finals, truth) if abs(tv) > 0.1]))
         ok &= errs["iarc"] < errs["darc"]
         details.append(f"{'loaded' if sfx else 'no load'}: mean relative error IARC {errs['iarc']:.2f}, "
@@ -474,7 +476,12 @@ CH4 = Chapter(
 CHAPTERS: dict[str, Chapter] = {"ch2": CH2, "ch3": CH3, "ch4": CH4, "ch5": CH5}
 
 
-def generate(chapter: str, out: Path, opts: RunOptions = RunOptions(), extra_sections=None) -> Path:
+def generate(chapter: str, out: Path, opts: RunOptions | None = None, extra_sections=None,
+             edit: Callable | None = None) -> Path:
+    """Run the chapter's scenarios (each first edited by ``edit``, e.g. the command line's --set, then
+    given the chapter's own parameter values) and write ``report.md``, ``report.json`` and figures."""
+    opts = opts or RunOptions()
+    edit = edit or (lambda s: s)
     if chapter not in CHAPTERS:
         raise scenario.ScenarioError(f"unknown report {chapter!r}; known: {', '.join(CHAPTERS)}")
     ch = CHAPTERS[chapter]
@@ -484,9 +491,10 @@ def generate(chapter: str, out: Path, opts: RunOptions = RunOptions(), extra_sec
     runs = [_spec(r) for r in ch.runs]
     for key, name, ctrl, cond, over in runs:
         log.warning("report %s: running %s", chapter, key)
-        merged = {c: {**opts.set.get(c, {}), **v} for c, v in over.items()}
-        merged = {**opts.set, **merged}
-        outs[key] = run(scenario.load(name), replace(opts, out=out / key, set=merged))
+        try:
+            outs[key] = api.simulate(edit(scenario.load(name)).with_parameters(over), replace(opts, out=out / key))
+        except api.SimulationError as err:
+            outs[key] = err.result
     lines = [f"# {ch.title}", "",
              f"Generated by `orchestrate report {chapter}`; every number below was measured in this run "
              f"(backend `{opts.backend}`). Figures and raw results are in the sub-folders.", ""]
@@ -495,8 +503,8 @@ def generate(chapter: str, out: Path, opts: RunOptions = RunOptions(), extra_sec
     lines += ["## Runs", "", "| scenario | controller | condition | thesis ref. | steps | wall [s] |", "|---|---|---|---|---|---|"]
     for key, name, ctrl, cond, over in runs:
         o = outs[key]
-        status = "" if o.ok else f" **FAILED: {o.result.failure['message']}**"
-        lines.append(f"| `{key}` | {ctrl} | {cond} | {o.scenario.thesis} | {o.result.steps} | "
+        status = "" if o.ok else f" **FAILED: {o.failure['message']}**"
+        lines.append(f"| `{key}` | {ctrl} | {cond} | {o.scenario.thesis} | {o.steps} | "
                      f"{o.metrics.get('wall_s', 0):.1f}{status} |")
     lines += ["", "## Indices (ours, thesis, ratio ours/thesis)", "",
               "| controller | condition | " + " | ".join(h for _, h in INDICES) + " |",

@@ -1,4 +1,10 @@
-"""Scenarios: an SSP system (the wiring, with its parameter bindings) plus run settings (a TOML file).
+"""Scenarios: an SSP system (the wiring, with its parameter bindings) plus run settings, and their edits.
+
+This module is the one place where a scenario is resolved: a bundled name, a ``.toml``, a bare ``.ssd``
+or an exported ``.ssp`` becomes a :class:`Scenario`; the edits of the command line and of the Python
+API (``set``, ``replace``, ``add``, ``connect``) are methods returning a new scenario; and
+:func:`prepare` turns a scenario and the run options into what the master, the export, the bench, the
+soak and the sweeps run (the edited system, the parameter values, the signals, the run settings).
 
 ``orchestrate/scenarios/<name>.toml``::
 
@@ -21,80 +27,195 @@
 """
 from __future__ import annotations
 
+import copy
+import math
+import os
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any, Mapping
 
 from orchestrate import ssp
-from orchestrate.master import ConfigurationError, Signal
+from orchestrate.master import ConfigurationError, RunConfig, Signal
+
+__all__ = ["Scenario", "ScenarioError", "RunOptions", "Prepared", "load", "names", "prepare", "parse_set",
+           "fmu_dir", "SCENARIO_DIR", "DEFAULT_STEP"]
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 DEFAULT_STEP = 1.0 / 2500.0
+REPO = Path(__file__).resolve().parent.parent
+DEFAULT_FMU_DIR = REPO / "dist" / "fmus"
+DEFAULT_METRICS = {"position": "plant.x_meas", "reference": "trajectory.x_d", "input": "controller.u"}
 
 
 class ScenarioError(ValueError):
     """Unknown scenario or malformed scenario file."""
 
 
+def fmu_dir() -> Path:
+    """Where this project's built FMUs are: ``$SARC_FMU_DIR``, else ``dist/fmus`` of the checkout."""
+    return Path(os.environ.get("SARC_FMU_DIR", DEFAULT_FMU_DIR))
+
+
+@dataclass(frozen=True)
+class Edit:
+    """One edit of the wiring: ``replace`` (component, FMU path), ``add`` (name, FMU path) or
+    ``connect`` (``comp.output``, ``comp.input``)."""
+
+    kind: str
+    a: str
+    b: str
+
+
 @dataclass(frozen=True)
 class Scenario:
+    """A system and its run settings. Immutable: every edit returns a new scenario."""
+
     name: str
     description: str
     system_path: Path
     stop_time: float
     step_size: float = DEFAULT_STEP
     thesis: str = ""
-    parameters: dict = field(default_factory=dict)
+    #: component -> {parameter: value}, applied on top of the system's own ParameterBindings
+    parameters: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     signals: tuple[Signal, ...] = ()
-    metrics: dict = field(default_factory=lambda: {"position": "plant.x_meas", "reference": "trajectory.x_d",
-                                                   "input": "controller.u"})
+    metrics: Mapping[str, str] = field(default_factory=lambda: dict(DEFAULT_METRICS))
     #: signals written to results.csv besides the connected ones (``component.variable``)
     record: tuple[str, ...] = ()
-    extra: dict = field(default_factory=dict)
+    extra: Mapping[str, Any] = field(default_factory=dict)
+    #: wiring edits applied by :meth:`system`, in order
+    edits: tuple[Edit, ...] = ()
 
+    # -- the system as run ------------------------------------------------------------------------------
     def system(self) -> ssp.SystemStructure:
-        return ssp.read(self.system_path)
+        """The system structure with this scenario's wiring edits applied (every problem at once)."""
+        return _apply_edits(ssp.read(self.system_path), self.edits)
 
-    def with_parameters(self, overrides: dict) -> "Scenario":
+    @property
+    def archive(self) -> Path | None:
+        """The ``.ssp`` archive the system comes from, if any (its FMUs are inside)."""
+        return self.system_path if self.system_path.suffix == ".ssp" else None
+
+    # -- edits --------------------------------------------------------------------------------------------
+    def with_parameters(self, overrides: Mapping[str, Mapping[str, Any]]) -> Scenario:
+        """Parameter values ``{component: {parameter: value}}`` on top of the current ones."""
         merged = {k: dict(v) for k, v in self.parameters.items()}
         for comp, values in overrides.items():
             merged.setdefault(comp, {}).update(values)
         return replace(self, parameters=merged)
 
+    def set(self, key: str, value: Any) -> Scenario:
+        """One value: ``component.parameter`` (a parameter of a component; names may hold dots, e.g.
+        ``controller.sdcarc.k1``) or ``signal.component.input.times|values.INDEX`` (an entry of the
+        scenario's schedule into that input)."""
+        if key.startswith("signal."):
+            return self._set_signal_entry(key, value)
+        comp, dot, param = key.partition(".")
+        if not dot or not comp or not param:
+            raise ConfigurationError([f"set {key!r}: expected 'component.parameter' or "
+                                      "'signal.component.input.times|values.INDEX'"])
+        return self.with_parameters({comp: {param: value}})
+
+    def set_many(self, values: Mapping[str, Any]) -> Scenario:
+        """:meth:`set` for every ``key: value`` of ``values``."""
+        scen = self
+        for key, value in values.items():
+            scen = scen.set(key, value)
+        return scen
+
+    def replace_component(self, component: str, fmu: str | Path) -> Scenario:
+        """Run ``component`` on another FMU with compatible ports."""
+        return replace(self, edits=self.edits + (Edit("replace", component, str(fmu)),))
+
+    def add_component(self, name: str, fmu: str | Path) -> Scenario:
+        """Add a component (wire it with :meth:`connect`)."""
+        return replace(self, edits=self.edits + (Edit("add", name, str(fmu)),))
+
+    def connect(self, source: str, target: str) -> Scenario:
+        """Connect output ``comp.output`` to input ``comp.input``, replacing any connection into it."""
+        return replace(self, edits=self.edits + (Edit("connect", source, target),))
+
+    def edited(self, set: Mapping[str, Mapping[str, Any]] | None = None, replace: tuple[str, ...] = (),
+               add: tuple[str, ...] = (), connect: tuple[str, ...] = ()) -> Scenario:
+        """The command line's edits: ``--set`` (parsed by :func:`parse_set`), ``--replace comp=path.fmu``,
+        ``--add name=path.fmu``, ``--connect 'a.y->b.u'``. Every malformed item is reported at once."""
+        scen = self.with_parameters(set or {})
+        problems = []
+        for opt, items, sep in (("replace", replace, "="), ("add", add, "="), ("connect", connect, "->")):
+            for item in items:
+                a, found, b = item.partition(sep)
+                if not found or not a.strip() or not b.strip():
+                    want = {"replace": "'component=path.fmu'", "add": "'name=path.fmu'",
+                            "connect": "'component.output->component.input'"}[opt]
+                    problems.append(f"--{opt} {item!r}: expected {want}")
+                    continue
+                scen = _replace(scen, edits=scen.edits + (Edit(opt, a.strip(), b.strip()),))
+        if problems:
+            raise ConfigurationError(problems)
+        return scen
+
+    def _set_signal_entry(self, key: str, value: Any) -> Scenario:
+        parts = key.split(".")
+        if len(parts) != 5 or parts[3] not in ("times", "values") or not parts[4].isdigit():
+            raise ConfigurationError([f"set {key!r}: expected 'signal.component.input.times|values.INDEX'"])
+        target, what, idx = f"{parts[1]}.{parts[2]}", parts[3], int(parts[4])
+        sig = next((s for s in self.signals if s.target == target), None)
+        if sig is None:
+            raise ConfigurationError([f"set {key!r}: the scenario has no signal into {target} (signals: "
+                                      f"{', '.join(s.target for s in self.signals) or 'none'})"])
+        seq = list(sig.times if what == "times" else sig.values)
+        if idx >= len(seq):
+            raise ConfigurationError([f"set {key!r}: signal {target} has {len(seq)} {what}"])
+        try:
+            seq[idx] = float(value)
+        except (TypeError, ValueError):
+            raise ConfigurationError([f"set {key!r} = {value!r}: allowed a number"]) from None
+        new = Signal(target, tuple(seq), sig.values) if what == "times" else Signal(target, sig.times, tuple(seq))
+        return replace(self, signals=tuple(new if s is sig else s for s in self.signals))
+
+
+_replace = replace  # Scenario.edited has a parameter named ``replace``
+
 
 def names() -> list[str]:
+    """The bundled scenarios."""
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
-def from_ssp(path: Path) -> Scenario:
-    """An exported archive run as it is: its own bindings, DefaultExperiment and step annotation."""
+def _from_system_file(path: Path) -> Scenario:
+    """A bare ``.ssd`` or an exported ``.ssp`` run as it is: its own bindings, DefaultExperiment and step."""
     system = ssp.read(path)
     if system.stop_time is None:
-        raise ScenarioError(f"{path}: no DefaultExperiment stopTime; give --stop-time")
-    return Scenario(name=path.stem, description=f"SSP archive {path.name}", system_path=path,
+        raise ScenarioError(f"{path}: no DefaultExperiment stopTime; give a stop time")
+    kind = "SSP archive" if path.suffix == ".ssp" else "system structure"
+    return Scenario(name=path.stem, description=f"{kind} {path.name}", system_path=path,
                     stop_time=system.stop_time, step_size=system.step_size or DEFAULT_STEP)
 
 
-def load(name_or_path: str) -> Scenario:
+_TOML_KEYS = {"description", "thesis", "system", "stop_time", "step_size", "parameters", "signals", "metrics",
+              "record", "extra"}
+
+
+def load(name_or_path: str | Path) -> Scenario:
+    """A bundled scenario by name (``orchestrate list``), or a ``.toml``, ``.ssd`` or ``.ssp`` file."""
     path = Path(name_or_path)
-    if path.suffix == ".ssp":
+    if path.suffix in (".ssp", ".ssd"):
         if not path.is_file():
-            raise ScenarioError(f"SSP archive {path} does not exist")
-        return from_ssp(path)
+            raise ScenarioError(f"{'SSP archive' if path.suffix == '.ssp' else 'system structure'} {path} "
+                                "does not exist")
+        return _from_system_file(path)
     if path.suffix != ".toml":
         path = SCENARIO_DIR / f"{name_or_path}.toml"
     if not path.exists():
-        known = names()
-        raise ScenarioError(f"unknown scenario {name_or_path!r}; known scenarios: {', '.join(known)}")
+        raise ScenarioError(f"unknown scenario {str(name_or_path)!r}; known scenarios: {', '.join(names())}")
     try:
         raw = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{path}: {e}") from None
-    allowed = {"description", "thesis", "system", "stop_time", "step_size", "parameters", "signals", "metrics",
-               "record", "extra"}
-    unknown = sorted(set(raw) - allowed)
+    unknown = sorted(set(raw) - _TOML_KEYS)
     if unknown:
-        raise ScenarioError(f"{path}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
+        raise ScenarioError(f"{path}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(_TOML_KEYS))}")
     for key in ("system", "stop_time"):
         if key not in raw:
             raise ScenarioError(f"{path}: missing '{key}'")
@@ -103,73 +224,53 @@ def load(name_or_path: str) -> Scenario:
                         for s in raw.get("signals", []))
     except (KeyError, TypeError, ValueError) as e:
         raise ScenarioError(f"{path}: bad [[signals]] entry: {e}") from None
-    metrics = {"position": "plant.x_meas", "reference": "trajectory.x_d", "input": "controller.u"}
-    metrics.update(raw.get("metrics", {}))
+    metrics = {**DEFAULT_METRICS, **raw.get("metrics", {})}
     return Scenario(name=path.stem, description=raw.get("description", ""), system_path=path.parent / raw["system"],
                     stop_time=float(raw["stop_time"]), step_size=float(raw.get("step_size", DEFAULT_STEP)),
                     thesis=raw.get("thesis", ""), parameters=raw.get("parameters", {}), signals=signals,
                     metrics=metrics, record=tuple(raw.get("record", ())), extra=raw.get("extra", {}))
 
 
-# -- command-line edits of the wiring: all are data edits of the system structure -----------------------
+# -- the wiring edits: data edits of the system structure ------------------------------------------------
 
-def _endpoint(text: str, what: str) -> tuple[str, str]:
+def _endpoint(text: str) -> tuple[str, str] | None:
     elem, dot, conn = text.strip().partition(".")
-    if not dot or not elem or not conn:
-        raise ConfigurationError([f"{what} {text!r}: expected 'component.variable'"])
-    return elem, conn
+    return (elem, conn) if dot and elem and conn else None
 
 
-def edit_system(system: ssp.SystemStructure, replace_: list[str] = (), add: list[str] = (),
-                connect: list[str] = ()) -> ssp.SystemStructure:
-    """Apply ``--replace comp=path.fmu``, ``--add name=path.fmu`` and ``--connect 'a.y->b.u'`` edits.
-
-    ``--connect`` replaces any existing connection into the same input. Returns a new structure.
-    """
-    import copy
-
+def _apply_edits(system: ssp.SystemStructure, edits: tuple[Edit, ...]) -> ssp.SystemStructure:
+    if not edits:
+        return system
     s = copy.deepcopy(system)
     problems = []
     names_ = {c.name for c in s.components}
-    for item in replace_:
-        name, eq, path = item.partition("=")
-        if not eq:
-            problems.append(f"--replace {item!r}: expected 'component=path.fmu'")
-        elif name not in names_:
-            problems.append(f"--replace {item!r}: no component '{name}' (components: {', '.join(sorted(names_))})")
-        elif not Path(path).is_file():
-            problems.append(f"--replace {item!r}: file '{path}' does not exist")
+    for e in edits:
+        if e.kind in ("replace", "add"):
+            what = f"--{e.kind} {e.a}={e.b}"
+            if e.kind == "replace" and e.a not in names_:
+                problems.append(f"{what}: no component '{e.a}' (components: {', '.join(sorted(names_))})")
+            elif e.kind == "add" and e.a in names_:
+                problems.append(f"{what}: a component '{e.a}' already exists")
+            elif not Path(e.b).is_file():
+                problems.append(f"{what}: file '{e.b}' does not exist")
+            elif e.kind == "replace":
+                s.component(e.a).source = str(Path(e.b).resolve())
+            else:
+                s.components.append(ssp.Component(name=e.a, source=str(Path(e.b).resolve())))
+                names_.add(e.a)
         else:
-            s.component(name).source = str(Path(path).resolve())
-    for item in add:
-        name, eq, path = item.partition("=")
-        if not eq or not name:
-            problems.append(f"--add {item!r}: expected 'name=path.fmu'")
-        elif name in names_:
-            problems.append(f"--add {item!r}: a component '{name}' already exists")
-        elif not Path(path).is_file():
-            problems.append(f"--add {item!r}: file '{path}' does not exist")
-        else:
-            s.components.append(ssp.Component(name=name, source=str(Path(path).resolve())))
-            names_.add(name)
-    for item in connect:
-        a, arrow, b = item.partition("->")
-        if not arrow:
-            problems.append(f"--connect {item!r}: expected 'component.output->component.input'")
-            continue
-        try:
-            (se, sc), (ee, ec) = _endpoint(a, "--connect"), _endpoint(b, "--connect")
-        except ConfigurationError as e:
-            problems.extend(e.problems)
-            continue
-        s.connections = [k for k in s.connections if not (k.end_element == ee and k.end_connector == ec)]
-        s.connections.append(ssp.Connection(se, sc, ee, ec))
+            src, dst = _endpoint(e.a), _endpoint(e.b)
+            if src is None or dst is None:
+                problems.append(f"--connect '{e.a}->{e.b}': expected 'component.output->component.input'")
+                continue
+            s.connections = [k for k in s.connections if (k.end_element, k.end_connector) != dst]
+            s.connections.append(ssp.Connection(*src, *dst))
     if problems:
         raise ConfigurationError(problems)
     return s
 
 
-def parse_set(items: list[str]) -> dict:
+def parse_set(items: list[str] | tuple[str, ...]) -> dict[str, dict[str, Any]]:
     """``comp.param=value`` strings -> {comp: {param: value}}; numbers and true/false are converted."""
     out: dict = {}
     problems = []
@@ -192,3 +293,79 @@ def parse_set(items: list[str]) -> dict:
     if problems:
         raise ConfigurationError(problems)
     return out
+
+
+# -- run options and the resolved run -------------------------------------------------------------------
+
+SCHEMES = ("gauss-seidel", "jacobi")
+BACKENDS = ("fmu", "core")
+ENGINES = ("ours", "libcosim")
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How to run a scenario (everything but the scenario's own content; edits are on :class:`Scenario`)."""
+
+    stop_time: float | None = None
+    step_size: float | None = None
+    scheme: str = "gauss-seidel"
+    #: "fmu" (the FMUs through raw FMI calls) or "core" (the same cores in-process)
+    backend: str = "fmu"
+    #: "ours" (this master) or "libcosim" (the scenario exported to SSP and run by OSP libcosim)
+    engine: str = "ours"
+    #: write every output of every component to results.csv (default: the connected signals, scheduled
+    #: inputs, the index signals and the scenario's ``record`` list)
+    record_all: bool = False
+    #: where the system's ``resources/*.fmu`` are (default :func:`fmu_dir`)
+    fmu_dir: Path | None = None
+    #: folder for results.csv, metrics.json, tracking.png (and failure.json); None writes nothing
+    out: Path | None = None
+    plot: bool = True
+
+    def __post_init__(self):
+        problems = []
+        for name, value, allowed in (("scheme", self.scheme, SCHEMES), ("backend", self.backend, BACKENDS),
+                                     ("engine", self.engine, ENGINES)):
+            if value not in allowed:
+                problems.append(f"{name} = {value!r}: allowed {', '.join(map(repr, allowed))}")
+        for name in ("stop_time", "step_size"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                problems.append(f"{name} = {value!r}: allowed a finite number > 0 s")
+        if self.engine == "libcosim" and (self.scheme != "gauss-seidel" or self.backend != "fmu"):
+            problems.append("engine 'libcosim' runs the exported FMUs with libcosim's own (Jacobi) algorithm; "
+                            "scheme and backend do not apply")
+        if problems:
+            raise ConfigurationError(problems)
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """A scenario resolved for running: what every engine and tool starts from."""
+
+    scenario: Scenario
+    system: ssp.SystemStructure
+    #: component -> {parameter: value} on top of the system's bindings
+    parameters: dict[str, dict[str, Any]]
+    signals: tuple[Signal, ...]
+    stop_time: float
+    step_size: float
+    fmu_dir: Path
+    archive: Path | None
+
+    def run_config(self, **kw: Any) -> RunConfig:
+        """The master's configuration for this run; ``kw`` sets the other :class:`RunConfig` fields."""
+        return RunConfig(stop_time=self.stop_time, step_size=self.step_size, signals=self.signals,
+                         fmu_dir=self.fmu_dir, **kw)
+
+
+def prepare(scenario: Scenario, opts: RunOptions | None = None) -> Prepared:
+    """Resolve ``scenario`` with ``opts``: the edited system, parameter values, signals and run settings."""
+    opts = opts or RunOptions()
+    return Prepared(scenario=scenario, system=scenario.system(),
+                    parameters={k: dict(v) for k, v in scenario.parameters.items()},
+                    signals=scenario.signals,
+                    stop_time=opts.stop_time if opts.stop_time is not None else scenario.stop_time,
+                    step_size=opts.step_size if opts.step_size is not None else scenario.step_size,
+                    fmu_dir=Path(opts.fmu_dir) if opts.fmu_dir is not None else fmu_dir(),
+                    archive=scenario.archive)

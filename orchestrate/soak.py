@@ -44,7 +44,7 @@ def soak(scenario_name: str = "ch2-p2p-pid", sim_time: float = 3600.0, window: f
          fmu_dir: Path | None = None, backend: str = "fmu", progress=None) -> dict:
     from orchestrate import scenario as scenario_mod
     from orchestrate.master import Master, RunConfig
-    from orchestrate.run import fmu_dir as default_fmu_dir
+    from orchestrate.scenario import fmu_dir as default_fmu_dir
 
     scen = scenario_mod.load(scenario_name)
     h = scen.step_size

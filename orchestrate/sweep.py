@@ -40,6 +40,7 @@ and the FMU folder at the same path.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import itertools
 import json
@@ -195,44 +196,28 @@ def run_one(scenario: str, params: dict, stop_time: float | None, backend: str, 
     """One run: returns its row (parameters, status, error, metrics). Never raises for a bad run."""
     row = {"run_id": run_id(params), **params, "status": "ok", "error": ""}
     try:
-        from orchestrate import run as run_mod
-        from orchestrate import scenario as scenario_mod
+        from orchestrate import api
         from orchestrate.master import Signal
 
-        scen = scenario_mod.load(scenario)
-        sigs = {s.target: [list(s.times), list(s.values)] for s in scen.signals}
-        for s in signals:
-            sigs[s["target"]] = [[float(x) for x in s["times"]], [float(x) for x in s["values"]]]
-        overrides: dict = {}
-        for key, value in params.items():
-            if key.startswith("signal."):
-                _, comp, port, what, idx = key.split(".")
-                target = f"{comp}.{port}"
-                if target not in sigs:
-                    raise KeyError(f"{key}: the scenario has no signal into {target} "
-                                   f"(signals: {', '.join(sigs) or 'none'})")
-                seq = sigs[target][0 if what == "times" else 1]
-                if int(idx) >= len(seq):
-                    raise IndexError(f"{key}: signal {target} has {len(seq)} {what}")
-                seq[int(idx)] = float(value)
-            else:
-                comp, _, param = key.partition(".")
-                overrides.setdefault(comp, {})[param] = value
-        import dataclasses
-
-        scen = dataclasses.replace(scen, signals=tuple(Signal(t, tuple(ts), tuple(vs))
-                                                       for t, (ts, vs) in sigs.items()))
-        outcome = run_mod.run(scen, run_mod.RunOptions(stop_time=stop_time, set=overrides, backend=backend,
-                                                       plot=False,
-                                                       fmu_dir=Path(fmu_dir) if fmu_dir else None))
-        failure = outcome.result.failure
-        if failure is not None:
+        scen = api.load(scenario)
+        if signals:
+            own = {s.target: s for s in scen.signals}
+            for s in signals:
+                own[s["target"]] = Signal(s["target"], tuple(float(x) for x in s["times"]),
+                                          tuple(float(x) for x in s["values"]))
+            scen = dataclasses.replace(scen, signals=tuple(own.values()))
+        scen = scen.set_many(params)
+        try:
+            res = api.simulate(scen, stop_time=stop_time, backend=backend, plot=False,
+                               fmu_dir=Path(fmu_dir) if fmu_dir else None)
+        except api.SimulationError as err:
+            res = err.result
             # the FMU's own last complaint says why (e.g. which parameter it refused)
-            said = [m for m in failure["last_log_messages"] if not m.startswith("[OK]")][-2:]
-            row["status"], row["error"] = "failed", " | ".join([failure["message"]] + said)
+            said = [m for m in res.failure["last_log_messages"] if not m.startswith("[OK]")][-2:]
+            row["status"], row["error"] = "failed", " | ".join([res.failure["message"]] + said)
         for key in METRICS:
-            if key in outcome.metrics:
-                row[key] = outcome.metrics[key]
+            if key in res.metrics:
+                row[key] = res.metrics[key]
     except Exception as e:  # noqa: BLE001 - a bad run is a row with its error
         row["status"], row["error"] = "error", f"{type(e).__name__}: {e}"
     return row
@@ -330,7 +315,7 @@ def _execute(tasks: list[tuple], workers: int | None, scheduler: str | None, bac
 def sweep(spec: Spec, out: Path, workers: int | None = None, scheduler: str | None = None,
           backend: str = "dask", fresh: bool = False, progress: bool = True, fmu_dir: Path | None = None) -> dict:
     """Run (or resume) the sweep; returns a summary (counts, wall time, paths)."""
-    from orchestrate.run import fmu_dir as default_fmu_dir
+    from orchestrate.scenario import fmu_dir as default_fmu_dir
 
     if workers is not None and workers < 1:
         raise SweepError(f"--workers = {workers}: must be >= 1")
@@ -432,15 +417,3 @@ def summary_plot(spec: Spec, rows: list[dict], path: Path) -> Path | None:
     fig.suptitle(f"{spec.name} on {Path(spec.scenario).stem}\n{spec.description}", fontsize=9)
     fig.savefig(path, dpi=110)
     return path
-
-
-def main(args) -> int:
-    spec = load_spec(args.spec)
-    out = args.out or Path("runs") / "sweeps" / spec.name
-    where = args.scheduler or f"{args.workers or os.cpu_count()} local worker(s) ({args.backend})"
-    n = len(runs(spec))
-    print(f"sweep {spec.name}: scenario {spec.scenario}, {n} runs, backend {spec.backend}, on {where}", flush=True)
-    summary = sweep(spec, out, workers=args.workers, scheduler=args.scheduler, backend=args.backend,
-                    fresh=args.fresh, progress=not args.no_progress, fmu_dir=args.fmu_dir)
-    print(json.dumps(summary, indent=2))
-    return 0 if summary["error"] == 0 else 1

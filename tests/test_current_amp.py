@@ -59,17 +59,17 @@ def test_step_response_has_the_current_loop_time_constant(amp):
 def test_inserted_between_controller_and_plant_from_the_command_line(amp, fmu_dir, tmp_path):
     """The wiring is data: --add and two --connect edits insert the third-party FMU; nothing else changes."""
     from orchestrate import scenario
-    from orchestrate.run import RunOptions, run
+    from orchestrate.api import simulate
 
     scen = scenario.load("ch2-p2p-sdcarc")
     base = dict(stop_time=2.0, fmu_dir=fmu_dir)
-    plain = run(scen, RunOptions(**base))
-    with_amp = run(scen, RunOptions(add=(f"amp={amp}",), connect=("controller.u->amp.u1", "amp.y1->plant.u"),
-                                    out=tmp_path, plot=False, **base))
-    assert plain.ok and with_amp.ok, with_amp.result.failure
+    plain = simulate(scen, **base)
+    with_amp = simulate(scen.edited(add=(f"amp={amp}",), connect=("controller.u->amp.u1", "amp.y1->plant.u")),
+                        out=tmp_path, plot=False, **base)
+    assert plain.ok and with_amp.ok, with_amp.failure
     # results.csv records the signals of the edited wiring
     assert "amp.y1" in (tmp_path / "results.csv").read_text().splitlines()[0].split(",")
-    r = with_amp.result
+    r = with_amp
     # the plant applies over [t_k, t_k+1) what the amplifier delivers at t_k (plant.u_amp of row k+1 is the
     # voltage applied over the previous interval); the amplifier follows the controller's command
     assert np.array_equal(r["plant.u_amp"][1:], np.clip(r["amp.y1"][:-1], -10, 10))
@@ -87,11 +87,11 @@ def test_replace_by_a_compatible_fmu(fmu_dir, tmp_path):
     import shutil
 
     from orchestrate import scenario
-    from orchestrate.run import RunOptions, run
+    from orchestrate.api import simulate
 
     other = tmp_path / "OtherPlant.fmu"
     shutil.copyfile(fmu_dir / "Plant.fmu", other)
     scen = scenario.load("ch2-p2p-pid")
-    a = run(scen, RunOptions(stop_time=0.5, fmu_dir=fmu_dir))
-    b = run(scen, RunOptions(stop_time=0.5, fmu_dir=fmu_dir, replace=(f"plant={other}",)))
-    assert a.ok and b.ok and np.array_equal(a.result["plant.x_meas"], b.result["plant.x_meas"])
+    a = simulate(scen, stop_time=0.5, fmu_dir=fmu_dir)
+    b = simulate(scen.replace_component("plant", other), stop_time=0.5, fmu_dir=fmu_dir)
+    assert a.ok and b.ok and np.array_equal(a["plant.x_meas"], b["plant.x_meas"])

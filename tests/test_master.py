@@ -11,7 +11,7 @@ from fmpy.validation import validate_fmu
 from conftest import run_cores
 from orchestrate import scenario
 from orchestrate.master import ConfigurationError
-from orchestrate.run import RunOptions, run
+from orchestrate.api import simulate
 
 pytestmark = pytest.mark.fmu
 
@@ -25,14 +25,14 @@ def test_every_fmu_validates(fmu_dir):
 
 def test_fmu_path_equals_core_path_and_oracle(fmu_dir):
     scen = scenario.load("ch2-p2p-pid")
-    a = run(scen, RunOptions(stop_time=1.0, fmu_dir=fmu_dir))
-    b = run(scen, RunOptions(stop_time=1.0, fmu_dir=fmu_dir, backend="core"))
-    assert a.ok and b.ok and a.result.columns == b.result.columns
-    assert np.array_equal(a.result.data, b.result.data)
+    a = simulate(scen, stop_time=1.0, fmu_dir=fmu_dir)
+    b = simulate(scen, stop_time=1.0, fmu_dir=fmu_dir, backend="core")
+    assert a.ok and b.ok and a.columns == b.columns
+    assert np.array_equal(a.data, b.data)
     plant = scen.system().component("plant").parameters
     ref = run_cores(plant=plant, stop_time=1.0)
-    assert np.array_equal(a.result["plant.x"], ref["x"])
-    assert np.array_equal(a.result["controller.u"], ref["u"])
+    assert np.array_equal(a["plant.x"], ref["x"])
+    assert np.array_equal(a["controller.u"], ref["u"])
 
 
 def test_pid_tracks_p2p_like_the_prototype():
@@ -44,26 +44,26 @@ def test_pid_tracks_p2p_like_the_prototype():
 
 @pytest.mark.slow
 def test_pid_diverges_under_the_strike(fmu_dir):
-    out = run(scenario.load("ch2-strike6v-pid"), RunOptions(fmu_dir=fmu_dir))
-    e = out.result["plant.x_meas"] - out.result["trajectory.x_d"]
-    before = np.abs(e[out.result.time < 3.0]).max()
+    out = simulate("ch2-strike6v-pid", fmu_dir=fmu_dir)
+    e = out["plant.x_meas"] - out["trajectory.x_d"]
+    before = np.abs(e[out.time < 3.0]).max()
     assert before < 1e-4 and np.abs(e).max() > 0.5  # windup: error grows to metres
-    assert np.abs(out.result["controller.u"]).max() == pytest.approx(4.0)
+    assert np.abs(out["controller.u"]).max() == pytest.approx(4.0)
 
 
 def test_jacobi_adds_one_step_of_delay(fmu_dir):
     scen = scenario.load("ch2-p2p-pid")
-    gs = run(scen, RunOptions(stop_time=0.2, fmu_dir=fmu_dir, backend="core"))
-    ja = run(scen, RunOptions(stop_time=0.2, fmu_dir=fmu_dir, backend="core", scheme="jacobi"))
+    gs = simulate(scen, stop_time=0.2, fmu_dir=fmu_dir, backend="core")
+    ja = simulate(scen, stop_time=0.2, fmu_dir=fmu_dir, backend="core", scheme="jacobi")
     # in Jacobi the plant applies the command computed one step earlier
-    assert np.array_equal(ja.result["plant.u_amp"][2:], ja.result["controller.u"][:-2])
-    assert np.array_equal(gs.result["plant.u_amp"][1:], gs.result["controller.u"][:-1])
+    assert np.array_equal(ja["plant.u_amp"][2:], ja["controller.u"][:-2])
+    assert np.array_equal(gs["plant.u_amp"][1:], gs["controller.u"][:-1])
 
 
 def test_algebraic_loop_is_named(fmu_dir):
     with pytest.raises(ConfigurationError, match="algebraic loop: controller -> controller"):
-        run(scenario.load("ch2-p2p-pid"), RunOptions(stop_time=0.1, fmu_dir=fmu_dir,
-                                                     connect=("controller.z1->controller.x_meas",)))
+        simulate(scenario.load("ch2-p2p-pid").connect("controller.z1", "controller.x_meas"), stop_time=0.1,
+                 fmu_dir=fmu_dir)
 
 
 def cli(args, fmu_dir, cwd):
@@ -114,19 +114,19 @@ def test_cli_run_writes_results(fmu_dir, tmp_path):
 
 
 def test_export_is_self_contained_and_reruns_identically(fmu_dir, tmp_path):
-    from orchestrate.export import export
+    from orchestrate.api import export_ssp
 
     scen = scenario.load("ch2-p2p-dist1v-pid")
-    opts = RunOptions(stop_time=3.5, fmu_dir=fmu_dir, set={"plant": {"m": 3.5}})
-    archive = export(scen, tmp_path / "x.ssp", opts)
+    scen = scen.set("plant.m", 3.5)
+    archive = export_ssp(scen, tmp_path / "x.ssp", stop_time=3.5, fmu_dir=fmu_dir)
     moved = tmp_path / "elsewhere" / "x.ssp"
     moved.parent.mkdir()
     archive.rename(moved)
-    again = run(scenario.load(str(moved)), RunOptions(fmu_dir=tmp_path / "no-fmus-here"))
-    direct = run(scen, opts)
-    assert again.ok and direct.ok and again.result.steps == direct.result.steps
-    assert np.array_equal(again.result["plant.x"], direct.result["plant.x"])
-    assert again.result["signal_plant_u_dist.y"][-1] == 1.0
+    again = simulate(str(moved), fmu_dir=tmp_path / "no-fmus-here")
+    direct = simulate(scen, stop_time=3.5, fmu_dir=fmu_dir)
+    assert again.ok and direct.ok and again.steps == direct.steps
+    assert np.array_equal(again["plant.x"], direct["plant.x"])
+    assert again["signal_plant_u_dist.y"][-1] == 1.0
 
 
 @pytest.mark.slow

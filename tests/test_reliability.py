@@ -16,7 +16,7 @@ from fmus.registry import FMUS
 from orchestrate import master as master_mod
 from orchestrate import scenario, ssp
 from orchestrate.master import ConfigurationError, Master, RunConfig
-from orchestrate.run import RunOptions, run
+from orchestrate.api import SimulationError, simulate
 
 pytestmark = pytest.mark.fmu
 H = 0.0004
@@ -293,8 +293,9 @@ def test_fatal_mid_run_writes_partial_results_and_failure(fmu_dir, tmp_path, mon
             self.exchange = exchange_then_fail
 
     monkeypatch.setattr(master_mod.FmuComponent, "bind", failing_bind)
-    out = run(scenario.load("ch2-p2p-pid"), RunOptions(stop_time=0.1, fmu_dir=fmu_dir, out=tmp_path, plot=False))
-    assert not out.ok
+    with pytest.raises(SimulationError) as err:
+        simulate("ch2-p2p-pid", stop_time=0.1, fmu_dir=fmu_dir, out=tmp_path, plot=False)
+    assert not err.value.result.ok and err.value.component == "controller"
     f = json.loads((tmp_path / "failure.json").read_text())
     assert f["component"] == "controller" and f["call"] == "fmi2DoStep"
     assert f["time_s"] == pytest.approx(0.02)
@@ -341,8 +342,8 @@ def test_malformed_ssd_is_one_message(tmp_path):
 
 def test_unit_mismatch_is_a_configuration_error(fmu_dir):
     with pytest.raises(ConfigurationError, match=r"unit mismatch, m/s into m"):
-        run(scenario.load("ch2-p2p-pid"), RunOptions(stop_time=0.1, fmu_dir=fmu_dir,
-                                                     connect=("plant.v->controller.x_meas",)))
+        simulate(scenario.load("ch2-p2p-pid").connect("plant.v", "controller.x_meas"), stop_time=0.1,
+                 fmu_dir=fmu_dir)
 
 
 def test_port_requests_are_cached_and_a_nonfinite_input_still_refuses_the_step():

@@ -13,7 +13,7 @@ import pytest
 
 from orchestrate import scenario, sweep
 from orchestrate.master import Signal
-from orchestrate.run import RunOptions, run
+from orchestrate.api import simulate
 
 pytestmark = [pytest.mark.fmu]
 
@@ -40,7 +40,7 @@ def write_spec(tmp_path, masses=(2.0, 5.0), name="four.toml"):
 def single_run(fmu_dir, m, amplitude):
     scen = dataclasses.replace(scenario.load("ch2-p2p-pid"),
                                signals=(Signal("plant.u_dist", (0.0, 0.1), (0.0, amplitude)),))
-    return run(scen, RunOptions(stop_time=0.3, set={"plant": {"m": m}}, fmu_dir=fmu_dir, plot=False))
+    return simulate(scen.set("plant.m", m), stop_time=0.3, fmu_dir=fmu_dir, plot=False)
 
 
 def rows(path):

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from orchestrate import scenario
-from orchestrate.run import RunOptions, run
+from orchestrate.api import simulate
 
 REFERENCE = json.loads((Path(__file__).parent / "data" / "trace_hashes.json").read_text())
 
@@ -28,7 +28,7 @@ def _hashes(result) -> dict[str, str]:
 
 def _check(name: str, backend: str) -> None:
     ref = REFERENCE[name]
-    res = run(scenario.load(name), RunOptions(backend=backend, plot=False)).result
+    res = simulate(scenario.load(name), backend=backend, plot=False)
     assert res.failure is None, res.failure
     assert res.steps == ref["steps"]
     got = _hashes(res)

@@ -20,13 +20,11 @@ import argparse
 import sys
 
 from orchestrate import scenario
-from orchestrate.run import RunOptions, run
+from orchestrate.api import simulate
 
 
 def e_m(name: str, amplitude: float) -> float:
-    o = run(scenario.load(name), RunOptions(backend="core", set={"plant": {"cogging_amplitude": amplitude}}))
-    if not o.ok:
-        raise RuntimeError(o.result.failure["message"])
+    o = simulate(scenario.load(name).set("plant.cogging_amplitude", amplitude), backend="core")
     return o.metrics["eM_um"]
 
 
