@@ -31,12 +31,13 @@ from orchestrate import plots, ssp
 from orchestrate.master import ConfigurationError, Master, Result, SimulationError
 from orchestrate.scenario import RunOptions, Scenario, ScenarioError, load, names, prepare
 from orchestrate.ssp import SSPError
+from orchestrate.sweep import SweepError
 
 __all__ = ["load", "scenarios", "simulate", "export_ssp", "Scenario", "RunOptions", "SimulationResult",
            "ConfigurationError", "ScenarioError", "SSPError", "SimulationError", "USER_ERRORS"]
 
 #: errors a user can fix by changing the input: the CLI prints their message and exits with status 2
-USER_ERRORS: tuple[type[Exception], ...] = (ConfigurationError, ScenarioError, SSPError)
+USER_ERRORS: tuple[type[Exception], ...] = (ConfigurationError, ScenarioError, SSPError, SweepError)
 
 
 def scenarios() -> list[str]:
@@ -160,6 +161,17 @@ def _options(options: RunOptions | None, kw: dict) -> RunOptions:
     return replace(opts, **kw)
 
 
+def _check_out(out: Path) -> None:
+    """The results folder must be writable before the run starts, not after it."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise ConfigurationError([f"out = {str(out)!r}: cannot write results there ({e.strerror or e})"]) from None
+
+
 def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None, **kw: Any) -> SimulationResult:
     """Run ``scenario`` (a :class:`Scenario`, or a name or path for :func:`load`).
 
@@ -171,6 +183,8 @@ def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None,
     scen = scenario if isinstance(scenario, Scenario) else load(scenario)
     opts = _options(options, kw)
     prep = prepare(scen, opts)
+    if opts.out is not None:
+        _check_out(Path(opts.out))
     if opts.engine == "libcosim":
         from orchestrate import libcosim
 

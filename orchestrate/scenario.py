@@ -39,7 +39,7 @@ from orchestrate import ssp
 from orchestrate.master import ConfigurationError, RunConfig, Signal
 
 __all__ = ["Scenario", "ScenarioError", "RunOptions", "Prepared", "load", "names", "prepare", "parse_set",
-           "fmu_dir", "SCENARIO_DIR", "DEFAULT_STEP"]
+           "fmu_dir", "horizon_problems", "SCENARIO_DIR", "DEFAULT_STEP"]
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 DEFAULT_STEP = 1.0 / 2500.0
@@ -197,6 +197,69 @@ _TOML_KEYS = {"description", "thesis", "system", "stop_time", "step_size", "para
               "record", "extra"}
 
 
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _toml_problems(raw: dict, path: Path) -> list[str]:
+    """Every key of a scenario file of the wrong type or value, named with what is allowed."""
+    problems = [f"unknown key '{k}'; allowed: {', '.join(sorted(_TOML_KEYS))}" for k in sorted(set(raw) - _TOML_KEYS)]
+    problems += [f"missing '{k}'" for k in ("system", "stop_time") if k not in raw]
+    for key in ("description", "thesis"):
+        if key in raw and not isinstance(raw[key], str):
+            problems.append(f"'{key}' = {raw[key]!r}: allowed a string")
+    if "system" in raw:
+        system = raw["system"]
+        if not isinstance(system, str) or not system:
+            problems.append(f"'system' = {system!r}: allowed the path of an .ssd or .ssp file (a string)")
+        elif not (path.parent / system).is_file():
+            problems.append(f"'system' = {system!r}: no such file {path.parent / system}")
+    for key in ("stop_time", "step_size"):
+        if key in raw and not (_is_number(raw[key]) and math.isfinite(raw[key]) and raw[key] > 0):
+            problems.append(f"'{key}' = {raw[key]!r}: allowed a finite number > 0 [s]")
+    params = raw.get("parameters", {})
+    if not isinstance(params, dict) or not all(isinstance(v, dict) for v in params.values()):
+        problems.append(f"'parameters' = {params!r}: allowed tables [parameters.COMPONENT] of name = value")
+    else:
+        for comp, values in params.items():
+            for name, value in values.items():
+                if not isinstance(value, (bool, int, float, str)):
+                    problems.append(f"parameters.{comp}.{name} = {value!r}: allowed a number, boolean or string")
+    signals = raw.get("signals", [])
+    if not isinstance(signals, list) or not all(isinstance(s, dict) for s in signals):
+        problems.append("'signals': allowed an array of tables [[signals]] with target, times and values")
+    else:
+        for i, sig in enumerate(signals):
+            where = f"[[signals]] #{i + 1}"
+            if set(sig) != {"target", "times", "values"}:
+                problems.append(f"{where}: keys {sorted(sig)}; allowed exactly target, times, values")
+                continue
+            target, times, values = sig["target"], sig["times"], sig["values"]
+            if not isinstance(target, str) or _endpoint(target) is None:
+                problems.append(f"{where}: target = {target!r}: allowed 'component.input'")
+            if not (isinstance(times, list) and times and all(_is_number(t) and math.isfinite(t) for t in times)):
+                problems.append(f"{where}: times = {times!r}: allowed a non-empty array of finite numbers [s]")
+            elif any(b < a for a, b in zip(times, times[1:])):
+                problems.append(f"{where}: times = {times!r}: must be non-decreasing")
+            # a non-finite value is allowed: it is how a fault is injected into an input
+            if not (isinstance(values, list) and all(_is_number(v) for v in values)):
+                problems.append(f"{where}: values = {values!r}: allowed an array of numbers")
+            elif isinstance(times, list) and len(values) != len(times):
+                problems.append(f"{where}: {len(times)} times but {len(values)} values")
+    metrics = raw.get("metrics", {})
+    if not isinstance(metrics, dict) or not all(isinstance(v, str) and _endpoint(v) for v in metrics.values()):
+        problems.append(f"'metrics' = {metrics!r}: allowed a table of 'component.variable' strings")
+    elif set(metrics) - set(DEFAULT_METRICS):
+        problems.append(f"'metrics': unknown key(s) {sorted(set(metrics) - set(DEFAULT_METRICS))}; allowed: "
+                        f"{', '.join(DEFAULT_METRICS)}")
+    record = raw.get("record", [])
+    if not isinstance(record, list) or not all(isinstance(v, str) and _endpoint(v) for v in record):
+        problems.append(f"'record' = {record!r}: allowed an array of 'component.variable' strings")
+    if not isinstance(raw.get("extra", {}), dict):
+        problems.append(f"'extra' = {raw['extra']!r}: allowed a table")
+    return problems
+
+
 def load(name_or_path: str | Path) -> Scenario:
     """A bundled scenario by name (``orchestrate list``), or a ``.toml``, ``.ssd`` or ``.ssp`` file."""
     path = Path(name_or_path)
@@ -207,28 +270,25 @@ def load(name_or_path: str | Path) -> Scenario:
         return _from_system_file(path)
     if path.suffix != ".toml":
         path = SCENARIO_DIR / f"{name_or_path}.toml"
-    if not path.exists():
+    if not path.is_file():
         raise ScenarioError(f"unknown scenario {str(name_or_path)!r}; known scenarios: {', '.join(names())}")
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"{path}: not a UTF-8 text file ({e.reason} at byte {e.start})") from None
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{path}: {e}") from None
-    unknown = sorted(set(raw) - _TOML_KEYS)
-    if unknown:
-        raise ScenarioError(f"{path}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(_TOML_KEYS))}")
-    for key in ("system", "stop_time"):
-        if key not in raw:
-            raise ScenarioError(f"{path}: missing '{key}'")
-    try:
-        signals = tuple(Signal(s["target"], tuple(map(float, s["times"])), tuple(map(float, s["values"])))
-                        for s in raw.get("signals", []))
-    except (KeyError, TypeError, ValueError) as e:
-        raise ScenarioError(f"{path}: bad [[signals]] entry: {e}") from None
-    metrics = {**DEFAULT_METRICS, **raw.get("metrics", {})}
+    problems = _toml_problems(raw, path)
+    if problems:
+        raise ScenarioError(f"{path}: " + problems[0] if len(problems) == 1 else
+                            f"{path}: {len(problems)} problems:\n  - " + "\n  - ".join(problems))
+    signals = tuple(Signal(s["target"], tuple(map(float, s["times"])), tuple(map(float, s["values"])))
+                    for s in raw.get("signals", []))
     return Scenario(name=path.stem, description=raw.get("description", ""), system_path=path.parent / raw["system"],
                     stop_time=float(raw["stop_time"]), step_size=float(raw.get("step_size", DEFAULT_STEP)),
                     thesis=raw.get("thesis", ""), parameters=raw.get("parameters", {}), signals=signals,
-                    metrics=metrics, record=tuple(raw.get("record", ())), extra=raw.get("extra", {}))
+                    metrics={**DEFAULT_METRICS, **raw.get("metrics", {})}, record=tuple(raw.get("record", ())),
+                    extra=raw.get("extra", {}))
 
 
 # -- the wiring edits: data edits of the system structure ------------------------------------------------
@@ -359,13 +419,40 @@ class Prepared:
                          fmu_dir=self.fmu_dir, **kw)
 
 
+#: a run longer than this is refused as a mistake (a step of 1e-300 s, say); 10^4 s at 2.5 kHz is 2.5e7
+MAX_STEPS = 10**9
+
+
+def horizon_problems(stop_time: float, step_size: float) -> list[str]:
+    """Why ``stop_time`` cannot be run in whole steps of ``step_size`` (empty when it can)."""
+    n = stop_time / step_size
+    if n < 1.0 - 1e-9:
+        return [f"step_size = {step_size!r} s is longer than stop_time = {stop_time!r} s: the run would have no step"]
+    if n > MAX_STEPS:
+        return [f"stop_time / step_size = {n:.3g} steps: allowed at most {MAX_STEPS:.0e} (step_size = "
+                f"{step_size!r} s)"]
+    k = round(n)
+    if abs(n - k) > 1e-9 * max(1.0, n):
+        lo, hi = math.floor(n) * step_size, math.ceil(n) * step_size
+        return [f"stop_time = {stop_time!r} s is not a whole number of steps of {step_size!r} s ({n:.6g} steps); "
+                f"use stop_time = {lo:.12g} or {hi:.12g}"]
+    return []
+
+
 def prepare(scenario: Scenario, opts: RunOptions | None = None) -> Prepared:
-    """Resolve ``scenario`` with ``opts``: the edited system, parameter values, signals and run settings."""
+    """Resolve ``scenario`` with ``opts``: the edited system, parameter values, signals and run settings.
+
+    Raises :class:`ConfigurationError` when the horizon is not a whole number of steps (nothing is run
+    shorter or longer than asked) or the wiring edits cannot be applied.
+    """
     opts = opts or RunOptions()
+    stop = opts.stop_time if opts.stop_time is not None else scenario.stop_time
+    step = opts.step_size if opts.step_size is not None else scenario.step_size
+    problems = horizon_problems(stop, step)
+    if problems:
+        raise ConfigurationError(problems)
     return Prepared(scenario=scenario, system=scenario.system(),
                     parameters={k: dict(v) for k, v in scenario.parameters.items()},
-                    signals=scenario.signals,
-                    stop_time=opts.stop_time if opts.stop_time is not None else scenario.stop_time,
-                    step_size=opts.step_size if opts.step_size is not None else scenario.step_size,
+                    signals=scenario.signals, stop_time=stop, step_size=step,
                     fmu_dir=Path(opts.fmu_dir) if opts.fmu_dir is not None else fmu_dir(),
                     archive=scenario.archive)

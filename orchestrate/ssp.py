@@ -8,7 +8,9 @@ for ``ssd:LinearTransformation`` (the schema puts it in the ``ssc`` namespace) a
 from __future__ import annotations
 
 import io
+import math
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -135,10 +137,19 @@ def parse_ssd(data: bytes, source: str, base: Path | None = None) -> SystemStruc
             problems.append(f"connection {c.get('startConnector')}->{c.get('endConnector')}: system-level "
                             "connectors are not supported; give startElement and endElement")
             continue
-        connections.append(Connection(
-            c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector"),
-            float(lt.get("factor", 1.0)) if lt is not None else 1.0,
-            float(lt.get("offset", 0.0)) if lt is not None else 0.0))
+        factor = offset = None
+        try:
+            factor = float(lt.get("factor", 1.0)) if lt is not None else 1.0
+            offset = float(lt.get("offset", 0.0)) if lt is not None else 0.0
+        except ValueError:
+            pass
+        if factor is None or offset is None or not (math.isfinite(factor) and math.isfinite(offset)):
+            problems.append(f"connection {c.get('startElement')}.{c.get('startConnector')}->{c.get('endElement')}."
+                            f"{c.get('endConnector')}: LinearTransformation factor = {lt.get('factor')!r}, offset = "
+                            f"{lt.get('offset')!r}: allowed finite numbers")
+            continue
+        connections.append(Connection(c.get("startElement"), c.get("startConnector"), c.get("endElement"),
+                                      c.get("endConnector"), factor, offset))
     if problems:
         raise SSPError(source, problems)
     de = root.find("ssd:DefaultExperiment", NS)
@@ -159,11 +170,14 @@ def read(path: str | Path) -> SystemStructure:
     if not path.exists():
         raise SSPError(str(path), ["file does not exist"])
     if path.suffix == ".ssp":
-        with zipfile.ZipFile(path) as zf:
-            try:
+        try:
+            with zipfile.ZipFile(path) as zf:
                 data = zf.read("SystemStructure.ssd")
-            except KeyError:
-                raise SSPError(str(path), ["archive has no SystemStructure.ssd"]) from None
+        except KeyError:
+            raise SSPError(str(path), ["archive has no SystemStructure.ssd"]) from None
+        except (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, EOFError, OSError) as e:
+            # not a zip, empty, truncated or a bad CRC: zipfile says which
+            raise SSPError(str(path), [f"not a readable SSP (zip) archive: {e}"]) from None
         return parse_ssd(data, str(path), base=None)
     return parse_ssd(path.read_bytes(), str(path), base=path.parent)
 

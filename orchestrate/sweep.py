@@ -98,6 +98,45 @@ def _check_key(key: str, where: str) -> None:
 _DISTS = {"uniform": 2, "normal": 2, "integers": 2, "choice": None}
 
 
+def _type_problems(raw: dict) -> list[str]:
+    """Keys of a sweep spec of the wrong type, each named with what is allowed."""
+    def number(v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+    def integer(v):
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    problems = []
+    checks = {
+        "description": (lambda v: isinstance(v, str), "a string"),
+        "scenario": (lambda v: isinstance(v, str) or (isinstance(v, list) and v and all(isinstance(x, str) for x in v)),
+                     "a scenario name or .toml path, or a non-empty array of them"),
+        "stop_time": (lambda v: number(v) and v > 0, "a finite number > 0 [s]"),
+        "backend": (lambda v: v in ("fmu", "core"), "'fmu' or 'core'"),
+        "metrics": (lambda v: isinstance(v, list) and all(m in METRICS for m in v), f"an array of {', '.join(METRICS)}"),
+        "samples": (lambda v: integer(v) and v >= 1, "an integer >= 1"),
+        "seed": (lambda v: integer(v) and v >= 0, "an integer >= 0"),
+        "signals": (lambda v: isinstance(v, list) and all(isinstance(x, dict) for x in v),
+                    "an array of tables [[signals]] with target, times and values"),
+        "grid": (lambda v: isinstance(v, dict), "a table of key = [values]"),
+        "random": (lambda v: isinstance(v, dict), "a table of key = {distribution = [...]}"),
+    }
+    for key, (ok, allowed) in checks.items():
+        if key in raw and not ok(raw[key]):
+            problems.append(f"{key} = {raw[key]!r}: allowed {allowed}")
+    for key, values in raw.get("grid", {}).items() if isinstance(raw.get("grid"), dict) else ():
+        if isinstance(values, list) and not all(isinstance(v, (bool, int, float, str)) for v in values):
+            problems.append(f"[grid] {key!r} = {values!r}: allowed an array of numbers, booleans or strings")
+    for sig in raw.get("signals", []) if isinstance(raw.get("signals"), list) else ():
+        if isinstance(sig, dict) and {"times", "values"} <= set(sig):
+            if not (isinstance(sig["times"], list) and all(number(t) for t in sig["times"])):
+                problems.append(f"[[signals]] times = {sig['times']!r}: allowed an array of finite numbers [s]")
+            if not (isinstance(sig["values"], list) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                            for v in sig["values"])):
+                problems.append(f"[[signals]] values = {sig['values']!r}: allowed an array of numbers")
+    return problems
+
+
 def load_spec(name_or_path: str) -> Spec:
     from orchestrate import scenario as scenario_mod
 
@@ -108,7 +147,9 @@ def load_spec(name_or_path: str) -> Spec:
         known = sorted(p.stem for p in SWEEP_DIR.glob("*.toml"))
         raise SweepError(f"unknown sweep {name_or_path!r}; bundled: {', '.join(known)}")
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as e:
+        raise SweepError(f"{path}: not a UTF-8 text file ({e.reason} at byte {e.start})") from None
     except tomllib.TOMLDecodeError as e:
         raise SweepError(f"{path}: {e}") from None
     allowed = {"description", "scenario", "stop_time", "backend", "metrics", "samples", "seed", "signals", "grid",
@@ -116,6 +157,9 @@ def load_spec(name_or_path: str) -> Spec:
     unknown = sorted(set(raw) - allowed)
     if unknown:
         raise SweepError(f"{path}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
+    problems = _type_problems(raw)
+    if problems:
+        raise SweepError(f"{path}: " + "; ".join(problems))
     cands = raw.get("scenario")
     if cands is None:
         raise SweepError(f"{path}: missing 'scenario'")
@@ -185,16 +229,52 @@ def runs(spec: Spec) -> list[dict]:
     return out
 
 
-def run_id(params: dict) -> str:
-    return hashlib.sha1(json.dumps(params, sort_keys=True).encode()).hexdigest()[:12]
+def run_id(params: dict, config: str = "") -> str:
+    """The id of one run: its parameters under the sweep's configuration key (:func:`configuration`)."""
+    return hashlib.sha1((config + json.dumps(params, sort_keys=True)).encode()).hexdigest()[:12]
+
+
+def _sha(paths: list[Path]) -> str:
+    h = hashlib.sha256()
+    for p in paths:
+        h.update(p.name.encode() + b"\0" + p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def configuration(spec: Spec, fmu_dir: Path) -> dict[str, object]:
+    """Everything besides a run's own parameters that its numbers depend on: the scenario's files, the
+    spec's run settings, the FMU files it runs (FMU backend) or the cores' source (core backend). Rows of
+    an ``--out`` are reused only under the same configuration."""
+    from orchestrate import scenario as scenario_mod
+
+    given = Path(spec.scenario)
+    toml = given if given.suffix == ".toml" else scenario_mod.SCENARIO_DIR / f"{spec.scenario}.toml"
+    scen = scenario_mod.load(spec.scenario)
+    system = scen.system()
+    conf: dict[str, object] = {"scenario": _sha([toml, scen.system_path]), "stop_time": spec.stop_time,
+                               "backend": spec.backend, "signals": spec.signals}
+    if spec.backend == "fmu":
+        files = sorted({fmu_dir / Path(c.source).name for c in system.components
+                        if (fmu_dir / Path(c.source).name).is_file()})
+        conf["fmus"] = _sha(files)
+    else:
+        import fmus
+
+        root = Path(fmus.__file__).parent
+        conf["cores"] = _sha(sorted(root.rglob("*.py")))
+    return conf
+
+
+def config_key(conf: dict) -> str:
+    return hashlib.sha1(json.dumps(conf, sort_keys=True).encode()).hexdigest()[:16]
 
 
 # -- one run (executed in a worker process) -------------------------------------------------------------
 
 def run_one(scenario: str, params: dict, stop_time: float | None, backend: str, signals: list,
-            fmu_dir: str | None) -> dict:
+            fmu_dir: str | None, config: str = "") -> dict:
     """One run: returns its row (parameters, status, error, metrics). Never raises for a bad run."""
-    row = {"run_id": run_id(params), **params, "status": "ok", "error": ""}
+    row = {"run_id": run_id(params, config), **params, "status": "ok", "error": ""}
     try:
         from orchestrate import api
         from orchestrate.master import Signal
@@ -230,10 +310,13 @@ def _columns(spec: Spec) -> list[str]:
 
 
 def read_results(path: Path) -> list[dict]:
+    """The rows of a results.csv; a last line without its newline (the write was cut off) is dropped."""
     if not path.exists():
         return []
-    with path.open(newline="") as f:
-        return list(csv.DictReader(f))
+    text = path.read_text()
+    if text and not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]
+    return list(csv.DictReader(text.splitlines(keepends=True)))
 
 
 class ResultsTable:
@@ -244,8 +327,11 @@ class ResultsTable:
         done = [] if fresh else read_results(path)
         if done and list(done[0].keys()) != columns:
             raise SweepError(f"{path}: its columns differ from this spec's; use --fresh or another --out")
-        #: rows kept from earlier sessions: completed runs (ok or failed); errored ones are retried
-        self.kept = {r["run_id"]: r for r in done if r["status"] in ("ok", "failed")}
+        #: rows kept from earlier sessions: completed runs (ok or failed) written in full; errored ones,
+        #: and a last row cut off by an interruption, are rerun
+        self.kept = {r["run_id"]: r for r in done if r["status"] in ("ok", "failed")
+                     and all(r.get(c) is not None for c in columns)
+                     and (r["status"] == "failed" or all(r[m] != "" for m in ("steps", "wall_s")))}
         self.f = path.open("w", newline="")
         self.w = csv.DictWriter(self.f, fieldnames=columns, extrasaction="ignore")
         self.w.writeheader()
@@ -293,14 +379,14 @@ def _execute(tasks: list[tuple], workers: int | None, scheduler: str | None, bac
             client = Client(cluster)
         try:
             token = os.urandom(4).hex()
-            futures = [client.submit(run_one, *t, pure=False, key=f"sweep-{token}-{i}-{run_id(t[1])}")
+            futures = [client.submit(run_one, *t, pure=False, key=f"sweep-{token}-{i}-{run_id(t[1], t[6])}")
                        for i, t in enumerate(tasks)]
             for fut in as_completed(futures):
                 try:
                     row = fut.result()
                 except Exception as e:  # noqa: BLE001 - a lost worker is an error row, not a lost sweep
                     i = futures.index(fut)
-                    row = {"run_id": run_id(tasks[i][1]), **tasks[i][1], "status": "error",
+                    row = {"run_id": run_id(tasks[i][1], tasks[i][6]), **tasks[i][1], "status": "error",
                            "error": f"{type(e).__name__}: {e}"}
                 on_row(row)
                 bar.update()
@@ -321,11 +407,21 @@ def sweep(spec: Spec, out: Path, workers: int | None = None, scheduler: str | No
         raise SweepError(f"--workers = {workers}: must be >= 1")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    fmu = Path(fmu_dir or default_fmu_dir()).resolve()
+    conf = configuration(spec, fmu)
+    key = config_key(conf)
+    stamp = out / "sweep-config.json"
+    if not fresh and stamp.exists() and (out / "results.csv").exists():
+        before = json.loads(stamp.read_text())
+        changed = sorted(k for k in set(before) | set(conf) if before.get(k) != conf.get(k))
+        if changed:
+            raise SweepError(f"{out} holds results of another configuration (changed: {', '.join(changed)}); "
+                             "use --fresh to discard them or another --out")
+    stamp.write_text(json.dumps(conf, indent=2, sort_keys=True) + "\n")
     all_runs = runs(spec)
     table = ResultsTable(out / "results.csv", _columns(spec), fresh)
-    todo = [p for p in all_runs if run_id(p) not in table.kept]
-    fmu = str(Path(fmu_dir or default_fmu_dir()).resolve())
-    tasks = [(spec.scenario, p, spec.stop_time, spec.backend, spec.signals, fmu) for p in todo]
+    todo = [p for p in all_runs if run_id(p, key) not in table.kept]
+    tasks = [(spec.scenario, p, spec.stop_time, spec.backend, spec.signals, str(fmu), key) for p in todo]
     counts = {"ok": 0, "failed": 0, "error": 0}
     for r in table.kept.values():
         counts[r["status"]] += 1
@@ -342,7 +438,7 @@ def sweep(spec: Spec, out: Path, workers: int | None = None, scheduler: str | No
         table.close()
     wall = time.perf_counter() - t0
     rows = read_results(out / "results.csv")
-    order = {run_id(p): i for i, p in enumerate(all_runs)}
+    order = {run_id(p, key): i for i, p in enumerate(all_runs)}
     rows.sort(key=lambda r: order.get(r["run_id"], len(order)))
     _rewrite(out / "results.csv", rows, _columns(spec))
     parquet = _write_parquet(out / "results.parquet", rows, spec)

@@ -3,6 +3,7 @@ the same sweep on an existing Dask cluster (scheduler and worker started here, o
 import csv
 import dataclasses
 import json
+import re
 import os
 import socket
 import subprocess
@@ -76,8 +77,9 @@ def test_a_failed_run_is_a_row_and_the_sweep_resumes(fmu_dir, tmp_path):
     spec = sweep.load_spec(str(write_spec(tmp_path, masses=(3.0, -1.0), name="bad.toml")))
     out = tmp_path / "out"
     # an interrupted sweep: only one row already in the table
+    key = sweep.config_key(sweep.configuration(spec, fmu_dir.resolve()))
     first = sweep.run_one(spec.scenario, sweep.runs(spec)[0], spec.stop_time, spec.backend, spec.signals,
-                          str(fmu_dir))
+                          str(fmu_dir), key)
     out.mkdir()
     table = sweep.ResultsTable(out / "results.csv", sweep._columns(spec), fresh=False)
     table.add(first)
@@ -157,3 +159,36 @@ def test_scheduler_option_runs_on_an_existing_dask_cluster(fmu_dir, tmp_path):
             except subprocess.TimeoutExpired:
                 proc.kill()
         log.close()
+
+
+def test_changed_configuration_is_refused_and_a_cut_off_row_rerun(fmu_dir, tmp_path):
+    """Rows are keyed by the whole configuration: a changed spec over the same --out is refused (exit 2
+    through the CLI) unless --fresh; a last row cut off mid-write is run again, never kept as ok."""
+    spec = sweep.load_spec(str(write_spec(tmp_path, masses=(3.0,))))
+    out = tmp_path / "out"
+    first = sweep.sweep(spec, out, workers=1, backend="processes", progress=False, fmu_dir=fmu_dir)
+    assert first["ran_now"] == 2 and first["ok"] == 2
+    text = (out / "results.csv").read_text()
+    (out / "results.csv").write_text(text[: len(text) - 25])  # the last row loses its end
+    again = sweep.sweep(spec, out, workers=1, backend="processes", progress=False, fmu_dir=fmu_dir)
+    assert again["resumed"] == 1 and again["ran_now"] == 1
+    assert [r["status"] for r in rows(out / "results.csv")] == ["ok", "ok"]
+    longer = dataclasses.replace(spec, stop_time=0.4)
+    with pytest.raises(sweep.SweepError, match="another configuration \\(changed: stop_time\\)"):
+        sweep.sweep(longer, out, workers=1, backend="processes", progress=False, fmu_dir=fmu_dir)
+    fresh = sweep.sweep(longer, out, workers=1, backend="processes", progress=False, fmu_dir=fmu_dir, fresh=True)
+    assert fresh["ran_now"] == 2 and fresh["resumed"] == 0
+
+
+@pytest.mark.parametrize("line,needle", [
+    ('stop_time = "abc"', "stop_time = 'abc': allowed a finite number > 0"),
+    ("samples = 1.5", "samples = 1.5: allowed an integer >= 1"),
+    ('metrics = ["eM"]', "metrics = ['eM']: allowed an array of"),
+    ('backend = 3', "backend = 3: allowed 'fmu' or 'core'"),
+])
+def test_spec_of_wrong_types_is_named(tmp_path, line, needle):
+    path = write_spec(tmp_path, masses=(3.0,))
+    text = path.read_text().replace("stop_time = 0.3\n", "")
+    path.write_text(line + "\n" + text)
+    with pytest.raises(sweep.SweepError, match=re.escape(needle)):
+        sweep.load_spec(str(path))

@@ -1,0 +1,107 @@
+"""Bad input on the command line is one message and exit status 2, before anything runs, never a traceback
+(issue 15 item 8): scenario files of wrong types, unusable --out folders, horizons that are not whole
+numbers of steps, corrupt archives, non-finite connection factors, malformed sweep specs."""
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from orchestrate import api, scenario
+from orchestrate.cli import main
+
+SYSTEM = scenario.SCENARIO_DIR / "systems" / "p2p_loop.ssd"
+
+
+def cli(capsys, *args: str) -> tuple[int, str]:
+    code = main(list(args))
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("body,needle", [
+    ('stop_time = "abc"', "'stop_time' = 'abc': allowed a finite number > 0 [s]"),
+    ("stop_time = [1]", "'stop_time' = [1]: allowed a finite number > 0"),
+    ("stop_time = true", "'stop_time' = True: allowed a finite number > 0"),
+    ("stop_time = 1\nparameters = \"x\"", "'parameters' = 'x': allowed tables"),
+    ("stop_time = 1\nrecord = \"plant.v\"", "'record' = 'plant.v': allowed an array of 'component.variable'"),
+    ("stop_time = 1\n[[signals]]\ntarget = \"plant.u_dist\"\ntimes = [0.0, nan]\nvalues = [0.0, 1.0]",
+     "times = [0.0, nan]: allowed a non-empty array of finite numbers"),
+    ("stop_time = 1\n[[signals]]\ntarget = \"plant.u_dist\"\ntimes = [0.0]\nvalues = [0.0, 1.0]",
+     "1 times but 2 values"),
+])
+def test_scenario_file_of_wrong_types(tmp_path, capsys, body, needle):
+    toml = tmp_path / "s.toml"
+    toml.write_text(f'system = "{SYSTEM}"\n{body}\n')
+    code, err = cli(capsys, "run", str(toml), "--backend", "core", "--out", str(tmp_path / "o"))
+    assert code == 2 and needle in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()  # nothing ran
+
+
+@pytest.mark.parametrize("text,needle", [
+    (b"system = 3\nstop_time = 1\n", "'system' = 3: allowed the path of an .ssd or .ssp file"),
+    (b"\xff\xfe not text", "not a UTF-8 text file"),
+])
+def test_scenario_file_that_is_not_a_scenario(tmp_path, capsys, text, needle):
+    toml = tmp_path / "s.toml"
+    toml.write_bytes(text)
+    code, err = cli(capsys, "run", str(toml))
+    assert code == 2 and needle in err
+
+
+@pytest.mark.parametrize("out,needle", [
+    ("afile", "cannot write results there (File exists)"),
+    ("afile/sub", "cannot write results there (Not a directory)"),
+    ("/proc/sarc-results", "cannot write results there"),
+])
+def test_unusable_out_folder_is_refused_before_the_run(tmp_path, capsys, monkeypatch, out, needle):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "afile").write_text("")
+    code, err = cli(capsys, "run", "ch2-p2p-pid", "--backend", "core", "--out", out)
+    assert code == 2 and needle in err
+
+
+@pytest.mark.parametrize("args,needle", [
+    (("--step-size", "1e-300"), "allowed at most 1e+09"),
+    (("--step-size", "5e-324"), "allowed at most 1e+09"),
+    (("--step-size", "0.3"), "is not a whole number of steps of 0.3 s (133.333 steps); use stop_time = 39.9 or 40.2"),
+    (("--stop-time", "0.0001"), "the run would have no step"),
+    (("--stop-time", "nan"), "stop_time = nan: allowed a finite number > 0 s"),
+])
+def test_horizons_that_are_not_whole_numbers_of_steps(tmp_path, capsys, args, needle):
+    code, err = cli(capsys, "run", "ch2-p2p-pid", "--backend", "core", "--out", str(tmp_path / "o"), *args)
+    assert code == 2 and needle in err
+
+
+def _exported(tmp_path: Path) -> Path:
+    return api.export_ssp("ch2-p2p-pid", tmp_path / "good.ssp", stop_time=0.01)
+
+
+def test_corrupt_archives_are_one_message(tmp_path, capsys):
+    good = _exported(tmp_path).read_bytes()
+    info = zipfile.ZipFile(tmp_path / "good.ssp").getinfo("SystemStructure.ssd")
+    flipped = bytearray(good)
+    flipped[info.header_offset + 30 + len(info.filename) + len(info.extra) + 10] ^= 0xFF
+    for name, data in (("junk", b"junk"), ("empty", b""), ("truncated", good[:5000]), ("crc", bytes(flipped))):
+        path = tmp_path / f"{name}.ssp"
+        path.write_bytes(data)
+        code, err = cli(capsys, "run", str(path), "--out", str(tmp_path / "o"))
+        assert code == 2 and "not a readable SSP (zip) archive" in err, (name, err)
+
+
+def test_non_finite_connection_factor_is_refused(tmp_path, capsys):
+    src = SYSTEM.read_text().replace(
+        '<ssd:Connection startElement="plant" startConnector="x_meas" endElement="controller" endConnector="x_meas"/>',
+        '<ssd:Connection startElement="plant" startConnector="x_meas" endElement="controller" endConnector="x_meas">'
+        '<ssc:LinearTransformation factor="NaN" offset="0"/></ssd:Connection>')
+    path = tmp_path / "lt.ssd"
+    path.write_text(src)
+    code, err = cli(capsys, "run", str(path), "--out", str(tmp_path / "o"))
+    assert code == 2 and "LinearTransformation factor = 'NaN'" in err and "allowed finite numbers" in err
+
+
+def test_malformed_sweep_spec_is_exit_2(tmp_path, capsys):
+    spec = tmp_path / "s.toml"
+    spec.write_text('scenario = "ch2-p2p-pid"\nstop_time = "long"\n[grid]\n"plant.m" = [1.0]\n')
+    code, err = cli(capsys, "sweep", str(spec), "--out", str(tmp_path / "o"))
+    assert code == 2 and "stop_time = 'long': allowed a finite number > 0" in err
