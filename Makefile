@@ -4,7 +4,7 @@ PYTHON ?= python3.11
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
-FMU_SOURCES := $(shell find fmus -name '*.py' -not -path '*/__pycache__/*')
+FMU_SOURCES := $(shell find fmus fmubuild -name '*.py' -o -name '*.c' -o -name '*.h' | grep -v __pycache__)
 SCENARIO ?= ch2-p2p-sdcarc
 
 .PHONY: run test setup fmus amp reports clean

@@ -1,13 +1,39 @@
-"""Everything that ends up inside an FMU: pure cores (no FMI imports) plus thin pythonfmu adapters.
+"""Everything that runs inside an FMU: pure cores (no FMI imports), the pythonfmu adapter, the FMU registry.
 
-This package is bundled, byte-identical, into every FMU built by :mod:`fmus.build`; all Python FMUs
-loaded in one process share one interpreter and module cache, so the copies must never differ.
+:mod:`fmubuild` (host side) builds the FMUs; each one carries only the modules of this package that its
+core and the adapter import. All Python FMUs loaded in one process share one interpreter and module
+cache, so the modules of one build are byte-identical in every FMU that carries them, and
+:func:`extend_package` lets the FMUs loaded after the first find their own modules.
 """
+from __future__ import annotations
+
+import os
+import sys
+
+__all__ = ["KERNELS", "extend_package"]
 __version__ = "0.1.0"
 
-#: pure-Python modules that ``orchestrate build`` (fmus.build.compile_kernels) compiles with Cython into C
+#: pure-Python modules that ``orchestrate build`` (fmubuild.build.compile_kernels) compiles with Cython into C
 #: extensions next to their source
 KERNELS = ("plant/rk4.py", "common/filters.py", "estimator/methods/rls.py")
+
+
+def extend_package(script: str) -> None:
+    """Add the ``fmus`` folder beside ``script`` (an FMU's resources) to this package's loaded (sub)packages.
+
+    The first of our FMUs imported in a process provides ``fmus`` and every subpackage it imports; they
+    hold only that FMU's modules. A later FMU's modules (another component, or a shared module the
+    first one does not use) are found through their own folder once it is on the package paths.
+    Modules already imported stay as they are: within one build they are identical.
+    """
+    root = os.path.join(os.path.dirname(os.path.abspath(script)), __name__)
+    for name, module in list(sys.modules.items()):
+        path = getattr(module, "__path__", None)
+        if path is None or (name != __name__ and not name.startswith(__name__ + ".")):
+            continue
+        folder = os.path.join(root, *name.split(".")[1:])
+        if os.path.isdir(folder) and folder not in path:
+            path.append(folder)
 
 
 def _stale_kernels(root=None) -> list[str]:
@@ -15,7 +41,7 @@ def _stale_kernels(root=None) -> list[str]:
 
     Python imports the extension in preference to the .py, so an edited kernel would otherwise run its
     old compiled version silently until ``orchestrate build``. (Extracted FMUs give every file the same
-    time, hence the tolerance.)
+    time, hence the tolerance; an FMU carries only the kernels its core uses.)
     """
     import sysconfig
     from pathlib import Path

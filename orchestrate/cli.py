@@ -30,7 +30,7 @@ def _cmd_list(args) -> int:
 
 
 def _cmd_build(args) -> int:
-    from fmus import build
+    from fmubuild import build
 
     for path in build.build(args.dest, args.names or None):
         print(path)
@@ -201,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("list", help="list the bundled scenarios")
     p.set_defaults(func=_cmd_list)
 
-    from fmus.build import DEFAULT_DEST
+    from fmubuild.build import DEFAULT_DEST
 
     p = sub.add_parser("build", help="build the FMUs into dist/fmus/")
     p.add_argument("--dest", type=Path, default=DEFAULT_DEST)

@@ -49,7 +49,7 @@ def core_loop():
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory):
     """All FMUs, built once per test session into a temporary folder (second-tier tests)."""
-    from fmus.build import build
+    from fmubuild.build import build
 
     dest = tmp_path_factory.mktemp("fmus")
     build(dest)

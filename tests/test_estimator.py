@@ -285,7 +285,7 @@ def test_estimator_fmu_builds_validates_and_runs(tmp_path):
     from fmpy import simulate_fmu
     from fmpy.validation import validate_fmu
 
-    from fmus.build import build
+    from fmubuild.build import build
 
     (path,) = build(tmp_path, ["Estimator"])
     assert validate_fmu(str(path)) == []

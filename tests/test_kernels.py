@@ -1,4 +1,4 @@
-"""The Cython-compiled kernels (fmus.build.KERNELS) give their interpreted source's numbers bit for bit."""
+"""The Cython-compiled kernels (fmus.KERNELS) give their interpreted source's numbers bit for bit."""
 import importlib.util
 import math
 import os
@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fmus import build
+from fmubuild import build
 
 ROOT = Path(build.PACKAGE)
 

@@ -1,4 +1,4 @@
-"""The FMUs run in a native (non-Python) FMI host, through the launcher of :mod:`fmus.native`.
+"""The FMUs run in a native (non-Python) FMI host, through the launcher of :mod:`fmubuild.launcher`.
 
 ``tests/native/host.c`` is compiled here with the system C compiler; it dlopen()s each FMU binary
 ``RTLD_LOCAL`` like FMI Library based tools and libcosim, and is run with an empty environment, so
@@ -17,7 +17,7 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
-from fmus import build, native
+from fmubuild import build, launcher
 from conftest import H
 
 pytestmark = pytest.mark.fmu
@@ -31,8 +31,8 @@ def fmus(tmp_path_factory):
     if shutil.which("gcc") is None:
         pytest.skip("no gcc: the launcher cannot be compiled")
     try:
-        native.python_runtime()
-    except native.LauncherUnavailable as exc:
+        launcher.python_runtime()
+    except launcher.LauncherUnavailable as exc:
         pytest.skip(str(exc))
     dest = tmp_path_factory.mktemp("fmus")
     out = {}
@@ -45,7 +45,7 @@ def fmus(tmp_path_factory):
 @pytest.fixture(scope="module")
 def host(tmp_path_factory):
     exe = tmp_path_factory.mktemp("host") / "host"
-    subprocess.run(["gcc", "-O1", "-Wall", "-Werror", f"-I{native.SOURCE.parent / 'fmi2'}", "-o", str(exe),
+    subprocess.run(["gcc", "-O1", "-Wall", "-Werror", f"-I{launcher.SOURCE.parent / 'fmi2'}", "-o", str(exe),
                     str(HOST_SRC), "-ldl"], check=True)
     return exe
 
@@ -153,7 +153,7 @@ def test_launcher_replaces_the_pythonfmu_binary(fmus):
     for name, (d, md) in fmus.items():
         lib = d / "binaries" / "linux64"
         mid = md.coSimulation.modelIdentifier
-        assert (lib / f"{mid}{native.INNER_SUFFIX}").is_file(), name
+        assert (lib / f"{mid}{launcher.INNER_SUFFIX}").is_file(), name
         # the launcher carries no Python dependency of its own: loadable by any host
         nm = subprocess.run(["nm", "-D", "--undefined-only", str(lib / f"{mid}.so")],
                             capture_output=True, text=True, check=True).stdout
@@ -174,7 +174,7 @@ def test_plant_open_loop_in_native_host(fmus, host):
     assert np.all(np.diff(x[n // 10:]) > 0), "position must increase once moving"
     assert np.max(np.abs(x_meas - x)) <= 1e-6, "encoder quantization is 1 µm"
     via_launcher = prog.run_fmpy(H, n)
-    via_pythonfmu = prog.run_fmpy(H, n, binary="{id}" + native.INNER_SUFFIX[:-3])
+    via_pythonfmu = prog.run_fmpy(H, n, binary="{id}" + launcher.INNER_SUFFIX[:-3])
     np.testing.assert_array_equal(native_rows, via_launcher)
     np.testing.assert_array_equal(via_launcher, via_pythonfmu)
 

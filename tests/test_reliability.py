@@ -1,6 +1,6 @@
 """What a host tool sees for bad parameters, bad inputs and bad call sequences; FMU state and resets.
 
-Every FMU of ``fmus.build.FMUS`` is covered. The FMI calls run in a separate host process
+Every FMU of ``fmus.registry.FMUS`` is covered. The FMI calls run in a separate host process
 (``fmi_host.Host``): a crash of the host fails the test instead of killing pytest.
 """
 from __future__ import annotations
@@ -350,9 +350,9 @@ def test_port_requests_are_cached_and_a_nonfinite_input_still_refuses_the_step()
     number of distinct requests; a NaN arriving through the cached path makes the next doStep a Discard."""
     import itertools
 
-    from fmus.controller.controller_fmu import Controller
+    from fmubuild.build import slave_class
 
-    s = Controller(instance_name="c")
+    s = slave_class("Controller")(instance_name="c")
     vr = {v.name: v.value_reference for v in s.vars.values()}
     s.setup_experiment(0.0)
     s.enter_initialization_mode()

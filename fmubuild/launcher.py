@@ -37,6 +37,9 @@ SOURCE = Path(__file__).resolve().parent / "native" / "launcher.c"
 INNER_SUFFIX = "_pythonfmu.so"
 PLATFORM_DIR = "binaries/linux64/"
 
+__all__ = ["INNER_SUFFIX", "LauncherUnavailable", "PythonRuntime", "SOURCE", "add_launcher", "compile_launcher",
+           "python_runtime"]
+
 log = logging.getLogger(__name__)
 
 

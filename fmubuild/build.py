@@ -1,0 +1,255 @@
+"""Build the FMUs of :data:`fmus.registry.FMUS` into ``dist/fmus/`` (``orchestrate build`` or ``python -m fmubuild.build``).
+
+Each FMU's adapter script is generated from the registry (a unique module name per FMU: all Python
+FMUs in a process share one module cache). The FMU carries only what runs inside it: the modules of
+the ``fmus`` and ``pythonfmu`` packages that a fresh interpreter imports to load the script and
+instantiate its slave, plus the Cython kernels among them, as extension and as source.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import types
+import zipfile
+from pathlib import Path
+
+import fmus
+from fmubuild import launcher
+
+__all__ = ["ADAPTER_MODULE", "DEFAULT_DEST", "FmuBuildError", "KernelBuildError", "PACKAGE", "adapter_script", "build",
+           "compile_kernels", "main", "runtime_files", "script_module", "slave_class"]
+
+#: the package the FMUs are made of (kernels are compiled in place there)
+PACKAGE = Path(fmus.__file__).resolve().parent
+#: where every generated script imports the generic slave class ``BlockSlave`` from
+ADAPTER_MODULE = "fmus.adapter"
+DEFAULT_DEST = PACKAGE.parent / "dist" / "fmus"
+#: the packages an FMU carries (pythonfmu embeds itself; of both, only the modules that are imported)
+SHIPPED_PACKAGES = ("fmus", "pythonfmu")
+#: FMU files are read by other users' tools
+FMU_MODE = 0o644
+
+log = logging.getLogger(__name__)
+
+
+class KernelBuildError(RuntimeError):
+    """A kernel module could not be compiled (no C compiler, Cython missing, or a compile error)."""
+
+
+class FmuBuildError(RuntimeError):
+    """An FMU's script does not load from the package copy it is built from."""
+
+
+def compile_kernels(force: bool = False) -> list[Path]:
+    """Compile :data:`fmus.KERNELS` in place (``fmus/plant/rk4.cpython-311-...so``); skipped while up to date.
+
+    ``-ffp-contract=off``: no fused multiply-add, so the compiled arithmetic rounds exactly like the
+    interpreted source (tests/test_kernels.py). ``cdivision``: IEEE division without Python's zero
+    check; the kernels' divisors (m, v_s, g(v), lambda_c, the step) are > 0 by the parameter ranges. The
+    extension lands beside its source, so the in-process core backend imports it and the FMUs whose
+    core uses it carry it.
+    """
+    import sysconfig
+
+    suffix = sysconfig.get_config_var("EXT_SUFFIX")
+    out = []
+    for rel in fmus.KERNELS:
+        src = PACKAGE / rel
+        target = src.with_name(src.stem + suffix)
+        if not force and target.exists() and target.stat().st_mtime >= src.stat().st_mtime:
+            out.append(target)
+            continue
+        try:
+            from Cython.Build import cythonize
+            from setuptools import Distribution, Extension
+            from setuptools.command.build_ext import build_ext
+        except ImportError as exc:
+            raise KernelBuildError(f"compiling {rel} needs Cython and setuptools: {exc}") from exc
+        module = "fmus." + rel[:-3].replace("/", ".")
+        with tempfile.TemporaryDirectory(prefix="sarc_kernel_") as tmp:
+            ext = Extension(module, [str(src)], extra_compile_args=["-O2", "-ffp-contract=off"])
+            try:
+                mods = cythonize([ext], build_dir=tmp, quiet=True,
+                                 compiler_directives={"language_level": 3, "binding": False,
+                                                      "cdivision": True})
+                cmd = build_ext(Distribution({"ext_modules": mods}))
+                cmd.build_lib, cmd.build_temp = str(Path(tmp) / "lib"), str(Path(tmp) / "tmp")
+                cmd.ensure_finalized()
+                cmd.run()
+            except Exception as exc:  # noqa: BLE001 - compiler and Cython errors, with their message
+                raise KernelBuildError(f"compiling {rel} failed: {exc}") from exc
+            built = Path(tmp) / "lib" / Path(*module.split(".")[:-1]) / (src.stem + suffix)
+            shutil.copy2(built, target)
+        log.info("compiled %s", target.relative_to(PACKAGE.parent))
+        out.append(target)
+    return out
+
+
+def _entry(name: str):
+    from fmus.registry import FMUS
+
+    if name not in FMUS:
+        raise ValueError(f"unknown FMU {name!r}; known: {', '.join(FMUS)}")
+    return FMUS[name]
+
+
+def script_module(name: str) -> str:
+    """The module name of FMU ``name``'s adapter script (``plant_fmu``), unique among our FMUs."""
+    return f"{_entry(name).name.lower()}_fmu"
+
+
+def adapter_script(name: str) -> str:
+    """The source of FMU ``name``'s adapter script: the registry's core through ``BlockSlave``."""
+    entry = _entry(name)
+    module, cls = entry.core.split(":")
+    parent, leaf = module.rsplit(".", 1)
+    return (f'"""{entry.name} FMU: the core :class:`{module}.{cls}` through '
+            f':class:`{ADAPTER_MODULE}.BlockSlave` (generated by fmubuild from fmus/registry.py)."""\n'
+            "import fmus\n\n"
+            "fmus.extend_package(__file__)\n"
+            f"from {ADAPTER_MODULE} import BlockSlave  # noqa: E402\n"
+            f"from {parent} import {leaf}  # noqa: E402\n\n\n"
+            f"class {entry.name}(BlockSlave):\n"
+            f"    CORE = {leaf}.{cls}\n")
+
+
+def slave_class(name: str) -> type:
+    """FMU ``name``'s slave class as its generated script defines it, executed in this process."""
+    module = types.ModuleType(f"fmubuild.generated.{script_module(name)}")
+    # as if the script sat beside the package: there is no other folder to add to its path
+    module.__file__ = str(PACKAGE.parent / f"{script_module(name)}.py")
+    sys.modules[module.__name__] = module  # BlockSlave pins the defining module's namespace
+    exec(compile(adapter_script(name), module.__file__, "exec"), module.__dict__)  # noqa: S102
+    return getattr(module, name)
+
+
+_PROBE = """
+import importlib, json, os, sys
+folder, script, cls, packages = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4:]
+sys.path.insert(0, folder)
+getattr(importlib.import_module(script), cls)(instance_name="probe", resources=folder)
+roots = {p: os.path.dirname(os.path.dirname(sys.modules[p].__file__)) for p in packages}
+files = {n: os.path.relpath(m.__file__, roots[n.split(".")[0]]) for n, m in list(sys.modules.items())
+         if n.split(".")[0] in packages and getattr(m, "__file__", None)}
+print(json.dumps({"roots": roots, "files": files}))
+"""
+
+
+def runtime_files(folder: Path, name: str) -> set[str]:
+    """Paths, relative to ``resources/``, of the package modules FMU ``name`` runs.
+
+    ``folder`` holds the script and a copy of the ``fmus`` package. A fresh interpreter imports the
+    script and instantiates the slave, as pythonfmu does at ``fmi2Instantiate``; the cores import all
+    they use at module level, so that is everything the FMU executes. A kernel ships as its compiled
+    extension (imported where it matches the interpreter) and as its source.
+    """
+    res = subprocess.run([sys.executable, "-I", "-B", "-c", _PROBE, str(folder), script_module(name), name,
+                          *SHIPPED_PACKAGES], capture_output=True, text=True, check=False, timeout=300)
+    if res.returncode != 0:
+        raise FmuBuildError(f"the {name} FMU's script does not load:\n{res.stderr}")
+    found = json.loads(res.stdout)
+    if Path(found["roots"]["fmus"]).resolve() != Path(folder).resolve():
+        raise FmuBuildError(f"the {name} FMU's script imported fmus from {found['roots']['fmus']}, "
+                            f"not from the copy in {folder}")
+    files = set(found["files"].values())
+    kernels = {"fmus." + rel[:-3].replace("/", "."): rel for rel in fmus.KERNELS}
+    for module, rel in kernels.items():
+        if module in found["files"]:
+            files.add(f"fmus/{rel}")
+    return {f.replace(os.sep, "/") for f in files if not f.endswith(".pyc")}
+
+
+def _clean_copy(dest: Path) -> Path:
+    """A copy of the package without caches."""
+    target = dest / "fmus"
+    shutil.copytree(PACKAGE, target, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    return target
+
+
+def _repack(fmu: Path, keep: set[str]) -> None:
+    """Rewrite ``fmu`` compressed, keeping of the shipped packages only the files in ``keep``."""
+    fd, tmp = tempfile.mkstemp(suffix=".fmu", dir=fmu.parent)
+    os.close(fd)
+    try:
+        with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zout:
+            for info in zin.infolist():
+                parts = info.filename.split("/")
+                packaged = len(parts) > 2 and parts[0] == "resources" and parts[1] in SHIPPED_PACKAGES
+                if packaged and "/".join(parts[1:]) not in keep:
+                    continue
+                data = zin.read(info)
+                info.compress_type = zipfile.ZIP_DEFLATED
+                zout.writestr(info, data)
+        os.replace(tmp, fmu)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Path]:
+    """Build the FMUs ``names`` (default: all of the registry) into ``dest``; returns their paths."""
+    from pythonfmu.builder import FmuBuilder
+
+    from fmus.registry import FMUS
+
+    names = list(names or FMUS)
+    for name in names:
+        _entry(name)
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    try:  # without them the FMUs compute the same numbers, interpreted (several times slower)
+        compile_kernels()
+    except KernelBuildError as exc:
+        log.warning("the FMUs' kernels stay interpreted: %s", exc)
+    launcher_dir = tempfile.TemporaryDirectory(prefix="sarc_launcher_")
+    try:  # non-Python hosts need the launcher; without it the FMUs still work under fmpy
+        native = launcher.compile_launcher(Path(launcher_dir.name) / "launcher.so")
+    except launcher.LauncherUnavailable as exc:
+        log.warning("FMUs will load in Python hosts only: %s", exc)
+        native = None
+    built = []
+    for name in names:
+        with tempfile.TemporaryDirectory(prefix="sarc_build_") as tmp:
+            pkg = _clean_copy(Path(tmp))
+            script = Path(tmp) / f"{script_module(name)}.py"
+            script.write_text(adapter_script(name), encoding="utf-8")
+            keep = runtime_files(Path(tmp), name)
+            sys.path.insert(0, tmp)
+            try:
+                out = Path(FmuBuilder.build_FMU(
+                    script, dest=dest / f"{name}.fmu", project_files=[pkg],
+                    canGetAndSetFMUstate=True, canSerializeFMUstate=True,
+                    canHandleVariableCommunicationStepSize=FMUS[name].core_class().VARIABLE_STEP))
+            finally:
+                sys.path.remove(tmp)
+        _repack(out, keep)
+        if native is not None:
+            launcher.add_launcher(out, native)
+        out.chmod(FMU_MODE)
+        log.info("built %s", out)
+        built.append(out)
+    launcher_dir.cleanup()
+    return built
+
+
+def main(argv: list[str] | None = None) -> int:
+    from fmus.registry import FMUS
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dest", type=Path, default=DEFAULT_DEST)
+    ap.add_argument("names", nargs="*", help=f"FMUs to build (default all: {', '.join(FMUS)})")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    for path in build(args.dest, args.names or None):
+        print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

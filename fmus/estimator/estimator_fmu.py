@@ -1,7 +1,0 @@
-"""Estimator FMU: online parameter estimation and batch mass m* of :mod:`fmus.estimator.block`."""
-from fmus.adapter import BlockSlave
-from fmus.estimator.block import Estimator as EstimatorCore
-
-
-class Estimator(BlockSlave):
-    CORE = EstimatorCore
