@@ -1,4 +1,4 @@
-"""Build the FMUs of :data:`fmus.registry.FMUS` into ``dist/fmus/`` (``orchestrate build`` or ``python -m fmubuild.build``).
+"""Build the FMUs named in fmus/registry.py into dist/fmus/ (``orchestrate build`` or ``python -m fmubuild.build``).
 
 Each FMU's adapter script is generated from the registry (a unique module name per FMU: all Python
 FMUs in a process share one module cache). The FMU carries only what runs inside it: the modules of

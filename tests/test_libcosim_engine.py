@@ -19,7 +19,7 @@ pytest.importorskip("libcosimpy")
 from fmpy import extract, read_model_description  # noqa: E402
 from fmpy.fmi2 import FMU2Slave  # noqa: E402
 
-from fmus import build  # noqa: E402
+from fmubuild import build  # noqa: E402
 
 from orchestrate.libcosim import LibcosimError, run_ssp  # noqa: E402
 
