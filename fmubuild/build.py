@@ -21,6 +21,7 @@ from pathlib import Path
 
 import fmus
 from fmubuild import launcher
+from fmus.registry import FMUS, FmuEntry
 
 __all__ = ["ADAPTER_MODULE", "DEFAULT_DEST", "FmuBuildError", "KernelBuildError", "PACKAGE", "adapter_script", "build",
            "compile_kernels", "main", "runtime_files", "script_module", "slave_class"]
@@ -91,9 +92,7 @@ def compile_kernels(force: bool = False) -> list[Path]:
     return out
 
 
-def _entry(name: str):
-    from fmus.registry import FMUS
-
+def _entry(name: str) -> FmuEntry:
     if name not in FMUS:
         raise ValueError(f"unknown FMU {name!r}; known: {', '.join(FMUS)}")
     return FMUS[name]
@@ -196,8 +195,6 @@ def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Pat
     """Build the FMUs ``names`` (default: all of the registry) into ``dest``; returns their paths."""
     from pythonfmu.builder import FmuBuilder
 
-    from fmus.registry import FMUS
-
     names = list(names or FMUS)
     for name in names:
         _entry(name)
@@ -239,8 +236,6 @@ def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Pat
 
 
 def main(argv: list[str] | None = None) -> int:
-    from fmus.registry import FMUS
-
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dest", type=Path, default=DEFAULT_DEST)
     ap.add_argument("names", nargs="*", help=f"FMUs to build (default all: {', '.join(FMUS)})")

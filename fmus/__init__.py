@@ -1,4 +1,4 @@
-"""Everything that runs inside an FMU: pure cores (no FMI imports), the pythonfmu adapter, the FMU registry.
+"""What runs inside an FMU (pure cores without FMI imports, the pythonfmu adapter) and the FMU registry.
 
 :mod:`fmubuild` (host side) builds the FMUs; each one carries only the modules of this package that its
 core and the adapter import. All Python FMUs loaded in one process share one interpreter and module

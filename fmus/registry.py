@@ -1,7 +1,7 @@
 """The FMUs this project builds and the core each one wraps: read by the build and by the master.
 
 An FMU is its core plus the generic adapter; nothing else distinguishes one from another, so this table
-is the only place that names them.
+is the only place that names them: :mod:`fmubuild.build` generates each FMU's adapter script from it.
 """
 from __future__ import annotations
 
