@@ -93,7 +93,7 @@ def _cmd_list(args) -> int:
 
 
 def _build_args(p: argparse.ArgumentParser) -> None:
-    from fmus.build import DEFAULT_DEST
+    from fmubuild.build import DEFAULT_DEST
 
     p.add_argument("--dest", type=Path, default=DEFAULT_DEST)
     p.add_argument("names", nargs="*", help="FMUs to build (default all)")
@@ -101,7 +101,7 @@ def _build_args(p: argparse.ArgumentParser) -> None:
 
 @command("build", "build the FMUs into dist/fmus/", _build_args)
 def _cmd_build(args) -> int:
-    from fmus import build
+    from fmubuild import build
 
     for path in build.build(args.dest, args.names or None):
         print(path)

@@ -1,7 +1,7 @@
 """Run an SSP system with OSP libcosim (through ``libcosimpy``) and return sampled signals.
 
 An alternative engine to the fmpy master: libcosim parses the .ssp/.ssd itself, loads the FMUs from
-C++ (hence the native launcher of :mod:`fmus.native`, although inside this Python process the running
+C++ (hence the native launcher of :mod:`fmubuild.launcher`, although inside this Python process the running
 interpreter is found and reused) and steps them with its fixed-step algorithm.
 
 What libcosim (libcosimpy 0.0.6) does with an SSP, checked by ``tests/test_libcosim_engine.py``:

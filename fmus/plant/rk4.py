@@ -1,6 +1,6 @@
 """The plant's RK4 inner loops (LinearMotor.step), in plain Python that Cython compiles at build time.
 
-``orchestrate build`` (``fmus.build.compile_kernels``) compiles this file in place into a C extension
+``orchestrate build`` (``fmubuild.build.compile_kernels``) compiles this file in place into a C extension
 that every FMU carries; without it (a checkout that was never built) the same source runs interpreted.
 Both give the same numbers bit for bit: C double arithmetic in the order written (compiled with
 ``-ffp-contract=off``, so no fused multiply-add), the same libm ``exp``/``sin``/``atan`` as CPython's
