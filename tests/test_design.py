@@ -3,7 +3,7 @@ import pytest
 
 from fmus.common.block import ParameterError
 from fmus.controller.block import Controller
-from fmus.controller.design import Ch3Box, ch2_report, ch3_gains_for, ch3_report, check_law, design_ch3
+from fmus.controller.design import Ch3Box, ch2_report, ch3_gains_for, ch3_report, design_ch3
 from fmus.controller.laws import LAWS
 
 U_BD = 27.79 * 10.0 / 3.34     # 83.2 m/s² (§1.5)
@@ -96,15 +96,25 @@ def test_ch3_infeasible_returns_smallest_k1_and_failing_report():
     assert g.k1 == 25.0 and not rep.ok
 
 
-def test_check_law_defaults_pass_and_table_prints():
+def test_law_design_defaults_pass_and_table_prints():
     common = dict(m=3.34, Kf=27.79, u_limit=10.0)
     for name in ("sarc", "sdcarc", "darc", "sarc_um"):
         defaults = {p.name: p.default for p in LAWS[name].PARAMS}
-        rep = check_law(name, defaults, common)
+        rep = LAWS[name].design(defaults, common)
         assert rep.ok, rep.table()
         text = rep.table()
         assert "u_abd" in text and "margin" in text
-    assert check_law("pid", {}, common) is None
+    assert LAWS["pid"].design({}, common) is None
+
+
+def test_lugre_design_checks_sampling_only_with_a_period():
+    law = LAWS["lugre_arc"]
+    p = {q.name: q.default for q in law.PARAMS}
+    common = dict(m=0.1472, Kf=1.0, u_limit=10.0)
+    assert law.design(p, common).constraints == []
+    ok, bad = law.design(p, common, h=1 / 5000), law.design(p, common, h=1 / 2500)
+    assert ok.ok and ok.get("(T)").lhs == pytest.approx(400.0 / 5000 / 0.1472)
+    assert [c.id for c in bad.failed()] == ["(T)"]
 
 
 def test_controller_guub_check_strict_refuses_and_warn_reports():

@@ -7,6 +7,7 @@ import random
 import numpy as np
 import pytest
 
+from fmus.common.block import ParameterError, bounded, box
 from fmus.common.friction import smooth_sign
 from fmus.common.saturation import sigma1
 from fmus.controller.block import Controller
@@ -36,6 +37,59 @@ def test_registry_and_thesis_defaults():
     for n in LAWS:
         for p in LAWS[n].PARAMS:
             assert p.description, f"{n}.{p.name} has no description"
+
+
+# -- parameter families and declared outputs ----------------------------------------------------------
+
+@pytest.mark.parametrize("law, params, name, text", [
+    ("sarc", {"B_0": 30.0}, "sarc.B_0", "within [sarc.B_min, sarc.B_max] = [2, 20] 1/s (projection, §2.3)"),
+    ("sdcarc", {"d0_min": 10.0}, "sdcarc.d0_max", "> sdcarc.d0_min = 10 m/s2 (its lower bound)"),
+    ("darc", {"b_0": 0.5}, "darc.b_0", "within [darc.b_min, darc.b_max] = [1, 10] m/(s2.V)"),
+    ("sarc_um", {"m_l": 5.0}, "sarc_um.m_u", "> sarc_um.m_l = 5 kg"),
+    ("sarc_um", {"dl_0": 11.0}, "sarc_um.dl_0", "[sarc_um.dl_min, sarc_um.dl_max] = [-10, 10] N"),
+    ("lugre_arc", {"th2_min": 0.1}, "lugre_arc.th2_max", "> lugre_arc.th2_min = 0.1 V.s/m"),
+    ("lugre_arc", {"th4_max": -0.2}, "lugre_arc.th4_max", "> lugre_arc.th4_min = -0.1 V"),
+])
+def test_law_families_refuse_inconsistent_boxes(law, params, name, text):
+    with pytest.raises(ParameterError) as e:
+        Controller(law=law, **{f"{law}.{k}": v for k, v in params.items()})
+    assert e.value.name == name and text in str(e.value)
+
+
+def test_only_the_selected_laws_families_are_checked():
+    Controller(law="pid", **{"sarc.B_min": 30.0}).initialize(0.0)
+    with pytest.raises(ParameterError):
+        Controller(law="sarc", **{"sarc.B_min": 30.0})
+
+
+def test_bounded_declares_params_with_their_family():
+    lo, hi, x0 = bounded(("a_min", "a_max", "a_0"), (1.0, 3.0, 2.0), "m", ("low", "high", "start"), min=0.0)
+    assert (lo.name, hi.name, x0.name) == ("a_min", "a_max", "a_0") and lo.family is hi.family is x0.family
+    assert x0.unit == "m" and x0.min == 0.0 and x0.description == "start"
+    assert [p.name for p in box((lo, hi, x0), bounded(("b_l", "b_u"), (0.0, 1.0), "", ("l", "u")))] == \
+        ["a_min", "a_max", "b_l", "b_u", "a_0"]
+    with pytest.raises(ParameterError, match="'a_0' = 5.0 is invalid: allowed within \\[a_min, a_max\\]"):
+        bounded(("a_min", "a_max", "a_0"), (1.0, 3.0, 5.0), "m", ("low", "high", "start"))
+    with pytest.raises(TypeError, match="names, defaults and descriptions"):
+        bounded(("a_min", "a_max"), (1.0, 3.0, 2.0), "m", ("low", "high"))
+
+
+def test_controller_outputs_are_the_common_ones_and_every_laws():
+    assert [p.name for p in Controller.OUTPUTS] == [
+        "u", "u_demand", "v_meas", "z1", "z2", "theta_hat_1", "theta_hat_2", "theta_hat_3", "theta_hat_4",
+        "f_hat", "zf_hat1", "zf_hat2", "m_used", "stage"]
+
+
+@pytest.mark.parametrize("name", sorted(LAWS))
+def test_each_law_writes_exactly_the_outputs_it_declares(name):
+    c = _ctrl(name)
+    own = {"u", "u_demand", "v_meas", "m_used", "stage"}
+    for port in Controller.OUTPUTS:
+        setattr(c, port.name, math.nan)
+    c.x_meas, c.x_d, c.v_d, c.a_d, c.v_true = 1e-5, 0.0, 0.1, 1.0, 0.05
+    c.step(0.0, H)
+    written = {p.name for p in Controller.OUTPUTS if not math.isnan(getattr(c, p.name))} - own
+    assert written == {p.name for p in LAWS[name].OUTPUTS}
 
 
 # -- projection ---------------------------------------------------------------------------------------

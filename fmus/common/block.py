@@ -3,7 +3,8 @@
 A core is a plain Python object with explicit state. It declares
 
 * ``PARAMS``: :class:`Param` specs (name, default, unit, range, description) — the single source for
-  validation, for the FMU's parameter variables and for the documentation;
+  validation, for the FMU's parameter variables and for the documentation; a bounded family (lower
+  bound, upper bound, initial value) is declared with :func:`bounded`, which also brings its check;
 * ``INPUTS`` / ``OUTPUTS``: :class:`Port` specs; the values live as attributes of the same name;
 * ``FEEDTHROUGH``: whether the outputs at ``t_k`` depend on the inputs at ``t_k`` (sampled controllers
   and estimators) or only on the state (plant, trajectory).
@@ -23,8 +24,12 @@ from __future__ import annotations
 import copy
 import math
 from collections import namedtuple
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
+
+__all__ = ["Block", "Family", "Param", "ParameterError", "Port", "bounded", "box", "check_families",
+           "check_params"]
 
 
 class ParameterError(ValueError):
@@ -58,6 +63,8 @@ class Param:
     choices: tuple[str, ...] | None = None
     #: fixed = set before initialization only; tunable = may change during a run
     tunable: bool = False
+    #: the bounded family this parameter belongs to (declared by :func:`bounded`), None for most
+    family: Family | None = field(default=None, repr=False, compare=False)
 
     @property
     def kind(self) -> str:
@@ -122,6 +129,73 @@ class Port:
     start: float = 0.0
 
 
+@dataclass(frozen=True)
+class Family:
+    """A bounded parameter family: a lower bound, an upper bound and, optionally, an initial value.
+
+    Each of its :class:`Param` carries it, so a block checks it without writing the rule again
+    (:func:`check_families`): lower < upper, lower <= initial <= upper.
+    """
+
+    lower: str
+    upper: str
+    initial: str | None = None
+    unit: str = ""
+    #: why the initial value must lie within the bounds, added to its error message
+    note: str = ""
+
+    def check(self, values: Mapping[str, Any], prefix: str = "") -> None:
+        """Raise :class:`ParameterError` naming ``prefix + name`` of the first inconsistent member."""
+        lo, hi = values[self.lower], values[self.upper]
+        lo_name, hi_name = prefix + self.lower, prefix + self.upper
+        unit = f" {self.unit}" if self.unit else ""
+        if not lo < hi:
+            raise ParameterError(hi_name, hi, f"> {lo_name} = {lo:g}{unit} (its lower bound)")
+        if self.initial is not None:
+            x0 = values[self.initial]
+            if not lo <= x0 <= hi:
+                note = f" ({self.note})" if self.note else ""
+                raise ParameterError(prefix + self.initial, x0,
+                                     f"within [{lo_name}, {hi_name}] = [{lo:g}, {hi:g}]{unit}{note}")
+
+
+def bounded(names: Sequence[str], defaults: Sequence[float], unit: str, descriptions: Sequence[str], *,
+            min: float | None = None, max: float | None = None, open_min: bool = False,
+            note: str = "") -> tuple[Param, ...]:
+    """Declare a bounded family: its lower bound, its upper bound and (optionally) its initial value.
+
+    ``names``, ``defaults`` and ``descriptions`` list them in that order (two entries for a family without
+    an initial value). They share ``unit`` and the range ``[min, max]`` each value must lie in on its
+    own. The returned Params carry the :class:`Family`, whose check every block runs before its own
+    ``validate``; the defaults are checked here, at declaration.
+    """
+    n = len(names)
+    if n not in (2, 3) or len(defaults) != n or len(descriptions) != n:
+        raise TypeError(f"bounded{tuple(names)!r}: names, defaults and descriptions must all list (lower, "
+                        f"upper) or (lower, upper, initial); got {len(names)}, {len(defaults)} and "
+                        f"{len(descriptions)} entries")
+    fam = Family(names[0], names[1], names[2] if n == 3 else None, unit, note)
+    fam.check(dict(zip(names, defaults)))
+    return tuple(Param(name, default, unit, text, min=min, max=max, open_min=open_min, family=fam)
+                 for name, default, text in zip(names, defaults, descriptions))
+
+
+def box(*families: tuple[Param, ...]) -> tuple[Param, ...]:
+    """Several families from :func:`bounded` in the order a parameter box is read: all bounds (lower,
+    upper per family), then all initial values."""
+    return tuple(p for fam in families for p in fam[:2]) + tuple(p for fam in families for p in fam[2:])
+
+
+def check_families(specs: Sequence[Param], values: Mapping[str, Any], prefix: str = "") -> None:
+    """Run the check of every family among ``specs`` once, on ``values`` (unprefixed names); error names
+    get ``prefix``."""
+    seen: set[Family] = set()
+    for p in specs:
+        if p.family is not None and p.family not in seen:
+            seen.add(p.family)
+            p.family.check(values, prefix)
+
+
 def check_params(specs: tuple[Param, ...], values: dict[str, Any], owner: str) -> dict[str, Any]:
     """Validate ``values`` against ``specs``; unknown names are errors. Returns the full set."""
     by_name = {p.name: p for p in specs}
@@ -150,6 +224,7 @@ class Block:
     def __init__(self, **params: Any):
         cls = type(self)
         values = check_params(cls.PARAMS, params, cls.__name__)
+        check_families(cls.PARAMS, values)
         self.validate(values)
         cfg_type = cls._config_types.get(cls)
         if cfg_type is None:

@@ -4,8 +4,10 @@ Per sample k (spec §0.4): x2m(k) = (x1m(k) - x1m(k-1)) / h with x2m(0) = 0 (or 
 when ``velocity_source = "input"``, as the Ch. 5 scenarios do); u_c = law(sample); u = sat(u_c, u_limit),
 held by the plant over [t_k, t_k+1).
 
-``guub_check`` (spec §2.5): the law's GUUB design constraints (fmus.controller.design.check_law) are
-advisory by default — ``init_warnings(h)`` lists failures (and sampling caveats) for the FMI logger —
+Parameters and outputs: the common ones below, then every law's own (``<law>.<name>`` parameters; the
+diagnostic outputs the laws declare, one variable per name), so one FMU serves every law.
+
+``guub_check`` (spec §2.5): the law's GUUB design constraints (its ``design()``) are advisory by default — ``init_warnings(h)`` lists failures (and sampling caveats) for the FMI logger —
 or, with ``strict``, a failure refuses the parameter set, naming the constraint and its values.
 """
 from __future__ import annotations
@@ -13,9 +15,10 @@ from __future__ import annotations
 import dataclasses
 from types import SimpleNamespace
 
-from fmus.common.block import Block, Param, ParameterError, Port, check_params
-from fmus.controller.design import check_law
-from fmus.controller.laws import LAWS
+from fmus.common.block import Block, Param, ParameterError, Port, check_families
+from fmus.controller.laws import LAWS, Law
+
+__all__ = ["COMMON", "Controller"]
 
 COMMON = (
     Param("law", "pid", description="control law", choices=tuple(LAWS)),
@@ -29,8 +32,20 @@ COMMON = (
 )
 
 
-def _prefixed(law) -> tuple[Param, ...]:
-    return tuple(dataclasses.replace(p, name=f"{law.NAME}.{p.name}") for p in law.PARAMS)
+def _prefixed(law: type[Law]) -> tuple[Param, ...]:
+    # without their family: a law's families are checked only while it is the selected one (validate)
+    return tuple(dataclasses.replace(p, name=f"{law.NAME}.{p.name}", family=None) for p in law.PARAMS)
+
+
+def _diagnostics(laws) -> tuple[Port, ...]:
+    """Every law's diagnostic outputs, each name once, in the order of first declaration."""
+    out: dict[str, Port] = {}
+    for law in laws:
+        for port in law.OUTPUTS:
+            if out.setdefault(port.name, port) != port:
+                raise TypeError(f"law {law.NAME!r} declares output {port.name!r} unlike an earlier law "
+                                f"({port} vs {out[port.name]}); laws share one variable per name")
+    return tuple(out.values())
 
 
 class Controller(Block):
@@ -52,15 +67,8 @@ class Controller(Block):
         Port("u", "V", "voltage command after the software limit"),
         Port("u_demand", "V", "voltage demanded by the law before the software limit"),
         Port("v_meas", "m/s", "velocity used by the law"),
-        Port("z1", "m", "position tracking error x_meas - x_d"),
-        Port("z2", "m/s", "second error variable of the law (velocity discrepancy)"),
-        Port("theta_hat_1", "", "first adapted parameter of the law (law-dependent unit)"),
-        Port("theta_hat_2", "", "second adapted parameter of the law (law-dependent unit)"),
-        Port("theta_hat_3", "", "third adapted parameter of the law (law-dependent unit)"),
-        Port("theta_hat_4", "", "fourth adapted parameter of the law (law-dependent unit)"),
-        Port("f_hat", "N", "friction-force estimate (LuGre ARC)"),
-        Port("zf_hat1", "m", "first bristle-state observer (LuGre ARC)"),
-        Port("zf_hat2", "m", "second bristle-state observer (LuGre ARC)"),
+    ) + _diagnostics(LAWS.values()) + (
+        # set for every law at initialization (m, stage 1); sarc_um updates them
         Port("m_used", "kg", "mass used in the model compensation"),
         Port("stage", "", "adaptation stage (sarc_um: 1 before, 2 after m_star)"),
     )
@@ -70,6 +78,7 @@ class Controller(Block):
         law = LAWS[p["law"]]
         prefix = law.NAME + "."
         own = {k[len(prefix):]: v for k, v in p.items() if k.startswith(prefix)}
+        check_families(law.PARAMS, own, prefix)
         try:
             law.validate(own, p)
         except ParameterError as e:
@@ -77,7 +86,7 @@ class Controller(Block):
                 e = ParameterError(prefix + e.name, e.value, e.allowed)
             raise e from None
         if p["guub_check"] == "strict":
-            rep = check_law(law.NAME, own, p)
+            rep = law.design(own, p)
             if rep is not None and rep.failed():
                 raise ParameterError("guub_check", "strict", "a law whose GUUB constraints hold; failed: "
                                      + rep.summary_of_failures())

@@ -7,20 +7,24 @@ largest tolerable uncertainty h (§2.5), and checks the theorem constraints:
 * Ch. 2 (known mass, normalized units m/s²): (a1)–(d1) for SARC (and, advisory, the direct ARC), (a2)–(d2)
   and the sufficient asymptotic-tracking condition (a*2) for SDCARC;
 * Ch. 3 (unknown mass, forces in N): (a3)–(d3) before and (a4)–(d4) after the mass estimate, plus the
-  gain-design rule of §3.6 (k1 = largest multiple of 25 1/s in [25, 500] meeting them with h_design).
+  gain-design rule of §3.6 (k1 = largest multiple of 25 1/s in [25, 500] meeting them with h_design);
+* LuGre ARC (§3.8.6): the sampling check (T), k_s T / m <= 1.
 
 Besides the numbered constraints the reports contain two shape checks the theorems take for granted:
 ``(u)`` u_abd < u_bd (the trajectory is trackable at all) and ``(L)`` L21 < L22 (the second slope of
 sigma2 actually reaches M2). All checks are advisory by default (§2.5): the controller's ``guub_check``
-parameter decides whether a failure only warns or refuses initialization.
+parameter decides whether a failure only warns or refuses initialization. Each law's ``design()``
+(:mod:`fmus.controller.laws`) picks the report that applies to it.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
 from fmus.common.friction import SF_GAIN
 from fmus.common.saturation import sigma1_m1, sigma2_l22
+
+__all__ = ["Ch3Box", "Ch3Gains", "Constraint", "DesignReport", "SF_SLOPE_MAX", "ch2_report", "ch3_gains_for",
+           "ch3_report", "design_ch3", "lugre_report", "u_abd_ch2", "u_abd_ch3"]
 
 #: max of S_f'(v) = 2 SF_GAIN / pi [s/m], the bound of g in (2.38)
 SF_SLOPE_MAX = 2.0 * SF_GAIN / 3.141592653589793
@@ -224,38 +228,14 @@ def design_ch3(m_d: float, *, u_bd: float, v_d_max: float, a_d_max: float, box: 
     return g, r
 
 
-# -- controller entry point -----------------------------------------------------------------------------
+# -- LuGre ARC (normalized by K_f) ----------------------------------------------------------------------
 
-def _get(common: Any, name: str) -> Any:
-    return common[name] if isinstance(common, dict) else getattr(common, name)
-
-
-def check_law(law_name: str, params: dict, common: Any, h: float | None = None) -> DesignReport | None:
-    """Design report of a law from its own (unprefixed) parameters and the controller's common ones.
-
-    Returns None for laws without GUUB constraints (pid). ``h`` is the sampling period, used by the
-    LuGre ARC sampling check (§3.8.6) when given.
-    """
-    m, Kf, u_lim = _get(common, "m"), _get(common, "Kf"), _get(common, "u_limit")
-    p = params
-    if law_name in ("sarc", "sdcarc", "darc"):
-        return ch2_report(law_name, k1=p["k1"], L11=p["L11"], L12=p["L12"], L21=p["L21"], k21=p["k21"],
-                          k22=p["k22"], theta_min=(p["B_min"], p["Fsc_min"], p["d0_min"]),
-                          theta_max=(p["B_max"], p["Fsc_max"], p["d0_max"]), v_d_max=p["v_d_max"],
-                          a_d_max=p["a_d_max"], u_bd=Kf * u_lim / m, h=p["h_design"], M2=p["M2"])
-    if law_name == "sarc_um":
-        box = Ch3Box(p["B_max"], p["Fsc_max"], max(abs(p["d0_min"]), abs(p["d0_max"])),
-                     max(abs(p["dl_min"]), abs(p["dl_max"])))
-        _, rep = design_ch3(p["m_u"], u_bd=Kf * u_lim, v_d_max=p["v_d_max"], a_d_max=p["a_d_max"], box=box,
-                            h_design=p["h_design"], stage=1, L11=p["L11"], L12=p["L12"])
-        return rep
-    if law_name == "lugre_arc":
-        r = DesignReport("lugre_arc")
-        m_n = m / Kf
-        r.derived.update(m_normalized=m_n, k_s=p["k_s"], lambda_V=2.0 * p["k_s"] / m_n)
-        if h is not None:
-            # §3.8.6: ZOH pole of the p-loop near 1 - k_s T/m
-            r.derived["T"] = h
-            r.constraints.append(_le("(T)", "k_s T / m <= 1 (sampling, §3.8.6)", p["k_s"] * h / m_n, 1.0))
-        return r
-    return None
+def lugre_report(*, m_n: float, k_s: float, h: float | None = None) -> DesignReport:
+    """The LuGre ARC's sampling check (§3.8.6, only with a sampling period ``h``): the ZOH pole of the
+    p-loop near 1 - k_s T/m_n stays inside the unit circle while k_s T / m_n <= 1."""
+    r = DesignReport("lugre_arc")
+    r.derived.update(m_normalized=m_n, k_s=k_s, lambda_V=2.0 * k_s / m_n)
+    if h is not None:
+        r.derived["T"] = h
+        r.constraints.append(_le("(T)", "k_s T / m <= 1 (sampling, §3.8.6)", k_s * h / m_n, 1.0))
+    return r

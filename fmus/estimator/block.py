@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import math
 
-from fmus.common.block import Block, Param, ParameterError, Port
+from fmus.common.block import Block, Param, ParameterError, Port, bounded, box
 from fmus.common.filters import LowPass2
 from fmus.common.friction import smooth_sign
 from fmus.estimator.methods.batch_mass import BatchMass
@@ -57,13 +57,31 @@ from fmus.estimator.methods.rls import Rls
 
 _BIG = 1e6
 
-#: (lower-bound, upper-bound, initial value) parameter names per form, in theta order
-_BOXES = {
-    "mass": (("m_l", "m_u", "m_0"), ("B_min", "B_max", "B_0"), ("Fsc_min", "Fsc_max", "Fsc_0"),
-             ("d0_min", "d0_max", "d0_0")),
-    "vartheta": (("theta1_min", "theta1_max", "theta1_0"), ("theta2_min", "theta2_max", "theta2_0"),
-                 ("theta3_min", "theta3_max", "theta3_0"), ("b_min", "b_max", "b_0")),
-}
+#: the parameter box of each form, in theta order: (lower bound, upper bound, initial value) families
+_MASS_BOX = (
+    bounded(("m_l", "m_u", "m_0"), (3.2, 12.4, 7.8), "kg",
+            ("lower mass bound (also clips m*)", "upper mass bound (also clips m*)",
+             "initial mass estimate ((m_l + m_u)/2 for the default range)"), min=0.0, open_min=True, max=1e4),
+    bounded(("B_min", "B_max", "B_0"), (6.7, 67.0, 30.0), "N.s/m",
+            ("lower bound of B", "upper bound of B", "initial B estimate"), min=-_BIG, max=_BIG),
+    bounded(("Fsc_min", "Fsc_max", "Fsc_0"), (1.0, 16.0, 5.0), "N",
+            ("lower bound of Fsc", "upper bound of Fsc", "initial Fsc estimate"), min=-_BIG, max=_BIG),
+    bounded(("d0_min", "d0_max", "d0_0"), (-33.0, 33.0, 0.0), "N",
+            ("lower bound of d0", "upper bound of d0", "initial d0 estimate"), min=-_BIG, max=_BIG),
+)
+_VARTHETA_BOX = (
+    bounded(("theta1_min", "theta1_max", "theta1_0"), (2.0, 20.0, 11.0), "1/s",
+            ("lower bound of theta1 = B/m", "upper bound of theta1", "initial theta1"), min=-_BIG, max=_BIG),
+    bounded(("theta2_min", "theta2_max", "theta2_0"), (0.3, 4.7, 2.5), "m/s2",
+            ("lower bound of theta2 = Fsc/m", "upper bound of theta2", "initial theta2"), min=-_BIG, max=_BIG),
+    bounded(("theta3_min", "theta3_max", "theta3_0"), (-10.0, 10.0, 0.0), "m/s2",
+            ("lower bound of theta3 = d0/m", "upper bound of theta3", "initial theta3"), min=-_BIG, max=_BIG),
+    bounded(("b_min", "b_max", "b_0"), (1.0, 10.0, 5.5), "m/(s2.V)",
+            ("lower bound of b = Kf/m (> 0)", "upper bound of b", "initial b"), min=0.0, open_min=True,
+            max=_BIG),
+)
+_BOXES = {form: tuple(fam[0].family for fam in families)
+          for form, families in (("mass", _MASS_BOX), ("vartheta", _VARTHETA_BOX))}
 _P0 = {"mass": ("P0_m", "P0_B", "P0_Fsc", "P0_d0"), "vartheta": ("P0_vartheta",) * 4}
 
 
@@ -87,36 +105,13 @@ class Estimator(Block):
         Param("lam", 1.0, "", "RLS forgetting factor", min=0.0, open_min=True, max=1.0),
         Param("P_trace_max", 1e9, "", "upper bound on tr P under forgetting", min=0.0, open_min=True, max=1e300),
         # mass form box, initial estimates, covariance (§3.6, §4.2)
-        Param("m_l", 3.2, "kg", "lower mass bound (also clips m*)", min=0.0, open_min=True, max=1e4),
-        Param("m_u", 12.4, "kg", "upper mass bound (also clips m*)", min=0.0, open_min=True, max=1e4),
-        Param("B_min", 6.7, "N.s/m", "lower bound of B", min=-_BIG, max=_BIG),
-        Param("B_max", 67.0, "N.s/m", "upper bound of B", min=-_BIG, max=_BIG),
-        Param("Fsc_min", 1.0, "N", "lower bound of Fsc", min=-_BIG, max=_BIG),
-        Param("Fsc_max", 16.0, "N", "upper bound of Fsc", min=-_BIG, max=_BIG),
-        Param("d0_min", -33.0, "N", "lower bound of d0", min=-_BIG, max=_BIG),
-        Param("d0_max", 33.0, "N", "upper bound of d0", min=-_BIG, max=_BIG),
-        Param("m_0", 7.8, "kg", "initial mass estimate ((m_l + m_u)/2 for the default range)", min=0.0,
-              open_min=True, max=1e4),
-        Param("B_0", 30.0, "N.s/m", "initial B estimate", min=-_BIG, max=_BIG),
-        Param("Fsc_0", 5.0, "N", "initial Fsc estimate", min=-_BIG, max=_BIG),
-        Param("d0_0", 0.0, "N", "initial d0 estimate", min=-_BIG, max=_BIG),
+        *box(*_MASS_BOX),
         Param("P0_m", 1.0, "", "initial covariance of m", min=0.0, open_min=True, max=1e12),
         Param("P0_B", 1e3, "", "initial covariance of B", min=0.0, open_min=True, max=1e12),
         Param("P0_Fsc", 1e2, "", "initial covariance of Fsc", min=0.0, open_min=True, max=1e12),
         Param("P0_d0", 1e2, "", "initial covariance of d0", min=0.0, open_min=True, max=1e12),
         # vartheta form (§1.5, §3.7)
-        Param("theta1_min", 2.0, "1/s", "lower bound of theta1 = B/m", min=-_BIG, max=_BIG),
-        Param("theta1_max", 20.0, "1/s", "upper bound of theta1", min=-_BIG, max=_BIG),
-        Param("theta2_min", 0.3, "m/s2", "lower bound of theta2 = Fsc/m", min=-_BIG, max=_BIG),
-        Param("theta2_max", 4.7, "m/s2", "upper bound of theta2", min=-_BIG, max=_BIG),
-        Param("theta3_min", -10.0, "m/s2", "lower bound of theta3 = d0/m", min=-_BIG, max=_BIG),
-        Param("theta3_max", 10.0, "m/s2", "upper bound of theta3", min=-_BIG, max=_BIG),
-        Param("b_min", 1.0, "m/(s2.V)", "lower bound of b = Kf/m (> 0)", min=0.0, open_min=True, max=_BIG),
-        Param("b_max", 10.0, "m/(s2.V)", "upper bound of b", min=0.0, open_min=True, max=_BIG),
-        Param("theta1_0", 11.0, "1/s", "initial theta1", min=-_BIG, max=_BIG),
-        Param("theta2_0", 2.5, "m/s2", "initial theta2", min=-_BIG, max=_BIG),
-        Param("theta3_0", 0.0, "m/s2", "initial theta3", min=-_BIG, max=_BIG),
-        Param("b_0", 5.5, "m/(s2.V)", "initial b", min=0.0, open_min=True, max=_BIG),
+        *box(*_VARTHETA_BOX),
         Param("P0_vartheta", 10.0, "", "initial covariance (all four vartheta components)", min=0.0,
               open_min=True, max=1e12),
         # gradient (§4.1, §3.7)
@@ -178,12 +173,6 @@ class Estimator(Block):
     VARIABLE_STEP = False  # the Tustin filters are discretized once, at the first step
 
     def validate(self, p: dict) -> None:
-        for lo_name, hi_name, x0_name in _BOXES["mass"] + _BOXES["vartheta"]:
-            lo, hi, x0 = p[lo_name], p[hi_name], p[x0_name]
-            if not lo < hi:
-                raise ParameterError(hi_name, hi, f"> {lo_name} = {lo:g}")
-            if not lo <= x0 <= hi:
-                raise ParameterError(x0_name, x0, f"within [{lo_name}, {hi_name}] = [{lo:g}, {hi:g}]")
         if p["method"] == "gradient" and p["gradient_source"] == "tracking" and p["form"] != "vartheta":
             raise ParameterError("gradient_source", "tracking", "'prediction' unless form = 'vartheta' (the "
                                  "DARC regressor of §3.7 exists only in the vartheta form)")
@@ -196,9 +185,9 @@ class Estimator(Block):
         cfg = c._asdict()
         self._mass = c.form == "mass"
         box = _BOXES[c.form]
-        theta0 = [cfg[b[2]] for b in box]
-        lo = [cfg[b[0]] for b in box]
-        hi = [cfg[b[1]] for b in box]
+        theta0 = [cfg[f.initial] for f in box]
+        lo = [cfg[f.lower] for f in box]
+        hi = [cfg[f.upper] for f in box]
         p0 = [cfg[n] for n in _P0[c.form]]
         self._rls = self._grad = self._dl = None
         if c.method == "gradient":

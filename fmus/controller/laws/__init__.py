@@ -1,22 +1,41 @@
 """Control laws of the controller block, one module per law; ``LAWS`` maps the ``law`` parameter to it.
 
 Interface of a law (see :class:`Law`): parameters ``PARAMS`` (unprefixed; the controller exposes them as
-``<law>.<name>``), ``reset()`` and ``update(io, h) -> u_c``. ``io`` is the controller block: the law reads
-the sample (``io.x_meas``, ``io.v_meas`` — the velocity the controller uses —, ``io.x_d``, ``io.v_d``,
-``io.a_d`` and the estimator inputs) and may write the diagnostic outputs (``io.z1``, ``io.z2``,
+``<law>.<name>``), the diagnostic outputs ``OUTPUTS`` it writes, ``design(params, common, h)`` (its GUUB
+design report, or None), ``reset()`` and ``update(io, h) -> u_c``. ``io`` is the controller block: the
+law reads the sample (``io.x_meas``, ``io.v_meas`` — the velocity the controller uses —, ``io.x_d``,
+``io.v_d``, ``io.a_d`` and the estimator inputs) and writes its diagnostic outputs (``io.z1``, ``io.z2``,
 ``io.theta_hat_1`` …). It returns the voltage demand before the software limit.
+
+The controller FMU has one variable per diagnostic name, whatever the law, so laws that share a name
+share its :class:`Port` (the ones below).
 """
 from __future__ import annotations
 
-from typing import ClassVar
+from collections.abc import Mapping
+from typing import Any, ClassVar
 
-from fmus.common.block import Param
+from fmus.common.block import Param, Port
+from fmus.controller.design import DesignReport
+
+__all__ = ["LAWS", "Law", "THETA_HAT", "Z1", "Z2"]
+
+Z1 = Port("z1", "m", "position tracking error x_meas - x_d")
+Z2 = Port("z2", "m/s", "second error variable of the law (velocity discrepancy)")
+THETA_HAT = (
+    Port("theta_hat_1", "", "first adapted parameter of the law (law-dependent unit)"),
+    Port("theta_hat_2", "", "second adapted parameter of the law (law-dependent unit)"),
+    Port("theta_hat_3", "", "third adapted parameter of the law (law-dependent unit)"),
+    Port("theta_hat_4", "", "fourth adapted parameter of the law (law-dependent unit)"),
+)
 
 
 class Law:
     NAME: ClassVar[str] = ""
     DESCRIPTION: ClassVar[str] = ""
     PARAMS: ClassVar[tuple[Param, ...]] = ()
+    #: the diagnostic outputs this law writes on the controller
+    OUTPUTS: ClassVar[tuple[Port, ...]] = ()
 
     def __init__(self, cfg: dict, common):
         #: this law's validated parameters, unprefixed names
@@ -27,7 +46,16 @@ class Law:
 
     @classmethod
     def validate(cls, p: dict, common: dict) -> None:
-        """Cross-parameter checks; raise ParameterError naming ``<law>.<param>``."""
+        """Cross-parameter checks beyond the bounded families (which check themselves); raise
+        ParameterError naming ``<law>.<param>``."""
+
+    @classmethod
+    def design(cls, params: Mapping[str, Any], common: Mapping[str, Any],
+               h: float | None = None) -> DesignReport | None:
+        """The law's GUUB design report from its own (unprefixed) parameters and the controller's common
+        ones (``m``, ``Kf``, ``u_limit``), at sampling period ``h`` when given; None for a law without
+        design constraints."""
+        return None
 
     def reset(self) -> None:
         pass

@@ -6,11 +6,14 @@ from the parameters, the controller's m, K_f, u_limit and the design-trajectory 
 """
 from __future__ import annotations
 
-from fmus.common.block import Param, ParameterError
+from collections.abc import Mapping
+from typing import Any
+
+from fmus.common.block import Param, ParameterError, bounded, box
 from fmus.common.friction import smooth_sign
 from fmus.common.saturation import sigma1, sigma1_m1, sigma2, sigma2_l22
-from fmus.controller.design import check_law
-from fmus.controller.laws import Law
+from fmus.controller.design import DesignReport, ch2_report
+from fmus.controller.laws import THETA_HAT, Z1, Z2, Law
 
 
 def sigma_params(L11, L12, k1, L21, k21, k22) -> tuple[Param, ...]:
@@ -28,18 +31,23 @@ def sigma_params(L11, L12, k1, L21, k21, k22) -> tuple[Param, ...]:
     )
 
 
+#: why an initial estimate must lie in its box (added to the error message)
+_PROJECTION = "projection, §2.3"
+
+
 def box_params(gammas, gamma_units=("1/m2", "1/s2", "1/s2")) -> tuple[Param, ...]:
     g1, g2, g3 = gammas
-    return (
-        Param("B_min", 2.0, "1/s", "lower bound of B_m = B/m", min=-1e6, max=1e6),
-        Param("B_max", 20.0, "1/s", "upper bound of B_m", min=-1e6, max=1e6),
-        Param("Fsc_min", 0.3, "m/s2", "lower bound of F_scm = F_sc/m", min=-1e6, max=1e6),
-        Param("Fsc_max", 4.7, "m/s2", "upper bound of F_scm", min=-1e6, max=1e6),
-        Param("d0_min", -10.0, "m/s2", "lower bound of d_0m = d_0/m (canonical + sign)", min=-1e6, max=1e6),
-        Param("d0_max", 10.0, "m/s2", "upper bound of d_0m", min=-1e6, max=1e6),
-        Param("B_0", 11.0, "1/s", "initial estimate of B_m", min=-1e6, max=1e6),
-        Param("Fsc_0", 2.5, "m/s2", "initial estimate of F_scm", min=-1e6, max=1e6),
-        Param("d0_0", 0.0, "m/s2", "initial estimate of d_0m", min=-1e6, max=1e6),
+    return box(
+        bounded(("B_min", "B_max", "B_0"), (2.0, 20.0, 11.0), "1/s",
+                ("lower bound of B_m = B/m", "upper bound of B_m", "initial estimate of B_m"),
+                min=-1e6, max=1e6, note=_PROJECTION),
+        bounded(("Fsc_min", "Fsc_max", "Fsc_0"), (0.3, 4.7, 2.5), "m/s2",
+                ("lower bound of F_scm = F_sc/m", "upper bound of F_scm", "initial estimate of F_scm"),
+                min=-1e6, max=1e6, note=_PROJECTION),
+        bounded(("d0_min", "d0_max", "d0_0"), (-10.0, 10.0, 0.0), "m/s2",
+                ("lower bound of d_0m = d_0/m (canonical + sign)", "upper bound of d_0m",
+                 "initial estimate of d_0m"), min=-1e6, max=1e6, note=_PROJECTION),
+    ) + (
         Param("gamma_B", g1, gamma_units[0], "adaptation rate of B_m", min=0.0, max=1e12),
         Param("gamma_Fsc", g2, gamma_units[1], "adaptation rate of F_scm", min=0.0, max=1e12),
         Param("gamma_d0", g3, gamma_units[2], "adaptation rate of d_0m (acts as the integral gain)", min=0.0,
@@ -57,15 +65,6 @@ DESIGN_PARAMS = (
 )
 
 
-def check_box(p: dict, names=("B", "Fsc", "d0")) -> None:
-    for n in names:
-        lo, hi, x0 = p[f"{n}_min"], p[f"{n}_max"], p[f"{n}_0"]
-        if lo > hi:
-            raise ParameterError(f"{n}_min", lo, f"<= {n}_max = {hi:g}")
-        if not lo <= x0 <= hi:
-            raise ParameterError(f"{n}_0", x0, f"in [{n}_min, {n}_max] = [{lo:g}, {hi:g}] (projection, §2.3)")
-
-
 def check_sigma(p: dict, bounded: bool, M2: float, L22: float) -> None:
     if p["L12"] <= p["L11"]:
         raise ParameterError("L12", p["L12"], f"> L11 = {p['L11']:g} m")
@@ -77,19 +76,26 @@ def check_sigma(p: dict, bounded: bool, M2: float, L22: float) -> None:
 class Ch2Law(Law):
     """Common constants of the known-mass laws; subclasses implement ``update``."""
 
+    OUTPUTS = (Z1, Z2) + THETA_HAT[:3]
+
     @classmethod
-    def design(cls, p: dict, common) -> "DesignReport":  # noqa: F821
-        return check_law(cls.NAME, p, common)
+    def design(cls, params: Mapping[str, Any], common: Mapping[str, Any],
+               h: float | None = None) -> DesignReport:
+        p = params
+        return ch2_report(cls.NAME, k1=p["k1"], L11=p["L11"], L12=p["L12"], L21=p["L21"], k21=p["k21"],
+                          k22=p["k22"], theta_min=(p["B_min"], p["Fsc_min"], p["d0_min"]),
+                          theta_max=(p["B_max"], p["Fsc_max"], p["d0_max"]), v_d_max=p["v_d_max"],
+                          a_d_max=p["a_d_max"], u_bd=common["Kf"] * common["u_limit"] / common["m"],
+                          h=p["h_design"], M2=p["M2"])
 
     @classmethod
     def validate(cls, p: dict, common: dict) -> None:
-        check_box(p)
         rep = cls.design(p, common)
         check_sigma(p, p["bounded_sigma2"], rep.derived["M2"], rep.derived["L22"])
 
     def reset(self) -> None:
         p = self.p
-        rep = self.design(p, self.common)
+        rep = self.design(p, vars(self.common))
         self.report = rep
         self.M1 = sigma1_m1(p["k1"], p["L11"], p["L12"])
         self.M2 = rep.derived["M2"]

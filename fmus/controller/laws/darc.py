@@ -10,7 +10,8 @@ limit (the input that actually acts). Without it (default) u_c = (m/K_f) u_n wit
 Parameter defaults = §3.4 SARC set = §3.7 DARC set (Gamma = diag(200, 200, 3e4[, 200]), §1.5 box and
 initial values). Diagnostics: theta_hat_1..3 = [B_m, F_scm, d_0m], theta_hat_4 = b_hat (adapt_b) or K_f/m.
 """
-from fmus.common.block import Param, ParameterError
+from fmus.common.block import Param, bounded
+from fmus.controller.laws import THETA_HAT
 from fmus.controller.laws._ch2 import DESIGN_PARAMS, Ch2Law, box_params, sigma_params
 
 
@@ -22,20 +23,12 @@ class Darc(Ch2Law):
         Param("regressor", "full", description="velocity in the regressor: measured x2m (full, (2.7)) or "
               "alpha1 (bounded, §3.7)", choices=("full", "bounded")),
         Param("adapt_b", False, "", "adapt the input gain b = K_f/m (certainty equivalence, §3.7)"),
-        Param("b_min", 1.0, "m/(s2.V)", "lower bound of b (keeps 1/b_hat finite)", min=0.0, open_min=True,
-              max=1e6),
-        Param("b_max", 10.0, "m/(s2.V)", "upper bound of b", min=0.0, open_min=True, max=1e6),
-        Param("b_0", 5.5, "m/(s2.V)", "initial estimate of b", min=0.0, open_min=True, max=1e6),
+        *bounded(("b_min", "b_max", "b_0"), (1.0, 10.0, 5.5), "m/(s2.V)",
+                 ("lower bound of b (keeps 1/b_hat finite)", "upper bound of b", "initial estimate of b"),
+                 min=0.0, open_min=True, max=1e6),
         Param("gamma_b", 200.0, "1/(s2.V2)", "adaptation rate of b", min=0.0, max=1e12),
     ))
-
-    @classmethod
-    def validate(cls, p: dict, common: dict) -> None:
-        super().validate(p, common)
-        if p["b_min"] > p["b_max"]:
-            raise ParameterError("b_min", p["b_min"], f"<= b_max = {p['b_max']:g}")
-        if not p["b_min"] <= p["b_0"] <= p["b_max"]:
-            raise ParameterError("b_0", p["b_0"], f"in [b_min, b_max] = [{p['b_min']:g}, {p['b_max']:g}]")
+    OUTPUTS = Ch2Law.OUTPUTS + THETA_HAT[3:]
 
     def reset(self) -> None:
         super().reset()

@@ -15,10 +15,13 @@ k_s h / m_n > 1 (the ZOH pole of the p-loop leaves the unit circle near there).
 
 Diagnostics: z1 = e, z2 = p, theta_hat_1..4, f_hat (V), zf_hat1, zf_hat2.
 """
-from fmus.common.block import Param, ParameterError
+from collections.abc import Mapping
+from typing import Any
+
+from fmus.common.block import Param, Port, bounded, box
 from fmus.common.friction import stribeck_g
-from fmus.controller.design import check_law
-from fmus.controller.laws import Law
+from fmus.controller.design import DesignReport, lugre_report
+from fmus.controller.laws import THETA_HAT, Z1, Z2, Law
 
 
 class LugreArc(Law):
@@ -40,33 +43,34 @@ class LugreArc(Law):
               open_min=True, max=10.0),
         Param("gamma_z1", 1.0, "", "correction gain of observer 1", min=0.0, max=1e9),
         Param("gamma_z2", 1.0, "s", "correction gain of observer 2", min=0.0, max=1e9),
-        Param("th1_min", 0.0, "V/m", "lower bound of theta1 = sigma0", min=-1e9, max=1e9),
-        Param("th1_max", 20.0, "V/m", "upper bound of theta1", min=-1e9, max=1e9),
-        Param("th2_min", 0.0, "V.s/m", "lower bound of theta2 = sigma1 rho", min=-1e9, max=1e9),
-        Param("th2_max", 0.05, "V.s/m", "upper bound of theta2", min=-1e9, max=1e9),
-        Param("th3_min", 0.0, "V.s/m", "lower bound of theta3 = sigma1 + alpha2", min=-1e9, max=1e9),
-        Param("th3_max", 0.2, "V.s/m", "upper bound of theta3", min=-1e9, max=1e9),
-        Param("th1_0", 5.0, "V/m", "initial theta1", min=-1e9, max=1e9),
-        Param("th2_0", 0.02, "V.s/m", "initial theta2", min=-1e9, max=1e9),
-        Param("th3_0", 0.05, "V.s/m", "initial theta3", min=-1e9, max=1e9),
+        *box(bounded(("th1_min", "th1_max", "th1_0"), (0.0, 20.0, 5.0), "V/m",
+                     ("lower bound of theta1 = sigma0", "upper bound of theta1", "initial theta1"),
+                     min=-1e9, max=1e9),
+             bounded(("th2_min", "th2_max", "th2_0"), (0.0, 0.05, 0.02), "V.s/m",
+                     ("lower bound of theta2 = sigma1 rho", "upper bound of theta2", "initial theta2"),
+                     min=-1e9, max=1e9),
+             bounded(("th3_min", "th3_max", "th3_0"), (0.0, 0.2, 0.05), "V.s/m",
+                     ("lower bound of theta3 = sigma1 + alpha2", "upper bound of theta3", "initial theta3"),
+                     min=-1e9, max=1e9)),
         Param("gamma1", 2000.0, "V/m3", "adaptation rate of theta1 (set 2: 1e5)", min=0.0, max=1e15),
         Param("gamma2", 200.0, "V.s2/m3", "adaptation rate of theta2 (set 2: 100)", min=0.0, max=1e15),
         Param("gamma3", 100.0, "V.s2/m3", "adaptation rate of theta3 (set 2: 500)", min=0.0, max=1e15),
         Param("use_d0", False, "", "add theta4 = d0 (second design, §3.8.5)"),
-        Param("th4_min", -0.1, "V", "lower bound of theta4 = d0 (PROPOSED)", min=-1e9, max=1e9),
-        Param("th4_max", 0.1, "V", "upper bound of theta4", min=-1e9, max=1e9),
-        Param("th4_0", 0.0, "V", "initial theta4", min=-1e9, max=1e9),
+        *bounded(("th4_min", "th4_max", "th4_0"), (-0.1, 0.1, 0.0), "V",
+                 ("lower bound of theta4 = d0 (PROPOSED)", "upper bound of theta4", "initial theta4"),
+                 min=-1e9, max=1e9),
         Param("gamma4", 1.5e5, "V/m", "adaptation rate of theta4", min=0.0, max=1e15),
+    )
+    OUTPUTS = (Z1, Z2) + THETA_HAT + (
+        Port("f_hat", "N", "friction-force estimate (LuGre ARC)"),
+        Port("zf_hat1", "m", "first bristle-state observer (LuGre ARC)"),
+        Port("zf_hat2", "m", "second bristle-state observer (LuGre ARC)"),
     )
 
     @classmethod
-    def validate(cls, p: dict, common: dict) -> None:
-        for j in (1, 2, 3, 4):
-            lo, hi, x0 = p[f"th{j}_min"], p[f"th{j}_max"], p[f"th{j}_0"]
-            if lo > hi:
-                raise ParameterError(f"th{j}_min", lo, f"<= th{j}_max = {hi:g}")
-            if not lo <= x0 <= hi:
-                raise ParameterError(f"th{j}_0", x0, f"in [th{j}_min, th{j}_max] = [{lo:g}, {hi:g}]")
+    def design(cls, params: Mapping[str, Any], common: Mapping[str, Any],
+               h: float | None = None) -> DesignReport:
+        return lugre_report(m_n=common["m"] / common["Kf"], k_s=params["k_s"], h=h)
 
     def reset(self) -> None:
         p = self.p
@@ -117,6 +121,6 @@ class LugreArc(Law):
         return u
 
     def warnings(self, h: float) -> list[str]:
-        rep = check_law(self.NAME, self.p, self.common, h)
+        rep = self.design(self.p, vars(self.common), h)
         return [f"lugre_arc: k_s T / m = {c.lhs:.3g} > 1 at T = {h:g} s: the sampled p-loop has little or no "
                 f"stability margin (spec §3.8.6; use a smaller communication step)" for c in rep.failed()]

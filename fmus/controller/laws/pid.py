@@ -5,7 +5,7 @@ plus an integrator pole). No feedforward and, by default, no anti-windup: the wi
 strike is the behaviour the thesis reports.
 """
 from fmus.common.block import Param
-from fmus.controller.laws import Law
+from fmus.controller.laws import Z1, Z2, Law
 
 
 class Pid(Law):
@@ -17,6 +17,7 @@ class Pid(Law):
         Param("Kd", 1150.0, "1/s", "derivative gain on the normalized input", min=0.0, max=1e9),
         Param("anti_windup", False, "", "stop integrating while the output is saturated outward"),
     )
+    OUTPUTS = (Z1, Z2)
 
     def reset(self) -> None:
         self.integral = 0.0

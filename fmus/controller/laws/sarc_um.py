@@ -22,28 +22,32 @@ thesis' instantaneous switch. A later fall of m_star_valid does not switch back.
 Diagnostics: theta_hat_1..3 = the estimator's [B, F_sc, d0] used, theta_hat_4 = dl_hat, m_used = m_c,
 stage = 1 or 2. ``reports`` holds the stage design reports (a3)–(d3), then (a4)–(d4).
 """
-from fmus.common.block import Param, ParameterError
+from collections.abc import Mapping
+from typing import Any
+
+from fmus.common.block import Param, ParameterError, bounded
 from fmus.common.friction import smooth_sign
 from fmus.common.saturation import sigma1, sigma2
-from fmus.controller.design import Ch3Box, design_ch3
-from fmus.controller.laws import Law
+from fmus.controller.design import Ch3Box, DesignReport, design_ch3
+from fmus.controller.laws import THETA_HAT, Z1, Z2, Law
 
 
 class SarcUm(Law):
     NAME = "sarc_um"
     DESCRIPTION = "SARC with unknown mass: RLS + batch mass estimate, gain switch (spec §3.6)"
     PARAMS = (
-        Param("m_l", 1.0, "kg", "lower mass bound m_l", min=0.0, open_min=True, max=1e4),
-        Param("m_u", 4.0, "kg", "upper mass bound m_u (stage-1 design mass)", min=0.0, open_min=True, max=1e4),
-        Param("B_min", 6.7, "N.s/m", "lower bound of B (box for the estimator and u_abd)", min=-1e6, max=1e6),
-        Param("B_max", 67.0, "N.s/m", "upper bound of B", min=-1e6, max=1e6),
-        Param("Fsc_min", 1.0, "N", "lower bound of F_sc", min=-1e6, max=1e6),
-        Param("Fsc_max", 16.0, "N", "upper bound of F_sc", min=-1e6, max=1e6),
-        Param("d0_min", -33.0, "N", "lower bound of d0 (canonical + sign)", min=-1e6, max=1e6),
-        Param("d0_max", 33.0, "N", "upper bound of d0", min=-1e6, max=1e6),
-        Param("dl_min", -10.0, "N", "lower bound of the directly adapted d_l", min=-1e6, max=1e6),
-        Param("dl_max", 10.0, "N", "upper bound of d_l", min=-1e6, max=1e6),
-        Param("dl_0", 0.0, "N", "initial dl_hat", min=-1e6, max=1e6),
+        *bounded(("m_l", "m_u"), (1.0, 4.0), "kg",
+                 ("lower mass bound m_l", "upper mass bound m_u (stage-1 design mass)"), min=0.0, open_min=True,
+                 max=1e4),
+        *bounded(("B_min", "B_max"), (6.7, 67.0), "N.s/m",
+                 ("lower bound of B (box for the estimator and u_abd)", "upper bound of B"), min=-1e6, max=1e6),
+        *bounded(("Fsc_min", "Fsc_max"), (1.0, 16.0), "N", ("lower bound of F_sc", "upper bound of F_sc"),
+                 min=-1e6, max=1e6),
+        *bounded(("d0_min", "d0_max"), (-33.0, 33.0), "N",
+                 ("lower bound of d0 (canonical + sign)", "upper bound of d0"), min=-1e6, max=1e6),
+        *bounded(("dl_min", "dl_max", "dl_0"), (-10.0, 10.0, 0.0), "N",
+                 ("lower bound of the directly adapted d_l", "upper bound of d_l", "initial dl_hat"),
+                 min=-1e6, max=1e6),
         Param("gamma_dl", 2e5, "N/m", "adaptation rate of dl_hat (3.28)", min=0.0, max=1e12),
         Param("h_design", 10.0, "N", "uncertainty bound used by the gain design rule (spec §2.5, §3.6)",
               min=0.0, max=1e6),
@@ -54,28 +58,33 @@ class SarcUm(Law):
         Param("a_d_max", 12.0, "m/s2", "design-trajectory acceleration limit used in u_abd", min=0.0, max=1e6),
         Param("bounded_sigma2", False, "", "use the bounded sigma2 instead of the unbounded variant"),
     )
+    #: besides these, the law sets the controller's own m_used and stage
+    OUTPUTS = (Z1, Z2) + THETA_HAT
 
     @classmethod
     def validate(cls, p: dict, common: dict) -> None:
-        if p["m_l"] > p["m_u"]:
-            raise ParameterError("m_l", p["m_l"], f"<= m_u = {p['m_u']:g} kg")
         if p["L12"] <= p["L11"]:
             raise ParameterError("L12", p["L12"], f"> L11 = {p['L11']:g} m")
-        for n in ("B", "Fsc", "d0", "dl"):
-            if p[f"{n}_min"] > p[f"{n}_max"]:
-                raise ParameterError(f"{n}_min", p[f"{n}_min"], f"<= {n}_max = {p[f'{n}_max']:g}")
-        if not p["dl_min"] <= p["dl_0"] <= p["dl_max"]:
-            raise ParameterError("dl_0", p["dl_0"], f"in [dl_min, dl_max] = [{p['dl_min']:g}, {p['dl_max']:g}] N")
 
-    def _box(self) -> Ch3Box:
-        p = self.p
+    @staticmethod
+    def _box(p: Mapping[str, Any]) -> Ch3Box:
         return Ch3Box(p["B_max"], p["Fsc_max"], max(abs(p["d0_min"]), abs(p["d0_max"])),
                       max(abs(p["dl_min"]), abs(p["dl_max"])))
+
+    @classmethod
+    def design(cls, params: Mapping[str, Any], common: Mapping[str, Any],
+               h: float | None = None) -> DesignReport:
+        """The stage-1 report: the §3.6 gain design for m_d = m_u."""
+        p = params
+        _, rep = design_ch3(p["m_u"], u_bd=common["Kf"] * common["u_limit"], v_d_max=p["v_d_max"],
+                            a_d_max=p["a_d_max"], box=cls._box(p), h_design=p["h_design"], stage=1,
+                            L11=p["L11"], L12=p["L12"])
+        return rep
 
     def _design(self, m_d: float, stage: int):
         p = self.p
         g, rep = design_ch3(m_d, u_bd=self.common.Kf * self.common.u_limit, v_d_max=p["v_d_max"],
-                            a_d_max=p["a_d_max"], box=self._box(), h_design=p["h_design"], stage=stage,
+                            a_d_max=p["a_d_max"], box=self._box(p), h_design=p["h_design"], stage=stage,
                             L11=p["L11"], L12=p["L12"])
         self.gains = g
         self.reports.append(rep)
