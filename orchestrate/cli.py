@@ -128,45 +128,9 @@ def _cmd_report(args) -> int:
     return 0
 
 
-def design_report(scen, overrides: dict | None = None, h: float | None = None):
-    """The controller's GUUB design check for a scenario, with the trajectory's own limits.
-
-    Returns (report or None, notes). The controller FMU runs the same check with its own
-    ``<law>.v_d_max``/``a_d_max``; a note says when those differ from the trajectory's limits.
-    """
-    from fmus.controller.block import COMMON, Controller
-    from fmus.controller.design import check_law
-    from fmus.controller.laws import LAWS
-    from fmus.trajectory.profiles import Trajectory
-
-    system = scen.system()
-    merged = scen.with_parameters(overrides or {}).parameters
-    values = {}
-    for name in ("controller", "trajectory"):
-        try:
-            comp = system.component(name)
-        except KeyError:
-            raise ConfigurationError([f"scenario {scen.name}: no component '{name}' to design for"]) from None
-        values[name] = {**comp.parameters, **merged.get(name, {})}
-    ctrl = Controller(**values["controller"])
-    cfg = ctrl.cfg._asdict()
-    law = LAWS[cfg["law"]]
-    own = {p.name: cfg[f"{law.NAME}__{p.name}"] for p in law.PARAMS}
-    common = {p.name: cfg[p.name] for p in COMMON}
-    notes = []
-    traj = Trajectory(**values["trajectory"])
-    v_max, a_max = traj.limits()
-    if "v_d_max" in own:
-        if (own["v_d_max"], own["a_d_max"]) != (v_max, a_max):
-            notes.append(f"the law's design limits ({law.NAME}.v_d_max = {own['v_d_max']:g} m/s, a_d_max = "
-                         f"{own['a_d_max']:g} m/s2) differ from the trajectory's ({v_max:g} m/s, {a_max:g} m/s2); "
-                         "the check below uses the trajectory's, the controller FMU uses its own")
-        own = {**own, "v_d_max": v_max, "a_d_max": a_max}
-    return check_law(law.NAME, own, common, h=h), notes
-
-
 def _cmd_design(args) -> int:
     from orchestrate import scenario
+    from orchestrate.design import design_report
 
     scen = scenario.load(args.scenario)
     rep, notes = design_report(scen, parse_set(args.set), h=scen.step_size)
@@ -183,12 +147,12 @@ def _cmd_design(args) -> int:
 
 
 def _cmd_identify(args) -> int:
-    from orchestrate import identify
+    from orchestrate.identify import experiments
 
     parts = tuple(args.only) if args.only else ("ch4", "lugre")
     out = args.out or Path("runs") / "identify"
-    result = identify.run(out, backend=args.backend, fmu_dir=args.fmu_dir, parts=parts)
-    print(identify.table(result))
+    result = experiments.run(out, backend=args.backend, fmu_dir=args.fmu_dir, parts=parts)
+    print(experiments.table(result))
     print(f"saved {out / 'identify.json'}")
     return 0
 

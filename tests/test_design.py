@@ -140,3 +140,16 @@ def test_lugre_sampling_warning():
     c2 = Controller(**ch5, **{"lugre_arc.k_s": 800.0})
     c2.initialize(0.0)
     assert "2.17" in c2.init_warnings(4e-4)[0]
+
+
+def test_scenario_design_report_uses_the_trajectorys_limits():
+    from orchestrate import scenario
+    from orchestrate.design import design_report
+
+    rep, notes = design_report(scenario.load("ch2-p2p-sarc"), h=1 / 2500)
+    assert rep.law == "sarc" and rep.ok and notes == []
+    rep, notes = design_report(scenario.load("ch3-steplike-mass-a"))
+    assert rep.law == "sarc_um stage 1" and len(notes) == 1 and "sarc_um.v_d_max = 0.8 m/s" in notes[0]
+    rep, _ = design_report(scenario.load("ch2-p2p-sarc"), {"controller": {"u_limit": 4.0}})
+    assert "(c1)" in [c.id for c in rep.failed()]
+    assert design_report(scenario.load("ch2-p2p-pid")) == (None, [])

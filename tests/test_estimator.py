@@ -3,16 +3,18 @@ from __future__ import annotations
 
 import math
 import random
+import zipfile
 
 import numpy as np
 import pytest
 
 from fmus.common.block import ParameterError
 from fmus.controller.block import Controller
-from fmus.estimator import identification as idf
+from orchestrate.identify import procedures as idf
 from fmus.estimator.block import Estimator
 from fmus.estimator.methods.batch_mass import BatchMass
 from fmus.estimator.methods.rls import Rls
+from fmus.estimator.regressors import FilteredRegressors
 from fmus.plant.model import LinearMotor
 from fmus.trajectory.profiles import Trajectory
 
@@ -207,15 +209,30 @@ def test_parameter_validation(params, name):
     assert err.value.name == name
 
 
+def test_parameter_family_messages_name_the_range():
+    with pytest.raises(ParameterError, match=r"'m_0' = 20.0 is invalid: allowed within \[m_l, m_u\] = "
+                                             r"\[3.2, 12.4\] kg"):
+        Estimator(m_0=20.0)
+    with pytest.raises(ParameterError, match=r"'B_max' = 67.0 is invalid: allowed > B_min = 70 N.s/m"):
+        Estimator(B_min=70.0)
+
+
 def test_regressors_pair_with_previous_command():
     """A command given at sample k must not reach the regression before sample k+1 (§0.4 item 6)."""
-    e = Estimator(gating=False, batch_mode="off")
-    e.initialize(0.0)
-    e.u, e.x_meas = 5.0, 0.0
-    e.step(0.0, H)
-    assert e._filters[3].y == 0.0
-    e.step(H, H)
-    assert e._filters[3].y > 0.0
+    reg = FilteredRegressors(2.0 * math.pi * 30.0, 0.707, H)
+    assert reg.step(0.0, 5.0, H)[-1] == 0.0     # u_f(0) filters u(-1) = 0
+    assert reg.step(0.0, 0.0, H)[-1] > 0.0      # u(0) = 5 arrives at sample 1
+    eps = []
+    for u0 in (5.0, 0.0):
+        e = Estimator(gating=False, batch_mode="off")
+        e.initialize(0.0)
+        e.u, e.x_meas = u0, 0.0
+        e.step(0.0, H)
+        e.u = 0.0
+        first = e.eps
+        e.step(H, H)
+        eps.append((first, e.eps))
+    assert eps[0][0] == eps[1][0] and eps[0][1] != eps[1][1]
 
 
 # --- batch mass m* --------------------------------------------------------------------------------
@@ -289,6 +306,10 @@ def test_estimator_fmu_builds_validates_and_runs(tmp_path):
 
     (path,) = build(tmp_path, ["Estimator"])
     assert validate_fmu(str(path)) == []
+    with zipfile.ZipFile(path) as z:
+        shipped = z.namelist()
+    assert any(n.endswith("fmus/estimator/regressors.py") for n in shipped)
+    assert not [n for n in shipped if "identif" in n or "orchestrate" in n]
     u, x = open_loop(1e-6, 1.0)
     t = np.arange(len(u)) * H
     sig = np.zeros(len(t), dtype=[("time", float), ("u", float), ("x_meas", float), ("v_d", float),

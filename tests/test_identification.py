@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fmus.estimator import identification as idf
+from orchestrate.identify import procedures as idf
 from fmus.plant.model import LinearMotor
 
 H = idf.H

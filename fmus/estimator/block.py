@@ -8,7 +8,8 @@ Per sample k (spec §0.4, §4.2–§4.4):
   u_cmd(k-1) acts). ``u`` must be the command after the software limit (u_cmd), never the amplifier
   voltage;
 * every regressor signal goes through the same low-pass H_f1 (state-space Tustin, giving x2f and the
-  pseudo-acceleration dx2f without a second difference), :mod:`fmus.common.filters`.
+  pseudo-acceleration dx2f without a second difference); this chain, :mod:`fmus.estimator.regressors`,
+  is also the one the offline identification fits.
 
 Two parameterizations (``form``):
 
@@ -48,12 +49,13 @@ from __future__ import annotations
 import math
 
 from fmus.common.block import Block, Param, ParameterError, Port, bounded, box
-from fmus.common.filters import LowPass2
-from fmus.common.friction import smooth_sign
 from fmus.estimator.methods.batch_mass import BatchMass
 from fmus.estimator.methods.diarc import DirectConstant
 from fmus.estimator.methods.gradient import Gradient
 from fmus.estimator.methods.rls import Rls
+from fmus.estimator.regressors import FilteredRegressors
+
+__all__ = ["Estimator"]
 
 _BIG = 1e6
 
@@ -207,10 +209,8 @@ class Estimator(Block):
         else:
             self._active = {k: (0, 1, 2, 3) for k in ((False, False), (True, False), (False, True), (True, True))}
         self._phi = [0.0, 0.0, 0.0, 0.0]
-        self._filters = None  # built on the first step, when h is known
+        self._regressors = None  # built on the first step, when h is known
         self._h = None
-        self._x_prev = None
-        self._u_prev = 0.0
         self._batch = None
         self._t_moving = -math.inf
         self.dl_hat = 0.0
@@ -225,30 +225,19 @@ class Estimator(Block):
         c = self.cfg
         self._h = h
         self._consts = (c.Kf, c.gate_v, c.gate_a, c.auto_holdover)
-        self._filters = tuple(LowPass2(c.omega_f, c.zeta_f, h) for _ in range(4))
+        self._regressors = FilteredRegressors(c.omega_f, c.zeta_f, h)
         self._batch = BatchMass(c.batch_mode, c.N, c.m_l, c.m_u, c.tau_f, h, c.cond_max, c.auto_energy_a,
                                 c.auto_energy_v, c.auto_info_min, c.auto_settle_tol, c.auto_settle_window,
                                 c.auto_stride, c.auto_balance)
 
     def step(self, t: float, h: float) -> None:
-        if self._filters is None:
+        if self._regressors is None:
             self._start(h)
         elif abs(h - self._h) > 1e-9 * self._h:
             raise ValueError(f"communication step h = {h!r} s differs from the first step {self._h!r} s; the "
                              "estimator's discrete filters assume a fixed step")
         Kf, gate_v, gate_a, holdover = self._consts
-        x = self.x_meas
-        v = 0.0 if self._x_prev is None else (x - self._x_prev) / h
-        self._x_prev = x
-        u_prev = self._u_prev
-        self._u_prev = self.u
-        sf = smooth_sign(v)
-        f_v, f_s, f_1, f_u = self._filters
-        f_v.step(v)
-        vf, af = f_v.y, f_v.dy
-        sff = f_s.step(sf)
-        one = f_1.step(1.0)
-        uf = f_u.step(u_prev)
+        v, sf, vf, af, sff, one, uf = self._regressors.step(self.x_meas, self.u, h)
         phi = self._phi
         if self._mass:
             phi[0], phi[1], phi[2], phi[3] = af, vf, sff, -one

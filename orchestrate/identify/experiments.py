@@ -15,8 +15,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from fmus.estimator import identification as ident
 from fmus.plant.model import LinearMotor
+from orchestrate.identify import procedures as ident
+
+__all__ = ["FmuPlant", "LOAD_KG", "LUGRE_PLANT", "run", "table"]
 
 LOAD_KG = 9.06
 #: the nm stage of spec §1.4 for the LuGre procedure (the plant's physical LuGre defaults)

@@ -1,4 +1,4 @@
-"""Offline identification cores: the Chapter-4 least-squares procedure (§4.5) and the LuGre procedure (§4.6).
+"""Offline identification procedures: the Chapter-4 least squares (§4.5) and the LuGre procedure (§4.6).
 
 The plant is driven in-process, one communication step at a time, through a *stepper*: a callable
 ``step(u) -> x_meas`` that holds the voltage ``u`` over one step and returns the measurement at the end
@@ -7,7 +7,9 @@ parameters); anything else with that signature (e.g. a wrapper around the plant 
 Procedures that need several fresh experiments take a *factory* ``() -> (step, x_meas0)``.
 
 numpy only (no scipy): the fits are linear least squares, plus a one-dimensional search over the Stribeck
-velocity for the static LuGre curve.
+velocity for the static LuGre curve. The filtered regressors are those of the online estimator
+(:mod:`fmus.estimator.regressors`), so offline and online fits see the same signals. Host side only: no
+FMU ships this module.
 """
 from __future__ import annotations
 
@@ -16,9 +18,13 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from fmus.common.filters import LowPass2
-from fmus.common.friction import smooth_sign
+from fmus.estimator.regressors import FilteredRegressors
 from fmus.plant.model import LinearMotor
+
+__all__ = ["Factory", "H", "OMEGA_F", "SQUARE_WAVES", "Stepper", "ZETA_F", "chapter4", "factory",
+           "filtered_regressors", "fit_stribeck", "identify_record", "ls_fit", "lugre", "physical",
+           "presliding_step", "record_open_loop", "speed_grid", "square_wave", "static_lugre", "stepper",
+           "velocity_friction_curve"]
 
 H = 1.0 / 2500.0
 OMEGA_F = 2.0 * math.pi * 30.0
@@ -85,24 +91,16 @@ def filtered_regressors(u: np.ndarray, x_meas: np.ndarray, h: float = H, omega_f
     """(Phi_f, u_f): columns [xdd_f, xd_f, S_f(xd)_f, 1_f] and the filtered input, sample by sample.
 
     xd = backward difference of x_meas; every column passes through the same H_f1 (xdd_f is its
-    pseudo-derivative output); the input paired with sample k is u(k-1) (§0.4 item 6).
+    pseudo-derivative output); the input paired with sample k is u(k-1) (§0.4 item 6). The chain is the
+    estimator's, :class:`~fmus.estimator.regressors.FilteredRegressors`.
     """
     n = len(u)
-    fv, fs, f1, fu = (LowPass2(omega_f, zeta_f, h) for _ in range(4))
+    reg = FilteredRegressors(omega_f, zeta_f, h)
     phi = np.empty((n, 4))
     uf = np.empty(n)
-    x_prev = None
-    u_prev = 0.0
     for k in range(n):
-        x = float(x_meas[k])
-        v = 0.0 if x_prev is None else (x - x_prev) / h
-        x_prev = x
-        fv.step(v)
-        phi[k, 0], phi[k, 1] = fv.dy, fv.y
-        phi[k, 2] = fs.step(smooth_sign(v))
-        phi[k, 3] = f1.step(1.0)
-        uf[k] = fu.step(u_prev)
-        u_prev = float(u[k])
+        _, _, vf, af, sff, one, uf[k] = reg.step(float(x_meas[k]), float(u[k]), h)
+        phi[k] = af, vf, sff, one
     return phi, uf
 
 
