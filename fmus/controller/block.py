@@ -7,12 +7,14 @@ held by the plant over [t_k, t_k+1).
 Parameters and outputs: the common ones below, then every law's own (``<law>.<name>`` parameters; the
 diagnostic outputs the laws declare, one variable per name), so one FMU serves every law.
 
-``guub_check`` (spec §2.5): the law's GUUB design constraints (its ``design()``) are advisory by default — ``init_warnings(h)`` lists failures (and sampling caveats) for the FMI logger —
-or, with ``strict``, a failure refuses the parameter set, naming the constraint and its values.
+``guub_check`` (spec §2.5): the law's GUUB design constraints (its ``design()``) are advisory by default
+— ``init_warnings(h)`` lists failures (and sampling caveats) for the FMI logger — or, with ``strict``, a
+failure refuses the parameter set, naming the constraint and its values.
 """
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable
 from types import SimpleNamespace
 
 from fmus.common.block import Block, Param, ParameterError, Port, check_families
@@ -37,7 +39,7 @@ def _prefixed(law: type[Law]) -> tuple[Param, ...]:
     return tuple(dataclasses.replace(p, name=f"{law.NAME}.{p.name}", family=None) for p in law.PARAMS)
 
 
-def _diagnostics(laws) -> tuple[Port, ...]:
+def _diagnostics(laws: Iterable[type[Law]]) -> tuple[Port, ...]:
     """Every law's diagnostic outputs, each name once, in the order of first declaration."""
     out: dict[str, Port] = {}
     for law in laws:
