@@ -192,7 +192,7 @@ def _identify_args(p: argparse.ArgumentParser) -> None:
 @command("identify", "offline identification: Ch. 4 square-wave LS (and Kf from the added load), Ch. 6 LuGre "
          "procedure; estimates against the plant's true values", _identify_args, _fmu_dir)
 def _cmd_identify(args) -> int:
-    from orchestrate import identify
+    from orchestrate.identify import experiments as identify
 
     parts = tuple(args.only) if args.only else ("ch4", "lugre")
     out = args.out or Path("runs") / "identify"

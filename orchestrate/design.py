@@ -1,22 +1,32 @@
-"""``orchestrate design``: the GUUB design check of a scenario's controller, with the trajectory's limits."""
+"""The GUUB design check of a scenario (``orchestrate design``), from the host side.
+
+The controller FMU checks its law with the design limits it is given (``<law>.v_d_max``/``a_d_max``);
+here the same check (the law's ``design()``) runs with the limits of the scenario's own trajectory, which
+is what the theorems ask for, and says when the two differ.
+"""
 from __future__ import annotations
 
+from typing import Any
+
+from fmus.common.block import ParameterError
+from fmus.controller.block import COMMON, Controller
+from fmus.controller.design import DesignReport
+from fmus.controller.laws import LAWS
+from fmus.trajectory.profiles import Trajectory
 from orchestrate.master import ConfigurationError
+from orchestrate.scenario import Scenario
 
 __all__ = ["design_report"]
 
 
-def design_report(scen, overrides: dict | None = None, h: float | None = None):
-    """The controller's GUUB design check for a scenario, with the trajectory's own limits.
+def design_report(scen: Scenario, overrides: dict[str, dict[str, Any]] | None = None,
+                  h: float | None = None) -> tuple[DesignReport | None, list[str]]:
+    """The controller's GUUB design report for scenario ``scen`` (None for a law without constraints)
+    and notes, with ``overrides`` (component -> parameter -> value) applied and the sampling period ``h``.
 
-    Returns (report or None, notes). The controller FMU runs the same check with its own
-    ``<law>.v_d_max``/``a_d_max``; a note says when those differ from the trajectory's limits.
+    Raises :class:`ConfigurationError` when the scenario has no ``controller`` or ``trajectory``, or a
+    parameter value is refused by the controller or the trajectory (the message names it and its range).
     """
-    from fmus.controller.block import COMMON, Controller
-    from fmus.controller.design import check_law
-    from fmus.controller.laws import LAWS
-    from fmus.trajectory.profiles import Trajectory
-
     system = scen.system()
     merged = scen.with_parameters(overrides or {}).parameters
     values = {}
@@ -26,13 +36,15 @@ def design_report(scen, overrides: dict | None = None, h: float | None = None):
         except KeyError:
             raise ConfigurationError([f"scenario {scen.name}: no component '{name}' to design for"]) from None
         values[name] = {**comp.parameters, **merged.get(name, {})}
-    ctrl = Controller(**values["controller"])
-    cfg = ctrl.cfg._asdict()
+    try:
+        cfg = Controller(**values["controller"]).cfg._asdict()
+        traj = Trajectory(**values["trajectory"])
+    except ParameterError as e:
+        raise ConfigurationError([f"scenario {scen.name}: {e}"]) from None
     law = LAWS[cfg["law"]]
     own = {p.name: cfg[f"{law.NAME}__{p.name}"] for p in law.PARAMS}
     common = {p.name: cfg[p.name] for p in COMMON}
     notes = []
-    traj = Trajectory(**values["trajectory"])
     v_max, a_max = traj.limits()
     if "v_d_max" in own:
         if (own["v_d_max"], own["a_d_max"]) != (v_max, a_max):
@@ -40,5 +52,4 @@ def design_report(scen, overrides: dict | None = None, h: float | None = None):
                          f"{own['a_d_max']:g} m/s2) differ from the trajectory's ({v_max:g} m/s, {a_max:g} m/s2); "
                          "the check below uses the trajectory's, the controller FMU uses its own")
         own = {**own, "v_d_max": v_max, "a_d_max": a_max}
-    return check_law(law.NAME, own, common, h=h), notes
-
+    return law.design(own, common, h), notes

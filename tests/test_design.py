@@ -3,7 +3,7 @@ import pytest
 
 from fmus.common.block import ParameterError
 from fmus.controller.block import Controller
-from fmus.controller.design import Ch3Box, ch2_report, ch3_gains_for, ch3_report, check_law, design_ch3
+from fmus.controller.design import Ch3Box, ch2_report, ch3_gains_for, ch3_report, design_ch3
 from fmus.controller.laws import LAWS
 
 U_BD = 27.79 * 10.0 / 3.34     # 83.2 m/s² (§1.5)
@@ -96,15 +96,25 @@ def test_ch3_infeasible_returns_smallest_k1_and_failing_report():
     assert g.k1 == 25.0 and not rep.ok
 
 
-def test_check_law_defaults_pass_and_table_prints():
+def test_law_design_defaults_pass_and_table_prints():
     common = dict(m=3.34, Kf=27.79, u_limit=10.0)
     for name in ("sarc", "sdcarc", "darc", "sarc_um"):
         defaults = {p.name: p.default for p in LAWS[name].PARAMS}
-        rep = check_law(name, defaults, common)
+        rep = LAWS[name].design(defaults, common)
         assert rep.ok, rep.table()
         text = rep.table()
         assert "u_abd" in text and "margin" in text
-    assert check_law("pid", {}, common) is None
+    assert LAWS["pid"].design({}, common) is None
+
+
+def test_lugre_design_checks_sampling_only_with_a_period():
+    law = LAWS["lugre_arc"]
+    p = {q.name: q.default for q in law.PARAMS}
+    common = dict(m=0.1472, Kf=1.0, u_limit=10.0)
+    assert law.design(p, common).constraints == []
+    ok, bad = law.design(p, common, h=1 / 5000), law.design(p, common, h=1 / 2500)
+    assert ok.ok and ok.get("(T)").lhs == pytest.approx(400.0 / 5000 / 0.1472)
+    assert [c.id for c in bad.failed()] == ["(T)"]
 
 
 def test_controller_guub_check_strict_refuses_and_warn_reports():
@@ -130,3 +140,16 @@ def test_lugre_sampling_warning():
     c2 = Controller(**ch5, **{"lugre_arc.k_s": 800.0})
     c2.initialize(0.0)
     assert "2.17" in c2.init_warnings(4e-4)[0]
+
+
+def test_scenario_design_report_uses_the_trajectorys_limits():
+    from orchestrate import scenario
+    from orchestrate.design import design_report
+
+    rep, notes = design_report(scenario.load("ch2-p2p-sarc"), h=1 / 2500)
+    assert rep.law == "sarc" and rep.ok and notes == []
+    rep, notes = design_report(scenario.load("ch3-steplike-mass-a"))
+    assert rep.law == "sarc_um stage 1" and len(notes) == 1 and "sarc_um.v_d_max = 0.8 m/s" in notes[0]
+    rep, _ = design_report(scenario.load("ch2-p2p-sarc"), {"controller": {"u_limit": 4.0}})
+    assert "(c1)" in [c.id for c in rep.failed()]
+    assert design_report(scenario.load("ch2-p2p-pid")) == (None, [])

@@ -105,3 +105,8 @@ def test_malformed_sweep_spec_is_exit_2(tmp_path, capsys):
     spec.write_text('scenario = "ch2-p2p-pid"\nstop_time = "long"\n[grid]\n"plant.m" = [1.0]\n')
     code, err = cli(capsys, "sweep", str(spec), "--out", str(tmp_path / "o"))
     assert code == 2 and "stop_time = 'long': allowed a finite number > 0" in err
+
+
+def test_design_with_a_refused_parameter_is_exit_2(capsys):
+    code, err = cli(capsys, "design", "ch2-p2p-sdcarc", "--set", "controller.sdcarc.k1=abc")
+    assert code == 2 and "parameter 'sdcarc.k1' = 'abc' is invalid: allowed a finite number" in err

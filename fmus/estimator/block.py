@@ -8,7 +8,8 @@ Per sample k (spec §0.4, §4.2–§4.4):
   u_cmd(k-1) acts). ``u`` must be the command after the software limit (u_cmd), never the amplifier
   voltage;
 * every regressor signal goes through the same low-pass H_f1 (state-space Tustin, giving x2f and the
-  pseudo-acceleration dx2f without a second difference), :mod:`fmus.common.filters`.
+  pseudo-acceleration dx2f without a second difference); this chain, :mod:`fmus.estimator.regressors`,
+  is also the one the offline identification fits.
 
 Two parameterizations (``form``):
 
@@ -47,23 +48,42 @@ from __future__ import annotations
 
 import math
 
-from fmus.common.block import Block, Param, ParameterError, Port
-from fmus.common.filters import LowPass2
-from fmus.common.friction import smooth_sign
+from fmus.common.block import Block, Param, ParameterError, Port, bounded, box
 from fmus.estimator.methods.batch_mass import BatchMass
 from fmus.estimator.methods.diarc import DirectConstant
 from fmus.estimator.methods.gradient import Gradient
 from fmus.estimator.methods.rls import Rls
+from fmus.estimator.regressors import FilteredRegressors
+
+__all__ = ["Estimator"]
 
 _BIG = 1e6
 
-#: (lower-bound, upper-bound, initial value) parameter names per form, in theta order
-_BOXES = {
-    "mass": (("m_l", "m_u", "m_0"), ("B_min", "B_max", "B_0"), ("Fsc_min", "Fsc_max", "Fsc_0"),
-             ("d0_min", "d0_max", "d0_0")),
-    "vartheta": (("theta1_min", "theta1_max", "theta1_0"), ("theta2_min", "theta2_max", "theta2_0"),
-                 ("theta3_min", "theta3_max", "theta3_0"), ("b_min", "b_max", "b_0")),
-}
+#: the parameter box of each form, in theta order: (lower bound, upper bound, initial value) families
+_MASS_BOX = (
+    bounded(("m_l", "m_u", "m_0"), (3.2, 12.4, 7.8), "kg",
+            ("lower mass bound (also clips m*)", "upper mass bound (also clips m*)",
+             "initial mass estimate ((m_l + m_u)/2 for the default range)"), min=0.0, open_min=True, max=1e4),
+    bounded(("B_min", "B_max", "B_0"), (6.7, 67.0, 30.0), "N.s/m",
+            ("lower bound of B", "upper bound of B", "initial B estimate"), min=-_BIG, max=_BIG),
+    bounded(("Fsc_min", "Fsc_max", "Fsc_0"), (1.0, 16.0, 5.0), "N",
+            ("lower bound of Fsc", "upper bound of Fsc", "initial Fsc estimate"), min=-_BIG, max=_BIG),
+    bounded(("d0_min", "d0_max", "d0_0"), (-33.0, 33.0, 0.0), "N",
+            ("lower bound of d0", "upper bound of d0", "initial d0 estimate"), min=-_BIG, max=_BIG),
+)
+_VARTHETA_BOX = (
+    bounded(("theta1_min", "theta1_max", "theta1_0"), (2.0, 20.0, 11.0), "1/s",
+            ("lower bound of theta1 = B/m", "upper bound of theta1", "initial theta1"), min=-_BIG, max=_BIG),
+    bounded(("theta2_min", "theta2_max", "theta2_0"), (0.3, 4.7, 2.5), "m/s2",
+            ("lower bound of theta2 = Fsc/m", "upper bound of theta2", "initial theta2"), min=-_BIG, max=_BIG),
+    bounded(("theta3_min", "theta3_max", "theta3_0"), (-10.0, 10.0, 0.0), "m/s2",
+            ("lower bound of theta3 = d0/m", "upper bound of theta3", "initial theta3"), min=-_BIG, max=_BIG),
+    bounded(("b_min", "b_max", "b_0"), (1.0, 10.0, 5.5), "m/(s2.V)",
+            ("lower bound of b = Kf/m (> 0)", "upper bound of b", "initial b"), min=0.0, open_min=True,
+            max=_BIG),
+)
+_BOXES = {form: tuple(fam[0].family for fam in families)
+          for form, families in (("mass", _MASS_BOX), ("vartheta", _VARTHETA_BOX))}
 _P0 = {"mass": ("P0_m", "P0_B", "P0_Fsc", "P0_d0"), "vartheta": ("P0_vartheta",) * 4}
 
 
@@ -87,36 +107,13 @@ class Estimator(Block):
         Param("lam", 1.0, "", "RLS forgetting factor", min=0.0, open_min=True, max=1.0),
         Param("P_trace_max", 1e9, "", "upper bound on tr P under forgetting", min=0.0, open_min=True, max=1e300),
         # mass form box, initial estimates, covariance (§3.6, §4.2)
-        Param("m_l", 3.2, "kg", "lower mass bound (also clips m*)", min=0.0, open_min=True, max=1e4),
-        Param("m_u", 12.4, "kg", "upper mass bound (also clips m*)", min=0.0, open_min=True, max=1e4),
-        Param("B_min", 6.7, "N.s/m", "lower bound of B", min=-_BIG, max=_BIG),
-        Param("B_max", 67.0, "N.s/m", "upper bound of B", min=-_BIG, max=_BIG),
-        Param("Fsc_min", 1.0, "N", "lower bound of Fsc", min=-_BIG, max=_BIG),
-        Param("Fsc_max", 16.0, "N", "upper bound of Fsc", min=-_BIG, max=_BIG),
-        Param("d0_min", -33.0, "N", "lower bound of d0", min=-_BIG, max=_BIG),
-        Param("d0_max", 33.0, "N", "upper bound of d0", min=-_BIG, max=_BIG),
-        Param("m_0", 7.8, "kg", "initial mass estimate ((m_l + m_u)/2 for the default range)", min=0.0,
-              open_min=True, max=1e4),
-        Param("B_0", 30.0, "N.s/m", "initial B estimate", min=-_BIG, max=_BIG),
-        Param("Fsc_0", 5.0, "N", "initial Fsc estimate", min=-_BIG, max=_BIG),
-        Param("d0_0", 0.0, "N", "initial d0 estimate", min=-_BIG, max=_BIG),
+        *box(*_MASS_BOX),
         Param("P0_m", 1.0, "", "initial covariance of m", min=0.0, open_min=True, max=1e12),
         Param("P0_B", 1e3, "", "initial covariance of B", min=0.0, open_min=True, max=1e12),
         Param("P0_Fsc", 1e2, "", "initial covariance of Fsc", min=0.0, open_min=True, max=1e12),
         Param("P0_d0", 1e2, "", "initial covariance of d0", min=0.0, open_min=True, max=1e12),
         # vartheta form (§1.5, §3.7)
-        Param("theta1_min", 2.0, "1/s", "lower bound of theta1 = B/m", min=-_BIG, max=_BIG),
-        Param("theta1_max", 20.0, "1/s", "upper bound of theta1", min=-_BIG, max=_BIG),
-        Param("theta2_min", 0.3, "m/s2", "lower bound of theta2 = Fsc/m", min=-_BIG, max=_BIG),
-        Param("theta2_max", 4.7, "m/s2", "upper bound of theta2", min=-_BIG, max=_BIG),
-        Param("theta3_min", -10.0, "m/s2", "lower bound of theta3 = d0/m", min=-_BIG, max=_BIG),
-        Param("theta3_max", 10.0, "m/s2", "upper bound of theta3", min=-_BIG, max=_BIG),
-        Param("b_min", 1.0, "m/(s2.V)", "lower bound of b = Kf/m (> 0)", min=0.0, open_min=True, max=_BIG),
-        Param("b_max", 10.0, "m/(s2.V)", "upper bound of b", min=0.0, open_min=True, max=_BIG),
-        Param("theta1_0", 11.0, "1/s", "initial theta1", min=-_BIG, max=_BIG),
-        Param("theta2_0", 2.5, "m/s2", "initial theta2", min=-_BIG, max=_BIG),
-        Param("theta3_0", 0.0, "m/s2", "initial theta3", min=-_BIG, max=_BIG),
-        Param("b_0", 5.5, "m/(s2.V)", "initial b", min=0.0, open_min=True, max=_BIG),
+        *box(*_VARTHETA_BOX),
         Param("P0_vartheta", 10.0, "", "initial covariance (all four vartheta components)", min=0.0,
               open_min=True, max=1e12),
         # gradient (§4.1, §3.7)
@@ -178,12 +175,6 @@ class Estimator(Block):
     VARIABLE_STEP = False  # the Tustin filters are discretized once, at the first step
 
     def validate(self, p: dict) -> None:
-        for lo_name, hi_name, x0_name in _BOXES["mass"] + _BOXES["vartheta"]:
-            lo, hi, x0 = p[lo_name], p[hi_name], p[x0_name]
-            if not lo < hi:
-                raise ParameterError(hi_name, hi, f"> {lo_name} = {lo:g}")
-            if not lo <= x0 <= hi:
-                raise ParameterError(x0_name, x0, f"within [{lo_name}, {hi_name}] = [{lo:g}, {hi:g}]")
         if p["method"] == "gradient" and p["gradient_source"] == "tracking" and p["form"] != "vartheta":
             raise ParameterError("gradient_source", "tracking", "'prediction' unless form = 'vartheta' (the "
                                  "DARC regressor of §3.7 exists only in the vartheta form)")
@@ -196,9 +187,9 @@ class Estimator(Block):
         cfg = c._asdict()
         self._mass = c.form == "mass"
         box = _BOXES[c.form]
-        theta0 = [cfg[b[2]] for b in box]
-        lo = [cfg[b[0]] for b in box]
-        hi = [cfg[b[1]] for b in box]
+        theta0 = [cfg[f.initial] for f in box]
+        lo = [cfg[f.lower] for f in box]
+        hi = [cfg[f.upper] for f in box]
         p0 = [cfg[n] for n in _P0[c.form]]
         self._rls = self._grad = self._dl = None
         if c.method == "gradient":
@@ -218,10 +209,8 @@ class Estimator(Block):
         else:
             self._active = {k: (0, 1, 2, 3) for k in ((False, False), (True, False), (False, True), (True, True))}
         self._phi = [0.0, 0.0, 0.0, 0.0]
-        self._filters = None  # built on the first step, when h is known
+        self._regressors = None  # built on the first step, when h is known
         self._h = None
-        self._x_prev = None
-        self._u_prev = 0.0
         self._batch = None
         self._t_moving = -math.inf
         self.dl_hat = 0.0
@@ -236,30 +225,19 @@ class Estimator(Block):
         c = self.cfg
         self._h = h
         self._consts = (c.Kf, c.gate_v, c.gate_a, c.auto_holdover)
-        self._filters = tuple(LowPass2(c.omega_f, c.zeta_f, h) for _ in range(4))
+        self._regressors = FilteredRegressors(c.omega_f, c.zeta_f, h)
         self._batch = BatchMass(c.batch_mode, c.N, c.m_l, c.m_u, c.tau_f, h, c.cond_max, c.auto_energy_a,
                                 c.auto_energy_v, c.auto_info_min, c.auto_settle_tol, c.auto_settle_window,
                                 c.auto_stride, c.auto_balance)
 
     def step(self, t: float, h: float) -> None:
-        if self._filters is None:
+        if self._regressors is None:
             self._start(h)
         elif abs(h - self._h) > 1e-9 * self._h:
             raise ValueError(f"communication step h = {h!r} s differs from the first step {self._h!r} s; the "
                              "estimator's discrete filters assume a fixed step")
         Kf, gate_v, gate_a, holdover = self._consts
-        x = self.x_meas
-        v = 0.0 if self._x_prev is None else (x - self._x_prev) / h
-        self._x_prev = x
-        u_prev = self._u_prev
-        self._u_prev = self.u
-        sf = smooth_sign(v)
-        f_v, f_s, f_1, f_u = self._filters
-        f_v.step(v)
-        vf, af = f_v.y, f_v.dy
-        sff = f_s.step(sf)
-        one = f_1.step(1.0)
-        uf = f_u.step(u_prev)
+        v, sf, vf, af, sff, one, uf = self._regressors.step(self.x_meas, self.u, h)
         phi = self._phi
         if self._mass:
             phi[0], phi[1], phi[2], phi[3] = af, vf, sff, -one
