@@ -12,6 +12,7 @@ import logging
 import sys
 from pathlib import Path
 
+from orchestrate import reports
 from orchestrate.master import ConfigurationError
 from orchestrate.scenario import ScenarioError, parse_set
 from orchestrate.ssp import SSPError
@@ -120,10 +121,8 @@ def _cmd_export(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from orchestrate import report
-
     out = args.out or Path("runs") / f"report-{args.chapter}"
-    path = report.generate(args.chapter, out, _run_options(args, None))
+    path = reports.generate(args.chapter, out, _run_options(args, None))
     print(path)
     return 0
 
@@ -241,7 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("report", help="run a chapter's scenarios and write report.md with the thesis's numbers beside ours")
-    p.add_argument("chapter", help="ch2, ch3, ch4 or ch5")
+    p.add_argument("chapter", choices=reports.CHAPTERS)
     p.add_argument("--out", type=Path, help="output folder (default runs/report-CHAPTER)")
     _add_run_options(p)
     p.set_defaults(func=_cmd_report)

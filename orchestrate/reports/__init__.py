@@ -1,0 +1,37 @@
+"""``orchestrate report CHAPTER``: run a chapter's scenarios and write ``report.md`` and ``report.json``.
+
+Each report puts the thesis's numbers beside ours (with their ratio) and checks every qualitative claim
+of the spec's §6.1 for that chapter with a measured yes/no. The engine is :mod:`orchestrate.reports.engine`;
+each chapter is one module here (``ch2`` … ``ch5``) declaring its runs, tables, figures and claims.
+"""
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from orchestrate.scenario import ScenarioError
+
+if TYPE_CHECKING:
+    from orchestrate.reports.engine import Chapter
+    from orchestrate.run import RunOptions
+
+__all__ = ["CHAPTERS", "chapter", "generate"]
+
+#: the chapters' names, each the module ``orchestrate.reports.<name>`` with its ``CHAPTER``; imported on
+#: demand, so that the CLI offers the names without loading the master and matplotlib
+CHAPTERS: tuple[str, ...] = ("ch2", "ch3", "ch4", "ch5")
+
+
+def chapter(name: str) -> Chapter:
+    if name not in CHAPTERS:
+        raise ScenarioError(f"unknown report {name!r}; known: {', '.join(CHAPTERS)}")
+    return importlib.import_module(f"{__name__}.{name}").CHAPTER
+
+
+def generate(name: str, out: Path, opts: RunOptions | None = None) -> Path:
+    """Run the chapter ``name`` into ``out`` and write its report there; the path of ``report.md``."""
+    from orchestrate.reports import engine
+    from orchestrate.run import RunOptions
+
+    return engine.generate(chapter(name), out, opts if opts is not None else RunOptions())

@@ -1,0 +1,166 @@
+"""Chapter 3: SARC with unknown mass — batch mass estimate, gain switch, step-like replanning (Table 3.1)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from orchestrate import plots
+from orchestrate.reports.engine import Chapter, Claim, Outcomes, RunSpec, tracking_error
+from orchestrate.run import Outcome
+
+__all__ = ["AUTO_P2P", "AUTO_STEPLIKE", "CHAPTER", "NO_REPLAN", "RUNS", "TABLE_3_1", "TRUE_MASS"]
+
+#: scenario -> the thesis's m* [kg], e_M before the switch [µm], e_M after [µm], t_s,5µm [s]
+TABLE_3_1: dict[str, tuple[float | None, ...]] = {
+    "ch3-p2p-mass-a": (3.27, 35.5, 11.8, None), "ch3-p2p-mass-b": (3.08, 85.7, 13.6, None),
+    "ch3-p2p-mass-c": (3.22, 154.0, 18.0, None), "ch3-steplike-mass-a": (4.06, 76.7, 351.0, 0.342),
+    "ch3-steplike-mass-b": (4.18, 3850.0, 303.0, 0.320), "ch3-steplike-mass-c": (4.0, 8000.0, 723.0, 0.321),
+}
+TRUE_MASS = 3.34
+AUTO_P2P = {"estimator": {"batch_mode": "auto"}}
+#: step-like: m* must come before braking, so no braking-balance requirement and a short settling window
+AUTO_STEPLIKE = {"estimator": {"batch_mode": "auto", "auto_balance": 0.0, "auto_settle_window": 125}}
+NO_REPLAN = {"trajectory": {"replan": False}}
+#: m_u of each step-like range: an estimate clipped there leaves nothing to replan
+_M_UPPER = {"a": 12.4, "b": 6.0, "c": 4.0}
+
+_CTRL = "SARC, unknown mass"
+RUNS: tuple[RunSpec, ...] = tuple(
+    run for r in "abc" for run in (
+        RunSpec(f"ch3-p2p-mass-{r}", _CTRL, f"P2P ({r}), fixed N = 2500"),
+        RunSpec(f"ch3-p2p-mass-{r}", _CTRL, f"P2P ({r}), automatic N", AUTO_P2P, "auto"))
+) + tuple(
+    run for r in "abc" for run in (
+        RunSpec(f"ch3-steplike-mass-{r}", _CTRL, f"step-like ({r}), fixed N = 175"),
+        RunSpec(f"ch3-steplike-mass-{r}", _CTRL, f"step-like ({r}), automatic N", AUTO_STEPLIKE, "auto"),
+        RunSpec(f"ch3-steplike-mass-{r}", _CTRL, f"step-like ({r}), N = 175, no replanning", NO_REPLAN, "noreplan"))
+)
+
+
+def _num(x: float | None) -> str:
+    return "–" if x is None else f"{x:.4g}"
+
+
+def _move_end(o: Outcome) -> float:
+    v = o.result["trajectory.v_d"]
+    moving = np.nonzero(np.abs(v) > 0)[0]
+    return float(o.result.time[moving[-1] + 1]) if moving.size and moving[-1] + 1 < len(v) else float("nan")
+
+
+def _tables(outs: Outcomes) -> list[str]:
+    rows = ["## Table 3.1: ours (fixed N | automatic N) beside the thesis", "",
+            "| run | m* [kg] fixed / auto / thesis | t(m*) [s] fixed / auto | e_M,bef [µm] fixed / auto / thesis "
+            "| e_M,aft [µm] fixed / auto / thesis | t_s,5µm [s] fixed / auto / thesis |", "|---|---|---|---|---|---|"]
+    for name, ref in TABLE_3_1.items():
+        f, a = outs[name].metrics, outs[name + "+auto"].metrics
+        rows.append(f"| `{name}` | {_num(f.get('m_star_kg'))} / {_num(a.get('m_star_kg'))} / {ref[0]} | "
+                    f"{_num(f.get('t_m_star_s'))} / {_num(a.get('t_m_star_s'))} | "
+                    f"{_num(f.get('eM_before_um'))} / {_num(a.get('eM_before_um'))} / {ref[1]} | "
+                    f"{_num(f.get('eM_after_um'))} / {_num(a.get('eM_after_um'))} / {ref[2]} | "
+                    f"{_num(f.get('ts5um_s'))} / {_num(a.get('ts5um_s'))} / {_num(ref[3])} |")
+    rows += ["", f"Errors of m* against the plant's true mass {TRUE_MASS} kg:", "",
+             "| run | fixed N | automatic N |", "|---|---|---|"]
+    for name in TABLE_3_1:
+        errs = []
+        for key in (name, name + "+auto"):
+            mk = outs[key].metrics.get("m_star_kg")
+            errs.append("never valid" if mk is None else f"{(mk - TRUE_MASS) / TRUE_MASS * 100:+.1f} %")
+        rows.append(f"| `{name}` | {errs[0]} | {errs[1]} |")
+    rows += ["", "Step-like moves with and without replanning (N = 175):", "",
+             "| range | t_s,5µm with replanning [s] | without [s] | move end with / without [s] |", "|---|---|---|---|"]
+    for r in "abc":
+        w, wo = outs[f"ch3-steplike-mass-{r}"], outs[f"ch3-steplike-mass-{r}+noreplan"]
+        rows.append(f"| ({r}) | {_num(w.metrics.get('ts5um_s'))} | {_num(wo.metrics.get('ts5um_s'))} | "
+                    f"{_move_end(w):.4g} / {_move_end(wo):.4g} |")
+    return rows
+
+
+def _p2p_mass(outs: Outcomes, auto: bool) -> tuple[bool, str]:
+    details, ok = [], True
+    for r in "abc":
+        m = outs[f"ch3-p2p-mass-{r}" + ("+auto" if auto else "")].metrics
+        mk, tk = m.get("m_star_kg"), m.get("t_m_star_s")
+        good = mk is not None and abs(mk - TRUE_MASS) <= 0.1 * TRUE_MASS and tk <= 1.5
+        ok &= good
+        details.append(f"({r}) {_num(mk)} kg at {_num(tk)} s")
+    return ok, "; ".join(details)
+
+
+def _p2p_after_below_before(outs: Outcomes) -> tuple[bool, str]:
+    details, ok = [], True
+    for r in "abc":
+        m = outs[f"ch3-p2p-mass-{r}"].metrics
+        b, a = m.get("eM_before_um"), m.get("eM_after_um")
+        ok &= b is not None and a is not None and a < b
+        details.append(f"({r}) {_num(b)} → {_num(a)} µm")
+    return ok, "; ".join(details)
+
+
+def _replan_shortens(outs: Outcomes) -> tuple[bool, str]:
+    details, ok = [], True
+    for r in "abc":
+        w, wo = _move_end(outs[f"ch3-steplike-mass-{r}"]), _move_end(outs[f"ch3-steplike-mass-{r}+noreplan"])
+        m = outs[f"ch3-steplike-mass-{r}"].metrics.get("m_star_kg")
+        clipped = m is not None and m >= _M_UPPER[r] - 1e-9
+        if not clipped:
+            ok &= w < wo
+        details.append(f"({r}) {w:.4g} s vs {wo:.4g} s" + (" (m* clipped at m_u: no replanning by design)" if clipped else ""))
+    return ok, "; ".join(details)
+
+
+def _settling(outs: Outcomes) -> tuple[bool, str]:
+    vals = [outs[f"ch3-steplike-mass-{r}"].metrics.get("ts5um_s") for r in "abc"]
+    ok = all(v is not None for v in vals)
+    return ok, ", ".join(f"({r}) {_num(v)} s" for r, v in zip("abc", vals)) + " (thesis 0.342 / 0.320 / 0.321 s)"
+
+
+def _figures(outs: Outcomes, out: Path) -> list[tuple[str, str]]:
+    figs = []
+    for kind in ("p2p", "steplike"):
+        fig, axes = plots.figure(2, size=(8, 6), sharex=False)
+        for r in "abc":
+            for key, ls in ((f"ch3-{kind}-mass-{r}", "-"), (f"ch3-{kind}-mass-{r}+auto", "--")):
+                o = outs[key]
+                t = o.result.time
+                axes[0, 0].plot(t, o.result["estimator.m_star_running"], ls=ls, lw=0.8, label=f"{key}")
+                axes[1, 0].plot(t, tracking_error(o) * 1e6, ls=ls, lw=0.6, label=key)
+        axes[0, 0].axhline(TRUE_MASS, color="k", lw=0.6)
+        axes[0, 0].set_ylim(0, 8)
+        axes[0, 0].set_ylabel("running batch m [kg]")
+        axes[0, 0].legend(fontsize=6, ncol=2)
+        axes[1, 0].set_ylabel("tracking error [µm]")
+        axes[1, 0].set_xlabel("time [s]")
+        if kind == "p2p":
+            axes[0, 0].set_xlim(0, 3)
+        for ax in axes[:, 0]:
+            ax.grid(True, alpha=0.3)
+        path = out / f"ch3-{kind}-mass.png"
+        fig.savefig(path, dpi=120)
+        figs.append((f"{kind}: running batch mass estimate (fixed N solid, automatic dashed) and tracking error",
+                     path.name))
+    return figs
+
+
+CHAPTER = Chapter(
+    name="ch3",
+    title="Chapter 3: SARC with unknown mass — batch mass estimate, gain switch, step-like replanning (Table 3.1)",
+    runs=RUNS,
+    notes=("These runs use the reference plant of spec §1.5 (Coulomb–viscous friction, 1 µm encoder, no other "
+           "unmodelled effect; the hardware-like stage is calibrated for Chapter 2 only), so the tracking errors "
+           "are far below the thesis's hardware numbers; the mass estimates and their timing are the point of "
+           "comparison. Automatic N (spec §8.1): m* becomes valid once the filtered data are informative (energy, "
+           "conditioning, both signs of acceleration) and the running estimate has settled; step-like runs drop the "
+           "braking-balance test and use a 125-sample settling window, because m* must come before braking."),
+    tables=_tables,
+    extra_indices=("m_star_kg", "t_m_star_s", "eM_before_um", "eM_after_um", "ts5um_s"),
+    claims=(
+        Claim("P2P: m* arrives within about 1 s and within 10 % of 3.34 kg for all three ranges (fixed N)",
+              lambda o: _p2p_mass(o, False)),
+        Claim("P2P: the same with the automatic N", lambda o: _p2p_mass(o, True)),
+        Claim("P2P: the maximum error after the switch is below the one before", _p2p_after_below_before),
+        Claim("Step-like: replanning on m* shortens the move", _replan_shortens),
+        Claim("Step-like: the 5 µm settling time is reached (thesis 0.32–0.34 s)", _settling),
+    ),
+    figures=_figures,
+)
