@@ -47,9 +47,19 @@ class RunSpec:
     #: the thesis's values of :data:`INDICES` for this run, when it reports them
     thesis: tuple[float, ...] | None = None
 
+    def __post_init__(self) -> None:
+        if self.thesis is not None and len(self.thesis) != len(INDICES):
+            raise ValueError(f"RunSpec {self.key!r}: thesis has {len(self.thesis)} values; it needs one per index "
+                             f"({', '.join(k for k, _ in INDICES)})")
+
     @property
     def key(self) -> str:
         return f"{self.scenario}+{self.variant}" if self.variant else self.scenario
+
+    def options(self, opts: RunOptions, out: Path) -> RunOptions:
+        """The user's options for this run: output folder ``out/<key>``, this run's parameters over ``--set``."""
+        merged = {**opts.set, **{c: {**opts.set.get(c, {}), **v} for c, v in self.parameters.items()}}
+        return replace(opts, out=Path(out) / self.key, set=merged)
 
 
 @dataclass(frozen=True)
@@ -62,6 +72,8 @@ class Claim:
 
 @dataclass(frozen=True)
 class Chapter:
+    """A chapter's report: its runs (in the order of its tables), claims, notes, tables and figures."""
+
     name: str
     title: str
     runs: tuple[RunSpec, ...]
@@ -73,6 +85,13 @@ class Chapter:
     tables: Callable[[Outcomes], list[str]] | None = None
     #: further metrics keys stored in report.json beside :data:`INDICES`
     extra_indices: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        keys = [spec.key for spec in self.runs]
+        twice = sorted({k for k in keys if keys.count(k) > 1})
+        if twice:  # each run has its own output folder and report.json entry
+            raise ValueError(f"chapter {self.name!r}: run keys must be distinct; repeated: {', '.join(twice)} "
+                             "(give repeated scenarios a variant)")
 
 
 def tracking_error(o: Outcome) -> np.ndarray:
@@ -88,19 +107,23 @@ def fmt(x: float | None) -> str:
 
 
 def run_all(chapter: Chapter, out: Path, opts: RunOptions = RunOptions()) -> dict[str, Outcome]:
-    """Run every run of the chapter, each into ``out/<key>``, with the user's options and its overrides."""
+    """Run every run of the chapter with :meth:`RunSpec.options`; {run key: outcome}."""
     outs: dict[str, Outcome] = {}
     for spec in chapter.runs:
         log.warning("report %s: running %s", chapter.name, spec.key)
-        merged = {**opts.set, **{c: {**opts.set.get(c, {}), **v} for c, v in spec.parameters.items()}}
-        outs[spec.key] = run(scenario.load(spec.scenario), replace(opts, out=out / spec.key, set=merged))
+        outs[spec.key] = run(scenario.load(spec.scenario), spec.options(opts, out))
     return outs
 
 
-def index_table(chapter: Chapter, outs: Outcomes) -> dict[str, dict[str, float | None]]:
-    """{run key: {index: value}} for every run, with every index of :data:`INDICES` and the extra ones."""
+def _finite_or_none(x: object) -> object:
+    # strict JSON has no NaN: an index that could not be computed is null, as "–" in report.md
+    return None if isinstance(x, float) and not np.isfinite(x) else x
+
+
+def index_table(chapter: Chapter, outs: Outcomes) -> dict[str, dict[str, object]]:
+    """{run key: {index: value or None}} for every run: every index of :data:`INDICES`, then the extra ones."""
     keys = [k for k, _ in INDICES] + list(chapter.extra_indices)
-    return {spec.key: {k: outs[spec.key].metrics.get(k) for k in keys} for spec in chapter.runs}
+    return {spec.key: {k: _finite_or_none(outs[spec.key].metrics.get(k)) for k in keys} for spec in chapter.runs}
 
 
 def check_claims(chapter: Chapter, outs: Outcomes) -> list[dict[str, object]]:
@@ -170,7 +193,7 @@ def write(chapter: Chapter, outs: Outcomes, out: Path, backend: str) -> Path:
     figures = chapter.figures(outs, out) if chapter.figures else []
     (out / "report.md").write_text("\n".join(_markdown(chapter, outs, out, backend, verdicts, figures)) + "\n")
     report = {"indices": index_table(chapter, outs), "claims": verdicts}
-    (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    (out / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
     return out / "report.md"
 
 
