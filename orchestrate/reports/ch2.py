@@ -92,9 +92,9 @@ CHAPTER = Chapter(
     title="Chapter 2: PID, SARC and SDCARC with known mass (Table 2.1, Figs. 2.6–2.24)",
     notes=("All runs use the hardware-like stage `systems/ch2_stage.ssd`: the reference plant plus one set of "
            "unmodelled effects, the same for every controller and condition — LuGre friction with a Stribeck peak "
-           "(the controllers assume Coulomb–viscous friction), 0.1 µm encoder noise before the 1 µm quantization, a "
-           "1 N white force disturbance, and a ripple force A_c sin(2πx/30 mm) with A_c = 21.87 N calibrated on ONE "
-           "number of Table 2.1, SARC's e_M = 27.6 µm (`tools/calibrate_stage.py`); every other number below is a "
+           "(the controllers assume Coulomb–viscous friction), 0.1 µm encoder noise before the 1 µm quantization, "
+           "a 1 N white force disturbance, and a ripple force A_c sin(2πx/30 mm) with A_c = 21.87 N calibrated on "
+           "ONE number of Table 2.1, SARC's e_M = 27.6 µm (`tools/calibrate_stage.py`); every other number below is a "
            "prediction of that stage."),
     runs=RUNS,
     claims=(

@@ -68,7 +68,8 @@ def _tables(outs: Outcomes) -> list[str]:
             errs.append("never valid" if mk is None else f"{(mk - TRUE_MASS) / TRUE_MASS * 100:+.1f} %")
         rows.append(f"| `{name}` | {errs[0]} | {errs[1]} |")
     rows += ["", "Step-like moves with and without replanning (N = 175):", "",
-             "| range | t_s,5µm with replanning [s] | without [s] | move end with / without [s] |", "|---|---|---|---|"]
+             "| range | t_s,5µm with replanning [s] | without [s] | move end with / without [s] |",
+             "|---|---|---|---|"]
     for r in "abc":
         w, wo = outs[f"ch3-steplike-mass-{r}"], outs[f"ch3-steplike-mass-{r}+noreplan"]
         rows.append(f"| ({r}) | {_num(w.metrics.get('ts5um_s'))} | {_num(wo.metrics.get('ts5um_s'))} | "
@@ -105,7 +106,8 @@ def _replan_shortens(outs: Outcomes) -> tuple[bool, str]:
         clipped = m is not None and m >= _M_UPPER[r] - 1e-9
         if not clipped:
             ok &= w < wo
-        details.append(f"({r}) {w:.4g} s vs {wo:.4g} s" + (" (m* clipped at m_u: no replanning by design)" if clipped else ""))
+        note = " (m* clipped at m_u: no replanning by design)" if clipped else ""
+        details.append(f"({r}) {w:.4g} s vs {wo:.4g} s{note}")
     return ok, "; ".join(details)
 
 

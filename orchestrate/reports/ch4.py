@@ -93,7 +93,8 @@ def _rls_closer(outs: Outcomes) -> tuple[bool, str]:
 
 CHAPTER = Chapter(
     name="ch4",
-    title="Chapter 4: online identification — direct (DARC), indirect (IARC) and integrated (DIARC) (Figs. 4.7–4.8)",
+    title=("Chapter 4: online identification — direct (DARC), indirect (IARC) and integrated (DIARC) "
+           "(Figs. 4.7–4.8)"),
     runs=RUNS,
     tables=_tables,
     figures=_figures,
