@@ -167,19 +167,21 @@ def _cmd_design(args) -> int:
 
 
 def _report_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("chapter", help="ch2, ch3, ch4 or ch5")
+    from orchestrate import reports
+
+    p.add_argument("chapter", choices=reports.CHAPTERS)
     p.add_argument("--out", type=Path, help="output folder (default runs/report-CHAPTER)")
 
 
 @command("report", "run a chapter's scenarios and write report.md with the thesis's numbers beside ours",
          _report_args, _run_options)
 def _cmd_report(args) -> int:
-    from orchestrate import report
+    from orchestrate import reports
 
     out = args.out or Path("runs") / f"report-{args.chapter}"
     edits = dict(set=parse_set(args.set), replace=tuple(args.replace), add=tuple(args.add),
                  connect=tuple(args.connect))
-    print(report.generate(args.chapter, out, _options(args, None), edit=lambda s: s.edited(**edits)))
+    print(reports.generate(args.chapter, out, _options(args, None), edit=lambda s: s.edited(**edits)))
     return 0
 
 
