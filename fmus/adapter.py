@@ -51,6 +51,7 @@ pickle, read back by an unpickler that only accepts classes from this package an
 from __future__ import annotations
 
 import copy
+import ctypes
 import io
 import math
 import operator
@@ -99,8 +100,6 @@ UNITS: dict[str, dict[str, int]] = {
     "V.s2/m3": {"kg": 1, "m": -1, "s": -1, "A": -1},
 }
 
-
-_PINNED_MODULE_DICTS: list[dict] = []
 
 #: distinct get/set requests (value-reference lists) remembered per instance; a host cycling through
 #: more still works, resolving the rest each call
@@ -169,15 +168,46 @@ class CallSequenceError(RuntimeError):
     """An FMI function was called in a state where FMI 2.0 does not allow it."""
 
 
-#: Objects pythonfmu 0.7.0 releases once too often. After a Python exception in any call, its
-#: ``handle_py_exception`` runs ``cleanPyObject()``, which Py_DECREFs the Python instance, its class and its
-#: log queue but keeps using the pointers: a later call, the cyclic garbage collector or fmi2FreeInstance
-#: then touches freed objects (a segfault of the host one or more calls later). Every exception the
-#: adapter lets through first stores extra references here: one per object is what the refcounts show
-#: per exception, but with one only, a host mixing several FMUs, fmi2Reset and garbage collections still
-#: crashed (tests/test_reliability.py found it); two on the instance never did. An instance that has
-#: refused a call is therefore never freed (a few kB per refusal).
-_BALANCE: list = []
+#: Py_IncRef of the C API: a reference that only pythonfmu's own later Py_DECREF gives back.
+_incref = ctypes.pythonapi.Py_IncRef
+_incref.argtypes, _incref.restype = [ctypes.py_object], None
+
+
+def _restore_references(slave: "BlockSlave") -> None:
+    """Give back the references pythonfmu 0.7.0 takes from a slave that raised.
+
+    After a Python exception in any call, its ``handle_py_exception`` runs ``cleanPyObject()``, which
+    Py_DECREFs the Python instance, its class and its log queue once each and keeps using the pointers.
+    One Py_IncRef of each, at the C level, makes the count right again: the instance is freed by its
+    fmi2FreeInstance as it should be. The compensation must not be a Python container of the objects: a
+    list "owning" references that pythonfmu has already released releases them a second time when it is
+    freed -- at interpreter exit, when the adapter's module namespace is cleared -- which freed the class
+    and the instance while still in use (heap corruption at exit, ``corrupted double-linked list``).
+    """
+    for obj in (slave, type(slave), slave.log_queue):
+        _incref(obj)
+
+
+#: Py_DecRef of the C API: returns a reference that pythonfmu took and never gives back.
+_decref = ctypes.pythonapi.Py_DecRef
+_decref.argtypes, _decref.restype = [ctypes.py_object], None
+
+
+def _release_drained(handed: list, queue: list) -> None:
+    """Return the references pythonfmu 0.7.0 keeps from every log message it forwarded.
+
+    Its ``clearLogBuffer`` (after every call) takes the ``msg``, ``category`` and ``status`` attributes of
+    each queued message with PyObject_GetAttr, a new reference each, never released: every message text
+    stayed in memory for good (about 190 B per refused call). It then removes the messages it read from
+    the front of the queue, and nothing else removes any, so the messages ``handed`` to the queue that are
+    no longer in it are exactly those it read, once each.
+    """
+    drained = len(handed) - len(queue)
+    if drained > 0:
+        for msg in handed[:drained]:
+            for value in (msg.msg, msg.category, msg.status):
+                _decref(value)
+        del handed[:drained]
 
 
 def _reported(err: BaseException) -> bool:
@@ -236,15 +266,22 @@ class BlockSlave(Fmi2Slave):
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
         # pythonfmu 0.7.0's fmi2Instantiate (findClass) re-executes the FMU script in its module's
-        # __dict__ and then Py_DECREFs that dict, a borrowed reference: the dict is freed while the module
-        # still uses it and the next instantiation in the process crashes (upstream issue #228). Each
-        # execution of the script's class statement lands here first, so one reference kept per
-        # execution balances that DECREF. Kept forever, like the module itself.
+        # __dict__, with a fresh dict as locals, and then Py_DECREFs that module dict, a borrowed
+        # reference: the dict is freed while the module still uses it and the next instantiation in the
+        # process crashes (upstream issue #228). Each such execution of the script's class statement
+        # lands here first; one Py_IncRef balances that Py_DECREF (the plain import of the script, whose
+        # locals are its globals, is not followed by one).
         module = sys.modules.get(cls.__module__)
-        if module is not None:
-            _PINNED_MODULE_DICTS.append(module.__dict__)
+        frame = sys._getframe(1)  # through the metaclass (ABCMeta.__new__) up to the script's own code
+        while frame is not None and frame.f_code.co_name != "<module>":
+            frame = frame.f_back
+        if (module is not None and frame is not None and frame.f_globals is module.__dict__
+                and frame.f_locals is not frame.f_globals):
+            _incref(module.__dict__)
 
     def __init__(self, **kwargs):
+        #: messages put on pythonfmu's log queue and not yet settled (see _release_drained)
+        self._handed: list = []
         super().__init__(**kwargs)
         core = self.CORE
         self.description = (core.__doc__ or core.__name__).strip().splitlines()[0]
@@ -330,9 +367,19 @@ class BlockSlave(Fmi2Slave):
     def _refuse(self, err: Exception):
         """Log ``err`` through the FMI logger, then raise it (pythonfmu returns fmi2Fatal)."""
         self.log(f"{self.instance_name}: {err}", Fmi2Status.error, "logStatusError")
-        _BALANCE.extend((self, self, type(self), self.log_queue))
+        _restore_references(self)
         err._sarc_reported = True
         raise err
+
+    def log(self, msg: str, status: Fmi2Status = Fmi2Status.ok, category: str | None = None, debug=None):
+        queue = self.log_queue
+        _release_drained(self._handed, queue)
+        super().log(msg, status, category, debug)
+        self._handed.append(queue[-1])
+
+    def __del__(self):
+        # the messages of the last call before fmi2FreeInstance were drained by its cleanPyObject
+        _release_drained(self._handed, self.log_queue)
 
     def _discard(self, t: float, why: str) -> bool:
         self.log(f"{self.instance_name}: doStep at t = {t!r} s refused: {why}", Fmi2Status.error,
@@ -509,7 +556,7 @@ class BlockSlave(Fmi2Slave):
                         return True
                     return self._bad_output(current_time)
             return self._checked_step(current_time, step_size)
-        except Exception as err:  # noqa: BLE001 - Discard and the reason, never an exception (see _BALANCE)
+        except Exception as err:  # noqa: BLE001 - Discard and the reason, never an exception (see _restore_references)
             self._phase = FAILED
             self._steady = False
             self._failure = f"step from t = {current_time!r} s failed: {type(err).__name__}: {err}"
@@ -590,7 +637,7 @@ class BlockSlave(Fmi2Slave):
         self._phase = {p: p for p in (INSTANTIATED, INIT_MODE, STEPPING, TERMINATED, FAILED)}[phase]
         self._t0, self._t_next, self._failure = state["t0"], state["t_next"], state["failure"]
 
-    # pythonfmu calls these two on the class, where an exception cannot be balanced (see _BALANCE): they
+    # pythonfmu calls these two on the class, where an exception cannot be balanced (see _restore_references): they
     # never raise. A state that cannot be written or read becomes a marker that fmi2SetFMUstate refuses,
     # with the reason.
     @classmethod

@@ -15,6 +15,11 @@ holding bytes, or a hex string), ``drive T0 H N SEED`` (N steps t_k = k H from T
 each step to a deterministic function of (k, SEED); returns every output after every step),
 ``gc`` (force a garbage collection in the host), ``refs`` (reference counts of the live adapter
 instances, their classes, log queues and module dicts: a debugging aid for pythonfmu's refcount bugs).
+
+Two measuring modes print one JSON line and then exit normally (interpreter finalization and library
+unload included, where pythonfmu's reference-count and static-destructor bugs corrupted the heap):
+``--cycles NAME N WARMUP`` (instantiate/free cycles) and ``--refusals NAME N INSTANCES`` (N refused
+fmi2SetReal calls on each of INSTANCES instances, one after the other, freed at the end).
 """
 from __future__ import annotations
 
@@ -275,8 +280,70 @@ def _cycles(fmu_dir: Path, name: str, n: int, warmup: int) -> None:
     print(json.dumps(marks))
 
 
+def _rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        return next(int(ln.split()[1]) / 1024.0 for ln in f if ln.startswith("VmRSS:"))
+
+
+def _refusals(fmu_dir: Path, name: str, n: int, instances: int) -> None:
+    """n refused calls (a fixed parameter set after initialization) on each instance, logging on.
+
+    Prints the RSS [MB] after the first 1,000 refusals and at the end, the refused count, the number of
+    adapter instances still alive after fmi2FreeInstance and a garbage collection, and the messages seen.
+    """
+    from fmpy import extract, read_model_description
+    from fmpy.fmi1 import FMICallException, calloc, free
+    from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+    from fmpy.logging import addLoggerProxy
+
+    seen = {"error": 0, "fatal": 0}
+
+    def logger(env, inst, status, category, message):
+        if status in (3, 4):
+            seen[STATUS[status]] += 1
+
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    addLoggerProxy(ctypes.byref(callbacks))
+    path = str(fmu_dir / f"{name}.fmu")
+    md = read_model_description(path)
+    unzip = extract(path)
+    vr = next(v.valueReference for v in md.modelVariables if v.causality == "parameter"
+              and v.variability == "fixed" and v.type == "Real")
+    marks: dict = {"refused": 0}
+    for k in range(instances):
+        s = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName=f"r{k}")
+        s.instantiate(callbacks=callbacks, loggingOn=True)
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        for i in range(n):
+            if k == 0 and i == min(1000, n // 2):
+                gc.collect()
+                marks["rss_start_mb"] = _rss_mb()
+            try:
+                s.setReal([vr], [1.0])
+            except FMICallException as e:
+                marks["refused"] += e.status == 4
+        s.terminate()
+        s.freeInstance()
+    gc.collect()
+    marks["rss_end_mb"] = _rss_mb()
+    marks["growth_mb"] = marks["rss_end_mb"] - marks["rss_start_mb"]
+    marks["alive_after_free"] = sum(1 for o in gc.get_objects() if hasattr(type(o), "CORE")
+                                    and hasattr(o, "log_queue"))
+    marks["messages"] = seen
+    print(json.dumps(marks), flush=True)
+
+
 if __name__ == "__main__":
     if len(sys.argv) > 2 and sys.argv[2] == "--cycles":
         _cycles(Path(sys.argv[1]), sys.argv[3], int(sys.argv[4]), int(sys.argv[5]))
+    elif len(sys.argv) > 2 and sys.argv[2] == "--refusals":
+        _refusals(Path(sys.argv[1]), sys.argv[3], int(sys.argv[4]), int(sys.argv[5]))
     else:
         _worker(Path(sys.argv[1]))

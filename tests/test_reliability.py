@@ -7,6 +7,9 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 from fmpy import read_model_description
@@ -19,6 +22,7 @@ from orchestrate.master import ConfigurationError, Master, RunConfig
 from orchestrate.run import RunOptions, run
 
 pytestmark = pytest.mark.fmu
+HOST = Path(__file__).with_name("fmi_host.py")
 H = 0.0004
 OK, DISCARD, ERROR, FATAL = 0, 2, 3, 4
 #: parameters that exercise more of the internal state (random generators, extra state variables)
@@ -371,3 +375,34 @@ def test_port_requests_are_cached_and_a_nonfinite_input_still_refuses_the_step()
     assert any("input 'x_meas' = nan is not finite" in m.msg for m in s.log_queue)
     s.set_real([vr["x_meas"]], [0.0])
     assert s.do_step(H, H)
+
+
+# -- 5. process exit after refusals ----------------------------------------------------------------
+# pythonfmu 0.7.0 over-releases the slave, its class and its log queue after every refused call, keeps
+# every logged message text, and destroys its static PyState twice when its library goes away.
+# Uncompensated, or compensated by a Python list, this corrupted the heap at interpreter exit (a few
+# refusals then exit crashed 6 processes in 8) and memory grew by ~190 B per refusal.
+
+def _refusal_run(fmu_dir, name: str, n: int, instances: int) -> dict:
+    p = subprocess.run([sys.executable, str(HOST), str(fmu_dir), "--refusals", name, str(n), str(instances)],
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, (name, p.returncode, p.stderr[-2000:])
+    marks = json.loads(p.stdout.strip().splitlines()[-1])
+    assert marks["refused"] == n * instances and marks["messages"] == {"error": n * instances,
+                                                                        "fatal": n * instances}, marks
+    assert marks["alive_after_free"] == 0, marks  # fmi2FreeInstance frees an instance that refused calls
+    return marks
+
+
+@pytest.mark.parametrize("name", [n for n in FMUS if n != "Signal"])  # Signal: no fixed Real parameter
+def test_processes_exit_cleanly_after_refused_calls(fmu_dir, name):
+    for _ in range(4 if name == "Plant" else 1):
+        _refusal_run(fmu_dir, name, 3, 2)
+
+
+@pytest.mark.slow
+def test_many_refusals_keep_memory_flat_and_exit_cleanly(fmu_dir):
+    for _ in range(5):
+        marks = _refusal_run(fmu_dir, "Plant", 100_000, 1)
+        print(marks)
+        assert marks["growth_mb"] < 3.0, marks  # it was ~18 MB per 10^5 refusals

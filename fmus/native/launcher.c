@@ -70,6 +70,9 @@ static struct {
 #undef X
 } inner;
 
+/* pythonfmu's finalizePythonInterpreter(), which empties its static std::shared_ptr<PyState>. */
+static void (*inner_finalize)(void);
+
 static pthread_once_t load_once = PTHREAD_ONCE_INIT;
 static int loaded;          /* 1 once every entry point is resolved */
 static char load_error[2048];
@@ -161,6 +164,8 @@ static int ensure_python(void)
     return 1;
 }
 
+static void release_inner_state(void) { inner_finalize(); }
+
 static void load_inner(void)
 {
     Dl_info self;
@@ -193,6 +198,20 @@ static void load_inner(void)
     }
     FMI2_CS_FUNCTIONS(X)
 #undef X
+    /* pythonfmu 0.7.0 destroys its static std::shared_ptr<PyState> twice when its library goes away
+     * (exit, or dlclose): first its C++ static destructor (an exit handler registered when the library
+     * was loaded) frees the control block, then its ELF destructor onLibraryUnload() assigns nullptr to
+     * the destroyed pointer, which decrements -- and may free again -- that freed block (valgrind:
+     * "invalid read in finalizePythonInterpreter, inside a block free'd by __run_exit_handlers"; when the
+     * block went to an unsorted bin, the decrement hits its list pointer: "corrupted double-linked
+     * list"). Exit handlers run in reverse order of registration, so one registered now runs before
+     * that static destructor: it empties the pointer through pythonfmu's own function, and both later
+     * destructions then find an empty pointer. */
+    inner_finalize = (void (*)(void))dlsym(h, "finalizePythonInterpreter");
+    if (inner_finalize != NULL && atexit(release_inner_state) != 0) {
+        fail("cannot register the exit handler of %s", path);
+        return;
+    }
     loaded = 1;
 }
 
