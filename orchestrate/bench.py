@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from orchestrate import scenario as scenario_mod
-from orchestrate.master import ConfigurationError, FmuComponent, Master, RunConfig, _FmuLog, _order, _resolve_source
+from orchestrate.engine import (ConfigurationError, FmiLogger, FmuComponent, Master, RunConfig, build_plan,
+                                read_interface, resolve_source)
 from orchestrate.ssp import SystemStructure
 
 log = logging.getLogger("orchestrate")
@@ -119,22 +120,17 @@ def build_noop_fmus(system: SystemStructure, fmu_dir: Path | None, dest: Path) -
     """
     import subprocess
 
-    from fmpy import read_model_description
-
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
     out = replace(system, components=[replace(c, parameters={}) for c in system.components])
     problems, scripts = [], []
     for comp in out.components:
-        path = _resolve_source(system, comp, fmu_dir, dest)
+        path = resolve_source(system, comp, fmu_dir)
         if path is None:
             problems.append(f"component '{comp.name}': FMU '{comp.source}' not found")
             continue
-        md = read_model_description(str(path))
-        inputs = [v.name for v in md.modelVariables if v.causality == "input"]
-        outputs = [v.name for v in md.modelVariables if v.causality == "output"]
-        feedthrough = any(u.dependencies is None or any(d.causality == "input" for d in u.dependencies)
-                          for u in md.outputs)
+        interface = read_interface(path)
+        inputs, outputs, feedthrough = interface.inputs, interface.outputs, bool(interface.input_deps)
         # unique class and module names: every Python FMU in a process shares one module cache
         cls = "Noop" + "".join(ch for ch in comp.name.title() if ch.isalnum())
         script = dest / "src" / f"noop_{comp.name.lower()}_fmu.py"
@@ -202,69 +198,56 @@ def _master_row(name, description, system, parameters, cfg: RunConfig) -> Row:
 def fmpy_plain(system: SystemStructure, parameters: dict, cfg: RunConfig) -> tuple[float, float, np.ndarray]:
     """The loop as a user script would drive it: fmpy's setReal/getReal/doStep with Python lists.
 
-    Same FMUs, parameters, Gauss–Seidel order, signals and recorded columns as the master; returns
-    (stepping wall time [s], its CPU time [s], recorded data).
+    The master's own plan (FMUs, parameters, Gauss–Seidel order, routes, signals and recorded columns),
+    the exchange row a Python list; returns (stepping wall time [s], its CPU time [s], recorded data).
     """
-    logger = _FmuLog(False)
-    workdir = Path(tempfile.mkdtemp(prefix="sarc_plain_"))
-    comps = {}
+    plan = build_plan(system, cfg, parameters)
+    logger = FmiLogger(False)
+    comps = {name: FmuComponent(name, interface, logger) for name, interface in plan.components.items()}
     try:
-        for comp in system.components:
-            path = _resolve_source(system, comp, cfg.fmu_dir, workdir)
-            if path is None:
-                raise ConfigurationError([f"component '{comp.name}': FMU '{comp.source}' not found"])
-            comps[comp.name] = FmuComponent(comp.name, path, logger, workdir)
-        ft_order, others = _order(comps, system.connections)
         for c in comps.values():
             c.instantiate()
-        for comp in system.components:
-            params = dict(comp.parameters)
-            params.update(parameters.get(comp.name, {}))
-            comps[comp.name].set_parameters(params)
-        n, h, t0 = cfg.n_steps, cfg.step_size, cfg.start_time
-        for name in ft_order + others:
-            comps[name].initialize(t0, t0 + n * h)
+        for name, params in plan.parameters.items():
+            comps[name].set_parameters(params)
+        n, h, t0 = plan.n_steps, plan.step_size, plan.start_time
+        for name in plan.order:
+            comps[name].initialize(t0, plan.stop_time)
         slaves = {name: c.slave for name, c in comps.items()}
-        out_vrs = {name: [c.vars[o].valueReference for o in c.outputs] for name, c in comps.items()}
-        outs = {name: slaves[name].getReal(out_vrs[name]) for name in comps}
-        inputs = {}  # name -> (value references, [(source, index, factor, offset)], [signals])
-        for name, c in comps.items():
-            ins = [k for k in system.connections if k.end_element == name]
-            sig = [s for s in cfg.signals if s.target.split(".", 1)[0] == name]
-            vrs = [c.vars[k.end_connector].valueReference for k in ins]
-            vrs += [c.vars[s.target.split(".", 1)[1]].valueReference for s in sig]
-            src = [(k.start_element, comps[k.start_element].outputs.index(k.start_connector), k.factor, k.offset)
-                   for k in ins]
-            inputs[name] = (vrs, src, sig)
-        spans, pos = {}, 0
-        for name, c in comps.items():
-            spans[name] = (pos, pos + len(c.outputs))
-            pos += len(c.outputs)
-        data = np.empty((n, pos + len(cfg.signals)))
+        variables = {name: i.variables for name, i in plan.components.items()}
+        out_vrs = {name: [variables[name][o].valueReference for o in b.outputs] for name, b in plan.bindings.items()}
+        spans = {name: (b.offset, b.offset + len(b.outputs)) for name, b in plan.bindings.items()}
+        inputs = {name: ([variables[name][i].valueReference for i in b.inputs], b.routes)
+                  for name, b in plan.bindings.items()}
+        signals = [(plan.column(s.target), s) for s in cfg.signals]
+        row = [0.0] * len(plan.columns)
+        for name in comps:
+            a, b = spans[name]
+            row[a:b] = slaves[name].getReal(out_vrs[name])
+        data = np.empty((n, len(row)))
 
-        def set_inputs(name, t):
-            vrs, src, sig = inputs[name]
+        def set_inputs(name):
+            vrs, routes = inputs[name]
             if vrs:
-                values = [outs[e][i] * f + o if (f != 1.0 or o != 0.0) else outs[e][i] for e, i, f, o in src]
-                values += [s.at(t) for s in sig]
-                slaves[name].setReal(vrs, values)
+                slaves[name].setReal(vrs, [row[j] * f + o if (f != 1.0 or o != 0.0) else row[j] for _, j, f, o in routes])
+
+        def step(name, t):
+            slaves[name].doStep(t, h)
+            a, b = spans[name]
+            row[a:b] = slaves[name].getReal(out_vrs[name])
 
         cpu0, clock0 = time.process_time(), time.perf_counter()
         for k in range(n):
             t = t0 + k * h
-            for name in ft_order:
-                set_inputs(name, t)
-                slaves[name].doStep(t, h)
-                outs[name] = slaves[name].getReal(out_vrs[name])
-            for name in others:
-                set_inputs(name, t)
-            for name, (a, b) in spans.items():
-                data[k, a:b] = outs[name]
-            for j, s in enumerate(cfg.signals):
-                data[k, pos + j] = s.at(t)
-            for name in others:
-                slaves[name].doStep(t, h)
-                outs[name] = slaves[name].getReal(out_vrs[name])
+            for j, s in signals:
+                row[j] = s.at(t)
+            for name in plan.feedthrough:
+                set_inputs(name)
+                step(name, t)
+            for name in plan.others:
+                set_inputs(name)
+            data[k] = row
+            for name in plan.others:
+                step(name, t)
         loop_s, cpu_s = time.perf_counter() - clock0, time.process_time() - cpu0
         return loop_s, cpu_s, data
     finally:
@@ -272,9 +255,6 @@ def fmpy_plain(system: SystemStructure, parameters: dict, cfg: RunConfig) -> tup
             if c.slave is not None:
                 c.terminate()
                 c.free()
-        import shutil
-
-        shutil.rmtree(workdir, ignore_errors=True)
 
 
 def _libcosim_row(scen, cfg: RunConfig, workdir: Path) -> Row:

@@ -12,7 +12,7 @@ import logging
 import sys
 from pathlib import Path
 
-from orchestrate.master import ConfigurationError
+from orchestrate.engine import ConfigurationError
 from orchestrate.scenario import ScenarioError, parse_set
 from orchestrate.ssp import SSPError
 

@@ -13,7 +13,7 @@ from pathlib import Path
 from fmpy import read_model_description
 
 from orchestrate import ssp
-from orchestrate.master import ConfigurationError
+from orchestrate.engine import ConfigurationError
 from orchestrate.run import RunOptions, fmu_dir
 from orchestrate.scenario import Scenario, edit_system
 from fmus.signal.source import format_schedule

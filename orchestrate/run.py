@@ -11,7 +11,7 @@ from pathlib import Path
 
 from orchestrate import metrics as metrics_mod
 from orchestrate import plots
-from orchestrate.master import ConfigurationError, Master, Result, RunConfig
+from orchestrate.engine import ConfigurationError, Master, Result, RunConfig
 from orchestrate.scenario import Scenario, edit_system
 
 log = logging.getLogger("orchestrate")

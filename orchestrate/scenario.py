@@ -26,7 +26,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from orchestrate import ssp
-from orchestrate.master import ConfigurationError, Signal
+from orchestrate.engine import ConfigurationError, Signal
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 DEFAULT_STEP = 1.0 / 2500.0

@@ -43,7 +43,7 @@ def rss_mb() -> float:
 def soak(scenario_name: str = "ch2-p2p-pid", sim_time: float = 3600.0, window: float = 60.0,
          fmu_dir: Path | None = None, backend: str = "fmu", progress=None) -> dict:
     from orchestrate import scenario as scenario_mod
-    from orchestrate.master import Master, RunConfig
+    from orchestrate.engine import Master, RunConfig
     from orchestrate.run import fmu_dir as default_fmu_dir
 
     scen = scenario_mod.load(scenario_name)
@@ -51,17 +51,13 @@ def soak(scenario_name: str = "ch2-p2p-pid", sim_time: float = 3600.0, window: f
     per_window = max(1, int(round(window / h)))
     windows: list[dict] = []
     clock = {"wall": time.perf_counter(), "cpu": time.process_time()}
-    cols: dict = {}
 
     def on_window(first: int, rows) -> None:
         wall, cpu = time.perf_counter(), time.process_time()
-        if not cols:
-            cols["pos"] = master_columns.index(scen.metrics["position"])
-            cols["ref"] = master_columns.index(scen.metrics["reference"])
-        e = rows[:, cols["pos"]] - rows[:, cols["ref"]]
+        e = rows[:, pos] - rows[:, ref]
         n = len(rows)
         e_max = float(np.max(np.abs(e))) if np.all(np.isfinite(e)) else float("nan")
-        windows.append({"t_end_s": round(scen_start + (first + n) * h, 6), "steps": n,
+        windows.append({"t_end_s": round(start + (first + n) * h, 6), "steps": n,
                         "us_per_step": round(1e6 * (wall - clock["wall"]) / n, 2),
                         "cpu_us_per_step": round(1e6 * (cpu - clock["cpu"]) / n, 2),
                         "max_abs_error_um": e_max * 1e6, "rss_mb": round(rss_mb(), 2)})
@@ -69,35 +65,19 @@ def soak(scenario_name: str = "ch2-p2p-pid", sim_time: float = 3600.0, window: f
         if progress is not None:
             progress(windows[-1])
 
-    scen_start = 0.0
     cfg = RunConfig(stop_time=sim_time, step_size=h, backend=backend, signals=scen.signals,
                     fmu_dir=fmu_dir or default_fmu_dir(), window_steps=per_window, on_window=on_window)
-    system = scen.system()
-    master = Master(system, cfg, scen.parameters)
-    # the column layout is the master's: every output, component by component, then the signals
-    master_columns = _columns(master, system, cfg)
+    master = Master(scen.system(), cfg, scen.parameters)
+    plan = master.plan()
+    start = plan.start_time
+    pos, ref = plan.column(scen.metrics["position"]), plan.column(scen.metrics["reference"])
     rss0 = rss_mb()
-    result = master.run()
+    result = master.run(plan)
     if result.failure is not None:
         raise SoakError(f"soak failed: {result.failure['message']}")
     if not windows:
         raise SoakError("soak produced no window")
     return _report(scenario_name, backend, sim_time, window, rss0, windows)
-
-
-def _columns(master, system, cfg) -> list[str]:
-    from fmpy import read_model_description
-
-    from orchestrate.master import _resolve_source
-
-    cols = []
-    for comp in system.components:
-        path = _resolve_source(system, comp, cfg.fmu_dir, Path("."))
-        if path is None:
-            raise SoakError(f"component '{comp.name}': FMU '{comp.source}' not found")
-        md = read_model_description(str(path))
-        cols += [f"{comp.name}.{v.name}" for v in md.modelVariables if v.causality == "output"]
-    return cols + [s.target for s in cfg.signals]
 
 
 def _report(scenario_name, backend, sim_time, window, rss0, windows) -> dict:

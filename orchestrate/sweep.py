@@ -197,7 +197,7 @@ def run_one(scenario: str, params: dict, stop_time: float | None, backend: str, 
     try:
         from orchestrate import run as run_mod
         from orchestrate import scenario as scenario_mod
-        from orchestrate.master import Signal
+        from orchestrate.engine import Signal
 
         scen = scenario_mod.load(scenario)
         sigs = {s.target: [list(s.times), list(s.values)] for s in scen.signals}

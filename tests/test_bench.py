@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from orchestrate import bench, scenario
-from orchestrate.master import Master, RunConfig
+from orchestrate.engine import Master, RunConfig
 
 pytestmark = pytest.mark.fmu
 
@@ -91,11 +91,9 @@ class NudgedController(Controller):
 
 
 def test_bench_refuses_a_core_path_that_differs(fmu_dir, monkeypatch):
-    from orchestrate import master
-
     # the FMUs share this interpreter's module cache, so only the core backend's class is swapped
-    from fmus.registry import FmuEntry
+    from fmus.registry import FMUS, FmuEntry
 
-    monkeypatch.setitem(master.CORES, "Controller", FmuEntry("Controller", f"{__name__}:NudgedController"))
+    monkeypatch.setitem(FMUS, "Controller", FmuEntry("Controller", f"{__name__}:NudgedController"))
     with pytest.raises(bench.BenchError, match="core and loop rows differ: row 0, column controller.u"):
         bench.run_bench("ch2-p2p-pid", stop_time=0.01, fmu_dir=fmu_dir, repeat=1)

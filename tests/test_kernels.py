@@ -86,7 +86,7 @@ if sys.argv[2] == "interpreted":  # import the kernels from their .py source, no
             return importlib.util.spec_from_file_location(name, root / rel) if rel else None
     sys.meta_path.insert(0, Source())
 from orchestrate import scenario
-from orchestrate.master import Master, RunConfig
+from orchestrate.engine import Master, RunConfig
 for name in kernels:
     assert importlib.import_module(name).__file__.endswith(".py" if sys.argv[2] == "interpreted" else ".so")
 out = {}

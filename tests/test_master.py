@@ -10,7 +10,7 @@ from fmpy.validation import validate_fmu
 
 from conftest import run_cores
 from orchestrate import scenario
-from orchestrate.master import ConfigurationError
+from orchestrate.engine import ConfigurationError
 from orchestrate.run import RunOptions, run
 
 pytestmark = pytest.mark.fmu

@@ -13,9 +13,9 @@ from fmpy import read_model_description
 
 from fmi_host import Host
 from fmus.registry import FMUS
-from orchestrate import master as master_mod
+from orchestrate import engine as master_mod
 from orchestrate import scenario, ssp
-from orchestrate.master import ConfigurationError, Master, RunConfig
+from orchestrate.engine import ConfigurationError, Master, RunConfig
 from orchestrate.run import RunOptions, run
 
 pytestmark = pytest.mark.fmu

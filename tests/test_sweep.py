@@ -12,7 +12,7 @@ import time
 import pytest
 
 from orchestrate import scenario, sweep
-from orchestrate.master import Signal
+from orchestrate.engine import Signal
 from orchestrate.run import RunOptions, run
 
 pytestmark = [pytest.mark.fmu]

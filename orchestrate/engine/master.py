@@ -1,0 +1,201 @@
+"""The fixed-step co-simulation master: a flat SSP system of FMI 2.0 co-simulation FMUs, along its phases.
+
+check and plan (every problem at once, :mod:`orchestrate.engine.plan`) → instantiate → set parameters →
+initialize → loop → terminate and free (always, in ``finally``). Time comes from the step count,
+t_k = t0 + k h. A failure after the plan becomes ``Result.failure`` (what ``failure.json`` holds), with
+the rows recorded so far.
+
+Components are backed by FMUs (``backend="fmu"``), or — for this project's own FMUs — by the very same
+core objects in-process (``backend="core"``), with identical wiring and ordering.
+"""
+from __future__ import annotations
+
+import ctypes
+import gc
+import logging
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from orchestrate.engine.components import Component, FmiLogger, make_component
+from orchestrate.engine.plan import Plan, build_plan
+from orchestrate.engine.recorder import Recorder
+from orchestrate.engine.types import ConfigurationError, Result, RunConfig, SimulationError
+from orchestrate.ssp import SSPError, SystemStructure
+
+__all__ = ["Master"]
+
+log = logging.getLogger("orchestrate")
+
+
+@dataclass
+class _Progress:
+    """Where the run is (what a failure report names) and when its loop ran."""
+
+    t: float
+    phase: str = "load"
+    component: str | None = None
+    rows: int = 0
+    loop0: float | None = None
+    loop1: float | None = None
+    cpu0: float | None = None
+    cpu1: float | None = None
+
+
+class Master:
+    """Runs one system. ``parameters``: component -> {name: value} applied on top of the .ssd bindings;
+    ``ssp_archive``: the .ssp the system was read from, when its FMUs are inside it."""
+
+    def __init__(self, system: SystemStructure, config: RunConfig,
+                 parameters: Mapping[str, Mapping[str, object]] | None = None, ssp_archive: Path | None = None):
+        self.system, self.config = system, config
+        self.overrides = parameters or {}
+        self.ssp_archive = ssp_archive
+
+    def plan(self) -> Plan:
+        """The checked plan of this run (raises ConfigurationError listing every problem)."""
+        return build_plan(self.system, self.config, self.overrides, self.ssp_archive)
+
+    def run(self, plan: Plan | None = None) -> Result:
+        """Run along the phases; ``plan``: this master's :meth:`plan`, when the caller needed it first."""
+        cfg = self.config
+        logger = FmiLogger(cfg.verbose_fmu_log)
+        at = _Progress(cfg.start_time)
+        comps: dict[str, Component] = {}
+        live: list[Component] = []
+        recorder: Recorder | None = None
+        columns: list[str] = []
+        stamps = None
+        failure = None
+        wall0 = time.perf_counter()
+        try:
+            plan = plan or self.plan()
+            comps = {name: make_component(name, i, cfg.backend, logger) for name, i in plan.components.items()}
+            at.phase = "fmi2Instantiate"
+            for name, c in comps.items():
+                at.component = name
+                c.instantiate()
+                live.append(c)
+            at.phase = "fmi2SetReal/String (parameters)"
+            for name, params in plan.parameters.items():
+                at.component = name
+                comps[name].set_parameters(params)
+            at.phase = "fmi2ExitInitializationMode"
+            for name in plan.order:
+                at.component = name
+                comps[name].initialize(plan.start_time, plan.stop_time)
+            columns = list(plan.columns)
+            cur = (ctypes.c_double * len(columns))()
+            for name, c in comps.items():
+                c.bind(plan.bindings[name], cur, plan.step_size)
+            for name, c in comps.items():
+                at.component = name
+                c.pull()
+            at.component = None
+            recorder = Recorder(cur, plan.n_steps, cfg.window_steps, cfg.on_window)
+            stamps = np.empty(plan.n_steps) if cfg.record_step_times else None
+            at.phase = "fmi2DoStep"
+            _loop(plan, comps, cur, recorder, stamps, at)
+        except (ConfigurationError, SSPError):
+            raise
+        except Exception as e:  # noqa: BLE001 - every runtime failure becomes a recorded failure
+            if at.loop0 is not None and at.loop1 is None:
+                at.loop1 = time.perf_counter()
+            name = at.component or "?"
+            if getattr(e, "status", None) == 4 and name in comps:  # fmi2Fatal
+                comps[name].fatal = True
+            err = SimulationError(name, getattr(e, "function", None) or at.phase, at.t, str(e), logger.messages(name))
+            failure = err.as_dict()
+            log.error("%s", err)
+        finally:
+            _teardown(live)
+        data = recorder.finish(at.rows) if recorder is not None else np.empty((0, len(columns)))
+        wall = time.perf_counter() - wall0
+        times = cfg.start_time + np.arange(0 if cfg.streaming else at.rows) * cfg.step_size
+        step_wall = np.diff(np.concatenate(([at.loop0], stamps[:at.rows]))) if stamps is not None else None
+        return Result(times, columns, data, at.rows, wall, failure, {n: logger.messages(n) for n in comps},
+                      loop_s=(at.loop1 - at.loop0) if at.loop0 is not None else None,
+                      loop_cpu_s=(at.cpu1 - at.cpu0) if at.cpu1 is not None else None, step_wall=step_wall)
+
+
+def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorder: Recorder,
+          stamps: np.ndarray | None, at: _Progress) -> None:
+    """Steps 0 .. n-1 along the plan; ``at`` is left at the failing step and component on an exception."""
+    t0, h, n, jacobi = plan.start_time, plan.step_size, plan.n_steps, plan.jacobi
+    ft = [(name, comps[name]) for name in plan.feedthrough]
+    st = [(name, comps[name]) for name in plan.others]
+    if jacobi:
+        seq_a = [(name, c.load) for name, c in ft + st]  # every input from the last exchange
+        seq_b = [(name, c.push_step_pull) for name, c in ft]
+        seq_c = [(name, c.push_step_pull) for name, c in st]
+    else:
+        seq_a = []
+        seq_b = [(name, c.exchange) for name, c in ft]  # each reads its inputs just before it steps
+        seq_c = [(name, c.load_push) for name, c in st]
+    seq_d = [] if jacobi else [(name, c.step_pull) for name, c in st]
+    rec = recorder.rows
+    record = rec is not None
+    base, flush_at = recorder.base, recorder.flush_at
+    clock = time.perf_counter
+    ev_iter = iter(plan.events)
+    next_ev, ev_values = next(ev_iter, (n, ()))
+    current, t, rows_done = None, t0, 0
+    # Everything allocated so far (modules, FMU instances, buffers) lives for the whole run: moved out of
+    # the collector's view, the cyclic GC's periodic full passes during the loop only scan what the loop
+    # itself allocates (they took ~5 % of a closed-loop step's time otherwise).
+    gc.freeze()
+    try:
+        at.cpu0 = time.process_time()
+        at.loop0 = clock()
+        for k in range(n):
+            t = t0 + k * h
+            if k == next_ev:
+                for j, v in ev_values:
+                    cur[j] = v
+                next_ev, ev_values = next(ev_iter, (n, ()))
+            for current, load in seq_a:
+                load()
+            for current, fn in seq_b:
+                fn(t)
+            if jacobi:
+                if record:
+                    rec[k - base] = cur
+                for current, fn in seq_c:
+                    fn(t)
+            else:
+                for current, fn in seq_c:
+                    fn()
+                if record:
+                    rec[k - base] = cur
+                for current, fn in seq_d:
+                    fn(t)
+            rows_done = k + 1
+            if rows_done == flush_at:
+                base, flush_at = recorder.flush(rows_done)
+            if stamps is not None:
+                stamps[k] = clock()
+        at.loop1 = clock()
+        at.cpu1 = time.process_time()
+    except BaseException:
+        at.component, at.t = current, t
+        raise
+    finally:
+        at.rows = rows_done
+        gc.unfreeze()
+
+
+def _teardown(live: list[Component]) -> None:
+    """Terminate, then free, every instantiated component; a failing one does not keep the others."""
+    for c in live:
+        try:
+            c.terminate()
+        except Exception as e:  # noqa: BLE001 - keep freeing the others
+            log.warning("%s: fmi2Terminate failed: %s", c.name, e)
+    for c in live:
+        try:
+            c.free()
+        except Exception as e:  # noqa: BLE001
+            log.warning("%s: fmi2FreeInstance failed: %s", c.name, e)
