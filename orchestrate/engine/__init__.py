@@ -1,9 +1,10 @@
 """The co-simulation master along its phases: check and plan, instantiate, set parameters, initialize,
 step, terminate and free.
 
-``types`` (errors, Signal, RunConfig, Result), ``components`` (the component protocol and its FMU and
-core backends), ``checks`` (every configuration problem at once), ``plan`` (order, exchange layout,
-recorded columns, signal events), ``recorder`` (in memory or streamed in windows), ``master`` (the loop).
+``types`` (errors, Signal, RunConfig, Result), ``files`` (finding and extracting FMUs and .ssp
+archives), ``components`` (the component protocol and its FMU and core backends), ``checks`` (every
+configuration problem at once), ``plan`` (order, exchange layout, recorded columns, signal events),
+``recorder`` (in memory or streamed in windows), ``master`` (the loop).
 """
 from orchestrate.engine.components import (Binding, Component, CoreComponent, FmiLogger, FmuComponent, Interface,
                                            make_component, read_interface)

@@ -9,13 +9,16 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 from fmus.registry import FMUS
 from orchestrate.engine.components import Interface, read_interface
 from orchestrate.engine.files import extract_fmu, resolve_source
 from orchestrate.engine.types import ConfigurationError, RunConfig
 from orchestrate.ssp import Component, Connection, SystemStructure
+
+if TYPE_CHECKING:
+    from fmpy.model_description import ScalarVariable
 
 __all__ = ["check", "parameters_of"]
 
@@ -101,7 +104,7 @@ def _read(system: SystemStructure, config: RunConfig, ssp_root: Path | None,
     return comps
 
 
-def _value_problem(v: Any, value: object) -> str | None:
+def _value_problem(v: ScalarVariable, value: object) -> str | None:
     """Why ``value`` cannot be given to FMI variable ``v`` (its type), or None. Range checks are the FMU's."""
     kind = v.type
     if kind == "Real":

@@ -17,10 +17,13 @@ from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 from fmus.registry import core_class
 from orchestrate.engine.files import extract_fmu
+
+if TYPE_CHECKING:
+    from fmpy.model_description import ScalarVariable
 
 __all__ = ["Binding", "Component", "CoreComponent", "FmiLogger", "FmuComponent", "Interface", "Route",
            "make_component", "read_interface"]
@@ -40,13 +43,13 @@ class Interface:
     guid: str
     #: the co-simulation model identifier; None for an FMU without co-simulation
     model_identifier: str | None
-    variables: Mapping[str, Any]
+    variables: Mapping[str, ScalarVariable]
     inputs: tuple[str, ...]
     outputs: tuple[str, ...]
     #: the inputs some output depends on at the same instant (feed-through)
     input_deps: frozenset[str]
 
-    def var(self, name: str) -> Any | None:
+    def var(self, name: str) -> ScalarVariable | None:
         return self.variables.get(name)
 
 
@@ -79,6 +82,7 @@ class Binding:
     routes: tuple[Route, ...]
 
 
+@runtime_checkable
 class Component(Protocol):
     """A component backend. The six callables exist once :meth:`bind` has run."""
 

@@ -72,7 +72,8 @@ class Master:
         failure = None
         wall0 = time.perf_counter()
         try:
-            plan = plan or self.plan()
+            if plan is None:
+                plan = self.plan()
             comps = {name: make_component(name, i, cfg.backend, logger) for name, i in plan.components.items()}
             at.phase = "fmi2Instantiate"
             for name, c in comps.items():

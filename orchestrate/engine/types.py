@@ -129,10 +129,6 @@ class Result:
     #: wall time of each step [s], when ``RunConfig.record_step_times``
     step_wall: np.ndarray | None = None
 
-    @property
-    def ok(self) -> bool:
-        return self.failure is None
-
     def __contains__(self, name: object) -> bool:
         return name in self.columns
 
