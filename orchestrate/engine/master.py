@@ -75,27 +75,9 @@ class Master:
             if plan is None:
                 plan = self.plan()
             comps = {name: make_component(name, i, cfg.backend, logger) for name, i in plan.components.items()}
-            at.phase = "fmi2Instantiate"
-            for name, c in comps.items():
-                at.component = name
-                c.instantiate()
-                live.append(c)
-            at.phase = "fmi2SetReal/String (parameters)"
-            for name, params in plan.parameters.items():
-                at.component = name
-                comps[name].set_parameters(params)
-            at.phase = "fmi2ExitInitializationMode"
-            for name in plan.order:
-                at.component = name
-                comps[name].initialize(plan.start_time, plan.stop_time)
+            _start(plan, comps, live, at)
             columns = list(plan.columns)
-            cur = (ctypes.c_double * len(columns))()
-            for name, c in comps.items():
-                c.bind(plan.bindings[name], cur, plan.step_size)
-            for name, c in comps.items():
-                at.component = name
-                c.pull()
-            at.component = None
+            cur = _join(plan, comps, at)
             recorder = Recorder(cur, plan.n_steps, cfg.window_steps, cfg.on_window)
             stamps = np.empty(plan.n_steps) if cfg.record_step_times else None
             at.phase = "fmi2DoStep"
@@ -103,14 +85,7 @@ class Master:
         except (ConfigurationError, SSPError):
             raise
         except Exception as e:  # noqa: BLE001 - every runtime failure becomes a recorded failure
-            if at.loop0 is not None and at.loop1 is None:
-                at.loop1 = time.perf_counter()
-            name = at.component or "?"
-            if getattr(e, "status", None) == 4 and name in comps:  # fmi2Fatal
-                comps[name].fatal = True
-            err = SimulationError(name, getattr(e, "function", None) or at.phase, at.t, str(e), logger.messages(name))
-            failure = err.as_dict()
-            log.error("%s", err)
+            failure = _failure(e, at, comps, logger)
         finally:
             _teardown(live)
         data = recorder.finish(at.rows) if recorder is not None else np.empty((0, len(columns)))
@@ -120,6 +95,48 @@ class Master:
         return Result(times, columns, data, at.rows, wall, failure, {n: logger.messages(n) for n in comps},
                       loop_s=(at.loop1 - at.loop0) if at.loop0 is not None else None,
                       loop_cpu_s=(at.cpu1 - at.cpu0) if at.cpu1 is not None else None, step_wall=step_wall)
+
+
+
+def _start(plan: Plan, comps: Mapping[str, Component], live: list[Component], at: _Progress) -> None:
+    """Instantiate every component (``live`` lists those to free), set its parameters, initialize."""
+    at.phase = "fmi2Instantiate"
+    for name, c in comps.items():
+        at.component = name
+        c.instantiate()
+        live.append(c)
+    at.phase = "fmi2SetReal/String (parameters)"
+    for name, params in plan.parameters.items():
+        at.component = name
+        comps[name].set_parameters(params)
+    at.phase = "fmi2ExitInitializationMode"
+    for name in plan.order:
+        at.component = name
+        comps[name].initialize(plan.start_time, plan.stop_time)
+
+
+def _join(plan: Plan, comps: Mapping[str, Component], at: _Progress) -> ctypes.Array:
+    """The exchange row, every component bound to it and its initial outputs read into it."""
+    cur = (ctypes.c_double * len(plan.columns))()
+    for name, c in comps.items():
+        c.bind(plan.bindings[name], cur, plan.step_size)
+    for name, c in comps.items():
+        at.component = name
+        c.pull()
+    at.component = None
+    return cur
+
+
+def _failure(e: Exception, at: _Progress, comps: Mapping[str, Component], logger: FmiLogger) -> dict:
+    """What ``failure.json`` holds for the exception ``e`` raised where ``at`` says."""
+    if at.loop0 is not None and at.loop1 is None:
+        at.loop1 = time.perf_counter()
+    name = at.component or "?"
+    if getattr(e, "status", None) == 4 and name in comps:  # fmi2Fatal
+        comps[name].fatal = True
+    err = SimulationError(name, getattr(e, "function", None) or at.phase, at.t, str(e), logger.messages(name))
+    log.error("%s", err)
+    return err.as_dict()
 
 
 def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorder: Recorder,
