@@ -28,7 +28,7 @@ import numpy as np
 
 from orchestrate import metrics as metrics_mod
 from orchestrate import plots, ssp
-from orchestrate.master import ConfigurationError, Master, Result, SimulationError
+from orchestrate.engine import ConfigurationError, Master, Result, SimulationError
 from orchestrate.scenario import RunOptions, Scenario, ScenarioError, load, names, prepare
 from orchestrate.ssp import SSPError
 from orchestrate.sweep import SweepError

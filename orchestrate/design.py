@@ -13,7 +13,7 @@ from fmus.controller.block import COMMON, Controller
 from fmus.controller.design import DesignReport
 from fmus.controller.laws import LAWS
 from fmus.trajectory.profiles import Trajectory
-from orchestrate.master import ConfigurationError
+from orchestrate.engine import ConfigurationError
 from orchestrate.scenario import Scenario
 
 __all__ = ["design_report"]

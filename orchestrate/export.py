@@ -16,18 +16,10 @@ from fmpy import read_model_description
 
 from fmus.signal.source import format_schedule
 from orchestrate import ssp
-from orchestrate.master import ConfigurationError
+from orchestrate.engine import ConfigurationError, extract_ssp, resolve_source
 from orchestrate.scenario import Prepared, RunOptions, Scenario, prepare
 
 __all__ = ["build_system", "export", "write_archive"]
-
-
-def _source_file(system: ssp.SystemStructure, comp: ssp.Component, fmus: Path) -> Path | None:
-    p = Path(comp.source)
-    for cand in ([p] if p.is_absolute() else [system.base / p if system.base else p, fmus / p.name]):
-        if cand.is_file():
-            return cand
-    return None
 
 
 def build_system(prep: Prepared) -> tuple[ssp.SystemStructure, dict[str, Path]]:
@@ -45,8 +37,9 @@ def build_system(prep: Prepared) -> tuple[ssp.SystemStructure, dict[str, Path]]:
     system.stop_time = prep.stop_time
     system.step_size = prep.step_size
     files, problems = {}, []
+    ssp_root = extract_ssp(prep.archive) if prep.archive is not None else None
     for comp in system.components:
-        f = _source_file(system, comp, prep.fmu_dir)
+        f = resolve_source(system, comp, prep.fmu_dir, ssp_root)
         if f is None:
             problems.append(f"component '{comp.name}': FMU '{comp.source}' not found (build with 'orchestrate build')")
         else:

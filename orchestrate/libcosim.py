@@ -165,7 +165,7 @@ def run_ssp(ssp_path: str | Path, stop_time: float, step_size: float,
             return {k: z[k] for k in z.files}
 
 
-def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.master.Result, imported lazily
+def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.engine.Result, imported lazily
     """A prepared scenario (:func:`orchestrate.scenario.prepare`) exported and run by libcosim (Jacobi).
 
     Row k of the returned record is libcosim's sample at t_k, k = 0..N-1, of every Real output of every
@@ -177,7 +177,7 @@ def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.master.Result, impor
     from fmpy import read_model_description
 
     from orchestrate.export import build_system, write_archive
-    from orchestrate.master import Result
+    from orchestrate.engine import Result
 
     system, files = build_system(prep)
     signals = []

@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from orchestrate import ssp
-from orchestrate.master import ConfigurationError, RunConfig, Signal
+from orchestrate.engine import ConfigurationError, RunConfig, Signal
 
 __all__ = ["Scenario", "ScenarioError", "RunOptions", "Prepared", "load", "names", "prepare", "parse_set",
            "fmu_dir", "horizon_problems", "SCENARIO_DIR", "DEFAULT_STEP"]

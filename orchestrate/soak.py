@@ -11,9 +11,6 @@ rows, so only one window is kept in memory and summarized as it completes.
 """
 from __future__ import annotations
 
-import argparse
-import json
-import sys
 import time
 from pathlib import Path
 
@@ -43,25 +40,21 @@ def rss_mb() -> float:
 def soak(scenario_name: str = "ch2-p2p-pid", sim_time: float = 3600.0, window: float = 60.0,
          fmu_dir: Path | None = None, backend: str = "fmu", progress=None) -> dict:
     from orchestrate import scenario as scenario_mod
-    from orchestrate.master import Master, RunConfig
-    from orchestrate.scenario import fmu_dir as default_fmu_dir
+    from orchestrate.engine import Master
 
     scen = scenario_mod.load(scenario_name)
-    h = scen.step_size
+    prep = scenario_mod.prepare(scen, scenario_mod.RunOptions(stop_time=sim_time, fmu_dir=fmu_dir))
+    h = prep.step_size
     per_window = max(1, int(round(window / h)))
     windows: list[dict] = []
     clock = {"wall": time.perf_counter(), "cpu": time.process_time()}
-    cols: dict = {}
 
     def on_window(first: int, rows) -> None:
         wall, cpu = time.perf_counter(), time.process_time()
-        if not cols:
-            cols["pos"] = master_columns.index(scen.metrics["position"])
-            cols["ref"] = master_columns.index(scen.metrics["reference"])
-        e = rows[:, cols["pos"]] - rows[:, cols["ref"]]
+        e = rows[:, pos] - rows[:, ref]
         n = len(rows)
         e_max = float(np.max(np.abs(e))) if np.all(np.isfinite(e)) else float("nan")
-        windows.append({"t_end_s": round(scen_start + (first + n) * h, 6), "steps": n,
+        windows.append({"t_end_s": round(start + (first + n) * h, 6), "steps": n,
                         "us_per_step": round(1e6 * (wall - clock["wall"]) / n, 2),
                         "cpu_us_per_step": round(1e6 * (cpu - clock["cpu"]) / n, 2),
                         "max_abs_error_um": e_max * 1e6, "rss_mb": round(rss_mb(), 2)})
@@ -69,35 +62,18 @@ def soak(scenario_name: str = "ch2-p2p-pid", sim_time: float = 3600.0, window: f
         if progress is not None:
             progress(windows[-1])
 
-    scen_start = 0.0
-    cfg = RunConfig(stop_time=sim_time, step_size=h, backend=backend, signals=scen.signals,
-                    fmu_dir=fmu_dir or default_fmu_dir(), window_steps=per_window, on_window=on_window)
-    system = scen.system()
-    master = Master(system, cfg, scen.parameters)
-    # the column layout is the master's: every output, component by component, then the signals
-    master_columns = _columns(master, system, cfg)
+    cfg = prep.run_config(backend=backend, window_steps=per_window, on_window=on_window)
+    master = Master(prep.system, cfg, prep.parameters, ssp_archive=prep.archive)
+    plan = master.plan()
+    start = plan.start_time
+    pos, ref = plan.column(scen.metrics["position"]), plan.column(scen.metrics["reference"])
     rss0 = rss_mb()
-    result = master.run()
+    result = master.run(plan)
     if result.failure is not None:
         raise SoakError(f"soak failed: {result.failure['message']}")
     if not windows:
         raise SoakError("soak produced no window")
     return _report(scenario_name, backend, sim_time, window, rss0, windows)
-
-
-def _columns(master, system, cfg) -> list[str]:
-    from fmpy import read_model_description
-
-    from orchestrate.master import _resolve_source
-
-    cols = []
-    for comp in system.components:
-        path = _resolve_source(system, comp, cfg.fmu_dir, Path("."))
-        if path is None:
-            raise SoakError(f"component '{comp.name}': FMU '{comp.source}' not found")
-        md = read_model_description(str(path))
-        cols += [f"{comp.name}.{v.name}" for v in md.modelVariables if v.causality == "output"]
-    return cols + [s.target for s in cfg.signals]
 
 
 def _report(scenario_name, backend, sim_time, window, rss0, windows) -> dict:
@@ -123,40 +99,3 @@ def _report(scenario_name, backend, sim_time, window, rss0, windows) -> dict:
             "step_time_ratio": round(ratio, 3),
             "max_abs_error_um_first_windows": e_head, "max_abs_error_um_last_window": last["max_abs_error_um"],
             "max_abs_error_um_overall": e_all, "checks": checks, "ok": all(checks.values()), "windows": windows}
-
-
-def add_parser(sub) -> None:
-    p = sub.add_parser("soak", help="run the closed loop for a long simulated time; report memory, step "
-                                    "time and error at start and end")
-    p.add_argument("--scenario", default="ch2-p2p-pid")
-    p.add_argument("--sim-time", type=float, default=3600.0, help="simulated time [s] (default 3600)")
-    p.add_argument("--window", type=float, default=60.0, help="report window [s of simulated time]")
-    p.add_argument("--backend", choices=("fmu", "core"), default="fmu")
-    p.add_argument("--fmu-dir", type=Path)
-    p.add_argument("--out", type=Path, help="write the report as JSON here")
-    p.set_defaults(func=_cmd_soak)
-
-
-def _cmd_soak(args) -> int:
-    def show(w):
-        print(f"t = {w['t_end_s']:9.1f} s  {w['us_per_step']:7.2f} us/step ({w['cpu_us_per_step']:.2f} CPU)  max|e| = "
-              f"{w['max_abs_error_um']:8.3f} um  RSS = {w['rss_mb']:7.2f} MB", flush=True)
-
-    try:
-        rep = soak(args.scenario, args.sim_time, args.window, args.fmu_dir, args.backend, show)
-    except SoakError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
-    summary = {k: v for k, v in rep.items() if k != "windows"}
-    print(json.dumps(summary, indent=2))
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(rep, indent=2) + "\n")
-    return 0 if rep["ok"] else 1
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="orchestrate-soak")
-    add_parser(ap.add_subparsers(dest="command", required=True))
-    args = ap.parse_args(["soak"] + (argv or []))
-    return args.func(args)

@@ -16,10 +16,10 @@ from fmpy import read_model_description
 
 from fmi_host import Host
 from fmus.registry import FMUS
-from orchestrate import master as master_mod
+from orchestrate import engine as master_mod
 from orchestrate import scenario, ssp
-from orchestrate.master import ConfigurationError, Master, RunConfig
 from orchestrate.api import SimulationError, simulate
+from orchestrate.engine import ConfigurationError, Master, RunConfig
 
 pytestmark = pytest.mark.fmu
 HOST = Path(__file__).with_name("fmi_host.py")

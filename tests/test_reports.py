@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from orchestrate import reports
-from orchestrate.master import Result
+from orchestrate.engine import Result
 from orchestrate.reports.engine import INDICES, Chapter, Claim, RunSpec, write
 from orchestrate.api import SimulationResult as Outcome
 from orchestrate.scenario import RunOptions

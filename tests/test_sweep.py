@@ -13,7 +13,7 @@ import time
 import pytest
 
 from orchestrate import scenario, sweep
-from orchestrate.master import Signal
+from orchestrate.engine import Signal
 from orchestrate.api import simulate
 
 pytestmark = [pytest.mark.fmu]
