@@ -25,6 +25,10 @@ NS = {
 _SCHEMA = None
 #: SSP 1.0 has no attribute for the communication step; the OSP annotation is the one libcosim reads
 STEP_ANNOTATION = "com.opensimulationplatform"
+#: the name of every component's inline ParameterSet in written archives. One name for all: OSP libcosim
+#: applies each component's first set whatever its name, while ecos applies only the sets of the one
+#: name it is given (``init(parameter_set=...)``) and merges same-named sets across components
+PARAMETER_SET = "initialValues"
 
 
 class SSPError(ValueError):
@@ -211,7 +215,7 @@ def to_xml(system: SystemStructure, connector_kinds: dict[str, dict[str, tuple[s
         if comp.parameters:
             pb = etree.SubElement(etree.SubElement(c, f"{{{ssd}}}ParameterBindings"), f"{{{ssd}}}ParameterBinding")
             pv = etree.SubElement(pb, f"{{{ssd}}}ParameterValues")
-            ps = etree.SubElement(pv, f"{{{ssv}}}ParameterSet", version="1.0", name=comp.name)
+            ps = etree.SubElement(pv, f"{{{ssv}}}ParameterSet", version="1.0", name=PARAMETER_SET)
             params = etree.SubElement(ps, f"{{{ssv}}}Parameters")
             for name, value in comp.parameters.items():
                 _ssv_value(etree.SubElement(params, f"{{{ssv}}}Parameter", name=name), value)

@@ -110,3 +110,16 @@ def test_malformed_sweep_spec_is_exit_2(tmp_path, capsys):
 def test_design_with_a_refused_parameter_is_exit_2(capsys):
     code, err = cli(capsys, "design", "ch2-p2p-sdcarc", "--set", "controller.sdcarc.k1=abc")
     assert code == 2 and "parameter 'sdcarc.k1' = 'abc' is invalid: allowed a finite number" in err
+
+
+def test_exported_parameter_sets_share_one_name(tmp_path):
+    """Every component's bindings are one set name, so that tools that apply one named set (ecos) apply all."""
+    from lxml import etree
+
+    from orchestrate import ssp
+
+    archive = api.export_ssp("ch2-p2p-dist1v-sdcarc", tmp_path / "x.ssp", stop_time=0.01)
+    root = etree.fromstring(zipfile.ZipFile(archive).read("SystemStructure.ssd"))
+    names = {ps.get("name") for ps in root.iter(f"{{{ssp.NS['ssv']}}}ParameterSet")}
+    assert names == {ssp.PARAMETER_SET}
+    assert len(list(root.iter(f"{{{ssp.NS['ssv']}}}ParameterSet"))) >= 3  # plant, controller, the signal
