@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+__all__ = ["LibcosimError", "run_ssp", "run_ssp_inprocess", "simulate"]
+
 NS = 1_000_000_000
 
 

@@ -11,6 +11,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+__all__ = ["figure", "tracking"]
+
 
 def figure(rows: int, cols: int = 1, size=(8, 5.5), sharex=True):
     fig = Figure(figsize=size, constrained_layout=True)
