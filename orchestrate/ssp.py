@@ -16,7 +16,8 @@ from pathlib import Path
 
 from lxml import etree
 
-__all__ = ["Component", "Connection", "SystemStructure", "SSPError", "NS", "PARAMETER_SET", "STEP_ANNOTATION", "parse_ssd", "read", "to_xml", "write_ssp"]
+__all__ = ["Component", "Connection", "SystemStructure", "SSPError", "NS", "PARAMETER_SET", "STEP_ANNOTATION",
+           "parse_ssd", "read", "to_xml", "write_ssp"]
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
