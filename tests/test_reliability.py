@@ -116,7 +116,7 @@ def test_tunable_parameter_is_checked_and_applied_during_the_run():
     # no FMU has a tunable parameter yet: the adapter path, in-process, on a plant whose d0 is tunable
     import dataclasses
 
-    from fmus.adapter import BlockSlave
+    from fmus.fmi.slave import BlockSlave
     from fmus.common.block import ParameterError
     from fmus.plant.model import LinearMotor
 
@@ -225,6 +225,22 @@ def test_step_exception_fails_the_instance_until_restored(host):
     assert "the instance failed earlier" in messages(r[3], ERROR)[0]
 
 
+def test_call_sequence_rules_are_one_table():
+    from fmus.fmi.phases import RULES, Phase, refusal, step_refusal
+
+    assert refusal("fmi2SetReal", Phase.TERMINATED) == (
+        "fmi2SetReal is not allowed in state 'terminated'; after fmi2Terminate only fmi2Get*, fmi2Reset "
+        "and fmi2FreeInstance are")
+    assert all(refusal(call, p) is None for call in RULES if call.startswith("fmi2Get") for p in Phase)
+    assert [p for p in Phase if refusal("fmi2EnterInitializationMode", p) is None] == [Phase.INSTANTIATED]
+    assert [p for p in Phase if refusal("fmi2SetupExperiment", p) is None] == [Phase.INSTANTIATED,
+                                                                              Phase.INIT_MODE]
+    assert step_refusal(Phase.STEPPING, "") is None
+    assert step_refusal(Phase.FAILED, "step from t = 0.0 s failed: ValueError: x") == (
+        "the instance failed earlier (step from t = 0.0 s failed: ValueError: x); restore a state with "
+        "fmi2SetFMUstate or call fmi2Reset")
+
+
 # -- 3. state -----------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("name", list(FMUS))
@@ -269,7 +285,8 @@ def test_damaged_or_foreign_state_is_refused_by_set_state(host):
 def test_state_unpickler_refuses_foreign_globals():
     import pickle
 
-    from fmus.adapter import STATE_MAGIC, BlockSlave
+    from fmus.fmi.slave import BlockSlave
+    from fmus.fmi.state import STATE_MAGIC
 
     class Probe(BlockSlave):
         pass

@@ -1,7 +1,7 @@
-"""Controller FMU: the core ``Controller`` of :mod:`fmus.controller.block`, through :class:`fmus.adapter.BlockSlave`."""
-from fmus import adapter
+"""Controller FMU: the core ``Controller`` of :mod:`fmus.controller.block`, through :class:`fmus.fmi.slave.BlockSlave`."""
+from fmus.fmi.slave import BlockSlave
 from fmus.controller import block
 
 
-class Controller(adapter.BlockSlave):
+class Controller(BlockSlave):
     CORE = block.Controller

@@ -1,5 +1,5 @@
 """Estimator FMU: online parameter estimation and batch mass m* of :mod:`fmus.estimator.block`."""
-from fmus.adapter import BlockSlave
+from fmus.fmi.slave import BlockSlave
 from fmus.estimator.block import Estimator as EstimatorCore
 
 

@@ -1,7 +1,7 @@
-"""Plant FMU: the core ``LinearMotor`` of :mod:`fmus.plant.model`, through :class:`fmus.adapter.BlockSlave`."""
-from fmus import adapter
+"""Plant FMU: the core ``LinearMotor`` of :mod:`fmus.plant.model`, through :class:`fmus.fmi.slave.BlockSlave`."""
+from fmus.fmi.slave import BlockSlave
 from fmus.plant import model
 
 
-class Plant(adapter.BlockSlave):
+class Plant(BlockSlave):
     CORE = model.LinearMotor

@@ -1,7 +1,7 @@
-"""Signal FMU: the piecewise-constant source of :mod:`fmus.signal.source`, through :class:`fmus.adapter.BlockSlave`."""
-from fmus import adapter
+"""Signal FMU: the piecewise-constant source of :mod:`fmus.signal.source`, through :class:`fmus.fmi.slave.BlockSlave`."""
+from fmus.fmi.slave import BlockSlave
 from fmus.signal import source
 
 
-class Signal(adapter.BlockSlave):
+class Signal(BlockSlave):
     CORE = source.SignalSource

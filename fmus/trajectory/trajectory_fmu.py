@@ -1,7 +1,7 @@
-"""Trajectory FMU: the core ``Trajectory`` of :mod:`fmus.trajectory.profiles`, through :class:`fmus.adapter.BlockSlave`."""
-from fmus import adapter
+"""Trajectory FMU: the core ``Trajectory`` of :mod:`fmus.trajectory.profiles`, through :class:`fmus.fmi.slave.BlockSlave`."""
+from fmus.fmi.slave import BlockSlave
 from fmus.trajectory import profiles
 
 
-class Trajectory(adapter.BlockSlave):
+class Trajectory(BlockSlave):
     CORE = profiles.Trajectory

@@ -1,0 +1,428 @@
+"""``BlockSlave``: the FMI calls of pythonfmu's ``Fmi2Slave`` mapped onto a core block (see :mod:`fmus.fmi`)."""
+from __future__ import annotations
+
+import copy
+import math
+import operator
+from typing import ClassVar
+from xml.etree.ElementTree import Element
+
+from pythonfmu import Fmi2Slave
+from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.enums import Fmi2Status
+
+from fmus import __version__
+from fmus.common.block import Block, Param, ParameterError
+from fmus.fmi import phases, pythonfmu_fixes, state, variables
+from fmus.fmi.phases import CallSequenceError, Phase
+
+__all__ = ["BlockSlave"]
+
+#: distinct get/set requests (value-reference lists) remembered per instance; a host cycling through
+#: more still works, resolving the rest each call
+_CACHED_REQUESTS = 64
+#: the phases where the cached fmi2SetReal path may write the core (looked up once per phase change)
+_SETTABLE = phases.RULES["fmi2SetReal"].allowed
+#: labels of the phases after initialization, as serialized states name them
+_INITIALIZED_LABELS = tuple(p.label for p in Phase if p in phases.INITIALIZED)
+
+
+def _reported(err: BaseException) -> bool:
+    return getattr(err, "_sarc_reported", False)
+
+
+def _guarded(call: str):
+    """Any unexpected exception in an FMI entry point is logged and balanced like a deliberate refusal."""
+    def wrap(fn):
+        def entry(self, *args):
+            try:
+                return fn(self, *args)
+            except Exception as err:  # noqa: BLE001 - reported to the host, then raised as pythonfmu wants
+                if _reported(err):
+                    raise
+                self._refuse(RuntimeError(f"{call} failed: {type(err).__name__}: {err}"))
+        entry.__name__, entry.__doc__ = fn.__name__, fn.__doc__
+        return entry
+    return wrap
+
+
+def _tuple_getter(names: tuple[str, ...]):
+    """obj -> tuple of the named attributes, in one C call (outputs are checked after every step)."""
+    if not names:
+        return lambda obj: ()
+    if len(names) == 1:
+        name = names[0]
+        return lambda obj: (getattr(obj, name),)
+    return operator.attrgetter(*names)
+
+
+class BlockSlave(Fmi2Slave):
+    """Generic FMI adapter for one core block; subclasses set ``CORE`` (and may add a description)."""
+
+    CORE: ClassVar[type[Block]]
+    author = "SARC-FMI project"
+    license = "MIT"
+    version = __version__
+    default_experiment = DefaultExperiment(start_time=0.0, step_size=0.0004)
+    log_categories = {
+        "logStatusWarning": "Messages with fmi2Warning status (e.g. advisory design checks).",
+        "logStatusError": "Messages with fmi2Error status (refused parameters, inputs or calls).",
+        "logStatusFatal": "Messages with fmi2Fatal status.",
+        "logAll": "All messages, including informational ones.",
+    }
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        pythonfmu_fixes.balance_find_class(cls)
+
+    def __init__(self, **kwargs):
+        #: messages put on pythonfmu's log queue and not yet settled (see pythonfmu_fixes.release_drained)
+        self._handed: list = []
+        super().__init__(**kwargs)
+        core = self.CORE
+        self.description = (core.__doc__ or core.__name__).strip().splitlines()[0]
+        self._params = {p.name: p.default for p in core.PARAMS}
+        self.core = core()
+        self._advised = False
+        self._enter(Phase.INSTANTIATED)
+        self._t0 = 0.0
+        #: the communication point the next doStep must start at
+        self._t_next = 0.0
+        #: why the instance is FAILED (repeated on every refused doStep)
+        self._failure = ""
+        self._in_names = tuple(p.name for p in core.INPUTS)
+        self._out_names = tuple(p.name for p in core.OUTPUTS)
+        self._inputs_of = _tuple_getter(self._in_names)
+        self._get_cache: dict = {}
+        #: see do_step: False whenever the next step must run every check
+        self._steady = False
+        self._set_cache: dict = {}
+        self._outputs_of = _tuple_getter(self._out_names)
+        for p in core.PARAMS:
+            self.register_variable(self._param_variable(p))
+        for port in core.INPUTS:
+            self.register_variable(variables.input_variable(port, self._attr_getter(port.name),
+                                                            self._attr_setter(port.name)))
+        for port in core.OUTPUTS:
+            self.register_variable(variables.output_variable(port, self._attr_getter(port.name)))
+        ports = set(self._in_names + self._out_names)
+        self._port_names = {vr: v.name for vr, v in self.vars.items() if v.name in ports}
+        self._port_names_in = {vr: n for vr, n in self._port_names.items() if n in self._in_names}
+
+    # -- call sequence ---------------------------------------------------------------------------------
+    def _enter(self, phase: Phase) -> None:
+        self._phase = phase
+        self._settable = phase in _SETTABLE
+
+    def _require(self, call: str) -> None:
+        """Refuse ``call`` (fmi2Fatal) unless the call-sequence table allows it in the current phase."""
+        why = phases.refusal(call, self._phase)
+        if why is not None:
+            self._refuse(CallSequenceError(why))
+
+    # -- variable plumbing ---------------------------------------------------------------------------
+    def _attr_getter(self, name):
+        return lambda: getattr(self.core, name)
+
+    def _attr_setter(self, name):
+        return lambda v: setattr(self.core, name, v)
+
+    def _param_variable(self, p: Param):
+        params = self._params
+        get = lambda: params[p.name]  # noqa: E731
+
+        def put(value, p=p):
+            if self._phase in phases.PARAMETERS_OPEN:
+                params[p.name] = value  # checked with all the others at exitInitializationMode
+            elif not p.tunable:
+                self._refuse(ParameterError(p.name, value, "no change after initialization (fixed parameter: set it before fmi2ExitInitializationMode)"))
+            else:
+                self._retune(p, value)
+
+        return variables.parameter_variable(p, get, put)
+
+    def _retune(self, p: Param, value) -> None:
+        """A tunable parameter set during the run: the same checks as at initialization, then applied."""
+        new = dict(self._params)
+        new[p.name] = value
+        try:
+            checked = self.CORE(**new)
+        except ParameterError as err:
+            self._refuse(err)
+        value = getattr(checked.cfg, p.name.replace(".", "__"))
+        self.core.retune(p.name, value)
+        self._params[p.name] = value
+
+    # -- messages and refusals -----------------------------------------------------------------------
+    def log(self, msg: str, status: Fmi2Status = Fmi2Status.ok, category: str | None = None, debug=None):
+        queue = self.log_queue
+        pythonfmu_fixes.release_drained(self._handed, queue)
+        super().log(msg, status, category, debug)
+        self._handed.append(queue[-1])
+
+    def __del__(self):
+        # the messages of the last call before fmi2FreeInstance were drained by its cleanPyObject
+        pythonfmu_fixes.release_drained(self._handed, self.log_queue)
+
+    def _refuse(self, err: Exception):
+        """Log ``err`` through the FMI logger, then raise it (pythonfmu returns fmi2Fatal)."""
+        self.log(f"{self.instance_name}: {err}", Fmi2Status.error, "logStatusError")
+        pythonfmu_fixes.restore_references(self)
+        err._sarc_reported = True
+        raise err
+
+    def _discard(self, t: float, why: str) -> bool:
+        self.log(f"{self.instance_name}: doStep at t = {t!r} s refused: {why}", Fmi2Status.error,
+                 "logStatusError")
+        return False
+
+    # -- FMI calls -----------------------------------------------------------------------------------
+    # The hot path of a co-simulation: the same fmi2GetReal/fmi2SetReal request (the same value
+    # references, in the same order) every step. pythonfmu's own get_real/set_real look every variable
+    # up, test isinstance(var, Real) (for our UnitReal subclass an ABCMeta check, ~0.2 µs) and call a
+    # getter lambda per variable. Here a request made only of ports is resolved once to a C-level
+    # attrgetter (get) or one dict update (set) on the core and cached by its value references; anything
+    # else (parameters, unknown references) goes through the checked generic path below.
+    def _port_request(self, key: tuple, setting: bool):
+        names = self._port_names_in if setting else self._port_names
+        try:
+            fields = tuple(names[vr] for vr in key)
+        except (KeyError, TypeError):
+            return None
+        if setting:
+            cls = type(self.core)
+            if any(hasattr(getattr(cls, n, None), "__set__") for n in fields):  # a property: go through it
+                def put(core, values):
+                    for name, value in zip(fields, values):
+                        setattr(core, name, value)
+                return put
+            return lambda core, values: core.__dict__.update(zip(fields, values))
+        if len(fields) == 1:
+            name = fields[0]
+            return lambda core: [getattr(core, name)]
+        getter = operator.attrgetter(*fields)
+        return lambda core: list(getter(core))
+
+    def get_real(self, vrs):
+        key = tuple(vrs)
+        fast = self._get_cache.get(key, False)
+        if fast is False:
+            fast = self._port_request(key, False) if key else None
+            if len(self._get_cache) < _CACHED_REQUESTS:
+                self._get_cache[key] = fast
+        if fast is not None:
+            return fast(self.core)
+        return self._get(Fmi2Slave.get_real, "fmi2GetReal", "Real", vrs)
+
+    def set_real(self, vrs, values):
+        key = tuple(vrs)
+        put = self._set_cache.get(key, False)
+        if put is False:
+            put = self._port_request(key, True) if key else None
+            if len(self._set_cache) < _CACHED_REQUESTS:
+                self._set_cache[key] = put
+        if put is not None and self._settable:
+            put(self.core, values)
+            if not math.isfinite(sum(values)):
+                self._steady = False
+            return
+        self._steady = False
+        self._set(Fmi2Slave.set_real, "fmi2SetReal", "Real", vrs, values)
+
+    def _bad_reference(self, call: str, vrs, kind: str, setting: bool):
+        for vr in vrs:
+            var = self.vars.get(vr)
+            if var is None:
+                self._refuse(ValueError(f"{call}: no variable with value reference {vr} "
+                                        f"(valid: 0..{len(self.vars) - 1})"))
+            if not isinstance(var, variables.KINDS[kind]):
+                self._refuse(TypeError(f"{call}: variable '{var.name}' (value reference {vr}) is not of type "
+                                       f"{kind}"))
+            if setting and var.setter is None:
+                self._refuse(TypeError(f"{call}: variable '{var.name}' is an {var.causality.name} and cannot "
+                                       "be set"))
+
+    # -- get/set: the base versions, with named refusals instead of bare KeyError/TypeError ------------
+    def _set(self, base, call, kind, vrs, values):
+        self._require(call)
+        try:
+            base(self, vrs, values)
+        except Exception as err:  # noqa: BLE001 - see _guarded
+            if _reported(err):
+                raise
+            self._bad_reference(call, vrs, kind, True)
+            self._refuse(RuntimeError(f"{call} failed: {type(err).__name__}: {err}"))
+
+    def _get(self, base, call, kind, vrs):
+        try:
+            return base(self, vrs)
+        except Exception as err:  # noqa: BLE001 - see _guarded
+            if _reported(err):
+                raise
+            self._bad_reference(call, vrs, kind, False)
+            self._refuse(RuntimeError(f"{call} failed: {type(err).__name__}: {err}"))
+
+    def set_integer(self, vrs, values):
+        self._set(Fmi2Slave.set_integer, "fmi2SetInteger", "Integer", vrs, values)
+
+    def set_boolean(self, vrs, values):
+        self._set(Fmi2Slave.set_boolean, "fmi2SetBoolean", "Boolean", vrs, values)
+
+    def set_string(self, vrs, values):
+        self._set(Fmi2Slave.set_string, "fmi2SetString", "String", vrs, values)
+
+    def get_integer(self, vrs):
+        return self._get(Fmi2Slave.get_integer, "fmi2GetInteger", "Integer", vrs)
+
+    def get_boolean(self, vrs):
+        return self._get(Fmi2Slave.get_boolean, "fmi2GetBoolean", "Boolean", vrs)
+
+    def get_string(self, vrs):
+        return self._get(Fmi2Slave.get_string, "fmi2GetString", "String", vrs)
+
+    @_guarded("fmi2SetupExperiment")
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._require("fmi2SetupExperiment")
+        if not math.isfinite(start_time):
+            self._refuse(ValueError(f"fmi2SetupExperiment: startTime = {start_time!r} s: allowed a finite "
+                                    "number"))
+        self._t0 = float(start_time)
+
+    @_guarded("fmi2EnterInitializationMode")
+    def enter_initialization_mode(self):
+        self._require("fmi2EnterInitializationMode")
+        self._enter(Phase.INIT_MODE)
+
+    @_guarded("fmi2ExitInitializationMode")
+    def exit_initialization_mode(self):
+        self._require("fmi2ExitInitializationMode")
+        old = self.core
+        try:
+            core = self.CORE(**self._params)
+        except ParameterError as err:
+            self._refuse(err)
+        for name in self._in_names:
+            setattr(core, name, getattr(old, name))
+        try:
+            core.initialize(self._t0)
+        except ParameterError as err:
+            self._refuse(err)
+        except Exception as err:  # noqa: BLE001 - reported to the host, never a silent bad instance
+            self._refuse(RuntimeError(f"initialization of {type(core).__name__} failed: "
+                                      f"{type(err).__name__}: {err}"))
+        out = self._outputs_of(core)
+        if not math.isfinite(sum(out)):
+            bad = next(n for n, v in zip(self._out_names, out) if not math.isfinite(v))
+            self._refuse(RuntimeError(f"initialization gave output '{bad}' = {getattr(core, bad)!r}; the "
+                                      "parameter values are inconsistent"))
+        self.core = core
+        self._steady = False
+        self._enter(Phase.STEPPING)
+        self._t_next = self._t0
+        self.log(f"{self.instance_name}: initialized {type(core).__name__}", Fmi2Status.ok, "logAll")
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        # 2500 calls a simulated second: while nothing changed since the last fully checked step
+        # (``_steady``: stepping, every input set since then finite, first-step advisories logged), only
+        # the step size and the communication point are checked before the step, the outputs after it.
+        try:
+            if self._steady and 0.0 < step_size < math.inf:
+                t_next = self._t_next
+                # the host's own t0 + k h differs from our t_prev + h by rounding only
+                if abs(current_time - t_next) <= 1e-6 * step_size + 1e-12 * abs(t_next):
+                    core = self.core
+                    core.step(current_time, step_size)
+                    if math.isfinite(sum(self._outputs_of(core))):
+                        self._t_next = current_time + step_size
+                        return True
+                    return self._bad_output(current_time)
+            return self._checked_step(current_time, step_size)
+        except Exception as err:  # noqa: BLE001 - Discard and the reason, never an exception (see pythonfmu_fixes)
+            self._enter(Phase.FAILED)
+            self._steady = False
+            self._failure = f"step from t = {current_time!r} s failed: {type(err).__name__}: {err}"
+            return self._discard(current_time, self._failure)
+
+    def _checked_step(self, current_time: float, step_size: float) -> bool:
+        why = phases.step_refusal(self._phase, self._failure)
+        if why is not None:
+            return self._discard(current_time, why)
+        if not 0.0 < step_size < math.inf:
+            return self._discard(current_time, f"communicationStepSize = {step_size!r} s: allowed a finite "
+                                               "number > 0")
+        t_next = self._t_next
+        if not abs(current_time - t_next) <= 1e-6 * step_size + 1e-12 * abs(t_next):
+            return self._discard(current_time, f"the expected communication point is t = {t_next!r} s (the "
+                                               "previous one plus its step); this FMU does not skip or repeat "
+                                               "time except through fmi2SetFMUstate")
+        core = self.core
+        ins = self._inputs_of(core)
+        if not math.isfinite(sum(ins)):
+            bad = next(n for n, v in zip(self._in_names, ins) if not math.isfinite(v))
+            return self._discard(current_time, f"input '{bad}' = {getattr(core, bad)!r} is not finite "
+                                               "(state unchanged)")
+        if not self._advised:
+            # design checks that depend on the step (e.g. k_s T/m of the LuGre law) are known only now
+            self._advised = True
+            for text in getattr(core, "init_warnings", lambda h: [])(step_size):
+                self.log(f"{self.instance_name}: {text}", Fmi2Status.warning, "logStatusWarning")
+        core.step(current_time, step_size)  # an exception here: FAILED, see do_step
+        if not math.isfinite(sum(self._outputs_of(core))):
+            return self._bad_output(current_time)
+        self._t_next = current_time + step_size
+        self._steady = True
+        return True
+
+    def _bad_output(self, current_time: float) -> bool:
+        core = self.core
+        out = self._outputs_of(core)
+        bad = next(n for n, v in zip(self._out_names, out) if not math.isfinite(v))
+        self._enter(Phase.FAILED)
+        self._steady = False
+        self._failure = f"the step from t = {current_time!r} s gave output '{bad}' = {getattr(core, bad)!r}"
+        return self._discard(current_time, self._failure)
+
+    def terminate(self):
+        self._enter(Phase.TERMINATED)
+        self._steady = False
+
+    # -- FMU state (see fmus.fmi.state) --------------------------------------------------------------
+    @_guarded("fmi2GetFMUstate")
+    def _get_fmu_state(self) -> dict:
+        return state.snapshot(type(self).__name__, self._phase.label, self._t0, self._t_next, self._failure,
+                              self._params, self.core.get_state())
+
+    @_guarded("fmi2SetFMUstate")
+    def _set_fmu_state(self, fmu_state: dict):
+        why = state.invalid(fmu_state, type(self).__name__)
+        if why is not None:
+            self._refuse(ValueError(why))
+        label = fmu_state["phase"]
+        try:
+            core = self.CORE(**fmu_state["params"]) if label in _INITIALIZED_LABELS else self.CORE()
+        except ParameterError as err:
+            self._refuse(err)
+        core.set_state(fmu_state["core"])
+        self.core = core
+        self._steady = False
+        self._params = copy.deepcopy(fmu_state["params"])
+        self._enter(phases.from_label(label))
+        self._t0, self._t_next, self._failure = fmu_state["t0"], fmu_state["t_next"], fmu_state["failure"]
+
+    # pythonfmu calls these two on the class, where an exception cannot be balanced (see
+    # pythonfmu_fixes.restore_references): they never raise. A state that cannot be written or read
+    # becomes a marker that fmi2SetFMUstate refuses, with the reason.
+    @classmethod
+    def _fmu_state_to_bytes(cls, fmu_state: dict) -> bytes:
+        return state.to_bytes(cls.__name__, fmu_state)
+
+    @classmethod
+    def _fmu_state_from_bytes(cls, data: bytes) -> dict:
+        return state.from_bytes(cls.__name__, data)
+
+    # -- model description completion (see fmus.fmi.variables) ---------------------------------------
+    def to_xml(self, model_options=dict()) -> Element:  # noqa: B006 - signature of the base class
+        root = super().to_xml(model_options)
+        variables.write_unit_definitions(root, self.vars.values())
+        variables.write_model_structure(root, self.vars.values(), self.CORE.FEEDTHROUGH)
+        return root
