@@ -29,7 +29,7 @@ __all__ = ["ADAPTER_MODULE", "DEFAULT_DEST", "FmuBuildError", "KernelBuildError"
 #: the package the FMUs are made of (kernels are compiled in place there)
 PACKAGE = Path(fmus.__file__).resolve().parent
 #: where every generated script imports the generic slave class ``BlockSlave`` from
-ADAPTER_MODULE = "fmus.adapter"
+ADAPTER_MODULE = "fmus.fmi.slave"
 DEFAULT_DEST = PACKAGE.parent / "dist" / "fmus"
 #: the packages an FMU carries (pythonfmu embeds itself; of both, only the modules that are imported)
 SHIPPED_PACKAGES = ("fmus", "pythonfmu")

@@ -16,7 +16,7 @@ and implements ``initialize(t0)`` and ``step(t, h)``. Timing convention (spec §
 * state block: the outputs already describe ``t_k``; ``step(t_k, h)`` advances to ``t_k+h`` using the
   inputs held constant (zero-order hold) and writes the outputs at ``t_k+h``.
 
-The FMU adapters (:mod:`fmus.adapter`) and the in-process master path drive the very same methods, so
+The FMU adapter (:mod:`fmus.fmi.slave`) and the in-process master path drive the very same methods, so
 both give the same numbers.
 """
 from __future__ import annotations
