@@ -250,6 +250,52 @@ def _cmd_sweep(args) -> int:
     return 0 if summary["error"] == 0 else 1
 
 
+def _tune_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--trials", type=int, required=True, help="candidates to evaluate (trial 0: the scenario's "
+                   "own gains)")
+    p.add_argument("--workers", type=int, default=None, help="local worker processes (default: CPU count; 1: "
+                   "in this process)")
+    p.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://host:8786")
+    p.add_argument("--seed", type=int, default=0, help="optimizer seed (default 0)")
+    p.add_argument("--objective", choices=("eM", "L2e"), default="eM", help="first objective (Cu is the second)")
+    p.add_argument("--aggregate", choices=("worst", "mean"), default="worst",
+                   help="over the robustness conditions (default worst)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME[=LOW:HIGH]",
+                   help="tune only this design parameter, optionally within other bounds (repeatable; "
+                   "default: the law's whole search space)")
+    p.add_argument("--stop-time", type=float, default=10.0, help="simulated time per run [s] (default 10)")
+    p.add_argument("--backend", choices=("core", "fmu"), default="core", help="cores in-process (default) or FMUs")
+    p.add_argument("--sampler", choices=("tpe", "nsga2", "random"), default="tpe",
+                   help="optimizer (default tpe: Optuna's multi-objective TPE with constraints)")
+    p.add_argument("--out", type=Path, help="output folder (default runs/tune/SCENARIO)")
+    p.add_argument("--fresh", action="store_true", help="discard earlier trials instead of resuming")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+@command("tune", "search the law's gains by simulation inside its GUUB design constraints (Pareto eM/Cu)",
+         _scenario, _tune_args, _fmu_dir)
+def _cmd_tune(args) -> int:
+    from orchestrate import tune
+
+    params = {}
+    for item in args.param:
+        name, eq, bounds = item.partition("=")
+        lo, colon, hi = bounds.partition(":")
+        try:
+            params[name] = (float(lo), float(hi)) if eq else None
+        except ValueError:
+            raise api.ConfigurationError([f"--param {item!r}: expected NAME or NAME=LOW:HIGH"]) from None
+        if eq and not colon:
+            raise api.ConfigurationError([f"--param {item!r}: expected NAME or NAME=LOW:HIGH"])
+    out = args.out or Path("runs") / "tune" / Path(args.scenario).stem
+    res = tune.tune(args.scenario, args.trials, out, workers=args.workers, scheduler=args.scheduler,
+                    params=params or None, seed=args.seed, objective=args.objective, aggregate=args.aggregate,
+                    stop_time=args.stop_time, backend=args.backend, sampler=args.sampler, fresh=args.fresh,
+                    progress=not args.no_progress, fmu_dir=args.fmu_dir)
+    print(json.dumps(res.summary(), indent=2))
+    return 0 if res.best is not None else 1
+
+
 def _soak_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="ch2-p2p-pid")
     p.add_argument("--sim-time", type=float, default=3600.0, help="simulated time [s] (default 3600)")

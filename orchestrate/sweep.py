@@ -39,6 +39,7 @@ and the FMU folder at the same path.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import hashlib
@@ -52,6 +53,7 @@ import time
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Iterator
 
 log = logging.getLogger("orchestrate")
 SWEEP_DIR = Path(__file__).resolve().parent / "sweeps"
@@ -239,13 +241,13 @@ def read_results(path: Path) -> list[dict]:
 class ResultsTable:
     """CSV appended one row at a time (flushed), so that an interrupted sweep can resume."""
 
-    def __init__(self, path: Path, columns: list[str], fresh: bool):
+    def __init__(self, path: Path, columns: list[str], fresh: bool, keep: tuple[str, ...] = ("ok", "failed")):
         self.path, self.columns = path, columns
         done = [] if fresh else read_results(path)
         if done and list(done[0].keys()) != columns:
             raise SweepError(f"{path}: its columns differ from this spec's; use --fresh or another --out")
-        #: rows kept from earlier sessions: completed runs (ok or failed); errored ones are retried
-        self.kept = {r["run_id"]: r for r in done if r["status"] in ("ok", "failed")}
+        #: rows kept from earlier sessions: completed runs (status in ``keep``); the others are retried
+        self.kept = {r["run_id"]: r for r in done if r["status"] in keep}
         self.f = path.open("w", newline="")
         self.w = csv.DictWriter(self.f, fieldnames=columns, extrasaction="ignore")
         self.w.writeheader()
@@ -262,6 +264,28 @@ class ResultsTable:
 
 
 # -- executors -----------------------------------------------------------------------------------------
+
+@contextlib.contextmanager
+def dask_client(workers: int | None, scheduler: str | None) -> Iterator:
+    """A Dask client on the cluster at ``scheduler``, or on a local cluster of ``workers`` processes with
+    one thread each (pythonfmu FMUs of one process share one interpreter); closed on exit."""
+    from dask.distributed import Client, LocalCluster
+
+    if not log.isEnabledFor(logging.DEBUG):  # distributed logs every worker start and stop at INFO
+        logging.getLogger("distributed").setLevel(logging.ERROR)
+    if scheduler is not None:
+        client, cluster = Client(scheduler, timeout=30), None
+    else:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
+        client = Client(cluster)
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
 
 def _execute(tasks: list[tuple], workers: int | None, scheduler: str | None, backend: str, progress: bool,
              on_row) -> None:
@@ -280,18 +304,9 @@ def _execute(tasks: list[tuple], workers: int | None, scheduler: str | None, bac
                     on_row(fut.result())
                     bar.update()
             return
-        from dask.distributed import Client, LocalCluster, as_completed
+        from dask.distributed import as_completed
 
-        if not log.isEnabledFor(logging.DEBUG):  # distributed logs every worker start and stop at INFO
-            logging.getLogger("distributed").setLevel(logging.ERROR)
-
-        if scheduler is not None:
-            client, cluster = Client(scheduler, timeout=30), None
-        else:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                                   silence_logs=logging.ERROR)
-            client = Client(cluster)
-        try:
+        with dask_client(workers, scheduler) as client:
             token = os.urandom(4).hex()
             futures = [client.submit(run_one, *t, pure=False, key=f"sweep-{token}-{i}-{run_id(t[1])}")
                        for i, t in enumerate(tasks)]
@@ -304,10 +319,6 @@ def _execute(tasks: list[tuple], workers: int | None, scheduler: str | None, bac
                            "error": f"{type(e).__name__}: {e}"}
                 on_row(row)
                 bar.update()
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
     finally:
         bar.close()
 

@@ -1,0 +1,646 @@
+"""``orchestrate tune SCENARIO``: the gains of the scenario's law searched by closed-loop simulation inside
+the law's GUUB design constraints (spec §2.5 leaves the choice of gains to hand tuning within them).
+
+Each candidate is a point of the law's search space (:data:`SPACES`, log-uniform within declared bounds).
+Its design check (:func:`design_check`, the one used by ``orchestrate design``) runs first, on the master:
+a candidate that breaks a GUUB constraint (or a parameter rule such as L11 < L12) is recorded with every
+margin and never simulated. A feasible one is simulated under every condition of the robustness set
+(:data:`DEFAULT_CONDITIONS`: nominal; +1 V input disturbance from 3 s; plant mass at 1.5 and 6 kg, the
+bounds of the Ch. 3 mass range (b) of this trajectory, also swept by ``sdcarc-dist-mass``; a second noise
+seed), with ``guub_check = strict`` on the controller, and must keep the demanded command within
+``u_limit`` in every condition. The objectives — eM (or L2[e]) and the chattering index Cu — are the worst
+case (or the mean) over the conditions.
+
+The optimizer is Optuna's multi-objective TPE with constraints (infeasible trials ranked by their total
+violation); NSGA-II and random search are selectable for comparison. Trial 0 is the scenario's own gains,
+the reference every ratio refers to. Candidates go out in batches of one per worker, told back in the
+order they were asked, so a run is reproducible for a given seed and worker count; rows are keyed by a
+hash of the whole configuration and the trial, so an interrupted run resumes by replaying the optimizer
+over the stored rows (``trials.csv``) and simulating only what is missing.
+
+The chosen point (``best.json``, ``--set`` keys → values) is the feasible trial of lowest eM among those
+whose Cu does not exceed the reference's; when none is as smooth, the one with the best worse ratio
+max(eM/eM_ref, Cu/Cu_ref).
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+from orchestrate import api
+from orchestrate.master import ConfigurationError, Signal
+from orchestrate.scenario import Scenario
+from orchestrate.sweep import ResultsTable, dask_client, read_results, run_id
+
+__all__ = ["Bound", "Condition", "TuningSpec", "TuneResult", "SPACES", "DEFAULT_CONDITIONS", "OBJECTIVES",
+           "AGGREGATES", "SAMPLERS", "make_spec", "design_check", "evaluate", "pareto_front", "choose", "tune"]
+
+#: objective name -> the per-condition index it minimizes (Cu is always the second objective)
+OBJECTIVES = {"eM": "eM_um", "L2e": "L2e_um"}
+AGGREGATES = ("worst", "mean")
+SAMPLERS = ("tpe", "nsga2", "random")
+#: indices recorded per condition (umax_V: largest |u_demand|, checked against u_limit)
+CONDITION_METRICS = ("eM_um", "eF_um", "L2e_um", "L2u_V", "Cu", "umax_V")
+#: objective values told to the optimizer for a candidate that was not simulated (it ranks infeasible
+#: trials by their violation only, never by these)
+_UNSIMULATED = 1e9
+
+
+@dataclass(frozen=True)
+class Bound:
+    """One tuned parameter: its ``--set`` key and the interval searched (log-uniform when ``log``).
+
+    With ``per`` (the key of another parameter) the interval bounds the ratio key / per: a parameter
+    that must exceed another (L12 > L11) is searched where the law accepts it.
+    """
+
+    key: str
+    low: float
+    high: float
+    log: bool = True
+    per: str | None = None
+
+    def check(self) -> None:
+        if not (math.isfinite(self.low) and math.isfinite(self.high)) or not self.low < self.high:
+            raise ConfigurationError([f"tune bounds of {self.key!r} = [{self.low:g}, {self.high:g}]: need finite "
+                                      "low < high"])
+        if self.log and self.low <= 0.0:
+            raise ConfigurationError([f"tune bounds of {self.key!r} = [{self.low:g}, {self.high:g}]: a log-scale "
+                                      "parameter needs low > 0"])
+
+    @property
+    def name(self) -> str:
+        return self.key.rsplit(".", 1)[-1]
+
+
+def _ch2_space(law: str) -> tuple[Bound, ...]:
+    # around the thesis sets (SARC: k1 500, L11/L12 50/70 um, k21/k22 1100/1300, L21 0.015; SDCARC: 750,
+    # 25/30 um, 1350/1550, 0.0094), wide enough for a factor ~3 either way
+    c = f"controller.{law}."
+    return (Bound(c + "k1", 200.0, 2000.0), Bound(c + "L11", 5e-6, 150e-6),
+            Bound(c + "L12", 1.05, 4.0, per=c + "L11"),
+            Bound(c + "k21", 400.0, 6000.0), Bound(c + "k22", 400.0, 8000.0), Bound(c + "L21", 1e-3, 0.05),
+            Bound(c + "gamma_B", 20.0, 5000.0), Bound(c + "gamma_Fsc", 20.0, 5000.0),
+            Bound(c + "gamma_d0", 3e3, 6e5))
+
+
+#: the design parameters searched per law, with their declared bounds
+SPACES: dict[str, tuple[Bound, ...]] = {
+    "sarc": _ch2_space("sarc"),
+    "sdcarc": _ch2_space("sdcarc"),
+    "darc": _ch2_space("darc"),
+    # no GUUB constraints for PID: only the u_limit check and the parameter rules bind
+    "pid": (Bound("controller.pid.Kp", 3.5e4, 3.5e6), Bound("controller.pid.Ki", 1.5e6, 1.5e8),
+            Bound("controller.pid.Kd", 100.0, 1.2e4)),
+}
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One run of the robustness set: ``set`` edits (``--set`` keys) and signals replacing (same target)
+    or adding to the scenario's."""
+
+    name: str
+    set: Mapping[str, Any] = field(default_factory=dict)
+    signals: tuple[Signal, ...] = ()
+
+    def apply(self, scen: Scenario) -> Scenario:
+        if self.signals:
+            own = {s.target: s for s in scen.signals}
+            own.update({s.target: s for s in self.signals})
+            scen = dataclasses.replace(scen, signals=tuple(own.values()))
+        return scen.set_many(self.set)
+
+    def describe(self) -> dict:
+        return {"name": self.name, "set": dict(self.set),
+                "signals": [[s.target, list(s.times), list(s.values)] for s in self.signals]}
+
+
+DEFAULT_CONDITIONS: tuple[Condition, ...] = (
+    Condition("nominal"),
+    Condition("dist1v", signals=(Signal("plant.u_dist", (0.0, 3.0), (0.0, 1.0)),)),
+    Condition("m_low", {"plant.m": 1.5}),
+    Condition("m_high", {"plant.m": 6.0}),
+    Condition("seed2", {"plant.noise_seed": 2}),
+)
+
+
+@dataclass(frozen=True)
+class TuningSpec:
+    """Everything that defines a tuning run's results (its fingerprint keys the rows)."""
+
+    scenario: Scenario
+    law: str
+    space: tuple[Bound, ...]
+    conditions: tuple[Condition, ...] = DEFAULT_CONDITIONS
+    objective: str = "eM"
+    aggregate: str = "worst"
+    stop_time: float = 10.0
+    backend: str = "core"
+    seed: int = 0
+    sampler: str = "tpe"
+
+    def fingerprint(self) -> dict:
+        s = self.scenario
+        return {"scenario": s.name, "parameters": s.parameters, "edits": [repr(e) for e in s.edits],
+                "signals": [[g.target, list(g.times), list(g.values)] for g in s.signals], "law": self.law,
+                "space": [[b.key, b.low, b.high, b.log] for b in self.space],
+                "conditions": [c.describe() for c in self.conditions], "objective": self.objective,
+                "aggregate": self.aggregate, "stop_time": self.stop_time, "backend": self.backend,
+                "seed": self.seed, "sampler": self.sampler}
+
+
+def _law_of(scen: Scenario) -> str:
+    ctrl = scen.parameters.get("controller", {})
+    if "law" in ctrl:
+        return str(ctrl["law"])
+    try:
+        return str(scen.system().component("controller").parameters.get("law", "pid"))
+    except KeyError:
+        raise ConfigurationError([f"scenario {scen.name}: no component 'controller' to tune"]) from None
+
+
+def _current(scen: Scenario, key: str) -> Any:
+    comp, _, param = key.partition(".")
+    own = scen.parameters.get(comp, {})
+    if param in own:
+        return own[param]
+    sys_params = scen.system().component(comp).parameters
+    if param in sys_params:
+        return sys_params[param]
+    from fmus.controller.block import Controller
+
+    return next(p.default for p in Controller.PARAMS if p.name == param)
+
+
+def make_spec(scenario: Scenario | str | Path, params: Mapping[str, tuple[float, float] | None] | None = None,
+              **options: Any) -> TuningSpec:
+    """The tuning spec of ``scenario``'s law: its whole declared space, or only ``params`` (``--set`` keys
+    or bare names such as ``k21``; a value (low, high) replaces the declared bounds). ``options`` are the
+    other :class:`TuningSpec` fields. Raises :class:`ConfigurationError` naming the bad input."""
+    scen = scenario if isinstance(scenario, Scenario) else api.load(scenario)
+    law = _law_of(scen)
+    if law not in SPACES:
+        raise ConfigurationError([f"scenario {scen.name}: law {law!r} has no design check with a search space "
+                                  f"to tune; tunable laws: {', '.join(sorted(SPACES))}"])
+    declared = {b.key: b for b in SPACES[law]}
+    space = list(SPACES[law])
+    if params:
+        space = []
+        for key, bounds in params.items():
+            full = key if key.startswith("controller.") else f"controller.{law}.{key}"
+            if full not in declared:
+                raise ConfigurationError([f"tune parameter {key!r}: not a design parameter of law {law!r}; "
+                                          f"tunable: {', '.join(b.name for b in SPACES[law])}"])
+            b = declared[full]
+            if bounds is not None:
+                lo, hi = bounds
+                b = dataclasses.replace(b, low=float(lo), high=float(hi))
+            space.append(b)
+    for b in space:
+        b.check()
+    spec = TuningSpec(scen, law, tuple(space), **options)
+    if spec.objective not in OBJECTIVES:
+        raise ConfigurationError([f"tune objective {spec.objective!r}: allowed {', '.join(OBJECTIVES)}"])
+    if spec.aggregate not in AGGREGATES:
+        raise ConfigurationError([f"tune aggregate {spec.aggregate!r}: allowed {', '.join(AGGREGATES)}"])
+    if spec.sampler not in SAMPLERS:
+        raise ConfigurationError([f"tune sampler {spec.sampler!r}: allowed {', '.join(SAMPLERS)}"])
+    if spec.backend not in ("core", "fmu"):
+        raise ConfigurationError([f"tune backend {spec.backend!r}: allowed 'core' or 'fmu'"])
+    if not spec.conditions or len({c.name for c in spec.conditions}) != len(spec.conditions):
+        raise ConfigurationError(["tune conditions: need at least one, with distinct names"])
+    if not spec.stop_time > 0.0:
+        raise ConfigurationError([f"tune stop_time = {spec.stop_time:g} s: must be > 0"])
+    return spec
+
+
+# -- the design check, before any simulation ------------------------------------------------------------
+
+@dataclass(frozen=True)
+class DesignCheck:
+    """A candidate's design verdict: margins per constraint (worst over the conditions), the scaled
+    violations the optimizer ranks infeasible trials by, and why it is infeasible."""
+
+    ok: bool
+    margins: dict[str, float]
+    violations: dict[str, float]
+    reason: str = ""
+
+
+def _nested(candidate: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    for key, value in candidate.items():
+        comp, _, param = key.partition(".")
+        out.setdefault(comp, {})[param] = value
+    return out
+
+
+def design_check(spec: TuningSpec, candidate: Mapping[str, Any]) -> DesignCheck:
+    """The GUUB design check (:func:`orchestrate.design.design_report`) of ``candidate`` under every
+    condition; a parameter the law refuses (e.g. L12 <= L11) makes the candidate infeasible too."""
+    from fmus.common.block import ParameterError
+    from orchestrate.design import design_report
+
+    margins: dict[str, float] = {}
+    violations: dict[str, float] = {}
+    failed: list[str] = []
+    for cond in spec.conditions:
+        try:
+            rep, _ = design_report(cond.apply(spec.scenario), _nested(candidate), h=spec.scenario.step_size)
+        except ParameterError as e:
+            return DesignCheck(False, margins, {"(params)": 1.0}, f"parameters refused: {e}")
+        if rep is None:
+            continue
+        hard = {c.id for c in rep.constraints} - set(rep.advisory_only)
+        for c in rep.constraints:
+            margins[c.id] = min(margins.get(c.id, math.inf), c.margin)
+            if c.id in hard:
+                scale = max(abs(c.lhs), abs(c.rhs), 1e-300)
+                v = 0.0 if c.ok else max(-c.margin / scale, 1e-12)
+                violations[c.id] = max(violations.get(c.id, 0.0), v)
+                if not c.ok and c.id not in failed:
+                    failed.append(c.id)
+    reason = "GUUB constraint(s) not met: " + ", ".join(failed) if failed else ""
+    return DesignCheck(not failed, margins, violations, reason)
+
+
+# -- one candidate's simulations (in a worker) ------------------------------------------------------------
+
+def evaluate(scenario: Scenario, candidate: dict, conditions: tuple[Condition, ...], stop_time: float,
+             backend: str, fmu_dir: str | None) -> dict:
+    """Simulate ``candidate`` under every condition, with ``guub_check = strict``. Returns status (ok or
+    failed, with the first error), and per condition its indices as ``<condition>.<index>``."""
+    out: dict[str, Any] = {"status": "ok", "error": ""}
+    base = scenario.set_many(candidate).set("controller.guub_check", "strict")
+    for cond in conditions:
+        try:
+            res = api.simulate(cond.apply(base), stop_time=stop_time, backend=backend, plot=False,
+                               fmu_dir=Path(fmu_dir) if fmu_dir else None)
+        except api.SimulationError as err:
+            out.update(status="failed", error=f"{cond.name}: {err}")
+            return out
+        except api.USER_ERRORS as err:
+            out.update(status="failed", error=f"{cond.name}: {err}")
+            return out
+        demand = res["controller.u_demand"] if "controller.u_demand" in res else res[scenario.metrics["input"]]
+        metrics = {**res.metrics, "umax_V": float(abs(demand).max())}
+        for k in CONDITION_METRICS:
+            out[f"{cond.name}.{k}"] = metrics.get(k)
+    return out
+
+
+# -- rows, objectives, the front ------------------------------------------------------------------------
+
+def _columns(spec: TuningSpec, constraint_ids: Sequence[str]) -> list[str]:
+    return (["run_id", "trial", "status", "error", "feasible", "objective", "Cu"] + [b.key for b in spec.space]
+            + [f"margin{cid}" for cid in constraint_ids] + ["margin(umax)"]
+            + [f"{c.name}.{k}" for c in spec.conditions for k in CONDITION_METRICS] + ["wall_s"])
+
+
+def _f(v: Any) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _objectives(spec: TuningSpec, row: Mapping[str, Any]) -> tuple[float, float, float]:
+    """(objective, Cu, u_limit margin) aggregated over the conditions."""
+    idx = OBJECTIVES[spec.objective]
+    obj = [_f(row.get(f"{c.name}.{idx}")) for c in spec.conditions]
+    cu = [_f(row.get(f"{c.name}.Cu")) for c in spec.conditions]
+    umax = max(_f(row.get(f"{c.name}.umax_V")) for c in spec.conditions)
+    agg = max if spec.aggregate == "worst" else (lambda xs: sum(xs) / len(xs))
+    return agg(obj), agg(cu), _f(_current(spec.scenario, "controller.u_limit")) - umax
+
+
+def pareto_front(rows: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    """The feasible rows no other feasible row dominates in (objective, Cu), by increasing objective."""
+    pts = sorted((r for r in rows if str(r.get("feasible")) in ("1", "True")),
+                 key=lambda r: (_f(r["objective"]), _f(r["Cu"])))
+    front, best_cu = [], math.inf
+    for r in pts:
+        if _f(r["Cu"]) < best_cu:
+            front.append(r)
+            best_cu = _f(r["Cu"])
+    return front
+
+
+def choose(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any] | None) -> Mapping[str, Any] | None:
+    """The chosen feasible row (module docstring): lowest objective at a Cu not above the reference's,
+    else the best worse ratio to the reference; without a feasible reference, the lowest objective."""
+    front = pareto_front(rows)
+    if not front:
+        return None
+    if reference is None or str(reference.get("feasible")) not in ("1", "True"):
+        return front[0]
+    o_ref, c_ref = _f(reference["objective"]), _f(reference["Cu"])
+    smooth = [r for r in front if _f(r["Cu"]) <= c_ref]
+    if smooth:
+        return min(smooth, key=lambda r: _f(r["objective"]))
+    return min(front, key=lambda r: max(_f(r["objective"]) / o_ref, _f(r["Cu"]) / c_ref))
+
+
+# -- executors --------------------------------------------------------------------------------------------
+
+class _InProcess:
+    """Runs the batch here, one candidate after the other (``--workers 1``)."""
+
+    slots = 1
+
+    def map(self, tasks: list[tuple]) -> list[dict]:
+        return [_timed(*t) for t in tasks]
+
+
+class _Dask:
+    """One batch at a time on a Dask cluster (local or at a scheduler address)."""
+
+    def __init__(self, client):
+        self.client = client
+        self.slots = max(1, sum(client.nthreads().values()))
+        self.token = os.urandom(4).hex()
+        self.n = 0
+
+    def map(self, tasks: list[tuple]) -> list[dict]:
+        futures = []
+        for t in tasks:
+            self.n += 1
+            futures.append(self.client.submit(_timed, *t, pure=False, key=f"tune-{self.token}-{self.n}"))
+        rows = []
+        for fut in futures:
+            try:
+                rows.append(fut.result())
+            except Exception as e:  # noqa: BLE001 - a lost worker is an error row, retried on resume
+                rows.append({"status": "error", "error": f"{type(e).__name__}: {e}"})
+        return rows
+
+
+def _timed(*task) -> dict:
+    t0 = time.perf_counter()
+    row = evaluate(*task)
+    row["wall_s"] = round(time.perf_counter() - t0, 3)
+    return row
+
+
+class _executor:
+    def __init__(self, workers: int, scheduler: str | None):
+        self.workers, self.scheduler, self.ctx = workers, scheduler, None
+
+    def __enter__(self):
+        if self.scheduler is None and self.workers == 1:
+            return _InProcess()
+        self.ctx = dask_client(self.workers, self.scheduler)
+        return _Dask(self.ctx.__enter__())
+
+    def __exit__(self, *exc):
+        if self.ctx is not None:
+            return self.ctx.__exit__(*exc)
+        return False
+
+
+# -- the tuning loop -------------------------------------------------------------------------------------
+
+@dataclass
+class TuneResult:
+    """A tuning run: counts, wall time, the chosen point and the files written."""
+
+    out: Path
+    trials: int
+    simulated: int
+    infeasible: int
+    failed: int
+    resumed: int
+    wall_s: float
+    #: the chosen point as ``--set`` keys -> values (None if no candidate was feasible)
+    best: dict[str, float] | None
+    best_row: dict | None
+    reference_row: dict | None
+    front: list[dict]
+    files: dict[str, str]
+
+    def summary(self) -> dict:
+        def objs(r):
+            return None if r is None else {"trial": int(r["trial"]), "objective": _f(r["objective"]),
+                                           "Cu": _f(r["Cu"])}
+        return {"out": str(self.out), "trials": self.trials, "simulated": self.simulated,
+                "infeasible": self.infeasible, "failed": self.failed, "resumed": self.resumed,
+                "wall_s": self.wall_s, "best": self.best, "chosen": objs(self.best_row),
+                "reference": objs(self.reference_row), "front": [objs(r) for r in self.front],
+                "files": self.files}
+
+
+def _sampler(spec: TuningSpec):
+    # independent of the budget: a resumed run with a larger --trials replays the same trials
+    import optuna
+
+    if spec.sampler == "tpe":
+        return optuna.samplers.TPESampler(seed=spec.seed, multivariate=True, constant_liar=True,
+                                          n_startup_trials=10)
+    if spec.sampler == "nsga2":
+        return optuna.samplers.NSGAIISampler(seed=spec.seed, population_size=20)
+    return optuna.samplers.RandomSampler(seed=spec.seed)
+
+
+def _candidate(spec: TuningSpec, sampled: Mapping[str, float]) -> dict[str, float]:
+    """The ``--set`` values of a sampled point (ratios times the parameter they are relative to)."""
+    cand: dict[str, float] = {}
+    for b in spec.space:
+        if b.per is None:
+            cand[b.key] = float(sampled[b.key])
+        else:
+            base = cand[b.per] if b.per in cand else float(_current(spec.scenario, b.per))
+            cand[b.key] = float(sampled[b.key]) * base
+    return cand
+
+
+def _reference_ids(spec: TuningSpec) -> list[str]:
+    ref = {b.key: _current(spec.scenario, b.key) for b in spec.space}
+    check = design_check(spec, ref)
+    return sorted(check.margins) if check.margins else []
+
+
+def tune(scenario: Scenario | str | Path, trials: int, out: str | Path, *, workers: int | None = None,
+         scheduler: str | None = None, params: Mapping[str, tuple[float, float] | None] | None = None,
+         seed: int = 0, objective: str = "eM", aggregate: str = "worst", stop_time: float = 10.0,
+         backend: str = "core", sampler: str = "tpe", conditions: tuple[Condition, ...] = DEFAULT_CONDITIONS,
+         fresh: bool = False, progress: bool = True, fmu_dir: str | Path | None = None) -> TuneResult:
+    """Tune ``scenario``'s law over ``trials`` candidates (trial 0: the scenario's own gains); write
+    ``trials.csv``, ``pareto.png``, ``best.json`` and ``tune.json`` into ``out``. Resumes the run found
+    there unless ``fresh``. Raises :class:`ConfigurationError` on bad input, before anything runs."""
+    import optuna
+    from tqdm import tqdm
+
+    if not isinstance(trials, int) or trials < 1:
+        raise ConfigurationError([f"tune trials = {trials!r}: must be an integer >= 1"])
+    if workers is not None and workers < 1:
+        raise ConfigurationError([f"tune workers = {workers}: must be >= 1"])
+    spec = make_spec(scenario, params, conditions=tuple(conditions), objective=objective, aggregate=aggregate,
+                     stop_time=float(stop_time), backend=backend, seed=int(seed), sampler=sampler)
+    if backend == "fmu":
+        from orchestrate.scenario import fmu_dir as default_fmu_dir
+
+        fmu_dir = str(Path(fmu_dir or default_fmu_dir()).resolve())
+    fmu = None if fmu_dir is None else str(fmu_dir)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    fp = spec.fingerprint()
+    cfg_path = out / "tune.json"
+    if not fresh and cfg_path.exists() and (out / "trials.csv").exists():
+        earlier = json.loads(cfg_path.read_text()).get("configuration")
+        if earlier != json.loads(json.dumps(fp)):
+            raise ConfigurationError([f"tune --out {out}: holds a run of another configuration; use --fresh or "
+                                      "another --out"])
+    ids = _reference_ids(spec)
+    names = ids + ["(umax)", "(run)"]
+    columns = _columns(spec, ids)
+    table = ResultsTable(out / "trials.csv", columns, fresh, keep=("ok", "infeasible", "failed"))
+    dists = {b.key: optuna.distributions.FloatDistribution(b.low, b.high, log=b.log) for b in spec.space}
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(directions=["minimize", "minimize"], sampler=_sampler(spec))
+    reference = {b.key: float(_current(spec.scenario, b.key)) for b in spec.space}
+    sampled_ref = {b.key: reference[b.key] / float(_current(spec.scenario, b.per)) if b.per else reference[b.key]
+                   for b in spec.space}
+    if all(b.low <= sampled_ref[b.key] <= b.high for b in spec.space):
+        study.enqueue_trial(sampled_ref)
+    counts = {"ok": 0, "infeasible": 0, "failed": 0, "error": 0, "resumed": 0}
+    bar = tqdm(total=trials, disable=not progress, unit="trial", file=sys.stderr, dynamic_ncols=True)
+    t0 = time.perf_counter()
+
+    def tell(trial, row: Mapping[str, Any], check: DesignCheck) -> None:
+        # everything told is recomputed from the candidate and the stored indices, so that a resumed run
+        # tells the optimizer exactly what the first session told it
+        design_v = [check.violations.get(cid, 0.0) for cid in ids]
+        if row["status"] == "ok":
+            obj, cu, umargin = _objectives(spec, row)
+            violations, values = design_v + [max(0.0, -umargin), 0.0], [obj, cu]
+        else:
+            # not simulated, or a run that failed: ranked by violation only; refused parameters (no
+            # margins) and failed runs count as fully violating
+            refused = row["status"] == "failed" or not any(v > 0 for v in design_v)
+            violations, values = design_v + [0.0, 1.0 if refused else 0.0], [_UNSIMULATED, _UNSIMULATED]
+        for name, v in zip(names, violations):
+            trial.set_constraint(name, v)
+        study.tell(trial, values)
+        bar.update()
+
+    def finish(trial, cand: dict, rid: str, sim: dict, check: DesignCheck) -> dict:
+        row = {"run_id": rid, "trial": trial.number, **cand, **sim}
+        row.update({f"margin{cid}": m for cid, m in check.margins.items()})
+        if row["status"] == "ok":
+            obj, cu, umargin = _objectives(spec, row)
+            row.update({"objective": obj, "Cu": cu, "margin(umax)": umargin, "feasible": int(umargin >= 0)})
+        else:
+            row["feasible"] = 0
+        counts[row["status"]] = counts.get(row["status"], 0) + 1
+        if row["status"] != "error":
+            table.add(row)
+        return row
+
+    try:
+        with _executor(workers or os.cpu_count() or 1, scheduler) as ex:
+            asked = 0
+            while asked < trials:
+                batch: list[tuple] = []  # (trial, candidate, run id, design check, stored row or None)
+                while asked < trials and len(batch) < ex.slots:
+                    trial = study.ask(dists)
+                    asked += 1
+                    cand = _candidate(spec, trial.params)
+                    rid = run_id({"configuration": fp, "trial": trial.number, "candidate": cand})
+                    check = design_check(spec, cand)
+                    stored = table.kept.get(rid)
+                    if stored is not None:
+                        counts["resumed"] += 1
+                    elif not check.ok:
+                        stored = finish(trial, cand, rid, {"status": "infeasible", "error": check.reason}, check)
+                    if stored is not None and stored["status"] == "infeasible":
+                        tell(trial, stored, check)
+                    else:
+                        batch.append((trial, cand, rid, check, stored))
+                todo = [b for b in batch if b[4] is None]
+                sims = ex.map([(spec.scenario, b[1], spec.conditions, spec.stop_time, spec.backend, fmu)
+                               for b in todo])
+                done = {id(b): s for b, s in zip(todo, sims)}
+                for b in batch:  # told in the order asked: the run does not depend on which worker was first
+                    trial, cand, rid, check, row = b
+                    if row is None:
+                        row = finish(trial, cand, rid, done[id(b)], check)
+                    if row["status"] == "error":
+                        study.tell(trial, state=optuna.trial.TrialState.FAIL)
+                        bar.update()
+                    else:
+                        tell(trial, row, check)
+    finally:
+        table.close()
+        bar.close()
+    wall = round(time.perf_counter() - t0, 3)
+    return _finish(spec, out, columns, fp, trials, counts, wall)
+
+
+def _finish(spec: TuningSpec, out: Path, columns: list[str], fp: dict, trials: int, counts: dict,
+            wall: float) -> TuneResult:
+    rows = read_results(out / "trials.csv")
+    rows.sort(key=lambda r: int(r["trial"]))
+    with (out / "trials.csv").open("w", newline="") as f:  # in trial order
+        w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    reference = next((r for r in rows if r["trial"] == "0"), None)
+    best_row = choose(rows, reference)
+    best = None if best_row is None else {b.key: float(best_row[b.key]) for b in spec.space}
+    front = pareto_front(rows)
+    files = {"trials": str(out / "trials.csv")}
+    if best is not None:
+        (out / "best.json").write_text(json.dumps(best, indent=2) + "\n")
+        files["best"] = str(out / "best.json")
+    png = pareto_plot(spec, rows, reference, best_row, out / "pareto.png")
+    files["pareto"] = str(png)
+    result = TuneResult(out, len(rows), sum(r["status"] in ("ok", "failed") for r in rows),
+                        sum(r["status"] == "infeasible" for r in rows), sum(r["status"] == "failed" for r in rows),
+                        counts["resumed"], wall, best, best_row, reference, front, files)
+    (out / "tune.json").write_text(json.dumps({"configuration": fp, "summary": result.summary()}, indent=2,
+                                              default=str) + "\n")
+    files["tune"] = str(out / "tune.json")
+    return result
+
+
+def pareto_plot(spec: TuningSpec, rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any] | None,
+                chosen: Mapping[str, Any] | None, path: Path) -> Path:
+    """Objective against Cu: every feasible simulated trial, the front, the reference and chosen points."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 4.6), layout="constrained")
+    ax = fig.subplots()
+    feas = [r for r in rows if str(r.get("feasible")) == "1"]
+    unsafe = [r for r in rows if r["status"] == "ok" and str(r.get("feasible")) != "1"]
+    ax.scatter([_f(r["Cu"]) for r in feas], [_f(r["objective"]) for r in feas], s=14, c="0.6",
+               label=f"feasible trials ({len(feas)})")
+    if unsafe:
+        ax.scatter([_f(r["Cu"]) for r in unsafe], [_f(r["objective"]) for r in unsafe], s=14, marker="x",
+                   c="tab:orange", label=f"|u_demand| > u_limit ({len(unsafe)})")
+    front = pareto_front(rows)
+    if front:
+        ax.plot([_f(r["Cu"]) for r in front], [_f(r["objective"]) for r in front], "-o", c="tab:blue", ms=4,
+                label=f"Pareto front ({len(front)})")
+    if reference is not None and reference.get("status") == "ok":
+        ax.plot(_f(reference["Cu"]), _f(reference["objective"]), "*", c="tab:red", ms=14, label="thesis gains")
+    if chosen is not None:
+        ax.plot(_f(chosen["Cu"]), _f(chosen["objective"]), "D", mfc="none", mec="k", ms=10,
+                label=f"chosen (trial {chosen['trial']})")
+    n_inf = sum(r["status"] == "infeasible" for r in rows)
+    ax.set_xlabel(f"Cu ({spec.aggregate} over {len(spec.conditions)} conditions)")
+    ax.set_ylabel(f"{OBJECTIVES[spec.objective]} ({spec.aggregate})")
+    ax.set_title(f"tune {spec.scenario.name}: {len(rows)} trials, {n_inf} infeasible (not simulated), "
+                 f"{spec.stop_time:g} s runs", fontsize=9)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=110)
+    return path
