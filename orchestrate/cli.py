@@ -262,7 +262,7 @@ def _tune_args(p: argparse.ArgumentParser) -> None:
                    help="over the robustness conditions (default worst)")
     p.add_argument("--param", action="append", default=[], metavar="NAME[=LOW:HIGH]",
                    help="tune only this design parameter, optionally within other bounds (repeatable; "
-                   "default: the law's whole search space)")
+                   "default: the law's whole search space; L12's bounds are of L12/L11)")
     p.add_argument("--stop-time", type=float, default=10.0, help="simulated time per run [s] (default 10)")
     p.add_argument("--backend", choices=("core", "fmu"), default="core", help="cores in-process (default) or FMUs")
     p.add_argument("--sampler", choices=("tpe", "nsga2", "random"), default="tpe",

@@ -15,7 +15,7 @@ from orchestrate import api, cli, tune
 
 SCENARIO = "ch2-p2p-sdcarc"
 #: two conditions keep the runs short; the defaults (five) are exercised by the first test
-TWO = (tune.Condition("nominal"), tune.Condition("m_high", {"plant.m": 6.0}))
+TWO = (tune.Condition("nominal"), tune.Condition("m_high", {"plant.m": 4.2}))
 
 
 def rows(path):

@@ -1,0 +1,161 @@
+"""The tuning report: the thesis's SDCARC gains (``ch2-p2p-sdcarc``) against the tuned ones
+(``ch2-p2p-sdcarc-tuned``, found by ``orchestrate tune ch2-p2p-sdcarc --seed 0``), on the tuning conditions
+and on conditions not used in tuning, with the tuning run's Pareto figure and front.
+
+``python -m orchestrate.tune_report [--tuning runs/tune/ch2-p2p-sdcarc] [--out docs/reports/tune]`` writes
+``report.md``, ``report.json`` and (from the tuning folder, when given) ``pareto.png``.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shutil
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+from orchestrate import api, tune
+from orchestrate.master import Signal
+
+__all__ = ["HELD_OUT", "compare", "generate", "main"]
+
+THESIS, TUNED = "ch2-p2p-sdcarc", "ch2-p2p-sdcarc-tuned"
+INDICES = ("eM_um", "eF_um", "L2e_um", "Cu", "umax_V")
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    """One comparison run: a condition applied to the base scenario (or a named scenario's parameters and
+    signals replacing the base's, for the bundled disturbance scenario) over ``stop_time``."""
+
+    name: str
+    condition: tune.Condition
+    stop_time: float | None = None
+    scenario: str | None = None
+
+
+#: not used in tuning: other noise seeds, the bundled 1 V disturbance scenario over its 40 s, a mass inside
+#: the range but not at its ends, a slower trajectory, all at the scenarios' full length
+HELD_OUT: tuple[Case, ...] = (
+    Case("noise seed 3", tune.Condition("seed3", {"plant.noise_seed": 3})),
+    Case("noise seed 4", tune.Condition("seed4", {"plant.noise_seed": 4})),
+    Case("ch2-p2p-dist1v-sdcarc (+1 V from 3 s)", tune.Condition("dist1v_40s", signals=(
+        Signal("plant.u_dist", (0.0, 3.0), (0.0, 1.0)),)), scenario="ch2-p2p-dist1v-sdcarc"),
+    Case("m = 3.0 kg, noise seed 5", tune.Condition("m3_seed5", {"plant.m": 3.0, "plant.noise_seed": 5})),
+    Case("P2P 0.2 m / 0.5 m/s / 6 m/s2", tune.Condition("slow_p2p", {"trajectory.distance": 0.2,
+                                                                       "trajectory.v_max": 0.5,
+                                                                       "trajectory.a_max": 6.0})),
+)
+
+
+def _run(scen: api.Scenario, case: Case) -> dict[str, Any]:
+    run = case.condition.apply(scen)
+    try:
+        res = api.simulate(run, stop_time=case.stop_time, backend="core", plot=False)
+    except api.SimulationError as err:
+        return {"failed": str(err)}
+    demand = res["controller.u_demand"]
+    return {**{k: res.metrics[k] for k in INDICES if k in res.metrics}, "umax_V": float(abs(demand).max())}
+
+
+def compare(gains: dict[str, float], cases: Sequence[Case]) -> list[dict[str, Any]]:
+    """Each case run with the thesis gains and with ``gains`` (``--set`` keys); indices and ratios."""
+    thesis = api.load(THESIS)
+    tuned = thesis.set_many(gains).set("controller.guub_check", "strict")
+    out = []
+    for case in cases:
+        a, b = _run(thesis, case), _run(tuned, case)
+        row = {"case": case.name, "stop_time": case.stop_time or thesis.stop_time, "thesis": a, "tuned": b}
+        if "failed" not in a and "failed" not in b:
+            row["ratio"] = {k: b[k] / a[k] for k in ("eM_um", "L2e_um", "Cu") if a.get(k)}
+        out.append(row)
+    return out
+
+
+def _tuned_gains() -> dict[str, float]:
+    scen = api.load(TUNED)
+    ctrl = scen.parameters["controller"]
+    return {f"controller.{k}": float(v) for k, v in ctrl.items() if k.startswith("sdcarc.")}
+
+
+def _table(rows: list[dict[str, Any]]) -> list[str]:
+    lines = ["| condition | T [s] | eM thesis | eM tuned | ratio | L2[e] ratio | Cu thesis | Cu tuned | ratio | "
+             "max abs(u_demand) thesis / tuned [V] |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        a, b = r["thesis"], r["tuned"]
+        if "ratio" not in r:
+            lines.append(f"| {r['case']} | {r['stop_time']:g} | {a.get('failed', '')} | {b.get('failed', '')} |"
+                         " | | | | | |")
+            continue
+        q = r["ratio"]
+        lines.append(f"| {r['case']} | {r['stop_time']:g} | {a['eM_um']:.2f} | {b['eM_um']:.2f} | "
+                     f"{q['eM_um']:.3f} | {q['L2e_um']:.3f} | {a['Cu']:.3f} | {b['Cu']:.3f} | {q['Cu']:.3f} | "
+                     f"{a['umax_V']:.2f} / {b['umax_V']:.2f} |")
+    return lines
+
+
+def generate(out: Path, tuning: Path | None = None) -> Path:
+    """Write the report into ``out``; ``tuning`` is the ``orchestrate tune`` folder (figure, front)."""
+    from orchestrate.design import design_report
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    gains = _tuned_gains()
+    tuning_cases = [Case(c.name, c, stop_time=10.0) for c in tune.DEFAULT_CONDITIONS]
+    on_tuning, held_out = compare(gains, tuning_cases), compare(gains, HELD_OUT)
+    rep, _ = design_report(api.load(TUNED), h=api.load(TUNED).step_size)
+    summary = None
+    if tuning is not None and (Path(tuning) / "tune.json").exists():
+        summary = json.loads((Path(tuning) / "tune.json").read_text())["summary"]
+        shutil.copyfile(Path(tuning) / "pareto.png", out / "pareto.png")
+    ok_all = all("ratio" in r for r in held_out)
+    worst_em = max(r["ratio"]["eM_um"] for r in held_out) if ok_all else float("nan")
+    worst_cu = max(r["ratio"]["Cu"] for r in held_out) if ok_all else float("nan")
+    reached = ok_all and worst_em <= 0.6 and worst_cu <= 1.0
+    lines = ["# Tuned SDCARC gains against the thesis's (Ch. 2 stage)", "",
+             "Generated by `python -m orchestrate.tune_report`; every number below was measured in this run "
+             "(core backend). Thesis gains: `ch2-p2p-sdcarc`; tuned gains: `ch2-p2p-sdcarc-tuned` "
+             "(found by `orchestrate tune ch2-p2p-sdcarc --seed 0`, runs with `guub_check = strict`).", "",
+             "## Gains", "", "| parameter | thesis | tuned |", "|---|---|---|"]
+    thesis_scn = api.load(THESIS)
+    for key, v in gains.items():
+        lines.append(f"| `{key}` | {tune.current_value(thesis_scn, key):g} | {v:.6g} |")
+    lines += ["", "GUUB design check of the tuned set: " + ("all constraints met" if rep.ok else
+                                                         "FAILED: " + rep.summary_of_failures()), "",
+              "```", rep.table(), "```", "",
+              "## On the tuning conditions (10 s runs, as tuned)", ""] + _table(on_tuning)
+    lines += ["", "## On conditions not used in tuning (full-length runs)", ""] + _table(held_out)
+    lines += ["", "## Target", "",
+              f"Target: eM <= 0.6x and Cu <= 1.0x the thesis gains' on every condition not used in tuning. "
+              f"Measured: worst eM ratio {worst_em:.3f}, worst Cu ratio {worst_cu:.3f}: "
+              + ("**reached**." if reached else "**not reached**.")]
+    if summary is not None:
+        ref = summary["reference"]
+        lines += ["", "## Tuning run", "",
+                  f"{summary['trials']} trials ({summary['simulated']} simulated, {summary['infeasible']} "
+                  f"infeasible by design and never simulated), wall time {summary['wall_s']:.0f} s. Pareto front "
+                  "(worst case over the five tuning conditions, ratios to the thesis gains = trial 0):", "",
+                  "| trial | eM [um] | Cu | eM ratio | Cu ratio |", "|---|---|---|---|---|"]
+        for p in summary["front"]:
+            lines.append(f"| {p['trial']} | {p['objective']:.2f} | {p['Cu']:.3f} | "
+                         f"{p['objective'] / ref['objective']:.3f} | {p['Cu'] / ref['Cu']:.3f} |")
+        lines += ["", "![Pareto front](pareto.png)"]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+    (out / "report.json").write_text(json.dumps({"gains": gains, "tuning_conditions": on_tuning,
+                                                 "held_out": held_out, "target_reached": reached,
+                                                 "tuning": summary}, indent=2) + "\n")
+    return out / "report.md"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m orchestrate.tune_report", description=__doc__.splitlines()[0])
+    ap.add_argument("--tuning", type=Path, help="the orchestrate tune folder (for the Pareto figure and front)")
+    ap.add_argument("--out", type=Path, default=Path("docs") / "reports" / "tune")
+    args = ap.parse_args(argv)
+    print(generate(args.out, args.tuning))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
