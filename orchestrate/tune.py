@@ -425,7 +425,9 @@ class TuneResult:
     infeasible: int
     failed: int
     resumed: int
+    #: this session's wall time, and the sum over every session of this run (resumed ones included)
     wall_s: float
+    wall_s_total: float
     #: the chosen point as ``--set`` keys -> values (None if no candidate was feasible)
     best: dict[str, float] | None
     best_row: dict | None
@@ -439,9 +441,20 @@ class TuneResult:
                                            "Cu": _f(r["Cu"])}
         return {"out": str(self.out), "trials": self.trials, "simulated": self.simulated,
                 "infeasible": self.infeasible, "failed": self.failed, "resumed": self.resumed,
-                "wall_s": self.wall_s, "best": self.best, "chosen": objs(self.best_row),
-                "reference": objs(self.reference_row), "front": [objs(r) for r in self.front],
+                "wall_s": self.wall_s, "wall_s_total": self.wall_s_total, "best": self.best,
+                "chosen": objs(self.best_row), "reference": objs(self.reference_row),
+                "dominates_reference": self.dominates_reference, "front": [objs(r) for r in self.front],
                 "files": self.files}
+
+    @property
+    def dominates_reference(self) -> bool:
+        """Whether the chosen point is strictly better than the reference in one objective and no worse
+        in the other (False when the reference itself is chosen)."""
+        b, r = self.best_row, self.reference_row
+        if b is None or r is None or r.get("status") != "ok" or b["trial"] == r["trial"]:
+            return False
+        bo, bc, ro, rc = _f(b["objective"]), _f(b["Cu"]), _f(r["objective"]), _f(r["Cu"])
+        return bo <= ro and bc <= rc and (bo < ro or bc < rc)
 
 
 def _sampler(spec: TuningSpec):
@@ -500,8 +513,12 @@ def tune(scenario: Scenario | str | Path, trials: int, out: str | Path, *, worke
     out.mkdir(parents=True, exist_ok=True)
     fp = spec.fingerprint()
     cfg_path = out / "tune.json"
+    earlier_wall = 0.0
     if not fresh and cfg_path.exists() and (out / "trials.csv").exists():
-        earlier = json.loads(cfg_path.read_text()).get("configuration")
+        earlier_run = json.loads(cfg_path.read_text())
+        earlier = earlier_run.get("configuration")
+        summary = earlier_run.get("summary", {})
+        earlier_wall = float(summary.get("wall_s_total", summary.get("wall_s", 0.0)))
         if earlier != json.loads(json.dumps(fp)):
             raise ConfigurationError([f"tune --out {out}: holds a run of another configuration; use --fresh or "
                                       "another --out"])
@@ -588,11 +605,11 @@ def tune(scenario: Scenario | str | Path, trials: int, out: str | Path, *, worke
         table.close()
         bar.close()
     wall = round(time.perf_counter() - t0, 3)
-    return _finish(spec, out, columns, fp, trials, counts, wall)
+    return _finish(spec, out, columns, fp, counts, wall, round(earlier_wall + wall, 3))
 
 
-def _finish(spec: TuningSpec, out: Path, columns: list[str], fp: dict, trials: int, counts: dict,
-            wall: float) -> TuneResult:
+def _finish(spec: TuningSpec, out: Path, columns: list[str], fp: dict, counts: dict, wall: float,
+            wall_total: float) -> TuneResult:
     rows = read_results(out / "trials.csv")
     rows.sort(key=lambda r: int(r["trial"]))
     with (out / "trials.csv").open("w", newline="") as f:  # in trial order
@@ -611,7 +628,7 @@ def _finish(spec: TuningSpec, out: Path, columns: list[str], fp: dict, trials: i
     files["pareto"] = str(png)
     result = TuneResult(out, len(rows), sum(r["status"] in ("ok", "failed") for r in rows),
                         sum(r["status"] == "infeasible" for r in rows), sum(r["status"] == "failed" for r in rows),
-                        counts["resumed"], wall, best, best_row, reference, front, files)
+                        counts["resumed"], wall, wall_total, best, best_row, reference, front, files)
     (out / "tune.json").write_text(json.dumps({"configuration": fp, "summary": result.summary()}, indent=2,
                                               default=str) + "\n")
     files["tune"] = str(out / "tune.json")

@@ -93,7 +93,7 @@ def test_resume_replays_the_same_trials(tmp_path, simulate_calls):
     tune.tune(SCENARIO, 5, tmp_path / "parts", **opts)  # an interrupted run: 5 of 10 trials
     first = len(simulate_calls)
     part = tune.tune(SCENARIO, 10, tmp_path / "parts", **opts)
-    assert part.resumed == 5
+    assert part.resumed == 5 and part.wall_s_total > part.wall_s
     again = rows(tmp_path / "parts" / "trials.csv")
     assert without_timing(again) == without_timing(whole)
     simulated_later = sum(r["status"] == "ok" for r in whole[5:])
@@ -182,3 +182,12 @@ def test_scheduler_option_gives_the_in_process_trials(tmp_path):
             except subprocess.TimeoutExpired:
                 proc.kill()
         log.close()
+
+
+def test_report_comparison_of_identical_gains_has_unit_ratios():
+    from orchestrate import tune_report
+
+    thesis = {b.key: float(tune.current_value(api.load(SCENARIO), b.key)) for b in tune.SPACES["sdcarc"]}
+    case = tune_report.Case("short", tune.Condition("nominal"), stop_time=0.3)
+    (row,) = tune_report.compare(thesis, [case])
+    assert row["thesis"] == row["tuned"] and row["ratio"] == {"eM_um": 1.0, "L2e_um": 1.0, "Cu": 1.0}
