@@ -126,7 +126,9 @@ def generate(out: Path, tuning: Path | None = None, trial: int | None = None) ->
     summary = None
     if tuning is not None and (Path(tuning) / "tune.json").exists():
         summary = json.loads((Path(tuning) / "tune.json").read_text())["summary"]
-        shutil.copyfile(Path(tuning) / "pareto.png", out / "pareto.png")
+        for name in ("pareto.png", "tune.json", "best.json"):  # trials.csv (~1 MB) stays in the run folder
+            if (Path(tuning) / name).exists():
+                shutil.copyfile(Path(tuning) / name, out / name)
     ok_all = all("ratio" in r for r in held_out)
     worst_em = max(r["ratio"]["eM_um"] for r in held_out) if ok_all else float("nan")
     worst_cu = max(r["ratio"]["Cu"] for r in held_out) if ok_all else float("nan")
@@ -152,7 +154,11 @@ def generate(out: Path, tuning: Path | None = None, trial: int | None = None) ->
         lines += ["", "## Tuning run", "",
                   f"{summary['trials']} trials ({summary['simulated']} simulated, {summary['infeasible']} "
                   f"infeasible by design and never simulated), wall time "
-                  f"{summary.get('wall_s_total', summary['wall_s']):.0f} s. Pareto front "
+                  + (f"{summary['wall_s_total']:.0f} s over all sessions" if "wall_s_total" in summary else
+                     f"{summary['wall_s']:.0f} s (last session)")
+                  + (f" ({' + '.join(f'{w:.0f}' for w in summary['sessions_wall_s'])} s)"
+                     if "sessions_wall_s" in summary else "")
+                  + ". Configuration and front: `tune.json`; chosen point: `best.json`. Pareto front "
                   "(worst case over the five tuning conditions, ratios to the thesis gains = trial 0):", "",
                   "| trial | eM [um] | Cu | eM ratio | Cu ratio |", "|---|---|---|---|---|"]
         for p in summary["front"]:
