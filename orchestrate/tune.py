@@ -13,7 +13,11 @@ controller, and must keep the demanded command within ``u_limit`` in every condi
 eM (or L2[e]) and the chattering index Cu — are the worst case (or the mean) over the conditions.
 
 The optimizer is Optuna's multi-objective TPE with constraints (infeasible trials ranked by their total
-violation); NSGA-II and random search are selectable for comparison. Trial 0 is the scenario's own gains,
+violation), chosen by measurement: 120 trials of 2 s runs on ch2-p2p-sdcarc, seeds 0/1/2, gave 46/42/47
+feasible trials with TPE, 8/17/17 with NSGA-II (population 20) and 4/5/9 with random search (which spends
+~90 % of its budget on candidates the design check refuses), and fronts of hypervolume 1.54/1.72/1.68 against
+1.18/1.08/1.49 and 1.00/1.14/1.26 (eM and Cu ratios to the thesis gains, reference point (2, 2)). NSGA-II
+and random search stay selectable (``sampler``). Trial 0 is the scenario's own gains,
 the reference every ratio refers to. Candidates go out in batches of one per worker, told back in the
 order they were asked, so a run is reproducible for a given seed and worker count; rows are keyed by a
 hash of the whole configuration and the trial, so an interrupted run resumes by replaying the optimizer

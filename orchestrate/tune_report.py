@@ -149,6 +149,12 @@ def generate(out: Path, tuning: Path | None = None, trial: int | None = None) ->
               f"Target: eM <= 0.6x and Cu <= 1.0x the thesis gains' on every condition not used in tuning. "
               f"Measured: worst eM ratio {worst_em:.3f}, worst Cu ratio {worst_cu:.3f}: "
               + ("**reached**." if reached else "**not reached**.")]
+    if ok_all:
+        met = [r for r in held_out if r["ratio"]["eM_um"] <= 0.6 and r["ratio"]["Cu"] <= 1.0]
+        missed = [f"{r['case']} (eM {r['ratio']['eM_um']:.3f}x, Cu {r['ratio']['Cu']:.3f}x)"
+                  for r in held_out if r not in met]
+        lines += ["", f"Met on {len(met)} of {len(held_out)} held-out conditions"
+                  + (f"; missed on {', '.join(missed)}." if missed else ".")]
     if summary is not None:
         ref = summary["reference"]
         lines += ["", "## Tuning run", "",
