@@ -258,8 +258,9 @@ def _tune_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://host:8786")
     p.add_argument("--seed", type=int, default=0, help="optimizer seed (default 0)")
     p.add_argument("--objective", choices=("eM", "L2e"), default="eM", help="first objective (Cu is the second)")
-    p.add_argument("--aggregate", choices=("worst", "mean"), default="worst",
-                   help="over the robustness conditions (default worst)")
+    p.add_argument("--aggregate", choices=("worst", "mean", "ratio"), default="worst",
+                   help="over the robustness conditions: worst value (default), mean, or worst ratio to the "
+                   "scenario's own gains in the same condition")
     p.add_argument("--param", action="append", default=[], metavar="NAME[=LOW:HIGH]",
                    help="tune only this design parameter, optionally within other bounds (repeatable; "
                    "default: the law's whole search space; L12's bounds are of L12/L11)")

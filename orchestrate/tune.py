@@ -51,7 +51,7 @@ __all__ = ["Bound", "Condition", "TuningSpec", "TuneResult", "SPACES", "DEFAULT_
 
 #: objective name -> the per-condition index it minimizes (Cu is always the second objective)
 OBJECTIVES = {"eM": "eM_um", "L2e": "L2e_um"}
-AGGREGATES = ("worst", "mean")
+AGGREGATES = ("worst", "mean", "ratio")
 SAMPLERS = ("tpe", "nsga2", "random")
 #: indices recorded per condition (umax_V: largest |u_demand|, checked against u_limit)
 CONDITION_METRICS = ("eM_um", "eF_um", "L2e_um", "L2u_V", "Cu", "umax_V")
@@ -321,13 +321,21 @@ def _f(v: Any) -> float:
         return math.nan
 
 
-def _objectives(spec: TuningSpec, row: Mapping[str, Any]) -> tuple[float, float, float]:
-    """(objective, Cu, u_limit margin) aggregated over the conditions."""
+def _objectives(spec: TuningSpec, row: Mapping[str, Any],
+                reference: Mapping[str, Any] | None = None) -> tuple[float, float, float]:
+    """(objective, Cu, u_limit margin) aggregated over the conditions: their worst or mean value, or
+    (``ratio``) the worst over the conditions of the value relative to the reference row's in the same
+    condition — a point better than 1 in both dominates the reference in every condition."""
     idx = OBJECTIVES[spec.objective]
     obj = [_f(row.get(f"{c.name}.{idx}")) for c in spec.conditions]
     cu = [_f(row.get(f"{c.name}.Cu")) for c in spec.conditions]
+    if spec.aggregate == "ratio":
+        if reference is None:
+            raise ConfigurationError(["tune aggregate 'ratio': the reference (trial 0) did not run to the end"])
+        obj = [v / _f(reference.get(f"{c.name}.{idx}")) for v, c in zip(obj, spec.conditions)]
+        cu = [v / _f(reference.get(f"{c.name}.Cu")) for v, c in zip(cu, spec.conditions)]
     umax = max(_f(row.get(f"{c.name}.umax_V")) for c in spec.conditions)
-    agg = max if spec.aggregate == "worst" else (lambda xs: sum(xs) / len(xs))
+    agg = (lambda xs: sum(xs) / len(xs)) if spec.aggregate == "mean" else max
     return agg(obj), agg(cu), _f(current_value(spec.scenario, "controller.u_limit")) - umax
 
 
@@ -513,6 +521,18 @@ def tune(scenario: Scenario | str | Path, trials: int, out: str | Path, *, worke
 
         fmu_dir = str(Path(fmu_dir or default_fmu_dir()).resolve())
     fmu = None if fmu_dir is None else str(fmu_dir)
+    reference = {b.key: float(current_value(spec.scenario, b.key)) for b in spec.space}
+    sampled_ref = {b.key: reference[b.key] / float(current_value(spec.scenario, b.per)) if b.per
+                   else reference[b.key] for b in spec.space}
+    in_bounds = all(b.low <= sampled_ref[b.key] <= b.high for b in spec.space)
+    if spec.aggregate == "ratio":
+        if not in_bounds:
+            raise ConfigurationError(["tune aggregate 'ratio': the scenario's own gains (the reference) lie "
+                                      "outside the bounds searched"])
+        ref_check = design_check(spec, reference)
+        if not ref_check.ok:
+            raise ConfigurationError(["tune aggregate 'ratio': the scenario's own gains (the reference) fail the "
+                                      "design check: " + ref_check.reason])
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     fp = spec.fingerprint()
@@ -533,11 +553,9 @@ def tune(scenario: Scenario | str | Path, trials: int, out: str | Path, *, worke
     dists = {b.key: optuna.distributions.FloatDistribution(b.low, b.high, log=b.log) for b in spec.space}
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(directions=["minimize", "minimize"], sampler=_sampler(spec))
-    reference = {b.key: float(current_value(spec.scenario, b.key)) for b in spec.space}
-    sampled_ref = {b.key: reference[b.key] / float(current_value(spec.scenario, b.per)) if b.per
-                   else reference[b.key] for b in spec.space}
-    if all(b.low <= sampled_ref[b.key] <= b.high for b in spec.space):
+    if in_bounds:
         study.enqueue_trial(sampled_ref)
+    ref_row: dict[str, Any] = {}  # trial 0's row, which ``ratio`` divides by
     counts = {"ok": 0, "infeasible": 0, "failed": 0, "error": 0, "resumed": 0}
     bar = tqdm(total=trials, disable=not progress, unit="trial", file=sys.stderr, dynamic_ncols=True)
     t0 = time.perf_counter()
@@ -547,7 +565,7 @@ def tune(scenario: Scenario | str | Path, trials: int, out: str | Path, *, worke
         # tells the optimizer exactly what the first session told it
         design_v = [check.violations.get(cid, 0.0) for cid in ids]
         if row["status"] == "ok":
-            obj, cu, umargin = _objectives(spec, row)
+            obj, cu, umargin = _objectives(spec, row, ref_row.get("row"))
             violations, values = design_v + [max(0.0, -umargin), 0.0], [obj, cu]
         else:
             # not simulated, or a run that failed: ranked by violation only; refused parameters (no
@@ -562,8 +580,10 @@ def tune(scenario: Scenario | str | Path, trials: int, out: str | Path, *, worke
     def finish(trial, cand: dict, rid: str, sim: dict, check: DesignCheck) -> dict:
         row = {"run_id": rid, "trial": trial.number, **cand, **sim}
         row.update({f"margin{cid}": m for cid, m in check.margins.items()})
+        if trial.number == 0:
+            ref_row["row"] = row
         if row["status"] == "ok":
-            obj, cu, umargin = _objectives(spec, row)
+            obj, cu, umargin = _objectives(spec, row, ref_row.get("row"))
             row.update({"objective": obj, "Cu": cu, "margin(umax)": umargin, "feasible": int(umargin >= 0)})
         else:
             row["feasible"] = 0
@@ -586,6 +606,8 @@ def tune(scenario: Scenario | str | Path, trials: int, out: str | Path, *, worke
                     stored = table.kept.get(rid)
                     if stored is not None:
                         counts["resumed"] += 1
+                        if trial.number == 0:
+                            ref_row["row"] = stored
                     elif not check.ok:
                         stored = finish(trial, cand, rid, {"status": "infeasible", "error": check.reason}, check)
                     if stored is not None and stored["status"] == "infeasible":
@@ -663,8 +685,9 @@ def pareto_plot(spec: TuningSpec, rows: Sequence[Mapping[str, Any]], reference: 
         ax.plot(_f(chosen["Cu"]), _f(chosen["objective"]), "D", mfc="none", mec="k", ms=10,
                 label=f"chosen (trial {chosen['trial']})")
     n_inf = sum(r["status"] == "infeasible" for r in rows)
-    ax.set_xlabel(f"Cu ({spec.aggregate} over {len(spec.conditions)} conditions)")
-    ax.set_ylabel(f"{OBJECTIVES[spec.objective]} ({spec.aggregate})")
+    how = ("worst ratio to the thesis gains'" if spec.aggregate == "ratio" else spec.aggregate)
+    ax.set_xlabel(f"Cu ({how} over {len(spec.conditions)} conditions)")
+    ax.set_ylabel(f"{OBJECTIVES[spec.objective]} ({how})")
     ax.set_title(f"tune {spec.scenario.name}: {len(rows)} trials, {n_inf} infeasible (not simulated), "
                  f"{spec.stop_time:g} s runs", fontsize=9)
     ax.grid(True, alpha=0.3)

@@ -107,6 +107,18 @@ def test_resume_replays_the_same_trials(tmp_path, simulate_calls):
         tune.tune(SCENARIO, 10, tmp_path / "parts", **{**opts, "objective": "L2e"})
 
 
+def test_ratio_aggregate_is_the_worst_ratio_to_trial_0_per_condition(tmp_path):
+    tune.tune(SCENARIO, 8, tmp_path, workers=1, stop_time=0.3, conditions=TWO, aggregate="ratio", progress=False)
+    table = rows(tmp_path / "trials.csv")
+    ref = table[0]
+    assert float(ref["objective"]) == 1.0 and float(ref["Cu"]) == 1.0
+    for r in table[1:]:
+        if r["status"] == "ok":
+            assert float(r["objective"]) == max(float(r[f"{c.name}.eM_um"]) / float(ref[f"{c.name}.eM_um"])
+                                                 for c in TWO)
+            assert float(r["Cu"]) == max(float(r[f"{c.name}.Cu"]) / float(ref[f"{c.name}.Cu"]) for c in TWO)
+
+
 def test_pid_search_space_is_its_three_gains():
     spec = tune.make_spec("ch2-p2p-pid")
     assert [b.key for b in spec.space] == ["controller.pid.Kp", "controller.pid.Ki", "controller.pid.Kd"]
@@ -120,6 +132,8 @@ def test_pid_search_space_is_its_three_gains():
     (["--trials", "4", "--param", "k21=900:900"], "bounds of 'controller.sdcarc.k21' = [900, 900]"),
     (["--trials", "4", "--param", "k21=900"], "--param 'k21=900': expected NAME or NAME=LOW:HIGH"),
     (["--trials", "0"], "tune trials = 0: must be an integer >= 1"),
+    (["--trials", "4", "--aggregate", "ratio", "--param", "k21=2000:3000"],
+     "tune aggregate 'ratio': the scenario's own gains (the reference) lie outside the bounds searched"),
 ])
 def test_bad_input_is_one_message_and_exit_2(tmp_path, capsys, argv, message):
     code = cli.main(["tune", SCENARIO, "--out", str(tmp_path), "--no-progress", *argv])
