@@ -123,9 +123,10 @@ def generate(out: Path, tuning: Path | None = None, trial: int | None = None) ->
     on_tuning, held_out = compare(gains, tuning_cases), compare(gains, HELD_OUT)
     thesis_scn = api.load(THESIS)
     rep, _ = design_report(thesis_scn.set_many(gains), h=thesis_scn.step_size)
-    summary = None
+    summary, aggregate = None, "worst"
     if tuning is not None and (Path(tuning) / "tune.json").exists():
-        summary = json.loads((Path(tuning) / "tune.json").read_text())["summary"]
+        run = json.loads((Path(tuning) / "tune.json").read_text())
+        summary, aggregate = run["summary"], run["configuration"]["aggregate"]
         for name in ("pareto.png", "tune.json", "best.json"):  # trials.csv (~1 MB) stays in the run folder
             if (Path(tuning) / name).exists():
                 shutil.copyfile(Path(tuning) / name, out / name)
@@ -165,11 +166,17 @@ def generate(out: Path, tuning: Path | None = None, trial: int | None = None) ->
                   + (f" ({' + '.join(f'{w:.0f}' for w in summary['sessions_wall_s'])} s)"
                      if "sessions_wall_s" in summary else "")
                   + ". Configuration and front: `tune.json`; chosen point: `best.json`. Pareto front "
-                  "(worst case over the five tuning conditions, ratios to the thesis gains = trial 0):", "",
-                  "| trial | eM [um] | Cu | eM ratio | Cu ratio |", "|---|---|---|---|---|"]
-        for p in summary["front"]:
-            lines.append(f"| {p['trial']} | {p['objective']:.2f} | {p['Cu']:.3f} | "
-                         f"{p['objective'] / ref['objective']:.3f} | {p['Cu'] / ref['Cu']:.3f} |")
+                  + ("(the worst over the five tuning conditions of each index relative to the thesis gains' in "
+                     "the same condition, `--aggregate ratio`):" if aggregate == "ratio" else
+                     f"({aggregate} over the five tuning conditions; ratios to the thesis gains = trial 0):"), ""]
+        if aggregate == "ratio":
+            lines += ["| trial | eM ratio | Cu ratio |", "|---|---|---|"]
+            lines += [f"| {p['trial']} | {p['objective']:.3f} | {p['Cu']:.3f} |" for p in summary["front"]]
+        else:
+            lines += ["| trial | eM [um] | Cu | eM ratio | Cu ratio |", "|---|---|---|---|---|"]
+            lines += [f"| {p['trial']} | {p['objective']:.2f} | {p['Cu']:.3f} | "
+                      f"{p['objective'] / ref['objective']:.3f} | {p['Cu'] / ref['Cu']:.3f} |"
+                      for p in summary["front"]]
         lines += ["", "![Pareto front](pareto.png)"]
     (out / "report.md").write_text("\n".join(lines) + "\n")
     (out / "report.json").write_text(json.dumps({"gains": gains, "tuning_conditions": on_tuning,
