@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from fmus.common.block import ParameterError
 from orchestrate import metrics as metrics_mod
 from orchestrate import plots, ssp
 from orchestrate.engine import ConfigurationError, Master, Result, SimulationError
@@ -34,10 +35,10 @@ from orchestrate.ssp import SSPError
 from orchestrate.sweep import SweepError
 
 __all__ = ["load", "scenarios", "simulate", "export_ssp", "Scenario", "RunOptions", "SimulationResult",
-           "ConfigurationError", "ScenarioError", "SSPError", "SimulationError", "USER_ERRORS"]
+           "ConfigurationError", "ParameterError", "ScenarioError", "SSPError", "SimulationError", "USER_ERRORS"]
 
 #: errors a user can fix by changing the input: the CLI prints their message and exits with status 2
-USER_ERRORS: tuple[type[Exception], ...] = (ConfigurationError, ScenarioError, SSPError, SweepError)
+USER_ERRORS: tuple[type[Exception], ...] = (ConfigurationError, ScenarioError, SSPError, SweepError, ParameterError)
 
 
 def scenarios() -> list[str]:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from typing import Any
 
-from fmus.common.block import ParameterError
 from fmus.controller.block import COMMON, Controller
 from fmus.controller.design import DesignReport
 from fmus.controller.laws import LAWS
@@ -24,8 +23,9 @@ def design_report(scen: Scenario, overrides: dict[str, dict[str, Any]] | None = 
     """The controller's GUUB design report for scenario ``scen`` (None for a law without constraints)
     and notes, with ``overrides`` (component -> parameter -> value) applied and the sampling period ``h``.
 
-    Raises :class:`ConfigurationError` when the scenario has no ``controller`` or ``trajectory``, or a
-    parameter value is refused by the controller or the trajectory (the message names it and its range).
+    Raises :class:`ConfigurationError` when the scenario has no ``controller`` or ``trajectory``, and
+    :class:`~fmus.common.block.ParameterError` (naming the parameter and its range) for a value the
+    controller or the trajectory refuses.
     """
     system = scen.system()
     merged = scen.with_parameters(overrides or {}).parameters
@@ -36,11 +36,8 @@ def design_report(scen: Scenario, overrides: dict[str, dict[str, Any]] | None = 
         except KeyError:
             raise ConfigurationError([f"scenario {scen.name}: no component '{name}' to design for"]) from None
         values[name] = {**comp.parameters, **merged.get(name, {})}
-    try:
-        cfg = Controller(**values["controller"]).cfg._asdict()
-        traj = Trajectory(**values["trajectory"])
-    except ParameterError as e:
-        raise ConfigurationError([f"scenario {scen.name}: {e}"]) from None
+    cfg = Controller(**values["controller"]).cfg._asdict()
+    traj = Trajectory(**values["trajectory"])
     law = LAWS[cfg["law"]]
     own = {p.name: cfg[f"{law.NAME}__{p.name}"] for p in law.PARAMS}
     common = {p.name: cfg[p.name] for p in COMMON}
