@@ -1,9 +1,12 @@
 """Build the FMUs named in fmus/registry.py into dist/fmus/ (``orchestrate build`` or ``python -m fmubuild.build``).
 
-Each FMU's adapter script is generated from the registry (a unique module name per FMU: all Python
-FMUs in a process share one module cache). The FMU carries only what runs inside it: the modules of
-the ``fmus`` and ``pythonfmu`` packages that a fresh interpreter imports to load the script and
-instantiate its slave, plus the Cython kernels among them, as extension and as source.
+Each FMU's adapter script is generated from the registry. The FMU carries only what runs inside it: the
+modules of the ``fmus`` and ``pythonfmu`` packages that a fresh interpreter imports to load the script
+and instantiate its slave, plus the Cython kernels among them, as source and compiled for CPython's
+stable ABI (one extension for every Python from :data:`LIMITED_API` on; an interpreter that cannot load
+it runs the source, with :mod:`fmus.cython_shim` when it has no Cython). All Python FMUs in a process
+share one module cache, so each FMU's copy of the package and its script are renamed after a hash of
+their sources (:mod:`fmubuild.rename`): ``fmus_<tag>`` and ``plant_fmu_<tag>``.
 """
 from __future__ import annotations
 
@@ -17,14 +20,17 @@ import sys
 import tempfile
 import types
 import zipfile
+from collections.abc import Iterable
 from pathlib import Path
 
 import fmus
 from fmubuild import launcher
+from fmubuild.rename import package_tag, rename_package
 from fmus.registry import FMUS, FmuEntry
 
-__all__ = ["ADAPTER_MODULE", "DEFAULT_DEST", "FmuBuildError", "KernelBuildError", "PACKAGE", "adapter_script", "build",
-           "compile_kernels", "main", "runtime_files", "script_module", "slave_class"]
+__all__ = ["ADAPTER_MODULE", "DEFAULT_DEST", "FmuBuildError", "KERNEL_SUFFIX", "KernelBuildError", "LIMITED_API",
+           "PACKAGE", "adapter_script", "build", "compile_kernel", "compile_kernels", "main", "runtime_files",
+           "script_module", "shipped_names", "slave_class"]
 
 #: the package the FMUs are made of (kernels are compiled in place there)
 PACKAGE = Path(fmus.__file__).resolve().parent
@@ -35,6 +41,14 @@ DEFAULT_DEST = PACKAGE.parent / "dist" / "fmus"
 SHIPPED_PACKAGES = ("fmus", "pythonfmu")
 #: FMU files are read by other users' tools
 FMU_MODE = 0o644
+#: the oldest CPython the compiled kernels load in: they use its stable ABI (``Py_LIMITED_API``) only
+LIMITED_API = (3, 10)
+#: file name ending of a kernel compiled for the stable ABI (imported by every CPython >= LIMITED_API)
+KERNEL_SUFFIX = ".abi3.so"
+#: the module the kernels fall back to when the interpreter has no Cython (shipped beside any kernel)
+CYTHON_SHIM = "cython_shim.py"
+#: pythonfmu's binaries of other platforms are left out: only linux64 is built and tested here
+SHIPPED_PLATFORMS = ("linux64",)
 
 log = logging.getLogger(__name__)
 
@@ -47,47 +61,59 @@ class FmuBuildError(RuntimeError):
     """An FMU's script does not load from the package copy it is built from."""
 
 
-def compile_kernels(force: bool = False) -> list[Path]:
-    """Compile :data:`fmus.KERNELS` in place (``fmus/plant/rk4.cpython-311-...so``); skipped while up to date.
+def compile_kernel(source: Path, module: str, target: Path) -> Path:
+    """Compile the kernel ``source`` as module ``module`` (its dotted name) into the extension ``target``.
 
+    Stable ABI of :data:`LIMITED_API`: one extension serves every CPython 3.10 and later (measured: the
+    closed loop through the FMUs is as fast as with a version-specific build, see the README).
     ``-ffp-contract=off``: no fused multiply-add, so the compiled arithmetic rounds exactly like the
     interpreted source (tests/test_kernels.py). ``cdivision``: IEEE division without Python's zero
-    check; the kernels' divisors (m, v_s, g(v), lambda_c, the step) are > 0 by the parameter ranges. The
-    extension lands beside its source, so the in-process core backend imports it and the FMUs whose
-    core uses it carry it.
+    check; the kernels' divisors (m, v_s, g(v), lambda_c, the step) are > 0 by the parameter ranges.
+    """
+    try:
+        from Cython.Build import cythonize
+        from setuptools import Distribution, Extension
+        from setuptools.command.build_ext import build_ext
+    except ImportError as exc:
+        raise KernelBuildError(f"compiling {source} needs Cython and setuptools: {exc}") from exc
+    version = f"0x{LIMITED_API[0]:02X}{LIMITED_API[1]:02X}0000"
+    with tempfile.TemporaryDirectory(prefix="sarc_kernel_") as tmp:
+        ext = Extension(module, [str(source)], extra_compile_args=["-O2", "-ffp-contract=off"],
+                        define_macros=[("Py_LIMITED_API", version)], py_limited_api=True)
+        try:
+            mods = cythonize([ext], build_dir=tmp, quiet=True,
+                             compiler_directives={"language_level": 3, "binding": False, "cdivision": True})
+            cmd = build_ext(Distribution({"ext_modules": mods}))
+            cmd.build_lib, cmd.build_temp = str(Path(tmp) / "lib"), str(Path(tmp) / "tmp")
+            cmd.ensure_finalized()
+            cmd.run()
+        except Exception as exc:  # noqa: BLE001 - compiler and Cython errors, with their message
+            raise KernelBuildError(f"compiling {source} failed: {exc}") from exc
+        built = Path(tmp, "lib", *module.split(".")[:-1], source.stem + KERNEL_SUFFIX)
+        if not built.is_file():
+            raise KernelBuildError(f"compiling {source} produced no {built.name}")
+        shutil.copy2(built, target)
+    return target
+
+
+def compile_kernels(force: bool = False) -> list[Path]:
+    """Compile :data:`fmus.KERNELS` in place (``fmus/plant/rk4.abi3.so``) for the in-process core backend.
+
+    Skipped while up to date. Extensions of this interpreter's own ABI beside the source (left by older
+    builds) are removed: Python would import them in preference to the stable-ABI one.
     """
     import sysconfig
 
-    suffix = sysconfig.get_config_var("EXT_SUFFIX")
     out = []
     for rel in fmus.KERNELS:
         src = PACKAGE / rel
-        target = src.with_name(src.stem + suffix)
-        if not force and target.exists() and target.stat().st_mtime >= src.stat().st_mtime:
-            out.append(target)
-            continue
-        try:
-            from Cython.Build import cythonize
-            from setuptools import Distribution, Extension
-            from setuptools.command.build_ext import build_ext
-        except ImportError as exc:
-            raise KernelBuildError(f"compiling {rel} needs Cython and setuptools: {exc}") from exc
-        module = "fmus." + rel[:-3].replace("/", ".")
-        with tempfile.TemporaryDirectory(prefix="sarc_kernel_") as tmp:
-            ext = Extension(module, [str(src)], extra_compile_args=["-O2", "-ffp-contract=off"])
-            try:
-                mods = cythonize([ext], build_dir=tmp, quiet=True,
-                                 compiler_directives={"language_level": 3, "binding": False,
-                                                      "cdivision": True})
-                cmd = build_ext(Distribution({"ext_modules": mods}))
-                cmd.build_lib, cmd.build_temp = str(Path(tmp) / "lib"), str(Path(tmp) / "tmp")
-                cmd.ensure_finalized()
-                cmd.run()
-            except Exception as exc:  # noqa: BLE001 - compiler and Cython errors, with their message
-                raise KernelBuildError(f"compiling {rel} failed: {exc}") from exc
-            built = Path(tmp) / "lib" / Path(*module.split(".")[:-1]) / (src.stem + suffix)
-            shutil.copy2(built, target)
-        log.info("compiled %s", target.relative_to(PACKAGE.parent))
+        target = src.with_name(src.stem + KERNEL_SUFFIX)
+        shadowing = src.with_name(src.stem + sysconfig.get_config_var("EXT_SUFFIX"))
+        if shadowing.exists():
+            shadowing.unlink()
+        if force or not target.exists() or target.stat().st_mtime < src.stat().st_mtime:
+            compile_kernel(src, "fmus." + rel[:-3].replace("/", "."), target)
+            log.info("compiled %s", target.relative_to(PACKAGE.parent))
         out.append(target)
     return out
 
@@ -99,8 +125,13 @@ def _entry(name: str) -> FmuEntry:
 
 
 def script_module(name: str) -> str:
-    """The module name of FMU ``name``'s adapter script (``plant_fmu``), unique among our FMUs."""
+    """The module name of FMU ``name``'s adapter script before renaming (``plant_fmu``)."""
     return f"{_entry(name).name.lower()}_fmu"
+
+
+def shipped_names(name: str, tag: str) -> tuple[str, str]:
+    """The package and script module names FMU ``name`` ships under, for the hash ``tag`` of its sources."""
+    return f"fmus_{tag}", f"{script_module(name)}_{tag}"
 
 
 def adapter_script(name: str) -> str:
@@ -110,10 +141,8 @@ def adapter_script(name: str) -> str:
     parent, leaf = module.rsplit(".", 1)
     return (f'"""{entry.name} FMU: the core :class:`{module}.{cls}` through '
             f':class:`{ADAPTER_MODULE}.BlockSlave` (generated by fmubuild from fmus/registry.py)."""\n'
-            "import fmus\n\n"
-            "fmus.extend_package(__file__)\n"
-            f"from {ADAPTER_MODULE} import BlockSlave  # noqa: E402\n"
-            f"from {parent} import {leaf}  # noqa: E402\n\n\n"
+            f"from {ADAPTER_MODULE} import BlockSlave\n"
+            f"from {parent} import {leaf}\n\n\n"
             f"class {entry.name}(BlockSlave):\n"
             f"    CORE = {leaf}.{cls}\n")
 
@@ -130,7 +159,9 @@ def slave_class(name: str) -> type:
 
 _PROBE = """
 import importlib, json, os, sys
-folder, script, cls, packages = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4:]
+folder, script, cls, blocked, packages = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4], sys.argv[5:]
+for name in filter(None, blocked.split(",")):
+    sys.modules[name] = None  # any import of it fails
 sys.path.insert(0, folder)
 getattr(importlib.import_module(script), cls)(instance_name="probe", resources=folder)
 roots = {p: os.path.dirname(os.path.dirname(sys.modules[p].__file__)) for p in packages}
@@ -140,47 +171,89 @@ print(json.dumps({"roots": roots, "files": files}))
 """
 
 
+def _probe(folder: Path, script: str, name: str, packages: Iterable[str], blocked: Iterable[str] = ()) -> dict:
+    """What a fresh interpreter imports from ``packages`` to load ``script`` and instantiate FMU ``name``'s
+    slave, as pythonfmu does at ``fmi2Instantiate``; the packages ``blocked`` cannot be imported."""
+    packages = list(packages)
+    res = subprocess.run([sys.executable, "-I", "-B", "-c", _PROBE, str(folder), script, name, ",".join(blocked),
+                          *packages], capture_output=True, text=True, check=False, timeout=300)
+    if res.returncode != 0:
+        raise FmuBuildError(f"the {name} FMU's script {script} does not load from {folder}:\n{res.stderr}")
+    found = json.loads(res.stdout)
+    package = packages[0]
+    if Path(found["roots"][package]).resolve() != Path(folder).resolve():
+        raise FmuBuildError(f"the {name} FMU's script imported {package} from {found['roots'][package]}, "
+                            f"not from the copy in {folder}")
+    return found
+
+
 def runtime_files(folder: Path, name: str) -> set[str]:
     """Paths, relative to ``resources/``, of the package modules FMU ``name`` runs.
 
     ``folder`` holds the script and a copy of the ``fmus`` package. A fresh interpreter imports the
-    script and instantiates the slave, as pythonfmu does at ``fmi2Instantiate``; the cores import all
-    they use at module level, so that is everything the FMU executes. A kernel ships as its compiled
-    extension (imported where it matches the interpreter) and as its source.
+    script and instantiates the slave; the cores import all they use at module level, so that is
+    everything the FMU executes. A kernel is listed as its source, with :data:`CYTHON_SHIM` (the build
+    compiles it again under the FMU's package name).
     """
-    res = subprocess.run([sys.executable, "-I", "-B", "-c", _PROBE, str(folder), script_module(name), name,
-                          *SHIPPED_PACKAGES], capture_output=True, text=True, check=False, timeout=300)
-    if res.returncode != 0:
-        raise FmuBuildError(f"the {name} FMU's script does not load:\n{res.stderr}")
-    found = json.loads(res.stdout)
-    if Path(found["roots"]["fmus"]).resolve() != Path(folder).resolve():
-        raise FmuBuildError(f"the {name} FMU's script imported fmus from {found['roots']['fmus']}, "
-                            f"not from the copy in {folder}")
-    files = set(found["files"].values())
+    found = _probe(folder, script_module(name), name, SHIPPED_PACKAGES)
+    files = {f for f in found["files"].values() if not f.endswith((".pyc", ".so"))}
     kernels = {"fmus." + rel[:-3].replace("/", "."): rel for rel in fmus.KERNELS}
     for module, rel in kernels.items():
         if module in found["files"]:
-            files.add(f"fmus/{rel}")
-    return {f.replace(os.sep, "/") for f in files if not f.endswith(".pyc")}
+            files |= {f"fmus/{rel}", f"fmus/{CYTHON_SHIM}"}
+    return {f.replace(os.sep, "/") for f in files}
 
 
 def _clean_copy(dest: Path) -> Path:
-    """A copy of the package without caches."""
+    """A copy of the package without caches and compiled kernels."""
     target = dest / "fmus"
-    shutil.copytree(PACKAGE, target, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    shutil.copytree(PACKAGE, target, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.so"))
     return target
 
 
-def _repack(fmu: Path, keep: set[str]) -> None:
-    """Rewrite ``fmu`` compressed, keeping of the shipped packages only the files in ``keep``."""
+def _stage(name: str, probe_dir: Path, keep: set[str], stage: Path) -> tuple[Path, str]:
+    """Write FMU ``name``'s script and package into ``stage`` under their shipped names, kernels compiled.
+
+    Returns the script's path and the package's name. The names come from a hash of the sources the FMU
+    runs, before renaming: two builds of one FMU share modules only if they ship the same code.
+    """
+    sources = {rel: (probe_dir / rel).read_bytes() for rel in keep if rel.startswith("fmus/")}
+    sources[f"{script_module(name)}.py"] = adapter_script(name).encode()
+    package, module = shipped_names(name, package_tag(sources))
+    for rel, data in sources.items():
+        parts = rel.split("/")
+        if parts[0] == "fmus":
+            target = stage.joinpath(package, *parts[1:])
+        else:
+            target = stage / f"{module}.py"
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text(rename_package(data.decode("utf-8"), "fmus", package), encoding="utf-8")
+    for rel in fmus.KERNELS:
+        if f"fmus/{rel}" in keep:
+            src = stage.joinpath(package, rel)
+            try:
+                compile_kernel(src, package + "." + rel[:-3].replace("/", "."), src.with_name(src.stem + KERNEL_SUFFIX))
+            except KernelBuildError as exc:  # the same numbers, interpreted (several times slower)
+                log.warning("the %s FMU's kernel %s stays interpreted: %s", name, rel, exc)
+    # the renamed copy must run without any module called fmus (this checkout's included)
+    _probe(stage, module, name, (package, "pythonfmu"), blocked=("fmus",))
+    return stage / f"{module}.py", package
+
+
+def _repack(fmu: Path, package: str, keep: set[str]) -> None:
+    """Rewrite ``fmu`` compressed: of pythonfmu only the files in ``keep``, no other platform's binary."""
     fd, tmp = tempfile.mkstemp(suffix=".fmu", dir=fmu.parent)
     os.close(fd)
     try:
         with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zout:
             for info in zin.infolist():
                 parts = info.filename.split("/")
-                packaged = len(parts) > 2 and parts[0] == "resources" and parts[1] in SHIPPED_PACKAGES
-                if packaged and "/".join(parts[1:]) not in keep:
+                if parts[0] == "resources" and len(parts) > 2 and parts[1] == "pythonfmu" \
+                        and "/".join(parts[1:]) not in keep:
+                    continue
+                if parts[0] == "binaries" and len(parts) > 2 and parts[1] not in SHIPPED_PLATFORMS:
+                    continue
+                if parts[0] == "resources" and len(parts) > 2 and parts[1] == package and "__pycache__" in parts:
                     continue
                 data = zin.read(info)
                 info.compress_type = zipfile.ZIP_DEFLATED
@@ -200,10 +273,10 @@ def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Pat
         _entry(name)
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
-    try:  # without them the FMUs compute the same numbers, interpreted (several times slower)
+    try:  # for the in-process core backend; without them it computes the same numbers, interpreted
         compile_kernels()
     except KernelBuildError as exc:
-        log.warning("the FMUs' kernels stay interpreted: %s", exc)
+        log.warning("the core backend's kernels stay interpreted: %s", exc)
     launcher_dir = tempfile.TemporaryDirectory(prefix="sarc_launcher_")
     try:  # non-Python hosts need the launcher; without it the FMUs still work under fmpy
         native = launcher.compile_launcher(Path(launcher_dir.name) / "launcher.so")
@@ -213,19 +286,20 @@ def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Pat
     built = []
     for name in names:
         with tempfile.TemporaryDirectory(prefix="sarc_build_") as tmp:
-            pkg = _clean_copy(Path(tmp))
-            script = Path(tmp) / f"{script_module(name)}.py"
-            script.write_text(adapter_script(name), encoding="utf-8")
-            keep = runtime_files(Path(tmp), name)
-            sys.path.insert(0, tmp)
+            probe_dir, stage = Path(tmp, "probe"), Path(tmp, "stage")
+            _clean_copy(probe_dir)
+            (probe_dir / f"{script_module(name)}.py").write_text(adapter_script(name), encoding="utf-8")
+            keep = runtime_files(probe_dir, name)
+            script, package = _stage(name, probe_dir, keep, stage)
+            sys.path.insert(0, str(stage))
             try:
                 out = Path(FmuBuilder.build_FMU(
-                    script, dest=dest / f"{name}.fmu", project_files=[pkg],
+                    script, dest=dest / f"{name}.fmu", project_files=[stage / package],
                     canGetAndSetFMUstate=True, canSerializeFMUstate=True,
                     canHandleVariableCommunicationStepSize=FMUS[name].core_class().VARIABLE_STEP))
             finally:
-                sys.path.remove(tmp)
-        _repack(out, keep)
+                sys.path.remove(str(stage))
+        _repack(out, package, keep)
         if native is not None:
             launcher.add_launcher(out, native)
         out.chmod(FMU_MODE)

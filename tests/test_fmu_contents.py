@@ -13,16 +13,17 @@ import pytest
 from fmpy import extract
 
 import fmus
-from fmubuild.build import adapter_script, script_module
+from fmubuild.build import KERNEL_SUFFIX, adapter_script, shipped_names
+from fmubuild.rename import rename_package
 from fmus.registry import FMUS
 
 pytestmark = pytest.mark.fmu
 
 #: component package of each FMU's core (fmus/<component>/...)
 COMPONENTS = {name: entry.core.split(":")[0].split(".")[1] for name, entry in FMUS.items()}
-#: host-side code that must never end up in an FMU
-HOST_ONLY = ("fmubuild/", "fmus/build.py", "fmus/native.py", "fmus/native/", "launcher.c", "identification",
-             "fmus/registry.py", "pythonfmu/deploy.py", "pythonfmu/csvbuilder.py", "pythonfmu/__main__.py")
+#: host-side code that must never end up in an FMU (paths inside the package, or anywhere)
+HOST_ONLY = ("build.py", "native.py", "native/", "launcher.c", "identification", "registry.py")
+HOST_ONLY_PYTHONFMU = ("pythonfmu/deploy.py", "pythonfmu/csvbuilder.py", "pythonfmu/__main__.py")
 
 
 def _names(fmu_dir, name):
@@ -30,42 +31,69 @@ def _names(fmu_dir, name):
         return z.namelist()
 
 
+def _package(names):
+    """The FMU's renamed copy of the package: the one folder ``resources/fmus_<tag>/``."""
+    (package,) = {n.split("/")[1] for n in names if n.startswith("resources/fmus_") and n.count("/") > 1}
+    return package
+
+
 @pytest.mark.parametrize("name", list(FMUS))
 def test_an_fmu_ships_only_its_own_runtime(fmu_dir, name):
     names = _names(fmu_dir, name)
-    assert not [n for n in names if any(h in n for h in HOST_ONLY)]
+    package = _package(names)
+    inside = [n[len(f"resources/{package}/"):] for n in names if n.startswith(f"resources/{package}/")]
+    assert not [n for n in inside if any(n.startswith(h) or f"/{h}" in n for h in HOST_ONLY)]
+    assert not [n for n in names if any(h in n for h in HOST_ONLY_PYTHONFMU) or n.startswith("resources/fmus/")]
     others = {c for n, c in COMPONENTS.items() if c != COMPONENTS[name]}
-    assert not [n for n in names if n.startswith("resources/fmus/") and n.split("/")[2] in others]
-    core_module = FMUS[name].core.split(":")[0].replace(".", "/") + ".py"
-    assert f"resources/{core_module}" in names
-    assert "resources/fmus/__init__.py" in names and "resources/pythonfmu/fmi2slave.py" in names
+    assert not [n for n in inside if n.split("/")[0] in others]
+    core_module = "/".join(FMUS[name].core.split(":")[0].split(".")[1:]) + ".py"
+    assert core_module in inside and "__init__.py" in inside
+    assert "resources/pythonfmu/fmi2slave.py" in names
     assert stat.S_IMODE((fmu_dir / f"{name}.fmu").stat().st_mode) == 0o644
 
 
 @pytest.mark.parametrize("name", list(FMUS))
-def test_the_script_is_generated_from_the_registry(fmu_dir, name):
+def test_only_the_linux64_binaries_are_shipped(fmu_dir, name):
+    binaries = [n for n in _names(fmu_dir, name) if n.startswith("binaries/")]
+    assert sorted(binaries) == [f"binaries/linux64/{name}.so", f"binaries/linux64/{name}_pythonfmu.so"]
+
+
+@pytest.mark.parametrize("name", list(FMUS))
+def test_the_script_is_generated_from_the_registry_under_the_fmus_own_names(fmu_dir, name):
     with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as z:
-        assert z.read("resources/slavemodule.txt").decode() == script_module(name)
-        assert z.read(f"resources/{script_module(name)}.py").decode() == adapter_script(name)
+        package = _package(z.namelist())
+        assert shipped_names(name, package[len("fmus_"):]) == (package, z.read("resources/slavemodule.txt").decode())
+        script = z.read(f"resources/{shipped_names(name, package[5:])[1]}.py").decode()
+        assert script == rename_package(adapter_script(name), "fmus", package)
+        sources = [z.read(n).decode() for n in z.namelist() if n.startswith("resources/fmus_") and n.endswith(".py")]
+    assert sources and not any("from fmus." in s or "import fmus\n" in s for s in sources + [script])
 
 
-def test_kernels_ship_compiled_and_as_source_where_the_core_uses_them(fmu_dir):
-    import sysconfig
+def test_each_fmu_ships_a_package_named_after_its_own_sources(fmu_dir):
+    packages = {name: _package(_names(fmu_dir, name)) for name in FMUS}
+    assert len(set(packages.values())) == len(FMUS)
 
-    suffix = sysconfig.get_config_var("EXT_SUFFIX")
-    shipped = {name: set(_names(fmu_dir, name)) for name in FMUS}
-    for name, names in shipped.items():
+
+def test_kernels_ship_compiled_for_the_stable_abi_and_as_source_where_the_core_uses_them(fmu_dir):
+    shipped = {}
+    for name in FMUS:
+        names = _names(fmu_dir, name)
+        root = f"resources/{_package(names)}/"
+        shipped[name] = {n[len(root):] for n in names if n.startswith(root)}
+    for name, inside in shipped.items():
+        kernels = [rel for rel in fmus.KERNELS if rel in inside]
         for rel in fmus.KERNELS:
-            source, ext = f"resources/fmus/{rel}", f"resources/fmus/{rel[:-3]}{suffix}"
-            assert (source in names) == (ext in names), (name, rel)
-    assert "resources/fmus/plant/rk4.py" in shipped["Plant"]
-    assert {"resources/fmus/common/filters.py", "resources/fmus/estimator/methods/rls.py"} <= shipped["Estimator"]
-    assert not any(f"resources/fmus/{rel}" in shipped["Trajectory"] for rel in fmus.KERNELS)
+            assert (rel in inside) == (rel[:-3] + KERNEL_SUFFIX in inside), (name, rel)
+        assert ("cython_shim.py" in inside) == bool(kernels), name
+        assert not [n for n in inside if n.endswith(".so") and not n.endswith(KERNEL_SUFFIX)], name
+    assert "plant/rk4.py" in shipped["Plant"]
+    assert {"common/filters.py", "estimator/methods/rls.py"} <= shipped["Estimator"]
+    assert not any(rel in shipped["Trajectory"] for rel in fmus.KERNELS)
 
 
 def test_the_stale_kernel_check_runs_on_an_fmu_carrying_some_kernels(fmu_dir, tmp_path):
     root = extract(str(fmu_dir / "Plant.fmu"), str(tmp_path / "Plant"))
-    package = os.path.join(root, "resources", "fmus")
+    package = os.path.join(root, "resources", _package(_names(fmu_dir, "Plant")))
     assert fmus._stale_kernels(package) == []
     src = os.path.join(package, "plant", "rk4.py")
     os.utime(src, (os.stat(src).st_mtime + 10, os.stat(src).st_mtime + 10))
@@ -92,18 +120,20 @@ for path in sys.argv[2:]:
 for s in slaves:
     s.terminate()
     s.freeInstance()
-files = {n: m.__file__ for n, m in list(sys.modules.items()) if n.split(".")[0] == "fmus" and getattr(m, "__file__", None)}
+files = {n: m.__file__ for n, m in list(sys.modules.items())
+         if n.split(".")[0].startswith("fmus") and getattr(m, "__file__", None)}
 print(json.dumps({"roots": roots, "files": files}))
 """
 
 
 @pytest.mark.parametrize("order", [list(FMUS), list(FMUS)[::-1]], ids=["registry-order", "reversed"])
 def test_every_fmu_runs_beside_the_others_in_one_fresh_interpreter(fmu_dir, tmp_path, order):
-    """The first FMU loaded provides the ``fmus`` package; each later one finds its own modules."""
+    """Each FMU runs its own package; none imports a module called ``fmus`` (this checkout's)."""
     res = subprocess.run([sys.executable, "-I", "-c", _ALL_IN_ONE, str(tmp_path), *(str(fmu_dir / f"{n}.fmu") for n in order)],
                          capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     out = json.loads(res.stdout.splitlines()[-1])
-    assert {f"fmus.{c}" for c in COMPONENTS.values()} <= set(out["files"])
+    assert set(COMPONENTS.values()) <= {n.split(".")[1] for n in out["files"] if "." in n}
+    assert not [n for n in out["files"] if n.split(".")[0] == "fmus"]
     outside = [f for f in out["files"].values() if not any(f.startswith(r) for r in out["roots"])]
     assert outside == [], "modules must come from the FMUs, not from this checkout"

@@ -17,7 +17,10 @@ zero, as §4.4 prescribes.
 """
 import math
 
-import cython
+try:
+    import cython
+except ImportError:  # a host Python without Cython runs the source with no-op declarations
+    from fmus import cython_shim as cython
 
 
 @cython.cclass

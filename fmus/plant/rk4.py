@@ -15,7 +15,10 @@ outputs from these functions with zero sub-steps.
 """
 import math
 
-import cython
+try:
+    import cython
+except ImportError:  # a host Python without Cython runs the source with no-op declarations
+    from fmus import cython_shim as cython
 
 if cython.compiled:
     from cython.cimports.libc.math import atan, ceil, exp, sin

@@ -22,7 +22,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import cython
+try:
+    import cython
+except ImportError:  # a host Python without Cython runs the source with no-op declarations
+    from fmus import cython_shim as cython
 
 
 class Rls:
