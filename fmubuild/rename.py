@@ -6,10 +6,11 @@ modules in the first one's (maybe deleted) folder. The build renames each FMU's 
 after a hash of what it ships, so FMUs never share a module unless they ship the same sources.
 
 The rewrite works on tokens and changes two things only: the bare name of the package (``import fmus``,
-``from fmus.x import y``, ``fmus.x.f()`` after ``import fmus.x``), never an attribute that happens to be
-called ``fmus``; and string literals that are exactly a dotted module name in the package or such a
-name's prefix (``"fmus"``, ``"fmus.adapter"``, ``"fmus."``), which is how code names its own modules
-(the ``__module__`` checks of an unpickler). Comments, docstrings and every other byte stay as they are.
+``from fmus.x import y``, ``fmus.x.f()`` after ``import fmus.x``), never an attribute nor a name imported
+from another module that happens to be called ``fmus``; and string literals that are exactly a dotted
+module name in the package or such a name's prefix (``"fmus"``, ``"fmus.adapter"``, ``"fmus."``), which is
+how code names its own modules (the ``__module__`` checks of an unpickler). Comments, docstrings and
+every other byte stay as they are.
 """
 from __future__ import annotations
 
@@ -65,17 +66,27 @@ def rename_package(source: str, old: str, new: str) -> str:
     lines = source.splitlines(keepends=True)
     edits: list[tuple[int, int, int]] = []  # (line index, start column, end column)
     previous = None
+    statement_start, from_import, imported_names = True, False, False
     try:
         for tok in tokenize.generate_tokens(io.StringIO(source).readline):
-            if tok.type == tokenize.NAME and tok.string == old and not (
+            if tok.type == tokenize.NEWLINE:
+                statement_start, from_import, imported_names = True, False, False
+            elif tok.type == tokenize.NAME and tok.string == "from" and statement_start:
+                from_import = True
+            elif tok.type == tokenize.NAME and tok.string == "import" and from_import:
+                imported_names = True  # after ``from m import``: names of m's attributes, not the package
+            significant = tok.type not in (tokenize.NEWLINE, tokenize.NL, tokenize.COMMENT, tokenize.INDENT,
+                                           tokenize.DEDENT)
+            if significant:
+                statement_start = False
+            if tok.type == tokenize.NAME and tok.string == old and not imported_names and not (
                     previous is not None and previous.type == tokenize.OP and previous.string == "."):
                 edits.append((tok.start[0] - 1, tok.start[1], tok.end[1]))
             elif tok.type == tokenize.STRING and tok.start[0] == tok.end[0]:
                 span = _module_literal(tok.string, old)
                 if span is not None:
                     edits.append((tok.start[0] - 1, tok.start[1] + span[0], tok.start[1] + span[1]))
-            if tok.type not in (tokenize.NL, tokenize.NEWLINE, tokenize.COMMENT, tokenize.INDENT,
-                                tokenize.DEDENT):
+            if significant:
                 previous = tok
     except (tokenize.TokenError, SyntaxError) as exc:
         raise RenameError(f"source does not tokenize: {exc}") from exc

@@ -19,6 +19,12 @@
  * Python is never finalized nor unloaded: extension modules cannot be unloaded safely, and several FMUs
  * share one interpreter.
  *
+ * When the FMU cannot run, fmi2Instantiate returns NULL and one line naming the cause and the remedy goes
+ * to the host's logger (status fmi2Fatal, category logStatusFatal) whatever the logging setting: a
+ * missing libpython is found here; when pythonfmu's own fmi2Instantiate fails (an import error, a Python
+ * outside the supported versions), its message reaches the host only with debug logging on, so the
+ * launcher loads the FMU's script once more itself to name the exception (diagnose()).
+ *
  * Where libpython is looked for, first hit wins: $SARC_FMU_LIBPYTHON; the path recorded at build time
  * (SARC_LIBPYTHON); the sonames SARC_LIBPYTHON_SONAME and libpython3.X.so through the loader's search.
  * Every Python call goes through dlsym() so this library has no undefined Python symbols (it is linked
@@ -72,6 +78,9 @@ static struct {
 
 /* pythonfmu's finalizePythonInterpreter(), which empties its static std::shared_ptr<PyState>. */
 static void (*inner_finalize)(void);
+
+/* where Python's functions are looked up: RTLD_DEFAULT in a Python host, else the libpython loaded here */
+static void *pylib;
 
 static pthread_once_t load_once = PTHREAD_ONCE_INIT;
 static int loaded;          /* 1 once every entry point is resolved */
@@ -133,6 +142,7 @@ static int ensure_python(void)
             return 0;
         }
     }
+    pylib = lib;
     PYSYM(lib, is_initialized, Py_IsInitialized);
     if (is_initialized())
         return 1;
@@ -215,6 +225,111 @@ static void load_inner(void)
     loaded = 1;
 }
 
+
+/* Python code run by diagnose(): it reproduces what pythonfmu's fmi2Instantiate does (put resources/ on
+ * sys.path, import the script named in slavemodule.txt, instantiate the model's class) and leaves in
+ * `message` the cause and the remedy, or None when the FMU loads after all. */
+static const char DIAGNOSIS[] =
+    "import os, sys\n"
+    "def _diagnose():\n"
+    "    supported = (3, 10) <= sys.version_info[:2] <= (3, 13)\n"
+    "    here = 'Python %d.%d (%s)' % (sys.version_info[0], sys.version_info[1], sys.executable or sys.prefix)\n"
+    "    if not supported:\n"
+    "        return ('this FMU runs on CPython 3.10 to 3.13; the host runs ' + here +\n"
+    "                '. Remedy: load it from a host running Python 3.10 to 3.13.')\n"
+    "    try:\n"
+    "        import importlib\n"
+    "        from urllib.parse import unquote, urlparse\n"
+    "        folder = unquote(urlparse(uri).path) if uri.startswith('file:') else uri\n"
+    "        with open(os.path.join(folder, 'slavemodule.txt'), encoding='utf-8') as f:\n"
+    "            script = f.read().strip()\n"
+    "        sys.path.insert(0, folder)\n"
+    "        try:\n"
+    "            getattr(importlib.import_module(script), model)(instance_name='diagnosis', resources=folder)\n"
+    "        finally:\n"
+    "            sys.path.remove(folder)\n"
+    "    except BaseException as exc:\n"
+    "        cause = '%s: %s' % (type(exc).__name__, exc)\n"
+    "        if isinstance(exc, ImportError):\n"
+    "            remedy = ('the module is part of the FMU or of the standard library: check that the FMU '\n"
+    "                      'was unzipped whole and that ' + here + ' has its standard library')\n"
+    "        else:\n"
+    "            remedy = 'check the FMU\\'s parameters and resources, or report this line with the FMU'\n"
+    "        return 'the FMU\\'s Python code does not load in ' + here + ': ' + cause + '. Remedy: ' + remedy + '.'\n"
+    "    return None\n"
+    "message = _diagnose()\n";
+
+#define DIAGSYM(var, name)                                                                          \
+    __typeof__(&name) var = (__typeof__(&name))dlsym(pylib, #name);                                 \
+    if (var == NULL)                                                                                \
+        return 0;
+
+/* The cause of a failed inner fmi2Instantiate, into out; 0 when Python gives none. Takes the GIL. */
+static int diagnose(const char *uri, const char *model, char *out, size_t n)
+{
+    DIAGSYM(gil_ensure, PyGILState_Ensure);
+    DIAGSYM(gil_release, PyGILState_Release);
+    DIAGSYM(dict_new, PyDict_New);
+    DIAGSYM(dict_set, PyDict_SetItemString);
+    DIAGSYM(dict_get, PyDict_GetItemString);
+    DIAGSYM(builtins, PyEval_GetBuiltins);
+    DIAGSYM(from_string, PyUnicode_FromString);
+    DIAGSYM(as_utf8, PyUnicode_AsUTF8);
+    DIAGSYM(run, PyRun_StringFlags);
+    DIAGSYM(err_clear, PyErr_Clear);
+    DIAGSYM(decref, Py_DecRef);
+
+    int found = 0;
+    PyGILState_STATE gil = gil_ensure();
+    PyObject *ns = dict_new();
+    PyObject *u = from_string(uri ? uri : ""), *m = from_string(model);
+    if (ns != NULL && u != NULL && m != NULL && dict_set(ns, "__builtins__", builtins()) == 0 &&
+        dict_set(ns, "uri", u) == 0 && dict_set(ns, "model", m) == 0) {
+        PyObject *r = run(DIAGNOSIS, Py_file_input, ns, ns, NULL);
+        PyObject *msg = r != NULL ? dict_get(ns, "message") : NULL; /* borrowed */
+        const char *text = msg != NULL ? as_utf8(msg) : NULL;        /* NULL for None */
+        if (text != NULL) {
+            snprintf(out, n, "%s", text);
+            found = 1;
+        }
+        if (r != NULL)
+            decref(r);
+    }
+    err_clear();
+    if (u != NULL)
+        decref(u);
+    if (m != NULL)
+        decref(m);
+    if (ns != NULL)
+        decref(ns);
+    gil_release(gil);
+    return found;
+}
+
+/* The model identifier: the launcher's file name without its directory and ".so". */
+static void model_identifier(char *out, size_t n)
+{
+    Dl_info self;
+    out[0] = '\0';
+    if (dladdr((void *)&model_identifier, &self) == 0 || self.dli_fname == NULL)
+        return;
+    const char *base = strrchr(self.dli_fname, '/');
+    base = base ? base + 1 : self.dli_fname;
+    size_t len = strlen(base);
+    if (len > 3 && strcmp(base + len - 3, ".so") == 0)
+        len -= 3;
+    snprintf(out, n, "%.*s", (int)(len < n ? len : n - 1), base);
+}
+
+static void log_fatal(const fmi2CallbackFunctions *functions, fmi2String instanceName, const char *message)
+{
+    if (functions != NULL && functions->logger != NULL)
+        functions->logger(functions->componentEnvironment, instanceName, fmi2Fatal, "logStatusFatal",
+                          "%s", message);
+    else
+        fprintf(stderr, "%s (%s)\n", message, instanceName ? instanceName : "?");
+}
+
 /* ---- FMI 2.0 entry points ---------------------------------------------------------------------- */
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
@@ -225,18 +340,25 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn)
 {
+    char line[4096];
     pthread_once(&load_once, load_inner);
     if (!loaded) {
-        if (functions != NULL && functions->logger != NULL)
-            functions->logger(functions->componentEnvironment, instanceName, fmi2Fatal,
-                              "logStatusFatal", "pythonfmu launcher: %s", load_error);
-        else
-            fprintf(stderr, "pythonfmu launcher (%s): %s\n", instanceName ? instanceName : "?",
-                    load_error);
+        snprintf(line, sizeof line, "pythonfmu launcher: %s", load_error);
+        log_fatal(functions, instanceName, line);
         return NULL;
     }
-    return inner.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, functions, visible,
-                             loggingOn);
+    fmi2Component c = inner.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, functions,
+                                        visible, loggingOn);
+    if (c == NULL) {
+        char model[256], cause[3072];
+        model_identifier(model, sizeof model);
+        if (!diagnose(fmuResourceLocation, model, cause, sizeof cause))
+            snprintf(cause, sizeof cause, "pythonfmu gave no cause (run with debug logging on to see "
+                     "its messages). Remedy: check the FMU's resources and the host's Python (3.10 to 3.13)");
+        snprintf(line, sizeof line, "%s FMU cannot be instantiated: %s", model, cause);
+        log_fatal(functions, instanceName, line);
+    }
+    return c;
 }
 
 /* Every other function needs a component, hence a successful fmi2Instantiate: no load check. */
