@@ -6,8 +6,9 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 FMU_SOURCES := $(shell find fmus fmubuild -name '*.py' -o -name '*.c' -o -name '*.h' | grep -v __pycache__)
 SCENARIO ?= ch2-p2p-sdcarc
+RUNTIME_STAMP := build/runtime/.stamp
 
-.PHONY: run test setup fmus amp reports clean
+.PHONY: run test setup fmus runtime amp reports clean bench-cold
 
 run: fmus
 	$(BIN)/orchestrate run $(SCENARIO)
@@ -25,9 +26,23 @@ $(STAMP): pyproject.toml
 
 fmus: dist/fmus/.stamp
 
-dist/fmus/.stamp: $(STAMP) $(FMU_SOURCES)
+dist/fmus/.stamp: $(STAMP) $(FMU_SOURCES) $(RUNTIME_STAMP)
 	$(BIN)/orchestrate build
 	touch $@
+
+# The Python runtime the FMUs carry for hosts without Python: Debian's libpython3.11 packages, fetched with
+# `apt-get download` and unpacked with `dpkg-deb -x` into build/runtime/ (nothing installed on the system).
+# Where that fails (no apt), the FMUs are built without it and run in Python hosts only (a warning says so).
+runtime: $(RUNTIME_STAMP)
+
+$(RUNTIME_STAMP): $(STAMP) fmubuild/runtime.py
+	mkdir -p build/runtime
+	$(BIN)/python -m fmubuild.runtime fetch || echo "warning: no bundled Python runtime; see fmubuild/runtime.py"
+	touch $@
+
+# Cold instantiate (unzip + load + instantiate + initialize) of every FMU in a C host and under fmpy
+bench-cold: fmus
+	$(BIN)/python benchmarks/cold_instantiate.py
 
 # Third-party native amplifier FMU (qfmu pins old numpy/scipy, hence its own venv)
 QFMU_VENV := .venv-qfmu

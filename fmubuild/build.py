@@ -6,7 +6,9 @@ and instantiate its slave, plus the Cython kernels among them, as source and com
 stable ABI (one extension for every Python from :data:`LIMITED_API` on; an interpreter that cannot load
 it runs the source, with :mod:`fmus.cython_shim` when it has no Cython). All Python FMUs in a process
 share one module cache, so each FMU's copy of the package and its script are renamed after a hash of
-their sources (:mod:`fmubuild.rename`): ``fmus_<tag>`` and ``plant_fmu_<tag>``.
+their sources (:mod:`fmubuild.rename`): ``fmus_<tag>`` and ``plant_fmu_<tag>``. Beside the C launcher
+(:mod:`fmubuild.launcher`) each FMU carries the Python runtime of :mod:`fmubuild.runtime`, for hosts
+without Python.
 """
 from __future__ import annotations
 
@@ -24,7 +26,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 import fmus
-from fmubuild import launcher
+from fmubuild import launcher, runtime
 from fmubuild.rename import package_tag, rename_package
 from fmus.registry import FMUS, FmuEntry
 
@@ -64,8 +66,9 @@ class FmuBuildError(RuntimeError):
 def compile_kernel(source: Path, module: str, target: Path) -> Path:
     """Compile the kernel ``source`` as module ``module`` (its dotted name) into the extension ``target``.
 
-    Stable ABI of :data:`LIMITED_API`: one extension serves every CPython 3.10 and later (measured: the
-    closed loop through the FMUs is as fast as with a version-specific build, see the README).
+    Stable ABI of :data:`LIMITED_API`: one extension serves every CPython 3.10 and later. Measured with
+    ``orchestrate bench``: the closed loop through the FMUs takes 43.3 µs per step, 43.1 with extensions
+    built for 3.11 only; the in-process core 13.4 against 12.2.
     ``-ffp-contract=off``: no fused multiply-add, so the compiled arithmetic rounds exactly like the
     interpreted source (tests/test_kernels.py). ``cdivision``: IEEE division without Python's zero
     check; the kernels' divisors (m, v_s, g(v), lambda_c, the step) are > 0 by the parameter ranges.
@@ -283,6 +286,12 @@ def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Pat
     except launcher.LauncherUnavailable as exc:
         log.warning("FMUs will load in Python hosts only: %s", exc)
         native = None
+    bundled = None
+    if native is not None:
+        try:  # hosts without Python run the FMU on the runtime it carries
+            bundled = runtime.assemble(Path(launcher_dir.name) / runtime.RUNTIME_DIR)
+        except runtime.RuntimeUnavailable as exc:
+            log.warning("FMUs will need this machine's Python in non-Python hosts: %s", exc)
     built = []
     for name in names:
         with tempfile.TemporaryDirectory(prefix="sarc_build_") as tmp:
@@ -301,7 +310,7 @@ def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Pat
                 sys.path.remove(str(stage))
         _repack(out, package, keep)
         if native is not None:
-            launcher.add_launcher(out, native)
+            launcher.add_launcher(out, native, bundled)
         out.chmod(FMU_MODE)
         log.info("built %s", out)
         built.append(out)

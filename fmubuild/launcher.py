@@ -11,11 +11,13 @@ co-simulation call to the pythonfmu binary. In a Python host (fmpy) it finds the
 and only forwards, so the numbers are those of the bare pythonfmu binary.
 
 The launcher is compiled at FMU build time with the system C compiler against the build interpreter's
-headers; what it records (libpython path, venv python, base prefix) ties the FMU to this machine's
-Python installation, as pythonfmu FMUs are anyway (they run on the host's Python). If the build Python
-has no shared libpython (``Py_ENABLE_SHARED`` = 0, e.g. a static pyenv build), a libpython of the same
-minor version found by the loader (``ldconfig``) is used instead, e.g. Debian's ``libpython3.11``
-package; if there is none, or no C compiler, the FMU is left as pythonfmu made it and a warning says why.
+headers (Python 3.11). In a host without Python it runs the FMU on the runtime the FMU carries
+(:mod:`fmubuild.runtime`, ``binaries/linux64/python/``), found relative to the launcher's own file;
+``SARC_FMU_LIBPYTHON`` overrides it. Only an FMU built without that runtime falls back to what the build
+recorded (libpython path, venv python, base prefix), which ties it to this machine's Python. If the
+build Python has no shared libpython (``Py_ENABLE_SHARED`` = 0, e.g. a static pyenv build), a libpython
+of the same minor version found by the loader (``ldconfig``) is used for that record instead; if there
+is none, or no C compiler, the FMU is left as pythonfmu made it and a warning says why.
 """
 from __future__ import annotations
 
@@ -31,6 +33,8 @@ import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+
+from fmubuild.runtime import RUNTIME_DIR
 
 SOURCE = Path(__file__).resolve().parent / "native" / "launcher.c"
 #: suffix of the original pythonfmu binary once the launcher has taken its name
@@ -137,10 +141,12 @@ def compile_launcher(out: Path, runtime: PythonRuntime | None = None) -> Path:
     return out
 
 
-def add_launcher(fmu: Path, launcher: Path) -> bool:
+def add_launcher(fmu: Path, launcher: Path, runtime: Path | None = None) -> bool:
     """Put ``launcher`` in ``fmu`` as its linux64 binary; the pythonfmu binary becomes ``<id>_pythonfmu.so``.
 
-    Returns False (FMU untouched) if the FMU has no linux64 binary or already has the launcher.
+    ``runtime``: a folder made by :func:`fmubuild.runtime.assemble`, added beside the launcher as
+    ``binaries/linux64/python/`` (the launcher finds it relative to itself). Returns False (FMU
+    untouched) if the FMU has no linux64 binary or already has the launcher.
     """
     fmu = Path(fmu)
     with zipfile.ZipFile(fmu) as zin:
@@ -162,6 +168,12 @@ def add_launcher(fmu: Path, launcher: Path) -> bool:
                 launcher_info = zipfile.ZipInfo.from_file(launcher, binary)
                 launcher_info.compress_type = zipfile.ZIP_DEFLATED
                 zout.writestr(launcher_info, Path(launcher).read_bytes())
+                for path in sorted(Path(runtime).rglob("*")) if runtime is not None else ():
+                    if path.is_file():
+                        info = zipfile.ZipInfo.from_file(path, PLATFORM_DIR + RUNTIME_DIR + "/"
+                                                         + path.relative_to(runtime).as_posix())
+                        info.compress_type = zipfile.ZIP_DEFLATED
+                        zout.writestr(info, path.read_bytes())
             os.replace(tmp, fmu)
         except BaseException:
             os.unlink(tmp)

@@ -308,7 +308,7 @@ def test_estimator_fmu_builds_validates_and_runs(tmp_path):
     assert validate_fmu(str(path)) == []
     with zipfile.ZipFile(path) as z:
         shipped = z.namelist()
-    assert any(n.endswith("fmus/estimator/regressors.py") for n in shipped)
+    assert any(n.startswith("resources/fmus_") and n.endswith("/estimator/regressors.py") for n in shipped)
     assert not [n for n in shipped if "identif" in n or "orchestrate" in n]
     u, x = open_loop(1e-6, 1.0)
     t = np.arange(len(u)) * H

@@ -8,6 +8,7 @@ import stat
 import subprocess
 import sys
 import zipfile
+from pathlib import Path
 
 import pytest
 from fmpy import extract
@@ -54,8 +55,20 @@ def test_an_fmu_ships_only_its_own_runtime(fmu_dir, name):
 
 @pytest.mark.parametrize("name", list(FMUS))
 def test_only_the_linux64_binaries_are_shipped(fmu_dir, name):
-    binaries = [n for n in _names(fmu_dir, name) if n.startswith("binaries/")]
+    binaries = [n for n in _names(fmu_dir, name) if n.startswith("binaries/") and "/python/" not in n]
     assert sorted(binaries) == [f"binaries/linux64/{name}.so", f"binaries/linux64/{name}_pythonfmu.so"]
+
+
+@pytest.mark.parametrize("name", list(FMUS))
+def test_the_bundled_runtime_comes_with_its_licences(fmu_dir, name):
+    from fmubuild import runtime
+
+    rt = [n for n in _names(fmu_dir, name) if n.startswith("binaries/linux64/python/")]
+    if not rt:
+        pytest.skip("built without the runtime (make runtime)")
+    inside = {n[len("binaries/linux64/python/"):] for n in rt}
+    assert {"LICENSE.txt", "lib/libpython3.11.so.1.0", "lib/python311.zip"} <= inside
+    assert {f"copyright.{p}" for p in runtime.DEB_PACKAGES} | {f"lib/{n}" for n in runtime.BUNDLED_LIBS} <= inside
 
 
 @pytest.mark.parametrize("name", list(FMUS))
@@ -137,3 +150,30 @@ def test_every_fmu_runs_beside_the_others_in_one_fresh_interpreter(fmu_dir, tmp_
     assert not [n for n in out["files"] if n.split(".")[0] == "fmus"]
     outside = [f for f in out["files"].values() if not any(f.startswith(r) for r in out["roots"])]
     assert outside == [], "modules must come from the FMUs, not from this checkout"
+
+
+#: the README's limits: every FMU zipped, and the newest glibc symbol version a shipped binary may need
+MAX_FMU_BYTES = 25_000_000
+GLIBC_FLOOR = (2, 36)
+
+
+@pytest.mark.parametrize("name", list(FMUS))
+def test_an_fmu_stays_within_its_size_budget(fmu_dir, name):
+    assert (fmu_dir / f"{name}.fmu").stat().st_size <= MAX_FMU_BYTES
+
+
+def test_the_shipped_binaries_need_no_newer_glibc_than_the_stated_floor(fmu_dir, tmp_path):
+    import re
+    import shutil
+
+    if shutil.which("objdump") is None:
+        pytest.skip("no objdump")
+    with zipfile.ZipFile(fmu_dir / "Estimator.fmu") as z:
+        elves = [Path(z.extract(n, tmp_path)) for n in z.namelist() if n.endswith(".so") or ".so." in n]
+    assert any("/python/lib/libpython" in str(p) for p in elves) or not any("python/" in str(p) for p in elves)
+    newest = {}
+    for path in elves:
+        dump = subprocess.run(["objdump", "-T", str(path)], capture_output=True, text=True, check=True).stdout
+        for ver in re.findall(r"\bGLIBC_(\d+(?:\.\d+)+)\b", dump):
+            newest[path.name] = max(newest.get(path.name, (0,)), tuple(int(p) for p in ver.split(".")))
+    assert newest and max(newest.values()) <= GLIBC_FLOOR, newest

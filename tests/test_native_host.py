@@ -8,6 +8,7 @@ numbers bit for bit; the closed loop must also equal the in-process core oracle 
 """
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -106,6 +107,21 @@ class Program:
     def run_native(self, host, h, n):
         res = subprocess.run(self.argv(host, h, n), env={}, capture_output=True, text=True, timeout=120)
         assert res.returncode == 0, res.stderr
+        return np.loadtxt(res.stdout.splitlines(), ndmin=2)
+
+    def run_chroot(self, root, host, h, n):
+        """The program in ``root`` (a chroot holding the C runtime only): each FMU folder is copied to the
+        same path inside it, the host to ``/host``; no Python is visible there, the FMUs' own runtime runs."""
+        for name in self.names:
+            d = self.fmus[name][0]
+            inside = root / d.relative_to("/")
+            if not inside.exists():
+                shutil.copytree(d, inside, symlinks=True)
+        shutil.copy2(host, root / "host")
+        argv = ["/host", *self.argv(host, h, n)[1:]]
+        res = subprocess.run([shutil.which("chroot") or "/usr/sbin/chroot", str(root), *argv], env={},
+                             capture_output=True, text=True, timeout=300)
+        assert res.returncode == 0, res.stderr[-3000:] + res.stdout[-1000:]
         return np.loadtxt(res.stdout.splitlines(), ndmin=2)
 
     def run_fmpy(self, h, n, binary=None):
@@ -215,3 +231,62 @@ def test_fmu_instantiated_repeatedly_in_one_process(fmus):
     for s, _ in live:
         s.terminate()
         s.freeInstance()
+
+
+#: what a receiving machine must have for the bundled runtime (the README's "Platforms")
+C_RUNTIME = ("libc.so.6", "libm.so.6", "libz.so.1", "libstdc++.so.6", "libgcc_s.so.1")
+
+
+@pytest.fixture(scope="module")
+def no_python_root(tmp_path_factory, fmus):
+    """A chroot with the dynamic loader and the C runtime libraries only: no Python, no libpython."""
+    if os.geteuid() != 0 or (shutil.which("chroot") is None and not Path("/usr/sbin/chroot").exists()):
+        pytest.skip("chroot needs root")
+    if not any((d / "binaries" / "linux64" / "python").is_dir() for d, _ in fmus.values()):
+        pytest.skip("the FMUs carry no runtime (make runtime was not run)")
+    root = tmp_path_factory.mktemp("nopython")
+    libdir = Path("/lib/x86_64-linux-gnu")
+    (root / "lib" / "x86_64-linux-gnu").mkdir(parents=True)
+    (root / "lib64").mkdir()
+    for lib in C_RUNTIME:
+        shutil.copy2((libdir / lib).resolve(), root / "lib" / "x86_64-linux-gnu" / lib)
+    shutil.copy2(Path("/lib64/ld-linux-x86-64.so.2").resolve(), root / "lib64" / "ld-linux-x86-64.so.2")
+    (root / "tmp").mkdir()
+    return root
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["Plant", "Trajectory", "Controller", "Estimator", "Signal"])
+def test_every_fmu_alone_without_any_python_equals_fmpy(fmus, host, no_python_root, name):
+    d, md = fmus[name]
+    prog = Program(fmus, [name])
+    for v in md.modelVariables:
+        if v.causality == "input" and v.type == "Real":
+            prog.set(name, v.name, 0.25)
+    prog.print().step(name)
+    for v in md.modelVariables:
+        if v.causality == "output" and v.type == "Real":
+            prog.out(name, v.name)
+    n = 400
+    np.testing.assert_array_equal(prog.run_chroot(no_python_root, host, H, n), prog.run_fmpy(H, n))
+
+
+@pytest.mark.slow
+def test_closed_loop_of_four_fmus_without_any_python_equals_fmpy(fmus, host, no_python_root):
+    n = 1000
+    prog = Program(fmus, ["Plant", "Trajectory", "Controller", "Estimator"])
+    for src, svar, dvar in [("Plant", "x_meas", "x_meas"), ("Trajectory", "x_d", "x_d"),
+                            ("Trajectory", "v_d", "v_d"), ("Trajectory", "a_d", "a_d"),
+                            ("Plant", "v", "v_true"), ("Estimator", "m_hat", "m_hat")]:
+        prog.copy(src, svar, "Controller", dvar)
+    for src, var in [("Controller", "u"), ("Plant", "x_meas"), ("Trajectory", "x_d"), ("Trajectory", "v_d"),
+                     ("Trajectory", "a_d"), ("Controller", "z2")]:
+        prog.copy(src, var, "Estimator", var)
+    prog.step("Controller").copy("Controller", "u", "Plant", "u").print() \
+        .step("Plant").step("Trajectory").step("Estimator")
+    for fmu, var in [("Plant", "x"), ("Trajectory", "x_d"), ("Controller", "u"), ("Estimator", "m_hat"),
+                     ("Estimator", "P_trace")]:
+        prog.out(fmu, var)
+    rows = prog.run_chroot(no_python_root, host, H, n)
+    np.testing.assert_array_equal(rows, prog.run_fmpy(H, n))
+    assert np.ptp(rows[:, 4]) > 0, "the estimate must move in this loop"

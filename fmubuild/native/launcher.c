@@ -10,10 +10,12 @@
  * What it does: it is installed as binaries/linux64/<modelIdentifier>.so; the original pythonfmu binary
  * sits beside it as <modelIdentifier>_pythonfmu.so. On the first fmi2Instantiate it
  *   1. reuses a Python already in the process (fmpy and other Python hosts: Py_IsInitialized is found in
- *      the global scope), else dlopen()s libpython with RTLD_GLOBAL, so extension modules resolve;
+ *      the global scope), else dlopen()s libpython with RTLD_GLOBAL, so extension modules resolve: the
+ *      runtime the FMU carries in binaries/linux64/python/ (found from this file's own path, dladdr),
+ *      unless $SARC_FMU_LIBPYTHON names another;
  *   2. initializes the interpreter if nobody has (isolated config: the host's environment variables and
- *      signal handlers are left alone; program name = the build venv's python, so sys.prefix and
- *      site-packages are those of the venv that built the FMU, like running that python);
+ *      signal handlers are left alone; on the bundled runtime exactly its zipped standard library and
+ *      lib-dynload are on the module path, no site);
  *   3. releases the GIL (pythonfmu takes it per call with PyGILState_Ensure, from any thread);
  *   4. dlopen()s the pythonfmu binary RTLD_LOCAL and forwards every FMI 2.0 co-simulation function to it.
  * Python is never finalized nor unloaded: extension modules cannot be unloaded safely, and several FMUs
@@ -25,8 +27,9 @@
  * outside the supported versions), its message reaches the host only with debug logging on, so the
  * launcher loads the FMU's script once more itself to name the exception (diagnose()).
  *
- * Where libpython is looked for, first hit wins: $SARC_FMU_LIBPYTHON; the path recorded at build time
- * (SARC_LIBPYTHON); the sonames SARC_LIBPYTHON_SONAME and libpython3.X.so through the loader's search.
+ * Where libpython is looked for, first hit wins: $SARC_FMU_LIBPYTHON; the bundled runtime; for FMUs built
+ * without one, the path recorded at build time (SARC_LIBPYTHON) and the sonames SARC_LIBPYTHON_SONAME and
+ * libpython3.X.so through the loader's search (with the build venv's python as program name).
  * Every Python call goes through dlsym() so this library has no undefined Python symbols (it is linked
  * with -z defs); Python.h is used only for types, which fixes the interpreter's minor version.
  */
@@ -42,6 +45,9 @@
 #include <unistd.h>
 
 #include "fmi2/fmi2Functions.h"
+
+/* Paths and messages are cut at their buffers' size, on purpose: a cut message is still one line. */
+#pragma GCC diagnostic ignored "-Wformat-truncation"
 
 #ifndef SARC_LIBPYTHON
 #define SARC_LIBPYTHON ""
@@ -101,19 +107,63 @@ static void *global_python(void)
     return dlsym(RTLD_DEFAULT, "Py_IsInitialized");
 }
 
-static void *open_libpython(char *tried, size_t n)
+#define PYVER STR(PY_MAJOR_VERSION) "." STR(PY_MINOR_VERSION)
+#define PYVER_NODOT STR(PY_MAJOR_VERSION) STR(PY_MINOR_VERSION)
+
+/* The runtime the FMU carries beside the launcher (fmubuild/runtime.py):
+ * <dir>/python/lib/{libpython3.X.so.1.0, python3X.zip, python3.X/lib-dynload/} and the libraries that
+ * libpython and its extension modules link (fmubuild.runtime.BUNDLED_LIBS), loaded first by absolute
+ * path so that their sonames resolve */
+static const char *const BUNDLED_LIBS[] = {"libexpat.so.1", "libffi.so.8"};
+static char rt_home[4096], rt_lib[4200], rt_zip[4200], rt_dynload[4200];
+
+static void locate_runtime(const char *launcher_path)
 {
-    const char *candidates[] = {getenv("SARC_FMU_LIBPYTHON"), SARC_LIBPYTHON, SARC_LIBPYTHON_SONAME,
+    char dir[4096];
+    snprintf(dir, sizeof dir, "%s", launcher_path);
+    char *slash = strrchr(dir, '/');
+    if (slash == NULL)
+        return;
+    *slash = '\0';
+    snprintf(rt_home, sizeof rt_home, "%s/python", dir);
+    snprintf(rt_lib, sizeof rt_lib, "%s/lib/libpython" PYVER ".so.1.0", rt_home);
+    snprintf(rt_zip, sizeof rt_zip, "%s/lib/python" PYVER_NODOT ".zip", rt_home);
+    snprintf(rt_dynload, sizeof rt_dynload, "%s/lib/python" PYVER "/lib-dynload", rt_home);
+}
+
+/* libpython, first hit wins: $SARC_FMU_LIBPYTHON (an override), the bundled runtime, then what the build
+ * recorded (FMUs built without a runtime). *bundled says whether the bundled one was loaded. */
+static void *open_libpython(char *tried, size_t n, int *bundled)
+{
+    const char *candidates[] = {getenv("SARC_FMU_LIBPYTHON"), rt_lib, SARC_LIBPYTHON, SARC_LIBPYTHON_SONAME,
                                 PYLIB_GENERIC};
     tried[0] = '\0';
     for (size_t i = 0; i < sizeof candidates / sizeof *candidates; i++) {
         const char *c = candidates[i];
         if (c == NULL || c[0] == '\0')
             continue;
+        if (c == rt_lib) {
+            if (access(rt_lib, F_OK) != 0)
+                continue;
+            int missing = 0;
+            for (size_t j = 0; j < sizeof BUNDLED_LIBS / sizeof *BUNDLED_LIBS && !missing; j++) {
+                char dep[4300];
+                snprintf(dep, sizeof dep, "%s/lib/%s", rt_home, BUNDLED_LIBS[j]);
+                if (dlopen(dep, RTLD_NOW | RTLD_GLOBAL) == NULL) {
+                    size_t used = strlen(tried);
+                    snprintf(tried + used, n - used, "%s%s (%s)", used ? "; " : "", dep, dlerror());
+                    missing = 1;
+                }
+            }
+            if (missing)
+                continue;
+        }
         /* RTLD_GLOBAL also promotes a libpython the host already loaded RTLD_LOCAL. */
         void *h = dlopen(c, RTLD_NOW | RTLD_GLOBAL);
-        if (h != NULL)
+        if (h != NULL) {
+            *bundled = c == rt_lib;
             return h;
+        }
         size_t used = strlen(tried);
         snprintf(tried + used, n - used, "%s%s (%s)", used ? "; " : "", c, dlerror());
     }
@@ -129,15 +179,53 @@ static void *open_libpython(char *tried, size_t n)
 
 static int path_exists(const char *p) { return p[0] != '\0' && access(p, F_OK) == 0; }
 
+/* Isolated start-up on the bundled runtime: exactly its zip and lib-dynload on the module path, no site,
+ * the host's signal handlers and working directory left alone. */
+static int configure_bundled(void *lib, PyConfig *config, PyStatus *st)
+{
+    PYSYM(lib, set_string, PyConfig_SetBytesString);
+    PYSYM(lib, status_exception, PyStatus_Exception);
+    PYSYM(lib, list_append, PyWideStringList_Append);
+    PYSYM(lib, decode, Py_DecodeLocale);
+    PYSYM(lib, raw_free, PyMem_RawFree);
+    config->site_import = 0;
+    config->install_signal_handlers = 0;
+    config->write_bytecode = 0;
+    config->pathconfig_warnings = 0;
+    config->module_search_paths_set = 1;
+    *st = set_string(config, &config->home, rt_home);
+    /* an absolute executable inside the runtime (it need not exist): nothing is probed relative to the
+     * host's working directory */
+    char exe[4300];
+    snprintf(exe, sizeof exe, "%s/bin/python" PYVER, rt_home);
+    if (!status_exception(*st))
+        *st = set_string(config, &config->executable, exe);
+    if (!status_exception(*st))
+        *st = set_string(config, &config->program_name, exe);
+    const char *paths[] = {rt_zip, rt_dynload};
+    for (size_t i = 0; i < 2 && !status_exception(*st); i++) {
+        wchar_t *w = decode(paths[i], NULL);
+        if (w == NULL) {
+            fail("cannot decode the path %s", paths[i]);
+            return 0;
+        }
+        *st = list_append(&config->module_search_paths, w);
+        raw_free(w);
+    }
+    return 1;
+}
+
 static int ensure_python(void)
 {
     void *lib = RTLD_DEFAULT;
+    int bundled = 0;
     if (global_python() == NULL) {
         char tried[1536];
-        lib = open_libpython(tried, sizeof tried);
+        lib = open_libpython(tried, sizeof tried, &bundled);
         if (lib == NULL) {
-            fail("cannot load libpython; tried: %s. Set SARC_FMU_LIBPYTHON to the shared libpython "
-                 "of Python %d.%d.",
+            fail("no usable Python runtime; tried: %s. Remedy: the FMU's bundled runtime needs Linux "
+                 "x86-64 with glibc >= 2.35, libstdc++ (GCC >= 12) and libz; or load the FMU from a "
+                 "Python 3.10-3.13 host (fmpy), or set SARC_FMU_LIBPYTHON to a shared libpython %d.%d.",
                  tried, PY_MAJOR_VERSION, PY_MINOR_VERSION);
             return 0;
         }
@@ -157,7 +245,10 @@ static int ensure_python(void)
     PyConfig config;
     init_isolated(&config);
     PyStatus st = {0};
-    if (path_exists(SARC_PYTHON_EXE))
+    if (bundled) {
+        if (!configure_bundled(lib, &config, &st))
+            return 0;
+    } else if (path_exists(SARC_PYTHON_EXE))
         st = set_string(&config, &config.program_name, SARC_PYTHON_EXE);
     else if (path_exists(SARC_PYTHON_HOME))
         st = set_string(&config, &config.home, SARC_PYTHON_HOME);
@@ -193,6 +284,8 @@ static void load_inner(void)
     memcpy(path, self.dli_fname, len - 3);
     strcpy(path + len - 3, "_pythonfmu.so");
 
+    char real[4096];
+    locate_runtime(realpath(self.dli_fname, real) != NULL ? real : self.dli_fname);
     if (!ensure_python())
         return;
     void *h = dlopen(path, RTLD_NOW | RTLD_LOCAL);
