@@ -290,3 +290,22 @@ def test_closed_loop_of_four_fmus_without_any_python_equals_fmpy(fmus, host, no_
     rows = prog.run_chroot(no_python_root, host, H, n)
     np.testing.assert_array_equal(rows, prog.run_fmpy(H, n))
     assert np.ptp(rows[:, 4]) > 0, "the estimate must move in this loop"
+
+
+@pytest.mark.slow
+def test_an_fmu_without_a_usable_runtime_says_so_in_one_fatal_line(fmus, host, no_python_root, tmp_path):
+    d, md = fmus["Controller"]
+    broken = no_python_root / tmp_path.relative_to("/") / "Controller"
+    shutil.copytree(d, broken, symlinks=True)
+    shutil.rmtree(broken / "binaries" / "linux64" / "python")
+    shutil.copy2(host, no_python_root / "host")
+    mid = md.coSimulation.modelIdentifier
+    inside = Path("/") / broken.relative_to(no_python_root)
+    res = subprocess.run([shutil.which("chroot") or "/usr/sbin/chroot", str(no_python_root), "/host", repr(H), "1",
+                          "fmu", "Controller", str(inside / "binaries" / "linux64" / f"{mid}.so"),
+                          (inside / "resources").as_uri(), md.guid], env={}, capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode != 0
+    fatal = [line for line in res.stderr.splitlines() if "logStatusFatal" in line]
+    assert len(fatal) == 1, res.stderr
+    assert "no usable Python runtime" in fatal[0] and "Remedy:" in fatal[0] and "glibc" in fatal[0]
