@@ -37,7 +37,7 @@ runtime: $(RUNTIME_STAMP)
 
 $(RUNTIME_STAMP): $(STAMP) fmubuild/runtime.py
 	mkdir -p build/runtime
-	$(BIN)/python -m fmubuild.runtime fetch || echo "warning: no bundled Python runtime; see fmubuild/runtime.py"
+	$(BIN)/python -m fmubuild.runtime fetch || echo "warning: FMUs built without a Python runtime run in Python hosts only; retry: rm -f $@ && make runtime"
 	touch $@
 
 # Cold instantiate (unzip + load + instantiate + initialize) of every FMU in a C host and under fmpy

@@ -191,21 +191,22 @@ def _host_run(python: str | Path, fmu_dir: Path, mode: str) -> dict:
 
 
 @pytest.fixture(scope="session")
-def host_pythons(tmp_path_factory) -> dict[str, Path]:
-    """A venv with only fmpy (from the package registry) for each other Python 3.10-3.13 under pyenv."""
-    venvs = {}
+def host_pythons(tmp_path_factory) -> dict[str, Path | str]:
+    """A venv with only fmpy (from the package registry) for each other Python 3.10-3.13 under pyenv; the
+    reason instead where there is none."""
+    venvs: dict[str, Path | str] = {}
     root = tmp_path_factory.mktemp("host_pythons")
     for version in OTHER_PYTHONS:
         found = sorted(PYENV.glob(f"{version}.*/bin/python{version}"))
         if not found:
+            venvs[version] = f"no Python {version} under {PYENV}"
             continue
         venv = root / version
         subprocess.run([str(found[-1]), "-m", "venv", str(venv)], check=True, timeout=300)
         p = subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install", "-q", FMPY], capture_output=True,
                            text=True, timeout=900)
-        if p.returncode != 0:
-            pytest.skip(f"cannot install {FMPY} for Python {version}: {p.stderr[-500:]}")
-        venvs[version] = venv / "bin" / "python"
+        venvs[version] = venv / "bin" / "python" if p.returncode == 0 else \
+            f"cannot install {FMPY} for Python {version}: {p.stderr[-500:]}"
     return venvs
 
 
@@ -220,8 +221,8 @@ def reference(fmu_dir) -> dict:
 @pytest.mark.parametrize("mode", ["compiled", "source"])
 def test_every_fmu_and_the_loop_give_this_interpreters_numbers_under_another_python(
         host_pythons, fmu_dir, reference, version, mode):
-    if version not in host_pythons:
-        pytest.skip(f"no Python {version} under {PYENV}")
+    if isinstance(host_pythons[version], str):
+        pytest.skip(host_pythons[version])
     out = _host_run(host_pythons[version], fmu_dir, mode)
     assert out["python"] == version and out["cython"] is False  # the kernels ran without Cython installed
     assert out["wires"] == reference["wires"] >= 15
