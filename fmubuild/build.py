@@ -305,7 +305,10 @@ def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Pat
                 out = Path(FmuBuilder.build_FMU(
                     script, dest=dest / f"{name}.fmu", project_files=[stage / package],
                     canGetAndSetFMUstate=True, canSerializeFMUstate=True,
-                    canHandleVariableCommunicationStepSize=FMUS[name].core_class().VARIABLE_STEP))
+                    canHandleVariableCommunicationStepSize=FMUS[name].core_class().VARIABLE_STEP,
+                    # with its runtime the FMU runs anywhere on its own; without, a C host needs this
+                    # machine's Python installation: an external tool in FMI's sense
+                    needsExecutionTool=bundled is None))
             finally:
                 sys.path.remove(str(stage))
         _repack(out, package, keep)

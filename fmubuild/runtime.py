@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import py_compile
 import shutil
 import subprocess
@@ -78,8 +79,15 @@ def fetch(root: Path = DEFAULT_ROOT) -> Path:
     if debs.exists():
         shutil.rmtree(debs)
     debs.mkdir(parents=True)
-    res = subprocess.run(["apt-get", "download", *DEB_PACKAGES], cwd=debs, capture_output=True, text=True,
-                         check=False, timeout=600)
+    def download() -> subprocess.CompletedProcess:
+        return subprocess.run(["apt-get", "download", *DEB_PACKAGES], cwd=debs, capture_output=True, text=True,
+                              check=False, timeout=600)
+
+    res = download()
+    if res.returncode != 0 and os.geteuid() == 0:
+        # a fresh machine may have no package lists yet; as root, fetch them once and try again
+        subprocess.run(["apt-get", "update", "-qq"], capture_output=True, text=True, check=False, timeout=600)
+        res = download()
     files = sorted(debs.glob("*.deb"))
     if res.returncode != 0 or len(files) != len(DEB_PACKAGES):
         raise RuntimeUnavailable(f"apt-get download {' '.join(DEB_PACKAGES)} failed (run apt-get update?):\n"

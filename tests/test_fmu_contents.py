@@ -72,6 +72,16 @@ def test_the_bundled_runtime_comes_with_its_licences(fmu_dir, name):
 
 
 @pytest.mark.parametrize("name", list(FMUS))
+def test_needs_execution_tool_says_whether_a_python_installation_is_needed(fmu_dir, name):
+    """With its runtime an FMU runs on its own (false); without, C hosts need this machine's Python (true)."""
+    from fmpy import read_model_description
+
+    bundled = any(n.startswith("binaries/linux64/python/") for n in _names(fmu_dir, name))
+    md = read_model_description(str(fmu_dir / f"{name}.fmu"))
+    assert md.coSimulation.needsExecutionTool is (not bundled)
+
+
+@pytest.mark.parametrize("name", list(FMUS))
 def test_the_script_is_generated_from_the_registry_under_the_fmus_own_names(fmu_dir, name):
     with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as z:
         package = _package(z.namelist())
