@@ -32,6 +32,10 @@ __all__ = ["Block", "Family", "Param", "ParameterError", "Port", "bounded", "box
            "check_params"]
 
 
+#: the range of fmi2Integer (32 bits): the bound of every integer parameter without a tighter one
+INT32_MIN, INT32_MAX = -2**31, 2**31 - 1
+
+
 class ParameterError(ValueError):
     """A parameter value is out of its allowed range, of the wrong kind, or inconsistent.
 
@@ -83,10 +87,20 @@ class Param:
             return "true or false"
         lo = "(" if self.open_min else "["
         hi = ")" if self.open_max else "]"
-        a = "-inf" if self.min is None else f"{self.min:g}"
-        b = "inf" if self.max is None else f"{self.max:g}"
+        lo_bound, hi_bound = self._bounds()
+        # integers in full: the 32-bit bounds in %g would read 2.14748e+09
+        fmt = "d" if self.kind == "integer" else "g"
+        a = "-inf" if lo_bound is None else format(int(lo_bound) if fmt == "d" else lo_bound, fmt)
+        b = "inf" if hi_bound is None else format(int(hi_bound) if fmt == "d" else hi_bound, fmt)
         unit = f" {self.unit}" if self.unit else ""
         return f"a finite {'integer' if self.kind == 'integer' else 'number'} in {lo}{a}, {b}{hi}{unit}"
+
+    def _bounds(self) -> tuple[float | None, float | None]:
+        """``(min, max)``; an integer is also bounded by fmi2Integer's 32 bits (it would wrap beyond)."""
+        if self.kind != "integer":
+            return self.min, self.max
+        return (INT32_MIN if self.min is None else max(self.min, INT32_MIN),
+                INT32_MAX if self.max is None else min(self.max, INT32_MAX))
 
     def check(self, value: Any, prefix: str = "") -> Any:
         """Return ``value`` converted to this parameter's kind, or raise :class:`ParameterError`."""
@@ -112,9 +126,10 @@ class Param:
             if x != int(x):
                 raise ParameterError(name, value, self.allowed())
             x = int(x)
-        if self.min is not None and (x < self.min or (self.open_min and x == self.min)):
+        lo, hi = self._bounds()
+        if lo is not None and (x < lo or (self.open_min and x == self.min)):
             raise ParameterError(name, value, self.allowed())
-        if self.max is not None and (x > self.max or (self.open_max and x == self.max)):
+        if hi is not None and (x > hi or (self.open_max and x == self.max)):
             raise ParameterError(name, value, self.allowed())
         return x
 

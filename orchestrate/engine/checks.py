@@ -104,14 +104,22 @@ def _read(system: SystemStructure, config: RunConfig, ssp_root: Path | None,
     return comps
 
 
+#: fmi2Integer is a 32-bit int: a larger value would wrap modulo 2**32 on its way into the FMU
+INT32_MIN, INT32_MAX = -2**31, 2**31 - 1
+
+
 def _value_problem(v: ScalarVariable, value: object) -> str | None:
-    """Why ``value`` cannot be given to FMI variable ``v`` (its type), or None. Range checks are the FMU's."""
+    """Why ``value`` cannot be given to FMI variable ``v`` (its type, and for an Integer the 32-bit range
+    of fmi2Integer), or None. The models' own ranges are the FMU's checks."""
     kind = v.type
     if kind == "Real":
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
     elif kind in ("Integer", "Enumeration"):
         ok = (isinstance(value, int) and not isinstance(value, bool)) or \
             (isinstance(value, float) and math.isfinite(value) and value == int(value))
+        if ok and not INT32_MIN <= value <= INT32_MAX:
+            return (f"{value!r} is outside the range of an FMI {kind} (32 bits): allowed an integer in "
+                    f"[{INT32_MIN}, {INT32_MAX}]")
     elif kind == "Boolean":
         ok = isinstance(value, bool) or value in (0, 1)
     else:
