@@ -1,4 +1,4 @@
-"""Performance indices (spec §7), evaluated on the sampled run k = 0..N-1.
+"""Performance indices (spec §7), evaluated on the sampled run k = 0..N-1 (not on the row at the stop time).
 
 e = x_meas - x_d (measured position, as on hardware), u = the commanded voltage after the software
 limit. eM = max|e|; eF = max|e| over the last 2 s; L2[e] = RMS(e); L2[u] = RMS(u);
@@ -62,17 +62,20 @@ def of_run(scenario, result, step_size: float) -> dict:
     m = {"steps": result.steps, "wall_s": round(result.wall_s, 4),
          "us_per_step": round(1e6 * result.wall_s / max(result.steps, 1), 2),
          "sim_time_s": round(result.steps * step_size, 6)}
+    # the steps' sampling instants: rows 0 .. steps-1 (a complete run also records row N, at the stop time)
+    n = result.steps
     try:
-        e = result[scenario.metrics["position"]] - result[scenario.metrics["reference"]]
-        u = result[scenario.metrics["input"]]
+        x, x_ref = result[scenario.metrics["position"]][:n], result[scenario.metrics["reference"]][:n]
+        e = x - x_ref
+        u = result[scenario.metrics["input"]][:n]
     except KeyError as err:
         m["metrics_error"] = str(err)
         return m
-    if result.steps >= 2:
-        m.update(indices(result.time, e, u))
+    if n >= 2:
+        t = result.time[:n]
+        m.update(indices(t, e, u))
         if "estimator.m_star_valid" in result.columns:
             steplike = scenario.parameters.get("trajectory", {}).get("profile") == "steplike"
-            m.update(mass_switch(result.time, e, result["estimator.m_star_valid"],
-                                 result["estimator.m_star"], result[scenario.metrics["position"]],
-                                 result[scenario.metrics["reference"]] if steplike else None))
+            m.update(mass_switch(t, e, result["estimator.m_star_valid"][:n], result["estimator.m_star"][:n], x,
+                                 x_ref if steplike else None))
     return m

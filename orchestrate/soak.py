@@ -62,7 +62,7 @@ def soak(scenario_name: str = "ch2-p2p-pid", sim_time: float = 3600.0, window: f
         if progress is not None:
             progress(windows[-1])
 
-    cfg = prep.run_config(backend=backend, window_steps=per_window, on_window=on_window)
+    cfg = prep.run_config(backend=backend, window_steps=per_window, on_window=on_window, stop_row=False)
     master = Master(prep.system, cfg, prep.parameters, ssp_archive=prep.archive)
     plan = master.plan()
     start = plan.start_time

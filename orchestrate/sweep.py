@@ -349,23 +349,48 @@ class ResultsTable:
 
 # -- executors -----------------------------------------------------------------------------------------
 
+def _worker_init(scratch: str) -> None:
+    """A pool worker: its temporary files (FMU extractions) under the sweep's scratch folder, removed with
+    it even if the worker is killed; Ctrl-C (SIGINT to the whole process group) is the parent's to handle."""
+    import signal
+    import tempfile
+
+    os.environ["TMPDIR"] = tempfile.tempdir = scratch
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_task(task: tuple) -> dict:
+    return run_one(*task)
+
+
 def _execute(tasks: list[tuple], workers: int | None, scheduler: str | None, backend: str, progress: bool,
              on_row) -> None:
+    """Run ``tasks`` (``run_one``'s arguments), handing each row to ``on_row`` as it completes.
+
+    Local workers keep their scratch (Dask's spill space, their temporary FMU extractions) in one
+    temporary folder that is removed when the sweep ends, completes or not. An exception here (an
+    interruption) stops the workers at once: the process pool is terminated, the Dask cluster closed.
+    """
+    import shutil
+    import tempfile
+
     from tqdm import tqdm
 
     bar = tqdm(total=len(tasks), disable=not progress, unit="run", file=sys.stderr, dynamic_ncols=True)
+    scratch = tempfile.mkdtemp(prefix="sarc_sweep_")
     try:
         if backend == "processes" and scheduler is None:
-            import concurrent.futures as cf
             import multiprocessing
 
-            with cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                        max_tasks_per_child=None) as pool:
-                futures = [pool.submit(run_one, *t) for t in tasks]
-                for fut in cf.as_completed(futures):
-                    on_row(fut.result())
+            # a Pool, not a ProcessPoolExecutor: leaving the block terminates the workers at once, where the
+            # executor's shutdown would wait for every queued run
+            with multiprocessing.get_context("spawn").Pool(workers, initializer=_worker_init,
+                                                            initargs=(scratch,)) as pool:
+                for row in pool.imap_unordered(_run_task, tasks):
+                    on_row(row)
                     bar.update()
             return
+        import dask
         from dask.distributed import Client, LocalCluster, as_completed
 
         if not log.isEnabledFor(logging.DEBUG):  # distributed logs every worker start and stop at INFO
@@ -374,8 +399,10 @@ def _execute(tasks: list[tuple], workers: int | None, scheduler: str | None, bac
         if scheduler is not None:
             client, cluster = Client(scheduler, timeout=30), None
         else:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                                   silence_logs=logging.ERROR)
+            with dask.config.set({"temporary-directory": scratch}):  # the scheduler's scratch space too
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=logging.ERROR, local_directory=scratch,
+                                       env={"TMPDIR": scratch})
             client = Client(cluster)
         try:
             token = os.urandom(4).hex()
@@ -396,6 +423,7 @@ def _execute(tasks: list[tuple], workers: int | None, scheduler: str | None, bac
                 cluster.close()
     finally:
         bar.close()
+        shutil.rmtree(scratch, ignore_errors=True)
 
 
 def sweep(spec: Spec, out: Path, workers: int | None = None, scheduler: str | None = None,

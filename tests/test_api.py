@@ -50,7 +50,7 @@ def test_edits_equal_the_command_line_edits():
 
 def test_result_is_labelled_and_matches_the_record(tmp_path):
     res = sarc.simulate("ch2-p2p-pid", stop_time=0.2, backend="core", out=tmp_path)
-    assert res.ok and res.steps == 500 and len(res.time) == 500
+    assert res.ok and res.steps == 500 and len(res.time) == 501  # and the row at the stop time
     sig = res.signals
     assert sig.dtype.names[0] == "time" and set(res.columns) <= set(sig.dtype.names)
     assert np.array_equal(sig["plant.x"], res["plant.x"]) and np.array_equal(sig["time"], res.time)

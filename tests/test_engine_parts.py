@@ -28,6 +28,7 @@ def test_plan_is_what_the_loop_records(pid, fmu_dir):
     plan = build_plan(system, cfg, scen.parameters)
     result = Master(system, cfg, scen.parameters).run(plan)
     assert result.failure is None and result.columns == list(plan.columns) and result.steps == plan.n_steps == 250
+    assert result.data.shape == (251, len(plan.columns))  # the steps' instants, then the stop time
     assert plan.feedthrough == ("controller",) and set(plan.order) == {c.name for c in system.components}
     for comp in system.components:
         assert plan.parameters[comp.name] == {**comp.parameters, **scen.parameters.get(comp.name, {})}
@@ -103,7 +104,7 @@ def test_streamed_windows_are_the_rows_kept_in_memory(pid, fmu_dir, window):
                on_window=lambda first, rows: parts.append((first, rows.copy())))
     streamed = Master(system, cfg, scen.parameters).run()
     assert streamed.failure is None and streamed.steps == 250 and streamed.data.shape == (0, len(whole.columns))
-    assert [first for first, _ in parts] == list(range(0, 250, window))
+    assert [first for first, _ in parts] == list(range(0, 251, window))  # 251 rows: the last at the stop time
     assert np.array_equal(np.concatenate([rows for _, rows in parts]), whole.data)
 
 
@@ -118,6 +119,6 @@ def test_result_is_read_by_label(pid, fmu_dir):
     signals = r.signals()
     assert list(signals) == r.columns and "plant.x" in r and "plant.nope" not in r
     assert np.array_equal(signals["controller.u"], r["controller.u"])
-    assert np.array_equal(r.time, np.arange(250) * scen.step_size)
+    assert np.array_equal(r.time, np.arange(251) * scen.step_size)
     with pytest.raises(KeyError, match="no signal 'plant.nope'; recorded: "):
         r["plant.nope"]

@@ -2,13 +2,19 @@
 time recorded, interrupted runs keep their results, memory bounded for any horizon."""
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
+import numpy as np
 import pytest
 
 from fmus.common.block import INT32_MAX, INT32_MIN, Param, ParameterError
-from orchestrate import api
+from orchestrate import api, metrics
 from orchestrate.cli import main
 
 INT32_RANGE = f"allowed an integer in [{INT32_MIN}, {INT32_MAX}]"
+INDICES = ("eM_um", "eF_um", "L2e_um", "L2u_V", "Cu")
 
 
 # -- integer parameters (item 7) ------------------------------------------------------------------------
@@ -40,3 +46,37 @@ def test_core_integer_parameter_is_bounded_by_32_bits():
     tighter = Param("seed", 0, min=0, max=1000)
     assert tighter.allowed() == "a finite integer in [0, 1000]"
     assert Param("x", 0.0).allowed() == "a finite number in [-inf, inf]"  # reals keep their unbounded range
+
+
+# -- the state at the stop time (item 9) ----------------------------------------------------------------
+
+def test_results_end_at_the_stop_time(tmp_path):
+    res = api.simulate("ch2-p2p-pid", stop_time=0.2, backend="core", out=tmp_path, plot=False)
+    n = res.steps
+    assert n == 500 and len(res.time) == n + 1 and res.time[n] == n * (1 / 2500)
+    lines = (tmp_path / "results.csv").read_text().splitlines()
+    assert len(lines) == 1 + n + 1 and lines[-1].split(",")[0] == "0.2"
+    # row N holds the plant and the trajectory at T: what a run one step longer has at that instant ...
+    longer = api.simulate("ch2-p2p-pid", stop_time=0.2004, backend="core", plot=False)
+    stepped = [j for j, c in enumerate(res.columns) if c.split(".")[0] in ("plant", "trajectory")]
+    assert stepped and np.array_equal(res.data[n, stepped], longer.data[n, stepped])
+    # ... and the feed-through controller's outputs as it last computed them, at t_N-1
+    ctrl = [j for j, c in enumerate(res.columns) if c.startswith("controller.")]
+    assert np.array_equal(res.data[n, ctrl], res.data[n - 1, ctrl])
+    # the indices stay on the steps' sampling instants, rows 0 .. N-1
+    e = res["plant.x_meas"][:n] - res["trajectory.x_d"][:n]
+    assert {k: res.metrics[k] for k in INDICES} == metrics.indices(res.time[:n], e, res["controller.u"][:n])
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("executor", ["dask", "processes"])
+def test_a_sweep_leaves_no_scratch_folder(tmp_path, executor):
+    spec = tmp_path / "s.toml"
+    spec.write_text('scenario = "ch2-p2p-pid"\nstop_time = 0.05\n[grid]\n"plant.m" = [2.0, 3.0]\n')
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    p = subprocess.run([sys.executable, "-m", "orchestrate.cli", "sweep", str(spec), "--workers", "2", "--backend",
+                        executor, "--out", str(tmp_path / "o"), "--no-progress"], capture_output=True, text=True,
+                       timeout=180, env={**os.environ, "TMPDIR": str(scratch)})
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert list(scratch.iterdir()) == []  # no dask-scratch-space, no worker's FMU extraction

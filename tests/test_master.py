@@ -31,8 +31,9 @@ def test_fmu_path_equals_core_path_and_oracle(fmu_dir):
     assert np.array_equal(a.data, b.data)
     plant = scen.system().component("plant").parameters
     ref = run_cores(plant=plant, stop_time=1.0)
-    assert np.array_equal(a["plant.x"], ref["x"])
-    assert np.array_equal(a["controller.u"], ref["u"])
+    n = a.steps  # the oracle has the steps' instants; the master records the stop time too
+    assert np.array_equal(a["plant.x"][:n], ref["x"]) and len(a.time) == n + 1
+    assert np.array_equal(a["controller.u"][:n], ref["u"])
 
 
 def test_pid_tracks_p2p_like_the_prototype():

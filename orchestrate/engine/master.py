@@ -5,6 +5,13 @@ initialize → loop → terminate and free (always, in ``finally``). Time comes 
 t_k = t0 + k h. A failure after the plan becomes ``Result.failure`` (what ``failure.json`` holds), with
 the rows recorded so far.
 
+Row k (k < N) is the exchange row at t_k as the step from t_k used it. After the last step, row N is the
+exchange row at the stop time T = t_N: every component that is not feed-through (plant, trajectory) has
+been stepped to T, so its outputs are its state at T. A feed-through component (controller, estimator)
+would need a step from T to compute outputs from its inputs at T, and FMI gives no step beyond the stop
+time: its outputs in row N are the ones it last computed (at t_N-1), as are the scheduled signals' values.
+Indices (spec §7) are computed on the steps' sampling instants, rows 0 .. N-1.
+
 Components are backed by FMUs (``backend="fmu"``), or — for this project's own FMUs — by the very same
 core objects in-process (``backend="core"``), with identical wiring and ordering.
 """
@@ -39,6 +46,7 @@ class _Progress:
     phase: str = "load"
     component: str | None = None
     rows: int = 0
+    steps: int = 0
     loop0: float | None = None
     loop1: float | None = None
     cpu0: float | None = None
@@ -78,10 +86,10 @@ class Master:
             _start(plan, comps, live, at)
             columns = list(plan.columns)
             cur = _join(plan, comps, at)
-            recorder = Recorder(cur, plan.n_steps, cfg.window_steps, cfg.on_window)
+            recorder = Recorder(cur, plan.n_steps + cfg.stop_row, cfg.window_steps, cfg.on_window)
             stamps = np.empty(plan.n_steps) if cfg.record_step_times else None
             at.phase = "fmi2DoStep"
-            _loop(plan, comps, cur, recorder, stamps, at)
+            _loop(plan, comps, cur, recorder, stamps, at, cfg.stop_row)
         except (ConfigurationError, SSPError):
             raise
         except Exception as e:  # noqa: BLE001 - every runtime failure becomes a recorded failure
@@ -91,8 +99,8 @@ class Master:
         data = recorder.finish(at.rows) if recorder is not None else np.empty((0, len(columns)))
         wall = time.perf_counter() - wall0
         times = cfg.start_time + np.arange(0 if cfg.streaming else at.rows) * cfg.step_size
-        step_wall = np.diff(np.concatenate(([at.loop0], stamps[:at.rows]))) if stamps is not None else None
-        return Result(times, columns, data, at.rows, wall, failure, {n: logger.messages(n) for n in comps},
+        step_wall = np.diff(np.concatenate(([at.loop0], stamps[:at.steps]))) if stamps is not None else None
+        return Result(times, columns, data, at.steps, wall, failure, {n: logger.messages(n) for n in comps},
                       loop_s=(at.loop1 - at.loop0) if at.loop0 is not None else None,
                       loop_cpu_s=(at.cpu1 - at.cpu0) if at.cpu1 is not None else None, step_wall=step_wall)
 
@@ -140,8 +148,9 @@ def _failure(e: Exception, at: _Progress, comps: Mapping[str, Component], logger
 
 
 def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorder: Recorder,
-          stamps: np.ndarray | None, at: _Progress) -> None:
-    """Steps 0 .. n-1 along the plan; ``at`` is left at the failing step and component on an exception."""
+          stamps: np.ndarray | None, at: _Progress, stop_row: bool) -> None:
+    """Steps 0 .. n-1 along the plan, then (``stop_row``) row n; ``at`` is left at the failing step and
+    component on an exception."""
     t0, h, n, jacobi = plan.start_time, plan.step_size, plan.n_steps, plan.jacobi
     ft = [(name, comps[name]) for name in plan.feedthrough]
     st = [(name, comps[name]) for name in plan.others]
@@ -197,8 +206,14 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
                 stamps[k] = clock()
         at.loop1 = clock()
         at.cpu1 = time.process_time()
+        at.steps = rows_done
+        if stop_row:
+            if record:
+                rec[n - base] = cur
+            rows_done = n + 1
     except BaseException:
         at.component, at.t = current, t
+        at.steps = rows_done
         raise
     finally:
         at.rows = rows_done

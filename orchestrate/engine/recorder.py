@@ -16,20 +16,20 @@ __all__ = ["Recorder"]
 
 
 class Recorder:
-    """Rows of the exchange row ``cur``; the loop records step k by ``rows[k - base] = cur``."""
+    """At most ``n_rows`` copies of the exchange row ``cur``; the loop records row k by ``rows[k - base] = cur``."""
 
-    def __init__(self, cur: ctypes.Array, n_steps: int, window_steps: int = 0, on_window: WindowSink | None = None):
+    def __init__(self, cur: ctypes.Array, n_rows: int, window_steps: int = 0, on_window: WindowSink | None = None):
         if (window_steps > 0) != (on_window is not None):
             raise ValueError(f"window_steps = {window_steps!r} and on_window go together (streaming)")
         self.window_steps, self.on_window = window_steps, on_window
         width = len(cur)
-        self.data = np.full((window_steps if window_steps > 0 else max(n_steps, 1), width), np.nan)
+        self.data = np.full((window_steps if window_steps > 0 else max(n_rows, 1), width), np.nan)
         #: ``data`` seen as ctypes rows of the same type as ``cur``, so recording a row is one memory copy
         self.rows = (type(cur) * self.data.shape[0]).from_buffer(self.data) if width else None
         #: index of the run's row held in ``data[0]``
         self.base = 0
         #: the number of rows done at which the window is full (never, in memory)
-        self.flush_at = window_steps if window_steps > 0 else n_steps + 1
+        self.flush_at = window_steps if window_steps > 0 else n_rows + 1
 
     def flush(self, rows_done: int) -> tuple[int, int]:
         """Hand the full window on; the new ``(base, flush_at)``."""

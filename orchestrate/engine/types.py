@@ -93,6 +93,9 @@ class RunConfig:
     #: and the last partial one, to ``on_window(first_row_index, rows)``; ``Result.data`` is then empty
     window_steps: int = 0
     on_window: WindowSink | None = None
+    #: record row N, the exchange row at the stop time t_N = T after the last step (see the master's
+    #: docstring for what it holds); off for consumers that summarize steps, not rows (soak)
+    stop_row: bool = True
 
     def __post_init__(self) -> None:
         problems = []
@@ -122,6 +125,9 @@ class RunConfig:
 @dataclass
 class Result:
     """Recorded signals: row k is the communication point t_k = t0 + k h.
+
+    A complete run of N steps has N + 1 rows (the last one at the stop time, ``RunConfig.stop_row``);
+    ``steps`` counts the steps done, so rows ``0 .. steps - 1`` are the sampling instants of the steps.
 
     A signal is read by its label, ``result["plant.x"]``; ``result.signals()`` maps every label to its
     column.
