@@ -4,7 +4,9 @@ Every subcommand is one function ``(args) -> exit status`` registered with :func
 names the argument groups its parser takes. Errors a user can fix (``api.USER_ERRORS``: unknown
 scenario, bad parameter, malformed system or sweep spec) are printed as one message naming what is
 wrong, with exit status 2; a run that fails midway keeps its results, writes ``failure.json`` and exits
-with status 1. No tracebacks unless ``--debug``.
+with status 1. SIGINT and SIGTERM stop a run between two steps: its results so far and a ``failure.json``
+("interrupted at t = …") are written and the exit status is 130 or 143 (128 + the signal); any other
+command unwinds (cleanup runs) with the same status. No tracebacks unless ``--debug``.
 """
 from __future__ import annotations
 
@@ -12,11 +14,13 @@ import argparse
 import json
 import logging
 import os
+import signal
 import sys
 from pathlib import Path
 from typing import Callable
 
 from orchestrate import api
+from orchestrate.engine.interrupt import Interrupted, stopping_on
 from orchestrate.scenario import RunOptions, parse_set
 
 __all__ = ["main", "build_parser"]
@@ -122,6 +126,10 @@ def _cmd_run(args) -> int:
     except api.SimulationError as err:
         res = err.result
         print(json.dumps(res.metrics, indent=2))
+        if err.signal is not None:
+            print(f"error: {err}", file=sys.stderr)
+            print(f"results so far ({res.steps} steps) and failure.json kept in {out}/", file=sys.stderr)
+            return 128 + err.signal
         print(f"error: run failed: {err}", file=sys.stderr)
         for line in err.log_messages[-5:]:
             print(f"  {err.component}: {line}", file=sys.stderr)
@@ -300,12 +308,17 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.debug else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
-        return args.func(args)
+        # SIGTERM as an exception, not the default death: the extraction folders' atexit cleanup still runs
+        with stopping_on(signal.SIGINT, signal.SIGTERM):
+            return args.func(args)
     except api.USER_ERRORS as e:
         if args.debug:
             raise
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except Interrupted as e:
+        print(f"interrupted ({e.name})", file=sys.stderr)
+        return e.exit_status
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -294,7 +294,9 @@ def run_one(scenario: str, params: dict, stop_time: float | None, backend: str, 
             res = err.result
             # the FMU's own last complaint says why (e.g. which parameter it refused)
             said = [m for m in res.failure["last_log_messages"] if not m.startswith("[OK]")][-2:]
-            row["status"], row["error"] = "failed", " | ".join([res.failure["message"]] + said)
+            # an interrupted run is not a result: an error row, rerun when the sweep resumes
+            row["status"] = "error" if err.signal is not None else "failed"
+            row["error"] = " | ".join([res.failure["message"]] + said)
         for key in METRICS:
             if key in res.metrics:
                 row[key] = res.metrics[key]
@@ -363,6 +365,19 @@ def _run_task(task: tuple) -> dict:
     return run_one(*task)
 
 
+def _kill_workers(cluster) -> None:
+    """End a local cluster's worker processes now: asked to close, a worker busy in a run takes seconds."""
+    import signal
+
+    for nanny in list(cluster.workers.values()):
+        pid = getattr(nanny, "pid", None)
+        if pid:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
 def _execute(tasks: list[tuple], workers: int | None, scheduler: str | None, backend: str, progress: bool,
              on_row) -> None:
     """Run ``tasks`` (``run_one``'s arguments), handing each row to ``on_row`` as it completes.
@@ -417,6 +432,10 @@ def _execute(tasks: list[tuple], workers: int | None, scheduler: str | None, bac
                            "error": f"{type(e).__name__}: {e}"}
                 on_row(row)
                 bar.update()
+        except BaseException:
+            if cluster is not None:  # interrupted: the runs in progress are abandoned, not waited for
+                _kill_workers(cluster)
+            raise
         finally:
             client.close()
             if cluster is not None:

@@ -4,16 +4,18 @@ step, terminate and free.
 ``types`` (errors, Signal, RunConfig, Result), ``files`` (finding and extracting FMUs and .ssp
 archives), ``components`` (the component protocol and its FMU and core backends), ``checks`` (every
 configuration problem at once), ``plan`` (order, exchange layout, recorded columns, signal events),
-``recorder`` (in memory or streamed in windows), ``master`` (the loop).
+``recorder`` (in memory or streamed in windows), ``interrupt`` (SIGINT/SIGTERM stop a run between steps),
+``master`` (the loop).
 """
 from orchestrate.engine.components import (Binding, Component, CoreComponent, FmiLogger, FmuComponent, Interface,
                                            make_component, read_interface)
 from orchestrate.engine.files import extract_fmu, extract_ssp, resolve_source
+from orchestrate.engine.interrupt import Interrupted, stopping_on
 from orchestrate.engine.master import Master
 from orchestrate.engine.plan import Plan, build_plan
 from orchestrate.engine.recorder import Recorder
 from orchestrate.engine.types import ConfigurationError, Result, RunConfig, Signal, SimulationError
 
 __all__ = ["Binding", "Component", "ConfigurationError", "CoreComponent", "FmiLogger", "FmuComponent", "Interface",
-           "Master", "Plan", "Recorder", "Result", "RunConfig", "Signal", "SimulationError", "build_plan",
-           "extract_fmu", "extract_ssp", "make_component", "read_interface", "resolve_source"]
+           "Interrupted", "Master", "Plan", "Recorder", "Result", "RunConfig", "Signal", "SimulationError", "build_plan",
+           "extract_fmu", "extract_ssp", "make_component", "read_interface", "resolve_source", "stopping_on"]

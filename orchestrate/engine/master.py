@@ -12,6 +12,10 @@ would need a step from T to compute outputs from its inputs at T, and FMI gives 
 time: its outputs in row N are the ones it last computed (at t_N-1), as are the scheduled signals' values.
 Indices (spec §7) are computed on the steps' sampling instants, rows 0 .. N-1.
 
+SIGINT (and SIGTERM under the command line) stops a run between two steps, never inside a component's
+call (:mod:`orchestrate.engine.interrupt`): the result keeps the rows before that step and its failure,
+of component ``master``, says "interrupted at t = …" and carries the signal's number.
+
 Components are backed by FMUs (``backend="fmu"``), or — for this project's own FMUs — by the very same
 core objects in-process (``backend="core"``), with identical wiring and ordering.
 """
@@ -28,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from orchestrate.engine.components import Component, FmiLogger, make_component
+from orchestrate.engine.interrupt import Interrupted, run_scope
 from orchestrate.engine.plan import Plan, build_plan
 from orchestrate.engine.recorder import Recorder
 from orchestrate.engine.types import ConfigurationError, Result, RunConfig, SimulationError
@@ -79,23 +84,27 @@ class Master:
         stamps = None
         failure = None
         wall0 = time.perf_counter()
-        try:
-            if plan is None:
-                plan = self.plan()
-            comps = {name: make_component(name, i, cfg.backend, logger) for name, i in plan.components.items()}
-            _start(plan, comps, live, at)
-            columns = list(plan.columns)
-            cur = _join(plan, comps, at)
-            recorder = Recorder(cur, plan.n_steps + cfg.stop_row, cfg.window_steps, cfg.on_window)
-            stamps = np.empty(plan.n_steps) if cfg.record_step_times else None
-            at.phase = "fmi2DoStep"
-            _loop(plan, comps, cur, recorder, stamps, at, cfg.stop_row)
-        except (ConfigurationError, SSPError):
-            raise
-        except Exception as e:  # noqa: BLE001 - every runtime failure becomes a recorded failure
-            failure = _failure(e, at, comps, logger)
-        finally:
-            _teardown(live)
+        with run_scope() as stop:
+            try:
+                if plan is None:
+                    plan = self.plan()
+                _check(stop)
+                comps = {name: make_component(name, i, cfg.backend, logger) for name, i in plan.components.items()}
+                _start(plan, comps, live, at, stop)
+                columns = list(plan.columns)
+                cur = _join(plan, comps, at)
+                recorder = Recorder(cur, plan.n_steps + cfg.stop_row, cfg.window_steps, cfg.on_window)
+                stamps = np.empty(plan.n_steps) if cfg.record_step_times else None
+                at.phase = "fmi2DoStep"
+                _loop(plan, comps, cur, recorder, stamps, at, cfg.stop_row, stop)
+            except (ConfigurationError, SSPError):
+                raise
+            except Exception as e:  # noqa: BLE001 - every runtime failure becomes a recorded failure
+                failure = _failure(e, at, comps, logger)
+            finally:
+                _teardown(live)
+            if stop and failure is None:  # a signal during the teardown: the run is whole, but was stopped
+                failure = _failure(Interrupted(stop[0]), at, comps, logger)
         data = recorder.finish(at.rows) if recorder is not None else np.empty((0, len(columns)))
         wall = time.perf_counter() - wall0
         times = cfg.start_time + np.arange(0 if cfg.streaming else at.rows) * cfg.step_size
@@ -106,21 +115,35 @@ class Master:
 
 
 
-def _start(plan: Plan, comps: Mapping[str, Component], live: list[Component], at: _Progress) -> None:
-    """Instantiate every component (``live`` lists those to free), set its parameters, initialize."""
+def _check(stop: list[int]) -> None:
+    """Raise :class:`Interrupted` if a signal asked the run to stop."""
+    if stop:
+        raise Interrupted(stop[0])
+
+
+def _start(plan: Plan, comps: Mapping[str, Component], live: list[Component], at: _Progress,
+           stop: list[int]) -> None:
+    """Instantiate every component (``live`` lists those to free), set its parameters, initialize; a stop
+    request is honoured between two components' calls."""
     at.phase = "fmi2Instantiate"
     for name, c in comps.items():
         at.component = name
         c.instantiate()
         live.append(c)
+        at.component = None
+        _check(stop)
     at.phase = "fmi2SetReal/String (parameters)"
     for name, params in plan.parameters.items():
         at.component = name
         comps[name].set_parameters(params)
+        at.component = None
+        _check(stop)
     at.phase = "fmi2ExitInitializationMode"
     for name in plan.order:
         at.component = name
         comps[name].initialize(plan.start_time, plan.stop_time)
+        at.component = None
+        _check(stop)
 
 
 def _join(plan: Plan, comps: Mapping[str, Component], at: _Progress) -> ctypes.Array:
@@ -139,6 +162,11 @@ def _failure(e: Exception, at: _Progress, comps: Mapping[str, Component], logger
     """What ``failure.json`` holds for the exception ``e`` raised where ``at`` says."""
     if at.loop0 is not None and at.loop1 is None:
         at.loop1 = time.perf_counter()
+    if isinstance(e, Interrupted):  # the master stopped, between two components' calls: no component failed
+        message = f"interrupted at t = {at.t:.6g} s ({e.name}); the rows before it are kept"
+        log.error("master: %s", message)
+        return {"component": "master", "call": e.name, "time_s": at.t, "message": message,
+                "last_log_messages": [], "signal": e.signum}
     name = at.component or "?"
     if getattr(e, "status", None) == 4 and name in comps:  # fmi2Fatal
         comps[name].fatal = True
@@ -148,9 +176,9 @@ def _failure(e: Exception, at: _Progress, comps: Mapping[str, Component], logger
 
 
 def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorder: Recorder,
-          stamps: np.ndarray | None, at: _Progress, stop_row: bool) -> None:
+          stamps: np.ndarray | None, at: _Progress, stop_row: bool, stop: list[int]) -> None:
     """Steps 0 .. n-1 along the plan, then (``stop_row``) row n; ``at`` is left at the failing step and
-    component on an exception."""
+    component on an exception. A signal recorded in ``stop`` ends the loop before the next step."""
     t0, h, n, jacobi = plan.start_time, plan.step_size, plan.n_steps, plan.jacobi
     ft = [(name, comps[name]) for name in plan.feedthrough]
     st = [(name, comps[name]) for name in plan.others]
@@ -179,6 +207,9 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
         at.loop0 = clock()
         for k in range(n):
             t = t0 + k * h
+            if stop:
+                current = None
+                raise Interrupted(stop[0])
             if k == next_ev:
                 for j, v in ev_values:
                     cur[j] = v

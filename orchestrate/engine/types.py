@@ -33,6 +33,8 @@ class SimulationError(RuntimeError):
 
     #: the partial result of the run that failed, where the caller keeps one (the public API does)
     result = None
+    #: the number of the signal that interrupted the run (component ``master``), else None
+    signal: int | None = None
 
     def as_dict(self) -> dict:
         return {"component": self.component, "call": self.call, "time_s": self.time,
@@ -45,6 +47,7 @@ class SimulationError(RuntimeError):
         RuntimeError.__init__(err, failure["message"])
         err.component, err.call, err.time = failure["component"], failure["call"], failure["time_s"]
         err.log_messages, err.result = list(failure["last_log_messages"]), result
+        err.signal = failure.get("signal")
         return err
 
 
