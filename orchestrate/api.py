@@ -16,10 +16,20 @@ and returns a :class:`SimulationResult`. Errors are typed and carry the CLI's me
 that cannot run raises :class:`ConfigurationError` (every problem at once) before anything runs; a run
 that fails midway raises :class:`SimulationError` whose ``result`` holds everything recorded until then
 (already written to ``out`` when one was given).
+
+Memory: without ``out`` the whole record is kept (a run whose record would exceed
+``RunConfig.memory_limit``, 1 GB, is refused before it starts). With ``out`` the record is written to
+``out/results.csv`` as the run goes, in windows of rows, and the indices are computed on the way
+(:class:`~orchestrate.metrics.StreamingIndices`, the same numbers): memory stays bounded for any
+horizon. Such a result keeps its rows in memory too when they take at most
+:data:`KEEP_IN_MEMORY_BYTES`; a longer run's :class:`SimulationResult` holds the metrics and points to
+the file (reading a signal from it raises :class:`StreamedResultError`).
 """
 from __future__ import annotations
 
 import json
+import math
+import shutil
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -28,16 +38,30 @@ import numpy as np
 
 from orchestrate import metrics as metrics_mod
 from orchestrate import plots, ssp
-from orchestrate.engine import ConfigurationError, Master, Result, SimulationError
+from orchestrate.engine import ConfigurationError, Master, Plan, Result, SimulationError
 from orchestrate.scenario import RunOptions, Scenario, ScenarioError, load, names, prepare
 from orchestrate.ssp import SSPError
 from orchestrate.sweep import SweepError
 
 __all__ = ["load", "scenarios", "simulate", "export_ssp", "Scenario", "RunOptions", "SimulationResult",
-           "ConfigurationError", "ScenarioError", "SSPError", "SimulationError", "USER_ERRORS"]
+           "ConfigurationError", "ScenarioError", "SSPError", "SimulationError", "StreamedResultError",
+           "USER_ERRORS", "KEEP_IN_MEMORY_BYTES"]
 
 #: errors a user can fix by changing the input: the CLI prints their message and exits with status 2
 USER_ERRORS: tuple[type[Exception], ...] = (ConfigurationError, ScenarioError, SSPError, SweepError)
+
+
+#: with ``out``, a record up to this size is kept in memory as well as written; a larger one is only
+#: streamed to ``out/results.csv`` [bytes]
+KEEP_IN_MEMORY_BYTES = 64 << 20
+#: rows per window of a streamed run (~1 MB for 30 signals)
+STREAM_WINDOW_ROWS = 4096
+#: a streamed run's tracking.png keeps each signal's extremes over at most this many intervals
+PLOT_BUCKETS = 50_000
+
+
+class StreamedResultError(LookupError):
+    """The result's rows were streamed to its ``results.csv`` and are not in memory."""
 
 
 def scenarios() -> list[str]:
@@ -61,10 +85,20 @@ class SimulationResult:
     record: Result
     #: the indices of spec §7 (``eM_um``, ``eF_um``, ``L2e_um``, ``L2u_V``, ``Cu``) and run statistics
     metrics: dict[str, Any]
+    #: the ``results.csv`` the rows were streamed to when they are not kept in memory, else None
+    streamed: Path | None = None
+
+    def _rows(self) -> Result:
+        if self.streamed is not None:
+            raise StreamedResultError(
+                f"the {self.steps + 1} rows of this run were streamed to {self.streamed} and not kept in memory "
+                f"(more than KEEP_IN_MEMORY_BYTES = {KEEP_IN_MEMORY_BYTES >> 20} MiB); read them from there, "
+                "e.g. pandas.read_csv(path)")
+        return self.record
 
     @property
     def time(self) -> np.ndarray:
-        return self.record.time
+        return self._rows().time
 
     @property
     def columns(self) -> list[str]:
@@ -72,7 +106,7 @@ class SimulationResult:
 
     @property
     def data(self) -> np.ndarray:
-        return self.record.data
+        return self._rows().data
 
     @property
     def steps(self) -> int:
@@ -88,7 +122,7 @@ class SimulationResult:
         return self.record.failure is None
 
     def __getitem__(self, name: str) -> np.ndarray:
-        return self.record[name]
+        return self._rows()[name]
 
     def __contains__(self, name: str) -> bool:
         return name in self.record.columns
@@ -96,11 +130,12 @@ class SimulationResult:
     @property
     def signals(self) -> np.ndarray:
         """The record as a structured array: field ``time`` then one field per signal."""
-        dtype = [("time", "f8")] + [(c, "f8") for c in self.record.columns]
-        out = np.empty(len(self.record.time), dtype=dtype)
-        out["time"] = self.record.time
-        for i, c in enumerate(self.record.columns):
-            out[c] = self.record.data[:, i]
+        record = self._rows()
+        dtype = [("time", "f8")] + [(c, "f8") for c in record.columns]
+        out = np.empty(len(record.time), dtype=dtype)
+        out["time"] = record.time
+        for i, c in enumerate(record.columns):
+            out[c] = record.data[:, i]
         return out
 
     def to_pandas(self):
@@ -109,8 +144,8 @@ class SimulationResult:
             import pandas as pd
         except ImportError as e:
             raise ImportError("SimulationResult.to_pandas needs pandas: pip install pandas") from e
-        return pd.DataFrame(self.record.data, index=pd.Index(self.record.time, name="time"),
-                            columns=list(self.record.columns))
+        record = self._rows()
+        return pd.DataFrame(record.data, index=pd.Index(record.time, name="time"), columns=list(record.columns))
 
     def tracking_error(self) -> np.ndarray:
         """e = position − reference, the signals the scenario's indices use (spec §7)."""
@@ -125,28 +160,36 @@ class SimulationResult:
     def recorded_columns(self) -> list[str]:
         """What ``results.csv`` holds by default: the connected signals of the system as run, scheduled
         inputs, the index signals and the scenario's ``record`` list."""
-        if self.options.record_all:
-            return self.columns
-        scen = self.scenario
-        cols = {f"{k.start_element}.{k.start_connector}" for k in self.system.connections}
-        cols |= {s.target for s in scen.signals} | set(scen.metrics.values()) | set(scen.record)
-        cols |= {c for c in self.record.columns if c.startswith("signal_")}
-        return [c for c in self.record.columns if c in cols]
+        return _recorded_columns(self.scenario, self.options, self.system, self.record.columns)
 
     def save(self, out: str | Path) -> Path:
         """Write ``results.csv``, ``metrics.json``, ``tracking.png`` (when ``options.plot``) and, after a
-        failure, ``failure.json`` into the folder ``out``; files of an earlier run there are replaced."""
+        failure, ``failure.json`` into the folder ``out``; files of an earlier run there are replaced.
+        A streamed result's ``results.csv`` is copied; its figure is drawn as it streams, by :func:`simulate`."""
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        self.record.write_csv(out / "results.csv", self.recorded_columns())
+        if self.streamed is None:
+            self.record.write_csv(out / "results.csv", self.recorded_columns())
+        elif self.streamed.resolve() != (out / "results.csv").resolve():
+            shutil.copyfile(self.streamed, out / "results.csv")
         (out / "metrics.json").write_text(json.dumps(self.metrics, indent=2) + "\n")
         (out / "failure.json").unlink(missing_ok=True)
         (out / "tracking.png").unlink(missing_ok=True)
         if self.failure is not None:
             (out / "failure.json").write_text(json.dumps(self.failure, indent=2) + "\n")
-        if self.options.plot and self.steps >= 2 and "eM_um" in self.metrics:
+        if self.streamed is None and self.options.plot and self.steps >= 2 and "eM_um" in self.metrics:
             self.plot(out / "tracking.png")
         return out
+
+
+def _recorded_columns(scen: Scenario, opts: RunOptions, system: ssp.SystemStructure, columns) -> list[str]:
+    """The columns of ``results.csv``: see :meth:`SimulationResult.recorded_columns`."""
+    if opts.record_all:
+        return list(columns)
+    cols = {f"{k.start_element}.{k.start_connector}" for k in system.connections}
+    cols |= {s.target for s in scen.signals} | set(scen.metrics.values()) | set(scen.record)
+    cols |= {c for c in columns if c.startswith("signal_")}
+    return [c for c in columns if c in cols]
 
 
 def _options(options: RunOptions | None, kw: dict) -> RunOptions:
@@ -189,15 +232,99 @@ def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None,
         from orchestrate import libcosim
 
         record = libcosim.simulate(prep)
+        res = SimulationResult(scen, opts, prep.system, record, metrics_mod.of_run(scen, record, prep.step_size))
+        if opts.out is not None:
+            res.save(opts.out)
     else:
         cfg = prep.run_config(scheme=opts.scheme, backend=opts.backend)
-        record = Master(prep.system, cfg, prep.parameters, ssp_archive=prep.archive).run()
-    res = SimulationResult(scen, opts, prep.system, record,
-                           metrics_mod.of_run(scen, record, prep.step_size))
-    if opts.out is not None:
-        res.save(opts.out)
-    if record.failure is not None:
-        raise SimulationError.from_failure(record.failure, result=res)
+        master = Master(prep.system, cfg, prep.parameters, ssp_archive=prep.archive)
+        plan = master.plan()
+        if opts.out is not None and (plan.n_steps + 1) * len(plan.columns) * 8 > KEEP_IN_MEMORY_BYTES:
+            res = _simulate_streamed(scen, opts, prep, master, plan, Path(opts.out))
+        else:
+            record = master.run(plan)
+            res = SimulationResult(scen, opts, prep.system, record,
+                                   metrics_mod.of_run(scen, record, prep.step_size))
+            if opts.out is not None:
+                res.save(opts.out)
+    if res.failure is not None:
+        raise SimulationError.from_failure(res.failure, result=res)
+    return res
+
+
+class _PlotTrace:
+    """The rows of tracking.png, kept while a run streams: every row of a short run; of a long one, in
+    each interval of ``bucket`` rows the rows where e and u reach their minimum and maximum (the figure
+    shows the same envelope at a fraction of the points)."""
+
+    def __init__(self, n_rows: int):
+        d = max(1, math.ceil(n_rows / PLOT_BUCKETS))
+        self.bucket = 1 if d <= 4 else d  # four extremes of up to four rows: every row
+        self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def add(self, t: np.ndarray, e: np.ndarray, u: np.ndarray) -> None:
+        """Rows starting at a multiple of ``bucket`` (the windows are)."""
+        d = self.bucket
+        if d == 1:
+            self.parts.append((t.copy(), e.copy(), u.copy()))
+            return
+        picks = []
+        for a in range(0, len(t), d * 1024):  # whole buckets, reshaped, then the last partial one
+            m = min(len(t) - a, d * 1024)
+            full = m // d * d
+            for lo, hi, shape in ((a, a + full, (-1, d)), (a + full, a + m, (1, -1))):
+                if hi > lo:
+                    E, U = e[lo:hi].reshape(shape), u[lo:hi].reshape(shape)
+                    base = lo + np.arange(E.shape[0])[:, None] * E.shape[1]
+                    ext = np.stack([np.argmin(E, 1), np.argmax(E, 1), np.argmin(U, 1), np.argmax(U, 1)], 1)
+                    picks.append((base + ext).ravel())
+        keep = np.unique(np.concatenate(picks))
+        self.parts.append((t[keep], e[keep], u[keep]))
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return tuple(np.concatenate([p[i] for p in self.parts]) for i in range(3))
+
+
+def _simulate_streamed(scen: Scenario, opts: RunOptions, prep, master: Master, plan: Plan,
+                       out: Path) -> SimulationResult:
+    """Run ``plan`` writing ``out/results.csv`` window by window, with the indices and the figure's rows
+    computed on the way; the result holds no rows (``streamed``)."""
+    columns = list(plan.columns)
+    recorded = _recorded_columns(scen, opts, prep.system, columns)
+    idx = [columns.index(c) for c in recorded]
+    t0, h, n = plan.start_time, plan.step_size, plan.n_steps
+    names = [scen.metrics.get(k) for k in ("position", "reference", "input")]
+    have = all(name in columns for name in names)
+    mass = have and "estimator.m_star_valid" in columns and "estimator.m_star" in columns
+    steplike = mass and scen.parameters.get("trajectory", {}).get("profile") == "steplike"
+    stream = metrics_mod.StreamingIndices(n, t0, h, mass=mass, steplike=steplike)
+    trace = _PlotTrace(n + 1) if opts.plot and have else None
+    window = (trace.bucket if trace else 1) * math.ceil(STREAM_WINDOW_ROWS / (trace.bucket if trace else 1))
+    j = [columns.index(name) for name in names] if have else []
+    jm = [columns.index("estimator.m_star_valid"), columns.index("estimator.m_star")] if mass else []
+    csv_path = out / "results.csv"
+
+    with csv_path.open("w") as f:
+        f.write(",".join(["time"] + recorded) + "\n")
+
+        def on_window(first: int, rows: np.ndarray) -> None:
+            t = t0 + np.arange(first, first + len(rows)) * h
+            np.savetxt(f, np.column_stack([t, rows[:, idx]]), delimiter=",", fmt="%.15g")
+            if have:
+                x, x_ref, u = rows[:, j[0]], rows[:, j[1]], rows[:, j[2]]
+                e = x - x_ref
+                valid, m_star = (rows[:, jm[0]], rows[:, jm[1]]) if mass else (None, None)
+                stream.add(e, u, valid=valid, m_star=m_star, x=x, x_ref=x_ref)
+                if trace is not None:
+                    trace.add(t, e, u)
+
+        cfg = replace(master.config, window_steps=window, on_window=on_window)
+        record = Master(prep.system, cfg, prep.parameters, ssp_archive=prep.archive).run(plan)
+    metrics = metrics_mod.of_run(scen, record, prep.step_size, stream=stream)
+    res = SimulationResult(scen, opts, prep.system, record, metrics, streamed=csv_path)
+    res.save(out)
+    if trace is not None and record.steps >= 2 and "eM_um" in metrics:
+        plots.tracking(*trace.arrays(), f"{scen.name}: {scen.description}", out / "tracking.png")
     return res
 
 

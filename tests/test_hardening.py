@@ -168,3 +168,73 @@ def test_a_sweep_stops_within_two_seconds(tmp_path, executor):
     assert p.returncode == 130 and "interrupted (SIGINT)" in err, err[-2000:]
     assert took < 2.0, f"the sweep took {took:.2f} s to stop"
     assert list(scratch.iterdir()) == []
+
+
+# -- memory (item 6) -------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name,stop", [("ch2-p2p-pid", 1.0), ("ch3-steplike-mass-a", 2.0)])
+def test_a_streamed_run_gives_the_in_memory_numbers_and_file(tmp_path, monkeypatch, name, stop):
+    kept = api.simulate(name, stop_time=stop, backend="core", out=tmp_path / "kept")
+    monkeypatch.setattr(api, "KEEP_IN_MEMORY_BYTES", 0)  # every run with out= streams
+    streamed = api.simulate(name, stop_time=stop, backend="core", out=tmp_path / "streamed")
+    assert kept.streamed is None and streamed.streamed == tmp_path / "streamed" / "results.csv"
+
+    def numbers(m):
+        return {k: v for k, v in m.items() if k not in ("wall_s", "us_per_step")}
+    assert numbers(streamed.metrics) == numbers(kept.metrics) and "eM_um" in kept.metrics
+    if name.startswith("ch3-steplike"):
+        assert "ts5um_s" in kept.metrics and kept.metrics["m_star_kg"] is not None
+    assert (tmp_path / "streamed" / "results.csv").read_bytes() == (tmp_path / "kept" / "results.csv").read_bytes()
+    assert (tmp_path / "streamed" / "tracking.png").stat().st_size > 10000
+    with pytest.raises(api.StreamedResultError, match="streamed to .*results.csv and not kept in memory"):
+        streamed["plant.x"]
+
+
+@pytest.mark.parametrize("n", [2, 7, 129, 1000, 20011])
+@pytest.mark.parametrize("window", [1, 8, 333, 4096])
+def test_streaming_indices_are_the_whole_array_indices(n, window):
+    rng = np.random.default_rng(n)
+    t0, h = 0.25, 1 / 2500
+    t = t0 + np.arange(n) * h
+    x = np.cumsum(rng.standard_normal(n)) * 1e-6
+    x_ref = np.minimum(np.arange(n), n // 3) * 1e-7  # moves, then holds: a step-like reference
+    e, u = x - x_ref, rng.standard_normal(n)
+    valid, m_star = (np.arange(n) >= n // 2).astype(float), rng.uniform(1.0, 5.0, n)
+    acc = metrics.StreamingIndices(n, t0, h, mass=True, steplike=True)
+    for a in range(0, n, window):
+        s = slice(a, a + window)
+        acc.add(e[s], u[s], valid=valid[s], m_star=m_star[s], x=x[s], x_ref=x_ref[s])
+    assert acc.indices() == metrics.indices(t, e, u)  # bit for bit: numpy's pairwise sums, walked in order
+    assert acc.mass_switch() == metrics.mass_switch(t, e, valid, m_star, x, x_ref)
+
+
+def test_pairwise_sum_is_numpys():
+    values = np.random.default_rng(0).uniform(0.0, 1e3, 100_003) ** 2
+    acc = metrics.PairwiseSum(len(values))
+    for a in range(0, len(values), 997):
+        acc.add(values[a:a + 997])
+    assert acc.value() == np.sum(values)
+    partial = metrics.PairwiseSum(10)  # fewer values than announced (a run that stopped): their sum
+    partial.add(values[:6])
+    assert partial.value() == np.sum(values[:6])
+
+
+def test_a_record_too_large_for_memory_is_refused_before_the_run():
+    t0 = time.monotonic()
+    with pytest.raises(api.ConfigurationError, match=r"would take \d.* GB in memory .* give an output folder "
+                                                     r"\(out=, on the command line --out\)"):
+        api.simulate("ch2-p2p-pid", stop_time=1e5, backend="core")
+    assert time.monotonic() - t0 < 30  # refused, not run
+
+
+def test_a_long_streamed_run_stays_small(tmp_path):
+    """200 s (500 001 rows): in memory the record alone would take ~100 MB; streamed, the process stays
+    well below 200 MB."""
+    code = ("import resource, sys; from orchestrate import api; "
+            f"res = api.simulate('ch2-p2p-pid', stop_time=200.0, backend='core', out={str(tmp_path)!r}); "
+            "assert res.streamed is not None; print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    peak_mb = int(p.stdout.split()[-1]) / 1024
+    assert peak_mb < 200, f"peak RSS {peak_mb:.0f} MB"
+    assert len((tmp_path / "results.csv").read_text().splitlines()) == 1 + 500_001

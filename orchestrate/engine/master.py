@@ -88,6 +88,8 @@ class Master:
             try:
                 if plan is None:
                     plan = self.plan()
+                if not cfg.streaming:
+                    _check_memory(plan, cfg)
                 _check(stop)
                 comps = {name: make_component(name, i, cfg.backend, logger) for name, i in plan.components.items()}
                 _start(plan, comps, live, at, stop)
@@ -113,6 +115,18 @@ class Master:
                       loop_s=(at.loop1 - at.loop0) if at.loop0 is not None else None,
                       loop_cpu_s=(at.cpu1 - at.cpu0) if at.cpu1 is not None else None, step_wall=step_wall)
 
+
+
+def _check_memory(plan: Plan, cfg: RunConfig) -> None:
+    """Refuse, before anything runs, a record in memory larger than ``cfg.memory_limit``."""
+    rows = plan.n_steps + cfg.stop_row
+    size = rows * len(plan.columns) * 8
+    if size > cfg.memory_limit:
+        raise ConfigurationError([
+            f"the record of this run would take {size / 1e9:.3g} GB in memory ({rows} rows of {len(plan.columns)} "
+            f"signals), above the limit of {cfg.memory_limit / 1e9:.3g} GB: give an output folder (out=, on the "
+            "command line --out) to stream the results to disk, or stream them (RunConfig.window_steps and "
+            "on_window)"])
 
 
 def _check(stop: list[int]) -> None:

@@ -99,6 +99,8 @@ class RunConfig:
     #: record row N, the exchange row at the stop time t_N = T after the last step (see the master's
     #: docstring for what it holds); off for consumers that summarize steps, not rows (soak)
     stop_row: bool = True
+    #: a record kept in memory (not streaming) larger than this is refused before the run [bytes]
+    memory_limit: int = 1 << 30
 
     def __post_init__(self) -> None:
         problems = []
