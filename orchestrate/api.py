@@ -15,7 +15,8 @@ its edits (:meth:`Scenario.set`, :meth:`~Scenario.replace_component`, :meth:`~Sc
 and returns a :class:`SimulationResult`. Errors are typed and carry the CLI's messages: a configuration
 that cannot run raises :class:`ConfigurationError` (every problem at once) before anything runs; a run
 that fails midway raises :class:`SimulationError` whose ``result`` holds everything recorded until then
-(already written to ``out`` when one was given).
+(already written to ``out`` when one was given). Ctrl-C stops a run between two steps; its results so far
+and ``failure.json`` are written to ``out``, then the signal takes its course (``KeyboardInterrupt``).
 
 Memory: without ``out`` the whole record is kept (a run whose record would exceed
 ``RunConfig.memory_limit``, 1 GB, is refused before it starts). With ``out`` the record is written to
@@ -30,6 +31,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import signal
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -248,6 +250,10 @@ def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None,
             if opts.out is not None:
                 res.save(opts.out)
     if res.failure is not None:
+        if res.failure.get("signal") is not None:
+            # the master stopped between two steps and the results are saved: now the signal takes its
+            # course (KeyboardInterrupt for Ctrl-C; the command line's handler ends the command)
+            signal.raise_signal(res.failure["signal"])
         raise SimulationError.from_failure(res.failure, result=res)
     return res
 

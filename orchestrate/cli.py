@@ -16,6 +16,7 @@ import logging
 import os
 import signal
 import sys
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -121,8 +122,15 @@ def _out(p: argparse.ArgumentParser) -> None:
 def _cmd_run(args) -> int:
     scen = _edited(args)
     out = args.out or Path("runs") / scen.name
+    started = time.time()
     try:
         res = api.simulate(scen, _options(args, out))
+    except Interrupted:
+        failure = out / "failure.json"
+        if failure.is_file() and failure.stat().st_mtime >= started:  # the run was stopped, and saved
+            print(f"error: {json.loads(failure.read_text())['message']}", file=sys.stderr)
+            print(f"results so far and failure.json kept in {out}/", file=sys.stderr)
+        raise
     except api.SimulationError as err:
         res = err.result
         print(json.dumps(res.metrics, indent=2))

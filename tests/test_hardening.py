@@ -128,13 +128,18 @@ def test_a_signal_stops_the_master_between_two_steps(tmp_path):
     assert res.steps == 200 and res.failure["component"] == "master" and res.failure["signal"] == signal.SIGINT
     assert res.failure["time_s"] == 200 * prep.step_size
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored after the run
-    with pytest.raises(api.SimulationError) as e:  # the API: an error carrying the signal and the result
-        with stopping_on(signal.SIGTERM):
-            threading.Timer(2.0, os.kill, (os.getpid(), signal.SIGTERM)).start()
-            api.simulate(scen, stop_time=1000.0, backend="core", out=tmp_path)
-    err = e.value
-    assert err.signal == signal.SIGTERM and err.component == "master" and err.result.steps == round(err.time * 2500)
-    assert (tmp_path / "failure.json").is_file()
+    # the API saves the results so far, then the signal takes its course: here the command line's handler ...
+    with pytest.raises(Interrupted) as e, stopping_on(signal.SIGTERM):
+        threading.Timer(2.0, os.kill, (os.getpid(), signal.SIGTERM)).start()
+        api.simulate(scen, stop_time=1000.0, backend="core", out=tmp_path / "a")
+    failure = json.loads((tmp_path / "a" / "failure.json").read_text())
+    assert e.value.exit_status == 143 and failure["signal"] == signal.SIGTERM and failure["component"] == "master"
+    # ... and Python's own Ctrl-C: KeyboardInterrupt, after the results are written
+    with pytest.raises(KeyboardInterrupt):
+        threading.Timer(2.0, os.kill, (os.getpid(), signal.SIGINT)).start()
+        api.simulate(scen, stop_time=1000.0, backend="core", out=tmp_path / "b")
+    steps = json.loads((tmp_path / "b" / "metrics.json").read_text())["steps"]
+    assert len((tmp_path / "b" / "results.csv").read_text().splitlines()) == 1 + steps
 
 
 def test_outside_a_run_a_signal_raises():
