@@ -325,7 +325,7 @@ def run_bench(scenario: str | None = None, stop_time: float = 20.0, out: Path | 
     name = scen.name
     prep = scenario_mod.prepare(scen, scenario_mod.RunOptions(stop_time=stop_time, fmu_dir=fmu_dir))
     fmu_dir, system = prep.fmu_dir, prep.system
-    cfg = prep.run_config(record_step_times=True)
+    cfg = prep.run_config(record_step_times=True, stop_row=False)  # the rows of the steps, as fmpy_plain's
     say = progress or (lambda msg: None)
     estimator = any("estimator" in c.name.lower() or "Estimator" in (c.source or "") for c in system.components)
     with tempfile.TemporaryDirectory(prefix="sarc_bench_") as tmp:

@@ -168,8 +168,8 @@ def run_ssp(ssp_path: str | Path, stop_time: float, step_size: float,
 def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.engine.Result, imported lazily
     """A prepared scenario (:func:`orchestrate.scenario.prepare`) exported and run by libcosim (Jacobi).
 
-    Row k of the returned record is libcosim's sample at t_k, k = 0..N-1, of every Real output of every
-    component; a libcosim failure is the record's ``failure`` (component ``libcosim``).
+    Row k of the returned record is libcosim's sample at t_k, k = 0..N (the stop time), of every Real output
+    of every component; a libcosim failure is the record's ``failure`` (component ``libcosim``).
     """
     import tempfile
     import time
@@ -197,5 +197,5 @@ def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.engine.Result, impor
     if data is None:
         return Result(np.empty(0), [], np.empty((0, 0)), 0, wall, failure)
     cols = [f"{c}.{v}" for c, v in signals]
-    n = len(data["t"]) - 1
-    return Result(data["t"][:n], cols, np.column_stack([data[c][:n] for c in cols]), n, wall)
+    # N steps, N + 1 samples: the last at the stop time, as the master records it
+    return Result(data["t"], cols, np.column_stack([data[c] for c in cols]), len(data["t"]) - 1, wall)

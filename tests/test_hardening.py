@@ -241,5 +241,5 @@ def test_a_long_streamed_run_stays_small(tmp_path):
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     peak_mb = int(p.stdout.split()[-1]) / 1024
-    assert peak_mb < 200, f"peak RSS {peak_mb:.0f} MB"
+    assert peak_mb < 200, f"peak RSS {peak_mb:.0f} MB\n{p.stderr[-3000:]}"
     assert len((tmp_path / "results.csv").read_text().splitlines()) == 1 + 500_001
