@@ -55,11 +55,11 @@ USER_ERRORS: tuple[type[Exception], ...] = (ConfigurationError, ScenarioError, S
 
 #: with ``out``, a record up to this size is kept in memory as well as written; a larger one is only
 #: streamed to ``out/results.csv`` [bytes]
-KEEP_IN_MEMORY_BYTES = 64 << 20
+KEEP_IN_MEMORY_BYTES = 32 << 20
 #: rows per window of a streamed run (~1 MB for 30 signals)
 STREAM_WINDOW_ROWS = 4096
 #: a streamed run's tracking.png keeps each signal's extremes over at most this many intervals
-PLOT_BUCKETS = 50_000
+PLOT_BUCKETS = 10_000
 
 
 class StreamedResultError(LookupError):
@@ -261,34 +261,38 @@ def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None,
 class _PlotTrace:
     """The rows of tracking.png, kept while a run streams: every row of a short run; of a long one, in
     each interval of ``bucket`` rows the rows where e and u reach their minimum and maximum (the figure
-    shows the same envelope at a fraction of the points)."""
+    shows the same envelope at a fraction of the points). Stored in arrays allocated once: small arrays
+    kept per window would fragment the heap of a long run (RSS grew ~4 bytes a row)."""
 
     def __init__(self, n_rows: int):
         d = max(1, math.ceil(n_rows / PLOT_BUCKETS))
         self.bucket = 1 if d <= 4 else d  # four extremes of up to four rows: every row
-        self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        size = n_rows if self.bucket == 1 else 4 * math.ceil(n_rows / self.bucket)
+        self.t, self.e, self.u = np.empty(size), np.empty(size), np.empty(size)
+        self.used = 0
 
     def add(self, t: np.ndarray, e: np.ndarray, u: np.ndarray) -> None:
         """Rows starting at a multiple of ``bucket`` (the windows are)."""
         d = self.bucket
         if d == 1:
-            self.parts.append((t.copy(), e.copy(), u.copy()))
-            return
-        picks = []
-        for a in range(0, len(t), d * 1024):  # whole buckets, reshaped, then the last partial one
-            m = min(len(t) - a, d * 1024)
-            full = m // d * d
-            for lo, hi, shape in ((a, a + full, (-1, d)), (a + full, a + m, (1, -1))):
+            keep = slice(None)
+        else:
+            picks = []
+            full = len(t) // d * d
+            for lo, hi, shape in ((0, full, (-1, d)), (full, len(t), (1, -1))):  # whole buckets, then the rest
                 if hi > lo:
                     E, U = e[lo:hi].reshape(shape), u[lo:hi].reshape(shape)
                     base = lo + np.arange(E.shape[0])[:, None] * E.shape[1]
                     ext = np.stack([np.argmin(E, 1), np.argmax(E, 1), np.argmin(U, 1), np.argmax(U, 1)], 1)
                     picks.append((base + ext).ravel())
-        keep = np.unique(np.concatenate(picks))
-        self.parts.append((t[keep], e[keep], u[keep]))
+            keep = np.unique(np.concatenate(picks))
+        k = len(t[keep])
+        for dest, src in ((self.t, t), (self.e, e), (self.u, u)):
+            dest[self.used:self.used + k] = src[keep]
+        self.used += k
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return tuple(np.concatenate([p[i] for p in self.parts]) for i in range(3))
+        return self.t[:self.used], self.e[:self.used], self.u[:self.used]
 
 
 def _simulate_streamed(scen: Scenario, opts: RunOptions, prep, master: Master, plan: Plan,

@@ -17,5 +17,6 @@ from orchestrate.engine.recorder import Recorder
 from orchestrate.engine.types import ConfigurationError, Result, RunConfig, Signal, SimulationError
 
 __all__ = ["Binding", "Component", "ConfigurationError", "CoreComponent", "FmiLogger", "FmuComponent", "Interface",
-           "Interrupted", "Master", "Plan", "Recorder", "Result", "RunConfig", "Signal", "SimulationError", "build_plan",
-           "extract_fmu", "extract_ssp", "make_component", "read_interface", "resolve_source", "stopping_on"]
+           "Interrupted", "Master", "Plan", "Recorder", "Result", "RunConfig", "Signal", "SimulationError",
+           "build_plan", "extract_fmu", "extract_ssp", "make_component", "read_interface", "resolve_source",
+           "stopping_on"]

@@ -251,7 +251,7 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
                 stamps[k] = clock()
         at.loop1 = clock()
         at.cpu1 = time.process_time()
-        at.steps = rows_done
+        at.steps, at.t = rows_done, t0 + n * h
         if stop_row:
             if record:
                 rec[n - base] = cur
