@@ -58,8 +58,9 @@ USER_ERRORS: tuple[type[Exception], ...] = (ConfigurationError, ScenarioError, S
 KEEP_IN_MEMORY_BYTES = 32 << 20
 #: rows per window of a streamed run (~1 MB for 30 signals)
 STREAM_WINDOW_ROWS = 4096
-#: a streamed run's tracking.png keeps each signal's extremes over at most this many intervals
-PLOT_BUCKETS = 10_000
+#: a streamed run's tracking.png keeps each signal's extremes over at most this many intervals, about two per
+#: pixel column: a zigzag over more costs the renderer memory in proportion to its length
+PLOT_BUCKETS = 2_000
 
 
 class StreamedResultError(LookupError):
