@@ -235,11 +235,13 @@ def test_a_record_too_large_for_memory_is_refused_before_the_run():
 def test_a_long_streamed_run_stays_small(tmp_path):
     """200 s (500 001 rows): in memory the record alone would take ~100 MB; streamed, the process stays
     well below 200 MB."""
-    code = ("import resource, sys; from orchestrate import api; "
+    # VmHWM, the peak of this process's own memory (ru_maxrss would include the forking test process's)
+    code = ("from orchestrate import api; "
             f"res = api.simulate('ch2-p2p-pid', stop_time=200.0, backend='core', out={str(tmp_path)!r}); "
-            "assert res.streamed is not None; print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+            "assert res.streamed is not None; "
+            "print(next(line.split()[1] for line in open('/proc/self/status') if line.startswith('VmHWM')))")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     peak_mb = int(p.stdout.split()[-1]) / 1024
-    assert peak_mb < 200, f"peak RSS {peak_mb:.0f} MB\n{p.stderr[-3000:]}"
+    assert peak_mb < 200, f"peak RSS {peak_mb:.0f} MB"
     assert len((tmp_path / "results.csv").read_text().splitlines()) == 1 + 500_001
