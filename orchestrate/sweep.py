@@ -296,7 +296,9 @@ def run_one(scenario: str, params: dict, stop_time: float | None, backend: str, 
             res = err.result
             # the FMU's own last complaint says why (e.g. which parameter it refused)
             said = [m for m in res.failure["last_log_messages"] if not m.startswith("[OK]")][-2:]
-            row["status"], row["error"] = "failed", " | ".join([res.failure["message"]] + said)
+            # an interrupted run is not a result: an error row, rerun when the sweep resumes
+            row["status"] = "error" if err.signal is not None else "failed"
+            row["error"] = " | ".join([res.failure["message"]] + said)
         for key in METRICS:
             if key in res.metrics:
                 row[key] = res.metrics[key]
@@ -351,10 +353,40 @@ class ResultsTable:
 
 # -- executors -----------------------------------------------------------------------------------------
 
+def _worker_init(scratch: str) -> None:
+    """A pool worker: its temporary files (FMU extractions) under the sweep's scratch folder, removed with
+    it even if the worker is killed; Ctrl-C (SIGINT to the whole process group) is the parent's to handle."""
+    import signal
+    import tempfile
+
+    os.environ["TMPDIR"] = tempfile.tempdir = scratch
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_task(task: tuple) -> dict:
+    return run_one(*task)
+
+
+def _kill_workers(cluster) -> None:
+    """End a local cluster's worker processes now: asked to close, a worker busy in a run takes seconds."""
+    import signal
+
+    for nanny in list(cluster.workers.values()):
+        pid = getattr(nanny, "pid", None)
+        if pid:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
 @contextlib.contextmanager
-def dask_client(workers: int | None, scheduler: str | None) -> Iterator:
+def dask_client(workers: int | None, scheduler: str | None, scratch: str | None = None) -> Iterator:
     """A Dask client on the cluster at ``scheduler``, or on a local cluster of ``workers`` processes with
-    one thread each (pythonfmu FMUs of one process share one interpreter); closed on exit."""
+    one thread each (pythonfmu FMUs of one process share one interpreter), their scratch space (Dask's
+    spill folder, their temporary files) under ``scratch`` when given; closed on exit. An exception in
+    the block (an interruption) kills the local workers at once instead of waiting for their runs."""
+    import dask
     from dask.distributed import Client, LocalCluster
 
     if not log.isEnabledFor(logging.DEBUG):  # distributed logs every worker start and stop at INFO
@@ -362,37 +394,55 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator:
     if scheduler is not None:
         client, cluster = Client(scheduler, timeout=30), None
     else:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.ERROR)
+        where = {"local_directory": scratch, "env": {"TMPDIR": scratch}} if scratch else {}
+        with dask.config.set({"temporary-directory": scratch} if scratch else {}):  # the scheduler's too
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                                   silence_logs=logging.ERROR, **where)
         client = Client(cluster)
     try:
         yield client
+    except BaseException:
+        if cluster is not None:  # interrupted: the runs in progress are abandoned, not waited for
+            _kill_workers(cluster)
+        raise
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
 
 
+
+
 def _execute(tasks: list[tuple], workers: int | None, scheduler: str | None, backend: str, progress: bool,
              on_row) -> None:
+    """Run ``tasks`` (``run_one``'s arguments), handing each row to ``on_row`` as it completes.
+
+    Local workers keep their scratch (Dask's spill space, their temporary FMU extractions) in one
+    temporary folder that is removed when the sweep ends, completes or not. An exception here (an
+    interruption) stops the workers at once: the process pool is terminated, the Dask cluster closed.
+    """
+    import shutil
+    import tempfile
+
     from tqdm import tqdm
 
     bar = tqdm(total=len(tasks), disable=not progress, unit="run", file=sys.stderr, dynamic_ncols=True)
+    scratch = tempfile.mkdtemp(prefix="sarc_sweep_")
     try:
         if backend == "processes" and scheduler is None:
-            import concurrent.futures as cf
             import multiprocessing
 
-            with cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                        max_tasks_per_child=None) as pool:
-                futures = [pool.submit(run_one, *t) for t in tasks]
-                for fut in cf.as_completed(futures):
-                    on_row(fut.result())
+            # a Pool, not a ProcessPoolExecutor: leaving the block terminates the workers at once, where the
+            # executor's shutdown would wait for every queued run
+            with multiprocessing.get_context("spawn").Pool(workers, initializer=_worker_init,
+                                                            initargs=(scratch,)) as pool:
+                for row in pool.imap_unordered(_run_task, tasks):
+                    on_row(row)
                     bar.update()
             return
         from dask.distributed import as_completed
 
-        with dask_client(workers, scheduler) as client:
+        with dask_client(workers, scheduler, scratch) as client:
             token = os.urandom(4).hex()
             futures = [client.submit(run_one, *t, pure=False, key=f"sweep-{token}-{i}-{run_id(t[1], t[6])}")
                        for i, t in enumerate(tasks)]
@@ -407,6 +457,7 @@ def _execute(tasks: list[tuple], workers: int | None, scheduler: str | None, bac
                 bar.update()
     finally:
         bar.close()
+        shutil.rmtree(scratch, ignore_errors=True)
 
 
 def sweep(spec: Spec, out: Path, workers: int | None = None, scheduler: str | None = None,

@@ -33,6 +33,8 @@ class SimulationError(RuntimeError):
 
     #: the partial result of the run that failed, where the caller keeps one (the public API does)
     result = None
+    #: the number of the signal that interrupted the run (component ``master``), else None
+    signal: int | None = None
 
     def as_dict(self) -> dict:
         return {"component": self.component, "call": self.call, "time_s": self.time,
@@ -45,6 +47,7 @@ class SimulationError(RuntimeError):
         RuntimeError.__init__(err, failure["message"])
         err.component, err.call, err.time = failure["component"], failure["call"], failure["time_s"]
         err.log_messages, err.result = list(failure["last_log_messages"]), result
+        err.signal = failure.get("signal")
         return err
 
 
@@ -93,6 +96,11 @@ class RunConfig:
     #: and the last partial one, to ``on_window(first_row_index, rows)``; ``Result.data`` is then empty
     window_steps: int = 0
     on_window: WindowSink | None = None
+    #: record row N, the exchange row at the stop time t_N = T after the last step (see the master's
+    #: docstring for what it holds); off for consumers that summarize steps, not rows (soak)
+    stop_row: bool = True
+    #: a record kept in memory (not streaming) larger than this is refused before the run [bytes]
+    memory_limit: int = 1 << 30
 
     def __post_init__(self) -> None:
         problems = []
@@ -122,6 +130,9 @@ class RunConfig:
 @dataclass
 class Result:
     """Recorded signals: row k is the communication point t_k = t0 + k h.
+
+    A complete run of N steps has N + 1 rows (the last one at the stop time, ``RunConfig.stop_row``);
+    ``steps`` counts the steps done, so rows ``0 .. steps - 1`` are the sampling instants of the steps.
 
     A signal is read by its label, ``result["plant.x"]``; ``result.signals()`` maps every label to its
     column.
