@@ -121,10 +121,15 @@ def run_all(chapter: Chapter, out: Path, opts: RunOptions | None = None,
     outs: dict[str, Outcome] = {}
     for spec in chapter.runs:
         log.warning("report %s: running %s", chapter.name, spec.key)
+        run_opts = spec.options(opts, out)
+        # the claims and figures read whole signals: keep the record in memory (a long run given an
+        # output folder would stream it to disk), then save it into the run's folder
         try:
-            outs[spec.key] = simulate(spec.scenario_for(edit), spec.options(opts, out))
+            res = simulate(spec.scenario_for(edit), replace(run_opts, out=None))
         except SimulationError as err:
-            outs[spec.key] = err.result
+            res = err.result
+        res.save(run_opts.out)
+        outs[spec.key] = res
     return outs
 
 
