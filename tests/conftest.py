@@ -54,3 +54,49 @@ def fmu_dir(tmp_path_factory):
     dest = tmp_path_factory.mktemp("fmus")
     build(dest)
     return dest
+
+
+@pytest.fixture
+def dask_scheduler(tmp_path, fmu_dir):
+    """A separate Dask scheduler with one single-threaded worker (processes of their own, seeing the
+    session's FMUs through SARC_FMU_DIR), for the ``--scheduler`` paths; its address."""
+    import os
+    import socket
+    import subprocess
+    import sys
+    import time
+
+    from dask.distributed import Client
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    env = dict(os.environ, SARC_FMU_DIR=str(fmu_dir))
+    log = open(tmp_path / "dask.log", "w")
+    procs = [subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port",
+                               str(port), "--no-dashboard"], stdout=log, stderr=log, env=env)]
+    try:
+        procs.append(subprocess.Popen([sys.executable, "-m", "dask", "worker", address, "--nthreads", "1",
+                                       "--nworkers", "1", "--no-dashboard", "--local-directory",
+                                       str(tmp_path / "w")], stdout=log, stderr=log, env=env))
+        deadline = time.monotonic() + 60
+        while True:  # wait for the worker to register
+            try:
+                with Client(address, timeout=5) as c:
+                    if c.scheduler_info()["workers"]:
+                        break
+            except OSError:
+                pass
+            assert time.monotonic() < deadline, (tmp_path / "dask.log").read_text()
+            time.sleep(0.5)
+        yield address
+    finally:
+        for proc in reversed(procs):
+            proc.terminate()
+        for proc in reversed(procs):
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        log.close()

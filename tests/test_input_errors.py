@@ -123,3 +123,24 @@ def test_exported_parameter_sets_share_one_name(tmp_path):
     names = {ps.get("name") for ps in root.iter(f"{{{ssp.NS['ssv']}}}ParameterSet")}
     assert names == {ssp.PARAMETER_SET}
     assert len(list(root.iter(f"{{{ssp.NS['ssv']}}}ParameterSet"))) >= 3  # plant, controller, the signal
+
+
+@pytest.mark.parametrize("edit", ["no binary", "wrong identifier"])
+def test_an_fmu_without_its_binary_is_refused_at_load(tmp_path, capsys, edit):
+    """Missing binaries/linux64/<modelIdentifier>.so (or a modelIdentifier naming no binary): exit 2 before
+    anything is instantiated, not a failure at the first FMI call."""
+    src = scenario.fmu_dir() / "Plant.fmu"
+    bad = tmp_path / "Bad.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(bad, "w", zipfile.ZIP_DEFLATED) as zout:
+        for info in zin.infolist():
+            data = zin.read(info)
+            if edit == "no binary" and info.filename.startswith("binaries/linux64/"):
+                continue
+            if edit == "wrong identifier" and info.filename == "modelDescription.xml":
+                data = data.replace(b'modelIdentifier="Plant"', b'modelIdentifier="Plant2"')
+            zout.writestr(info, data)
+    code, err = cli(capsys, "run", "ch2-p2p-pid", "--replace", f"plant={bad}", "--stop-time", "0.01",
+                    "--out", str(tmp_path / "o"))
+    ident = "Plant2" if edit == "wrong identifier" else "Plant"
+    assert code == 2 and f"has no binary for Linux x86-64 named after its modelIdentifier '{ident}'" in err
+    assert not (tmp_path / "o" / "results.csv").exists()

@@ -5,10 +5,8 @@ import dataclasses
 import json
 import re
 import os
-import socket
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -112,53 +110,17 @@ def test_monte_carlo_draws_are_seeded(tmp_path):
     assert all(40 <= p["plant.B"] <= 60 and 0 <= p["plant.noise_seed"] <= 9 for p in a)
 
 
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.slow
-def test_scheduler_option_runs_on_an_existing_dask_cluster(fmu_dir, tmp_path):
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
+def test_scheduler_option_runs_on_an_existing_dask_cluster(fmu_dir, tmp_path, dask_scheduler):
     env = dict(os.environ, SARC_FMU_DIR=str(fmu_dir))
-    log = open(tmp_path / "dask.log", "w")
-    procs = [subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port",
-                               str(port), "--no-dashboard"], stdout=log, stderr=log, env=env)]
-    try:
-        procs.append(subprocess.Popen([sys.executable, "-m", "dask", "worker", address, "--nthreads", "1",
-                                       "--nworkers", "1", "--no-dashboard", "--local-directory",
-                                       str(tmp_path / "w")], stdout=log, stderr=log, env=env))
-        from dask.distributed import Client
-
-        deadline = time.monotonic() + 60
-        while True:  # wait for the worker to register
-            try:
-                with Client(address, timeout=5) as c:
-                    if c.scheduler_info()["workers"]:
-                        break
-            except OSError:
-                pass
-            assert time.monotonic() < deadline, (tmp_path / "dask.log").read_text()
-            time.sleep(0.5)
-        spec = write_spec(tmp_path)
-        p = subprocess.run([sys.executable, "-m", "orchestrate.cli", "sweep", str(spec), "--scheduler", address,
-                            "--out", str(tmp_path / "out"), "--no-progress"], capture_output=True, text=True,
-                           env=env, cwd=tmp_path, timeout=300)
-        assert p.returncode == 0, p.stderr
-        summary = json.loads((tmp_path / "out" / "sweep.json").read_text())
-        assert summary["scheduler"] == address and summary["ok"] == 4
-        check_rows_equal_single_runs(rows(tmp_path / "out" / "results.csv"), fmu_dir)
-    finally:
-        for proc in reversed(procs):
-            proc.terminate()
-        for proc in reversed(procs):
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-        log.close()
+    spec = write_spec(tmp_path)
+    p = subprocess.run([sys.executable, "-m", "orchestrate.cli", "sweep", str(spec), "--scheduler", dask_scheduler,
+                        "--out", str(tmp_path / "out"), "--no-progress"], capture_output=True, text=True,
+                       env=env, cwd=tmp_path, timeout=300)
+    assert p.returncode == 0, p.stderr
+    summary = json.loads((tmp_path / "out" / "sweep.json").read_text())
+    assert summary["scheduler"] == dask_scheduler and summary["ok"] == 4
+    check_rows_equal_single_runs(rows(tmp_path / "out" / "results.csv"), fmu_dir)
 
 
 def test_changed_configuration_is_refused_and_a_cut_off_row_rerun(fmu_dir, tmp_path):

@@ -4,10 +4,8 @@ a Dask cluster started here gives the trials of the in-process run; bad input is
 import csv
 import json
 import os
-import socket
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -148,54 +146,18 @@ def test_a_law_without_design_check_is_refused(tmp_path, capsys):
     assert code == 2 and "law 'lugre_arc' has no design check with a search space to tune" in err
 
 
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.slow
-def test_scheduler_option_gives_the_in_process_trials(tmp_path):
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    log = open(tmp_path / "dask.log", "w")
-    procs = [subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port",
-                               str(port), "--no-dashboard"], stdout=log, stderr=log)]
-    try:
-        procs.append(subprocess.Popen([sys.executable, "-m", "dask", "worker", address, "--nthreads", "1",
-                                       "--nworkers", "1", "--no-dashboard", "--local-directory",
-                                       str(tmp_path / "w")], stdout=log, stderr=log))
-        from dask.distributed import Client
-
-        deadline = time.monotonic() + 60
-        while True:  # wait for the worker to register
-            try:
-                with Client(address, timeout=5) as c:
-                    if c.scheduler_info()["workers"]:
-                        break
-            except OSError:
-                pass
-            assert time.monotonic() < deadline, (tmp_path / "dask.log").read_text()
-            time.sleep(0.5)
-        p = subprocess.run([sys.executable, "-m", "orchestrate.cli", "tune", SCENARIO, "--trials", "6",
-                            "--stop-time", "0.3", "--scheduler", address, "--out", str(tmp_path / "remote"),
-                            "--no-progress"], capture_output=True, text=True, cwd=tmp_path, timeout=300,
-                           env=dict(os.environ))
-        assert p.returncode == 0, p.stderr
-        assert json.loads(p.stdout)["trials"] == 6
-        # one worker thread: batches of one, so the same sequence as the in-process run
-        tune.tune(SCENARIO, 6, tmp_path / "local", workers=1, stop_time=0.3, progress=False)
-        assert without_timing(rows(tmp_path / "remote" / "trials.csv")) == \
-            without_timing(rows(tmp_path / "local" / "trials.csv"))
-    finally:
-        for proc in reversed(procs):
-            proc.terminate()
-        for proc in reversed(procs):
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-        log.close()
+def test_scheduler_option_gives_the_in_process_trials(tmp_path, dask_scheduler):
+    p = subprocess.run([sys.executable, "-m", "orchestrate.cli", "tune", SCENARIO, "--trials", "6",
+                        "--stop-time", "0.3", "--scheduler", dask_scheduler, "--out", str(tmp_path / "remote"),
+                        "--no-progress"], capture_output=True, text=True, cwd=tmp_path, timeout=300,
+                       env=dict(os.environ))
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["trials"] == 6
+    # one worker thread: batches of one, so the same sequence as the in-process run
+    tune.tune(SCENARIO, 6, tmp_path / "local", workers=1, stop_time=0.3, progress=False)
+    assert without_timing(rows(tmp_path / "remote" / "trials.csv")) == \
+        without_timing(rows(tmp_path / "local" / "trials.csv"))
 
 
 def test_report_comparison_of_identical_gains_has_unit_ratios():

@@ -88,14 +88,23 @@ def _read(system: SystemStructure, config: RunConfig, ssp_root: Path | None,
             continue
         try:
             interface = read_interface(path)
-            if config.backend == "fmu":  # extracted now: a damaged archive is reported with the rest
-                extract_fmu(path)
+            # extracted now: a damaged archive is reported with the rest
+            unzipped = Path(extract_fmu(path)) if config.backend == "fmu" else None
         except Exception as e:  # noqa: BLE001 - any unreadable FMU is reported with the others
             problems.append(f"component '{comp.name}': cannot read {path}: {e}")
             continue
         if interface.model_identifier is None:
             problems.append(f"component '{comp.name}': {path.name} is not a co-simulation FMU")
             continue
+        if unzipped is not None:  # a missing binary or a wrong modelIdentifier: refused now, not at instantiate
+            binary = unzipped / "binaries" / "linux64" / f"{interface.model_identifier}.so"
+            if not binary.is_file():
+                found = sorted(p.name for p in (unzipped / "binaries" / "linux64").glob("*.so")) \
+                    if (unzipped / "binaries" / "linux64").is_dir() else []
+                problems.append(f"component '{comp.name}': {path.name} has no binary for Linux x86-64 named after "
+                                f"its modelIdentifier '{interface.model_identifier}' (binaries/linux64/"
+                                f"{interface.model_identifier}.so; found: {', '.join(found) or 'none'})")
+                continue
         if config.backend == "core" and interface.model_name not in FMUS:
             problems.append(f"component '{comp.name}': backend 'core' needs one of this project's "
                             f"FMUs ({', '.join(FMUS)}), not '{interface.model_name}'")
