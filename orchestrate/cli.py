@@ -77,10 +77,17 @@ def _run_options(p: argparse.ArgumentParser) -> None:
     _fmu_dir(p)
 
 
+def _edit(args) -> Callable[[api.Scenario], api.Scenario]:
+    """The command line's --set/--replace/--add/--connect edits, as a function of a scenario (parsed now,
+    so a malformed item is reported before anything runs)."""
+    edits = dict(set=parse_set(args.set), replace=tuple(args.replace), add=tuple(args.add),
+                 connect=tuple(args.connect))
+    return lambda scen: scen.edited(**edits)
+
+
 def _edited(args) -> api.Scenario:
-    """The scenario named on the command line with its --set/--replace/--add/--connect edits."""
-    return api.load(args.scenario).edited(set=parse_set(args.set), replace=tuple(args.replace),
-                                          add=tuple(args.add), connect=tuple(args.connect))
+    """The scenario named on the command line with its edits."""
+    return _edit(args)(api.load(args.scenario))
 
 
 def _options(args, out: Path | None) -> RunOptions:
@@ -203,9 +210,7 @@ def _cmd_report(args) -> int:
 
         print(tune.generate(out, args.tuning, args.trial))
         return 0
-    edits = dict(set=parse_set(args.set), replace=tuple(args.replace), add=tuple(args.add),
-                 connect=tuple(args.connect))
-    print(reports.generate(args.chapter, out, _options(args, None), edit=lambda s: s.edited(**edits)))
+    print(reports.generate(args.chapter, out, _options(args, None), edit=_edit(args)))
     return 0
 
 

@@ -49,9 +49,11 @@ def build_system(prep: Prepared) -> tuple[ssp.SystemStructure, dict[str, Path]]:
     return system, files
 
 
-def write_archive(prep: Prepared, out: Path) -> Path:
-    """Write the prepared run as the SSP archive ``out``."""
-    system, files = build_system(prep)
+def write_archive(prep: Prepared, out: Path,
+                  built: tuple[ssp.SystemStructure, dict[str, Path]] | None = None) -> Path:
+    """Write the prepared run as the SSP archive ``out``; ``built`` is :func:`build_system`'s result when the
+    caller already has it (every FMU is found and read once)."""
+    system, files = build_system(prep) if built is None else (copy.deepcopy(built[0]), built[1])
     by_file: dict[Path, str] = {}
     for comp in system.components:
         f = files[comp.name].resolve()

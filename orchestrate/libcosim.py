@@ -187,7 +187,7 @@ def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.engine.Result, impor
         md = read_model_description(str(files[comp.name]))
         signals += [(comp.name, v.name) for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
     with tempfile.TemporaryDirectory(prefix="sarc_libcosim_") as tmp:
-        archive = write_archive(prep, Path(tmp) / f"{prep.scenario.name}.ssp")
+        archive = write_archive(prep, Path(tmp) / f"{prep.scenario.name}.ssp", (system, files))
         t0 = time.perf_counter()
         failure = None
         try:

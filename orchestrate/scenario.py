@@ -28,6 +28,7 @@ soak and the sweeps run (the edited system, the parameter values, the signals, t
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import os
 import tomllib
@@ -150,7 +151,7 @@ class Scenario:
                             "connect": "'component.output->component.input'"}[opt]
                     problems.append(f"--{opt} {item!r}: expected {want}")
                     continue
-                scen = _replace(scen, edits=scen.edits + (Edit(opt, a.strip(), b.strip()),))
+                scen = dataclasses.replace(scen, edits=scen.edits + (Edit(opt, a.strip(), b.strip()),))
         if problems:
             raise ConfigurationError(problems)
         return scen
@@ -173,9 +174,6 @@ class Scenario:
             raise ConfigurationError([f"set {key!r} = {value!r}: allowed a number"]) from None
         new = Signal(target, tuple(seq), sig.values) if what == "times" else Signal(target, sig.times, tuple(seq))
         return replace(self, signals=tuple(new if s is sig else s for s in self.signals))
-
-
-_replace = replace  # Scenario.edited has a parameter named ``replace``
 
 
 def names() -> list[str]:
