@@ -236,19 +236,18 @@ def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None,
         from orchestrate import libcosim
 
         record = libcosim.simulate(prep)
-        res = SimulationResult(scen, opts, prep.system, record, metrics_mod.of_run(scen, record, prep.step_size))
+        res = SimulationResult(scen, opts, prep.system, record, _metrics(scen, prep, record))
         if opts.out is not None:
             res.save(opts.out)
     else:
         cfg = prep.run_config(scheme=opts.scheme, backend=opts.backend)
         master = Master(prep.system, cfg, prep.parameters, ssp_archive=prep.archive)
         plan = master.plan()
-        if opts.out is not None and (plan.n_steps + 1) * len(plan.columns) * 8 > KEEP_IN_MEMORY_BYTES:
+        if opts.out is not None and (plan.n_records + 1) * len(plan.columns) * 8 > KEEP_IN_MEMORY_BYTES:
             res = _simulate_streamed(scen, opts, prep, master, plan, Path(opts.out))
         else:
             record = master.run(plan)
-            res = SimulationResult(scen, opts, prep.system, record,
-                                   metrics_mod.of_run(scen, record, prep.step_size))
+            res = SimulationResult(scen, opts, prep.system, record, _metrics(scen, prep, record))
             if opts.out is not None:
                 res.save(opts.out)
     if res.failure is not None:
@@ -258,6 +257,27 @@ def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None,
             signal.raise_signal(res.failure["signal"])
         raise SimulationError.from_failure(res.failure, result=res)
     return res
+
+
+def _controller_stride(scen: Scenario, prep) -> int:
+    """Recorded rows per sampling period of the controller (the component the index signal ``input`` comes
+    from), when it steps slower than the rows are recorded; else 1."""
+    grid = prep.grid
+    comp = scen.metrics["input"].partition(".")[0]
+    if grid is None or comp not in grid.factors:
+        return 1
+    f, r = grid.factors[comp], grid.record_every
+    return f // r if f > r and f % r == 0 else 1
+
+
+def _metrics(scen: Scenario, prep, record: Result) -> dict[str, Any]:
+    """The §7 indices at the controller's sampling instants (the recorded rows, thinned to the controller's
+    rate when it steps slower than they are recorded)."""
+    d = _controller_stride(scen, prep)
+    if d == 1:
+        return metrics_mod.of_run(scen, record, prep.record_step)
+    thin = replace(record, time=record.time[::d], data=record.data[::d], steps=-(-record.steps // d))
+    return metrics_mod.of_run(scen, thin, prep.record_step * d)
 
 
 class _PlotTrace:
@@ -304,7 +324,7 @@ def _simulate_streamed(scen: Scenario, opts: RunOptions, prep, master: Master, p
     columns = list(plan.columns)
     recorded = _recorded_columns(scen, opts, prep.system, columns)
     idx = [columns.index(c) for c in recorded]
-    t0, h, n = plan.start_time, plan.step_size, plan.n_steps
+    t0, h, n = plan.start_time, plan.record_step, plan.n_records
     names = [scen.metrics.get(k) for k in ("position", "reference", "input")]
     have = all(name in columns for name in names)
     mass = have and "estimator.m_star_valid" in columns and "estimator.m_star" in columns
@@ -332,7 +352,7 @@ def _simulate_streamed(scen: Scenario, opts: RunOptions, prep, master: Master, p
 
         cfg = replace(master.config, window_steps=window, on_window=on_window)
         record = Master(prep.system, cfg, prep.parameters, ssp_archive=prep.archive).run(plan)
-    metrics = metrics_mod.of_run(scen, record, prep.step_size, stream=stream)
+    metrics = metrics_mod.of_run(scen, record, plan.record_step, stream=stream)
     res = SimulationResult(scen, opts, prep.system, record, metrics, streamed=csv_path)
     res.save(out)
     if trace is not None and record.steps >= 2 and "eM_um" in metrics:

@@ -59,6 +59,9 @@ def _edits(p: argparse.ArgumentParser) -> None:
                    help="add a component (repeatable)")
     p.add_argument("--connect", action="append", default=[], metavar="'A.OUT->B.IN'",
                    help="connect an output to an input, replacing any connection into that input (repeatable)")
+    p.add_argument("--rate", action="append", default=[], metavar="COMP=HZ",
+                   help="step a component at its own rate, an integer multiple or divisor of the base rate "
+                   "(repeatable; multi-rate)")
 
 
 def _run_options(p: argparse.ArgumentParser) -> None:
@@ -71,6 +74,8 @@ def _run_options(p: argparse.ArgumentParser) -> None:
                    help="run the FMUs (default) or the same cores in-process")
     p.add_argument("--engine", choices=("ours", "libcosim"), default="ours",
                    help="this master (default) or OSP libcosim on the exported SSP (Jacobi)")
+    p.add_argument("--record-rate", type=float, metavar="HZ",
+                   help="record results.csv at this rate on the run's grid (default: the base rate 1/step-size)")
     p.add_argument("--record-all", action="store_true",
                    help="write every output of every component to results.csv (default: connected signals, "
                    "scheduled inputs, index signals and the scenario's record list)")
@@ -81,7 +86,7 @@ def _edit(args) -> Callable[[api.Scenario], api.Scenario]:
     """The command line's --set/--replace/--add/--connect edits, as a function of a scenario (parsed now,
     so a malformed item is reported before anything runs)."""
     edits = dict(set=parse_set(args.set), replace=tuple(args.replace), add=tuple(args.add),
-                 connect=tuple(args.connect))
+                 connect=tuple(args.connect), rate=tuple(args.rate))
     return lambda scen: scen.edited(**edits)
 
 
@@ -92,7 +97,8 @@ def _edited(args) -> api.Scenario:
 
 def _options(args, out: Path | None) -> RunOptions:
     return RunOptions(out=out, stop_time=args.stop_time, step_size=args.step_size, scheme=args.scheme,
-                      backend=args.backend, engine=args.engine, fmu_dir=args.fmu_dir, record_all=args.record_all)
+                      backend=args.backend, engine=args.engine, fmu_dir=args.fmu_dir, record_all=args.record_all,
+                      record_rate=args.record_rate)
 
 
 # -- subcommands ---------------------------------------------------------------------------------------

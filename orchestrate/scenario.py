@@ -20,6 +20,8 @@ soak and the sweeps run (the edited system, the parameter values, the signals, t
     times = [0.0, 3.0]
     values = [0.0, 1.0]
     record = ["plant.z"]                # also written to results.csv (connected signals always are)
+    [rates]                             # optional: components stepping at their own rate [Hz] (multi-rate)
+    amp = 25000.0                       # an integer multiple or divisor of the base rate 1 / step_size
     [metrics]                           # which signals the indices use (these are the defaults)
     position = "plant.x_meas"
     reference = "trajectory.x_d"
@@ -37,7 +39,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from orchestrate import ssp
-from orchestrate.engine import ConfigurationError, RunConfig, Signal
+from orchestrate.engine import ConfigurationError, RateGrid, RunConfig, Signal, rate_grid
 
 __all__ = ["Scenario", "ScenarioError", "RunOptions", "Prepared", "load", "names", "prepare", "parse_set",
            "fmu_dir", "horizon_problems", "SCENARIO_DIR", "DEFAULT_STEP"]
@@ -87,6 +89,8 @@ class Scenario:
     extra: Mapping[str, Any] = field(default_factory=dict)
     #: wiring edits applied by :meth:`system`, in order
     edits: tuple[Edit, ...] = ()
+    #: component -> its own communication rate [Hz] (multi-rate; the others step at 1 / step_size)
+    rates: Mapping[str, float] = field(default_factory=dict)
 
     # -- the system as run ------------------------------------------------------------------------------
     def system(self) -> ssp.SystemStructure:
@@ -125,6 +129,11 @@ class Scenario:
             scen = scen.set(key, value)
         return scen
 
+    def with_rate(self, component: str, hz: float) -> Scenario:
+        """Step ``component`` at ``hz`` [Hz], an integer multiple or divisor of the base rate (checked when
+        the scenario is prepared, against its system and step)."""
+        return replace(self, rates={**self.rates, component: hz})
+
     def replace_component(self, component: str, fmu: str | Path) -> Scenario:
         """Run ``component`` on another FMU with compatible ports."""
         return replace(self, edits=self.edits + (Edit("replace", component, str(fmu)),))
@@ -138,11 +147,23 @@ class Scenario:
         return replace(self, edits=self.edits + (Edit("connect", source, target),))
 
     def edited(self, set: Mapping[str, Mapping[str, Any]] | None = None, replace: tuple[str, ...] = (),
-               add: tuple[str, ...] = (), connect: tuple[str, ...] = ()) -> Scenario:
+               add: tuple[str, ...] = (), connect: tuple[str, ...] = (), rate: tuple[str, ...] = ()) -> Scenario:
         """The command line's edits: ``--set`` (parsed by :func:`parse_set`), ``--replace comp=path.fmu``,
-        ``--add name=path.fmu``, ``--connect 'a.y->b.u'``. Every malformed item is reported at once."""
+        ``--add name=path.fmu``, ``--connect 'a.y->b.u'``, ``--rate comp=HZ``. Every malformed item is
+        reported at once."""
         scen = self.with_parameters(set or {})
         problems = []
+        for item in rate:
+            name, eq, text = item.partition("=")
+            try:
+                hz = float(text)
+            except ValueError:
+                hz = None
+            if not eq or not name.strip() or hz is None:
+                problems.append(f"--rate {item!r}: expected 'component=HZ' (a rate in Hz, an integer multiple or "
+                                "divisor of the base rate)")
+                continue
+            scen = scen.with_rate(name.strip(), hz)
         for opt, items, sep in (("replace", replace, "="), ("add", add, "="), ("connect", connect, "->")):
             for item in items:
                 a, found, b = item.partition(sep)
@@ -192,7 +213,7 @@ def _from_system_file(path: Path) -> Scenario:
 
 
 _TOML_KEYS = {"description", "thesis", "system", "stop_time", "step_size", "parameters", "signals", "metrics",
-              "record", "extra"}
+              "record", "extra", "rates"}
 
 
 def _is_number(v: Any) -> bool:
@@ -253,6 +274,14 @@ def _toml_problems(raw: dict, path: Path) -> list[str]:
     record = raw.get("record", [])
     if not isinstance(record, list) or not all(isinstance(v, str) and _endpoint(v) for v in record):
         problems.append(f"'record' = {record!r}: allowed an array of 'component.variable' strings")
+    rates = raw.get("rates", {})
+    if not isinstance(rates, dict):
+        problems.append(f"'rates' = {rates!r}: allowed a table [rates] of component = rate [Hz]")
+    else:
+        for comp, hz in rates.items():
+            if not (_is_number(hz) and math.isfinite(hz) and hz > 0):
+                problems.append(f"rates.{comp} = {hz!r}: allowed a finite rate > 0 Hz, an integer multiple or "
+                                "divisor of the base rate 1 / step_size")
     if not isinstance(raw.get("extra", {}), dict):
         problems.append(f"'extra' = {raw['extra']!r}: allowed a table")
     return problems
@@ -286,7 +315,7 @@ def load(name_or_path: str | Path) -> Scenario:
                     stop_time=float(raw["stop_time"]), step_size=float(raw.get("step_size", DEFAULT_STEP)),
                     thesis=raw.get("thesis", ""), parameters=raw.get("parameters", {}), signals=signals,
                     metrics={**DEFAULT_METRICS, **raw.get("metrics", {})}, record=tuple(raw.get("record", ())),
-                    extra=raw.get("extra", {}))
+                    extra=raw.get("extra", {}), rates={k: float(v) for k, v in raw.get("rates", {}).items()})
 
 
 # -- the wiring edits: data edits of the system structure ------------------------------------------------
@@ -379,6 +408,8 @@ class RunOptions:
     #: folder for results.csv, metrics.json, tracking.png (and failure.json); None writes nothing
     out: Path | None = None
     plot: bool = True
+    #: the rate the rows are recorded at [Hz] (a rate on the run's grid); None: the base rate 1 / step_size
+    record_rate: float | None = None
 
     def __post_init__(self):
         problems = []
@@ -410,11 +441,20 @@ class Prepared:
     step_size: float
     fmu_dir: Path
     archive: Path | None
+    #: the grid of the run: the components' factors and the record stride (:func:`engine.rate_grid`)
+    grid: RateGrid | None = None
+    rates: tuple[tuple[str, float], ...] = ()
+    record_rate: float | None = None
 
     def run_config(self, **kw: Any) -> RunConfig:
         """The master's configuration for this run; ``kw`` sets the other :class:`RunConfig` fields."""
         return RunConfig(stop_time=self.stop_time, step_size=self.step_size, signals=self.signals,
-                         fmu_dir=self.fmu_dir, **kw)
+                         fmu_dir=self.fmu_dir, rates=self.rates, record_rate=self.record_rate, **kw)
+
+    @property
+    def record_step(self) -> float:
+        """The time between two recorded rows [s]."""
+        return self.grid.step_size * self.grid.record_every if self.grid is not None else self.step_size
 
 
 #: a run longer than this is refused as a mistake (a step of 1e-300 s, say); 10^4 s at 2.5 kHz is 2.5e7
@@ -449,8 +489,11 @@ def prepare(scenario: Scenario, opts: RunOptions | None = None) -> Prepared:
     problems = horizon_problems(stop, step)
     if problems:
         raise ConfigurationError(problems)
-    return Prepared(scenario=scenario, system=scenario.system(),
+    system = scenario.system()
+    rates = tuple(scenario.rates.items())
+    grid = rate_grid(step, dict(rates), system, round(stop / step), opts.record_rate)
+    return Prepared(scenario=scenario, system=system,
                     parameters={k: dict(v) for k, v in scenario.parameters.items()},
                     signals=scenario.signals, stop_time=stop, step_size=step,
                     fmu_dir=Path(opts.fmu_dir) if opts.fmu_dir is not None else fmu_dir(),
-                    archive=scenario.archive)
+                    archive=scenario.archive, grid=grid, rates=rates, record_rate=opts.record_rate)

@@ -12,11 +12,11 @@ from orchestrate.engine.components import (Binding, Component, CoreComponent, Fm
 from orchestrate.engine.files import extract_fmu, extract_ssp, resolve_source
 from orchestrate.engine.interrupt import Interrupted, stopping_on
 from orchestrate.engine.master import Master
-from orchestrate.engine.plan import Plan, build_plan
+from orchestrate.engine.plan import Plan, RateGrid, build_plan, rate_grid
 from orchestrate.engine.recorder import Recorder
 from orchestrate.engine.types import ConfigurationError, Result, RunConfig, Signal, SimulationError
 
 __all__ = ["Binding", "Component", "ConfigurationError", "CoreComponent", "FmiLogger", "FmuComponent", "Interface",
-           "Interrupted", "Master", "Plan", "Recorder", "Result", "RunConfig", "Signal", "SimulationError",
-           "build_plan", "extract_fmu", "extract_ssp", "make_component", "read_interface", "resolve_source",
+           "Interrupted", "Master", "Plan", "RateGrid", "Recorder", "Result", "RunConfig", "Signal", "SimulationError",
+           "build_plan", "extract_fmu", "rate_grid", "extract_ssp", "make_component", "read_interface", "resolve_source",
            "stopping_on"]

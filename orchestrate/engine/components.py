@@ -84,7 +84,7 @@ class Binding:
 
 @runtime_checkable
 class Component(Protocol):
-    """A component backend. The six callables exist once :meth:`bind` has run."""
+    """A component backend. The eight callables exist once :meth:`bind` has run."""
 
     name: str
     #: set after an fmi2Fatal status: the FMI standard allows no further call on the instance
@@ -101,6 +101,10 @@ class Component(Protocol):
     push_step_pull: Callable[[float], None]
     #: gather and set the inputs, step from t by h, read the outputs
     exchange: Callable[[float], None]
+    #: step from t by h (multi-rate: the outputs are read when the step ends, by ``pull``)
+    step: Callable[[float], None]
+    #: set the gathered inputs, step from t by h
+    push_step: Callable[[float], None]
 
     def instantiate(self) -> None: ...
 
@@ -252,8 +256,21 @@ class FmuComponent:
             load()
             push_step_pull(t)
 
+        def step(t):
+            st = do_step(comp, t, h, 1)
+            if st > 1:
+                raise FMICallException("fmi2DoStep", st)
+
+        def push_step(t):
+            if n_in:
+                st = set_real(comp, in_vr, n_in, ib)
+                if st > 1:
+                    raise FMICallException("fmi2SetReal", st)
+            step(t)
+
         self.load, self.pull, self.load_push = load, pull, load_push
         self.step_pull, self.push_step_pull, self.exchange = step_pull, push_step_pull, exchange
+        self.step, self.push_step = step, push_step
 
     # After fmi2Fatal the FMI standard allows no further call on the instance; pythonfmu's binary
     # crashes (intermittently) on fmi2Terminate after a fatal exitInitializationMode. Leak it instead.
@@ -338,7 +355,7 @@ class CoreComponent:
         else:
             pull = []
         src = {"load": ([], load), "pull": ([], pull), "step_pull": (["t"], ["core_step(t, h)"] + pull),
-               "exchange": (["t"], load + ["core_step(t, h)"] + pull)}
+               "exchange": (["t"], load + ["core_step(t, h)"] + pull), "step": (["t"], ["core_step(t, h)"])}
         fns = {}
         for fname, (args, body) in src.items():
             code = f"def {fname}({', '.join(args)}):\n" + "".join(f"    {line}\n" for line in body or ["pass"])
@@ -347,6 +364,7 @@ class CoreComponent:
         # in-process, setting an input is the load itself
         self.load, self.pull, self.load_push = fns["load"], fns["pull"], fns["load"]
         self.step_pull, self.push_step_pull, self.exchange = fns["step_pull"], fns["step_pull"], fns["exchange"]
+        self.step, self.push_step = fns["step"], fns["step"]
 
     def terminate(self) -> None:
         pass

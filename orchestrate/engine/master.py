@@ -12,6 +12,10 @@ would need a step from T to compute outputs from its inputs at T, and FMI gives 
 time: its outputs in row N are the ones it last computed (at t_N-1), as are the scheduled signals' values.
 Indices (spec §7) are computed on the steps' sampling instants, rows 0 .. N-1.
 
+Multi-rate runs (components at their own rates, or rows recorded at another rate than the grid's) go
+through :func:`_loop_multirate` on the grid of the plan; what each component reads at which instant is
+stated in :mod:`orchestrate.engine.plan`. A single-rate run goes through :func:`_loop` as before.
+
 SIGINT (and SIGTERM under the command line) stops a run between two steps, never inside a component's
 call (:mod:`orchestrate.engine.interrupt`): the result keeps the rows before that step and its failure,
 of component ``master``, says "interrupted at t = …" and carries the signal's number.
@@ -52,6 +56,8 @@ class _Progress:
     component: str | None = None
     rows: int = 0
     steps: int = 0
+    #: grid steps done (= ``steps`` unless rows are recorded at a coarser rate than the grid's)
+    ticks: int = 0
     loop0: float | None = None
     loop1: float | None = None
     cpu0: float | None = None
@@ -95,10 +101,11 @@ class Master:
                 _start(plan, comps, live, at, stop)
                 columns = list(plan.columns)
                 cur = _join(plan, comps, at)
-                recorder = Recorder(cur, plan.n_steps + cfg.stop_row, cfg.window_steps, cfg.on_window)
+                recorder = Recorder(cur, plan.n_records + cfg.stop_row, cfg.window_steps, cfg.on_window)
                 stamps = np.empty(plan.n_steps) if cfg.record_step_times else None
                 at.phase = "fmi2DoStep"
-                _loop(plan, comps, cur, recorder, stamps, at, cfg.stop_row, stop)
+                loop = _loop_multirate if plan.multirate else _loop
+                loop(plan, comps, cur, recorder, stamps, at, cfg.stop_row, stop)
             except (ConfigurationError, SSPError):
                 raise
             except Exception as e:  # noqa: BLE001 - every runtime failure becomes a recorded failure
@@ -109,8 +116,9 @@ class Master:
                 failure = _failure(Interrupted(stop[0]), at, comps, logger)
         data = recorder.finish(at.rows) if recorder is not None else np.empty((0, len(columns)))
         wall = time.perf_counter() - wall0
-        times = cfg.start_time + np.arange(0 if cfg.streaming else at.rows) * cfg.step_size
-        step_wall = np.diff(np.concatenate(([at.loop0], stamps[:at.steps]))) if stamps is not None else None
+        record_step = plan.record_step if plan is not None else cfg.step_size
+        times = cfg.start_time + np.arange(0 if cfg.streaming else at.rows) * record_step
+        step_wall = np.diff(np.concatenate(([at.loop0], stamps[:at.ticks]))) if stamps is not None else None
         return Result(times, columns, data, at.steps, wall, failure, {n: logger.messages(n) for n in comps},
                       loop_s=(at.loop1 - at.loop0) if at.loop0 is not None else None,
                       loop_cpu_s=(at.cpu1 - at.cpu0) if at.cpu1 is not None else None, step_wall=step_wall)
@@ -119,7 +127,7 @@ class Master:
 
 def _check_memory(plan: Plan, cfg: RunConfig) -> None:
     """Refuse, before anything runs, a record in memory larger than ``cfg.memory_limit``."""
-    rows = plan.n_steps + cfg.stop_row
+    rows = plan.n_records + cfg.stop_row
     size = rows * len(plan.columns) * 8
     if size > cfg.memory_limit:
         raise ConfigurationError([
@@ -164,7 +172,7 @@ def _join(plan: Plan, comps: Mapping[str, Component], at: _Progress) -> ctypes.A
     """The exchange row, every component bound to it and its initial outputs read into it."""
     cur = (ctypes.c_double * len(plan.columns))()
     for name, c in comps.items():
-        c.bind(plan.bindings[name], cur, plan.step_size)
+        c.bind(plan.bindings[name], cur, plan.step_size * plan.factor(name))
     for name, c in comps.items():
         at.component = name
         c.pull()
@@ -261,7 +269,116 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
         at.steps = rows_done
         raise
     finally:
-        at.rows = rows_done
+        at.rows = at.ticks = rows_done
+        gc.unfreeze()
+
+
+def _phases(plan: Plan, comps: Mapping[str, Component]) -> list[tuple[list, list, list, list, list]]:
+    """The calls of each grid instant k, by phase k mod P (P: the largest factor, a multiple of every other:
+    the factors nest). For each phase: (publish, load, first, second, post); see :func:`_loop_multirate`."""
+    period = max(plan.factor(n) for n in plan.order)
+    phases = []
+    for p in range(period):
+        due = {n for n in plan.order if p % plan.factor(n) == 0}
+        ft = [(n, comps[n]) for n in plan.feedthrough if n in due]
+        st = [(n, comps[n]) for n in plan.others if n in due]
+        # components whose step ended at this instant, and whose outputs were not read when it was taken
+        deferred = {n for n in plan.order if p % plan.factor(n) == 0 and plan.factor(n) > 1 and
+                    (plan.jacobi or n in plan.others)}
+        publish = [(n, comps[n].pull) for n in plan.order if n in deferred]
+        if plan.jacobi:
+            load = [(n, c.load) for n, c in ft + st]
+            first = [(n, c.push_step if plan.factor(n) > 1 else c.push_step_pull) for n, c in ft]
+            second = [(n, c.push_step if plan.factor(n) > 1 else c.push_step_pull) for n, c in st]
+            post = []
+        else:
+            load = []
+            first = [(n, c.exchange) for n, c in ft]
+            second = [(n, c.load_push) for n, c in st]
+            post = [(n, c.step if plan.factor(n) > 1 else c.step_pull) for n, c in st]
+        phases.append((publish, load, first, second, post))
+    return phases
+
+
+def _loop_multirate(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorder: Recorder,
+                    stamps: np.ndarray | None, at: _Progress, stop_row: bool, stop: list[int]) -> None:
+    """Grid instants 0 .. n-1 of a multi-rate plan, then (``stop_row``) the row at the stop time.
+
+    At grid instant k, with the calls of phase k mod P (:func:`_phases`): the outputs of the steps that end
+    at t_k are read into the exchange (``publish``); Jacobi: every due component gathers its inputs
+    (``load``), the due feed-through components step (``first``), row k / r is recorded when r divides k, the
+    other due components step (``second``); Gauss–Seidel: the due feed-through components gather, step and
+    publish in topological order (``first``), the other due components gather and set their inputs
+    (``second``), the row is recorded, they step (``post``). A component stepping at every grid instant
+    reads its outputs right after its step, as in :func:`_loop`.
+    """
+    t0, h, n, every = plan.start_time, plan.step_size, plan.n_steps, plan.record_every
+    phases = _phases(plan, comps)
+    period = len(phases)
+    rec = recorder.rows
+    record = rec is not None
+    base, flush_at = recorder.base, recorder.flush_at
+    clock = time.perf_counter
+    ev_iter = iter(plan.events)
+    next_ev, ev_values = next(ev_iter, (n, ()))
+    current, t, rows_done, k_done = None, t0, 0, 0
+    gc.freeze()
+    try:
+        at.cpu0 = time.process_time()
+        at.loop0 = clock()
+        for k in range(n):
+            t = t0 + k * h
+            if stop:
+                current = None
+                raise Interrupted(stop[0])
+            if k == next_ev:
+                for j, v in ev_values:
+                    cur[j] = v
+                next_ev, ev_values = next(ev_iter, (n, ()))
+            publish, load, first, second, post = phases[k % period]
+            for current, fn in publish:
+                fn()
+            for current, fn in load:
+                fn()
+            for current, fn in first:
+                fn(t)
+            if plan.jacobi:
+                if k % every == 0:
+                    if record:
+                        rec[k // every - base] = cur
+                    rows_done += 1
+                for current, fn in second:
+                    fn(t)
+            else:
+                for current, fn in second:
+                    fn()
+                if k % every == 0:
+                    if record:
+                        rec[k // every - base] = cur
+                    rows_done += 1
+                for current, fn in post:
+                    fn(t)
+            k_done = k + 1
+            if rows_done == flush_at:
+                base, flush_at = recorder.flush(rows_done)
+            if stamps is not None:
+                stamps[k] = clock()
+        at.loop1 = clock()
+        at.cpu1 = time.process_time()
+        at.t = t0 + n * h
+        for current, fn in phases[n % period][0]:  # every step has ended at the stop time
+            fn()
+        at.steps = rows_done
+        if stop_row:
+            if record:
+                rec[rows_done - base] = cur
+            rows_done += 1
+    except BaseException:
+        at.component, at.t = current, t
+        at.steps = rows_done
+        raise
+    finally:
+        at.rows, at.ticks = rows_done, k_done
         gc.unfreeze()
 
 

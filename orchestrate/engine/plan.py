@@ -17,10 +17,39 @@ Stepping order (``scheme="gauss-seidel"``). At each communication point t_k = t0
 A cycle among feed-through dependencies is an algebraic loop and is refused, naming the components and
 connections. ``scheme="jacobi"`` reads every input from the outputs of the previous exchange, then steps
 all components: what OSP libcosim does.
+
+Multi-rate (``RunConfig.rates``, :func:`rate_grid`). A component may step at its own rate, an integer
+multiple or divisor of the base rate 1/step_size. The loop then runs on the finest grid needed,
+h = step_size / L (L: the least common multiple of the fast components' multiples), and component i steps
+every f_i grid instants (its *factor*; f_i = L for a component at the base rate), over f_i h, at the grid
+instants k with k mod f_i = 0 ("due"). The factors of connected components must nest (one divides the
+other), and the horizon must be a whole number of every component's steps. What each component reads:
+
+* a due component reads its inputs at its step instant t_k and holds them over its whole step
+  (zero-order hold): its inputs do not change between its steps, whatever its sources do;
+* a component's outputs enter the exchange when its step ends, at t_k + f_i h (before any component
+  reads at that instant), and stay there until its next step ends: a slower component's outputs are
+  held between its steps. So a reader at t_j sees the outputs of its sources' last step that ended at
+  or before t_j. Exception, as in the single-rate loop: under Gauss–Seidel a feed-through component's
+  outputs enter the exchange right after its own step at t_k (the command computed from the inputs at
+  t_k, held over its step), so that components stepped after it at t_k read them;
+* at an instant where several components are due, the single-rate order holds among them:
+  Gauss–Seidel steps the due feed-through components in topological order, then the due others;
+  Jacobi loads every due component's inputs before any of them steps.
+
+With nested factors this is exactly OSP libcosim's fixed-step algorithm with per-component step size
+hints, whose connections transfer a value at the instants k with k mod lcm(f_src, f_dst) = 0 (there: the
+last step of the slower of the two has just ended). A component at the grid rate (f_i = 1) is stepped by
+the very calls of the single-rate loop.
+
+Recording: row j of the record is the exchange row at grid instant j r (r = ``record_every``, by default
+the base step: r = L), taken where the single-rate loop takes it (after the due feed-through components'
+steps, before the others'), plus the stop row.
 """
 from __future__ import annotations
 
 import bisect
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +60,7 @@ from orchestrate.engine.files import extract_ssp
 from orchestrate.engine.types import ConfigurationError, RunConfig, Signal
 from orchestrate.ssp import Connection, SystemStructure
 
-__all__ = ["Plan", "SignalEvent", "build_plan"]
+__all__ = ["Plan", "RateGrid", "SignalEvent", "build_plan", "rate_grid"]
 
 #: (step k, ((column, value), ...)): from step k on, these columns of the exchange row hold these values
 SignalEvent = tuple[int, tuple[tuple[int, float], ...]]
@@ -58,6 +87,28 @@ class Plan:
     step_size: float
     n_steps: int
     jacobi: bool
+    #: component -> the grid steps in one of its steps (all 1 on a single-rate run; see the module's docstring)
+    factors: Mapping[str, int] | None = None
+    #: grid steps between two recorded rows
+    record_every: int = 1
+
+    @property
+    def multirate(self) -> bool:
+        """Some component does not step at every grid instant, or rows are not recorded at every one."""
+        return self.record_every != 1 or any(f != 1 for f in (self.factors or {}).values())
+
+    def factor(self, name: str) -> int:
+        return (self.factors or {}).get(name, 1)
+
+    @property
+    def record_step(self) -> float:
+        """The time between two recorded rows [s]."""
+        return self.step_size * self.record_every
+
+    @property
+    def n_records(self) -> int:
+        """Recorded rows of the steps (the stop row excluded)."""
+        return self.n_steps // self.record_every
 
     @property
     def order(self) -> tuple[str, ...]:
@@ -99,11 +150,102 @@ def build_plan(system: SystemStructure, config: RunConfig,
         bindings[name] = Binding(inputs=tuple([k.end_connector for k in ins] + [s.input for s in sig]),
                                  outputs=c.outputs, offset=offset, routes=tuple(routes))
         offset += len(c.outputs)
-    t0, h, n = config.start_time, config.step_size, config.n_steps
+    grid = rate_grid(config.step_size, dict(config.rates), system, config.n_steps, config.record_rate)
+    t0, h, n = config.start_time, grid.step_size, grid.n_steps
     return Plan(components=comps, parameters={c.name: parameters_of(c, overrides) for c in system.components},
                 feedthrough=tuple(feedthrough), others=tuple(others), columns=tuple(columns), bindings=bindings,
                 events=_signal_events(config.signals, [col[s.target] for s in config.signals], t0, h, n),
-                start_time=t0, step_size=h, n_steps=n, jacobi=config.scheme == "jacobi")
+                start_time=t0, step_size=h, n_steps=n, jacobi=config.scheme == "jacobi",
+                factors=grid.factors, record_every=grid.record_every)
+
+
+@dataclass(frozen=True)
+class RateGrid:
+    """The grid of a (multi-rate) run: see the module's docstring."""
+
+    #: the grid step [s]: the base step / ``refine``
+    step_size: float
+    n_steps: int
+    #: grid steps per base step (L)
+    refine: int
+    #: component -> grid steps per step of it
+    factors: Mapping[str, int]
+    record_every: int
+
+    def rate(self, name: str) -> float:
+        """Component ``name``'s rate [Hz]."""
+        return 1.0 / (self.step_size * self.factors[name])
+
+
+def _ratio(a: float, b: float) -> int | None:
+    """a / b when it is a whole number >= 1 (to 1e-9 relative), else None."""
+    q = a / b
+    k = round(q)
+    return k if k >= 1 and abs(q - k) <= 1e-9 * q else None
+
+
+def _allowed_rates(base: float) -> str:
+    return ", ".join(f"{base * m:g}" for m in (10, 4, 2)) + f", {base:g} (the base rate), " + \
+        ", ".join(f"{base / d:g}" for d in (2, 4, 10))
+
+
+def rate_grid(step_size: float, rates: Mapping[str, float], system: SystemStructure, n_base: int,
+              record_rate: float | None = None) -> RateGrid:
+    """The grid for per-component ``rates`` [Hz] over ``n_base`` base steps of ``step_size``; raises one
+    :class:`ConfigurationError` listing every rate that is unknown, not finite and > 0, not an integer
+    multiple or divisor of the base rate, not nested with a connected component's, or not fitting the
+    horizon; likewise ``record_rate``, which must be on the grid."""
+    base = 1.0 / step_size
+    names = [c.name for c in system.components]
+    problems, mult, div = [], {}, {}
+    for name, hz in rates.items():
+        what = f"--rate {name}={hz!r}"
+        if name not in names:
+            problems.append(f"{what}: no component '{name}' (components: {', '.join(names)})")
+        elif isinstance(hz, bool) or not isinstance(hz, (int, float)) or not (math.isfinite(hz) and hz > 0):
+            problems.append(f"{what}: allowed a finite rate > 0 Hz, an integer multiple or divisor of the "
+                            f"base rate {base:g} Hz (e.g. {_allowed_rates(base)})")
+        elif (m := _ratio(hz, base)) is not None:
+            mult[name] = m
+        elif (d := _ratio(base, hz)) is not None:
+            div[name] = d
+        else:
+            problems.append(f"{what}: {hz:g} Hz is not an integer multiple or divisor of the base rate {base:g} Hz "
+                            f"(1 / step_size); allowed e.g. {_allowed_rates(base)}")
+    if problems:
+        raise ConfigurationError(problems)
+    refine = math.lcm(*mult.values()) if mult else 1
+    factors = {n: refine // mult[n] if n in mult else refine * div.get(n, 1) for n in names}
+    h, n = step_size / refine, n_base * refine
+    for k in system.connections:
+        a, b = factors.get(k.start_element), factors.get(k.end_element)
+        if a is not None and b is not None and max(a, b) % min(a, b):
+            problems.append(f"--rate: connection {k} joins components stepping every {a * h:.6g} s and "
+                            f"{b * h:.6g} s, which do not nest; allowed: rates of which one is a multiple of "
+                            "the other along every connection")
+    for name in names:
+        if n % factors[name]:
+            problems.append(f"--rate {name}={1.0 / (h * factors[name]):g}: the horizon of {n_base} base steps "
+                            f"is not a whole number of its steps of {h * factors[name]:.6g} s; allowed: a stop "
+                            "time that is a multiple of every component's step")
+    record_every = refine
+    if record_rate is not None:
+        grid_rate = 1.0 / h
+        what = f"--record-rate {record_rate!r}"
+        if isinstance(record_rate, bool) or not isinstance(record_rate, (int, float)) or \
+                not (math.isfinite(record_rate) and record_rate > 0):
+            problems.append(f"{what}: allowed a finite rate > 0 Hz on the grid of {grid_rate:g} Hz")
+        elif (r := _ratio(grid_rate, record_rate)) is None:
+            problems.append(f"{what}: not on the grid of {grid_rate:g} Hz; allowed the grid rate divided by a "
+                            f"whole number, e.g. {grid_rate:g}, {grid_rate / 2:g}, {grid_rate / 10:g}")
+        elif n % r:
+            problems.append(f"{what}: the horizon of {n} grid steps is not a whole number of record steps "
+                            f"({r} grid steps)")
+        else:
+            record_every = r
+    if problems:
+        raise ConfigurationError(problems)
+    return RateGrid(step_size=h, n_steps=n, refine=refine, factors=factors, record_every=record_every)
 
 
 def _order(comps: Mapping[str, Interface], conns: list[Connection]) -> tuple[list[str], list[str]]:

@@ -101,6 +101,11 @@ class RunConfig:
     stop_row: bool = True
     #: a record kept in memory (not streaming) larger than this is refused before the run [bytes]
     memory_limit: int = 1 << 30
+    #: (component, rate [Hz]) for components stepping at another rate than 1 / step_size (multi-rate,
+    #: see :mod:`orchestrate.engine.plan`)
+    rates: tuple[tuple[str, float], ...] = ()
+    #: the rate rows are recorded at [Hz]; None: the base rate 1 / step_size
+    record_rate: float | None = None
 
     def __post_init__(self) -> None:
         problems = []
