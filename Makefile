@@ -44,9 +44,9 @@ $(RUNTIME_STAMP): $(STAMP) fmubuild/runtime.py
 bench-cold: fmus
 	$(BIN)/python benchmarks/cold_instantiate.py
 
-# Third-party native amplifier FMU (qfmu pins old numpy/scipy, hence its own venv)
+# Third-party native amplifier FMUs (qfmu pins old numpy/scipy, hence its own venv)
 QFMU_VENV := .venv-qfmu
-amp: dist/fmus/CurrentAmp.fmu
+amp: dist/fmus/CurrentAmp.fmu dist/fmus/CoilAmp.fmu
 
 $(QFMU_VENV)/.installed-stamp:
 	test -x $(QFMU_VENV)/bin/python || $(PYTHON) -m venv $(QFMU_VENV)
@@ -55,6 +55,9 @@ $(QFMU_VENV)/.installed-stamp:
 
 dist/fmus/CurrentAmp.fmu: $(QFMU_VENV)/.installed-stamp tools/current_amp.py
 	$(QFMU_VENV)/bin/python tools/current_amp.py --dest $@
+
+dist/fmus/CoilAmp.fmu: $(QFMU_VENV)/.installed-stamp tools/current_amp.py
+	$(QFMU_VENV)/bin/python tools/current_amp.py --model coil --dest $@
 
 clean:
 	rm -rf dist runs
