@@ -2,7 +2,9 @@
 
 The archive holds every FMU under ``resources/``, the system structure with all parameter values bound
 inline (the .ssd's own bindings, then the scenario's), the run length as DefaultExperiment and the
-communication step as an annotation. Input schedules (``[[signals]]``), which our master applies
+communication step as an annotation. A multi-rate run (``--rate``) is written on its grid: the base step
+annotation is the grid step (the finest rate), and each component whose step differs carries OSP's
+``osp:StepSizeHint`` (its own step): libcosim steps it every hint / base step base steps. Input schedules (``[[signals]]``), which our master applies
 directly, become Signal FMU components wired to their targets.
 """
 from __future__ import annotations
@@ -19,7 +21,17 @@ from orchestrate import ssp
 from orchestrate.engine import ConfigurationError, extract_ssp, resolve_source
 from orchestrate.scenario import Prepared, RunOptions, Scenario, prepare
 
-__all__ = ["build_system", "export", "write_archive"]
+__all__ = ["build_system", "export", "step_hint", "write_archive"]
+
+
+def step_hint(factor: int, step: float) -> float:
+    """The ``osp:StepSizeHint`` of a component stepping every ``factor`` grid steps of ``step`` [s].
+
+    libcosim converts the hint to whole nanoseconds by truncation, then takes floor(hint / base step):
+    a hint of exactly ``factor * step`` may become a nanosecond less once in binary, and the component
+    would step every ``factor - 1`` base steps. Half a nanosecond more lands in the right nanosecond.
+    """
+    return (factor * round(step * 1e9) + 0.5) / 1e9
 
 
 def build_system(prep: Prepared) -> tuple[ssp.SystemStructure, dict[str, Path]]:
@@ -36,6 +48,13 @@ def build_system(prep: Prepared) -> tuple[ssp.SystemStructure, dict[str, Path]]:
     system.start_time = 0.0
     system.stop_time = prep.stop_time
     system.step_size = prep.step_size
+    if prep.grid is not None:
+        system.step_size = prep.grid.step_size
+        for comp in system.components:
+            # the schedules' Signal FMUs step on the grid: their values change at grid instants, as the
+            # master applies them
+            f = prep.grid.factors.get(comp.name, 1)
+            comp.step_size_hint = None if f == 1 else step_hint(f, prep.grid.step_size)
     files, problems = {}, []
     ssp_root = extract_ssp(prep.archive) if prep.archive is not None else None
     for comp in system.components:

@@ -22,6 +22,12 @@ What libcosim (libcosimpy 0.0.6) does with an SSP, checked by ``tests/test_libco
   (never values computed during the same macro step). Before the first step, initial outputs are
   propagated along the connections during initialization.
 
+* Multi-rate: a component's ``osp:StepSizeHint`` (inside its ``ssd:Annotations``, annotation type
+  ``com.opensimulationplatform``) makes it step every floor(hint / base step) base steps; a connection
+  transfers a value only at the base steps that are multiples of the least common multiple of its two
+  components' factors, and the time-series observer samples a component only when its step ends (the
+  samples are held over the base grid here).
+
 Times are integers in nanoseconds inside libcosim; ``step_size`` must be a whole number of them.
 """
 from __future__ import annotations
@@ -119,13 +125,16 @@ def run_ssp_inprocess(ssp_path: str | Path, stop_time: float, step_size: float,
     if status.error_code != 0:
         raise LibcosimError(f"simulation of {path.name} ended with error: {_last_error()}")
 
-    out: dict[str, np.ndarray] = {}
+    out: dict[str, np.ndarray] = {"t": np.arange(n + 1) * h_ns / NS}
+    grid = np.arange(n + 1) * h_ns
     for key, slave, vr in refs:
         t, v = _real_samples(observer, slave, vr, n + 1)
-        out.setdefault("t", t)
-        if len(v) != n + 1 or not np.array_equal(t, out["t"]):
-            raise LibcosimError(f"{key}: got {len(v)} samples, expected {n + 1} on a common time grid")
-        out[key] = v
+        t_ns = np.rint(t * NS).astype(np.int64)
+        # a component stepping every f base steps is sampled at the ends of its steps: held in between
+        if len(v) == 0 or t_ns[0] != 0 or np.any(t_ns % h_ns) or np.any(np.diff(t_ns) <= 0) or t_ns[-1] != grid[-1]:
+            raise LibcosimError(f"{key}: got {len(v)} samples, not on the base grid of {h_ns} ns from 0 to "
+                                f"{grid[-1]} ns")
+        out[key] = v[np.searchsorted(t_ns, grid, side="right") - 1]
     return out
 
 
@@ -199,5 +208,8 @@ def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.engine.Result, impor
     if data is None:
         return Result(np.empty(0), [], np.empty((0, 0)), 0, wall, failure)
     cols = [f"{c}.{v}" for c, v in signals]
-    # N steps, N + 1 samples: the last at the stop time, as the master records it
-    return Result(data["t"], cols, np.column_stack([data[c] for c in cols]), len(data["t"]) - 1, wall)
+    # N steps, N + 1 samples: the last at the stop time, as the master records it; a multi-rate run's
+    # rows at the record rate, as the master records them
+    every = prep.grid.record_every if prep.grid is not None else 1
+    rows = np.column_stack([data[c] for c in cols])[::every]
+    return Result(data["t"][::every], cols, rows, len(rows) - 1, wall)

@@ -208,8 +208,12 @@ def _from_system_file(path: Path) -> Scenario:
     if system.stop_time is None:
         raise ScenarioError(f"{path}: no DefaultExperiment stopTime; give a stop time")
     kind = "SSP archive" if path.suffix == ".ssp" else "system structure"
+    step = system.step_size or DEFAULT_STEP
+    # a component's osp:StepSizeHint (an exported multi-rate run) is its rate, on the archive's base step
+    rates = {c.name: 1.0 / (max(1, round(c.step_size_hint / step)) * step) for c in system.components
+             if c.step_size_hint is not None}
     return Scenario(name=path.stem, description=f"{kind} {path.name}", system_path=path,
-                    stop_time=system.stop_time, step_size=system.step_size or DEFAULT_STEP)
+                    stop_time=system.stop_time, step_size=step, rates=rates)
 
 
 _TOML_KEYS = {"description", "thesis", "system", "stop_time", "step_size", "parameters", "signals", "metrics",

@@ -65,6 +65,10 @@ class Component:
     parameters: dict = field(default_factory=dict)
     #: connector name -> (kind, type) as declared in the .ssd (informative; the FMU is authoritative)
     connectors: dict = field(default_factory=dict)
+    #: the component's own communication step [s] (multi-rate), the OSP annotation ``osp:StepSizeHint``
+    #: OSP libcosim reads (it steps the component every floor(hint / base step) base steps); None: the
+    #: system's step
+    step_size_hint: float | None = None
 
 
 @dataclass
@@ -129,6 +133,15 @@ def parse_ssd(data: bytes, source: str, base: Path | None = None) -> SystemStruc
                     comp.parameters[p.get("name")] = _value(p)
                 except (TypeError, ValueError):
                     problems.append(f"component '{comp.name}': parameter '{p.get('name')}' has no valid value")
+        hint = c.find(f"ssd:Annotations/ssc:Annotation[@type='{STEP_ANNOTATION}']/osp:StepSizeHint", NS)
+        if hint is not None:
+            try:
+                comp.step_size_hint = float(hint.get("value"))
+            except (TypeError, ValueError):
+                comp.step_size_hint = None
+            if comp.step_size_hint is None or not (math.isfinite(comp.step_size_hint) and comp.step_size_hint > 0):
+                problems.append(f"component '{comp.name}': osp:StepSizeHint value = {hint.get('value')!r}: allowed a "
+                                "finite step > 0 s")
         components.append(comp)
     names = [c.name for c in components]
     for dup in sorted({n for n in names if names.count(n) > 1}):
@@ -222,6 +235,10 @@ def to_xml(system: SystemStructure, connector_kinds: dict[str, dict[str, tuple[s
             params = etree.SubElement(ps, f"{{{ssv}}}Parameters")
             for name, value in comp.parameters.items():
                 _ssv_value(etree.SubElement(params, f"{{{ssv}}}Parameter", name=name), value)
+        if comp.step_size_hint is not None:
+            ann = etree.SubElement(etree.SubElement(c, f"{{{ssd}}}Annotations"), f"{{{ssc}}}Annotation",
+                                   type=STEP_ANNOTATION)
+            etree.SubElement(ann, f"{{{NS['osp']}}}StepSizeHint", value=repr(comp.step_size_hint))
     if system.connections:
         conns = etree.SubElement(sysel, f"{{{ssd}}}Connections")
         for k in system.connections:
