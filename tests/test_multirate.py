@@ -1,0 +1,112 @@
+"""Multi-rate co-simulation (issue 14): each component at its own rate on the finest grid.
+
+The hand-computed case: two third-party qfmu FMUs in a loop, a feed-through gain ``g`` (y1 = u1 - u2: the
+error between a unit step r into u1 and the amplifier's output into u2) and the first-order amplifier
+``a`` (CurrentAmp.fmu: one Euler step per communication step of x' = A (x - u), y1 = x, with
+A = (phi - 1) / T, so that at its design step T = 0.4 ms one step is x <- u + (x - u) phi). Stepped every
+H, ten steps multiply x - u by q = (1 + H A)^10. What each component reads at which instant is the rule of
+:mod:`orchestrate.engine.plan`; the recurrences below are that rule written out for this loop.
+"""
+from __future__ import annotations
+
+import math
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrate import ssp
+from orchestrate.engine import ConfigurationError, Master, RunConfig, Signal
+
+pytestmark = pytest.mark.fmu
+
+ROOT = Path(__file__).resolve().parents[1]
+QFMU = ROOT / ".venv-qfmu" / "bin"
+T = 1.0 / 2500.0
+PHI = math.exp(-T * 2.0 * math.pi * 1500.0)
+A = (PHI - 1.0) / T
+
+
+@pytest.fixture(scope="module")
+def loop_fmus(tmp_path_factory):
+    if not (QFMU / "python").exists():
+        pytest.skip("no .venv-qfmu: run `make amp`")
+    d = tmp_path_factory.mktemp("multirate")
+    subprocess.run([str(QFMU / "python"), str(ROOT / "tools" / "current_amp.py"), "--dest", str(d / "CurrentAmp.fmu")],
+                   check=True, capture_output=True, text=True)
+    subprocess.run([str(QFMU / "qfmu"), "ss", "-A", "[[0.0]]", "-B", "[[0.0, 0.0]]", "-C", "[[0.0]]",
+                    "-D", "[[1.0, -1.0]]", "-o", "Gain.fmu"], check=True, capture_output=True, text=True, cwd=d)
+    return d
+
+
+def _system(d: Path) -> ssp.SystemStructure:
+    return ssp.SystemStructure("loop", [ssp.Component("g", str(d / "Gain.fmu")), ssp.Component("a", str(d / "CurrentAmp.fmu"))],
+                               [ssp.Connection("a", "y1", "g", "u2"), ssp.Connection("g", "y1", "a", "u1")])
+
+
+def _run(d: Path, rates: dict, scheme: str, record_rate: float | None = None, stop: float = 0.02):
+    cfg = RunConfig(stop_time=stop, step_size=T, scheme=scheme, signals=(Signal("g.u1", (0.0,), (1.0,)),),
+                    rates=tuple(rates.items()), record_rate=record_rate)
+    res = Master(_system(d), cfg).run()
+    assert res.failure is None, res.failure
+    return res["g.y1"], res["a.y1"], res
+
+
+def test_fast_amplifier_under_a_base_rate_gain_gauss_seidel(loop_fmus):
+    """a at 25 kHz, g at 2.5 kHz: g reads a's output at t_k (its step that ended there), holds its command
+    over its 0.4 ms; a steps ten times on that held command. Row j (base rate): g_j = 1 - a_j,
+    a_{j+1} = g_j + (a_j - g_j) q."""
+    g, a, res = _run(loop_fmus, {"a": 25000.0}, "gauss-seidel")
+    q = (1.0 + T / 10 * A) ** 10
+    assert len(a) == 51 and np.allclose(np.diff(res.time), T)
+    assert a[0] == 0.0 and g[0] == 1.0
+    np.testing.assert_allclose(g[:-1], 1.0 - a[:-1], rtol=0, atol=1e-11)
+    np.testing.assert_allclose(a[1:], g[:-1] + (a[:-1] - g[:-1]) * q, rtol=0, atol=1e-11)
+    assert a[1] == pytest.approx(1.0 - q, abs=1e-11)
+
+
+def test_fast_amplifier_under_a_base_rate_gain_jacobi(loop_fmus):
+    """Jacobi: g's command computed at t_k enters the exchange when its step ends, at t_k + 0.4 ms. Row j
+    shows G_j, the command a steps on over [t_j, t_j+1): G_0 = 0 (g's initial output), G_j = 1 - a_{j-1};
+    a_{j+1} = G_j + (a_j - G_j) q."""
+    g, a, _ = _run(loop_fmus, {"a": 25000.0}, "jacobi")
+    q = (1.0 + T / 10 * A) ** 10
+    assert g[0] == 0.0 and g[1] == 1.0 and a[1] == 0.0 and a[2] == pytest.approx(1.0 - q, abs=1e-11)
+    np.testing.assert_allclose(g[1:], 1.0 - a[:-1], rtol=0, atol=1e-11)
+    np.testing.assert_allclose(a[1:], g[:-1] + (a[:-1] - g[:-1]) * q, rtol=0, atol=1e-11)
+
+
+def test_slow_amplifier_is_held_between_its_steps(loop_fmus):
+    """g at 25 kHz, a at 2.5 kHz (its design step: one step is exact ZOH, factor PHI), every grid instant
+    recorded: a's output changes only every ten rows (held), g follows it at once (Gauss-Seidel)."""
+    g, a, res = _run(loop_fmus, {"g": 25000.0}, "gauss-seidel", record_rate=25000.0)
+    assert len(a) == 501 and np.allclose(np.diff(res.time), T / 10)
+    blocks = a[:-1].reshape(-1, 10)
+    assert np.all(blocks == blocks[:, :1]), "a's output is held over its 0.4 ms step"
+    # rows of the steps; in the stop row, g's output is the one it last computed (master's docstring)
+    np.testing.assert_allclose(g[:-1], 1.0 - a[:-1], rtol=0, atol=1e-11)
+    aj, gj = a[::10], g[::10]
+    np.testing.assert_allclose(aj[1:], gj[:-1] + (aj[:-1] - gj[:-1]) * PHI, rtol=0, atol=1e-11)
+
+
+def test_slow_amplifier_jacobi(loop_fmus):
+    """Jacobi, g at 25 kHz, a at 2.5 kHz: a reads at t_j g's output of the grid step before (1 - a_{j-1};
+    0 at t_0), a_{j+1} = u_j + (a_j - u_j) PHI; g at t_k reads a's output published at t_k."""
+    g, a, _ = _run(loop_fmus, {"g": 25000.0}, "jacobi")
+    u = np.concatenate(([0.0], 1.0 - a[:-2]))
+    np.testing.assert_allclose(a[1:], u + (a[:-1] - u) * PHI, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(g[:-1], 1.0 - a[:-1], rtol=0, atol=1e-11)
+
+
+def test_every_component_at_the_base_rate_through_the_multirate_loop_is_the_single_rate_run(loop_fmus):
+    """A record rate below the base rate takes the multi-rate loop: its rows are every other single-rate row."""
+    for scheme in ("gauss-seidel", "jacobi"):
+        g1, a1, _ = _run(loop_fmus, {}, scheme)
+        g2, a2, _ = _run(loop_fmus, {"a": 2500.0}, scheme, record_rate=1250.0)
+        assert np.array_equal(a1[::2], a2) and np.array_equal(g1[::2], g2)
+
+
+def test_rates_that_do_not_nest_along_a_connection_are_refused(loop_fmus):
+    with pytest.raises(ConfigurationError, match="do not nest"):
+        _run(loop_fmus, {"a": 5000.0, "g": 7500.0}, "gauss-seidel")
