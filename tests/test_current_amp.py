@@ -83,6 +83,26 @@ def test_inserted_between_controller_and_plant_from_the_command_line(amp, fmu_di
     assert with_amp.metrics["L2e_um"] != plain.metrics["L2e_um"]  # the amplifier lag is seen in the loop
 
 
+def test_coil_amplifier_has_a_2khz_loop_stable_at_25khz_only(tmp_path):
+    """CoilAmp (RL coil + PI current loop, pole-zero cancellation): u1 -> y1 is w_c / (s + w_c), w_c = 2 pi
+    2 kHz; one Euler step per communication step: y_n = 1 - (1 - w_c h)^n for a unit step, stable at 25 kHz,
+    growing fourfold per step at 2.5 kHz."""
+    if not QFMU_PYTHON.exists():
+        pytest.skip("no .venv-qfmu: run `make amp`")
+    coil = tmp_path / "CoilAmp.fmu"
+    subprocess.run([str(QFMU_PYTHON), str(ROOT / "tools" / "current_amp.py"), "--model", "coil", "--dest", str(coil)],
+                   check=True, capture_output=True, text=True)
+    md = read_model_description(str(coil))
+    assert md.coSimulation.modelIdentifier == "CoilAmp" and md.outputs[0].dependencies == []
+    wc = 2.0 * math.pi * 2000.0
+    inp = np.array([(0.0, 1.0), (1.0, 1.0)], dtype=[("time", float), ("u1", float)])
+    for h, n in ((1.0 / 25000.0, 200), (T, 12)):
+        y = simulate_fmu(str(coil), stop_time=n * h, step_size=h, output_interval=h, input=inp, output=["y1"])["y1"]
+        # qfmu writes the matrices with 10 significant digits
+        np.testing.assert_allclose(y, 1.0 - (1.0 - wc * h) ** np.arange(n + 1), rtol=1e-8, atol=1e-9)
+    assert abs(y[-1]) > 1e6, "diverges at 2.5 kHz"
+
+
 def test_replace_by_a_compatible_fmu(fmu_dir, tmp_path):
     import shutil
 

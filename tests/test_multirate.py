@@ -40,6 +40,17 @@ def loop_fmus(tmp_path_factory):
     return d
 
 
+@pytest.fixture(scope="module")
+def amp_fmu_dir(fmu_dir):
+    """The session's FMUs with CoilAmp.fmu beside them (the amp25k scenario's amplifier)."""
+    if not (QFMU / "python").exists():
+        pytest.skip("no .venv-qfmu: run `make amp`")
+    if not (fmu_dir / "CoilAmp.fmu").exists():
+        subprocess.run([str(QFMU / "python"), str(ROOT / "tools" / "current_amp.py"), "--model", "coil", "--dest",
+                        str(fmu_dir / "CoilAmp.fmu")], check=True, capture_output=True, text=True)
+    return fmu_dir
+
+
 def _system(d: Path) -> ssp.SystemStructure:
     return ssp.SystemStructure("loop", [ssp.Component("g", str(d / "Gain.fmu")), ssp.Component("a", str(d / "CurrentAmp.fmu"))],
                                [ssp.Connection("a", "y1", "g", "u2"), ssp.Connection("g", "y1", "a", "u1")])
@@ -110,3 +121,41 @@ def test_every_component_at_the_base_rate_through_the_multirate_loop_is_the_sing
 def test_rates_that_do_not_nest_along_a_connection_are_refused(loop_fmus):
     with pytest.raises(ConfigurationError, match="do not nest"):
         _run(loop_fmus, {"a": 5000.0, "g": 7500.0}, "gauss-seidel")
+
+
+# -- divergence (item 5) ---------------------------------------------------------------------------------
+
+def test_a_component_growing_tenfold_per_step_stops_the_run(loop_fmus, tmp_path):
+    """x' = 1e5 x + u stepped by one Euler step of 0.4 ms grows 41x per step: the run stops, failure.json
+    names the component, the time of the third tenfold step and suggests a finer rate; rows so far are kept."""
+    subprocess.run([str(QFMU / "qfmu"), "ss", "-A", "[[100000.0]]", "-B", "[[1.0]]", "-C", "[[1.0]]", "-D", "[[0.0]]",
+                    "-o", "Unstable.fmu"], check=True, capture_output=True, text=True, cwd=tmp_path)
+    system = ssp.SystemStructure("one", [ssp.Component("fast", str(tmp_path / "Unstable.fmu"))], [])
+    cfg = RunConfig(stop_time=0.4, step_size=T, signals=(Signal("fast.u1", (0.0,), (1.0,)),))
+    res = Master(system, cfg).run()
+    f = res.failure
+    assert f is not None and f["component"] == "fast" and f["divergence"]["kind"] == "growth"
+    x = res["fast.y1"]
+    assert f["time_s"] == pytest.approx(3 * T) and x[3] > 10 * x[2] > 100 * x[1] > 0
+    assert "--rate fast=25000" in f["message"] and "base rate 2500 Hz" in f["message"]
+    assert 3 < res.steps <= 3 + 256, "stopped at the next scan, the rows until then kept"
+
+
+def test_the_amplifier_diverging_at_the_base_rate_is_named_not_the_plant(amp_fmu_dir, tmp_path):
+    """CoilAmp stepped once per 0.4 ms (|1 - w_c h| = 4): its output overflows, the plant then refuses the
+    non-finite input; failure.json names the amplifier and suggests --rate amp=25000 (exit 1, results kept)."""
+    import json
+
+    from orchestrate.cli import main
+
+    scen = ROOT / "orchestrate" / "scenarios" / "ch2-p2p-sdcarc-amp25k.toml"
+    toml = tmp_path / "amp-base.toml"
+    toml.write_text(scen.read_text().replace("amp = 25000.0", "amp = 2500.0")
+                    .replace('system = "systems/', f'system = "{scen.parent}/systems/'))
+    out = tmp_path / "run"
+    assert main(["run", str(toml), "--stop-time", "1", "--out", str(out), "--fmu-dir", str(amp_fmu_dir)]) == 1
+    failure = json.loads((out / "failure.json").read_text())
+    assert failure["component"] == "amp" and failure["divergence"]["output"] == "y1"
+    assert "--rate amp=25000" in failure["message"] and "then plant" in failure["message"]
+    assert 0.1 < failure["time_s"] < 0.3
+    assert (out / "results.csv").read_text().count("\n") > 100

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from orchestrate.engine.components import Component, FmiLogger, make_component
+from orchestrate.engine.divergence import DivergenceError, Watch
 from orchestrate.engine.interrupt import Interrupted, run_scope
 from orchestrate.engine.plan import Plan, build_plan
 from orchestrate.engine.recorder import Recorder
@@ -101,15 +102,20 @@ class Master:
                 _start(plan, comps, live, at, stop)
                 columns = list(plan.columns)
                 cur = _join(plan, comps, at)
-                recorder = Recorder(cur, plan.n_records + cfg.stop_row, cfg.window_steps, cfg.on_window)
+                watch = Watch(plan)
+                recorder = Recorder(cur, plan.n_records + cfg.stop_row, cfg.window_steps, cfg.on_window,
+                                    watch=watch.check, context=watch.context)
                 stamps = np.empty(plan.n_steps) if cfg.record_step_times else None
                 at.phase = "fmi2DoStep"
                 loop = _loop_multirate if plan.multirate else _loop
                 loop(plan, comps, cur, recorder, stamps, at, cfg.stop_row, stop)
+                recorder.scan(at.rows)
             except (ConfigurationError, SSPError):
                 raise
             except Exception as e:  # noqa: BLE001 - every runtime failure becomes a recorded failure
                 failure = _failure(e, at, comps, logger)
+                if recorder is not None and not isinstance(e, (DivergenceError, Interrupted)):
+                    failure = _diverged_first(watch, recorder, at, cur, failure, logger)
             finally:
                 _teardown(live)
             if stop and failure is None:  # a signal during the teardown: the run is whole, but was stopped
@@ -184,6 +190,10 @@ def _failure(e: Exception, at: _Progress, comps: Mapping[str, Component], logger
     """What ``failure.json`` holds for the exception ``e`` raised where ``at`` says."""
     if at.loop0 is not None and at.loop1 is None:
         at.loop1 = time.perf_counter()
+    if isinstance(e, DivergenceError):  # the master stopped the run: a component's outputs diverged
+        failure = dict(e.failure, last_log_messages=logger.messages(e.failure["component"]))
+        log.error("%s", failure["message"])
+        return failure
     if isinstance(e, Interrupted):  # the master stopped, between two components' calls: no component failed
         message = f"interrupted at t = {at.t:.6g} s ({e.name}); the rows before it are kept"
         log.error("master: %s", message)
@@ -195,6 +205,19 @@ def _failure(e: Exception, at: _Progress, comps: Mapping[str, Component], logger
     err = SimulationError(name, getattr(e, "function", None) or at.phase, at.t, str(e), logger.messages(name))
     log.error("%s", err)
     return err.as_dict()
+
+
+def _diverged_first(watch: Watch, recorder: Recorder, at: _Progress, cur: ctypes.Array, failure: dict,
+                    logger: FmiLogger) -> dict:
+    """``failure``, or — when a component's outputs had diverged by then (a component refusing a non-finite
+    input, say) — the divergence of that component, naming the failure it caused."""
+    d = watch.post_mortem(recorder.held(at.rows), recorder.base, np.frombuffer(cur, dtype=np.float64), at.t)
+    if d is None:
+        return failure
+    then = f"{failure['component']}: {failure['call']} failed at t = {failure['time_s']:.6g} s"
+    out = watch.failure(d, logger.messages(d.component), then)
+    log.error("%s", out["message"])
+    return out
 
 
 def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorder: Recorder,

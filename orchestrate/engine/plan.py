@@ -91,6 +91,8 @@ class Plan:
     factors: Mapping[str, int] | None = None
     #: grid steps between two recorded rows
     record_every: int = 1
+    #: grid steps in one base step (1 / the scenario's step_size)
+    base_every: int = 1
 
     @property
     def multirate(self) -> bool:
@@ -156,7 +158,7 @@ def build_plan(system: SystemStructure, config: RunConfig,
                 feedthrough=tuple(feedthrough), others=tuple(others), columns=tuple(columns), bindings=bindings,
                 events=_signal_events(config.signals, [col[s.target] for s in config.signals], t0, h, n),
                 start_time=t0, step_size=h, n_steps=n, jacobi=config.scheme == "jacobi",
-                factors=grid.factors, record_every=grid.record_every)
+                factors=grid.factors, record_every=grid.record_every, base_every=grid.refine)
 
 
 @dataclass(frozen=True)
