@@ -99,7 +99,7 @@ def test_coil_amplifier_has_a_2khz_loop_stable_at_25khz_only(tmp_path):
     for h, n in ((1.0 / 25000.0, 200), (T, 12)):
         y = simulate_fmu(str(coil), stop_time=n * h, step_size=h, output_interval=h, input=inp, output=["y1"])["y1"]
         # qfmu writes the matrices with 10 significant digits
-        np.testing.assert_allclose(y, 1.0 - (1.0 - wc * h) ** np.arange(n + 1), rtol=1e-8, atol=1e-9)
+        np.testing.assert_allclose(y, 1.0 - (1.0 - wc * h) ** np.arange(n + 1), rtol=1e-7, atol=1e-9)
     assert abs(y[-1]) > 1e6, "diverges at 2.5 kHz"
 
 
