@@ -144,3 +144,42 @@ def test_an_fmu_without_its_binary_is_refused_at_load(tmp_path, capsys, edit):
     ident = "Plant2" if edit == "wrong identifier" else "Plant"
     assert code == 2 and f"has no binary for Linux x86-64 named after its modelIdentifier '{ident}'" in err
     assert not (tmp_path / "o" / "results.csv").exists()
+
+
+@pytest.mark.parametrize("args,needle", [
+    (("--rate", "controller=3000"), "--rate controller=3000.0: 3000 Hz is not an integer multiple or divisor of the "
+     "base rate 2500 Hz (1 / step_size); allowed e.g. 25000, 10000, 5000, 2500 (the base rate), 1250, 625, 250"),
+    (("--rate", "amp=25000"), "--rate amp=25000.0: no component 'amp' (components: trajectory, controller, plant)"),
+    (("--rate", "plant=0"), "--rate plant=0.0: allowed a finite rate > 0 Hz, an integer multiple or divisor of the "
+     "base rate 2500 Hz"),
+    (("--rate", "plant=-2500"), "--rate plant=-2500.0: allowed a finite rate > 0 Hz"),
+    (("--rate", "plant=nan"), "--rate plant=nan: allowed a finite rate > 0 Hz"),
+    (("--rate", "plant=inf"), "--rate plant=inf: allowed a finite rate > 0 Hz"),
+    (("--rate", "plant"), "--rate 'plant': expected 'component=HZ'"),
+    (("--rate", "plant=fast"), "--rate 'plant=fast': expected 'component=HZ'"),
+    (("--rate", "plant=1", "--stop-time", "0.4004"), "--rate plant=1: the horizon of 1001 base steps is not a whole "
+     "number of its steps of 1 s"),
+    (("--rate", "plant=25000", "--record-rate", "3000"), "--record-rate 3000.0: not on the grid of 25000 Hz"),
+    (("--record-rate", "0"), "--record-rate 0.0: allowed a finite rate > 0 Hz on the grid of 2500 Hz"),
+])
+def test_bad_rates_are_one_message_before_the_run(tmp_path, capsys, args, needle):
+    out = tmp_path / "o"
+    code, err = cli(capsys, "run", "ch2-p2p-pid", "--backend", "core", "--out", str(out), *args)
+    assert code == 2 and needle in err, err
+    assert err.count("error:") == 1 and not out.exists(), "nothing ran"
+
+
+def test_bad_rates_in_a_scenario_file(tmp_path, capsys):
+    toml = tmp_path / "r.toml"
+    toml.write_text(f'system = "{SYSTEM}"\nstop_time = 1\n[rates]\nplant = "fast"\n')
+    code, err = cli(capsys, "run", str(toml), "--out", str(tmp_path / "o"))
+    assert code == 2 and "rates.plant = 'fast': allowed a finite rate > 0 Hz" in err
+    toml.write_text(f'system = "{SYSTEM}"\nstop_time = 1\n[rates]\nplant = 3000.0\n')
+    code, err = cli(capsys, "run", str(toml), "--out", str(tmp_path / "o"))
+    assert code == 2 and "3000 Hz is not an integer multiple or divisor of the base rate 2500 Hz" in err
+
+
+def test_bad_rate_through_the_python_api_before_the_run():
+    scen = api.load("ch2-p2p-pid").with_rate("plant", 3000.0)
+    with pytest.raises(api.ConfigurationError, match="not an integer multiple or divisor"):
+        api.simulate(scen, stop_time=0.1, backend="core")
