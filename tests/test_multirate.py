@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import subprocess
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -159,3 +160,46 @@ def test_the_amplifier_diverging_at_the_base_rate_is_named_not_the_plant(amp_fmu
     assert "--rate amp=25000" in failure["message"] and "then plant" in failure["message"]
     assert 0.1 < failure["time_s"] < 0.3
     assert (out / "results.csv").read_text().count("\n") > 100
+
+
+# -- export and libcosim (item 3) ------------------------------------------------------------------------
+
+def test_export_writes_the_grid_and_step_size_hints_and_reads_them_back(amp_fmu_dir, tmp_path):
+    """The exported archive's base step is the grid step (40 us); every component but the amplifier carries
+    osp:StepSizeHint = its step (+ half a nanosecond against libcosim's truncation); read back, the rates
+    are the same and the run is the same."""
+    from lxml import etree
+
+    from orchestrate import api, scenario
+    from orchestrate.export import step_hint
+
+    path = api.export_ssp("ch2-p2p-sdcarc-amp25k", tmp_path / "mr.ssp", stop_time=0.2, fmu_dir=amp_fmu_dir)
+    root = etree.fromstring(zipfile.ZipFile(path).read("SystemStructure.ssd"))
+    hints = {c.get("name"): c.find("ssd:Annotations/ssc:Annotation/osp:StepSizeHint", ssp.NS)
+             for c in root.iter(f"{{{ssp.NS['ssd']}}}Component")}
+    assert hints.pop("amp") is None
+    assert {n: float(h.get("value")) for n, h in hints.items()} == {n: step_hint(10, T / 10) for n in hints}
+    assert step_hint(10, T / 10) == 0.0004000005
+    system = ssp.read(path)
+    assert system.step_size == pytest.approx(T / 10)
+    back = scenario.load(path)
+    assert back.step_size == pytest.approx(T / 10)
+    assert back.rates == {n: pytest.approx(2500.0) for n in hints}
+    a = api.simulate("ch2-p2p-sdcarc-amp25k", stop_time=0.2, fmu_dir=amp_fmu_dir)
+    b = api.simulate(back, fmu_dir=amp_fmu_dir, record_rate=2500.0)
+    assert np.array_equal(a["plant.x"], b["plant.x"])
+
+
+@pytest.mark.slow
+def test_libcosim_steps_the_exported_multirate_system_as_our_jacobi_run(amp_fmu_dir):
+    """ch2-p2p-sdcarc-amp25k exported and run by OSP libcosim (amplifier at 25 kHz, the rest at 2.5 kHz):
+    plant.x equals our --scheme jacobi run within 1e-9 m, and so do the amplifier's and controller's outputs."""
+    pytest.importorskip("libcosimpy")
+    from orchestrate import api
+
+    ours = api.simulate("ch2-p2p-sdcarc-amp25k", stop_time=2.0, scheme="jacobi", fmu_dir=amp_fmu_dir)
+    theirs = api.simulate("ch2-p2p-sdcarc-amp25k", stop_time=2.0, engine="libcosim", fmu_dir=amp_fmu_dir)
+    assert len(ours.time) == len(theirs.time) == 5001
+    assert np.max(np.abs(ours["plant.x"] - theirs["plant.x"])) < 1e-9
+    for name in ("amp.y1", "controller.u"):
+        assert np.max(np.abs(ours[name] - theirs[name])) < 1e-9 * max(1.0, np.max(np.abs(ours[name])))
