@@ -12,7 +12,11 @@ One process, one run, the same FMU files for every row:
   numbers must equal ``loop``'s bit for bit, which is asserted;
 * ``libcosim``: the same system exported as an .ssp and run in OSP libcosim through
   ``orchestrate.libcosim.run_ssp`` when that engine and ``libcosimpy`` are available; otherwise the row
-  says why it is unavailable and bench.json holds null (never an estimate).
+  says why it is unavailable and bench.json holds null (never an estimate);
+* ``multirate``: the multi-rate example ``ch2-p2p-sdcarc-amp25k`` (the CoilAmp amplifier at 25 kHz, the
+  rest of the loop at 2.5 kHz) through our master, and ``all_25k``: the same system with every component
+  at 25 kHz. Both are reported per *base* step (0.4 ms of simulated time), over ``MULTIRATE_STOP`` s; they
+  need ``CoilAmp.fmu`` (``make amp``) and say so otherwise. They are not part of the targets.
 
 Every row reports the wall time of the stepping loop alone (instantiation, initialization and teardown
 excluded) as µs per step and the real-time factor (simulated time / wall time; > 1 is faster than real
@@ -43,6 +47,9 @@ FALLBACK_SCENARIO = "ch2-p2p-sdcarc"
 #: targets of the performance issue, checked (and reported) on the full run only
 TARGETS = {"loop_over_floor": ("<=", 1.5), "libcosim_over_loop": (">=", 5.0), "loop_over_core": (">=", 3.0),
            "p99_us": ("<", 400.0)}
+#: the multi-rate example of the multirate rows, and the simulated time they run [s]
+MULTIRATE_SCENARIO = "ch2-p2p-sdcarc-amp25k"
+MULTIRATE_STOP = 4.0
 
 
 def default_scenario() -> str:
@@ -295,6 +302,35 @@ def _libcosim_row(scen, cfg: RunConfig, workdir: Path) -> Row:
     return _timed(row, (walls[1] - walls[0]) * n / (n - n_short), n, cfg.step_size)
 
 
+def _multirate_rows(stop_time: float, fmu_dir: Path | None) -> list[Row]:
+    """The ``multirate`` and ``all_25k`` rows (module docstring), µs per base step; unavailable with the reason
+    when the example cannot run."""
+    scen = scenario_mod.load(MULTIRATE_SCENARIO)
+    base = scen.step_size
+    fast = {n: hz for n, hz in scen.rates.items()}
+    cases = [("multirate", f"{MULTIRATE_SCENARIO}: " + ", ".join(f"{n} at {hz:g} Hz" for n, hz in fast.items()) +
+              f", the rest at {1 / base:g} Hz (per {base * 1e3:g} ms base step)", scen, None),
+             ("all_25k", f"the same system with every component at {max(fast.values()):g} Hz (per "
+              f"{base * 1e3:g} ms)", replace(scen, rates={}), 1.0 / max(fast.values()))]
+    rows = []
+    for name, description, s, step in cases:
+        row = Row(name, description)
+        try:
+            prep = scenario_mod.prepare(s, scenario_mod.RunOptions(stop_time=stop_time, step_size=step,
+                                                                   fmu_dir=fmu_dir))
+            result = Master(prep.system, prep.run_config(stop_row=False), prep.parameters).run()
+        except ConfigurationError as e:
+            row.unavailable = f"{MULTIRATE_SCENARIO} cannot run here (make amp builds CoilAmp.fmu): {e}"
+            rows.append(row)
+            continue
+        if result.failure is not None:
+            raise BenchError(f"{name}: the run failed: {result.failure['message']}")
+        n_base = int(round(stop_time / base))
+        rows.append(_timed(row, result.loop_s, n_base, base))
+        row.cpu_us_per_step = 1e6 * result.loop_cpu_s / n_base
+    return rows
+
+
 def _first_difference(a: np.ndarray, b: np.ndarray, columns: list[str]) -> str:
     if a.shape != b.shape:
         return f"shapes {a.shape} and {b.shape}"
@@ -334,8 +370,11 @@ def run_bench(scenario: str | None = None, stop_time: float = 20.0, out: Path | 
             rows.append(_timed(Row("fmpy_plain", "the same loop through fmpy's FMU2Slave setReal/getReal/doStep"),
                                loop_s, cfg.n_steps, cfg.step_size))
             rows[-1].cpu_us_per_step = 1e6 * cpu_s / cfg.n_steps
+            rows += _multirate_rows(min(stop_time, MULTIRATE_STOP), fmu_dir)
             for row in rows:
-                if row.name not in best or row.us_per_step < best[row.name].us_per_step:
+                if row.name not in best or (row.us_per_step is not None and
+                                            (best[row.name].us_per_step is None or
+                                             row.us_per_step < best[row.name].us_per_step)):
                     best[row.name] = row
         loop, core = best["loop"].result, best["core"].result
         if not np.array_equal(loop.data, core.data, equal_nan=True):
@@ -365,7 +404,7 @@ def run_bench(scenario: str | None = None, stop_time: float = 20.0, out: Path | 
         v = checks[key]
         met = None if v is None else (v <= bound if op == "<=" else v >= bound if op == ">=" else v < bound)
         targets[key] = {"target": f"{op} {bound:g}", "value": v, "met": met}
-    order = ("floor", "loop", "fmpy_plain", "core", "libcosim")
+    order = ("floor", "loop", "fmpy_plain", "core", "libcosim", "multirate", "all_25k")
     report = {
         "scenario": name, "estimator_connected": estimator, "stop_time_s": stop_time,
         "step_size_s": scen.step_size, "steps": cfg.n_steps, "repeat": repeat,
@@ -375,6 +414,7 @@ def run_bench(scenario: str | None = None, stop_time: float = 20.0, out: Path | 
         "core_equals_loop": True, "fmpy_plain_equals_loop": plain_equal,
         "python": sys.version.split()[0], "machine": _machine(),
     }
+    report["multirate_stop_time_s"] = min(stop_time, MULTIRATE_STOP)
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)

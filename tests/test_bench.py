@@ -71,6 +71,10 @@ def test_bench_smoke_core_equals_loop(fmu_dir, tmp_path):
     if lib["us_per_step"] is None:  # never a made-up number
         assert lib["unavailable"] and report["ratios"]["libcosim_over_loop"] is None
         assert "unavailable: " in p.stdout
+    for name in ("multirate", "all_25k"):  # per base step; CoilAmp.fmu comes from `make amp`
+        row = report["rows"][name]
+        assert (row["us_per_step"] > 0 and row["steps"] == 500) if row["us_per_step"] is not None else \
+            "make amp" in row["unavailable"]
     assert set(report["ratios"]) == {"loop_over_floor", "libcosim_over_loop", "loop_over_core", "plain_over_loop"}
     r = report["ratios"]
     assert r["loop_over_floor"] == pytest.approx(report["rows"]["loop"]["us_per_step"] /

@@ -1,8 +1,10 @@
 """Finding the component whose outputs diverge, from the recorded rows.
 
 A component *diverges* when one of its outputs becomes non-finite, or grows in magnitude by more than
-``GROWTH`` times per step of that component for ``GROWTH_STEPS`` steps in a row (each value above
-``FLOOR``, so that the first steps of a run away from zero do not count). The master scans the rows
+``GROWTH`` times per step of that component for ``GROWTH_STEPS`` steps in a row, ending above ``FLOOR``
+and above ``GROWTH`` times the largest magnitude that output had before the growth began. The last
+condition keeps a signal that passes near zero and comes back (an acceleration at a stick-slip
+transition grows tenfold per step for three steps back to values it had before) from counting. The master scans the rows
 while they are recorded, every ``SCAN_ROWS`` rows (numpy on a block of rows: nothing is added to the
 per-step calls), and stops the run at the first divergence; after any other failure it scans the rows so
 far and the exchange row of the failing instant, so that a component refusing a non-finite input names
@@ -63,9 +65,14 @@ class Watch:
             self.comps.append((name, b.outputs, slice(b.offset, b.offset + len(b.outputs)), stride))
         #: rows of context a scan needs before the rows it looks at
         self.context = GROWTH_STEPS * max((s for *_, s in self.comps), default=1)
+        #: component -> the largest magnitude of each output in the rows before the next scan's block
+        self.peak = {name: np.zeros(cols.stop - cols.start) for name, _, cols, _ in self.comps}
 
-    def scan(self, rows: np.ndarray, first: int) -> Divergence | None:
-        """The earliest divergence in ``rows`` (the record's rows ``first``, ``first + 1``, ...), or None."""
+    def scan(self, rows: np.ndarray, first: int, peak: dict | None = None) -> Divergence | None:
+        """The earliest divergence in ``rows`` (the record's rows ``first``, ``first + 1``, ...), or None.
+
+        ``peak``: each output's largest magnitude before ``rows`` (updated with every row but the last
+        ``context``, which the next block starts with); None: none known."""
         best = None
         for name, outputs, cols, stride in self.comps:
             block = rows[:, cols]
@@ -74,15 +81,24 @@ class Watch:
                 i, j = np.argwhere(~finite)[0]
                 best = _earlier(best, Divergence(name, outputs[j], first + i, self._t(first + i), "non-finite",
                                                  float(block[i, j])))
+            before = peak[name] if peak is not None else np.zeros(block.shape[1])
+            if peak is not None and len(block) > self.context:
+                with np.errstate(invalid="ignore"):
+                    done = np.abs(block[:len(block) - self.context])
+                    peak[name] = np.fmax(before, np.nanmax(np.where(np.isfinite(done), done, 0.0), axis=0))
             phase = (-first) % stride
             mag = np.abs(block[phase::stride])
             if len(mag) <= GROWTH_STEPS:
                 continue
             with np.errstate(invalid="ignore"):
                 grows = (mag[1:] > GROWTH * mag[:-1]) & (mag[1:] > FLOOR)
-            run = np.ones((len(grows) - GROWTH_STEPS + 1, grows.shape[1]), dtype=bool)
+                prior = np.fmax(before, np.fmax.accumulate(mag, axis=0))  # largest magnitude up to each row
+            m = len(grows) - GROWTH_STEPS + 1
+            run = np.ones((m, grows.shape[1]), dtype=bool)
             for d in range(GROWTH_STEPS):
-                run &= grows[d:len(grows) - GROWTH_STEPS + 1 + d]
+                run &= grows[d:m + d]
+            with np.errstate(invalid="ignore"):
+                run &= mag[GROWTH_STEPS:] > GROWTH * prior[:m]  # beyond anything before the growth began
             if run.any():
                 i, j = np.argwhere(run)[0]
                 row = first + phase + (i + GROWTH_STEPS) * stride
@@ -114,7 +130,7 @@ class Watch:
 
     def check(self, rows: np.ndarray, first: int) -> None:
         """Raise :class:`DivergenceError` at the first divergence in ``rows`` (record rows ``first`` on)."""
-        d = self.scan(rows, first)
+        d = self.scan(rows, first, self.peak)
         if d is not None:
             raise DivergenceError(self.failure(d, []))
 
