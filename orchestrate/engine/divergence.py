@@ -55,54 +55,58 @@ class Watch:
         self.t0, self.dt = plan.start_time, plan.record_step
         self.base_step = plan.step_size * plan.base_every
         self.rates = {n: 1.0 / (plan.step_size * plan.factor(n)) for n in plan.order}
-        self.comps = []
+        by_stride: dict[int, list] = {}
         for name, b in plan.bindings.items():
-            if not b.outputs:
-                continue
             f, r = plan.factor(name), plan.record_every
             # one value per step of the component: rows of a slower one repeat its held outputs
             stride = f // r if f > r and f % r == 0 else 1
-            self.comps.append((name, b.outputs, slice(b.offset, b.offset + len(b.outputs)), stride))
+            for j, out in enumerate(b.outputs):
+                by_stride.setdefault(stride, []).append((b.offset + j, name, out))
+        #: (stride, columns, (component, output) of each column): the columns scanned together
+        self.groups = [(stride, np.array([c for c, _, _ in cols]), [(n, o) for _, n, o in cols])
+                       for stride, cols in sorted(by_stride.items())]
         #: rows of context a scan needs before the rows it looks at
-        self.context = GROWTH_STEPS * max((s for *_, s in self.comps), default=1)
-        #: component -> the largest magnitude of each output in the rows before the next scan's block
-        self.peak = {name: np.zeros(cols.stop - cols.start) for name, _, cols, _ in self.comps}
+        self.context = GROWTH_STEPS * max((g[0] for g in self.groups), default=1)
+        #: the largest magnitude of each scanned column in the rows before the next scan's block
+        self.peak = [np.zeros(len(cols)) for _, cols, _ in self.groups]
 
-    def scan(self, rows: np.ndarray, first: int, peak: dict | None = None) -> Divergence | None:
+    def scan(self, rows: np.ndarray, first: int, peak: list | None = None) -> Divergence | None:
         """The earliest divergence in ``rows`` (the record's rows ``first``, ``first + 1``, ...), or None.
 
-        ``peak``: each output's largest magnitude before ``rows`` (updated with every row but the last
+        ``peak``: each column's largest magnitude before ``rows`` (updated with every row but the last
         ``context``, which the next block starts with); None: none known."""
         best = None
-        for name, outputs, cols, stride in self.comps:
+        for g, (stride, cols, names) in enumerate(self.groups):
             block = rows[:, cols]
             finite = np.isfinite(block)
             if not finite.all():
                 i, j = np.argwhere(~finite)[0]
-                best = _earlier(best, Divergence(name, outputs[j], first + i, self._t(first + i), "non-finite",
+                best = _earlier(best, Divergence(*names[j], first + i, self._t(first + i), "non-finite",
                                                  float(block[i, j])))
-            before = peak[name] if peak is not None else np.zeros(block.shape[1])
+            mag = np.abs(block)
+            before = peak[g] if peak is not None else np.zeros(len(cols))
             if peak is not None and len(block) > self.context:
-                with np.errstate(invalid="ignore"):
-                    done = np.abs(block[:len(block) - self.context])
-                    peak[name] = np.fmax(before, np.nanmax(np.where(np.isfinite(done), done, 0.0), axis=0))
+                done = mag[:len(block) - self.context]
+                peak[g] = np.fmax(before, np.where(finite[:len(done)], done, 0.0).max(axis=0))
             phase = (-first) % stride
-            mag = np.abs(block[phase::stride])
+            mag = mag[phase::stride]
             if len(mag) <= GROWTH_STEPS:
                 continue
             with np.errstate(invalid="ignore"):
                 grows = (mag[1:] > GROWTH * mag[:-1]) & (mag[1:] > FLOOR)
-                prior = np.fmax(before, np.fmax.accumulate(mag, axis=0))  # largest magnitude up to each row
             m = len(grows) - GROWTH_STEPS + 1
-            run = np.ones((m, grows.shape[1]), dtype=bool)
-            for d in range(GROWTH_STEPS):
+            run = grows[:m].copy()
+            for d in range(1, GROWTH_STEPS):
                 run &= grows[d:m + d]
+            if not run.any():
+                continue
             with np.errstate(invalid="ignore"):
+                prior = np.fmax(before, np.fmax.accumulate(mag, axis=0))  # largest magnitude up to each row
                 run &= mag[GROWTH_STEPS:] > GROWTH * prior[:m]  # beyond anything before the growth began
             if run.any():
                 i, j = np.argwhere(run)[0]
                 row = first + phase + (i + GROWTH_STEPS) * stride
-                best = _earlier(best, Divergence(name, outputs[j], row, self._t(row), "growth",
+                best = _earlier(best, Divergence(*names[j], row, self._t(row), "growth",
                                                  float(block[row - first, j])))
         return best
 

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from orchestrate.engine.components import Component, FmiLogger, make_component
-from orchestrate.engine.divergence import DivergenceError, Watch
+from orchestrate.engine.divergence import SCAN_ROWS, DivergenceError, Watch
 from orchestrate.engine.interrupt import Interrupted, run_scope
 from orchestrate.engine.plan import Plan, build_plan
 from orchestrate.engine.recorder import Recorder
@@ -104,7 +104,7 @@ class Master:
                 cur = _join(plan, comps, at)
                 watch = Watch(plan)
                 recorder = Recorder(cur, plan.n_records + cfg.stop_row, cfg.window_steps, cfg.on_window,
-                                    watch=watch.check, context=watch.context)
+                                    watch=watch.check, watch_every=SCAN_ROWS, context=watch.context)
                 stamps = np.empty(plan.n_steps) if cfg.record_step_times else None
                 at.phase = "fmi2DoStep"
                 loop = _loop_multirate if plan.multirate else _loop
