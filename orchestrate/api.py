@@ -223,9 +223,10 @@ def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None,
     """Run ``scenario`` (a :class:`Scenario`, or a name or path for :func:`load`).
 
     ``options`` and/or keyword arguments set the :class:`RunOptions` fields (``stop_time``, ``step_size``,
-    ``scheme``, ``backend``, ``engine``, ``record_all``, ``fmu_dir``, ``out``, ``plot``). Raises
-    :class:`ConfigurationError` before anything runs, or :class:`SimulationError` (with ``.result``) when
-    a component fails during the run.
+    ``scheme``, ``backend``, ``engine``, ``record_all``, ``fmu_dir``, ``out``, ``plot``, ``record_rate``).
+    Components stepping at their own rates are the scenario's (``scenario.with_rate("amp", 25000.0)``).
+    Raises :class:`ConfigurationError` before anything runs, or :class:`SimulationError` (with
+    ``.result``) when a component fails or diverges during the run.
     """
     scen = scenario if isinstance(scenario, Scenario) else load(scenario)
     opts = _options(options, kw)

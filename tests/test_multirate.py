@@ -203,3 +203,24 @@ def test_libcosim_steps_the_exported_multirate_system_as_our_jacobi_run(amp_fmu_
     assert np.max(np.abs(ours["plant.x"] - theirs["plant.x"])) < 1e-9
     for name in ("amp.y1", "controller.u"):
         assert np.max(np.abs(ours[name] - theirs[name])) < 1e-9 * max(1.0, np.max(np.abs(ours[name])))
+
+
+def test_record_rate_changes_the_rows_not_the_indices(amp_fmu_dir, tmp_path):
+    """--record-rate 25000 writes every 40 us row; the indices stay at the controller's sampling instants
+    (the same numbers as with rows at the base rate)."""
+    from orchestrate.cli import main
+
+    base, fine = tmp_path / "base", tmp_path / "fine"
+    args = ["run", "ch2-p2p-sdcarc-amp25k", "--stop-time", "0.4", "--fmu-dir", str(amp_fmu_dir)]
+    assert main(args + ["--out", str(base)]) == 0
+    assert main(args + ["--out", str(fine), "--record-rate", "25000"]) == 0
+    rows_base = np.loadtxt(base / "results.csv", delimiter=",", skiprows=1)
+    rows_fine = np.loadtxt(fine / "results.csv", delimiter=",", skiprows=1)
+    assert len(rows_base) == 1001 and len(rows_fine) == 10001
+    np.testing.assert_allclose(np.diff(rows_fine[:, 0]), T / 10, rtol=1e-9)
+    assert np.array_equal(rows_fine[::10], rows_base)
+    import json
+
+    m_base, m_fine = (json.loads((d / "metrics.json").read_text()) for d in (base, fine))
+    for key in ("eM_um", "eF_um", "L2e_um", "L2u_V", "Cu"):
+        assert m_fine[key] == m_base[key], key
