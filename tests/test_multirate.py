@@ -19,6 +19,7 @@ import pytest
 
 from orchestrate import ssp
 from orchestrate.engine import ConfigurationError, Master, RunConfig, Signal
+from orchestrate.engine.divergence import SCAN_ROWS
 
 pytestmark = pytest.mark.fmu
 
@@ -132,14 +133,14 @@ def test_a_component_growing_tenfold_per_step_stops_the_run(loop_fmus, tmp_path)
     subprocess.run([str(QFMU / "qfmu"), "ss", "-A", "[[100000.0]]", "-B", "[[1.0]]", "-C", "[[1.0]]", "-D", "[[0.0]]",
                     "-o", "Unstable.fmu"], check=True, capture_output=True, text=True, cwd=tmp_path)
     system = ssp.SystemStructure("one", [ssp.Component("fast", str(tmp_path / "Unstable.fmu"))], [])
-    cfg = RunConfig(stop_time=0.4, step_size=T, signals=(Signal("fast.u1", (0.0,), (1.0,)),))
+    cfg = RunConfig(stop_time=2.0, step_size=T, signals=(Signal("fast.u1", (0.0,), (1.0,)),))
     res = Master(system, cfg).run()
     f = res.failure
     assert f is not None and f["component"] == "fast" and f["divergence"]["kind"] == "growth"
     x = res["fast.y1"]
     assert f["time_s"] == pytest.approx(3 * T) and x[3] > 10 * x[2] > 100 * x[1] > 0
     assert "--rate fast=25000" in f["message"] and "base rate 2500 Hz" in f["message"]
-    assert 3 < res.steps <= 3 + 256, "stopped at the next scan, the rows until then kept"
+    assert 3 < res.steps <= 3 + SCAN_ROWS < 5000, "stopped at the next scan, the rows until then kept"
 
 
 def test_the_amplifier_diverging_at_the_base_rate_is_named_not_the_plant(amp_fmu_dir, tmp_path):

@@ -25,7 +25,7 @@ __all__ = ["Divergence", "DivergenceError", "Watch", "GROWTH", "GROWTH_STEPS", "
 GROWTH = 10.0
 GROWTH_STEPS = 3
 FLOOR = 1e-6
-SCAN_ROWS = 256
+SCAN_ROWS = 1024
 
 
 @dataclass(frozen=True)
@@ -74,40 +74,42 @@ class Watch:
         """The earliest divergence in ``rows`` (the record's rows ``first``, ``first + 1``, ...), or None.
 
         ``peak``: each column's largest magnitude before ``rows`` (updated with every row but the last
-        ``context``, which the next block starts with); None: none known."""
+        ``context``, which the next block starts with); None: none known. Every test is first made on
+        the whole block at once (the common case: nothing found); the columns are looked at one by one
+        only when something is."""
         best = None
-        for g, (stride, cols, names) in enumerate(self.groups):
-            block = rows[:, cols]
-            finite = np.isfinite(block)
-            if not finite.all():
-                i, j = np.argwhere(~finite)[0]
-                best = _earlier(best, Divergence(*names[j], first + i, self._t(first + i), "non-finite",
-                                                 float(block[i, j])))
-            mag = np.abs(block)
-            before = peak[g] if peak is not None else np.zeros(len(cols))
-            if peak is not None and len(block) > self.context:
-                done = mag[:len(block) - self.context]
-                peak[g] = np.fmax(before, np.where(finite[:len(done)], done, 0.0).max(axis=0))
-            phase = (-first) % stride
-            mag = mag[phase::stride]
-            if len(mag) <= GROWTH_STEPS:
-                continue
-            with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore", over="ignore"):
+            mag_all = np.abs(rows)
+            finite_cols = np.isfinite(mag_all).all(axis=0)
+            for g, (stride, cols, names) in enumerate(self.groups):
+                before = peak[g] if peak is not None else np.zeros(len(cols))
+                if not finite_cols[cols].all():
+                    block = rows[:, cols]
+                    i, j = np.argwhere(~np.isfinite(block))[0]
+                    best = _earlier(best, Divergence(*names[j], first + i, self._t(first + i), "non-finite",
+                                                     float(block[i, j])))
+                if peak is not None and len(rows) > self.context:
+                    done = np.fmax.reduce(mag_all[:len(rows) - self.context], axis=0)[cols]
+                    peak[g] = np.fmax(before, np.where(np.isfinite(done), done, 0.0))
+                phase = (-first) % stride
+                mag = mag_all[phase::stride]
+                if len(mag) <= GROWTH_STEPS:
+                    continue
                 grows = (mag[1:] > GROWTH * mag[:-1]) & (mag[1:] > FLOOR)
-            m = len(grows) - GROWTH_STEPS + 1
-            run = grows[:m].copy()
-            for d in range(1, GROWTH_STEPS):
-                run &= grows[d:m + d]
-            if not run.any():
-                continue
-            with np.errstate(invalid="ignore"):
+                m = len(grows) - GROWTH_STEPS + 1
+                run = grows[:m].copy()
+                for d in range(1, GROWTH_STEPS):
+                    run &= grows[d:m + d]
+                if not run.any(axis=0)[cols].any():
+                    continue
+                mag, run = mag[:, cols], run[:, cols]
                 prior = np.fmax(before, np.fmax.accumulate(mag, axis=0))  # largest magnitude up to each row
                 run &= mag[GROWTH_STEPS:] > GROWTH * prior[:m]  # beyond anything before the growth began
-            if run.any():
-                i, j = np.argwhere(run)[0]
-                row = first + phase + (i + GROWTH_STEPS) * stride
-                best = _earlier(best, Divergence(*names[j], row, self._t(row), "growth",
-                                                 float(block[row - first, j])))
+                if run.any():
+                    i, j = np.argwhere(run)[0]
+                    row = first + phase + (i + GROWTH_STEPS) * stride
+                    best = _earlier(best, Divergence(*names[j], row, self._t(row), "growth",
+                                                     float(rows[row - first, cols[j]])))
         return best
 
     def _t(self, row: int) -> float:

@@ -24,7 +24,7 @@ class Recorder:
     """At most ``n_rows`` copies of the exchange row ``cur``; the loop records row k by ``rows[k - base] = cur``."""
 
     def __init__(self, cur: ctypes.Array, n_rows: int, window_steps: int = 0, on_window: WindowSink | None = None,
-                 watch: Callable[[np.ndarray, int], None] | None = None, watch_every: int = 256, context: int = 0):
+                 watch: Callable[[np.ndarray, int], None] | None = None, watch_every: int = 1024, context: int = 0):
         if (window_steps > 0) != (on_window is not None):
             raise ValueError(f"window_steps = {window_steps!r} and on_window go together (streaming)")
         self.window_steps, self.on_window = window_steps, on_window
