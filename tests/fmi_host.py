@@ -10,9 +10,10 @@ Request: ``{"fmu": "Plant", "logging": true, "calls": [[name, *args], ...]}``. C
 ``set NAME VALUE`` (type from the model description), ``get NAME``, ``setvr KIND VR VALUE``,
 ``getvr KIND VR``, ``setup T0``, ``enter``, ``exit``, ``init`` (setup 0, enter, exit), ``step T H``,
 ``terminate``, ``reset``, ``debuglog ON``, ``getstate SLOT``, ``setstate SLOT``, ``freestate SLOT``,
-``serialize SLOT`` (bytes kept in the slot ``SLOT.bytes``), ``deserialize SLOT SRC`` (SRC: a slot name
-holding bytes, or a hex string), ``drive T0 H N SEED`` (N steps t_k = k H from T0; every input set before
-each step to a deterministic function of (k, SEED); returns every output after every step),
+``serialize SLOT`` (bytes kept in the slot ``SLOT.bytes``), ``hex SLOT`` (the bytes in a slot, as hex),
+``deserialize SLOT SRC`` (SRC: a slot name holding bytes, or a hex string), ``drive T0 H N SEED`` (N
+steps t_k = k H from T0; every input set before each step to a deterministic function of (k, SEED);
+returns every output after every step),
 ``gc`` (force a garbage collection in the host), ``refs`` (reference counts of the live adapter
 instances, their classes, log queues and module dicts: a debugging aid for pythonfmu's refcount bugs).
 
@@ -147,6 +148,8 @@ def _call(s, name, args, variables, slots, inputs, outputs):
         data = s.serializeFMUstate(slots[args[0]])
         slots[args[0] + ".bytes"] = bytes(data)
         return len(data)
+    elif name == "hex":
+        return slots[args[0]].hex()
     elif name == "deserialize":
         src = slots[args[1]] if args[1] in slots else bytes.fromhex(args[1])
         slots[args[0]] = s.deSerializeFMUstate(src)

@@ -5,8 +5,12 @@ Every FMU of ``fmus.registry.FMUS`` is covered. The FMI calls run in a separate 
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import pickle
+import random
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -15,6 +19,7 @@ import pytest
 from fmpy import read_model_description
 
 from fmi_host import Host
+from fmus.fmi import state
 from fmus.registry import FMUS
 from orchestrate import engine as master_mod
 from orchestrate import scenario, ssp
@@ -282,17 +287,102 @@ def test_damaged_or_foreign_state_is_refused_by_set_state(host):
     assert "not a serialized state of FMU 'Trajectory' (bad header)" in messages(r[4], ERROR)[0]
 
 
-def test_state_unpickler_refuses_foreign_globals():
-    import pickle
+def _sealed(body: bytes) -> bytes:
+    return body + hashlib.sha256(body).digest()
 
-    from fmus.fmi.slave import BlockSlave
-    from fmus.fmi.state import STATE_MAGIC
 
-    class Probe(BlockSlave):
-        pass
+def _header(model: str, core: str, count: int) -> bytes:
+    def text(s):
+        return struct.pack("<H", len(s)) + s.encode()
+    return state.MAGIC + struct.pack("<H", state.FORMAT_VERSION) + text(model) + text(core) + struct.pack("<I", count)
 
-    evil = STATE_MAGIC + b"Probe\n" + pickle.dumps({"x": print})
-    assert "builtins.print" in Probe._fmu_state_from_bytes(evil)["invalid"]
+
+def legacy_exploit(model: str, marker: Path) -> bytes:
+    """The blob of issue 15 item 1: format 1's header, then a pickle whose STACK_GLOBAL names a module of
+    the package and the dotted ``os.system``, called with a shell command that creates ``marker``."""
+    cmd = f"touch {marker}".encode()
+    body = (b"\x80\x04" + b"\x8c\x0bfmus.native" + b"\x8c\x09os.system" + b"\x93"
+            + b"\x8c" + bytes([len(cmd)]) + cmd + b"\x85" + b"R" + b".")
+    return b"SARC-FMU-STATE/1\n" + model.encode() + b"\n" + body
+
+
+def hostile_states(name: str, blob: bytes, foreign: bytes, marker: Path) -> list[tuple[str, bytes, str]]:
+    """(case, bytes, fragment of the refusal) for every kind of crafted state, from a valid ``blob``."""
+    core = FMUS[name].core_class().__name__
+    fields = state.decode(blob, name, core)
+    some_real = next(k for k, v in fields.items() if k.startswith("core.") and type(v) is float)
+    pos = len(blob) // 2
+    flipped = blob[:pos] + bytes([blob[pos] ^ 0x10]) + blob[pos + 1:]
+    head = _header(name, core, 1)
+    rng = random.Random(15)
+
+    def edited(changes):
+        out = {k: v for k, v in {**fields, **changes}.items() if v is not _DROP}
+        return state.encode(name, core, out)
+
+    return [
+        ("old pickle exploit", legacy_exploit(name, marker), "format 1 (a pickle), which this FMU no longer reads"),
+        ("bare pickle", pickle.dumps({"t_next": 0.0}), "(bad header)"),
+        ("random bytes", rng.randbytes(len(blob)), "(bad header)"),
+        ("random bytes after the magic", state.MAGIC + rng.randbytes(len(blob)), "SHA-256 checksum mismatch"),
+        ("a flipped bit", flipped, "SHA-256 checksum mismatch"),
+        ("truncated", blob[:-1], "SHA-256 checksum mismatch"),
+        ("half of it", blob[:len(blob) // 2], "SHA-256 checksum mismatch"),
+        ("t_next = NaN", edited({"fmu.t_next": math.nan}), "field 'fmu.t_next' = nan s: allowed a finite number"),
+        ("t_next a string", edited({"fmu.t_next": "0.1"}), "field 'fmu.t_next' is a str: allowed a float"),
+        ("a core value a string", edited({some_real: "abc"}),
+         f"field '{some_real[5:]}': str 'abc': allowed a float64"),
+        ("an unknown phase", edited({"fmu.phase": "stepping; rm -rf /"}), "field 'fmu.phase' = "),
+        ("a name of a callable", edited({"core.__class__": "os.system"}), "field '__class__': not a field"),
+        ("a field missing", edited({some_real: _DROP}), f"field '{some_real[5:]}': missing"),
+        ("4294967295 fields", _sealed(_header(name, core, 2**32 - 1)), "more than the limit of 4096"),
+        ("a 65535 x 65535 array", _sealed(head + b"\x06\x00core.x" + b"\x06\x02" + struct.pack("<2I", 65535, 65535)),
+         "has 4294836225 items, more than the limit of 65536"),
+        ("a 4 GiB string", _sealed(head + b"\x0b\x00fmu.failure" + b"\x04" + struct.pack("<I", 2**32 - 1)),
+         "declares 4294967295 bytes, more than the limit"),
+        ("another format version", _sealed(state.MAGIC + struct.pack("<H", 1) + blob[len(state.MAGIC) + 2:-32]),
+         "format version 1"),
+        ("another model's state", foreign, f"not {name!r}"),
+    ]
+
+
+_DROP = object()
+
+
+@pytest.mark.parametrize("name", list(FMUS))
+def test_crafted_states_are_refused_and_change_nothing(host, name, tmp_path):
+    """Every crafted state is refused by fmi2SetFMUstate with its reason, and the instance then steps
+    exactly as one that never saw them (the set is all or nothing)."""
+    n1, n2 = 30, 40
+    other = "Trajectory" if name != "Trajectory" else "Plant"
+    take = [["init"], ["drive", 0.0, H, n1, 3], ["getstate", "s"], ["serialize", "s"], ["hex", "s.bytes"]]
+    blob = bytes.fromhex(host.run(name, rich_calls(name) + take)[-1]["value"])
+    foreign = bytes.fromhex(host.run(other, take)[-1]["value"])
+    marker = tmp_path / "exploited"
+    cases = hostile_states(name, blob, foreign, marker)
+    attempts = [call for i, (_, data, _) in enumerate(cases)
+                for call in (["deserialize", f"v{i}", data.hex()], ["setstate", f"v{i}"])]
+    r = host.run(name, rich_calls(name) + [["init"], ["drive", 0.0, H, n1, 3]] + attempts
+                 + [["drive", n1 * H, H, n2, 3]])
+    clean = host.run(name, rich_calls(name) + [["init"], ["drive", 0.0, H, n1, 3], ["drive", n1 * H, H, n2, 3]])
+    sets = [x for x in r if x["call"][0] == "setstate"]
+    for (case, _, needle), x in zip(cases, sets):
+        assert x["status"] == FATAL, case
+        errs = messages(x, ERROR)
+        assert errs and "fmi2SetFMUstate: " in errs[0] and needle in errs[0], (case, errs)
+    assert all(x["status"] == OK for x in r if x["call"][0] == "deserialize")  # refused when used, see docs
+    assert r[-1]["status"] == OK and r[-1]["value"] == clean[-1]["value"]
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("name", list(FMUS))
+def test_a_step_that_does_not_advance_time_is_refused(host, name):
+    # 1e300 + 4e-4 == 1e300: accepted, the step would leave time where it is
+    r = host.run(name, [["setup", 1e300], ["enter"], ["exit"], ["step", 1e300, H], ["step", 1e300, H]])
+    assert [x["status"] for x in r] == [OK, OK, OK, DISCARD, DISCARD]
+    msg = messages(r[3], ERROR)[0]
+    assert ("doStep at t = 1e+300 s refused: currentCommunicationPoint = 1e+300 s plus communicationStepSize = "
+            "0.0004 s is 1e+300 s again") in msg and "allowed a step that advances time" in msg
 
 
 # -- 4. master faults ----------------------------------------------------------------------------------

@@ -21,12 +21,13 @@ both give the same numbers.
 """
 from __future__ import annotations
 
-import copy
 import math
 from collections import namedtuple
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
+
+from fmus.common import state
 
 __all__ = ["Block", "Family", "Param", "ParameterError", "Port", "bounded", "box", "check_families",
            "check_params"]
@@ -224,6 +225,10 @@ def check_params(specs: tuple[Param, ...], values: dict[str, Any], owner: str) -
     return out
 
 
+#: the kind of every port's value in the state
+_PORT = state.Real(finite=False)
+
+
 class Block:
     """Base class of every core component (see the module docstring)."""
 
@@ -234,6 +239,8 @@ class Block:
     #: whether the block accepts a communication step that changes during a run (FMI
     #: canHandleVariableCommunicationStepSize); the estimator's discretized filters do not
     VARIABLE_STEP: ClassVar[bool] = True
+    #: the attributes that evolve during a run besides the ports, and their kinds (fmus.common.state)
+    STATE: ClassVar[Mapping[str, state.Kind]] = {}
     _config_types: ClassVar[dict] = {}
 
     def __init__(self, **params: Any):
@@ -264,12 +271,28 @@ class Block:
         other quantities from it at ``initialize`` override this."""
         self.cfg = self.cfg._replace(**{name.replace(".", "__"): value})
 
-    # Full internal state, for FMU get/set state and deterministic reruns.
-    def get_state(self) -> dict:
-        return copy.deepcopy({k: v for k, v in self.__dict__.items() if k != "cfg"})
+    # -- internal state (fmus.common.state), for FMU get/set state and deterministic reruns ------------
+    def state_fields(self, initialized: bool = True) -> dict[str, state.Kind]:
+        """The declared state: the ports (any float64: a host may set NaN, which the step refuses), then,
+        once initialized, the class's ``STATE``. Everything else is derived from the parameters."""
+        cls = type(self)
+        ports = {p.name: _PORT for p in cls.INPUTS + cls.OUTPUTS}
+        return {**ports, **cls.STATE} if initialized else ports
 
-    def set_state(self, state: dict) -> None:
-        self.__dict__.update(copy.deepcopy(state))
+    def get_state(self, initialized: bool = True) -> dict[str, Any]:
+        """The state as plain values ``{path: value}`` (see :func:`fmus.common.state.read`)."""
+        return state.read(self, declared=self.state_fields(initialized))
+
+    def prepare_state(self, values: Mapping[str, Any]) -> None:
+        """Build, before :meth:`set_state` writes ``values``, what the state has and a fresh initialize
+        does not (e.g. objects first made at the first step). Override as needed; raise StateError."""
+
+    def set_state(self, values: Mapping[str, Any], initialized: bool = True, finite: bool = True) -> None:
+        """Write a state given by :meth:`get_state` onto this core, built and (if ``initialized``)
+        initialized with the same parameters; every value checked (``StateError``). May stop half-way:
+        write to a fresh core and keep it only when this returns."""
+        self.prepare_state(values)
+        state.write(self, values, finite=finite, declared=self.state_fields(initialized))
 
     @classmethod
     def param(cls, name: str) -> Param:

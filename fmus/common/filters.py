@@ -22,6 +22,8 @@ try:
 except ImportError:  # a host Python without Cython runs the source with no-op declarations
     from fmus import cython_shim as cython
 
+from fmus.common.state import Real
+
 
 @cython.cclass
 class LowPass2:
@@ -39,6 +41,8 @@ class LowPass2:
     _a22 = cython.declare(cython.double, visibility="public")
     _b1 = cython.declare(cython.double, visibility="public")
     _b2 = cython.declare(cython.double, visibility="public")
+    #: the outputs and the previous input; the coefficients follow from omega, zeta and h
+    STATE = {"y": Real(), "dy": Real(), "_x": Real()}
 
     def __init__(self, omega: float, zeta: float, h: float):
         if not (omega > 0.0 and math.isfinite(omega)):
@@ -92,6 +96,7 @@ class HighPass1:
     _x = cython.declare(cython.double, visibility="public")
     _a = cython.declare(cython.double, visibility="public")
     _b = cython.declare(cython.double, visibility="public")
+    STATE = {"y": Real(), "_x": Real()}
 
     def __init__(self, tau: float, h: float):
         if not (tau > 0.0 and math.isfinite(tau)):

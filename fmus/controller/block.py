@@ -18,6 +18,7 @@ from collections.abc import Iterable
 from types import SimpleNamespace
 
 from fmus.common.block import Block, Param, ParameterError, Port, check_families
+from fmus.common.state import Nested, Real
 from fmus.controller.laws import LAWS, Law
 
 __all__ = ["COMMON", "Controller"]
@@ -75,6 +76,8 @@ class Controller(Block):
         Port("stage", "", "adaptation stage (sarc_um: 1 before, 2 after m_star)"),
     )
     FEEDTHROUGH = True
+    #: the law's own state, and the previous sample of the backward difference (none before the first)
+    STATE = {"law": Nested(), "_x_prev": Real(optional=True)}
 
     def validate(self, p: dict) -> None:
         law = LAWS[p["law"]]

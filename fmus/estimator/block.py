@@ -49,6 +49,7 @@ from __future__ import annotations
 import math
 
 from fmus.common.block import Block, Param, ParameterError, Port, bounded, box
+from fmus.common.state import Nested, Real, StateError, Vector
 from fmus.estimator.methods.batch_mass import BatchMass
 from fmus.estimator.methods.diarc import DirectConstant
 from fmus.estimator.methods.gradient import Gradient
@@ -173,6 +174,12 @@ class Estimator(Block):
     )
     FEEDTHROUGH = False
     VARIABLE_STEP = False  # the Tustin filters are discretized once, at the first step
+    # the method's state (``_theta`` is the method's own list, not a field of its own), the regressor
+    # scratch, the filters and the batch sums (made at the first step, with h) and the last moving time
+    # (-inf before any)
+    STATE = {"_rls": Nested(optional=True), "_grad": Nested(optional=True), "_dl": Nested(optional=True),
+             "_phi": Vector(), "_h": Real(optional=True), "_regressors": Nested(optional=True),
+             "_batch": Nested(optional=True), "_t_moving": Real(finite=False)}
 
     def validate(self, p: dict) -> None:
         if p["method"] == "gradient" and p["gradient_source"] == "tracking" and p["form"] != "vartheta":
@@ -220,6 +227,18 @@ class Estimator(Block):
         self.m_star_running = 0.0
         self.t_m_star = 0.0
         self.P_trace = self._rls.trace() if self._rls else 0.0
+
+    def prepare_state(self, values) -> None:
+        """A state saved after the first step has the filters and batch sums made then, with its h."""
+        h = values.get("_h")
+        if h is None:
+            return
+        if type(h) is not float or not 0.0 < h < math.inf:
+            raise StateError("_h", f"{h!r}: allowed none or a finite step > 0 s")
+        try:
+            self._start(h)
+        except ValueError as err:
+            raise StateError("_h", f"{h!r}: {err}") from None
 
     def _start(self, h: float) -> None:
         c = self.cfg

@@ -14,12 +14,16 @@ from __future__ import annotations
 
 from fmus.common.filters import LowPass2
 from fmus.common.friction import smooth_sign
+from fmus.common.state import Nested, Real
 
 __all__ = ["FilteredRegressors"]
 
 
 class FilteredRegressors:
     """The H_f1-filtered regressors of a sampled record, one sample per :meth:`step`."""
+
+    #: the four filters and the previous sample and command (none before the first sample)
+    STATE = {"_filters": Nested(), "_x_prev": Real(optional=True), "_u_prev": Real()}
 
     def __init__(self, omega_f: float, zeta_f: float, h: float):
         #: H_f1 of x2m, S_f(x2m), 1 and u(k-1), discretized once at the period ``h``

@@ -1,7 +1,6 @@
 """``BlockSlave``: the FMI calls of pythonfmu's ``Fmi2Slave`` mapped onto a core block (see :mod:`fmus.fmi`)."""
 from __future__ import annotations
 
-import copy
 import math
 import operator
 from typing import ClassVar
@@ -23,8 +22,6 @@ __all__ = ["BlockSlave"]
 _CACHED_REQUESTS = 64
 #: the phases where the cached fmi2SetReal path may write the core (looked up once per phase change)
 _SETTABLE = phases.RULES["fmi2SetReal"].allowed
-#: labels of the phases after initialization, as serialized states name them
-_INITIALIZED_LABELS = tuple(p.label for p in Phase if p in phases.INITIALIZED)
 
 
 def _reported(err: BaseException) -> bool:
@@ -328,12 +325,13 @@ class BlockSlave(Fmi2Slave):
         try:
             if self._steady and 0.0 < step_size < math.inf:
                 t_next = self._t_next
+                t_new = current_time + step_size
                 # the host's own t0 + k h differs from our t_prev + h by rounding only
-                if abs(current_time - t_next) <= 1e-6 * step_size + 1e-12 * abs(t_next):
+                if abs(current_time - t_next) <= 1e-6 * step_size + 1e-12 * abs(t_next) and t_new != current_time:
                     core = self.core
                     core.step(current_time, step_size)
                     if math.isfinite(sum(self._outputs_of(core))):
-                        self._t_next = current_time + step_size
+                        self._t_next = t_new
                         return True
                     return self._bad_output(current_time)
             return self._checked_step(current_time, step_size)
@@ -350,6 +348,13 @@ class BlockSlave(Fmi2Slave):
         if not 0.0 < step_size < math.inf:
             return self._discard(current_time, f"communicationStepSize = {step_size!r} s: allowed a finite "
                                                "number > 0")
+        if current_time + step_size == current_time:
+            # accepted, the step would leave time where it is: the same step again, for ever
+            return self._discard(current_time, f"currentCommunicationPoint = {current_time!r} s plus "
+                                               f"communicationStepSize = {step_size!r} s is {current_time!r} s "
+                                               "again (the step is below the resolution of a double there, "
+                                               f"{math.ulp(current_time)!r} s): allowed a step that advances "
+                                               "time")
         t_next = self._t_next
         if not abs(current_time - t_next) <= 1e-6 * step_size + 1e-12 * abs(t_next):
             return self._discard(current_time, f"the expected communication point is t = {t_next!r} s (the "
@@ -387,38 +392,36 @@ class BlockSlave(Fmi2Slave):
         self._steady = False
 
     # -- FMU state (see fmus.fmi.state) --------------------------------------------------------------
+    # A state is its bytes from the moment it is taken, so a state kept in memory and one given to
+    # fmi2DeSerializeFMUstate are checked alike, by fmi2SetFMUstate.
     @_guarded("fmi2GetFMUstate")
-    def _get_fmu_state(self) -> dict:
-        return state.snapshot(type(self).__name__, self._phase.label, self._t0, self._t_next, self._failure,
-                              self._params, self.core.get_state())
+    def _get_fmu_state(self) -> bytes:
+        return state.capture(type(self).__name__, self.CORE, self._phase, self._t0, self._t_next,
+                             self._failure, self._params, self.core)
 
     @_guarded("fmi2SetFMUstate")
-    def _set_fmu_state(self, fmu_state: dict):
-        why = state.invalid(fmu_state, type(self).__name__)
-        if why is not None:
-            self._refuse(ValueError(why))
-        label = fmu_state["phase"]
+    def _set_fmu_state(self, fmu_state: bytes):
+        # everything is decoded, checked and built first; the instance changes only once all of it holds
         try:
-            core = self.CORE(**fmu_state["params"]) if label in _INITIALIZED_LABELS else self.CORE()
-        except ParameterError as err:
-            self._refuse(err)
-        core.set_state(fmu_state["core"])
-        self.core = core
+            new = state.restore(fmu_state, type(self).__name__, self.CORE)
+        except state.StateRefused as err:
+            self._refuse(state.StateRefused(f"fmi2SetFMUstate: {err}"))
+        self.core = new.core
         self._steady = False
-        self._params = copy.deepcopy(fmu_state["params"])
-        self._enter(phases.from_label(label))
-        self._t0, self._t_next, self._failure = fmu_state["t0"], fmu_state["t_next"], fmu_state["failure"]
+        self._params = new.params
+        self._enter(new.phase)
+        self._t0, self._t_next, self._failure = new.t0, new.t_next, new.failure
 
     # pythonfmu calls these two on the class, where an exception cannot be balanced (see
-    # pythonfmu_fixes.restore_references): they never raise. A state that cannot be written or read
-    # becomes a marker that fmi2SetFMUstate refuses, with the reason.
+    # pythonfmu_fixes.restore_references): they never raise. The bytes are taken as they are; whatever
+    # is wrong with them is refused, with the reason, by the fmi2SetFMUstate that uses them.
     @classmethod
-    def _fmu_state_to_bytes(cls, fmu_state: dict) -> bytes:
-        return state.to_bytes(cls.__name__, fmu_state)
+    def _fmu_state_to_bytes(cls, fmu_state: bytes) -> bytes:
+        return fmu_state
 
     @classmethod
-    def _fmu_state_from_bytes(cls, data: bytes) -> dict:
-        return state.from_bytes(cls.__name__, data)
+    def _fmu_state_from_bytes(cls, data: bytes) -> bytes:
+        return data
 
     # -- model description completion (see fmus.fmi.variables) ---------------------------------------
     def to_xml(self, model_options=dict()) -> Element:  # noqa: B006 - signature of the base class

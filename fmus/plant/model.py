@@ -23,6 +23,7 @@ import math
 import random
 
 from fmus.common.block import Block, Param, ParameterError, Port
+from fmus.common.state import Generator, Integer, Real, Vector
 from fmus.common.friction import SF_GAIN, SF_K
 from fmus.plant.rk4 import lugre_step as _lugre_step, rk4_cv as _rk4_cv, rk4_lugre as _rk4_lugre
 
@@ -31,6 +32,8 @@ _SF_SLOPE0 = 2.0 * SF_GAIN / math.pi
 _MAX_RATE_STEP = 0.25
 #: most sub-steps one communication step may take (about 0.3 s of computing)
 _MAX_SUBSTEPS = 100_000
+#: Gaussian draws made at a time (see LinearMotor._normal)
+_DRAWS = 256
 
 
 class LinearMotor(Block):
@@ -86,6 +89,10 @@ class LinearMotor(Block):
         Port("u_amp", "V", "voltage actually applied after the amplifier limit"),
     )
     FEEDTHROUGH = False
+    # the noise generator and its unread draws; the rest (kernel constants, the sub-step count per step
+    # size, a cache) follows from the parameters
+    STATE = {"_rng": Generator(), "_zbuf": Vector(), "_zi": Integer(0, _DRAWS), "_f_noise": Real(),
+             "substeps_taken": Integer(0, 2**62)}
 
     def validate(self, p: dict) -> None:
         zmax = p["alpha0"] + p["alpha1"]
@@ -95,7 +102,8 @@ class LinearMotor(Block):
     def initialize(self, t0: float) -> None:
         c = self.cfg
         self._rng = random.Random(c.noise_seed)
-        self._zbuf, self._zi = [], 0
+        # as if a buffer had just been used up: the first draw fills it (a fixed length for the state)
+        self._zbuf, self._zi = [0.0] * _DRAWS, _DRAWS
         self._lugre = c.friction_model == "lugre"
         self.x, self.v, self.z = c.x0, c.v0, (c.z0 if self._lugre else 0.0)
         self._f_noise = 0.0
@@ -172,7 +180,7 @@ class LinearMotor(Block):
         i = self._zi
         if i == len(self._zbuf):
             gauss = self._rng.gauss
-            self._zbuf = [gauss(0.0, 1.0) for _ in range(256)]
+            self._zbuf[:] = [gauss(0.0, 1.0) for _ in range(_DRAWS)]
             i = 0
         self._zi = i + 1
         return self._zbuf[i]

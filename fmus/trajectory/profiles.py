@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 from fmus.common.block import Block, Param, ParameterError, Port
+from fmus.common.state import Bool, Nested, Real
 from fmus.trajectory.steplike import BangCoastBang
 
 
@@ -105,6 +106,9 @@ class Trajectory(Block):
         Port("a_d", "m/s2", "desired acceleration"),
     )
     FEEDTHROUGH = False
+    #: the steplike plan (none for the other profiles, whose outputs are functions of time), the last
+    #: m_star_valid seen and the replanning time
+    STATE = {"_plan": Nested(optional=True), "_valid_prev": Bool(), "replanned_at": Real(optional=True)}
 
     def validate(self, p: dict) -> None:
         if p["profile"] == "step" and p["step_duration"] <= 0.0:
@@ -115,12 +119,13 @@ class Trajectory(Block):
         self._move = SineSquaredMove(c.distance, c.v_max, c.a_max)
         self._period = 2.0 * (self._move.Tm + c.dwell)
         self._half = self._move.Tm + c.dwell
+        self._plan = None
+        self._valid_prev = False
+        #: time of the replanning (None: not replanned)
+        self.replanned_at = None
         if c.profile == "steplike":
             self._plan = BangCoastBang(c.start_time, 0.0, 0.0, c.steplike_distance, c.steplike_velocity,
                                        c.kappa * c.u_bd / c.m_u)
-            self._valid_prev = False
-            #: time of the replanning and the acceleration used afterwards (None: not replanned)
-            self.replanned_at = None
         self._publish(t0)
 
     def step(self, t: float, h: float) -> None:

@@ -10,8 +10,15 @@ from __future__ import annotations
 
 import math
 
+from fmus.common.state import Real
+
 
 class BangCoastBang:
+    #: all of the plan (a replanned one starts from the state at the replanning); the deceleration is
+    #: inf when the start velocity cannot be braked within the distance
+    STATE = {**{n: Real() for n in ("t0", "x0", "v0", "D", "A", "Vp", "T1", "T2", "T3", "x1", "x2")},
+             "Ad": Real(finite=False)}
+
     def __init__(self, t0: float, x0: float, v0: float, D: float, V: float, A: float):
         if not (A > 0.0 and V > 0.0):
             raise ValueError(f"A = {A!r} m/s2 and V = {V!r} m/s must be > 0")
@@ -21,6 +28,7 @@ class BangCoastBang:
         self.t0, self.x0, self.v0, self.D, self.A = t0, x0, v0, D, A
         if rest <= 0.0:
             self.Vp, self.Ad, self.T1, self.T2, self.T3 = v0, A, 0.0, 0.0, 0.0
+            self.x1 = self.x2 = x0  # never read (no motion): present so that every plan has one state
             return
         vp = min(V, math.sqrt(A * rest + 0.5 * v0 * v0))
         if vp < v0:  # cannot accelerate: brake from v0 (at a raised rate if A is not enough)

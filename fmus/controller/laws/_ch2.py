@@ -11,6 +11,7 @@ from typing import Any
 
 from fmus.common.block import Param, ParameterError, bounded, box
 from fmus.common.friction import smooth_sign
+from fmus.common.state import Real
 from fmus.common.saturation import sigma1, sigma1_m1, sigma2, sigma2_l22
 from fmus.controller.design import DesignReport, ch2_report
 from fmus.controller.laws import THETA_HAT, Z1, Z2, Law
@@ -77,6 +78,8 @@ class Ch2Law(Law):
     """Common constants of the known-mass laws; subclasses implement ``update``."""
 
     OUTPUTS = (Z1, Z2) + THETA_HAT[:3]
+    #: the adapted estimates; the constants follow from the parameters
+    STATE = {"th1": Real(), "th2": Real(), "th3": Real()}
 
     @classmethod
     def design(cls, params: Mapping[str, Any], common: Mapping[str, Any],

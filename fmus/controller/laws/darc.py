@@ -11,6 +11,7 @@ Parameter defaults = §3.4 SARC set = §3.7 DARC set (Gamma = diag(200, 200, 3e4
 initial values). Diagnostics: theta_hat_1..3 = [B_m, F_scm, d_0m], theta_hat_4 = b_hat (adapt_b) or K_f/m.
 """
 from fmus.common.block import Param, bounded
+from fmus.common.state import Real
 from fmus.controller.laws import THETA_HAT
 from fmus.controller.laws._ch2 import DESIGN_PARAMS, Ch2Law, box_params, sigma_params
 
@@ -29,6 +30,7 @@ class Darc(Ch2Law):
         Param("gamma_b", 200.0, "1/(s2.V2)", "adaptation rate of b", min=0.0, max=1e12),
     ))
     OUTPUTS = Ch2Law.OUTPUTS + THETA_HAT[3:]
+    STATE = {**Ch2Law.STATE, "b": Real()}
 
     def reset(self) -> None:
         super().reset()

@@ -20,6 +20,7 @@ from typing import Any
 
 from fmus.common.block import Param, Port, bounded, box
 from fmus.common.friction import stribeck_g
+from fmus.common.state import Real
 from fmus.controller.design import DesignReport, lugre_report
 from fmus.controller.laws import THETA_HAT, Z1, Z2, Law
 
@@ -66,6 +67,8 @@ class LugreArc(Law):
         Port("zf_hat1", "m", "first bristle-state observer (LuGre ARC)"),
         Port("zf_hat2", "m", "second bristle-state observer (LuGre ARC)"),
     )
+    #: the estimates and the two bristle-state observers
+    STATE = {n: Real() for n in ("th1", "th2", "th3", "th4", "zh1", "zh2")}
 
     @classmethod
     def design(cls, params: Mapping[str, Any], common: Mapping[str, Any],

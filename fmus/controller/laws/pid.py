@@ -5,6 +5,7 @@ plus an integrator pole). No feedforward and, by default, no anti-windup: the wi
 strike is the behaviour the thesis reports.
 """
 from fmus.common.block import Param
+from fmus.common.state import Real
 from fmus.controller.laws import Z1, Z2, Law
 
 
@@ -18,6 +19,7 @@ class Pid(Law):
         Param("anti_windup", False, "", "stop integrating while the output is saturated outward"),
     )
     OUTPUTS = (Z1, Z2)
+    STATE = {"integral": Real()}
 
     def reset(self) -> None:
         self.integral = 0.0

@@ -28,6 +28,7 @@ from typing import Any
 from fmus.common.block import Param, ParameterError, bounded
 from fmus.common.friction import smooth_sign
 from fmus.common.saturation import sigma1, sigma2
+from fmus.common.state import Integer, Real, StateError
 from fmus.controller.design import Ch3Box, DesignReport, design_ch3
 from fmus.controller.laws import THETA_HAT, Z1, Z2, Law
 
@@ -60,6 +61,10 @@ class SarcUm(Law):
     )
     #: besides these, the law sets the controller's own m_used and stage
     OUTPUTS = (Z1, Z2) + THETA_HAT
+    #: the stage, m* once switched (the stage-2 gains are designed from it: state_restored), d_l and the
+    #: time since initialization
+    STATE = {"stage": Integer(1, 2), "m_star": Real(optional=True), "t_switch": Real(optional=True),
+             "dl": Real(), "_t": Real()}
 
     @classmethod
     def validate(cls, p: dict, common: dict) -> None:
@@ -101,6 +106,16 @@ class SarcUm(Law):
         self.dl = p["dl_0"]
         self._m_mid = 0.5 * (p["m_l"] + p["m_u"])
         self._t = 0.0   # time since initialization, for t_switch (laws are not given t)
+
+    def state_restored(self) -> None:
+        """After a state was written (fmus.common.state): the gains of its stage."""
+        if self.stage == 2:
+            m, lo, hi = self.m_star, self.p["m_l"], self.p["m_u"]
+            if m is None or not lo <= m <= hi:
+                raise StateError("m_star", f"{m!r} at stage 2: allowed the batch estimate m* the gains were "
+                                 f"designed with, within [m_l, m_u] = [{lo:g}, {hi:g}] kg")
+            self.reports = self.reports[:1]
+            self._design((1.0 + self.p["mu"]) * self.m_star, 2)
 
     def switch(self, m_star: float, t: float | None = None) -> None:
         """Stage 2 with the batch estimate m* (clipped to [m_l, m_u]); gains for (1 + mu) m*."""

@@ -10,6 +10,7 @@ the samples i-1 and i and is used in u_n at t_i already (spec §3.3); at the fir
 """
 from fmus.common.friction import smooth_sign, smooth_sign_derivative
 from fmus.common.saturation import sigma1, sigma2
+from fmus.common.state import Bool, Real
 from fmus.controller.laws._ch2 import DESIGN_PARAMS, Ch2Law, box_params, sigma_params
 
 
@@ -18,6 +19,9 @@ class Sdcarc(Ch2Law):
     DESCRIPTION = "saturated desired-compensation ARC with position-only adaptation (spec §3.3)"
     PARAMS = (sigma_params(L11=25e-6, L12=30e-6, k1=750.0, L21=0.0094, k21=1350.0, k22=1550.0)
               + box_params((500.0, 500.0, 6e4)) + DESIGN_PARAMS)
+    #: the estimates and the previous sample the trapezoidal increments use
+    STATE = {**Ch2Law.STATE, "_have_prev": Bool(),
+             **{n: Real() for n in ("_p1", "_p2", "_dp1", "_dp2", "_z1", "_s1")}}
 
     def reset(self) -> None:
         super().reset()

@@ -47,9 +47,18 @@ from __future__ import annotations
 import math
 
 from fmus.common.filters import HighPass1
+from fmus.common.state import Bool, Integer, Nested, Real, Vector
 
 
 class BatchMass:
+    #: the sums, counters, checkpoints, running and latched results and the three filters (the running
+    #: solution is NaN while the sums are singular, the raw latched one until it is latched)
+    STATE = {**{n: Real() for n in ("s11", "s12", "s22", "r1", "r2", "e_pos", "e_neg", "m_star")},
+             **{n: Integer(0, 2**62) for n in ("k", "n_used", "_next", "_cp_count")},
+             "_cp": Vector(finite=False), "m_running": Real(finite=False), "B_running": Real(finite=False),
+             "valid": Bool(), "m_star_raw": Real(finite=False), "k_valid": Integer(-1, 2**62),
+             "_hp_a": Nested(), "_hp_v": Nested(), "_hp_u": Nested()}
+
     def __init__(self, mode: str, N: int, m_l: float, m_u: float, tau_f: float, h: float,
                  cond_max: float = 1e8, energy_a: float = 0.05, energy_v: float = 1e-3, info_min: float = 0.05,
                  settle_tol: float = 0.01, settle_window: int = 500, stride: int = 25, balance: float = 0.4):

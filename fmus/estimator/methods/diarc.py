@@ -9,11 +9,15 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from fmus.common.state import Real
+
 from fmus.estimator.methods.rls import Rls
 
 
 class DirectConstant:
     """The directly adapted constant of (3.28)."""
+
+    STATE = {"value": Real()}
 
     def __init__(self, gamma: float, lo: float, hi: float, d0: float = 0.0):
         if not lo <= d0 <= hi:

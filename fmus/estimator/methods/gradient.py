@@ -15,8 +15,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from fmus.common.state import Real, Vector
+
 
 class Gradient:
+    STATE = {"theta": Vector(), "eps": Real()}
+
     def __init__(self, theta0: Sequence[float], gamma: Sequence[float], lo: Sequence[float],
                  hi: Sequence[float]):
         n = len(theta0)

@@ -27,8 +27,14 @@ try:
 except ImportError:  # a host Python without Cython runs the source with no-op declarations
     from fmus import cython_shim as cython
 
+from fmus.common.state import Matrix, Real, Vector
+
 
 class Rls:
+    #: estimates, covariance, last error and the K numerator scratch; ``_frozen`` is a cache of index
+    #: tuples, rebuilt on demand
+    STATE = {"theta": Vector(), "P": Matrix(), "eps": Real(), "_pp": Vector()}
+
     def __init__(self, theta0: Sequence[float], p0: Sequence[float], lo: Sequence[float], hi: Sequence[float],
                  lam: float = 1.0, trace_max: float = 1e12):
         n = len(theta0)
