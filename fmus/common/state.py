@@ -49,7 +49,7 @@ class Array:
 
 def _describe(value: Any) -> str:
     if isinstance(value, Array):
-        return f"an {'integer' if value.integer else 'float64'} array of shape {value.shape}"
+        return f"{'an integer' if value.integer else 'a float64'} array of shape {value.shape}"
     return f"{type(value).__name__} {value!r}"[:120]
 
 
