@@ -2,7 +2,9 @@
 
 Properties: the host never crashes; every refusal of a configuration names one of the FMU's parameters;
 every accepted configuration steps without producing a non-finite output; under random FMI call
-sequences every non-OK status comes with a message and an OK step never yields NaN.
+sequences every non-OK status comes with a message and an OK step never yields NaN; a mutated FMU state
+(damaged bytes, or well-formed bytes with any field changed, dropped or added) is either refused with a
+reason, leaving the instance exactly as it was, or a state whose steps are refused with a reason.
 
 Runs derandomized (the same examples every time, so CI is deterministic); set SARC_FUZZ_RANDOM=1 and
 SARC_FUZZ_EXAMPLES=N to explore further.
@@ -18,6 +20,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fmi_host import Host
+from fmus.common.state import Array
+from fmus.fmi import state
 from fmus.registry import FMUS
 
 pytestmark = pytest.mark.fmu
@@ -159,4 +163,66 @@ def _uses_missing_slot(call, before):
     if call[0] == "deserialize":
         return call[2] not in made
     return False
+
+
+# -- FMU states ------------------------------------------------------------------------------------
+
+def raw_mutations(blob: bytes):
+    """Damaged bytes: random ones, one byte changed, cut, or bytes inserted (the checksum is not redone)."""
+    n = len(blob)
+    changed = st.tuples(st.integers(0, n - 1), st.integers(1, 255)).map(
+        lambda a: blob[:a[0]] + bytes([blob[a[0]] ^ a[1]]) + blob[a[0] + 1:])
+    inserted = st.tuples(st.integers(0, n), st.binary(min_size=1, max_size=16)).map(
+        lambda a: blob[:a[0]] + a[1] + blob[a[0]:])
+    return st.one_of(st.binary(max_size=2 * n), changed, st.integers(0, n - 1).map(lambda k: blob[:k]), inserted)
+
+
+STATE_VALUES = st.one_of(
+    st.floats(), st.sampled_from([math.nan, math.inf, -math.inf, 1e308, -0.0, 5e-324]),
+    st.integers(-2**63, 2**63 - 1), st.booleans(), st.none(), st.text(max_size=20),
+    st.lists(st.floats(), max_size=6).map(lambda v: Array((len(v),), tuple(v))),
+    st.lists(st.integers(-2**63, 2**63 - 1), max_size=6).map(lambda v: Array((len(v),), tuple(v), integer=True)))
+
+
+def field_mutations(name: str, core: str, fields: dict):
+    """Well-formed bytes (the checksum redone) with one field changed, dropped, or one added."""
+    names = sorted(fields)
+
+    def changed(a):
+        return state.encode(name, core, {**fields, a[0]: a[1]})
+
+    def dropped(k):
+        return state.encode(name, core, {n: v for n, v in fields.items() if n != k})
+
+    added = st.tuples(st.text(min_size=1, max_size=30), STATE_VALUES).map(
+        lambda a: state.encode(name, core, {**fields, a[0]: a[1]}))
+    return st.one_of(st.tuples(st.sampled_from(names), STATE_VALUES).map(changed),
+                     st.sampled_from(names).map(dropped), added)
+
+
+@pytest.mark.parametrize("name", list(FMUS))
+def test_state_fuzz(name):
+    core = core_of(name).__name__
+    before = [["init"], ["drive", 0.0, H, 20, 4]]
+    blob = bytes.fromhex(_HOST.run(name, before + [["getstate", "s"], ["serialize", "s"], ["hex", "s.bytes"]])[-1]
+                         ["value"])
+    fields = state.decode(blob, name, core)
+    clean = _HOST.run(name, before + [["drive", 20 * H, H, 10, 4]])[-1]["value"]
+
+    @SETTINGS
+    @given(data=st.one_of(raw_mutations(blob).map(lambda b: (b, False)),
+                          field_mutations(name, core, fields).map(lambda b: (b, True))))
+    def check(data):
+        mutated, sealed = data
+        r = _HOST.run(name, before + [["deserialize", "m", mutated.hex()], ["setstate", "m"],
+                                      ["drive", 20 * H, H, 10, 4]])
+        put, after = r[-2], r[-1]
+        if put["status"] != OK:
+            assert put["status"] == FATAL and any("fmi2SetFMUstate: " in m for m in errors(put)), put
+            assert after["status"] == OK and after["value"] == clean  # refused: nothing changed
+            return
+        assert sealed or mutated == blob  # damaged bytes are never accepted
+        assert after["status"] == OK or (after["status"] == DISCARD and errors(after)), after
+
+    check()
 

@@ -34,6 +34,9 @@ OK, DISCARD, ERROR, FATAL = 0, 2, 3, 4
 RICH = {
     "Plant": {"friction_model": "lugre", "noise_std": 2e-6, "force_noise_std": 0.3, "noise_seed": 7},
     "Signal": {"schedule": "0:0.5 0.0008:1.5 0.002:-2"},
+    "Controller": {"law": "sdcarc"},
+    "Estimator": {"method": "diarc"},
+    "Trajectory": {"profile": "steplike"},
 }
 
 

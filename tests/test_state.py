@@ -57,7 +57,8 @@ def inputs(k: int) -> dict[str, float]:
     t = k * H
     return {"u": 2.0 * math.sin(13.0 * t) + 0.3, "u_dist": 0.1 * math.sin(3.0 * t), "F_ext": 0.5,
             "x_meas": 0.02 * math.sin(9.0 * t) + 1e-4 * math.sin(0.7 * k), "x_d": 0.02 * math.sin(9.0 * t),
-            "v_d": 0.5 * math.sin(20.0 * t) + 0.06, "a_d": 10.0 * math.cos(20.0 * t), "v_true": 0.18 * math.cos(9.0 * t),
+            "v_d": 0.5 * math.sin(20.0 * t) + 0.06, "a_d": 10.0 * math.cos(20.0 * t),
+            "v_true": 0.18 * math.cos(9.0 * t),
             "z2": 1e-3 * math.sin(0.3 * k), "m_hat": 3.5, "m_star": 5.0, "m_star_valid": 1.0 if k >= 150 else 0.0,
             "B_hat": 40.0, "Fsc_hat": 6.0, "d0_hat": -1.0}
 
@@ -196,7 +197,8 @@ def test_bad_nested_values_are_refused():
     refused("Controller", {"law": "pid"}, {"_x_prev": "x"}, "field '_x_prev': str 'x': allowed a float64 or none")
     refused("Controller", {"law": "sarc_um"}, {"law.stage": 2, "law.m_star": None},
             "field 'law.m_star': None at stage 2")
-    refused("Controller", {"law": "sarc_um"}, {"law.stage": 3}, "field 'law.stage': int 3: allowed an integer in [1, 2]")
+    refused("Controller", {"law": "sarc_um"}, {"law.stage": 3},
+            "field 'law.stage': int 3: allowed an integer in [1, 2]")
     refused("Estimator", {}, {"_h": -1.0}, "field '_h': -1.0: allowed none or a finite step > 0 s")
     refused("Estimator", {}, {"_rls.P": Array((3, 3), (1.0,) * 9)}, "allowed a float64 array of shape (4, 4)")
     refused("Estimator", {}, {"_regressors._filters.3.y": True}, "field '_regressors._filters.3.y': bool True")

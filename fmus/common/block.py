@@ -7,7 +7,9 @@ A core is a plain Python object with explicit state. It declares
   bound, upper bound, initial value) is declared with :func:`bounded`, which also brings its check;
 * ``INPUTS`` / ``OUTPUTS``: :class:`Port` specs; the values live as attributes of the same name;
 * ``FEEDTHROUGH``: whether the outputs at ``t_k`` depend on the inputs at ``t_k`` (sampled controllers
-  and estimators) or only on the state (plant, trajectory).
+  and estimators) or only on the state (plant, trajectory);
+* ``STATE``: the attributes that evolve during a run besides the ports, with their kinds
+  (:mod:`fmus.common.state`), for ``get_state``/``set_state`` (FMU states, reruns).
 
 and implements ``initialize(t0)`` and ``step(t, h)``. Timing convention (spec §0.4):
 

@@ -29,9 +29,10 @@ follows ours), and ``do_step`` returning False becomes ``fmi2Discard``. So:
   parameter set during the run is checked the same way by the ``fmi2Set*`` call, which returns
   fmi2Fatal and keeps the old value; a fixed one set after initialization is refused likewise;
 * a step that cannot be taken (doStep before initialization or after terminate, a communication point
-  other than the previous one plus its step, a step size that is not finite and > 0, a non-finite input,
-  an instance that failed earlier) → ``fmi2DoStep`` returns fmi2Discard after an fmi2Error message, and
-  the internal state is left exactly as it was (the step is not taken);
+  other than the previous one plus its step, a step size that is not finite and > 0 or that does not
+  advance time, t + h == t, a non-finite input, an instance that failed earlier) → ``fmi2DoStep``
+  returns fmi2Discard after an fmi2Error message, and the internal state is left exactly as it was
+  (the step is not taken);
 * an exception inside the core's ``step`` → fmi2Discard with the exception's text; the instance is then
   *failed* and refuses further steps until ``fmi2SetFMUstate`` or ``fmi2Reset``;
 * any other call out of sequence (``fmi2Set*`` after terminate, a second exitInitializationMode) →
@@ -43,8 +44,9 @@ or ``fmi2SetDebugLogging(fmi2True)`` later): otherwise the host sees the status 
 that returned fmi2Fatal the instance still answers (fmi2Reset, or a corrected value and a second
 exitInitializationMode), although FMI 2.0 only allows fmi2FreeInstance then. See ``docs/errors.md``.
 
-State. ``fmi2GetFMUstate``/``fmi2SetFMUstate`` save and restore the complete internal state (see
-:mod:`~fmus.fmi.state`), so a rerun from a restored state is bit-identical. ``fmi2Reset`` is
+State. ``fmi2GetFMUstate``/``fmi2SetFMUstate`` save and restore the complete internal state, so a
+rerun from a restored state is bit-identical: the cores' declared state (:mod:`fmus.common.state`) in an
+explicit, checked format (:mod:`~fmus.fmi.state`); a refused ``fmi2SetFMUstate`` changes nothing. ``fmi2Reset`` is
 pythonfmu's: it creates a fresh Python instance (parameters back to their defaults).
 
 This package imports nothing itself, so that :mod:`~fmus.fmi.variables` can be used without the slave
