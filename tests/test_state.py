@@ -227,7 +227,7 @@ def plant_blob(phase=Phase.STEPPING, **overrides) -> bytes:
     core = cls(**params)
     core.initialize(0.0)
     drive(core, 0, 30)
-    return state.capture("Plant", cls, phase, 0.0, 30 * H, "", params, core)
+    return state.capture("Plant", cls, phase, True, 0.0, 30 * H, "", params, core)
 
 
 def test_a_state_round_trips_through_its_bytes():
@@ -235,8 +235,8 @@ def test_a_state_round_trips_through_its_bytes():
     assert blob.startswith(state.MAGIC) and blob[-32:] == hashlib.sha256(blob[:-32]).digest()
     new = state.restore(blob, "Plant", FMUS["Plant"].core_class())
     assert new.phase is Phase.STEPPING and new.t_next == 30 * H and new.params["noise_std"] == 1e-6
-    assert state.capture("Plant", FMUS["Plant"].core_class(), new.phase, new.t0, new.t_next, new.failure,
-                         new.params, new.core) == blob
+    assert state.capture("Plant", FMUS["Plant"].core_class(), new.phase, new.initialized, new.t0, new.t_next,
+                         new.failure, new.params, new.core) == blob
 
 
 def test_every_flipped_bit_and_every_cut_is_refused():
@@ -295,6 +295,7 @@ def test_malformed_bytes_are_refused_with_the_reason(data, needle):
     ({"fmu.t_next": 1}, "field 'fmu.t_next' is a int: allowed a float"),
     ({"fmu.phase": "os.system"}, "field 'fmu.phase' = 'os.system': allowed one of 'instantiated'"),
     ({"fmu.failure": None}, "field 'fmu.failure' is a NoneType: allowed a str"),
+    ({"fmu.initialized": 1}, "field 'fmu.initialized' is a int: allowed a bool"),
     ({"param.m": -1.0}, "parameter 'm' = -1.0 is invalid: allowed a finite number in (0, 10000] kg"),
     ({"param.noise_seed": 2.5}, "field 'param.noise_seed' is a float: allowed a int"),
     ({"param.friction_model": "pickle"}, "parameter 'friction_model' = 'pickle' is invalid"),
@@ -314,5 +315,15 @@ def test_parameters_before_initialization_are_kept_as_set():
     # checked at fmi2ExitInitializationMode, as on the live instance: a state taken before it keeps them
     cls = FMUS["Plant"].core_class()
     params = {p.name: p.default for p in cls.PARAMS} | {"m": -1.0}
-    blob = state.capture("Plant", cls, Phase.INSTANTIATED, 0.0, 0.0, "", params, cls())
+    blob = state.capture("Plant", cls, Phase.INSTANTIATED, False, 0.0, 0.0, "", params, cls())
     assert state.restore(blob, "Plant", cls).params["m"] == -1.0
+
+
+def test_a_core_terminated_before_initialization_is_restored_as_such():
+    cls = FMUS["Plant"].core_class()
+    params = {p.name: p.default for p in cls.PARAMS}
+    blob = state.capture("Plant", cls, Phase.TERMINATED, False, 0.0, 0.0, "", params, cls())
+    assert not state.restore(blob, "Plant", cls).initialized
+    fields = state.decode(blob, "Plant", "LinearMotor")
+    with pytest.raises(state.StateRefused, match="field 'fmu.initialized' = False contradicts phase 'stepping'"):
+        state.restore(state.encode("Plant", "LinearMotor", {**fields, "fmu.phase": "stepping"}), "Plant", cls)

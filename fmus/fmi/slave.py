@@ -82,6 +82,8 @@ class BlockSlave(Fmi2Slave):
         self.core = core()
         self._advised = False
         self._enter(Phase.INSTANTIATED)
+        #: whether self.core was built from the parameters and initialized (fmi2Terminate may come first)
+        self._initialized = False
         self._t0 = 0.0
         #: the communication point the next doStep must start at
         self._t_next = 0.0
@@ -313,6 +315,7 @@ class BlockSlave(Fmi2Slave):
             self._refuse(RuntimeError(f"initialization gave output '{bad}' = {getattr(core, bad)!r}; the "
                                       "parameter values are inconsistent"))
         self.core = core
+        self._initialized = True
         self._steady = False
         self._enter(Phase.STEPPING)
         self._t_next = self._t0
@@ -396,8 +399,8 @@ class BlockSlave(Fmi2Slave):
     # fmi2DeSerializeFMUstate are checked alike, by fmi2SetFMUstate.
     @_guarded("fmi2GetFMUstate")
     def _get_fmu_state(self) -> bytes:
-        return state.capture(type(self).__name__, self.CORE, self._phase, self._t0, self._t_next,
-                             self._failure, self._params, self.core)
+        return state.capture(type(self).__name__, self.CORE, self._phase, self._initialized, self._t0,
+                             self._t_next, self._failure, self._params, self.core)
 
     @_guarded("fmi2SetFMUstate")
     def _set_fmu_state(self, fmu_state: bytes):
@@ -406,7 +409,7 @@ class BlockSlave(Fmi2Slave):
             new = state.restore(fmu_state, type(self).__name__, self.CORE)
         except state.StateRefused as err:
             self._refuse(state.StateRefused(f"fmi2SetFMUstate: {err}"))
-        self.core = new.core
+        self.core, self._initialized = new.core, new.initialized
         self._steady = False
         self._params = new.params
         self._enter(new.phase)

@@ -54,7 +54,8 @@ _F64, _I64, _BOOL, _STR, _NONE, _F64_ARRAY, _I64_ARRAY = range(1, 8)
 _TAG_NAMES = {_F64: "float64", _I64: "int64", _BOOL: "bool", _STR: "string", _NONE: "none",
               _F64_ARRAY: "float64 array", _I64_ARRAY: "int64 array"}
 #: the fields of the instance itself; the parameters are ``param.<name>``, the core's ``core.<path>``
-_PHASE, _T0, _T_NEXT, _FAILURE = "fmu.phase", "fmu.t0", "fmu.t_next", "fmu.failure"
+_PHASE, _INITIALIZED, _T0, _T_NEXT = "fmu.phase", "fmu.initialized", "fmu.t0", "fmu.t_next"
+_FAILURE = "fmu.failure"
 _PARAM, _CORE = "param.", "core."
 #: the value type of a parameter of each kind (fmus.common.block.Param.kind)
 _PARAM_TYPES = {"real": float, "integer": int, "boolean": bool, "string": str}
@@ -199,13 +200,14 @@ def decode(data: bytes, model: str, core: str) -> dict[str, Any]:
 
 # -- the state of an instance ------------------------------------------------------------------------
 
-def capture(model: str, core_cls: type[Block], phase: Phase, t0: float, t_next: float, failure: str,
-            params: Mapping[str, Any], core: Block) -> bytes:
-    """The state of an instance of FMU ``model``, as bytes."""
-    fields: dict[str, Any] = {_PHASE: phase.label, _T0: float(t0), _T_NEXT: float(t_next), _FAILURE: failure}
+def capture(model: str, core_cls: type[Block], phase: Phase, initialized: bool, t0: float, t_next: float,
+            failure: str, params: Mapping[str, Any], core: Block) -> bytes:
+    """The state of an instance of FMU ``model`` (``initialized``: its core was), as bytes."""
+    fields: dict[str, Any] = {_PHASE: phase.label, _INITIALIZED: initialized, _T0: float(t0),
+                              _T_NEXT: float(t_next), _FAILURE: failure}
     for p in core_cls.PARAMS:
         fields[_PARAM + p.name] = _PARAM_TYPES[p.kind](params[p.name])
-    fields.update((_CORE + k, v) for k, v in core.get_state(phase in INITIALIZED).items())
+    fields.update((_CORE + k, v) for k, v in core.get_state(initialized).items())
     return encode(model, core_cls.__name__, fields)
 
 
@@ -214,6 +216,7 @@ class Restored:
     """A state decoded and checked completely, with its new core: ready to be put in place as a whole."""
 
     phase: Phase
+    initialized: bool
     t0: float
     t_next: float
     failure: str
@@ -239,6 +242,10 @@ def restore(data: Any, model: str, core_cls: type[Block]) -> Restored:
     except KeyError:
         raise StateRefused(f"field '{_PHASE}' = {label[:80]!r}: allowed one of "
                            + ", ".join(repr(p.label) for p in Phase)) from None
+    # fmi2Terminate is allowed before initialization: a terminated core may never have been initialized
+    initialized = _field(fields, _INITIALIZED, bool)
+    if initialized != (phase in INITIALIZED) and phase is not Phase.TERMINATED:
+        raise StateRefused(f"field '{_INITIALIZED}' = {initialized} contradicts phase '{label}'")
     t0, t_next = _field(fields, _T0, float), _field(fields, _T_NEXT, float)
     for name, t in ((_T0, t0), (_T_NEXT, t_next)):
         if not math.isfinite(t):
@@ -248,7 +255,6 @@ def restore(data: Any, model: str, core_cls: type[Block]) -> Restored:
     stray = sorted(k for k in fields if not k.startswith(_CORE))
     if stray:
         raise StateRefused(f"field '{stray[0]}' is not part of a state of FMU '{model}'")
-    initialized = phase in INITIALIZED
     try:
         # parameters are checked at fmi2ExitInitializationMode: before it, any value the host set is a state
         core = core_cls(**params) if initialized else core_cls()
@@ -264,4 +270,4 @@ def restore(data: Any, model: str, core_cls: type[Block]) -> Restored:
     except Exception as err:  # noqa: BLE001 - any failure to build the core is a refusal with its reason
         raise StateRefused(f"the core {core_cls.__name__} cannot take this state: {type(err).__name__}: "
                            f"{err}") from None
-    return Restored(phase, t0, t_next, failure, params, core)
+    return Restored(phase, initialized, t0, t_next, failure, params, core)
