@@ -332,7 +332,7 @@ def hostile_states(name: str, blob: bytes, foreign: bytes, marker: Path) -> list
         ("truncated", blob[:-1], "SHA-256 checksum mismatch"),
         ("half of it", blob[:len(blob) // 2], "SHA-256 checksum mismatch"),
         ("t_next = NaN", edited({"fmu.t_next": math.nan}), "field 'fmu.t_next' = nan s: allowed a finite number"),
-        ("t_next a string", edited({"fmu.t_next": "0.1"}), "field 'fmu.t_next' is a str: allowed a float"),
+        ("t_next a string", edited({"fmu.t_next": "0.1"}), "field 'fmu.t_next' = '0.1' (str): allowed a float64"),
         ("a core value a string", edited({some_real: "abc"}),
          f"field '{some_real[5:]}': str 'abc': allowed a float64"),
         ("an unknown phase", edited({"fmu.phase": "stepping; rm -rf /"}), "field 'fmu.phase' = "),

@@ -59,6 +59,7 @@ _FAILURE = "fmu.failure"
 _PARAM, _CORE = "param.", "core."
 #: the value type of a parameter of each kind (fmus.common.block.Param.kind)
 _PARAM_TYPES = {"real": float, "integer": int, "boolean": bool, "string": str}
+_TYPE_NAMES = {float: "a float64", int: "an int64", bool: "a boolean", str: "a string"}
 
 
 class StateRefused(ValueError):
@@ -229,7 +230,8 @@ def _field(fields: dict, name: str, kind: type) -> Any:
         raise StateRefused(f"field '{name}' is missing")
     v = fields.pop(name)
     if type(v) is not kind:
-        raise StateRefused(f"field '{name}' is a {type(v).__name__}: allowed a {kind.__name__}")
+        shown = f"{v!r}"[:80] if not isinstance(v, Array) else f"an array of shape {v.shape}"
+        raise StateRefused(f"field '{name}' = {shown} ({type(v).__name__}): allowed {_TYPE_NAMES[kind]}")
     return v
 
 
