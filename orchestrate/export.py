@@ -37,7 +37,7 @@ def build_system(prep: Prepared) -> tuple[ssp.SystemStructure, dict[str, Path]]:
     system.stop_time = prep.stop_time
     system.step_size = prep.step_size
     files, problems = {}, []
-    ssp_root = extract_ssp(prep.archive) if prep.archive is not None else None
+    ssp_root = extract_ssp(prep.archive, (c.source for c in system.components)) if prep.archive is not None else None
     for comp in system.components:
         f = resolve_source(system, comp, prep.fmu_dir, ssp_root)
         if f is None:

@@ -144,3 +144,29 @@ def test_an_fmu_without_its_binary_is_refused_at_load(tmp_path, capsys, edit):
     ident = "Plant2" if edit == "wrong identifier" else "Plant"
     assert code == 2 and f"has no binary for Linux x86-64 named after its modelIdentifier '{ident}'" in err
     assert not (tmp_path / "o" / "results.csv").exists()
+
+
+def test_ssp_extraction_writes_only_the_referenced_fmus_within_a_cap(tmp_path, capsys, monkeypatch):
+    """An .ssp is unpacked member by member: entries the system does not refer to are never written, and an
+    archive whose referenced members would write more than MAX_EXTRACTED_BYTES is refused before writing."""
+    from orchestrate import ssp
+    from orchestrate.engine import files
+
+    good = _exported(tmp_path)
+    bomb = tmp_path / "bomb.ssp"
+    with zipfile.ZipFile(good) as zin, zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as zout:
+        for info in zin.infolist():
+            zout.writestr(info, zin.read(info))
+        zout.writestr("junk/zeros.bin", bytes(64 << 20))  # 64 MiB of zeros, 65 kB compressed
+    system = ssp.read(bomb)
+    root = files.extract_ssp(bomb, (c.source for c in system.components))
+    written = sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
+    assert written == sorted(c.source for c in system.components) and not (root / "junk").exists()
+    code, err = cli(capsys, "run", str(bomb), "--backend", "core", "--out", str(tmp_path / "o"))
+    assert code == 0, err
+
+    monkeypatch.setattr(files, "MAX_EXTRACTED_BYTES", 1 << 20)
+    capped = tmp_path / "capped.ssp"
+    capped.write_bytes(bomb.read_bytes())
+    code, err = cli(capsys, "run", str(capped), "--out", str(tmp_path / "o2"))
+    assert code == 2 and "unpacking it would write" in err and "allowed at most 1 MiB" in err, err

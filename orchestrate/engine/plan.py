@@ -85,7 +85,7 @@ def build_plan(system: SystemStructure, config: RunConfig,
     .ssp the system was read from, when its FMUs are inside it.
     """
     overrides = overrides or {}
-    ssp_root = extract_ssp(ssp_archive) if ssp_archive is not None else None
+    ssp_root = extract_ssp(ssp_archive, (c.source for c in system.components)) if ssp_archive is not None else None
     comps = check(system, config, overrides, ssp_root)
     feedthrough, others = _order(comps, system.connections)
     columns = [f"{n}.{o}" for n, c in comps.items() for o in c.outputs] + [s.target for s in config.signals]
