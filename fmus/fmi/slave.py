@@ -25,6 +25,15 @@ _CACHED_REQUESTS = 64
 _SETTABLE = phases.RULES["fmi2SetReal"].allowed
 #: labels of the phases after initialization, as serialized states name them
 _INITIALIZED_LABELS = tuple(p.label for p in Phase if p in phases.INITIALIZED)
+#: how far (a fraction of the step) a host's communication point may lie from the FMU's own clock and still
+#: be taken as that point. A host that accumulates t += h in floating point drifts by rounding only
+#: (measured for h = 0.4 ms: 4e-13 s after 2 s, 9e-9 s after 400 s, 1.9e-6 s = 0.5 % of a step after
+#: 10^4 s); anything further is a skipped or repeated interval and is refused
+_CLOCK_TOLERANCE = 0.01
+#: a step size within this many times (|t| + h) of the current one is the same step: a host that passes
+#: the difference of two floating-point time points (libcosim: integer nanoseconds converted at both ends)
+#: rounds it by up to one ulp of t; a larger change is a new step size
+_STEP_ROUNDING = 1e-15
 
 
 def _reported(err: BaseException) -> bool:
@@ -86,7 +95,14 @@ class BlockSlave(Fmi2Slave):
         self._advised = False
         self._enter(Phase.INSTANTIATED)
         self._t0 = 0.0
-        #: the communication point the next doStep must start at
+        # The FMU's own clock: the next communication point is t_base + n h, n steps of the same size h
+        # since t_base (t0, or the point where the host changed the step). The cores get this time, not
+        # the host's, so hosts that compute their time differently (t0 + k h, integer nanoseconds, t += h)
+        # give bit-identical results; the host's point only has to agree with it (_CLOCK_TOLERANCE).
+        self._t_base = 0.0
+        self._h = math.nan
+        self._n = 0
+        #: the communication point the next doStep starts at (t_base + n h)
         self._t_next = 0.0
         #: why the instance is FAILED (repeated on every refused doStep)
         self._failure = ""
@@ -318,7 +334,7 @@ class BlockSlave(Fmi2Slave):
         self.core = core
         self._steady = False
         self._enter(Phase.STEPPING)
-        self._t_next = self._t0
+        self._t_base, self._h, self._n, self._t_next = self._t0, math.nan, 0, self._t0
         self.log(f"{self.instance_name}: initialized {type(core).__name__}", Fmi2Status.ok, "logAll")
 
     def do_step(self, current_time: float, step_size: float) -> bool:
@@ -326,16 +342,17 @@ class BlockSlave(Fmi2Slave):
         # (``_steady``: stepping, every input set since then finite, first-step advisories logged), only
         # the step size and the communication point are checked before the step, the outputs after it.
         try:
-            if self._steady and 0.0 < step_size < math.inf:
-                t_next = self._t_next
-                # the host's own t0 + k h differs from our t_prev + h by rounding only
-                if abs(current_time - t_next) <= 1e-6 * step_size + 1e-12 * abs(t_next):
-                    core = self.core
-                    core.step(current_time, step_size)
-                    if math.isfinite(sum(self._outputs_of(core))):
-                        self._t_next = current_time + step_size
-                        return True
-                    return self._bad_output(current_time)
+            h, t = self._h, self._t_next
+            if self._steady and abs(step_size - h) <= _STEP_ROUNDING * (abs(t) + h) and \
+                    abs(current_time - t) <= _CLOCK_TOLERANCE * h:
+                core = self.core
+                core.step(t, h)
+                if math.isfinite(sum(self._outputs_of(core))):
+                    n = self._n + 1
+                    self._n = n
+                    self._t_next = self._t_base + n * h
+                    return True
+                return self._bad_output(current_time)
             return self._checked_step(current_time, step_size)
         except Exception as err:  # noqa: BLE001 - Discard and the reason, never an exception (see pythonfmu_fixes)
             self._enter(Phase.FAILED)
@@ -350,9 +367,9 @@ class BlockSlave(Fmi2Slave):
         if not 0.0 < step_size < math.inf:
             return self._discard(current_time, f"communicationStepSize = {step_size!r} s: allowed a finite "
                                                "number > 0")
-        t_next = self._t_next
-        if not abs(current_time - t_next) <= 1e-6 * step_size + 1e-12 * abs(t_next):
-            return self._discard(current_time, f"the expected communication point is t = {t_next!r} s (the "
+        t = self._t_next
+        if not abs(current_time - t) <= _CLOCK_TOLERANCE * step_size:
+            return self._discard(current_time, f"the expected communication point is t = {t!r} s (the "
                                                "previous one plus its step); this FMU does not skip or repeat "
                                                "time except through fmi2SetFMUstate")
         core = self.core
@@ -366,10 +383,15 @@ class BlockSlave(Fmi2Slave):
             self._advised = True
             for text in getattr(core, "init_warnings", lambda h: [])(step_size):
                 self.log(f"{self.instance_name}: {text}", Fmi2Status.warning, "logStatusWarning")
-        core.step(current_time, step_size)  # an exception here: FAILED, see do_step
+        same = abs(step_size - self._h) <= _STEP_ROUNDING * (abs(t) + self._h)
+        h = self._h if same else step_size
+        core.step(t, h)  # an exception here: FAILED, see do_step
         if not math.isfinite(sum(self._outputs_of(core))):
             return self._bad_output(current_time)
-        self._t_next = current_time + step_size
+        if not same:  # a new step size: n counts from here
+            self._t_base, self._h, self._n = t, h, 0
+        self._n += 1
+        self._t_next = self._t_base + self._n * h
         self._steady = True
         return True
 
@@ -389,8 +411,10 @@ class BlockSlave(Fmi2Slave):
     # -- FMU state (see fmus.fmi.state) --------------------------------------------------------------
     @_guarded("fmi2GetFMUstate")
     def _get_fmu_state(self) -> dict:
-        return state.snapshot(type(self).__name__, self._phase.label, self._t0, self._t_next, self._failure,
+        snap = state.snapshot(type(self).__name__, self._phase.label, self._t0, self._t_next, self._failure,
                               self._params, self.core.get_state())
+        snap["clock"] = (self._t_base, self._h, self._n)
+        return snap
 
     @_guarded("fmi2SetFMUstate")
     def _set_fmu_state(self, fmu_state: dict):
@@ -408,6 +432,8 @@ class BlockSlave(Fmi2Slave):
         self._params = copy.deepcopy(fmu_state["params"])
         self._enter(phases.from_label(label))
         self._t0, self._t_next, self._failure = fmu_state["t0"], fmu_state["t_next"], fmu_state["failure"]
+        # a state without the clock (an older build's) counts from its next point
+        self._t_base, self._h, self._n = fmu_state.get("clock", (self._t_next, math.nan, 0))
 
     # pythonfmu calls these two on the class, where an exception cannot be balanced (see
     # pythonfmu_fixes.restore_references): they never raise. A state that cannot be written or read
