@@ -8,12 +8,12 @@ FMU_SOURCES := $(shell find fmus fmubuild -name '*.py' -o -name '*.c' -o -name '
 SCENARIO ?= ch2-p2p-sdcarc
 RUNTIME_STAMP := build/runtime/.stamp
 
-.PHONY: run test setup fmus runtime amp reports clean bench-cold
+.PHONY: run test setup fmus runtime amp ecos reports clean bench-cold
 
 run: fmus
 	$(BIN)/orchestrate run $(SCENARIO)
 
-test: fmus amp
+test: fmus amp ecos
 	$(BIN)/pytest -q
 
 setup: $(STAMP)
@@ -38,6 +38,17 @@ runtime: $(RUNTIME_STAMP)
 $(RUNTIME_STAMP): $(STAMP) fmubuild/runtime.py
 	mkdir -p build/runtime
 	$(BIN)/python -m fmubuild.runtime fetch || echo "warning: FMUs built without a Python runtime run in Python hosts only; retry: rm -f $@ && make runtime"
+	touch $@
+
+# The library ecos (PyPI ecospy) links beyond the C/C++ runtime, libtbb.so.12: Debian's libtbb12, fetched
+# with `apt-get download` and unpacked with `dpkg-deb -x` into build/ecos/ (nothing installed on the system),
+# loaded from there by orchestrate.ecos. Where that fails, --engine ecos and its tests say what is missing.
+ECOS_STAMP := build/ecos/.stamp
+ecos: $(ECOS_STAMP)
+
+$(ECOS_STAMP): $(STAMP) orchestrate/ecos.py
+	mkdir -p build/ecos
+	$(BIN)/python -m orchestrate.ecos fetch || echo "warning: ecos cannot load without libtbb.so.12; retry: rm -f $@ && make ecos"
 	touch $@
 
 # Cold instantiate (unzip + load + instantiate + initialize) of every FMU in a C host and under fmpy

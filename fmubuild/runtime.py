@@ -31,8 +31,8 @@ import tempfile
 import zipfile
 from pathlib import Path
 
-__all__ = ["BUNDLED_LIBS", "DEB_PACKAGES", "DEFAULT_ROOT", "RUNTIME_DIR", "RuntimeUnavailable", "assemble", "fetch", "main",
-           "unpacked"]
+__all__ = ["BUNDLED_LIBS", "DEB_PACKAGES", "DEFAULT_ROOT", "RUNTIME_DIR", "RuntimeUnavailable", "assemble", "fetch",
+           "fetch_debs", "main", "unpacked"]
 
 VERSION = "3.11"
 #: Debian packages of the runtime, in dependency order
@@ -71,16 +71,18 @@ def unpacked(root: Path = DEFAULT_ROOT) -> Path:
     return tree
 
 
-def fetch(root: Path = DEFAULT_ROOT) -> Path:
-    """Download :data:`DEB_PACKAGES` into ``root/debs`` and unpack them into ``root/tree``."""
+def fetch_debs(packages: tuple[str, ...], root: Path) -> Path:
+    """Download the Debian ``packages`` into ``root/debs`` (``apt-get download``, nothing installed) and unpack
+    them into ``root/tree`` (``dpkg-deb -x``); the tree. :class:`RuntimeUnavailable` when that fails."""
     if shutil.which("apt-get") is None or shutil.which("dpkg-deb") is None:
-        raise RuntimeUnavailable("apt-get and dpkg-deb are needed to fetch the runtime (a Debian-based machine)")
+        raise RuntimeUnavailable(f"apt-get and dpkg-deb are needed to fetch {' '.join(packages)} (a Debian-based "
+                                 "machine)")
     debs = root / "debs"
     if debs.exists():
         shutil.rmtree(debs)
     debs.mkdir(parents=True)
     def download() -> subprocess.CompletedProcess:
-        return subprocess.run(["apt-get", "download", *DEB_PACKAGES], cwd=debs, capture_output=True, text=True,
+        return subprocess.run(["apt-get", "download", *packages], cwd=debs, capture_output=True, text=True,
                               check=False, timeout=600)
 
     res = download()
@@ -89,14 +91,20 @@ def fetch(root: Path = DEFAULT_ROOT) -> Path:
         subprocess.run(["apt-get", "update", "-qq"], capture_output=True, text=True, check=False, timeout=600)
         res = download()
     files = sorted(debs.glob("*.deb"))
-    if res.returncode != 0 or len(files) != len(DEB_PACKAGES):
-        raise RuntimeUnavailable(f"apt-get download {' '.join(DEB_PACKAGES)} failed (run apt-get update?):\n"
+    if res.returncode != 0 or len(files) != len(packages):
+        raise RuntimeUnavailable(f"apt-get download {' '.join(packages)} failed (run apt-get update?):\n"
                                  f"{res.stderr}")
     tree = _tree(root)
     if tree.exists():
         shutil.rmtree(tree)
     for deb in files:
         subprocess.run(["dpkg-deb", "-x", str(deb), str(tree)], check=True, timeout=300)
+    return tree
+
+
+def fetch(root: Path = DEFAULT_ROOT) -> Path:
+    """Download :data:`DEB_PACKAGES` into ``root/debs`` and unpack them into ``root/tree``."""
+    fetch_debs(DEB_PACKAGES, root)
     return unpacked(root)
 
 

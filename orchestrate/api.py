@@ -11,9 +11,9 @@
 A scenario is a bundled name (``orchestrate list``), a ``.toml``, a bare ``.ssd`` or an exported ``.ssp``;
 its edits (:meth:`Scenario.set`, :meth:`~Scenario.replace_component`, :meth:`~Scenario.add_component`,
 :meth:`~Scenario.connect`) are the command line's ``--set``, ``--replace``, ``--add``, ``--connect``.
-:func:`simulate` runs it on the FMUs or on the cores in-process, with this master or with OSP libcosim,
-and returns a :class:`SimulationResult`. Errors are typed and carry the CLI's messages: a configuration
-that cannot run raises :class:`ConfigurationError` (every problem at once) before anything runs; a run
+:func:`simulate` runs it on the FMUs or on the cores in-process, with this master or with an SSP tool
+(OSP libcosim, ecos), and returns a :class:`SimulationResult`. Errors are typed and carry the CLI's
+messages: a configuration that cannot run raises :class:`ConfigurationError` (every problem at once) before anything runs; a run
 that fails midway raises :class:`SimulationError` whose ``result`` holds everything recorded until then
 (already written to ``out`` when one was given). Ctrl-C stops a run between two steps; its results so far
 and ``failure.json`` are written to ``out``, then the signal takes its course (``KeyboardInterrupt``).
@@ -232,10 +232,10 @@ def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None,
     prep = prepare(scen, opts)
     if opts.out is not None:
         _check_out(Path(opts.out))
-    if opts.engine == "libcosim":
-        from orchestrate import libcosim
+    if opts.engine != "ours":
+        from orchestrate import ecos, libcosim
 
-        record = libcosim.simulate(prep)
+        record = {"libcosim": libcosim, "ecos": ecos}[opts.engine].simulate(prep)
         res = SimulationResult(scen, opts, prep.system, record, metrics_mod.of_run(scen, record, prep.step_size))
         if opts.out is not None:
             res.save(opts.out)
@@ -343,7 +343,7 @@ def _simulate_streamed(scen: Scenario, opts: RunOptions, prep, master: Master, p
 def export_ssp(scenario: Scenario | str | Path, out: str | Path, options: RunOptions | None = None,
            **kw: Any) -> Path:
     """Write ``scenario`` (with its edits and the run options' stop time and step) as a self-contained
-    SSP archive ``out`` that other SSP tools (OSP libcosim) run unchanged."""
+    SSP archive ``out`` that other SSP tools (OSP libcosim, ecos) run unchanged."""
     from orchestrate import export as export_mod
 
     scen = scenario if isinstance(scenario, Scenario) else load(scenario)

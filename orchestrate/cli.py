@@ -69,8 +69,8 @@ def _run_options(p: argparse.ArgumentParser) -> None:
                    help="stepping order (default gauss-seidel: no extra delay from controller to plant)")
     p.add_argument("--backend", choices=("fmu", "core"), default="fmu",
                    help="run the FMUs (default) or the same cores in-process")
-    p.add_argument("--engine", choices=("ours", "libcosim"), default="ours",
-                   help="this master (default) or OSP libcosim on the exported SSP (Jacobi)")
+    p.add_argument("--engine", choices=("ours", "libcosim", "ecos"), default="ours",
+                   help="this master (default), or OSP libcosim or ecos on the exported SSP (both Jacobi)")
     p.add_argument("--record-all", action="store_true",
                    help="write every output of every component to results.csv (default: connected signals, "
                    "scheduled inputs, index signals and the scenario's record list)")

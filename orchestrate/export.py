@@ -4,22 +4,43 @@ The archive holds every FMU under ``resources/``, the system structure with all 
 inline (the .ssd's own bindings, then the scenario's), the run length as DefaultExperiment and the
 communication step as an annotation. Input schedules (``[[signals]]``), which our master applies
 directly, become Signal FMU components wired to their targets.
+
+Each value is written in its FMU variable's type (``--set plant.m=4`` as ``ssv:Real``): SSP tools apply a
+binding only in the variable's own type, and libcosim skips a mismatch with a warning of its own (it ran
+``m = 4`` as the default 3.34). OSP libcosim and ecos apply everything else these archives hold (parameter
+sets, signal components, linear transformations: ``tests/test_engines.py``).
 """
 from __future__ import annotations
 
 import copy
 import shutil
 import tempfile
+import time
 from pathlib import Path
+from typing import Callable
+
+import numpy as np
 
 from fmpy import read_model_description
 
 from fmus.signal.source import format_schedule
 from orchestrate import ssp
-from orchestrate.engine import ConfigurationError, extract_ssp, resolve_source
+from orchestrate.engine import ConfigurationError, Result, extract_ssp, resolve_source
 from orchestrate.scenario import Prepared, RunOptions, Scenario, prepare
 
-__all__ = ["build_system", "export", "write_archive"]
+__all__ = ["build_system", "export", "run_exported", "typed", "write_archive"]
+
+
+def typed(value, fmi_type: str):
+    """``value`` (checked against the variable by the configuration checks) in the Python type that
+    :func:`orchestrate.ssp.to_xml` writes as the FMI variable type ``fmi_type``."""
+    if fmi_type == "Real":
+        return float(value)
+    if fmi_type in ("Integer", "Enumeration"):
+        return int(value)
+    if fmi_type == "Boolean":
+        return bool(value)
+    return str(value)
 
 
 def build_system(prep: Prepared) -> tuple[ssp.SystemStructure, dict[str, Path]]:
@@ -72,6 +93,7 @@ def write_archive(prep: Prepared, out: Path,
         used = {k.start_connector for k in system.connections if k.start_element == comp.name} | \
                {k.end_connector for k in system.connections if k.end_element == comp.name}
         kinds[comp.name] = {n: (variables[n].causality, variables[n].type) for n in sorted(used) if n in variables}
+        comp.parameters = {n: typed(v, variables[n].type) if n in variables else v for n, v in comp.parameters.items()}
     with tempfile.TemporaryDirectory() as tmp:
         renamed = {}
         for path, name in by_file.items():
@@ -84,3 +106,32 @@ def write_archive(prep: Prepared, out: Path,
 def export(scenario: Scenario, out: Path, opts: RunOptions | None = None) -> Path:
     """The scenario (with its edits, and the options' stop time, step and FMU folder) as ``out``."""
     return write_archive(prepare(scenario, opts), Path(out))
+
+
+def run_exported(prep: Prepared, run: Callable, engine: str, errors: tuple[type[Exception], ...]) -> Result:
+    """The prepared scenario written to a temporary archive and run by an SSP tool's ``run(archive,
+    stop_time, step_size, signals)`` (:func:`orchestrate.libcosim.run_ssp`, :func:`orchestrate.ecos.run_ssp`).
+
+    Row k of the record is the tool's sample at t_k, k = 0..N (the stop time), of every Real output of every
+    component; an exception of ``errors`` is the record's ``failure`` (component ``engine``).
+    """
+    system, files = build_system(prep)
+    signals = []
+    for comp in system.components:
+        md = read_model_description(str(files[comp.name]))
+        signals += [(comp.name, v.name) for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+    with tempfile.TemporaryDirectory(prefix=f"sarc_{engine}_") as tmp:
+        archive = write_archive(prep, Path(tmp) / f"{prep.scenario.name}.ssp", (system, files))
+        t0 = time.perf_counter()
+        failure = None
+        try:
+            data = run(archive, system.stop_time, system.step_size, signals)
+        except errors as e:
+            data, failure = None, {"component": engine, "call": "run", "time_s": None, "message": str(e),
+                                   "last_log_messages": []}
+        wall = time.perf_counter() - t0
+    if data is None:
+        return Result(np.empty(0), [], np.empty((0, 0)), 0, wall, failure)
+    cols = [f"{c}.{v}" for c, v in signals]
+    # N steps, N + 1 samples: the last at the stop time, as the master records it
+    return Result(data["t"], cols, np.column_stack([data[c] for c in cols]), len(data["t"]) - 1, wall)

@@ -173,31 +173,6 @@ def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.engine.Result, impor
     Row k of the returned record is libcosim's sample at t_k, k = 0..N (the stop time), of every Real output
     of every component; a libcosim failure is the record's ``failure`` (component ``libcosim``).
     """
-    import tempfile
-    import time
+    from orchestrate.export import run_exported
 
-    from fmpy import read_model_description
-
-    from orchestrate.export import build_system, write_archive
-    from orchestrate.engine import Result
-
-    system, files = build_system(prep)
-    signals = []
-    for comp in system.components:
-        md = read_model_description(str(files[comp.name]))
-        signals += [(comp.name, v.name) for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
-    with tempfile.TemporaryDirectory(prefix="sarc_libcosim_") as tmp:
-        archive = write_archive(prep, Path(tmp) / f"{prep.scenario.name}.ssp", (system, files))
-        t0 = time.perf_counter()
-        failure = None
-        try:
-            data = run_ssp(archive, system.stop_time, system.step_size, signals)
-        except (LibcosimError, ValueError) as e:
-            data, failure = None, {"component": "libcosim", "call": "simulate_until", "time_s": None,
-                                   "message": str(e), "last_log_messages": []}
-        wall = time.perf_counter() - t0
-    if data is None:
-        return Result(np.empty(0), [], np.empty((0, 0)), 0, wall, failure)
-    cols = [f"{c}.{v}" for c, v in signals]
-    # N steps, N + 1 samples: the last at the stop time, as the master records it
-    return Result(data["t"], cols, np.column_stack([data[c] for c in cols]), len(data["t"]) - 1, wall)
+    return run_exported(prep, run_ssp, "libcosim", (LibcosimError, ValueError))

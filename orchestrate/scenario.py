@@ -357,7 +357,7 @@ def parse_set(items: list[str] | tuple[str, ...]) -> dict[str, dict[str, Any]]:
 
 SCHEMES = ("gauss-seidel", "jacobi")
 BACKENDS = ("fmu", "core")
-ENGINES = ("ours", "libcosim")
+ENGINES = ("ours", "libcosim", "ecos")
 
 
 @dataclass(frozen=True)
@@ -369,7 +369,7 @@ class RunOptions:
     scheme: str = "gauss-seidel"
     #: "fmu" (the FMUs through raw FMI calls) or "core" (the same cores in-process)
     backend: str = "fmu"
-    #: "ours" (this master) or "libcosim" (the scenario exported to SSP and run by OSP libcosim)
+    #: "ours" (this master), or "libcosim" / "ecos" (the scenario exported to SSP and run by that SSP tool)
     engine: str = "ours"
     #: write every output of every component to results.csv (default: the connected signals, scheduled
     #: inputs, the index signals and the scenario's ``record`` list)
@@ -390,9 +390,9 @@ class RunOptions:
             value = getattr(self, name)
             if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 problems.append(f"{name} = {value!r}: allowed a finite number > 0 s")
-        if self.engine == "libcosim" and (self.scheme != "gauss-seidel" or self.backend != "fmu"):
-            problems.append("engine 'libcosim' runs the exported FMUs with libcosim's own (Jacobi) algorithm; "
-                            "scheme and backend do not apply")
+        if self.engine != "ours" and (self.scheme != "gauss-seidel" or self.backend != "fmu"):
+            problems.append(f"engine {self.engine!r} runs the exported FMUs with the tool's own (Jacobi) "
+                            "algorithm; scheme and backend do not apply")
         if problems:
             raise ConfigurationError(problems)
 

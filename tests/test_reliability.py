@@ -225,6 +225,45 @@ def test_step_exception_fails_the_instance_until_restored(host):
     assert "the instance failed earlier" in messages(r[3], ERROR)[0]
 
 
+def test_the_fmu_keeps_its_own_clock_whatever_time_the_host_forms(host):
+    """Hosts form the communication point three ways: t0 + k h (our master), t += h (ecos) and integer
+    nanoseconds converted at both ends of each step (libcosim). The FMU steps on its own t0 + n h, so all
+    three give the same bits; before, the trajectory's x_d differed in its last bits from step 8 on, and over
+    2 s of ch2-p2p-sdcarc that became one encoder count (1.6e-6 m of plant.x) from t = 1.2656 s."""
+    n = 1500
+    exact = [(k * H, H) for k in range(n)]
+    acc, t = [], 0.0
+    for _ in range(n):
+        acc.append((t, H))
+        t += H
+    ns = [(k * 400_000 / 1e9, (k + 1) * 400_000 / 1e9 - k * 400_000 / 1e9) for k in range(n)]
+    assert any(a != e for a, e in zip(acc, exact)) and any(s != e for s, e in zip(ns, exact))
+
+    def trace(points):
+        calls = [["init"]]
+        for t, h in points:
+            calls += [["step", t, h], ["get", "x_d"], ["get", "v_d"], ["get", "a_d"]]
+        r = host.run("Trajectory", calls)
+        assert all(x["status"] == OK for x in r), next(x for x in r if x["status"] != OK)
+        return [x["value"] for x in r if x["call"][0] == "get"]
+
+    reference = trace(exact)
+    assert any(v != 0.0 for v in reference)
+    assert trace(acc) == reference
+    assert trace(ns) == reference
+
+
+def test_a_new_step_size_restarts_the_count_and_a_real_gap_is_refused(host):
+    h2 = 2 * H
+    r = host.run("Trajectory", [["init"]] + [["step", k * H, H] for k in range(10)] + [
+        ["step", 10 * H, h2], ["step", 10 * H + h2, h2],      # 11, 12: a new step size from t = 10 H
+        ["step", 10 * H + 2 * h2 + 0.005 * h2, h2],             # 13: 0.5 % of a step off: rounding, accepted
+        ["step", 10 * H + 3 * h2 + 0.02 * h2, h2],              # 14: 2 % off: a gap, refused
+        ["step", 10 * H + 3 * h2, h2]])                         # 15: the expected point
+    assert [x["status"] for x in r] == [OK] * 14 + [DISCARD, OK]
+    assert f"the expected communication point is t = {10 * H + 3 * h2!r} s" in messages(r[14], ERROR)[0]
+
+
 def test_call_sequence_rules_are_one_table():
     from fmus.fmi.phases import RULES, Phase, refusal, step_refusal
 
