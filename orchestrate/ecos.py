@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["DEB_PACKAGES", "DEFAULT_ROOT", "EcosError", "EcosUnavailable", "fetch", "load_tbb", "main", "run_ssp",
-           "run_ssp_inprocess", "simulate"]
+__all__ = ["DEB_PACKAGES", "DEFAULT_ROOT", "TBB_SONAME", "EcosError", "EcosUnavailable", "fetch", "load_tbb", "main", "run_ssp",
+           "run_ssp_inprocess", "simulate", "unavailable"]
 
 #: the Debian package of the one library libecosc.so needs beyond the C/C++ runtime
 DEB_PACKAGES = ("libtbb12",)
@@ -60,6 +60,20 @@ def _tbb_dir(tree: Path) -> Path:
     return tree / "usr" / "lib" / "x86_64-linux-gnu"
 
 
+def unavailable(root: Path = DEFAULT_ROOT) -> str | None:
+    """Why ecos cannot run here (ecospy not installed, libtbb.so.12 neither installed nor fetched), or None;
+    nothing is loaded."""
+    import ctypes.util
+    import importlib.util
+
+    if importlib.util.find_spec("ecospy") is None:
+        return "ecospy is not installed: pip install ecospy==0.7.2 (a dependency of this package)"
+    if ctypes.util.find_library("tbb") != TBB_SONAME and not (_tbb_dir(root / "tree") / TBB_SONAME).is_file():
+        return (f"ecos needs {TBB_SONAME} (Debian's libtbb12), which is neither installed nor in "
+                f"{_tbb_dir(root / 'tree')}: run `make ecos` (python -m orchestrate.ecos fetch)")
+    return None
+
+
 def load_tbb(root: Path = DEFAULT_ROOT) -> str:
     """Make libtbb.so.12 resolvable for libecosc.so (loaded globally, so its soname is found); its path."""
     try:
@@ -69,8 +83,7 @@ def load_tbb(root: Path = DEFAULT_ROOT) -> str:
         pass
     path = _tbb_dir(root / "tree") / TBB_SONAME
     if not path.is_file():
-        raise EcosUnavailable(f"ecos needs {TBB_SONAME} (Debian's libtbb12), which is neither installed nor in "
-                              f"{path.parent}: run `make ecos` (python -m orchestrate.ecos fetch)")
+        raise EcosUnavailable(unavailable(root) or f"{path} is missing")
     ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
     return str(path)
 
@@ -178,10 +191,15 @@ def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.engine.Result, impor
     """A prepared scenario (:func:`orchestrate.scenario.prepare`) exported and run by ecos (Jacobi).
 
     Row k of the returned record is ecos's sample at t_k, k = 0..N, of every Real output of every
-    component; an ecos failure is the record's ``failure`` (component ``ecos``).
+    component; an ecos failure is the record's ``failure`` (component ``ecos``). Raises
+    :class:`~orchestrate.engine.ConfigurationError` before anything runs when ecos cannot run here.
     """
+    from orchestrate.engine import ConfigurationError
     from orchestrate.export import run_exported
 
+    why = unavailable()
+    if why is not None:
+        raise ConfigurationError([f"engine 'ecos': {why}"])
     return run_exported(prep, run_ssp, "ecos", (EcosError, EcosUnavailable, ValueError))
 
 
