@@ -8,11 +8,16 @@ directly, become Signal FMU components wired to their targets.
 Each value is written in its FMU variable's type (``--set plant.m=4`` as ``ssv:Real``): SSP tools apply a
 binding only in the variable's own type, and libcosim skips a mismatch with a warning of its own (it ran
 ``m = 4`` as the default 3.34). OSP libcosim and ecos apply everything else these archives hold (parameter
-sets, signal components, linear transformations: ``tests/test_engines.py``).
+sets, signal components, linear transformations: ``tests/test_engines.py``) but for the values of FMI
+Enumeration parameters: written as ``ssv:Integer`` both run the FMU's start value, written as
+``ssv:Enumeration`` libcosim fails and ecos refuses the archive. The export keeps ``ssv:Integer`` (what our
+master applies) and warns, naming each such parameter, on the ``orchestrate`` logger (the command line
+prints it).
 """
 from __future__ import annotations
 
 import copy
+import logging
 import shutil
 import tempfile
 import time
@@ -29,6 +34,8 @@ from orchestrate.engine import ConfigurationError, Result, extract_ssp, resolve_
 from orchestrate.scenario import Prepared, RunOptions, Scenario, prepare
 
 __all__ = ["build_system", "export", "run_exported", "typed", "write_archive"]
+
+log = logging.getLogger("orchestrate")
 
 
 def typed(value, fmi_type: str):
@@ -94,6 +101,11 @@ def write_archive(prep: Prepared, out: Path,
                {k.end_connector for k in system.connections if k.end_element == comp.name}
         kinds[comp.name] = {n: (variables[n].causality, variables[n].type) for n in sorted(used) if n in variables}
         comp.parameters = {n: typed(v, variables[n].type) if n in variables else v for n, v in comp.parameters.items()}
+        for n, v in comp.parameters.items():
+            if n in variables and variables[n].type == "Enumeration":
+                log.warning("export: component '%s': parameter '%s' = %r is an FMI Enumeration, which SSP tools do "
+                            "not apply (OSP libcosim 0.0.6 and ecos 0.7.2 run its start value %s); our master "
+                            "applies it", comp.name, n, v, variables[n].start)
     with tempfile.TemporaryDirectory() as tmp:
         renamed = {}
         for path, name in by_file.items():

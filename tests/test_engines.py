@@ -1,6 +1,7 @@
 """Our master against the SSP tools on the same exported SSP: OSP libcosim and ecos (both step Jacobi)."""
 import dataclasses
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -94,3 +95,83 @@ def test_ecos_without_libtbb_says_what_to_run(tmp_path):
         pytest.skip("libtbb.so.12 is installed system-wide here: ecos finds it whatever was fetched")
     why = ecos.unavailable(tmp_path)
     assert why is not None and "libtbb.so.12 (Debian's libtbb12)" in why and "make ecos" in why
+
+
+ENUM_MD = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="EnumProbe" guid="{8c4e810f-3df3-4a00-8276-176fa3c9f000}">
+  <CoSimulation modelIdentifier="enumprobe"/>
+  <TypeDefinitions><SimpleType name="Mode"><Enumeration><Item name="one" value="1"/><Item name="two" value="2"/>
+    <Item name="three" value="3"/></Enumeration></SimpleType></TypeDefinitions>
+  <ModelVariables>
+    <ScalarVariable name="mode" valueReference="0" causality="parameter" variability="fixed" initial="exact">
+      <Enumeration declaredType="Mode" start="1"/></ScalarVariable>
+    <ScalarVariable name="y" valueReference="1" causality="output" variability="discrete" initial="calculated">
+      <Real/></ScalarVariable>
+  </ModelVariables>
+  <ModelStructure><Outputs><Unknown index="2" dependencies=""/></Outputs></ModelStructure>
+</fmiModelDescription>
+"""
+
+
+def _enum_system(tmp_path):
+    """A one-component .ssd around the C probe FMU of tests/native/enum_probe.c, binding mode = 2."""
+    import shutil
+    import subprocess
+
+    from fmubuild import launcher
+
+    if shutil.which("gcc") is None:
+        pytest.skip("no gcc: the probe FMU cannot be compiled")
+    so = tmp_path / "enumprobe.so"
+    subprocess.run(["gcc", "-shared", "-fPIC", "-O1", "-Wall", "-Werror", f"-I{launcher.SOURCE.parent / 'fmi2'}",
+                    "-o", str(so), str(Path(__file__).parent / "native" / "enum_probe.c")], check=True)
+    (tmp_path / "resources").mkdir()
+    with zipfile.ZipFile(tmp_path / "resources" / "EnumProbe.fmu", "w") as z:
+        z.writestr("modelDescription.xml", ENUM_MD)
+        z.write(so, "binaries/linux64/enumprobe.so")
+    path = tmp_path / "enum.ssd"
+    path.write_text(
+        '<?xml version="1.0" encoding="UTF-8"?>\n<ssd:SystemStructureDescription '
+        'xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon" '
+        'xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" '
+        'xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" version="1.0" name="e">'
+        '<ssd:System name="e"><ssd:Elements><ssd:Component name="e" source="resources/EnumProbe.fmu" '
+        'type="application/x-fmu-sharedlibrary"><ssd:Connectors><ssd:Connector name="y" kind="output"><ssc:Real/>'
+        '</ssd:Connector></ssd:Connectors><ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>'
+        '<ssv:ParameterSet version="1.0" name="p"><ssv:Parameters><ssv:Parameter name="mode">'
+        '<ssv:Integer value="2"/></ssv:Parameter></ssv:Parameters></ssv:ParameterSet></ssd:ParameterValues>'
+        '</ssd:ParameterBinding></ssd:ParameterBindings></ssd:Component></ssd:Elements></ssd:System>'
+        '<ssd:DefaultExperiment startTime="0" stopTime="0.0012"/></ssd:SystemStructureDescription>')
+    return path
+
+
+def test_export_warns_by_name_of_a_value_the_tools_do_not_apply(tmp_path, caplog, ecos_runs, fmu_dir):
+    """An FMI Enumeration parameter: our master applies mode = 2, libcosim and ecos run the start value 1
+    (written as ssv:Enumeration instead, libcosim fails and ecos refuses the archive). The export says so,
+    naming it, in the API (the orchestrate logger) and on the command line; a bundled scenario exports
+    without a warning."""
+    import subprocess
+    import sys
+
+    from orchestrate import libcosim
+
+    path = _enum_system(tmp_path)
+    h, stop = 0.0004, 0.0012
+    with caplog.at_level("WARNING", logger="orchestrate"):
+        archive = export_ssp(path, tmp_path / "e.ssp", stop_time=stop)
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert len(warned) == 1 and "component 'e': parameter 'mode' = 2 is an FMI Enumeration" in warned[0], warned
+
+    assert list(simulate(path, stop_time=stop, record_all=True, plot=False)["e.y"]) == [2.0] * 4
+    assert list(libcosim.run_ssp(archive, stop, h, [("e", "y")])["e.y"]) == [1.0] * 4
+    assert list(ecos.run_ssp(archive, stop, h, [("e", "y")])["e.y"]) == [1.0] * 4
+
+    cli = subprocess.run([sys.executable, "-m", "orchestrate.cli", "export", str(path), "--out",
+                          str(tmp_path / "cli.ssp"), "--stop-time", str(stop)], capture_output=True, text=True)
+    assert cli.returncode == 0, cli.stderr
+    assert "WARNING orchestrate: export: component 'e': parameter 'mode' = 2 is an FMI Enumeration" in cli.stderr
+
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="orchestrate"):
+        export_ssp("ch2-p2p-dist1v-sdcarc", tmp_path / "ch2.ssp", stop_time=1.0, fmu_dir=fmu_dir)
+    assert not caplog.records
