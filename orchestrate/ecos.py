@@ -5,8 +5,9 @@ What ecos (ecospy 0.7.2) does with an SSP, checked by ``tests/test_engines.py``:
 
 * Parameter sets: ``init(parameter_set=NAME)`` applies the sets of that one name, merged across the
   components; without a name, none. The export gives every component's set the same name
-  (:data:`orchestrate.ssp.PARAMETER_SET`), so that name applies all of them. Values are applied in the
-  ``ssv`` type written (``ssv:Real``/``Integer``/``Boolean``/``String``; ``ssv:Enumeration`` is refused).
+  (:data:`orchestrate.ssp.PARAMETER_SET`), so that name applies all of them. An ``ssv:Integer`` bound to a
+  Real is converted; an FMI Enumeration parameter is never applied (bound as ``ssv:Integer`` its start
+  value runs; ``ssv:Enumeration`` is refused: "Unknown XML node in ssv:Parameter encountered!").
 * ``ssc:LinearTransformation`` on Real connections is applied; the namespace prefixes ``ssd:``, ``ssc:``,
   ``ssv:`` are matched literally, as in libcosim.
 * The step size comes from the caller only (the OSP annotation of DefaultExperiment is not read, nor is

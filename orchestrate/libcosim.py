@@ -12,7 +12,10 @@ What libcosim (libcosimpy 0.0.6) does with an SSP, checked by ``tests/test_libco
   so a file that binds the same namespaces to other prefixes is not understood.
 * ``ssd:ParameterBindings`` are applied: inline ``ssd:ParameterValues/ssv:ParameterSet`` and external
   ``source="x.ssv"`` files, the first set by default; ``ssd:ParameterMapping`` is not read. A parameter
-  that does not exist or is not a parameter/input only gives a libcosim *warning*, never an error.
+  that does not exist or is not a parameter/input, or a value of another type than its variable (an
+  ``ssv:Integer`` bound to a Real), only gives a libcosim *warning*, never an error, and is not applied. An
+  FMI Enumeration parameter is never applied: bound as ``ssv:Integer`` its start value runs, as
+  ``ssv:Enumeration`` the parser fails (``ssp_parser.cpp:69: Internal error``).
 * ``ssd:DefaultExperiment`` gives ``startTime`` (``stopTime`` is read but not used to stop); the step size
   comes only from an OSP annotation (``ssc:Annotation type="com.opensimulationplatform"`` holding
   ``osp:Algorithm/osp:FixedStepAlgorithm baseStepSize=...``) or from the caller (``step_size`` here,

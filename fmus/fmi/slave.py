@@ -413,7 +413,7 @@ class BlockSlave(Fmi2Slave):
     def _get_fmu_state(self) -> dict:
         snap = state.snapshot(type(self).__name__, self._phase.label, self._t0, self._t_next, self._failure,
                               self._params, self.core.get_state())
-        snap["clock"] = (self._t_base, self._h, self._n)
+        snap["clock"] = (self._t_base, self._h, self._n)  # the FMU's own clock (see __init__)
         return snap
 
     @_guarded("fmi2SetFMUstate")
