@@ -1,12 +1,24 @@
-"""Our master against OSP libcosim on the same exported SSP (libcosim steps Jacobi)."""
+"""Our master against the SSP tools on the same exported SSP: OSP libcosim and ecos (both step Jacobi)."""
+import dataclasses
+import zipfile
+from pathlib import Path
+
 import numpy as np
 import pytest
+from lxml import etree
 
-from orchestrate import scenario
-from orchestrate.api import simulate
+from orchestrate import ecos, scenario, ssp
+from orchestrate.api import export_ssp, simulate
 
 pytestmark = pytest.mark.fmu
 pytest.importorskip("libcosimpy")
+
+
+@pytest.fixture(scope="module")
+def ecos_runs():
+    why = ecos.unavailable()
+    if why is not None:
+        pytest.skip(f"ecos cannot run here: {why}")
 
 
 def test_libcosim_equals_our_jacobi_and_differs_from_gauss_seidel(fmu_dir):
@@ -21,3 +33,145 @@ def test_libcosim_equals_our_jacobi_and_differs_from_gauss_seidel(fmu_dir):
     print(f"max |x_libcosim - x_ours|: jacobi {d_jacobi:.3e} m, gauss-seidel {d_gs:.3e} m")
     assert d_jacobi <= 1e-9
     assert d_gs > 1e-7  # the one-step delay of Jacobi is visible
+
+
+def _three(scen, fmu_dir, stop_time):
+    base = dict(stop_time=stop_time, fmu_dir=fmu_dir, record_all=True, plot=False)
+    runs = {"ecos": simulate(scen, engine="ecos", **base), "libcosim": simulate(scen, engine="libcosim", **base),
+            "jacobi": simulate(scen, scheme="jacobi", **base)}
+    n = int(round(stop_time / scen.step_size))
+    for name, r in runs.items():
+        assert r.ok and r.steps == n, (name, r.failure)
+    return runs
+
+
+def test_ecos_libcosim_and_our_jacobi_give_the_same_plant_x(fmu_dir, ecos_runs):
+    runs = _three(scenario.load("ch2-p2p-sdcarc"), fmu_dir, 2.0)
+    x = {name: r["plant.x"] for name, r in runs.items()}
+    d = {name: float(np.max(np.abs(x[name] - x["jacobi"]))) for name in ("ecos", "libcosim")}
+    print(f"max |x_tool - x_jacobi| over 2 s: {d}")
+    assert max(d.values()) <= 1e-9
+    # ecos applied every binding: with the .ssd's noise and ripple and the scenario's law, the final u is
+    # libcosim's; ecos without the set's name runs every default (0.055 V here)
+    u = {name: r["controller.u"][-1] for name, r in runs.items()}
+    assert u["ecos"] == u["libcosim"] and abs(u["ecos"] - (-0.628)) < 1e-3, u
+
+
+def test_tools_apply_retyped_values_signals_and_linear_transformations(fmu_dir, ecos_runs, tmp_path):
+    """Everything an archive can hold beyond plain bindings, applied by both tools as by our master: an
+    integer given for a Real parameter (libcosim skips an ssv:Integer bound to a Real), a signal
+    component (the 1 V disturbance moved to 0.2 s), a LinearTransformation (scale and offset of x_meas)."""
+    system = scenario.load("ch2-p2p-sdcarc").system_path.read_text().replace(
+        '<ssd:Connection startElement="plant" startConnector="x_meas" endElement="controller" endConnector="x_meas"/>',
+        '<ssd:Connection startElement="plant" startConnector="x_meas" endElement="controller" endConnector="x_meas">'
+        '<ssc:LinearTransformation factor="1.01" offset="0.001"/></ssd:Connection>')
+    path = tmp_path / "lt.ssd"
+    path.write_text(system)
+    scen = dataclasses.replace(scenario.load("ch2-p2p-dist1v-sdcarc"), system_path=path)
+    scen = scen.set("plant.m", 4).set("signal.plant.u_dist.times.1", 0.2)
+
+    archive = export_ssp(scen, tmp_path / "x.ssp", stop_time=0.5, fmu_dir=fmu_dir)
+    root = etree.fromstring(zipfile.ZipFile(archive).read("SystemStructure.ssd"))
+    m = root.find(".//ssd:Component[@name='plant']//ssv:Parameter[@name='m']", ssp.NS)
+    assert m.find("ssv:Real", ssp.NS).get("value") == "4.0"
+
+    runs = _three(scen, fmu_dir, 0.5)
+    x = {name: r["plant.x"] for name, r in runs.items()}
+    assert np.array_equal(x["ecos"], x["jacobi"]) and np.array_equal(x["libcosim"], x["jacobi"])
+    plain = simulate(scenario.load("ch2-p2p-sdcarc"), scheme="jacobi", stop_time=0.5, fmu_dir=fmu_dir,
+                     plot=False)
+    assert np.max(np.abs(plain["plant.x"] - x["jacobi"])) > 1e-4  # the edits matter
+
+
+def test_ecos_engine_refuses_a_scheme():
+    with pytest.raises(scenario.ConfigurationError, match="engine 'ecos' runs the exported FMUs"):
+        scenario.RunOptions(engine="ecos", scheme="jacobi")
+
+
+def test_ecos_without_libtbb_says_what_to_run(tmp_path):
+    import ctypes.util
+
+    if ctypes.util.find_library("tbb") == ecos.TBB_SONAME:
+        pytest.skip("libtbb.so.12 is installed system-wide here: ecos finds it whatever was fetched")
+    why = ecos.unavailable(tmp_path)
+    assert why is not None and "libtbb.so.12 (Debian's libtbb12)" in why and "make ecos" in why
+
+
+ENUM_MD = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="EnumProbe" guid="{8c4e810f-3df3-4a00-8276-176fa3c9f000}">
+  <CoSimulation modelIdentifier="enumprobe"/>
+  <TypeDefinitions><SimpleType name="Mode"><Enumeration><Item name="one" value="1"/><Item name="two" value="2"/>
+    <Item name="three" value="3"/></Enumeration></SimpleType></TypeDefinitions>
+  <ModelVariables>
+    <ScalarVariable name="mode" valueReference="0" causality="parameter" variability="fixed" initial="exact">
+      <Enumeration declaredType="Mode" start="1"/></ScalarVariable>
+    <ScalarVariable name="y" valueReference="1" causality="output" variability="discrete" initial="calculated">
+      <Real/></ScalarVariable>
+  </ModelVariables>
+  <ModelStructure><Outputs><Unknown index="2" dependencies=""/></Outputs></ModelStructure>
+</fmiModelDescription>
+"""
+
+
+def _enum_system(tmp_path):
+    """A one-component .ssd around the C probe FMU of tests/native/enum_probe.c, binding mode = 2."""
+    import shutil
+    import subprocess
+
+    from fmubuild import launcher
+
+    if shutil.which("gcc") is None:
+        pytest.skip("no gcc: the probe FMU cannot be compiled")
+    so = tmp_path / "enumprobe.so"
+    subprocess.run(["gcc", "-shared", "-fPIC", "-O1", "-Wall", "-Werror", f"-I{launcher.SOURCE.parent / 'fmi2'}",
+                    "-o", str(so), str(Path(__file__).parent / "native" / "enum_probe.c")], check=True)
+    (tmp_path / "resources").mkdir()
+    with zipfile.ZipFile(tmp_path / "resources" / "EnumProbe.fmu", "w") as z:
+        z.writestr("modelDescription.xml", ENUM_MD)
+        z.write(so, "binaries/linux64/enumprobe.so")
+    path = tmp_path / "enum.ssd"
+    path.write_text(
+        '<?xml version="1.0" encoding="UTF-8"?>\n<ssd:SystemStructureDescription '
+        'xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon" '
+        'xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" '
+        'xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" version="1.0" name="e">'
+        '<ssd:System name="e"><ssd:Elements><ssd:Component name="e" source="resources/EnumProbe.fmu" '
+        'type="application/x-fmu-sharedlibrary"><ssd:Connectors><ssd:Connector name="y" kind="output"><ssc:Real/>'
+        '</ssd:Connector></ssd:Connectors><ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>'
+        '<ssv:ParameterSet version="1.0" name="p"><ssv:Parameters><ssv:Parameter name="mode">'
+        '<ssv:Integer value="2"/></ssv:Parameter></ssv:Parameters></ssv:ParameterSet></ssd:ParameterValues>'
+        '</ssd:ParameterBinding></ssd:ParameterBindings></ssd:Component></ssd:Elements></ssd:System>'
+        '<ssd:DefaultExperiment startTime="0" stopTime="0.0012"/></ssd:SystemStructureDescription>')
+    return path
+
+
+def test_export_warns_by_name_of_a_value_the_tools_do_not_apply(tmp_path, caplog, ecos_runs, fmu_dir):
+    """An FMI Enumeration parameter: our master applies mode = 2, libcosim and ecos run the start value 1
+    (written as ssv:Enumeration instead, libcosim fails and ecos refuses the archive). The export says so,
+    naming it, in the API (the orchestrate logger) and on the command line; a bundled scenario exports
+    without a warning."""
+    import subprocess
+    import sys
+
+    from orchestrate import libcosim
+
+    path = _enum_system(tmp_path)
+    h, stop = 0.0004, 0.0012
+    with caplog.at_level("WARNING", logger="orchestrate"):
+        archive = export_ssp(path, tmp_path / "e.ssp", stop_time=stop)
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert len(warned) == 1 and "component 'e': parameter 'mode' = 2 is an FMI Enumeration" in warned[0], warned
+
+    assert list(simulate(path, stop_time=stop, record_all=True, plot=False)["e.y"]) == [2.0] * 4
+    assert list(libcosim.run_ssp(archive, stop, h, [("e", "y")])["e.y"]) == [1.0] * 4
+    assert list(ecos.run_ssp(archive, stop, h, [("e", "y")])["e.y"]) == [1.0] * 4
+
+    cli = subprocess.run([sys.executable, "-m", "orchestrate.cli", "export", str(path), "--out",
+                          str(tmp_path / "cli.ssp"), "--stop-time", str(stop)], capture_output=True, text=True)
+    assert cli.returncode == 0, cli.stderr
+    assert "WARNING orchestrate: export: component 'e': parameter 'mode' = 2 is an FMI Enumeration" in cli.stderr
+
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="orchestrate"):
+        export_ssp("ch2-p2p-dist1v-sdcarc", tmp_path / "ch2.ssp", stop_time=1.0, fmu_dir=fmu_dir)
+    assert not caplog.records
