@@ -33,6 +33,7 @@ import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+from xml.etree import ElementTree
 
 from fmubuild.runtime import RUNTIME_DIR
 
@@ -40,9 +41,11 @@ SOURCE = Path(__file__).resolve().parent / "native" / "launcher.c"
 #: suffix of the original pythonfmu binary once the launcher has taken its name
 INNER_SUFFIX = "_pythonfmu.so"
 PLATFORM_DIR = "binaries/linux64/"
+#: the file of ``resources/`` holding the FMU's GUID, which the launcher compares with the host's ``fmuGUID``
+GUID_FILE = "fmu_guid.txt"
 
-__all__ = ["INNER_SUFFIX", "LauncherUnavailable", "PythonRuntime", "SOURCE", "add_launcher", "compile_launcher",
-           "python_runtime"]
+__all__ = ["GUID_FILE", "INNER_SUFFIX", "LauncherUnavailable", "PythonRuntime", "SOURCE", "add_launcher",
+           "compile_launcher", "python_runtime"]
 
 log = logging.getLogger(__name__)
 
@@ -129,6 +132,7 @@ def compile_launcher(out: Path, runtime: PythonRuntime | None = None) -> Path:
         "SARC_LIBPYTHON_SONAME": runtime.soname,
         "SARC_PYTHON_EXE": runtime.executable,
         "SARC_PYTHON_HOME": runtime.home,
+        "GUID_FILE": GUID_FILE,
     }
     cmd = [*shlex.split(cc), "-shared", "-fPIC", "-O2", "-Wall", "-Werror",
            # no undefined symbol may remain: Python is reached only through dlsym
@@ -145,8 +149,10 @@ def add_launcher(fmu: Path, launcher: Path, runtime: Path | None = None) -> bool
     """Put ``launcher`` in ``fmu`` as its linux64 binary; the pythonfmu binary becomes ``<id>_pythonfmu.so``.
 
     ``runtime``: a folder made by :func:`fmubuild.runtime.assemble`, added beside the launcher as
-    ``binaries/linux64/python/`` (the launcher finds it relative to itself). Returns False (FMU
-    untouched) if the FMU has no linux64 binary or already has the launcher.
+    ``binaries/linux64/python/`` (the launcher finds it relative to itself). The GUID pythonfmu wrote into
+    ``modelDescription.xml`` (a new one per build) goes to ``resources/``:data:`GUID_FILE`, so that the
+    launcher refuses a host whose ``fmuGUID`` is another. Returns False (FMU untouched) if the FMU has no
+    linux64 binary or already has the launcher.
     """
     fmu = Path(fmu)
     with zipfile.ZipFile(fmu) as zin:
@@ -156,6 +162,10 @@ def add_launcher(fmu: Path, launcher: Path, runtime: Path | None = None) -> bool
             return False
         binary = binaries[0]
         inner = binary[: -len(".so")] + INNER_SUFFIX
+        description = zin.getinfo("modelDescription.xml")
+        guid = ElementTree.fromstring(zin.read(description)).get("guid")
+        if not guid:
+            raise LauncherUnavailable(f"{fmu} has no GUID in its modelDescription.xml")
         fd, tmp = tempfile.mkstemp(suffix=".fmu", dir=fmu.parent)
         os.close(fd)
         try:
@@ -168,6 +178,9 @@ def add_launcher(fmu: Path, launcher: Path, runtime: Path | None = None) -> bool
                 launcher_info = zipfile.ZipInfo.from_file(launcher, binary)
                 launcher_info.compress_type = zipfile.ZIP_DEFLATED
                 zout.writestr(launcher_info, Path(launcher).read_bytes())
+                guid_info = zipfile.ZipInfo("resources/" + GUID_FILE, description.date_time)
+                guid_info.compress_type, guid_info.external_attr = zipfile.ZIP_DEFLATED, 0o644 << 16
+                zout.writestr(guid_info, guid + "\n")
                 for path in sorted(Path(runtime).rglob("*")) if runtime is not None else ():
                     if path.is_file():
                         info = zipfile.ZipInfo.from_file(path, PLATFORM_DIR + RUNTIME_DIR + "/"

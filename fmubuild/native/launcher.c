@@ -36,12 +36,15 @@
 #define _GNU_SOURCE 1
 #include <Python.h>
 #include <dlfcn.h>
+#include <errno.h>
 #include <libgen.h>
 #include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <strings.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include "fmi2/fmi2Functions.h"
@@ -60,6 +63,10 @@
 #endif
 #ifndef SARC_PYTHON_HOME
 #define SARC_PYTHON_HOME ""
+#endif
+
+#ifndef GUID_FILE /* the file of resources/ where the build records the FMU's GUID (fmubuild.launcher) */
+#error "compile with -DGUID_FILE=..."
 #endif
 
 #define STR_(x) #x
@@ -252,6 +259,13 @@ static int ensure_python(void)
         st = set_string(&config, &config.program_name, SARC_PYTHON_EXE);
     else if (path_exists(SARC_PYTHON_HOME))
         st = set_string(&config, &config.home, SARC_PYTHON_HOME);
+    /* File names are UTF-8 whatever the host's locale: the isolated configuration would take them in the
+     * locale's encoding, ASCII in a host that never called setlocale (C locale), and then no module is
+     * found under a folder such as /tmp/ü. Bytes that are not UTF-8 pass through (surrogateescape). */
+    if (!status_exception(st))
+        st = set_string(&config, &config.filesystem_encoding, "utf-8");
+    if (!status_exception(st))
+        st = set_string(&config, &config.filesystem_errors, "surrogateescape");
     if (!status_exception(st))
         st = init_from_config(&config);
     config_clear(&config);
@@ -414,13 +428,278 @@ static void model_identifier(char *out, size_t n)
     snprintf(out, n, "%.*s", (int)(len < n ? len : n - 1), base);
 }
 
+/* ---- instances --------------------------------------------------------------------------------- */
+
+/* What the launcher keeps per instance: pythonfmu's component, the host's callbacks (to log its own
+ * refusals through them) and the private link it may have made to the resources (fmi2Instantiate). */
+#define INSTANCE_MAGIC 0x53415243u /* "SARC": tells our instances from NULL, freed or foreign pointers */
+typedef struct {
+    unsigned magic;
+    fmi2Component inner;
+    char *name;
+    fmi2CallbackFunctions host;  /* as given; logger NULL when the host gave none */
+    fmi2CallbackFunctions given; /* what pythonfmu gets: always a logger (proxy_logger), always memory */
+    char link_dir[4096];         /* "" or the folder of the link made for pythonfmu, removed at free */
+} Instance;
+
+static void report(const fmi2CallbackFunctions *host, fmi2String name, fmi2Status status, const char *text)
+{
+    static const char *const category[] = {"logStatusOK", "logStatusWarning", "logStatusDiscard",
+                                           "logStatusError", "logStatusFatal", "logStatusPending"};
+    const char *cat = status >= fmi2OK && status <= fmi2Pending ? category[status] : "logStatusError";
+    if (host != NULL && host->logger != NULL)
+        host->logger(host->componentEnvironment, name, status, cat, "%s", text);
+    else
+        fprintf(stderr, "[%s] %s: %s\n", cat, name != NULL && name[0] != '\0' ? name : "?", text);
+}
+
 static void log_fatal(const fmi2CallbackFunctions *functions, fmi2String instanceName, const char *message)
 {
-    if (functions != NULL && functions->logger != NULL)
-        functions->logger(functions->componentEnvironment, instanceName, fmi2Fatal, "logStatusFatal",
-                          "%s", message);
+    report(functions, instanceName, fmi2Fatal, message);
+}
+
+/* pythonfmu hands every message (its own, the model's) to the logger as the format string, with no
+ * arguments: a '%' in it (a path, a string value) would make the host's printf read arguments that do
+ * not exist. The proxy passes it on as text. */
+static void proxy_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
+                         fmi2String message, ...)
+{
+    const Instance *inst = env;
+    if (inst->host.logger != NULL)
+        inst->host.logger(inst->host.componentEnvironment, name, status, category, "%s",
+                          message != NULL ? message : "");
     else
-        fprintf(stderr, "%s (%s)\n", message, instanceName ? instanceName : "?");
+        fprintf(stderr, "[%s] %s: %s\n", category != NULL ? category : "", name != NULL ? name : "?",
+                message != NULL ? message : "");
+}
+
+static void instance_error(const Instance *inst, const char *fmt, ...)
+{
+    char text[2048];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(text, sizeof text, fmt, ap);
+    va_end(ap);
+    report(&inst->host, inst->name, fmi2Error, text);
+}
+
+/* The instance behind c, or NULL (and a line on stderr: there is no logger to use) when c is none. */
+static Instance *instance(fmi2Component c, const char *function)
+{
+    Instance *inst = c;
+    if (inst == NULL || inst->magic != INSTANCE_MAGIC) {
+        fprintf(stderr, "[logStatusError] %s: %s component, not an instance made by fmi2Instantiate\n", function,
+                inst == NULL ? "NULL" : "unknown");
+        return NULL;
+    }
+    return inst;
+}
+
+/* ---- the resource location (fmi2Instantiate) ----------------------------------------------------- */
+
+static int hex(int ch)
+{
+    if (ch >= '0' && ch <= '9')
+        return ch - '0';
+    if (ch >= 'a' && ch <= 'f')
+        return ch - 'a' + 10;
+    if (ch >= 'A' && ch <= 'F')
+        return ch - 'A' + 10;
+    return -1;
+}
+
+/* Offset of the first byte that is not part of well-formed UTF-8 (RFC 3629: no overlong form, no
+ * surrogate, nothing above U+10FFFF), or -1 when s is valid. */
+static long utf8_error(const char *s)
+{
+    const unsigned char *p = (const unsigned char *)s;
+    for (size_t i = 0; p[i] != 0;) {
+        unsigned c = p[i];
+        size_t len;
+        unsigned min, cp;
+        if (c < 0x80) {
+            i++;
+            continue;
+        } else if (c >= 0xC2 && c <= 0xDF)
+            len = 2, min = 0x80, cp = c & 0x1F;
+        else if (c >= 0xE0 && c <= 0xEF)
+            len = 3, min = 0x800, cp = c & 0x0F;
+        else if (c >= 0xF0 && c <= 0xF4)
+            len = 4, min = 0x10000, cp = c & 0x07;
+        else
+            return (long)i;
+        for (size_t k = 1; k < len; k++) {
+            if ((p[i + k] & 0xC0) != 0x80)
+                return (long)i;
+            cp = cp << 6 | (p[i + k] & 0x3F);
+        }
+        if (cp < min || cp > 0x10FFFF || (cp >= 0xD800 && cp <= 0xDFFF))
+            return (long)i;
+        i += len;
+    }
+    return -1;
+}
+
+static int is_dir(const char *p)
+{
+    struct stat st;
+    return stat(p, &st) == 0 && S_ISDIR(st.st_mode);
+}
+
+/* The folder fmuResourceLocation names, into out; 0 and the reason in why when it names none.
+ * RFC 3986 / RFC 8089: file:///abs, file:/abs and file://localhost/abs (scheme and host in any case);
+ * the path ends at '?' or '#' and its %XX are decoded to bytes (UTF-8 for non-ASCII names, as Python's
+ * Path.as_uri and libcosim write them). Some hosts write the path unencoded ("file:///tmp/Plant (1)"):
+ * when the decoded path is no folder but the text as written is, that is the folder. */
+static int resource_folder(const char *uri, char *out, size_t n, char *why, size_t wn)
+{
+    if (uri == NULL) {
+        snprintf(why, wn, "fmuResourceLocation is NULL; FMI 2.0 requires the file: URI of the FMU's "
+                 "resources folder (e.g. file:///tmp/Plant/resources)");
+        return 0;
+    }
+    if (strncasecmp(uri, "file:", 5) != 0) {
+        const char *colon = strchr(uri, ':'), *slash = strchr(uri, '/');
+        if (colon != NULL && (slash == NULL || colon < slash) && colon > uri)
+            snprintf(why, wn, "fmuResourceLocation '%s' has the scheme '%.*s': only a local file: URI can "
+                     "name the FMU's resources folder", uri, (int)(colon - uri), uri);
+        else
+            snprintf(why, wn, "fmuResourceLocation '%s' is a %s path, not a URI: FMI 2.0 requires the file: "
+                     "URI of the FMU's resources folder (e.g. file:///tmp/Plant/resources)", uri,
+                     uri[0] == '/' ? "plain" : "relative");
+        return 0;
+    }
+    const char *path = uri + 5;
+    if (path[0] == '/' && path[1] == '/') {
+        const char *authority = path + 2, *end = strchr(authority, '/');
+        size_t alen = end != NULL ? (size_t)(end - authority) : strlen(authority);
+        if (alen != 0 && !(alen == 9 && strncasecmp(authority, "localhost", 9) == 0)) {
+            snprintf(why, wn, "fmuResourceLocation '%s' names the host '%.*s': only local files "
+                     "(file:///path or file://localhost/path) can be the FMU's resources", uri, (int)alen,
+                     authority);
+            return 0;
+        }
+        path = authority + alen;
+    }
+    if (path[0] != '/') {
+        snprintf(why, wn, "fmuResourceLocation '%s' holds no absolute path (a relative file: URI); FMI 2.0 "
+                 "requires e.g. file:///tmp/Plant/resources", uri);
+        return 0;
+    }
+    size_t len = strcspn(path, "?#"), k = 0;
+    int bad = 0;
+    for (size_t i = 0; i < len && k + 1 < n; i++) {
+        if (path[i] == '%') {
+            int hi = i + 2 < len ? hex((unsigned char)path[i + 1]) : -1;
+            int lo = hi >= 0 ? hex((unsigned char)path[i + 2]) : -1;
+            if (lo < 0 || (hi == 0 && lo == 0)) {
+                bad = 1; /* not %XX, or %00 (no file name holds a NUL) */
+                break;
+            }
+            out[k++] = (char)(hi << 4 | lo);
+            i += 2;
+        } else
+            out[k++] = path[i];
+    }
+    out[k] = '\0';
+    if (!bad && is_dir(out))
+        return 1;
+    char decoded[4096];
+    snprintf(decoded, sizeof decoded, "%s", bad ? "(invalid percent-encoding)" : out);
+    if (strlen(path) < n && is_dir(path)) {
+        snprintf(out, n, "%s", path);
+        return 1;
+    }
+    snprintf(why, wn, "fmuResourceLocation '%s' names the folder %s, which %s", uri, decoded,
+             bad ? "cannot be decoded (RFC 3986: '%' must start %XX, and %00 is no file name)"
+                 : access(decoded, F_OK) == 0 ? "is not a folder" : "does not exist");
+    return 0;
+}
+
+/* The first line of folder/file, into out; 0 when unreadable. */
+static int read_line(const char *folder, const char *file, char *out, size_t n)
+{
+    char p[4400];
+    snprintf(p, sizeof p, "%s/%s", folder, file);
+    FILE *f = fopen(p, "r");
+    if (f == NULL)
+        return 0;
+    int ok = fgets(out, (int)n, f) != NULL;
+    fclose(f);
+    if (ok)
+        out[strcspn(out, "\r\n")] = '\0';
+    return ok && out[0] != '\0';
+}
+
+/* What pythonfmu reads from the folder, present; the GUID the build recorded, into guid. */
+static int check_resources(const char *folder, char *guid, size_t gn, char *why, size_t wn)
+{
+    char module[512], script[1100];
+    if (!read_line(folder, "slavemodule.txt", module, sizeof module)) {
+        snprintf(why, wn, "the resources folder %s has no slavemodule.txt (it is not this FMU's resources, or "
+                 "the FMU was not unzipped whole)", folder);
+        return 0;
+    }
+    snprintf(script, sizeof script, "%s/%s.py", folder, module);
+    if (access(script, R_OK) != 0) {
+        snprintf(why, wn, "the resources folder %s has no readable %s.py, the script slavemodule.txt names "
+                 "(the FMU was not unzipped whole)", folder, module);
+        return 0;
+    }
+    if (!read_line(folder, GUID_FILE, guid, gn)) {
+        snprintf(why, wn, "the resources folder %s has no %s (the GUID the build recorded): the FMU is "
+                 "incomplete or was not built by fmubuild", folder, GUID_FILE);
+        return 0;
+    }
+    return 1;
+}
+
+/* pythonfmu 0.7.0 (fmi2.cpp) turns the location into a path by replacing every "%20" by a space and
+ * deleting "file://", nothing else, then gives it to Python as UTF-8 (PyUnicode_FromString). So it is
+ * handed "file://" + the decoded path, which it maps back exactly -- unless that path holds "%20" or
+ * bytes that are not UTF-8. Then it gets a link to the folder made in a fresh private directory
+ * (mkdtemp, mode 0700) whose name is plain ASCII; the link lives as long as the instance. */
+static int pythonfmu_location(Instance *inst, const char *folder, char *out, size_t n, char *why, size_t wn)
+{
+    if (strstr(folder, "%20") == NULL && utf8_error(folder) < 0) {
+        snprintf(out, n, "file://%s", folder);
+        return 1;
+    }
+    const char *tmp = getenv("TMPDIR");
+    if (tmp == NULL || tmp[0] != '/' || strstr(tmp, "%20") != NULL || utf8_error(tmp) >= 0 ||
+        strlen(tmp) > 1024 || !is_dir(tmp))
+        tmp = "/tmp";
+    snprintf(inst->link_dir, sizeof inst->link_dir, "%s/sarc_fmu_XXXXXX", tmp);
+    char link[4200];
+    if (mkdtemp(inst->link_dir) == NULL) {
+        snprintf(why, wn, "the resources folder %s cannot be handed to pythonfmu as it is (its name holds "
+                 "\"%%20\" or is not UTF-8) and no private link to it can be made in %s: %s", folder, tmp,
+                 strerror(errno));
+        inst->link_dir[0] = '\0';
+        return 0;
+    }
+    snprintf(link, sizeof link, "%s/resources", inst->link_dir);
+    if (symlink(folder, link) != 0) {
+        snprintf(why, wn, "cannot link %s to %s for pythonfmu: %s", link, folder, strerror(errno));
+        rmdir(inst->link_dir);
+        inst->link_dir[0] = '\0';
+        return 0;
+    }
+    snprintf(out, n, "file://%s", link);
+    return 1;
+}
+
+static void free_instance(Instance *inst)
+{
+    if (inst->link_dir[0] != '\0') {
+        char link[4200];
+        snprintf(link, sizeof link, "%s/resources", inst->link_dir);
+        unlink(link);
+        rmdir(inst->link_dir);
+    }
+    inst->magic = 0;
+    free(inst->name);
+    free(inst);
 }
 
 /* ---- FMI 2.0 entry points ---------------------------------------------------------------------- */
@@ -433,89 +712,193 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn)
 {
-    char line[4096];
+    /* Every argument pythonfmu would crash on (a NULL string: std::logic_error, abort) or misread (the
+     * location), and every one it does not check, is checked here first: a refusal is NULL and one line
+     * to the host's logger, or to stderr when it gives none. */
+    char line[8192], why[6144], folder[4096], guid[256], location[4400];
+    if (instanceName == NULL || instanceName[0] == '\0') {
+        log_fatal(functions, instanceName, "fmi2Instantiate: instanceName is NULL or empty; FMI 2.0 requires "
+                  "a non-empty name for the instance");
+        return NULL;
+    }
+    if (fmuType != fmi2CoSimulation) {
+        snprintf(line, sizeof line, "fmi2Instantiate: fmuType = %d (%s) is not provided: this FMU implements "
+                 "Co-Simulation only (fmuType = fmi2CoSimulation = %d)", (int)fmuType,
+                 fmuType == fmi2ModelExchange ? "fmi2ModelExchange" : "no fmi2Type", (int)fmi2CoSimulation);
+        log_fatal(functions, instanceName, line);
+        return NULL;
+    }
+    if (!resource_folder(fmuResourceLocation, folder, sizeof folder, why, sizeof why) ||
+        !check_resources(folder, guid, sizeof guid, why, sizeof why)) {
+        snprintf(line, sizeof line, "fmi2Instantiate: %s", why);
+        log_fatal(functions, instanceName, line);
+        return NULL;
+    }
+    if (fmuGUID == NULL || strcmp(fmuGUID, guid) != 0) {
+        snprintf(line, sizeof line, "fmi2Instantiate: fmuGUID %s%s%s does not match this FMU's GUID %s: the "
+                 "model description the host read belongs to another build of the FMU (or to another FMU)",
+                 fmuGUID ? "'" : "", fmuGUID ? fmuGUID : "is NULL and", fmuGUID ? "'" : "", guid);
+        log_fatal(functions, instanceName, line);
+        return NULL;
+    }
     pthread_once(&load_once, load_inner);
     if (!loaded) {
         snprintf(line, sizeof line, "pythonfmu launcher: %s", load_error);
         log_fatal(functions, instanceName, line);
         return NULL;
     }
-    fmi2Component c = inner.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, functions,
-                                        visible, loggingOn);
-    if (c == NULL) {
+    Instance *inst = calloc(1, sizeof *inst);
+    if (inst == NULL || (inst->name = strdup(instanceName)) == NULL) {
+        free(inst);
+        log_fatal(functions, instanceName, "fmi2Instantiate: out of memory");
+        return NULL;
+    }
+    inst->magic = INSTANCE_MAGIC;
+    if (functions != NULL)
+        inst->host = *functions;
+    inst->given = inst->host;
+    inst->given.logger = proxy_logger;
+    inst->given.componentEnvironment = inst;
+    if (inst->given.allocateMemory == NULL || inst->given.freeMemory == NULL) {
+        inst->given.allocateMemory = calloc;
+        inst->given.freeMemory = free;
+    }
+    if (!pythonfmu_location(inst, folder, location, sizeof location, why, sizeof why)) {
+        snprintf(line, sizeof line, "fmi2Instantiate: %s", why);
+        log_fatal(functions, instanceName, line);
+        free_instance(inst);
+        return NULL;
+    }
+    inst->inner = inner.Instantiate(instanceName, fmuType, fmuGUID, location, &inst->given, visible, loggingOn);
+    if (inst->inner == NULL) {
         char model[256], cause[3072];
         model_identifier(model, sizeof model);
-        if (!diagnose(fmuResourceLocation, model, cause, sizeof cause))
+        if (!diagnose(folder, model, cause, sizeof cause))
             snprintf(cause, sizeof cause, "pythonfmu gave no cause (run with debug logging on to see "
                      "its messages). Remedy: check the FMU's resources and the host's Python (3.10 to 3.13)");
         snprintf(line, sizeof line, "%s FMU cannot be instantiated: %s", model, cause);
         log_fatal(functions, instanceName, line);
+        free_instance(inst);
+        return NULL;
     }
-    return c;
+    return inst;
 }
-
-/* Every other function needs a component, hence a successful fmi2Instantiate: no load check. */
-#define FORWARD(name, params, args)                                                                 \
-    fmi2Status fmi2##name params { return inner.name args; }
 
 void fmi2FreeInstance(fmi2Component c)
 {
-    if (loaded && c != NULL)
-        inner.FreeInstance(c);
+    Instance *inst = c != NULL ? instance(c, "fmi2FreeInstance") : NULL; /* NULL: allowed, nothing to do */
+    if (inst == NULL)
+        return;
+    inner.FreeInstance(inst->inner);
+    free_instance(inst);
+}
+
+/* Arrays a call reads or writes: with n > 0 neither may be NULL (pythonfmu would dereference them). */
+static int arrays_given(const Instance *inst, const char *function, size_t n, const void *vr, const void *values)
+{
+    if (n == 0 || (vr != NULL && values != NULL))
+        return 1;
+    instance_error(inst, "%s: %s is NULL with n = %zu", function,
+                   vr == NULL ? "the value reference array vr[]" : "the value array", n);
+    return 0;
+}
+
+/* Forwarded with the component unwrapped; a NULL or foreign component is refused with fmi2Error. */
+#define FORWARD(name, params, args)                                                                 \
+    fmi2Status fmi2##name params                                                                    \
+    {                                                                                               \
+        Instance *inst = instance(c, "fmi2" #name);                                                 \
+        if (inst == NULL)                                                                           \
+            return fmi2Error;                                                                       \
+        return inner.name args;                                                                     \
+    }
+#define FORWARD_ARRAYS(name, params, args, vr, v)                                                   \
+    fmi2Status fmi2##name params                                                                    \
+    {                                                                                               \
+        Instance *inst = instance(c, "fmi2" #name);                                                 \
+        if (inst == NULL)                                                                           \
+            return fmi2Error;                                                                       \
+        if (!arrays_given(inst, "fmi2" #name, n, vr, v))                                            \
+            return fmi2Error;                                                                       \
+        return inner.name args;                                                                     \
+    }
+#define IC inst->inner
+
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[])
+{
+    Instance *inst = instance(c, "fmi2SetString");
+    if (inst == NULL || !arrays_given(inst, "fmi2SetString", n, vr, v))
+        return fmi2Error;
+    /* pythonfmu would set None for a NULL (and return OK), and report an unrelated error for bytes that
+     * are not UTF-8 (Py_BuildValue fails, then the list holds NULL): both are refused before it is called,
+     * so nothing of the call is applied. */
+    for (size_t i = 0; i < n; i++) {
+        if (v[i] == NULL) {
+            instance_error(inst, "fmi2SetString: the value of value reference %u (element %zu) is a NULL "
+                           "char*; give a string (\"\" for an empty one)", (unsigned)vr[i], i);
+            return fmi2Error;
+        }
+        long at = utf8_error(v[i]);
+        if (at >= 0) {
+            instance_error(inst, "fmi2SetString: the value of value reference %u (element %zu) is not valid "
+                           "UTF-8 (byte 0x%02X at offset %ld); FMI 2.0 strings are UTF-8", (unsigned)vr[i], i,
+                           (unsigned)((const unsigned char *)v[i])[at], at);
+            return fmi2Error;
+        }
+    }
+    return inner.SetString(inst->inner, vr, n, v);
 }
 
 FORWARD(SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]),
-        (c, on, n, cat))
+        (IC, on, n, cat))
 FORWARD(SetupExperiment,
         (fmi2Component c, fmi2Boolean tolDef, fmi2Real tol, fmi2Real t0, fmi2Boolean stopDef,
          fmi2Real tStop),
-        (c, tolDef, tol, t0, stopDef, tStop))
-FORWARD(EnterInitializationMode, (fmi2Component c), (c))
-FORWARD(ExitInitializationMode, (fmi2Component c), (c))
-FORWARD(Terminate, (fmi2Component c), (c))
-FORWARD(Reset, (fmi2Component c), (c))
-FORWARD(GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]),
-        (c, vr, n, v))
-FORWARD(GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]),
-        (c, vr, n, v))
-FORWARD(GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]),
-        (c, vr, n, v))
-FORWARD(GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]),
-        (c, vr, n, v))
-FORWARD(SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]),
-        (c, vr, n, v))
-FORWARD(SetInteger,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]),
-        (c, vr, n, v))
-FORWARD(SetBoolean,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]),
-        (c, vr, n, v))
-FORWARD(SetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]),
-        (c, vr, n, v))
-FORWARD(GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))
-FORWARD(SetFMUstate, (fmi2Component c, fmi2FMUstate s), (c, s))
-FORWARD(FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))
-FORWARD(SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *size), (c, s, size))
+        (IC, tolDef, tol, t0, stopDef, tStop))
+FORWARD(EnterInitializationMode, (fmi2Component c), (IC))
+FORWARD(ExitInitializationMode, (fmi2Component c), (IC))
+FORWARD(Terminate, (fmi2Component c), (IC))
+FORWARD(Reset, (fmi2Component c), (IC))
+FORWARD_ARRAYS(GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]),
+               (IC, vr, n, v), vr, v)
+FORWARD_ARRAYS(GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]),
+               (IC, vr, n, v), vr, v)
+FORWARD_ARRAYS(GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]),
+               (IC, vr, n, v), vr, v)
+FORWARD_ARRAYS(GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]),
+               (IC, vr, n, v), vr, v)
+FORWARD_ARRAYS(SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]),
+               (IC, vr, n, v), vr, v)
+FORWARD_ARRAYS(SetInteger,
+               (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]),
+               (IC, vr, n, v), vr, v)
+FORWARD_ARRAYS(SetBoolean,
+               (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]),
+               (IC, vr, n, v), vr, v)
+FORWARD(GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (IC, s))
+FORWARD(SetFMUstate, (fmi2Component c, fmi2FMUstate s), (IC, s))
+FORWARD(FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (IC, s))
+FORWARD(SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *size), (IC, s, size))
 FORWARD(SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size),
-        (c, s, b, size))
+        (IC, s, b, size))
 FORWARD(DeSerializeFMUstate, (fmi2Component c, const fmi2Byte b[], size_t size, fmi2FMUstate *s),
-        (c, b, size, s))
+        (IC, b, size, s))
 FORWARD(GetDirectionalDerivative,
         (fmi2Component c, const fmi2ValueReference vu[], size_t nu, const fmi2ValueReference vk[],
          size_t nk, const fmi2Real dvk[], fmi2Real dvu[]),
-        (c, vu, nu, vk, nk, dvk, dvu))
+        (IC, vu, nu, vk, nk, dvk, dvu))
 FORWARD(SetRealInputDerivatives,
         (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer order[],
          const fmi2Real v[]),
-        (c, vr, n, order, v))
+        (IC, vr, n, order, v))
 FORWARD(GetRealOutputDerivatives,
         (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer order[],
          fmi2Real v[]),
-        (c, vr, n, order, v))
-FORWARD(DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior), (c, t, h, noSetPrior))
-FORWARD(CancelStep, (fmi2Component c), (c))
-FORWARD(GetStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Status *v), (c, k, v))
-FORWARD(GetRealStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Real *v), (c, k, v))
-FORWARD(GetIntegerStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Integer *v), (c, k, v))
-FORWARD(GetBooleanStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v), (c, k, v))
-FORWARD(GetStringStatus, (fmi2Component c, const fmi2StatusKind k, fmi2String *v), (c, k, v))
+        (IC, vr, n, order, v))
+FORWARD(DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior), (IC, t, h, noSetPrior))
+FORWARD(CancelStep, (fmi2Component c), (IC))
+FORWARD(GetStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Status *v), (IC, k, v))
+FORWARD(GetRealStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Real *v), (IC, k, v))
+FORWARD(GetIntegerStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Integer *v), (IC, k, v))
+FORWARD(GetBooleanStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v), (IC, k, v))
+FORWARD(GetStringStatus, (fmi2Component c, const fmi2StatusKind k, fmi2String *v), (IC, k, v))
