@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -424,3 +425,238 @@ def test_many_refusals_keep_memory_flat_and_exit_cleanly(fmu_dir):
         marks = _refusal_run(fmu_dir, "Plant", 100_000, 1)
         print(marks)
         assert marks["growth_mb"] < 3.0, marks  # it was ~18 MB per 10^5 refusals
+
+
+# -- the launcher's fmi2Instantiate arguments and string values (issue 15 items 2 and 9, issue 13 item 5) ----
+
+ARGS_HOST_SRC = Path(__file__).with_name("native") / "args_host.c"
+#: extraction folders that a URI must encode (RFC 3986 reserved or not ASCII) or that pythonfmu's own
+#: parsing of the location misread; the last is not UTF-8 (the OS allows any byte but '/' and NUL)
+AWKWARD_FOLDERS = ["Plant (1)", "ü", "模型", "a%b", "a#b", "a?b", "a;b", "a+b", "a'b", "a[b]", "a&b", "sp ace",
+                   "a%20b", b"x\xffy"]
+
+
+@pytest.fixture(scope="module")
+def args_host(tmp_path_factory):
+    """``native/args_host.c``: a C host calling fmi2Instantiate with exactly the arguments it is given."""
+    import shutil
+
+    from fmubuild.launcher import SOURCE
+
+    if shutil.which("gcc") is None:
+        pytest.skip("no gcc")
+    exe = tmp_path_factory.mktemp("args_host") / "args_host"
+    subprocess.run(["gcc", "-O1", "-Wall", "-Werror", f"-I{SOURCE.parent / 'fmi2'}", "-o", str(exe),
+                    str(ARGS_HOST_SRC), "-ldl"], check=True)
+    return exe
+
+
+def _unzipped(fmu_dir, name, folder):
+    """FMU ``name`` extracted into ``folder`` (bytes or str); its model description."""
+    import zipfile
+
+    with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as z:
+        z.extractall(os.fsdecode(folder))
+    return read_model_description(str(fmu_dir / f"{name}.fmu"))
+
+
+def _no_signal(p):
+    assert p.returncode >= 0, f"killed by signal {-p.returncode}: {p.stderr[-2000:]}"
+    return p
+
+
+def _run_args_host(args_host, binary, *args, env=None):
+    return _no_signal(subprocess.run([str(args_host), binary, *args], capture_output=True, text=True, timeout=120,
+                                     env=env if env is not None else {}))
+
+
+#: fmpy in a fresh process: fmi2Instantiate called with the arguments of argv (JSON; null for NULL), then
+#: the calls listed, through fmpy's ctypes prototypes (``s.dll``: its wrappers raise on a non-OK status);
+#: prints one JSON line: whether there was an instance, the statuses, the log lines
+_FMPY_CALLS = r"""
+import ctypes, json, pathlib, sys
+from fmpy import read_model_description
+from fmpy.fmi1 import calloc, free
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2String)
+from fmpy.logging import addLoggerProxy
+folder, fmu, spec = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+md = read_model_description(fmu)
+log = []
+def logger(env, inst, status, category, message):
+    log.append([int(status), category.decode() if category else "", message.decode("utf-8", "replace")])
+cb = fmi2CallbackFunctions()
+cb.logger = fmi2CallbackLoggerTYPE(logger)
+cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+addLoggerProxy(ctypes.byref(cb))
+s = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier)
+enc = lambda v: None if v is None else v.encode("utf-8", "surrogateescape")
+a = {"name": "inst", "type": 1, "guid": md.guid, "uri": pathlib.Path(folder, "resources").as_uri(),
+     **spec.get("instantiate", {})}
+c = s.dll.fmi2Instantiate(enc(a["name"]), a["type"], enc(a["guid"]), enc(a["uri"]), ctypes.byref(cb), 0, 0)
+out = {"instance": bool(c), "statuses": [], "log": log}
+if c:
+    for call in spec.get("calls", []):
+        if call[0] == "setstring":
+            vr = (ctypes.c_uint * 1)(call[1])
+            value = (fmi2String * 1)(None if call[2] is None else bytes.fromhex(call[2]))
+            out["statuses"].append(s.dll.fmi2SetString(c, vr, 1, value))
+        elif call[0] == "getstring":
+            vr, value = (ctypes.c_uint * 1)(call[1]), (fmi2String * 1)()
+            out["statuses"].append(s.dll.fmi2GetString(c, vr, 1, value))
+            out["string"] = value[0].decode()
+        elif call[0] == "steps":  # steps N OUT_VR IN_VR IN_VALUE, as native/host.c runs them
+            s.dll.fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0)
+            s.dll.fmi2EnterInitializationMode(c)
+            s.dll.fmi2SetReal(c, (ctypes.c_uint * 1)(call[3]), 1, (ctypes.c_double * 1)(call[4]))
+            s.dll.fmi2ExitInitializationMode(c)
+            vr, value = (ctypes.c_uint * 1)(call[2]), (ctypes.c_double * 1)()
+            for k in range(call[1]):
+                out["statuses"].append(s.dll.fmi2DoStep(c, k * 0.0004, 0.0004, 1))
+            s.dll.fmi2GetReal(c, vr, 1, value)
+            out["real"] = value[0]
+    s.dll.fmi2FreeInstance(c)
+print(json.dumps(out))
+"""
+
+
+def _run_fmpy(folder, fmu, spec):
+    """``_FMPY_CALLS`` in a fresh process; its JSON answer."""
+    p = _no_signal(subprocess.run([sys.executable, "-c", _FMPY_CALLS, os.fsdecode(folder), str(fmu), json.dumps(spec)],
+                                  capture_output=True, text=True, timeout=120))
+    assert p.returncode == 0, p.stderr[-2000:]
+    return json.loads(p.stdout.splitlines()[-1])
+
+
+def _plant_x_after(host, fmu_dir, folder, steps=25):
+    """Plant's x after ``steps`` steps at 1 V, run from ``folder`` by fmpy and by the C host ``host``
+    (``native/host.c``) given the URI as fmpy and libcosim write it (percent-encoded) and as some hosts
+    write it (unencoded): the three values."""
+    from urllib.parse import quote
+
+    md = _unzipped(fmu_dir, "Plant", folder)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    via_fmpy = _run_fmpy(folder, fmu_dir / "Plant.fmu",
+                         {"calls": [["steps", steps, vr["x"], vr["u"], 1.0]]})
+    assert via_fmpy["instance"] and set(via_fmpy["statuses"]) == {OK}, via_fmpy
+    resources = os.fsencode(folder) + b"/resources"
+    encoded = "file://" + quote(resources, safe="/")
+    native = []
+    for uri in (encoded.encode(), b"file://" + resources):
+        p = _no_signal(subprocess.run([str(host), repr(H), str(steps), "fmu", "Plant",
+                                       os.fsencode(folder) + b"/binaries/linux64/Plant.so", uri, md.guid,
+                                       "set", "Plant", str(vr["u"]), "1.0", "step", "Plant", "print",
+                                       "out", "Plant", str(vr["x"])], capture_output=True, timeout=120, env={}))
+        assert p.returncode == 0, p.stderr.decode("utf-8", "replace")[-2000:]
+        native.append(float(p.stdout.split()[-1]))
+    return [via_fmpy["real"], *native]
+
+
+@pytest.fixture(scope="module")
+def cosim_host(tmp_path_factory):
+    """``native/host.c``, the fixed-step C host of tests/test_native_host.py."""
+    from fmubuild.launcher import SOURCE
+
+    exe = tmp_path_factory.mktemp("cosim_host") / "host"
+    subprocess.run(["gcc", "-O1", "-Wall", "-Werror", f"-I{SOURCE.parent / 'fmi2'}", "-o", str(exe),
+                    str(ARGS_HOST_SRC.with_name("host.c")), "-ldl"], check=True)
+    return exe
+
+
+@pytest.mark.parametrize("folder", AWKWARD_FOLDERS, ids=lambda f: os.fsdecode(f))
+def test_an_fmu_runs_from_any_folder_the_os_allows(fmu_dir, tmp_path, cosim_host, folder):
+    plain = _plant_x_after(cosim_host, fmu_dir, tmp_path / "plain")
+    assert plain[0] > 0 and plain == [plain[0]] * 3  # fmpy and the C host agree bit for bit
+    assert _plant_x_after(cosim_host, fmu_dir, os.fsencode(tmp_path) + b"/" + os.fsencode(folder)) == plain
+    assert not list(Path("/tmp").glob("sarc_fmu_*")), "the private link is removed with its instance"
+
+
+def test_a_run_from_a_downloaded_copy_under_a_non_ascii_tmpdir(fmu_dir, tmp_path):
+    """The issue's cases together: ``Plant (1).fmu`` given to ``--replace``, extracted under a TMPDIR
+    with ``ü`` and spaces."""
+    import shutil
+
+    scratch = tmp_path / "tmp ü (1)"
+    scratch.mkdir()
+    shutil.copy2(fmu_dir / "Plant.fmu", tmp_path / "Plant (1).fmu")
+    p = _no_signal(subprocess.run([sys.executable, "-m", "orchestrate.cli", "run", "ch2-p2p-pid", "--stop-time",
+                                   "0.02", "--backend", "fmu", "--replace", f"plant={tmp_path / 'Plant (1).fmu'}",
+                                   "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=300,
+                                  env={**os.environ, "TMPDIR": str(scratch), "SARC_FMU_DIR": str(fmu_dir)}))
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert len((tmp_path / "o" / "results.csv").read_text().splitlines()) == 1 + 50 + 1
+
+
+#: (case, fmi2Instantiate arguments changed from the valid ones, fragment of the one fatal line)
+BAD_INSTANTIATE = [
+    ("nonexistent folder", {"uri": "file:///nonexistent"}, "names the folder /nonexistent, which does not exist"),
+    ("http location", {"uri": "http://example.com/Plant/resources"},
+     "has the scheme 'http': only a local file: URI"),
+    ("relative path", {"uri": "resources"}, "is a relative path, not a URI"),
+    ("relative file URI", {"uri": "file:resources"}, "holds no absolute path"),
+    ("remote host", {"uri": "file://server/tmp/resources"}, "names the host 'server': only local files"),
+    ("not a resources folder", {"uri": "file:///tmp"}, "has no slavemodule.txt"),
+    ("bad percent-encoding", {"uri": "file:///tmp/a%zz"}, "cannot be decoded (RFC 3986"),
+    ("NULL location", {"uri": None}, "fmuResourceLocation is NULL"),
+    ("NULL instanceName", {"name": None}, "instanceName is NULL or empty"),
+    ("empty instanceName", {"name": ""}, "instanceName is NULL or empty"),
+    ("wrong GUID", {"guid": "{00000000-0000-0000-0000-000000000000}"},
+     "fmuGUID '{00000000-0000-0000-0000-000000000000}' does not match this FMU's GUID"),
+    ("NULL GUID", {"guid": None}, "fmuGUID is NULL and does not match this FMU's GUID"),
+    ("Model Exchange", {"type": 0}, "fmuType = 0 (fmi2ModelExchange) is not provided: this FMU implements "
+                                    "Co-Simulation only"),
+]
+
+
+@pytest.mark.parametrize("case,changed,fragment", BAD_INSTANTIATE, ids=[c[0] for c in BAD_INSTANTIATE])
+def test_bad_instantiate_arguments_give_null_and_one_fatal_line(fmu_dir, tmp_path, args_host, case, changed,
+                                                                fragment):
+    md = _unzipped(fmu_dir, "Plant", tmp_path / "Plant")
+    via_fmpy = _run_fmpy(tmp_path / "Plant", fmu_dir / "Plant.fmu", {"instantiate": changed})
+    assert not via_fmpy["instance"] and len(via_fmpy["log"]) == 1, via_fmpy
+    status, category, message = via_fmpy["log"][0]
+    assert (status, category) == (FATAL, "logStatusFatal") and fragment in message, message
+    a = {"name": "inst", "type": 1, "guid": md.guid, "uri": (tmp_path / "Plant" / "resources").as_uri(), **changed}
+    args = ["@null" if a[k] is None else str(a[k]) for k in ("name", "type", "guid", "uri")]
+    args[1] = "me" if a["type"] == 0 else "cs"
+    binary = str(tmp_path / "Plant" / "binaries" / "linux64" / "Plant.so")
+    for callbacks in ("logger", "nologger", "null"):  # a host without a logger: the line goes to stderr
+        p = _run_args_host(args_host, binary, *args, callbacks)
+        assert p.returncode == 0 and p.stdout.splitlines() == ["instance NULL", "end"], p.stderr
+        lines = p.stderr.splitlines()
+        assert len(lines) == 1 and "logStatusFatal" in lines[0] and fragment in lines[0], p.stderr
+
+
+def test_set_string_refuses_null_and_invalid_utf8_naming_the_value_reference(fmu_dir, tmp_path, args_host):
+    md = _unzipped(fmu_dir, "Signal", tmp_path / "Signal")
+    (schedule,) = [v for v in md.modelVariables if v.type == "String"]
+    vr, start = schedule.valueReference, schedule.start
+    null = f"fmi2SetString: the value of value reference {vr} (element 0) is a NULL char*"
+    invalid = f"fmi2SetString: the value of value reference {vr} (element 0) is not valid UTF-8 (byte 0xFF at offset 1)"
+    for value, fragment in ((None, null), ("30ff3a31", invalid), ("c0af", invalid.replace("0xFF at offset 1",
+                                                                                          "0xC0 at offset 0"))):
+        via_fmpy = _run_fmpy(tmp_path / "Signal", fmu_dir / "Signal.fmu",
+                             {"calls": [["setstring", vr, value], ["getstring", vr]]})
+        assert via_fmpy["statuses"] == [ERROR, OK] and via_fmpy["string"] == start  # nothing applied
+        assert [m[:2] for m in via_fmpy["log"]] == [[ERROR, "logStatusError"]] and fragment in via_fmpy["log"][0][2]
+        p = _run_args_host(args_host, str(tmp_path / "Signal" / "binaries" / "linux64" / "Signal.so"), "inst", "cs",
+                           md.guid, (tmp_path / "Signal" / "resources").as_uri(), "logger", "setstring", str(vr),
+                           "@null" if value is None else f"@hex:{value}", "getstring", str(vr))
+        assert p.stdout.splitlines() == ["instance OK", "fmi2SetString 3", "fmi2GetString 0", f"string {vr} {start}",
+                                         "end"], p.stdout + p.stderr
+        assert fragment in p.stderr
+    ok = _run_fmpy(tmp_path / "Signal", fmu_dir / "Signal.fmu",
+                   {"calls": [["setstring", vr, "0:1 0.5:2".encode().hex()], ["getstring", vr]]})
+    assert ok["statuses"] == [OK, OK] and ok["string"] == "0:1 0.5:2"
+
+
+def test_null_arrays_and_null_components_are_refused_not_dereferenced(fmu_dir, tmp_path, args_host):
+    md = _unzipped(fmu_dir, "Plant", tmp_path / "Plant")
+    p = _run_args_host(args_host, str(tmp_path / "Plant" / "binaries" / "linux64" / "Plant.so"), "inst", "cs",
+                       md.guid, (tmp_path / "Plant" / "resources").as_uri(), "logger", "nullarrays", "nullcomponent")
+    assert p.stdout.splitlines() == ["instance OK", "fmi2GetReal 3", "fmi2SetReal 3", "fmi2GetString 3",
+                                     "fmi2SetString 3", "fmi2DoStep 3", "fmi2GetReal 3", "end"], p.stderr
+    assert "fmi2GetReal: the value reference array vr[] is NULL with n = 1" in p.stderr
+    assert "fmi2SetReal: the value array is NULL with n = 1" in p.stderr
+    assert "fmi2DoStep: NULL component, not an instance made by fmi2Instantiate" in p.stderr
