@@ -8,7 +8,10 @@ puts the small C launcher of ``native/launcher.c`` in its place. The launcher lo
 ``RTLD_GLOBAL`` when the process has no Python yet, initializes an isolated interpreter that behaves like
 the build venv's ``python`` (same ``sys.prefix`` and site-packages), and forwards every FMI 2.0
 co-simulation call to the pythonfmu binary. In a Python host (fmpy) it finds the running interpreter
-and only forwards, so the numbers are those of the bare pythonfmu binary.
+and only forwards, so the numbers are those of the bare pythonfmu binary. In every host it checks the
+arguments pythonfmu would crash on or misread first (the resource URI, decoded per RFC 3986; the
+instance name; the GUID, which the build records in ``resources/``:data:`GUID_FILE`; the FMU type; NULL
+or non-UTF-8 strings and NULL arrays): a refusal is ``NULL`` or ``fmi2Error`` and one logged line.
 
 The launcher is compiled at FMU build time with the system C compiler against the build interpreter's
 headers (Python 3.11). In a host without Python it runs the FMU on the runtime the FMU carries

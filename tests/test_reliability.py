@@ -531,8 +531,8 @@ def _run_fmpy(folder, fmu, spec):
 
 def _plant_x_after(host, fmu_dir, folder, steps=25):
     """Plant's x after ``steps`` steps at 1 V, run from ``folder`` by fmpy and by the C host ``host``
-    (``native/host.c``) given the URI as fmpy and libcosim write it (percent-encoded) and as some hosts
-    write it (unencoded): the three values."""
+    (``native/host.c``) given the URI as fmpy and libcosim write it (percent-encoded), as some hosts write
+    it (unencoded), and a plain path: the four values."""
     from urllib.parse import quote
 
     md = _unzipped(fmu_dir, "Plant", folder)
@@ -543,7 +543,7 @@ def _plant_x_after(host, fmu_dir, folder, steps=25):
     resources = os.fsencode(folder) + b"/resources"
     encoded = "file://" + quote(resources, safe="/")
     native = []
-    for uri in (encoded.encode(), b"file://" + resources):
+    for uri in (encoded.encode(), b"file://" + resources, resources):  # the last: a plain path, not a URI
         p = _no_signal(subprocess.run([str(host), repr(H), str(steps), "fmu", "Plant",
                                        os.fsencode(folder) + b"/binaries/linux64/Plant.so", uri, md.guid,
                                        "set", "Plant", str(vr["u"]), "1.0", "step", "Plant", "print",
@@ -567,7 +567,7 @@ def cosim_host(tmp_path_factory):
 @pytest.mark.parametrize("folder", AWKWARD_FOLDERS, ids=lambda f: os.fsdecode(f))
 def test_an_fmu_runs_from_any_folder_the_os_allows(fmu_dir, tmp_path, cosim_host, folder):
     plain = _plant_x_after(cosim_host, fmu_dir, tmp_path / "plain")
-    assert plain[0] > 0 and plain == [plain[0]] * 3  # fmpy and the C host agree bit for bit
+    assert plain[0] > 0 and plain == [plain[0]] * 4  # fmpy and the C host agree bit for bit
     assert _plant_x_after(cosim_host, fmu_dir, os.fsencode(tmp_path) + b"/" + os.fsencode(folder)) == plain
     assert not list(Path("/tmp").glob("sarc_fmu_*")), "the private link is removed with its instance"
 
@@ -597,6 +597,8 @@ BAD_INSTANTIATE = [
     ("relative file URI", {"uri": "file:resources"}, "holds no absolute path"),
     ("remote host", {"uri": "file://server/tmp/resources"}, "names the host 'server': only local files"),
     ("not a resources folder", {"uri": "file:///tmp"}, "has no slavemodule.txt"),
+    ("nonexistent plain path", {"uri": "/nonexistent"},
+     "'/nonexistent' (a plain path, taken as written) does not exist"),
     ("bad percent-encoding", {"uri": "file:///tmp/a%zz"}, "cannot be decoded (RFC 3986"),
     ("NULL location", {"uri": None}, "fmuResourceLocation is NULL"),
     ("NULL instanceName", {"name": None}, "instanceName is NULL or empty"),

@@ -21,6 +21,16 @@
  * Python is never finalized nor unloaded: extension modules cannot be unloaded safely, and several FMUs
  * share one interpreter.
  *
+ * What pythonfmu would crash on is checked here first, before it is called (docs/errors.md, "The
+ * launcher"): fmi2Instantiate decodes fmuResourceLocation itself (RFC 3986: pythonfmu only replaces "%20"
+ * and cuts "file://", so a folder such as "Plant (1)" or "ü" reached it as a path that does not exist,
+ * and a failed lookup of its script then made it call a NULL function), checks the folder holds what
+ * pythonfmu reads, compares fmuGUID with the GUID the build recorded (resources/GUID_FILE), refuses a
+ * NULL or empty instanceName and Model Exchange; a refusal is NULL and one fmi2Fatal line. Each instance
+ * is the launcher's own (Instance), wrapping pythonfmu's: it carries the host's callbacks, so that
+ * fmi2SetString can refuse a NULL or non-UTF-8 string, and every Get/Set function NULL arrays, with
+ * fmi2Error and a line naming the cause; a NULL component is refused too.
+ *
  * When the FMU cannot run, fmi2Instantiate returns NULL and one line naming the cause and the remedy goes
  * to the host's logger (status fmi2Fatal, category logStatusFatal) whatever the logging setting: a
  * missing libpython is found here; when pythonfmu's own fmi2Instantiate fails (an import error, a Python
@@ -550,12 +560,23 @@ static int is_dir(const char *p)
  * RFC 3986 / RFC 8089: file:///abs, file:/abs and file://localhost/abs (scheme and host in any case);
  * the path ends at '?' or '#' and its %XX are decoded to bytes (UTF-8 for non-ASCII names, as Python's
  * Path.as_uri and libcosim write them). Some hosts write the path unencoded ("file:///tmp/Plant (1)"):
- * when the decoded path is no folder but the text as written is, that is the folder. */
+ * when the decoded path is no folder but the text as written is, that is the folder. A plain absolute
+ * path, which pythonfmu accepted, is taken as written. */
 static int resource_folder(const char *uri, char *out, size_t n, char *why, size_t wn)
 {
     if (uri == NULL) {
         snprintf(why, wn, "fmuResourceLocation is NULL; FMI 2.0 requires the file: URI of the FMU's "
                  "resources folder (e.g. file:///tmp/Plant/resources)");
+        return 0;
+    }
+    if (uri[0] == '/') {
+        /* not a URI, but what pythonfmu took as a path: taken as written, never decoded */
+        if (strlen(uri) < n && is_dir(uri)) {
+            snprintf(out, n, "%s", uri);
+            return 1;
+        }
+        snprintf(why, wn, "fmuResourceLocation '%s' (a plain path, taken as written) %s", uri,
+                 access(uri, F_OK) == 0 ? "is not a folder" : "does not exist");
         return 0;
     }
     if (strncasecmp(uri, "file:", 5) != 0) {
@@ -564,9 +585,8 @@ static int resource_folder(const char *uri, char *out, size_t n, char *why, size
             snprintf(why, wn, "fmuResourceLocation '%s' has the scheme '%.*s': only a local file: URI can "
                      "name the FMU's resources folder", uri, (int)(colon - uri), uri);
         else
-            snprintf(why, wn, "fmuResourceLocation '%s' is a %s path, not a URI: FMI 2.0 requires the file: "
-                     "URI of the FMU's resources folder (e.g. file:///tmp/Plant/resources)", uri,
-                     uri[0] == '/' ? "plain" : "relative");
+            snprintf(why, wn, "fmuResourceLocation '%s' is a relative path, not a URI: FMI 2.0 requires the "
+                     "file: URI of the FMU's resources folder (e.g. file:///tmp/Plant/resources)", uri);
         return 0;
     }
     const char *path = uri + 5;
