@@ -1,6 +1,10 @@
 """Shared test helpers."""
 from __future__ import annotations
 
+import shutil
+import subprocess
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -39,6 +43,19 @@ def run_cores(plant: dict | None = None, traj: dict | None = None, ctrl: dict | 
         for key, val in row.items():
             out[key][k] = val
     return out
+
+
+@pytest.fixture(scope="session")
+def args_host(tmp_path_factory):
+    """``native/args_host.c``: a C host calling fmi2Instantiate with exactly the arguments it is given."""
+    from fmubuild.launcher import SOURCE
+
+    if shutil.which("gcc") is None:
+        pytest.skip("no gcc")
+    exe = tmp_path_factory.mktemp("args_host") / "args_host"
+    subprocess.run(["gcc", "-O1", "-Wall", "-Werror", f"-I{SOURCE.parent / 'fmi2'}", "-o", str(exe),
+                    str(Path(__file__).with_name("native") / "args_host.c"), "-ldl"], check=True)
+    return exe
 
 
 @pytest.fixture

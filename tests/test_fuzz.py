@@ -1,4 +1,5 @@
-"""Property-based fuzzing of every FMU through fmpy, in a crash-isolated host process.
+"""Property-based fuzzing of every FMU through fmpy, in a crash-isolated host process, and of the resource
+location given to the launcher, in a C host.
 
 Properties: the host never crashes; every refusal of a configuration names one of the FMU's parameters;
 every accepted configuration steps without producing a non-finite output; under random FMI call
@@ -12,9 +13,12 @@ from __future__ import annotations
 import math
 import os
 import re
+import subprocess
+import zipfile
+from urllib.parse import quote
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from fmi_host import Host
@@ -160,3 +164,48 @@ def _uses_missing_slot(call, before):
         return call[2] not in made
     return False
 
+
+
+#: pieces of a resource location: schemes, authorities, separators, escapes (valid, cut, bad, NUL), reserved
+#: and non-ASCII characters; @RAW and @ENC stand for the real resources folder, unencoded and percent-encoded
+URI_PARTS = ["file:", "//", "localhost", "/", "%", "%2", "%20", "%C3%BC", "%FF", "%00", "%zz", "?", "#", "..", "ü",
+             "(", ")", ";", "+", "&", "'", "[", "]", " ", "http:", "resources", "tmp", "@RAW", "@ENC"]
+
+
+@pytest.fixture(scope="module")
+def plant_folder(fmu_dir, tmp_path_factory):
+    """Plant extracted under a folder whose name needs encoding; its binary and GUID."""
+    from fmpy import read_model_description
+
+    folder = tmp_path_factory.mktemp("fuzz") / "Plant (1) ü%20#"
+    with zipfile.ZipFile(fmu_dir / "Plant.fmu") as z:
+        z.extractall(folder)
+    return folder, read_model_description(str(folder)).guid
+
+
+#: locations of the real folder that must give an instance (as fmpy and libcosim write it, first)
+WELL_FORMED = (["file:", "//", "@ENC"], ["file:", "//", "localhost", "@RAW"], ["@RAW"],
+               ["file:", "//", "@ENC", "#", "x"])
+
+
+@SETTINGS
+@given(parts=st.lists(st.sampled_from(URI_PARTS), max_size=10))
+@example(parts=WELL_FORMED[0])
+@example(parts=WELL_FORMED[1])
+@example(parts=WELL_FORMED[2])
+@example(parts=WELL_FORMED[3])
+def test_resource_location_fuzz(args_host, plant_folder, parts):
+    """Any fmuResourceLocation: an instance, or NULL and one fatal line; never a signal."""
+    folder, guid = plant_folder
+    resources = str(folder / "resources")
+    uri = "".join({"@RAW": resources, "@ENC": quote(resources)}.get(p, p) for p in parts)
+    p = subprocess.run([str(args_host), str(folder / "binaries" / "linux64" / "Plant.so"), "inst", "cs", guid, uri,
+                        "logger"], capture_output=True, text=True, timeout=120, env={})
+    assert p.returncode == 0, f"{uri!r}: exit {p.returncode}: {p.stderr[-1000:]}"
+    if parts in WELL_FORMED:
+        assert p.stdout.splitlines() == ["instance OK", "end"], (uri, p.stderr)
+    if p.stdout.splitlines() == ["instance NULL", "end"]:
+        lines = p.stderr.splitlines()
+        assert len(lines) == 1 and "logStatusFatal" in lines[0], (uri, p.stderr)
+    else:
+        assert p.stdout.splitlines() == ["instance OK", "end"] and p.stderr == "", (uri, p.stdout, p.stderr)

@@ -429,26 +429,10 @@ def test_many_refusals_keep_memory_flat_and_exit_cleanly(fmu_dir):
 
 # -- the launcher's fmi2Instantiate arguments and string values (issue 15 items 2 and 9, issue 13 item 5) ----
 
-ARGS_HOST_SRC = Path(__file__).with_name("native") / "args_host.c"
 #: extraction folders that a URI must encode (RFC 3986 reserved or not ASCII) or that pythonfmu's own
 #: parsing of the location misread; the last is not UTF-8 (the OS allows any byte but '/' and NUL)
 AWKWARD_FOLDERS = ["Plant (1)", "ü", "模型", "a%b", "a#b", "a?b", "a;b", "a+b", "a'b", "a[b]", "a&b", "sp ace",
                    "a%20b", b"x\xffy"]
-
-
-@pytest.fixture(scope="module")
-def args_host(tmp_path_factory):
-    """``native/args_host.c``: a C host calling fmi2Instantiate with exactly the arguments it is given."""
-    import shutil
-
-    from fmubuild.launcher import SOURCE
-
-    if shutil.which("gcc") is None:
-        pytest.skip("no gcc")
-    exe = tmp_path_factory.mktemp("args_host") / "args_host"
-    subprocess.run(["gcc", "-O1", "-Wall", "-Werror", f"-I{SOURCE.parent / 'fmi2'}", "-o", str(exe),
-                    str(ARGS_HOST_SRC), "-ldl"], check=True)
-    return exe
 
 
 def _unzipped(fmu_dir, name, folder):
@@ -560,7 +544,7 @@ def cosim_host(tmp_path_factory):
 
     exe = tmp_path_factory.mktemp("cosim_host") / "host"
     subprocess.run(["gcc", "-O1", "-Wall", "-Werror", f"-I{SOURCE.parent / 'fmi2'}", "-o", str(exe),
-                    str(ARGS_HOST_SRC.with_name("host.c")), "-ldl"], check=True)
+                    str(Path(__file__).with_name("native") / "host.c"), "-ldl"], check=True)
     return exe
 
 
