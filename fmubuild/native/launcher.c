@@ -21,11 +21,11 @@
  * Python is never finalized nor unloaded: extension modules cannot be unloaded safely, and several FMUs
  * share one interpreter.
  *
- * What pythonfmu would crash on is checked here first, before it is called (docs/errors.md, "The
- * launcher"): fmi2Instantiate decodes fmuResourceLocation itself (RFC 3986: pythonfmu only replaces "%20"
- * and cuts "file://", so a folder such as "Plant (1)" or "ü" reached it as a path that does not exist,
- * and a failed lookup of its script then made it call a NULL function), checks the folder holds what
- * pythonfmu reads, compares fmuGUID with the GUID the build recorded (resources/GUID_FILE), refuses a
+ * What pythonfmu would crash on is checked here first, before it is called (docs/errors.md, "What the
+ * launcher checks"): fmi2Instantiate decodes fmuResourceLocation itself (RFC 3986: pythonfmu only replaces
+ * "%20" and cuts "file://", so a folder such as "Plant (1)" or "ü" reached it as a path that does not
+ * exist, and a failed lookup of its script then made it call a NULL function), checks the folder holds
+ * what pythonfmu reads, compares fmuGUID with the GUID the build recorded (resources/GUID_FILE), refuses a
  * NULL or empty instanceName and Model Exchange; a refusal is NULL and one fmi2Fatal line. Each instance
  * is the launcher's own (Instance), wrapping pythonfmu's: it carries the host's callbacks, so that
  * fmi2SetString can refuse a NULL or non-UTF-8 string, and every Get/Set function NULL arrays, with
