@@ -56,6 +56,8 @@ _TAG_NAMES = {_F64: "float64", _I64: "int64", _BOOL: "bool", _STR: "string", _NO
 #: the fields of the instance itself; the parameters are ``param.<name>``, the core's ``core.<path>``
 _PHASE, _INITIALIZED, _T0, _T_NEXT = "fmu.phase", "fmu.initialized", "fmu.t0", "fmu.t_next"
 _FAILURE = "fmu.failure"
+#: the FMU's own clock: the next point is t_base + n h (h NaN before the first step, see the slave)
+_T_BASE, _H, _N = "fmu.clock.t_base", "fmu.clock.h", "fmu.clock.n"
 _PARAM, _CORE = "param.", "core."
 #: the value type of a parameter of each kind (fmus.common.block.Param.kind)
 _PARAM_TYPES = {"real": float, "integer": int, "boolean": bool, "string": str}
@@ -201,11 +203,15 @@ def decode(data: bytes, model: str, core: str) -> dict[str, Any]:
 
 # -- the state of an instance ------------------------------------------------------------------------
 
-def capture(model: str, core_cls: type[Block], phase: Phase, initialized: bool, t0: float, t_next: float,
-            failure: str, params: Mapping[str, Any], core: Block) -> bytes:
-    """The state of an instance of FMU ``model`` (``initialized``: its core was), as bytes."""
+def capture(model: str, core_cls: type[Block], phase: Phase, initialized: bool, t0: float,
+            clock: tuple[float, float, int], t_next: float, failure: str, params: Mapping[str, Any],
+            core: Block) -> bytes:
+    """The state of an instance of FMU ``model`` (``initialized``: its core was; ``clock``: the slave's
+    ``(t_base, h, n)``), as bytes."""
+    t_base, h, n = clock
     fields: dict[str, Any] = {_PHASE: phase.label, _INITIALIZED: initialized, _T0: float(t0),
-                              _T_NEXT: float(t_next), _FAILURE: failure}
+                              _T_BASE: float(t_base), _H: float(h), _N: int(n), _T_NEXT: float(t_next),
+                              _FAILURE: failure}
     for p in core_cls.PARAMS:
         fields[_PARAM + p.name] = _PARAM_TYPES[p.kind](params[p.name])
     fields.update((_CORE + k, v) for k, v in core.get_state(initialized).items())
@@ -219,6 +225,7 @@ class Restored:
     phase: Phase
     initialized: bool
     t0: float
+    clock: tuple[float, float, int]
     t_next: float
     failure: str
     params: dict[str, Any]
@@ -249,9 +256,20 @@ def restore(data: Any, model: str, core_cls: type[Block]) -> Restored:
     if initialized != (phase in INITIALIZED) and phase is not Phase.TERMINATED:
         raise StateRefused(f"field '{_INITIALIZED}' = {initialized} contradicts phase '{label}'")
     t0, t_next = _field(fields, _T0, float), _field(fields, _T_NEXT, float)
-    for name, t in ((_T0, t0), (_T_NEXT, t_next)):
+    t_base, h, n = _field(fields, _T_BASE, float), _field(fields, _H, float), _field(fields, _N, int)
+    for name, t in ((_T0, t0), (_T_BASE, t_base), (_T_NEXT, t_next)):
         if not math.isfinite(t):
             raise StateRefused(f"field '{name}' = {t!r} s: allowed a finite number")
+    # the clock must name the point it says comes next: the slave's steps rely on it
+    if math.isnan(h):
+        if n != 0 or t_next != t_base:
+            raise StateRefused(f"fields '{_N}' = {n}, '{_T_NEXT}' = {t_next!r} s: before a step size is known "
+                               f"(h = nan) allowed n = 0 and t_next = t_base = {t_base!r} s")
+    elif not 0.0 < h < math.inf:
+        raise StateRefused(f"field '{_H}' = {h!r} s: allowed a finite step > 0 (or nan before the first step)")
+    elif not 0 <= n <= 2**53 or t_next != t_base + n * h:
+        raise StateRefused(f"fields '{_N}' = {n}, '{_T_NEXT}' = {t_next!r} s: allowed 0 <= n <= 2^53 and "
+                           f"t_next = t_base + n h = {t_base + n * h if 0 <= n <= 2**53 else math.nan!r} s")
     failure = _field(fields, _FAILURE, str)
     params = {p.name: _field(fields, _PARAM + p.name, _PARAM_TYPES[p.kind]) for p in core_cls.PARAMS}
     stray = sorted(k for k in fields if not k.startswith(_CORE))
@@ -272,4 +290,4 @@ def restore(data: Any, model: str, core_cls: type[Block]) -> Restored:
     except Exception as err:  # noqa: BLE001 - any failure to build the core is a refusal with its reason
         raise StateRefused(f"the core {core_cls.__name__} cannot take this state: {type(err).__name__}: "
                            f"{err}") from None
-    return Restored(phase, initialized, t0, t_next, failure, params, core)
+    return Restored(phase, initialized, t0, (t_base, h, n), t_next, failure, params, core)
