@@ -9,12 +9,21 @@ A core is a plain Python object with explicit state. It declares
 * ``FEEDTHROUGH``: whether the outputs at ``t_k`` depend on the inputs at ``t_k`` (sampled controllers
   and estimators) or only on the state (plant, trajectory).
 
-and implements ``initialize(t0)`` and ``step(t, h)``. Timing convention (spec §0.4):
+and implements ``initialize(t0)`` and, per kind, the step. Timing convention (spec §0.4):
 
-* feed-through block: ``step(t_k, h)`` reads the inputs at ``t_k``, writes the outputs valid over
-  ``[t_k, t_k+h)`` and advances its state to ``k+1``;
+* feed-through block: ``outputs()`` computes the outputs at the current sample ``t_k`` from the state
+  and the inputs as they are now, and changes no state (a host may set inputs and read outputs at one
+  instant as often as it likes); ``advance(t_k, h)`` moves the state to ``k+1`` from the sample the last
+  ``outputs()`` computed. ``step(t_k, h)`` is both: it samples unless the outputs were computed from the
+  current inputs already (``_sample``, below), then advances; afterwards the outputs are still the ones
+  of ``t_k``, the values held over ``[t_k, t_k+h)``, until an input is set;
 * state block: the outputs already describe ``t_k``; ``step(t_k, h)`` advances to ``t_k+h`` using the
   inputs held constant (zero-order hold) and writes the outputs at ``t_k+h``.
+
+``_sample`` is an ordinary attribute (so a saved FMU state carries it): ``STALE`` after an input was set
+and before the outputs were computed from it, ``SAMPLED`` when they were (``advance`` may use that
+sample), ``HELD`` after a step (the outputs are that step's; the next step samples again). Only the FMU
+adapter sets ``STALE``; in-process, inputs are plain attribute stores and ``step`` samples every time.
 
 The FMU adapter (:mod:`fmus.fmi.slave`) and the in-process master path drive the very same methods, so
 both give the same numbers.
@@ -28,8 +37,11 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-__all__ = ["Block", "Family", "Param", "ParameterError", "Port", "bounded", "box", "check_families",
-           "check_params"]
+__all__ = ["Block", "Family", "HELD", "Param", "ParameterError", "Port", "SAMPLED", "STALE", "bounded", "box",
+           "check_families", "check_params"]
+
+#: values of ``Block._sample`` (see the module docstring)
+STALE, SAMPLED, HELD = 0, 1, 2
 
 
 #: the range of fmi2Integer (32 bits): the bound of every integer parameter without a tighter one
@@ -235,6 +247,7 @@ class Block:
     #: canHandleVariableCommunicationStepSize); the estimator's discretized filters do not
     VARIABLE_STEP: ClassVar[bool] = True
     _config_types: ClassVar[dict] = {}
+    _sample: int = HELD
 
     def __init__(self, **params: Any):
         cls = type(self)
@@ -256,8 +269,21 @@ class Block:
     def initialize(self, t0: float) -> None:  # pragma: no cover - interface
         raise NotImplementedError
 
-    def step(self, t: float, h: float) -> None:  # pragma: no cover - interface
+    def outputs(self) -> None:
+        """Feed-through blocks: the outputs at the current sample from the state and the inputs, without
+        changing the state. State blocks have nothing to do: their outputs are their state."""
+
+    def advance(self, t: float, h: float) -> None:  # pragma: no cover - interface
+        """Feed-through blocks: the state from ``t`` to ``t + h``, from the sample ``outputs()`` computed."""
         raise NotImplementedError
+
+    def step(self, t: float, h: float) -> None:
+        """Feed-through blocks: sample (unless already done for the current inputs), then advance. State
+        blocks override this with their own step."""
+        if self._sample != SAMPLED:
+            self.outputs()
+        self.advance(t, h)
+        self._sample = HELD
 
     def retune(self, name: str, value: Any) -> None:
         """Apply a new, already validated value of a tunable parameter during a run. Cores that derive

@@ -1,8 +1,12 @@
 """The controller block: backward-difference velocity, the selected law, the software input limit.
 
-Per sample k (spec §0.4): x2m(k) = (x1m(k) - x1m(k-1)) / h with x2m(0) = 0 (or the ``v_true`` input
-when ``velocity_source = "input"``, as the Ch. 5 scenarios do); u_c = law(sample); u = sat(u_c, u_limit),
-held by the plant over [t_k, t_k+1).
+Per sample k (spec §0.4): x2m(k) = (x1m(k) - x1m(k-1)) / (t_k - t_k-1) with x2m(0) = 0 (or the ``v_true``
+input when ``velocity_source = "input"``, as the Ch. 5 scenarios do); u_c = law(sample);
+u = sat(u_c, u_limit), held by the plant over [t_k, t_k+1).
+
+A feed-through block (see :mod:`fmus.common.block`): :meth:`Controller.outputs` is the sample at t_k
+from the state and the inputs as they are (no state change, so a host may set and read at one instant
+as often as it likes); :meth:`Controller.advance` then moves the state on to t_k+1 from that sample.
 
 Parameters and outputs: the common ones below, then every law's own (``<law>.<name>`` parameters; the
 diagnostic outputs the laws declare, one variable per name), so one FMU serves every law.
@@ -102,6 +106,8 @@ class Controller(Block):
         self.law = law(own, common)
         self._use_v_true = c.velocity_source == "input"
         self._x_prev = None
+        #: the length of the interval that ended at the current sample (the backward difference's)
+        self._h_prev = None
         self.m_used = c.m
         self.stage = 1.0
 
@@ -109,14 +115,18 @@ class Controller(Block):
         """Warnings for the FMI logger at initialization (GUUB failures, sampling caveats)."""
         return self.law.warnings(h)
 
-    def step(self, t: float, h: float) -> None:
+    def outputs(self) -> None:
         x = self.x_meas
         if self._use_v_true:
             self.v_meas = self.v_true
         else:
-            self.v_meas = 0.0 if self._x_prev is None else (x - self._x_prev) / h
-        self._x_prev = x
-        u = self.law.update(self, h)
+            self.v_meas = 0.0 if self._x_prev is None else (x - self._x_prev) / self._h_prev
+        u = self.law.output(self, self._h_prev)
         self.u_demand = u
         lim = self.cfg.u_limit
         self.u = lim if u > lim else -lim if u < -lim else u
+
+    def advance(self, t: float, h: float) -> None:
+        self._x_prev = self.x_meas
+        self._h_prev = h
+        self.law.advance(self, h)

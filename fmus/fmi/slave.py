@@ -12,7 +12,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
 from fmus import __version__
-from fmus.common.block import Block, Param, ParameterError
+from fmus.common.block import HELD, SAMPLED, STALE, Block, Param, ParameterError
 from fmus.fmi import phases, pythonfmu_fixes, state, variables
 from fmus.fmi.phases import CallSequenceError, Phase
 
@@ -134,6 +134,7 @@ class BlockSlave(Fmi2Slave):
         def put(value, p=p):
             if self._phase in phases.PARAMETERS_OPEN:
                 params[p.name] = value  # checked with all the others at exitInitializationMode
+                self.core._sample = STALE  # the outputs shown in Initialization Mode depend on it
             elif not p.tunable:
                 self._refuse(ParameterError(p.name, value, "no change after initialization (fixed parameter: set it before fmi2ExitInitializationMode)"))
             else:
@@ -151,6 +152,7 @@ class BlockSlave(Fmi2Slave):
             self._refuse(err)
         value = getattr(checked.cfg, p.name.replace(".", "__"))
         self.core.retune(p.name, value)
+        self.core._sample = STALE
         self._params[p.name] = value
 
     # -- messages and refusals -----------------------------------------------------------------------
@@ -204,6 +206,8 @@ class BlockSlave(Fmi2Slave):
         return lambda core: list(getter(core))
 
     def get_real(self, vrs):
+        if self.core._sample == STALE:
+            self._refresh()
         key = tuple(vrs)
         fast = self._get_cache.get(key, False)
         if fast is False:
@@ -222,7 +226,9 @@ class BlockSlave(Fmi2Slave):
             if len(self._set_cache) < _CACHED_REQUESTS:
                 self._set_cache[key] = put
         if put is not None and self._settable:
-            put(self.core, values)
+            core = self.core
+            put(core, values)
+            core._sample = STALE
             if not math.isfinite(sum(values)):
                 self._steady = False
             return
@@ -252,6 +258,56 @@ class BlockSlave(Fmi2Slave):
                 raise
             self._bad_reference(call, vrs, kind, True)
             self._refuse(RuntimeError(f"{call} failed: {type(err).__name__}: {err}"))
+        self.core._sample = STALE
+
+    # -- outputs at the current instant (see the module docstring of fmus.common.block) -------------
+    def _refresh(self) -> None:
+        """The outputs after an input or parameter was set: in Initialization Mode the values at t0 (what
+        fmi2ExitInitializationMode would give now); while stepping, a feed-through core's sample from its
+        state and the inputs as set (no state change); otherwise the outputs stay as they are."""
+        core = self.core
+        phase = self._phase
+        if phase is Phase.INIT_MODE:
+            built = self._built()
+            for name in self._out_names:
+                setattr(core, name, getattr(built, name))
+        elif phase is Phase.STEPPING and self.CORE.FEEDTHROUGH:
+            try:
+                core.outputs()
+            except Exception as err:  # noqa: BLE001 - reported to the host
+                self._refuse(RuntimeError(f"fmi2GetReal: the outputs at t = {self._t_next!r} s could not be "
+                                          f"computed: {type(err).__name__}: {err}"))
+            core._sample = SAMPLED
+            return
+        core._sample = HELD
+
+    def _built(self) -> Block:
+        """A core built from the parameters, with the inputs set so far, initialized at t0 and (feed-through,
+        finite inputs) sampled there: what fmi2ExitInitializationMode makes. A refusal raises."""
+        old = self.core
+        try:
+            core = self.CORE(**self._params)
+        except ParameterError as err:
+            self._refuse(err)
+        for name in self._in_names:
+            setattr(core, name, getattr(old, name))
+        try:
+            core.initialize(self._t0)
+            # a non-finite input is refused by the first fmi2DoStep, with its name (state unchanged)
+            if self.CORE.FEEDTHROUGH and math.isfinite(sum(self._inputs_of(core))):
+                core.outputs()
+                core._sample = SAMPLED
+        except ParameterError as err:
+            self._refuse(err)
+        except Exception as err:  # noqa: BLE001 - reported to the host, never a silent bad instance
+            self._refuse(RuntimeError(f"initialization of {type(core).__name__} failed: "
+                                      f"{type(err).__name__}: {err}"))
+        out = self._outputs_of(core)
+        if not math.isfinite(sum(out)):
+            bad = next(n for n, v in zip(self._out_names, out) if not math.isfinite(v))
+            self._refuse(RuntimeError(f"initialization gave output '{bad}' = {getattr(core, bad)!r}; the "
+                                      "parameter values are inconsistent"))
+        return core
 
     def _get(self, base, call, kind, vrs):
         try:
@@ -292,29 +348,12 @@ class BlockSlave(Fmi2Slave):
     def enter_initialization_mode(self):
         self._require("fmi2EnterInitializationMode")
         self._enter(Phase.INIT_MODE)
+        self.core._sample = STALE
 
     @_guarded("fmi2ExitInitializationMode")
     def exit_initialization_mode(self):
         self._require("fmi2ExitInitializationMode")
-        old = self.core
-        try:
-            core = self.CORE(**self._params)
-        except ParameterError as err:
-            self._refuse(err)
-        for name in self._in_names:
-            setattr(core, name, getattr(old, name))
-        try:
-            core.initialize(self._t0)
-        except ParameterError as err:
-            self._refuse(err)
-        except Exception as err:  # noqa: BLE001 - reported to the host, never a silent bad instance
-            self._refuse(RuntimeError(f"initialization of {type(core).__name__} failed: "
-                                      f"{type(err).__name__}: {err}"))
-        out = self._outputs_of(core)
-        if not math.isfinite(sum(out)):
-            bad = next(n for n, v in zip(self._out_names, out) if not math.isfinite(v))
-            self._refuse(RuntimeError(f"initialization gave output '{bad}' = {getattr(core, bad)!r}; the "
-                                      "parameter values are inconsistent"))
+        core = self._built()
         self.core = core
         self._steady = False
         self._enter(Phase.STEPPING)
@@ -332,6 +371,7 @@ class BlockSlave(Fmi2Slave):
                 if abs(current_time - t_next) <= 1e-6 * step_size + 1e-12 * abs(t_next):
                     core = self.core
                     core.step(current_time, step_size)
+                    core._sample = HELD
                     if math.isfinite(sum(self._outputs_of(core))):
                         self._t_next = current_time + step_size
                         return True
@@ -367,6 +407,7 @@ class BlockSlave(Fmi2Slave):
             for text in getattr(core, "init_warnings", lambda h: [])(step_size):
                 self.log(f"{self.instance_name}: {text}", Fmi2Status.warning, "logStatusWarning")
         core.step(current_time, step_size)  # an exception here: FAILED, see do_step
+        core._sample = HELD
         if not math.isfinite(sum(self._outputs_of(core))):
             return self._bad_output(current_time)
         self._t_next = current_time + step_size

@@ -84,7 +84,7 @@ class Binding:
 
 @runtime_checkable
 class Component(Protocol):
-    """A component backend. The six callables exist once :meth:`bind` has run."""
+    """A component backend. The seven callables exist once :meth:`bind` has run."""
 
     name: str
     #: set after an fmi2Fatal status: the FMI standard allows no further call on the instance
@@ -95,6 +95,8 @@ class Component(Protocol):
     pull: Callable[[], None]
     #: gather and set the inputs
     load_push: Callable[[], None]
+    #: gather and set the inputs, then read the outputs at the same instant (no step)
+    sample: Callable[[], None]
     #: step from t by h, then read the outputs
     step_pull: Callable[[float], None]
     #: set the gathered inputs, step from t by h, read the outputs
@@ -252,7 +254,11 @@ class FmuComponent:
             load()
             push_step_pull(t)
 
-        self.load, self.pull, self.load_push = load, pull, load_push
+        def sample():
+            load_push()
+            pull()
+
+        self.load, self.pull, self.load_push, self.sample = load, pull, load_push, sample
         self.step_pull, self.push_step_pull, self.exchange = step_pull, push_step_pull, exchange
 
     # After fmi2Fatal the FMI standard allows no further call on the instance; pythonfmu's binary
@@ -307,6 +313,8 @@ class CoreComponent:
     def initialize(self, t0: float, t_end: float) -> None:
         self.core = self.cls(**self.params)
         self.core.initialize(t0)
+        # the outputs at t0 from the inputs as they are, as the FMU gives them after initialization
+        self.core.outputs()
 
     def bind(self, binding: Binding, cur: ctypes.Array, h: float) -> None:
         """The same calls as :meth:`FmuComponent.bind`; inputs are set on the core's attributes directly.
@@ -318,7 +326,8 @@ class CoreComponent:
         core = self.core
         out_names = binding.outputs
         n_out = len(out_names)
-        env = {"core": core, "cur": cur, "core_step": core.step, "h": h, "setattr": setattr}
+        env = {"core": core, "cur": cur, "core_step": core.step, "core_outputs": core.outputs, "h": h,
+               "setattr": setattr}
         load = []
         for n, (i, j, f, o) in enumerate(binding.routes):
             value = f"cur[{int(j)}]" if (f == 1.0 and o == 0.0) else f"cur[{int(j)}] * f{n} + o{n}"
@@ -337,15 +346,18 @@ class CoreComponent:
             pull = ["pack(cur, at, getattr(core, out0))"]
         else:
             pull = []
+        # sample: the outputs are recomputed but not kept as the step's sample (in-process, ``step``
+        # samples every time; see fmus.common.block)
         src = {"load": ([], load), "pull": ([], pull), "step_pull": (["t"], ["core_step(t, h)"] + pull),
-               "exchange": (["t"], load + ["core_step(t, h)"] + pull)}
+               "exchange": (["t"], load + ["core_step(t, h)"] + pull),
+               "sample": ([], load + ["core_outputs()"] + pull)}
         fns = {}
         for fname, (args, body) in src.items():
             code = f"def {fname}({', '.join(args)}):\n" + "".join(f"    {line}\n" for line in body or ["pass"])
             exec(compile(code, f"<core exchange {self.name}.{fname}>", "exec"), env)  # noqa: S102 - own code
             fns[fname] = env[fname]
         # in-process, setting an input is the load itself
-        self.load, self.pull, self.load_push = fns["load"], fns["pull"], fns["load"]
+        self.load, self.pull, self.load_push, self.sample = fns["load"], fns["pull"], fns["load"], fns["sample"]
         self.step_pull, self.push_step_pull, self.exchange = fns["step_pull"], fns["step_pull"], fns["exchange"]
 
     def terminate(self) -> None:

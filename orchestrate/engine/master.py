@@ -161,13 +161,26 @@ def _start(plan: Plan, comps: Mapping[str, Component], live: list[Component], at
 
 
 def _join(plan: Plan, comps: Mapping[str, Component], at: _Progress) -> ctypes.Array:
-    """The exchange row, every component bound to it and its initial outputs read into it."""
+    """The exchange row, every component bound to it and its outputs at t0 read into it.
+
+    The feed-through components' outputs at t0 depend on their inputs at t0: after every component's
+    initial outputs (and the signals' values at t0) are in the row, each of them, in dependency order, is
+    given its inputs and read again, without a step. The first step computes the same values again
+    (Gauss–Seidel); under Jacobi they are what the others read in the first step, as under libcosim,
+    which propagates the initial values the same way during initialization.
+    """
     cur = (ctypes.c_double * len(plan.columns))()
     for name, c in comps.items():
         c.bind(plan.bindings[name], cur, plan.step_size)
     for name, c in comps.items():
         at.component = name
         c.pull()
+    if plan.events and plan.events[0][0] == 0:
+        for j, v in plan.events[0][1]:
+            cur[j] = v
+    for name in plan.feedthrough:
+        at.component = name
+        comps[name].sample()
     at.component = None
     return cur
 

@@ -2,10 +2,16 @@
 
 Interface of a law (see :class:`Law`): parameters ``PARAMS`` (unprefixed; the controller exposes them as
 ``<law>.<name>``), the diagnostic outputs ``OUTPUTS`` it writes, ``design(params, common, h)`` (its GUUB
-design report, or None), ``reset()`` and ``update(io, h) -> u_c``. ``io`` is the controller block: the
-law reads the sample (``io.x_meas``, ``io.v_meas`` — the velocity the controller uses —, ``io.x_d``,
-``io.v_d``, ``io.a_d`` and the estimator inputs) and writes its diagnostic outputs (``io.z1``, ``io.z2``,
-``io.theta_hat_1`` …). It returns the voltage demand before the software limit.
+design report, or None), ``reset()``, and the sample split in two (see :mod:`fmus.controller.block`):
+
+* ``output(io, h_prev) -> u_c``: the law at the current sample, from its state and the inputs; ``io`` is
+  the controller block: the law reads the sample (``io.x_meas``, ``io.v_meas`` — the velocity the
+  controller uses —, ``io.x_d``, ``io.v_d``, ``io.a_d`` and the estimator inputs), writes its diagnostic
+  outputs (``io.z1``, ``io.z2``, ``io.theta_hat_1`` …) and returns the voltage demand before the software
+  limit. It changes no state: called again with other inputs it gives the command for those. What the
+  advance needs of the sample it keeps in ``self._pend``. ``h_prev`` is the length of the interval that
+  ended at this sample (None at the first one);
+* ``advance(io, h)``: the state update over [t_k, t_k + h) from the sample the last ``output`` computed.
 
 The controller FMU has one variable per diagnostic name, whatever the law, so laws that share a name
 share its :class:`Port` (the ones below).
@@ -60,7 +66,10 @@ class Law:
     def reset(self) -> None:
         pass
 
-    def update(self, io, h: float) -> float:  # pragma: no cover - interface
+    def output(self, io, h_prev: float | None) -> float:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def advance(self, io, h: float) -> None:  # pragma: no cover - interface
         raise NotImplementedError
 
     def warnings(self, h: float) -> list[str]:

@@ -74,7 +74,7 @@ def check_sigma(p: dict, bounded: bool, M2: float, L22: float) -> None:
 
 
 class Ch2Law(Law):
-    """Common constants of the known-mass laws; subclasses implement ``update``."""
+    """Common constants of the known-mass laws; subclasses implement ``output`` and ``advance``."""
 
     OUTPUTS = (Z1, Z2) + THETA_HAT[:3]
 
@@ -103,12 +103,13 @@ class Ch2Law(Law):
         self.th1, self.th2, self.th3 = p["B_0"], p["Fsc_0"], p["d0_0"]
         self.scale = self.common.m / self.common.Kf
 
-    def _sarc_step(self, io, h: float, full_regressor: bool) -> tuple[float, float]:
+    def _sarc_output(self, io, full_regressor: bool) -> tuple[float, float]:
         """One sample of (2.4)–(2.12) in the normalized input: returns (u_n, z2).
 
         The regressor's first entry is -x2m (the full regressor of the direct ARC (2.7)) or -alpha1 (the
         bounded phi_b of SARC). The estimate used in u_n is the current one; the clipped gradient update
-        theta_hat <- clip(theta_hat + T Gamma phi z2), (2.8)/(2.9), takes effect from the next sample.
+        theta_hat <- clip(theta_hat + T Gamma phi z2), (2.8)/(2.9), is :meth:`_sarc_advance`'s and takes
+        effect from the next sample.
         """
         p = self.p
         z1 = io.x_meas - io.x_d
@@ -123,13 +124,18 @@ class Ch2Law(Law):
                - sigma2(z2, p["k21"], p["k22"], p["L21"], self.L22, p["bounded_sigma2"]))
         io.z1, io.z2 = z1, z2
         io.theta_hat_1, io.theta_hat_2, io.theta_hat_3 = th1, th2, th3
-        x = th1 - h * p["gamma_B"] * v_reg * z2
-        self.th1 = p["B_min"] if x < p["B_min"] else p["B_max"] if x > p["B_max"] else x
-        x = th2 - h * p["gamma_Fsc"] * sf * z2
-        self.th2 = p["Fsc_min"] if x < p["Fsc_min"] else p["Fsc_max"] if x > p["Fsc_max"] else x
-        x = th3 + h * p["gamma_d0"] * z2
-        self.th3 = p["d0_min"] if x < p["d0_min"] else p["d0_max"] if x > p["d0_max"] else x
+        self._pend = (v_reg, sf, z2)
         return u_n, z2
+
+    def _sarc_advance(self, h: float) -> None:
+        p = self.p
+        v_reg, sf, z2 = self._pend
+        x = self.th1 - h * p["gamma_B"] * v_reg * z2
+        self.th1 = p["B_min"] if x < p["B_min"] else p["B_max"] if x > p["B_max"] else x
+        x = self.th2 - h * p["gamma_Fsc"] * sf * z2
+        self.th2 = p["Fsc_min"] if x < p["Fsc_min"] else p["Fsc_max"] if x > p["Fsc_max"] else x
+        x = self.th3 + h * p["gamma_d0"] * z2
+        self.th3 = p["d0_min"] if x < p["d0_min"] else p["d0_max"] if x > p["d0_max"] else x
 
     def warnings(self, h: float) -> list[str]:
         return [f"{self.NAME}: GUUB constraint {c.id} {c.text} not met (lhs {c.lhs:.6g}, rhs {c.rhs:.6g})"

@@ -35,17 +35,23 @@ class Darc(Ch2Law):
         self.b = self.p["b_0"]
         self._full = self.p["regressor"] == "full"
 
-    def update(self, io, h: float) -> float:
-        u_n, z2 = self._sarc_step(io, h, full_regressor=self._full)
-        p = self.p
-        if p["adapt_b"]:
+    def output(self, io, h_prev: float | None) -> float:
+        u_n, z2 = self._sarc_output(io, full_regressor=self._full)
+        if self.p["adapt_b"]:
             b = self.b
             u = u_n / b
-            lim = self.common.u_limit
-            ua = lim if u > lim else -lim if u < -lim else u
-            x = b + h * p["gamma_b"] * ua * z2
-            self.b = p["b_min"] if x < p["b_min"] else p["b_max"] if x > p["b_max"] else x
             io.theta_hat_4 = b
+            self._pend_b = (u, z2)
             return u
         io.theta_hat_4 = 1.0 / self.scale
         return self.scale * u_n
+
+    def advance(self, io, h: float) -> None:
+        self._sarc_advance(h)
+        p = self.p
+        if p["adapt_b"]:
+            u, z2 = self._pend_b
+            lim = self.common.u_limit
+            ua = lim if u > lim else -lim if u < -lim else u
+            x = self.b + h * p["gamma_b"] * ua * z2
+            self.b = p["b_min"] if x < p["b_min"] else p["b_max"] if x > p["b_max"] else x

@@ -87,7 +87,7 @@ class LugreArc(Law):
         self._q0 = 0.25 / p["eps0"]
         self._q1 = 0.25 * p["delta"] ** 2 / p["eps1"]
 
-    def update(self, io, h: float) -> float:
+    def output(self, io, h_prev: float | None) -> float:
         p = self.p
         x2 = io.v_meas
         e = io.x_meas - io.x_d
@@ -104,6 +104,13 @@ class LugreArc(Law):
         io.z1, io.z2 = e, s
         io.theta_hat_1, io.theta_hat_2, io.theta_hat_3, io.theta_hat_4 = th1, th2, th3, th4
         io.f_hat, io.zf_hat1, io.zf_hat2 = f_hat, zh1, zh2
+        self._pend = (phi1, phi2, phi3, s, r, x2)
+        return u
+
+    def advance(self, io, h: float) -> None:
+        p = self.p
+        phi1, phi2, phi3, s, r, x2 = self._pend
+        th1, th2, th3, th4, zh1, zh2 = self.th1, self.th2, self.th3, self.th4, self.zh1, self.zh2
         x = th1 + h * p["gamma1"] * phi1 * s
         self.th1 = p["th1_min"] if x < p["th1_min"] else p["th1_max"] if x > p["th1_max"] else x
         x = th2 + h * p["gamma2"] * phi2 * s
@@ -118,7 +125,6 @@ class LugreArc(Law):
         self.zh1 = -zm if x < -zm else zm if x > zm else x
         x = zh2 + h * (x2 - r * zh2 + p["gamma_z2"] * r * s)
         self.zh2 = -zm if x < -zm else zm if x > zm else x
-        return u
 
     def warnings(self, h: float) -> list[str]:
         rep = self.design(self.p, vars(self.common), h)

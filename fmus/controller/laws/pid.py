@@ -22,14 +22,18 @@ class Pid(Law):
     def reset(self) -> None:
         self.integral = 0.0
 
-    def update(self, io, h: float) -> float:
+    def output(self, io, h_prev: float | None) -> float:
         p, c = self.p, self.common
         z1 = io.x_meas - io.x_d
         scale = c.m / c.Kf
         u = -scale * (p["Kp"] * z1 + p["Ki"] * self.integral + p["Kd"] * (io.v_meas - io.v_d))
         io.z1 = z1
         io.z2 = io.v_meas - io.v_d
-        if p["anti_windup"] and abs(u) >= c.u_limit and u * z1 < 0.0:
-            return u  # saturated and integrating would push further out
-        self.integral += h * z1
+        self._pend = (z1, u)
         return u
+
+    def advance(self, io, h: float) -> None:
+        z1, u = self._pend
+        if self.p["anti_windup"] and abs(u) >= self.common.u_limit and u * z1 < 0.0:
+            return  # saturated and integrating would push further out
+        self.integral += h * z1

@@ -16,6 +16,9 @@ class Sarc(Ch2Law):
     PARAMS = (sigma_params(L11=50e-6, L12=70e-6, k1=500.0, L21=0.015, k21=1100.0, k22=1300.0)
               + box_params((200.0, 200.0, 3e4)) + DESIGN_PARAMS)
 
-    def update(self, io, h: float) -> float:
-        u_n, _ = self._sarc_step(io, h, full_regressor=False)  # bounded regressor phi_b
+    def output(self, io, h_prev: float | None) -> float:
+        u_n, _ = self._sarc_output(io, full_regressor=False)  # bounded regressor phi_b
         return self.scale * u_n
+
+    def advance(self, io, h: float) -> None:
+        self._sarc_advance(h)

@@ -81,11 +81,13 @@ class SarcUm(Law):
                             L11=p["L11"], L12=p["L12"])
         return rep
 
-    def _design(self, m_d: float, stage: int):
+    def _gains(self, m_d: float, stage: int):
         p = self.p
-        g, rep = design_ch3(m_d, u_bd=self.common.Kf * self.common.u_limit, v_d_max=p["v_d_max"],
-                            a_d_max=p["a_d_max"], box=self._box(p), h_design=p["h_design"], stage=stage,
-                            L11=p["L11"], L12=p["L12"])
+        return design_ch3(m_d, u_bd=self.common.Kf * self.common.u_limit, v_d_max=p["v_d_max"],
+                          a_d_max=p["a_d_max"], box=self._box(p), h_design=p["h_design"], stage=stage,
+                          L11=p["L11"], L12=p["L12"])
+
+    def _use(self, g, rep) -> None:
         self.gains = g
         self.reports.append(rep)
         self._k1, self._L11, self._L12 = g.k1, g.L11, g.L12
@@ -94,34 +96,55 @@ class SarcUm(Law):
     def reset(self) -> None:
         p = self.p
         self.reports = []
-        self._design(p["m_u"], 1)
+        self._use(*self._gains(p["m_u"], 1))
         self.stage = 1
         self.m_star = None
         self.t_switch = None
         self.dl = p["dl_0"]
         self._m_mid = 0.5 * (p["m_l"] + p["m_u"])
         self._t = 0.0   # time since initialization, for t_switch (laws are not given t)
+        #: (m* input, clipped m*, gains, report) of a switch the current sample would make (see output)
+        self._switch_to = None
+
+    def _clip_mass(self, m_star: float) -> float:
+        p = self.p
+        return p["m_l"] if m_star < p["m_l"] else p["m_u"] if m_star > p["m_u"] else m_star
 
     def switch(self, m_star: float, t: float | None = None) -> None:
         """Stage 2 with the batch estimate m* (clipped to [m_l, m_u]); gains for (1 + mu) m*."""
-        p = self.p
-        m = p["m_l"] if m_star < p["m_l"] else p["m_u"] if m_star > p["m_u"] else m_star
+        m = self._clip_mass(m_star)
+        self._commit_switch(m, *self._gains((1.0 + self.p["mu"]) * m, 2), t)
+
+    def _commit_switch(self, m: float, g, rep, t: float | None) -> None:
         self.m_star = m
-        self._design((1.0 + p["mu"]) * m, 2)
+        self._use(g, rep)
         self.stage = 2
         self.t_switch = t
 
-    def update(self, io, h: float) -> float:
+    def output(self, io, h_prev: float | None) -> float:
         p = self.p
         if self.stage == 1 and io.m_star_valid >= 0.5:
-            self.switch(io.m_star, self._t)
-        if self.stage == 1:
-            m = io.m_hat
-            m_c = self._m_mid if m <= 0.0 else p["m_l"] if m < p["m_l"] else p["m_u"] if m > p["m_u"] else m
+            # this sample switches: its command already uses stage 2 (the switch itself is the advance's);
+            # the design for this m* is kept, as a get repeated at one instant asks for it again
+            pending = self._switch_to
+            if pending is None or pending[0] != io.m_star:
+                m = self._clip_mass(io.m_star)
+                pending = self._switch_to = (io.m_star, m, *self._gains((1.0 + p["mu"]) * m, 2))
+            _, m_c, g = pending[:3]
+            k1, L11, L12, k21, k22, L21, L22 = g.k1, g.L11, g.L12, g.k21, g.k22, g.L21, g.L22
+            stage = 2
         else:
-            m_c = self.m_star
+            pending = None
+            if self.stage == 1:
+                m = io.m_hat
+                m_c = self._m_mid if m <= 0.0 else p["m_l"] if m < p["m_l"] else p["m_u"] if m > p["m_u"] else m
+            else:
+                m_c = self.m_star
+            k1, L11, L12 = self._k1, self._L11, self._L12
+            k21, k22, L21, L22 = self._k21, self._k22, self._L21, self._L22
+            stage = self.stage
         z1 = io.x_meas - io.x_d
-        s1, ds1 = sigma1(z1, self._k1, self._L11, self._L12)
+        s1, ds1 = sigma1(z1, k1, L11, L12)
         a1 = io.v_d - s1
         x2 = io.v_meas
         z2 = x2 - a1
@@ -132,14 +155,22 @@ class SarcUm(Law):
         Fsc = p["Fsc_min"] if Fsc < p["Fsc_min"] else p["Fsc_max"] if Fsc > p["Fsc_max"] else Fsc
         d0 = p["d0_min"] if d0 < p["d0_min"] else p["d0_max"] if d0 > p["d0_max"] else d0
         u_F = (B * a1 + Fsc * smooth_sign(x2) - d0 - dl + m_c * (io.a_d + ds1 * s1)
-               - sigma2(z2, self._k21, self._k22, self._L21, self._L22, p["bounded_sigma2"]))
+               - sigma2(z2, k21, k22, L21, L22, p["bounded_sigma2"]))
         io.z1, io.z2 = z1, z2
         io.theta_hat_1, io.theta_hat_2, io.theta_hat_3, io.theta_hat_4 = B, Fsc, d0, dl
-        io.m_used, io.stage = m_c, float(self.stage)
-        x = dl + h * p["gamma_dl"] * z2
+        io.m_used, io.stage = m_c, float(stage)
+        self._pend = (z2, pending)
+        return u_F / self.common.Kf
+
+    def advance(self, io, h: float) -> None:
+        p = self.p
+        z2, pending = self._pend
+        if pending is not None:
+            self._commit_switch(*pending[1:], self._t)
+            self._switch_to = None
+        x = self.dl + h * p["gamma_dl"] * z2
         self.dl = p["dl_min"] if x < p["dl_min"] else p["dl_max"] if x > p["dl_max"] else x
         self._t += h
-        return u_F / self.common.Kf
 
     def warnings(self, h: float) -> list[str]:
         out = []

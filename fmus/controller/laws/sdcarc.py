@@ -30,7 +30,7 @@ class Sdcarc(Ch2Law):
         # previous sample: phi_d1, phi_d2 (phi_d3 = 1), dphi_d1, dphi_d2 (dphi_d3 = 0), z1, sigma1
         self._p1 = self._p2 = self._dp1 = self._dp2 = self._z1 = self._s1 = 0.0
 
-    def update(self, io, h: float) -> float:
+    def output(self, io, h_prev: float | None) -> float:
         k1, L11, L12, g_B, B_min, B_max, g_F, F_min, F_max, g_d, d_min, d_max, k21, k22, L21, bounded = self._c
         z1 = io.x_meas - io.x_d
         s1, ds1 = sigma1(z1, k1, L11, L12)
@@ -40,23 +40,29 @@ class Sdcarc(Ch2Law):
         sfd = smooth_sign(vd)
         p1, p2 = -vd, -sfd
         dp1, dp2 = -ad, -smooth_sign_derivative(vd) * ad
+        th1, th2, th3 = self.th1, self.th2, self.th3
         if self._have_prev:
-            hh = 0.5 * h
+            # the trapezoid over the interval [t_i-1, t_i] that ended at this sample
+            hh = 0.5 * h_prev
             q1, q2, z1o, s1o = self._p1, self._p2, self._z1, self._s1
             inc1 = hh * (p1 * s1 + q1 * s1o) + (p1 * z1 - q1 * z1o) - hh * (dp1 * z1 + self._dp1 * z1o)
             inc2 = hh * (p2 * s1 + q2 * s1o) + (p2 * z1 - q2 * z1o) - hh * (dp2 * z1 + self._dp2 * z1o)
             inc3 = hh * (s1 + s1o) + (z1 - z1o)
-            x = self.th1 + g_B * inc1
-            self.th1 = B_min if x < B_min else B_max if x > B_max else x
-            x = self.th2 + g_F * inc2
-            self.th2 = F_min if x < F_min else F_max if x > F_max else x
-            x = self.th3 + g_d * inc3
-            self.th3 = d_min if x < d_min else d_max if x > d_max else x
-        self._have_prev = True
-        self._p1, self._p2, self._dp1, self._dp2, self._z1, self._s1 = p1, p2, dp1, dp2, z1, s1
-        th1, th2, th3 = self.th1, self.th2, self.th3
+            x = th1 + g_B * inc1
+            th1 = B_min if x < B_min else B_max if x > B_max else x
+            x = th2 + g_F * inc2
+            th2 = F_min if x < F_min else F_max if x > F_max else x
+            x = th3 + g_d * inc3
+            th3 = d_min if x < d_min else d_max if x > d_max else x
+        self._pend = (th1, th2, th3, p1, p2, dp1, dp2, z1, s1)
         u_n = (th1 * vd + th2 * sfd - th3 + ad + ds1 * s1
                - sigma2(z2, k21, k22, L21, self.L22, bounded))
         io.z1, io.z2 = z1, z2
         io.theta_hat_1, io.theta_hat_2, io.theta_hat_3 = th1, th2, th3
         return self.scale * u_n
+
+    def advance(self, io, h: float) -> None:
+        # the estimate formed at t_i (used in this sample's command already) and the sample, for the next
+        (self.th1, self.th2, self.th3, self._p1, self._p2, self._dp1, self._dp2, self._z1,
+         self._s1) = self._pend
+        self._have_prev = True
