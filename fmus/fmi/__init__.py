@@ -17,6 +17,12 @@ pythonfmu leaves out is completed when the model description is written: ``UnitD
 ``unit``/``min``/``max`` on every variable, ``ModelStructure`` output dependencies (so a master can
 order the components) and ``InitialUnknowns``.
 
+Outputs at one instant. In Initialization Mode a get after any set returns the outputs at t0 from the
+current parameters and inputs (a core is built and initialized for it, as exitInitializationMode will).
+While stepping, a set marks a feed-through core's outputs stale and the next get recomputes them from
+the state and the inputs (``Block.outputs``, no state change); doStep advances from that sample and
+leaves it visible until the next set (see :mod:`fmus.common.block` and the README's call-by-call table).
+
 Call sequence. The slave keeps the FMI 2.0 co-simulation state (instantiated → initialization mode →
 stepping → terminated, plus *failed* after a step raised) and refuses what the standard forbids, with a
 message through the FMI logger. pythonfmu 0.7.0 offers only two non-OK statuses: a Python exception in

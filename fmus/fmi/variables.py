@@ -135,8 +135,10 @@ def write_unit_definitions(root: Element, variables: Iterable[ScalarVariable]) -
 def write_model_structure(root: Element, variables: Iterable[ScalarVariable], feedthrough: bool) -> None:
     """Replace ``ModelStructure`` by the outputs with their dependencies and the initial unknowns.
 
-    With ``feedthrough`` every output depends on every input (so a master can order the components);
-    at initialization no output depends on an input.
+    With ``feedthrough`` every output depends on every input (so a master can order the components).
+    At initialization the outputs are computed from the parameters and the inputs set so far (a get in
+    Initialization Mode gives the values at t0), so the initial unknowns carry no ``dependencies``:
+    FMI 2.0 reads that as "depends on every known".
     """
     variables = list(variables)
     index = {v.value_reference: i + 1 for i, v in enumerate(variables)}
@@ -154,5 +156,5 @@ def write_model_structure(root: Element, variables: Iterable[ScalarVariable], fe
             if deps:
                 attrs["dependenciesKind"] = " ".join("dependent" for _ in inputs)
             SubElement(out_node, "Unknown", attrs)
-            SubElement(init_node, "Unknown", {"index": str(i), "dependencies": ""})
+            SubElement(init_node, "Unknown", {"index": str(i)})
         structure.append(init_node)
