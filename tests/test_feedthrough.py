@@ -15,7 +15,9 @@ import math
 import numpy as np
 import pytest
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi1 import calloc, free
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                       fmi2CallbackLoggerTYPE)
 
 from fmus.registry import FMUS, core_class
 from orchestrate import scenario
@@ -35,7 +37,13 @@ class Instance:
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.s = FMU2Slave(guid=self.md.guid, unzipDirectory=extract(str(path)), instanceName=name,
                            modelIdentifier=self.md.coSimulation.modelIdentifier)
-        self.s.instantiate()
+        self.messages = []
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(lambda env, inst, status, cat, msg: self.messages.append(msg.decode()))
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self.callbacks = cb  # kept alive as long as the instance
+        self.s.instantiate(callbacks=cb, loggingOn=True)
         self.outputs = [v.name for v in self.md.modelVariables if v.causality == "output"]
         self.inputs = [v.name for v in self.md.modelVariables if v.causality == "input"]
 
@@ -142,8 +150,10 @@ def test_a_refused_parameter_is_named_by_the_get_in_init_mode(fmu):
     f = fmu("Plant")
     f.enter()
     f.set(m=-1.0)
+    assert f.get("m") == {"m": -1.0}, "reading a parameter back computes no output"
     with pytest.raises(Exception, match="fmi2GetReal"):
         f.get("x")
+    assert any("parameter 'm' = -1.0 is invalid: allowed a finite number in (0, 10000] kg" in m for m in f.messages)
 
 
 def _declares_feedthrough(inst) -> set[str]:

@@ -108,6 +108,7 @@ class BlockSlave(Fmi2Slave):
         ports = set(self._in_names + self._out_names)
         self._port_names = {vr: v.name for vr, v in self.vars.items() if v.name in ports}
         self._port_names_in = {vr: n for vr, n in self._port_names.items() if n in self._in_names}
+        self._output_refs = frozenset(vr for vr, n in self._port_names.items() if n in self._out_names)
 
     # -- call sequence ---------------------------------------------------------------------------------
     def _enter(self, phase: Phase) -> None:
@@ -207,7 +208,7 @@ class BlockSlave(Fmi2Slave):
 
     def get_real(self, vrs):
         if self.core._sample == STALE:
-            self._refresh()
+            self._refresh(vrs)
         key = tuple(vrs)
         fast = self._get_cache.get(key, False)
         if fast is False:
@@ -261,13 +262,16 @@ class BlockSlave(Fmi2Slave):
         self.core._sample = STALE
 
     # -- outputs at the current instant (see the module docstring of fmus.common.block) -------------
-    def _refresh(self) -> None:
+    def _refresh(self, vrs) -> None:
         """The outputs after an input or parameter was set: in Initialization Mode the values at t0 (what
-        fmi2ExitInitializationMode would give now); while stepping, a feed-through core's sample from its
-        state and the inputs as set (no state change); otherwise the outputs stay as they are."""
+        fmi2ExitInitializationMode would give now; computed once an output is asked for, so reading back
+        a parameter refuses nothing); while stepping, a feed-through core's sample from its state and the
+        inputs as set (no state change); otherwise the outputs stay as they are."""
         core = self.core
         phase = self._phase
         if phase is Phase.INIT_MODE:
+            if not any(vr in self._output_refs for vr in vrs):
+                return
             built = self._built()
             for name in self._out_names:
                 setattr(core, name, getattr(built, name))
