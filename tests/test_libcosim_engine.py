@@ -92,7 +92,8 @@ def _ssp(path, built, step_annotation=None):
 
 
 def _jacobi_fmpy(built, tmp_path, n, h):
-    """Reference: every component steps from t_k on inputs copied from outputs at t_k.
+    """Reference: every component steps from t_k on inputs copied from outputs at t_k (Initialization
+    Mode's outputs propagated before the first step, as libcosim does).
 
     Times as libcosim computes them: t_k from an integer count of nanoseconds, and the step size as
     the difference t_{k+1} - t_k of those doubles (so that t_k + h_k lands on t_{k+1}).
@@ -111,14 +112,18 @@ def _jacobi_fmpy(built, tmp_path, n, h):
         for p, v in BINDINGS.get(name, {}).items():
             s.setReal([vrs[p]], [v])
     vr = {n_: {v.name: v.valueReference for v in md.modelVariables} for n_, md in mds.items()}
-    for s in slaves.values():
-        s.exitInitializationMode()
     links = [(slaves[s], vr[s][sc], slaves[e], vr[e][ec]) for s, sc, e, ec in CONNECTIONS]
 
     def transfer():
         values = [src.getReal([svr])[0] for src, svr, _, _ in links]
         for (_, _, dst, dvr), v in zip(links, values):
             dst.setReal([dvr], [v])
+
+    # libcosim propagates the outputs read in Initialization Mode along the connections, once per component
+    for _ in slaves:
+        transfer()
+    for s in slaves.values():
+        s.exitInitializationMode()
 
     rows = {"Plant.x": [], "Trajectory.x_d": [], "Controller.u": []}
 
@@ -127,14 +132,15 @@ def _jacobi_fmpy(built, tmp_path, n, h):
             c, var = key.split(".")
             rows[key].append(slaves[c].getReal([vr[c][var]])[0])
 
-    transfer()
+    # libcosim reads (and its observer samples) the outputs right after each step, and sets the inputs
+    # copied from them at the start of the next: a feed-through output is sampled before that set
     sample()
     for k in range(n):
         for s in slaves.values():
             t0, t1 = k * h_ns / 1e9, (k + 1) * h_ns / 1e9
             s.doStep(currentCommunicationPoint=t0, communicationStepSize=t1 - t0)
-        transfer()
         sample()
+        transfer()
     for s in slaves.values():
         s.terminate()
         s.freeInstance()
