@@ -21,7 +21,7 @@ import dataclasses
 from collections.abc import Iterable
 from types import SimpleNamespace
 
-from fmus.common.block import Block, Param, ParameterError, Port, check_families
+from fmus.common.block import HELD, SAMPLED, Block, Param, ParameterError, Port, check_families
 from fmus.controller.laws import LAWS, Law
 
 __all__ = ["COMMON", "Controller"]
@@ -130,3 +130,12 @@ class Controller(Block):
         self._x_prev = self.x_meas
         self._h_prev = h
         self.law.advance(self, h)
+
+    def step(self, t: float, h: float) -> None:
+        # Block.step with advance() written out: one Python call less on every sample of the loop
+        if self._sample != SAMPLED:
+            self.outputs()
+        self._x_prev = self.x_meas
+        self._h_prev = h
+        self.law.advance(self, h)
+        self._sample = HELD
