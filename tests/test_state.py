@@ -28,7 +28,9 @@ H = 0.0004
 N1, N2 = 220, 120
 #: caches rebuilt on demand, so a restored core may lack entries: the plant's sub-step count per step
 #: size, the RLS's index tuples per active set (the outputs after the restore show the same numbers)
-CACHES = {"_n_for_h", "_n_cv", "_frozen"}
+# derived values that are not state: sub-step caches, and a law's pending sample (the intermediate values
+# outputs() computed for advance(), recomputed from the state and inputs; see Controller.state_restored)
+CACHES = {"_n_for_h", "_n_cv", "_frozen", "_pend", "_pend_b", "_switch_to"}
 
 CONFIGS = [
     ("Plant", {}),

@@ -452,13 +452,43 @@ typedef struct {
     char link_dir[4096];         /* "" or the folder of the link made for pythonfmu, removed at free */
 } Instance;
 
+/* A message goes to the host's logger as the format itself, every '%' doubled, with no arguments: a printf
+ * style logger prints the text exactly, and so does a host whose logger takes the message as plain text (a
+ * Python ctypes callback, which cannot take C varargs, would otherwise print a bare "%s"). */
+static void send(const fmi2CallbackFunctions *host, fmi2String name, fmi2Status status, const char *cat,
+                 const char *text)
+{
+    char stack[4096], *buf = stack;
+    size_t len = strlen(text), pct = 0;
+    for (const char *c = text; *c; c++)
+        pct += *c == '%';
+    if (pct == 0) {
+        host->logger(host->componentEnvironment, name, status, cat, text);
+        return;
+    }
+    if (len + pct + 1 > sizeof stack && (buf = malloc(len + pct + 1)) == NULL) {
+        host->logger(host->componentEnvironment, name, status, cat, "%s", text);
+        return;
+    }
+    char *o = buf;
+    for (const char *c = text; *c; c++) {
+        *o++ = *c;
+        if (*c == '%')
+            *o++ = '%';
+    }
+    *o = '\0';
+    host->logger(host->componentEnvironment, name, status, cat, buf);
+    if (buf != stack)
+        free(buf);
+}
+
 static void report(const fmi2CallbackFunctions *host, fmi2String name, fmi2Status status, const char *text)
 {
     static const char *const category[] = {"logStatusOK", "logStatusWarning", "logStatusDiscard",
                                            "logStatusError", "logStatusFatal", "logStatusPending"};
     const char *cat = status >= fmi2OK && status <= fmi2Pending ? category[status] : "logStatusError";
     if (host != NULL && host->logger != NULL)
-        host->logger(host->componentEnvironment, name, status, cat, "%s", text);
+        send(host, name, status, cat, text);
     else
         fprintf(stderr, "[%s] %s: %s\n", cat, name != NULL && name[0] != '\0' ? name : "?", text);
 }
@@ -470,14 +500,14 @@ static void log_fatal(const fmi2CallbackFunctions *functions, fmi2String instanc
 
 /* pythonfmu hands every message (its own, the model's) to the logger as the format string, with no
  * arguments: a '%' in it (a path, a string value) would make the host's printf read arguments that do
- * not exist. The proxy passes it on as text. */
+ * not exist. The proxy passes it on escaped (send). */
 static void proxy_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
                          fmi2String message, ...)
 {
     const Instance *inst = env;
     if (inst->host.logger != NULL)
-        inst->host.logger(inst->host.componentEnvironment, name, status, category, "%s",
-                          message != NULL ? message : "");
+        send(&inst->host, name, status, category != NULL ? category : "logStatusError",
+             message != NULL ? message : "");
     else
         fprintf(stderr, "[%s] %s: %s\n", category != NULL ? category : "", name != NULL ? name : "?",
                 message != NULL ? message : "");

@@ -82,7 +82,14 @@ class Controller(Block):
     FEEDTHROUGH = True
     #: the law's own state, the previous sample of the backward difference (none before the first), and
     #: whether the outputs shown are those of the current inputs (a state taken between a set and a get)
-    STATE = {"law": Nested(), "_x_prev": Real(optional=True), "_sample": Integer(STALE, HELD)}
+    STATE = {"law": Nested(), "_x_prev": Real(optional=True), "_h_prev": Real(optional=True),
+             "_sample": Integer(STALE, HELD)}
+
+    def state_restored(self) -> None:
+        # a state taken between outputs() and advance(): the law's pending sample is not part of the state,
+        # the next outputs() recomputes it, bit for bit, from the restored state and inputs
+        if self._sample == SAMPLED:
+            self._sample = STALE
 
     def validate(self, p: dict) -> None:
         law = LAWS[p["law"]]

@@ -123,7 +123,7 @@ class SarcUm(Law):
                 raise StateError("m_star", f"{m!r} at stage 2: allowed the batch estimate m* the gains were "
                                  f"designed with, within [m_l, m_u] = [{lo:g}, {hi:g}] kg")
             self.reports = self.reports[:1]
-            self._design((1.0 + self.p["mu"]) * self.m_star, 2)
+            self._use(*self._gains((1.0 + self.p["mu"]) * self.m_star, 2))
 
     def switch(self, m_star: float, t: float | None = None) -> None:
         """Stage 2 with the batch estimate m* (clipped to [m_l, m_u]); gains for (1 + mu) m*."""
