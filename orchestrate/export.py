@@ -6,22 +6,50 @@ communication step as an annotation. A multi-rate run (``--rate``) is written on
 annotation is the grid step (the finest rate), and each component whose step differs carries OSP's
 ``osp:StepSizeHint`` (its own step): libcosim steps it every hint / base step base steps. Input schedules (``[[signals]]``), which our master applies
 directly, become Signal FMU components wired to their targets.
+
+Each value is written in its FMU variable's type (``--set plant.m=4`` as ``ssv:Real``): SSP tools apply a
+binding only in the variable's own type, and libcosim skips a mismatch with a warning of its own (it ran
+``m = 4`` as the default 3.34). OSP libcosim and ecos apply everything else these archives hold (parameter
+sets, signal components, linear transformations: ``tests/test_engines.py``) but for the values of FMI
+Enumeration parameters: written as ``ssv:Integer`` both run the FMU's start value, written as
+``ssv:Enumeration`` libcosim fails and ecos refuses the archive. The export keeps ``ssv:Integer`` (what our
+master applies) and warns, naming each such parameter, on the ``orchestrate`` logger (the command line
+prints it).
 """
 from __future__ import annotations
 
 import copy
+import logging
 import shutil
 import tempfile
+import time
 from pathlib import Path
+from typing import Callable
+
+import numpy as np
 
 from fmpy import read_model_description
 
 from fmus.signal.source import format_schedule
 from orchestrate import ssp
-from orchestrate.engine import ConfigurationError, extract_ssp, resolve_source
+from orchestrate.engine import ConfigurationError, Result, extract_ssp, resolve_source
 from orchestrate.scenario import Prepared, RunOptions, Scenario, prepare
 
-__all__ = ["build_system", "export", "step_hint", "write_archive"]
+__all__ = ["build_system", "export", "run_exported", "step_hint", "typed", "write_archive"]
+
+log = logging.getLogger("orchestrate")
+
+
+def typed(value, fmi_type: str):
+    """``value`` (checked against the variable by the configuration checks) in the Python type that
+    :func:`orchestrate.ssp.to_xml` writes as the FMI variable type ``fmi_type``."""
+    if fmi_type == "Real":
+        return float(value)
+    if fmi_type in ("Integer", "Enumeration"):
+        return int(value)
+    if fmi_type == "Boolean":
+        return bool(value)
+    return str(value)
 
 
 def step_hint(factor: int, step: float) -> float:
@@ -56,7 +84,7 @@ def build_system(prep: Prepared) -> tuple[ssp.SystemStructure, dict[str, Path]]:
             f = prep.grid.factors.get(comp.name, 1)
             comp.step_size_hint = None if f == 1 else step_hint(f, prep.grid.step_size)
     files, problems = {}, []
-    ssp_root = extract_ssp(prep.archive) if prep.archive is not None else None
+    ssp_root = extract_ssp(prep.archive, (c.source for c in system.components)) if prep.archive is not None else None
     for comp in system.components:
         f = resolve_source(system, comp, prep.fmu_dir, ssp_root)
         if f is None:
@@ -91,6 +119,12 @@ def write_archive(prep: Prepared, out: Path,
         used = {k.start_connector for k in system.connections if k.start_element == comp.name} | \
                {k.end_connector for k in system.connections if k.end_element == comp.name}
         kinds[comp.name] = {n: (variables[n].causality, variables[n].type) for n in sorted(used) if n in variables}
+        comp.parameters = {n: typed(v, variables[n].type) if n in variables else v for n, v in comp.parameters.items()}
+        for n, v in comp.parameters.items():
+            if n in variables and variables[n].type == "Enumeration":
+                log.warning("export: component '%s': parameter '%s' = %r is an FMI Enumeration, which SSP tools do "
+                            "not apply (OSP libcosim 0.0.6 and ecos 0.7.2 run its start value %s); our master "
+                            "applies it", comp.name, n, v, variables[n].start)
     with tempfile.TemporaryDirectory() as tmp:
         renamed = {}
         for path, name in by_file.items():
@@ -103,3 +137,35 @@ def write_archive(prep: Prepared, out: Path,
 def export(scenario: Scenario, out: Path, opts: RunOptions | None = None) -> Path:
     """The scenario (with its edits, and the options' stop time, step and FMU folder) as ``out``."""
     return write_archive(prepare(scenario, opts), Path(out))
+
+
+def run_exported(prep: Prepared, run: Callable, engine: str, errors: tuple[type[Exception], ...]) -> Result:
+    """The prepared scenario written to a temporary archive and run by an SSP tool's ``run(archive,
+    stop_time, step_size, signals)`` (:func:`orchestrate.libcosim.run_ssp`, :func:`orchestrate.ecos.run_ssp`).
+
+    Row k of the record is the tool's sample at t_k, k = 0..N (the stop time), of every Real output of every
+    component; an exception of ``errors`` is the record's ``failure`` (component ``engine``).
+    """
+    system, files = build_system(prep)
+    signals = []
+    for comp in system.components:
+        md = read_model_description(str(files[comp.name]))
+        signals += [(comp.name, v.name) for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+    with tempfile.TemporaryDirectory(prefix=f"sarc_{engine}_") as tmp:
+        archive = write_archive(prep, Path(tmp) / f"{prep.scenario.name}.ssp", (system, files))
+        t0 = time.perf_counter()
+        failure = None
+        try:
+            data = run(archive, system.stop_time, system.step_size, signals)
+        except errors as e:
+            data, failure = None, {"component": engine, "call": "run", "time_s": None, "message": str(e),
+                                   "last_log_messages": []}
+        wall = time.perf_counter() - t0
+    if data is None:
+        return Result(np.empty(0), [], np.empty((0, 0)), 0, wall, failure)
+    cols = [f"{c}.{v}" for c, v in signals]
+    # N steps, N + 1 samples: the last at the stop time, as the master records it; a multi-rate run's
+    # rows at the record rate, as the master records them
+    every = prep.grid.record_every if prep.grid is not None else 1
+    rows = np.column_stack([data[c] for c in cols])[::every]
+    return Result(data["t"][::every], cols, rows, len(rows) - 1, wall)

@@ -183,3 +183,29 @@ def test_bad_rate_through_the_python_api_before_the_run():
     scen = api.load("ch2-p2p-pid").with_rate("plant", 3000.0)
     with pytest.raises(api.ConfigurationError, match="not an integer multiple or divisor"):
         api.simulate(scen, stop_time=0.1, backend="core")
+
+
+def test_ssp_extraction_writes_only_the_referenced_fmus_within_a_cap(tmp_path, capsys, monkeypatch):
+    """An .ssp is unpacked member by member: entries the system does not refer to are never written, and an
+    archive whose referenced members would write more than MAX_EXTRACTED_BYTES is refused before writing."""
+    from orchestrate import ssp
+    from orchestrate.engine import files
+
+    good = _exported(tmp_path)
+    bomb = tmp_path / "bomb.ssp"
+    with zipfile.ZipFile(good) as zin, zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as zout:
+        for info in zin.infolist():
+            zout.writestr(info, zin.read(info))
+        zout.writestr("junk/zeros.bin", bytes(64 << 20))  # 64 MiB of zeros, 65 kB compressed
+    system = ssp.read(bomb)
+    root = files.extract_ssp(bomb, (c.source for c in system.components))
+    written = sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
+    assert written == sorted(c.source for c in system.components) and not (root / "junk").exists()
+    code, err = cli(capsys, "run", str(bomb), "--backend", "core", "--out", str(tmp_path / "o"))
+    assert code == 0, err
+
+    monkeypatch.setattr(files, "MAX_EXTRACTED_BYTES", 1 << 20)
+    capped = tmp_path / "capped.ssp"
+    capped.write_bytes(bomb.read_bytes())
+    code, err = cli(capsys, "run", str(capped), "--out", str(tmp_path / "o2"))
+    assert code == 2 and "unpacking it would write" in err and "allowed at most 1 MiB" in err, err

@@ -5,8 +5,13 @@ Every FMU of ``fmus.registry.FMUS`` is covered. The FMI calls run in a separate 
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import os
+import pickle
+import random
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -15,6 +20,7 @@ import pytest
 from fmpy import read_model_description
 
 from fmi_host import Host
+from fmus.fmi import state
 from fmus.registry import FMUS
 from orchestrate import engine as master_mod
 from orchestrate import scenario, ssp
@@ -29,6 +35,9 @@ OK, DISCARD, ERROR, FATAL = 0, 2, 3, 4
 RICH = {
     "Plant": {"friction_model": "lugre", "noise_std": 2e-6, "force_noise_std": 0.3, "noise_seed": 7},
     "Signal": {"schedule": "0:0.5 0.0008:1.5 0.002:-2"},
+    "Controller": {"law": "sdcarc"},
+    "Estimator": {"method": "diarc"},
+    "Trajectory": {"profile": "steplike"},
 }
 
 
@@ -225,6 +234,45 @@ def test_step_exception_fails_the_instance_until_restored(host):
     assert "the instance failed earlier" in messages(r[3], ERROR)[0]
 
 
+def test_the_fmu_keeps_its_own_clock_whatever_time_the_host_forms(host):
+    """Hosts form the communication point three ways: t0 + k h (our master), t += h (ecos) and integer
+    nanoseconds converted at both ends of each step (libcosim). The FMU steps on its own t0 + n h, so all
+    three give the same bits; before, the trajectory's x_d differed in its last bits from step 8 on, and over
+    2 s of ch2-p2p-sdcarc that became one encoder count (1.6e-6 m of plant.x) from t = 1.2656 s."""
+    n = 1500
+    exact = [(k * H, H) for k in range(n)]
+    acc, t = [], 0.0
+    for _ in range(n):
+        acc.append((t, H))
+        t += H
+    ns = [(k * 400_000 / 1e9, (k + 1) * 400_000 / 1e9 - k * 400_000 / 1e9) for k in range(n)]
+    assert any(a != e for a, e in zip(acc, exact)) and any(s != e for s, e in zip(ns, exact))
+
+    def trace(points):
+        calls = [["init"]]
+        for t, h in points:
+            calls += [["step", t, h], ["get", "x_d"], ["get", "v_d"], ["get", "a_d"]]
+        r = host.run("Trajectory", calls)
+        assert all(x["status"] == OK for x in r), next(x for x in r if x["status"] != OK)
+        return [x["value"] for x in r if x["call"][0] == "get"]
+
+    reference = trace(exact)
+    assert any(v != 0.0 for v in reference)
+    assert trace(acc) == reference
+    assert trace(ns) == reference
+
+
+def test_a_new_step_size_restarts_the_count_and_a_real_gap_is_refused(host):
+    h2 = 2 * H
+    r = host.run("Trajectory", [["init"]] + [["step", k * H, H] for k in range(10)] + [
+        ["step", 10 * H, h2], ["step", 10 * H + h2, h2],      # 11, 12: a new step size from t = 10 H
+        ["step", 10 * H + 2 * h2 + 0.005 * h2, h2],             # 13: 0.5 % of a step off: rounding, accepted
+        ["step", 10 * H + 3 * h2 + 0.02 * h2, h2],              # 14: 2 % off: a gap, refused
+        ["step", 10 * H + 3 * h2, h2]])                         # 15: the expected point
+    assert [x["status"] for x in r] == [OK] * 14 + [DISCARD, OK]
+    assert f"the expected communication point is t = {10 * H + 3 * h2!r} s" in messages(r[14], ERROR)[0]
+
+
 def test_call_sequence_rules_are_one_table():
     from fmus.fmi.phases import RULES, Phase, refusal, step_refusal
 
@@ -282,17 +330,102 @@ def test_damaged_or_foreign_state_is_refused_by_set_state(host):
     assert "not a serialized state of FMU 'Trajectory' (bad header)" in messages(r[4], ERROR)[0]
 
 
-def test_state_unpickler_refuses_foreign_globals():
-    import pickle
+def _sealed(body: bytes) -> bytes:
+    return body + hashlib.sha256(body).digest()
 
-    from fmus.fmi.slave import BlockSlave
-    from fmus.fmi.state import STATE_MAGIC
 
-    class Probe(BlockSlave):
-        pass
+def _header(model: str, core: str, count: int) -> bytes:
+    def text(s):
+        return struct.pack("<H", len(s)) + s.encode()
+    return state.MAGIC + struct.pack("<H", state.FORMAT_VERSION) + text(model) + text(core) + struct.pack("<I", count)
 
-    evil = STATE_MAGIC + b"Probe\n" + pickle.dumps({"x": print})
-    assert "builtins.print" in Probe._fmu_state_from_bytes(evil)["invalid"]
+
+def legacy_exploit(model: str, marker: Path) -> bytes:
+    """The blob of issue 15 item 1: format 1's header, then a pickle whose STACK_GLOBAL names a module of
+    the package and the dotted ``os.system``, called with a shell command that creates ``marker``."""
+    cmd = f"touch {marker}".encode()
+    body = (b"\x80\x04" + b"\x8c\x0bfmus.native" + b"\x8c\x09os.system" + b"\x93"
+            + b"\x8c" + bytes([len(cmd)]) + cmd + b"\x85" + b"R" + b".")
+    return b"SARC-FMU-STATE/1\n" + model.encode() + b"\n" + body
+
+
+def hostile_states(name: str, blob: bytes, foreign: bytes, marker: Path) -> list[tuple[str, bytes, str]]:
+    """(case, bytes, fragment of the refusal) for every kind of crafted state, from a valid ``blob``."""
+    core = FMUS[name].core_class().__name__
+    fields = state.decode(blob, name, core)
+    some_real = next(k for k, v in fields.items() if k.startswith("core.") and type(v) is float)
+    pos = len(blob) // 2
+    flipped = blob[:pos] + bytes([blob[pos] ^ 0x10]) + blob[pos + 1:]
+    head = _header(name, core, 1)
+    rng = random.Random(15)
+
+    def edited(changes):
+        out = {k: v for k, v in {**fields, **changes}.items() if v is not _DROP}
+        return state.encode(name, core, out)
+
+    return [
+        ("old pickle exploit", legacy_exploit(name, marker), "format 1 (a pickle), which this FMU no longer reads"),
+        ("bare pickle", pickle.dumps({"t_next": 0.0}), "(bad header)"),
+        ("random bytes", rng.randbytes(len(blob)), "(bad header)"),
+        ("random bytes after the magic", state.MAGIC + rng.randbytes(len(blob)), "SHA-256 checksum mismatch"),
+        ("a flipped bit", flipped, "SHA-256 checksum mismatch"),
+        ("truncated", blob[:-1], "SHA-256 checksum mismatch"),
+        ("half of it", blob[:len(blob) // 2], "SHA-256 checksum mismatch"),
+        ("t_next = NaN", edited({"fmu.t_next": math.nan}), "field 'fmu.t_next' = nan s: allowed a finite number"),
+        ("t_next a string", edited({"fmu.t_next": "0.1"}), "field 'fmu.t_next' = '0.1' (str): allowed a float64"),
+        ("a core value a string", edited({some_real: "abc"}),
+         f"field '{some_real[5:]}': str 'abc': allowed a float64"),
+        ("an unknown phase", edited({"fmu.phase": "stepping; rm -rf /"}), "field 'fmu.phase' = "),
+        ("a name of a callable", edited({"core.__class__": "os.system"}), "field '__class__': not a field"),
+        ("a field missing", edited({some_real: _DROP}), f"field '{some_real[5:]}': missing"),
+        ("4294967295 fields", _sealed(_header(name, core, 2**32 - 1)), "more than the limit of 4096"),
+        ("a 65535 x 65535 array", _sealed(head + b"\x06\x00core.x" + b"\x06\x02" + struct.pack("<2I", 65535, 65535)),
+         "has 4294836225 items, more than the limit of 65536"),
+        ("a 4 GiB string", _sealed(head + b"\x0b\x00fmu.failure" + b"\x04" + struct.pack("<I", 2**32 - 1)),
+         "declares 4294967295 bytes, more than the limit"),
+        ("another format version", _sealed(state.MAGIC + struct.pack("<H", 1) + blob[len(state.MAGIC) + 2:-32]),
+         "format version 1"),
+        ("another model's state", foreign, f"not {name!r}"),
+    ]
+
+
+_DROP = object()
+
+
+@pytest.mark.parametrize("name", list(FMUS))
+def test_crafted_states_are_refused_and_change_nothing(host, name, tmp_path):
+    """Every crafted state is refused by fmi2SetFMUstate with its reason, and the instance then steps
+    exactly as one that never saw them (the set is all or nothing)."""
+    n1, n2 = 30, 40
+    other = "Trajectory" if name != "Trajectory" else "Plant"
+    take = [["init"], ["drive", 0.0, H, n1, 3], ["getstate", "s"], ["serialize", "s"], ["hex", "s.bytes"]]
+    blob = bytes.fromhex(host.run(name, rich_calls(name) + take)[-1]["value"])
+    foreign = bytes.fromhex(host.run(other, take)[-1]["value"])
+    marker = tmp_path / "exploited"
+    cases = hostile_states(name, blob, foreign, marker)
+    attempts = [call for i, (_, data, _) in enumerate(cases)
+                for call in (["deserialize", f"v{i}", data.hex()], ["setstate", f"v{i}"])]
+    r = host.run(name, rich_calls(name) + [["init"], ["drive", 0.0, H, n1, 3]] + attempts
+                 + [["drive", n1 * H, H, n2, 3]])
+    clean = host.run(name, rich_calls(name) + [["init"], ["drive", 0.0, H, n1, 3], ["drive", n1 * H, H, n2, 3]])
+    sets = [x for x in r if x["call"][0] == "setstate"]
+    for (case, _, needle), x in zip(cases, sets):
+        assert x["status"] == FATAL, case
+        errs = messages(x, ERROR)
+        assert errs and "fmi2SetFMUstate: " in errs[0] and needle in errs[0], (case, errs)
+    assert all(x["status"] == OK for x in r if x["call"][0] == "deserialize")  # refused when used, see docs
+    assert r[-1]["status"] == OK and r[-1]["value"] == clean[-1]["value"]
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("name", list(FMUS))
+def test_a_step_that_does_not_advance_time_is_refused(host, name):
+    # 1e300 + 4e-4 == 1e300: accepted, the step would leave time where it is
+    r = host.run(name, [["setup", 1e300], ["enter"], ["exit"], ["step", 1e300, H], ["step", 1e300, H]])
+    assert [x["status"] for x in r] == [OK, OK, OK, DISCARD, DISCARD]
+    msg = messages(r[3], ERROR)[0]
+    assert ("doStep at t = 1e+300 s refused: currentCommunicationPoint = 1e+300 s plus communicationStepSize = "
+            "0.0004 s is 1e+300 s again") in msg and "allowed a step that advances time" in msg
 
 
 # -- 4. master faults ----------------------------------------------------------------------------------
@@ -424,3 +557,224 @@ def test_many_refusals_keep_memory_flat_and_exit_cleanly(fmu_dir):
         marks = _refusal_run(fmu_dir, "Plant", 100_000, 1)
         print(marks)
         assert marks["growth_mb"] < 3.0, marks  # it was ~18 MB per 10^5 refusals
+
+
+# -- the launcher's fmi2Instantiate arguments and string values (issue 15 items 2 and 9, issue 13 item 5) ----
+
+#: extraction folders that a URI must encode (RFC 3986 reserved or not ASCII) or that pythonfmu's own
+#: parsing of the location misread; the last is not UTF-8 (the OS allows any byte but '/' and NUL)
+AWKWARD_FOLDERS = ["Plant (1)", "ü", "模型", "a%b", "a#b", "a?b", "a;b", "a+b", "a'b", "a[b]", "a&b", "sp ace",
+                   "a%20b", b"x\xffy"]
+
+
+def _unzipped(fmu_dir, name, folder):
+    """FMU ``name`` extracted into ``folder`` (bytes or str); its model description."""
+    import zipfile
+
+    with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as z:
+        z.extractall(os.fsdecode(folder))
+    return read_model_description(str(fmu_dir / f"{name}.fmu"))
+
+
+def _no_signal(p):
+    assert p.returncode >= 0, f"killed by signal {-p.returncode}: {p.stderr[-2000:]}"
+    return p
+
+
+def _run_args_host(args_host, binary, *args, env=None):
+    return _no_signal(subprocess.run([str(args_host), binary, *args], capture_output=True, text=True, timeout=120,
+                                     env=env if env is not None else {}))
+
+
+#: fmpy in a fresh process: fmi2Instantiate called with the arguments of argv (JSON; null for NULL), then
+#: the calls listed, through fmpy's ctypes prototypes (``s.dll``: its wrappers raise on a non-OK status);
+#: prints one JSON line: whether there was an instance, the statuses, the log lines
+_FMPY_CALLS = r"""
+import ctypes, json, pathlib, sys
+from fmpy import read_model_description
+from fmpy.fmi1 import calloc, free
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2String)
+from fmpy.logging import addLoggerProxy
+folder, fmu, spec = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+md = read_model_description(fmu)
+log = []
+def logger(env, inst, status, category, message):
+    log.append([int(status), category.decode() if category else "", message.decode("utf-8", "replace")])
+cb = fmi2CallbackFunctions()
+cb.logger = fmi2CallbackLoggerTYPE(logger)
+cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+addLoggerProxy(ctypes.byref(cb))
+s = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier)
+enc = lambda v: None if v is None else v.encode("utf-8", "surrogateescape")
+a = {"name": "inst", "type": 1, "guid": md.guid, "uri": pathlib.Path(folder, "resources").as_uri(),
+     **spec.get("instantiate", {})}
+c = s.dll.fmi2Instantiate(enc(a["name"]), a["type"], enc(a["guid"]), enc(a["uri"]), ctypes.byref(cb), 0, 0)
+out = {"instance": bool(c), "statuses": [], "log": log}
+if c:
+    for call in spec.get("calls", []):
+        if call[0] == "setstring":
+            vr = (ctypes.c_uint * 1)(call[1])
+            value = (fmi2String * 1)(None if call[2] is None else bytes.fromhex(call[2]))
+            out["statuses"].append(s.dll.fmi2SetString(c, vr, 1, value))
+        elif call[0] == "getstring":
+            vr, value = (ctypes.c_uint * 1)(call[1]), (fmi2String * 1)()
+            out["statuses"].append(s.dll.fmi2GetString(c, vr, 1, value))
+            out["string"] = value[0].decode()
+        elif call[0] == "steps":  # steps N OUT_VR IN_VR IN_VALUE, as native/host.c runs them
+            s.dll.fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0)
+            s.dll.fmi2EnterInitializationMode(c)
+            s.dll.fmi2SetReal(c, (ctypes.c_uint * 1)(call[3]), 1, (ctypes.c_double * 1)(call[4]))
+            s.dll.fmi2ExitInitializationMode(c)
+            vr, value = (ctypes.c_uint * 1)(call[2]), (ctypes.c_double * 1)()
+            for k in range(call[1]):
+                out["statuses"].append(s.dll.fmi2DoStep(c, k * 0.0004, 0.0004, 1))
+            s.dll.fmi2GetReal(c, vr, 1, value)
+            out["real"] = value[0]
+    s.dll.fmi2FreeInstance(c)
+print(json.dumps(out))
+"""
+
+
+def _run_fmpy(folder, fmu, spec):
+    """``_FMPY_CALLS`` in a fresh process; its JSON answer."""
+    p = _no_signal(subprocess.run([sys.executable, "-c", _FMPY_CALLS, os.fsdecode(folder), str(fmu), json.dumps(spec)],
+                                  capture_output=True, text=True, timeout=120))
+    assert p.returncode == 0, p.stderr[-2000:]
+    return json.loads(p.stdout.splitlines()[-1])
+
+
+def _plant_x_after(host, fmu_dir, folder, steps=25):
+    """Plant's x after ``steps`` steps at 1 V, run from ``folder`` by fmpy and by the C host ``host``
+    (``native/host.c``) given the URI as fmpy and libcosim write it (percent-encoded), as some hosts write
+    it (unencoded), and a plain path: the four values."""
+    from urllib.parse import quote
+
+    md = _unzipped(fmu_dir, "Plant", folder)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    via_fmpy = _run_fmpy(folder, fmu_dir / "Plant.fmu",
+                         {"calls": [["steps", steps, vr["x"], vr["u"], 1.0]]})
+    assert via_fmpy["instance"] and set(via_fmpy["statuses"]) == {OK}, via_fmpy
+    resources = os.fsencode(folder) + b"/resources"
+    encoded = "file://" + quote(resources, safe="/")
+    native = []
+    for uri in (encoded.encode(), b"file://" + resources, resources):  # the last: a plain path, not a URI
+        p = _no_signal(subprocess.run([str(host), repr(H), str(steps), "fmu", "Plant",
+                                       os.fsencode(folder) + b"/binaries/linux64/Plant.so", uri, md.guid,
+                                       "set", "Plant", str(vr["u"]), "1.0", "step", "Plant", "print",
+                                       "out", "Plant", str(vr["x"])], capture_output=True, timeout=120, env={}))
+        assert p.returncode == 0, p.stderr.decode("utf-8", "replace")[-2000:]
+        native.append(float(p.stdout.split()[-1]))
+    return [via_fmpy["real"], *native]
+
+
+@pytest.fixture(scope="module")
+def cosim_host(tmp_path_factory):
+    """``native/host.c``, the fixed-step C host of tests/test_native_host.py."""
+    from fmubuild.launcher import SOURCE
+
+    exe = tmp_path_factory.mktemp("cosim_host") / "host"
+    subprocess.run(["gcc", "-O1", "-Wall", "-Werror", f"-I{SOURCE.parent / 'fmi2'}", "-o", str(exe),
+                    str(Path(__file__).with_name("native") / "host.c"), "-ldl"], check=True)
+    return exe
+
+
+@pytest.mark.parametrize("folder", AWKWARD_FOLDERS, ids=lambda f: os.fsdecode(f))
+def test_an_fmu_runs_from_any_folder_the_os_allows(fmu_dir, tmp_path, cosim_host, folder):
+    plain = _plant_x_after(cosim_host, fmu_dir, tmp_path / "plain")
+    assert plain[0] > 0 and plain == [plain[0]] * 4  # fmpy and the C host agree bit for bit
+    assert _plant_x_after(cosim_host, fmu_dir, os.fsencode(tmp_path) + b"/" + os.fsencode(folder)) == plain
+    assert not list(Path("/tmp").glob("sarc_fmu_*")), "the private link is removed with its instance"
+
+
+def test_a_run_from_a_downloaded_copy_under_a_non_ascii_tmpdir(fmu_dir, tmp_path):
+    """The issue's cases together: ``Plant (1).fmu`` given to ``--replace``, extracted under a TMPDIR
+    with ``ü`` and spaces."""
+    import shutil
+
+    scratch = tmp_path / "tmp ü (1)"
+    scratch.mkdir()
+    shutil.copy2(fmu_dir / "Plant.fmu", tmp_path / "Plant (1).fmu")
+    p = _no_signal(subprocess.run([sys.executable, "-m", "orchestrate.cli", "run", "ch2-p2p-pid", "--stop-time",
+                                   "0.02", "--backend", "fmu", "--replace", f"plant={tmp_path / 'Plant (1).fmu'}",
+                                   "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=300,
+                                  env={**os.environ, "TMPDIR": str(scratch), "SARC_FMU_DIR": str(fmu_dir)}))
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert len((tmp_path / "o" / "results.csv").read_text().splitlines()) == 1 + 50 + 1
+
+
+#: (case, fmi2Instantiate arguments changed from the valid ones, fragment of the one fatal line)
+BAD_INSTANTIATE = [
+    ("nonexistent folder", {"uri": "file:///nonexistent"}, "names the folder /nonexistent, which does not exist"),
+    ("http location", {"uri": "http://example.com/Plant/resources"},
+     "has the scheme 'http': only a local file: URI"),
+    ("relative path", {"uri": "resources"}, "is a relative path, not a URI"),
+    ("relative file URI", {"uri": "file:resources"}, "holds no absolute path"),
+    ("remote host", {"uri": "file://server/tmp/resources"}, "names the host 'server': only local files"),
+    ("not a resources folder", {"uri": "file:///tmp"}, "has no slavemodule.txt"),
+    ("nonexistent plain path", {"uri": "/nonexistent"},
+     "'/nonexistent' (a plain path, taken as written) does not exist"),
+    ("bad percent-encoding", {"uri": "file:///tmp/a%zz"}, "cannot be decoded (RFC 3986"),
+    ("NULL location", {"uri": None}, "fmuResourceLocation is NULL"),
+    ("NULL instanceName", {"name": None}, "instanceName is NULL or empty"),
+    ("empty instanceName", {"name": ""}, "instanceName is NULL or empty"),
+    ("wrong GUID", {"guid": "{00000000-0000-0000-0000-000000000000}"},
+     "fmuGUID '{00000000-0000-0000-0000-000000000000}' does not match this FMU's GUID"),
+    ("NULL GUID", {"guid": None}, "fmuGUID is NULL and does not match this FMU's GUID"),
+    ("Model Exchange", {"type": 0}, "fmuType = 0 (fmi2ModelExchange) is not provided: this FMU implements "
+                                    "Co-Simulation only"),
+]
+
+
+@pytest.mark.parametrize("case,changed,fragment", BAD_INSTANTIATE, ids=[c[0] for c in BAD_INSTANTIATE])
+def test_bad_instantiate_arguments_give_null_and_one_fatal_line(fmu_dir, tmp_path, args_host, case, changed,
+                                                                fragment):
+    md = _unzipped(fmu_dir, "Plant", tmp_path / "Plant")
+    via_fmpy = _run_fmpy(tmp_path / "Plant", fmu_dir / "Plant.fmu", {"instantiate": changed})
+    assert not via_fmpy["instance"] and len(via_fmpy["log"]) == 1, via_fmpy
+    status, category, message = via_fmpy["log"][0]
+    assert (status, category) == (FATAL, "logStatusFatal") and fragment in message, message
+    a = {"name": "inst", "type": 1, "guid": md.guid, "uri": (tmp_path / "Plant" / "resources").as_uri(), **changed}
+    args = ["@null" if a[k] is None else str(a[k]) for k in ("name", "type", "guid", "uri")]
+    args[1] = "me" if a["type"] == 0 else "cs"
+    binary = str(tmp_path / "Plant" / "binaries" / "linux64" / "Plant.so")
+    for callbacks in ("logger", "nologger", "null"):  # a host without a logger: the line goes to stderr
+        p = _run_args_host(args_host, binary, *args, callbacks)
+        assert p.returncode == 0 and p.stdout.splitlines() == ["instance NULL", "end"], p.stderr
+        lines = p.stderr.splitlines()
+        assert len(lines) == 1 and "logStatusFatal" in lines[0] and fragment in lines[0], p.stderr
+
+
+def test_set_string_refuses_null_and_invalid_utf8_naming_the_value_reference(fmu_dir, tmp_path, args_host):
+    md = _unzipped(fmu_dir, "Signal", tmp_path / "Signal")
+    (schedule,) = [v for v in md.modelVariables if v.type == "String"]
+    vr, start = schedule.valueReference, schedule.start
+    null = f"fmi2SetString: the value of value reference {vr} (element 0) is a NULL char*"
+    invalid = f"fmi2SetString: the value of value reference {vr} (element 0) is not valid UTF-8 (byte 0xFF at offset 1)"
+    for value, fragment in ((None, null), ("30ff3a31", invalid), ("c0af", invalid.replace("0xFF at offset 1",
+                                                                                          "0xC0 at offset 0"))):
+        via_fmpy = _run_fmpy(tmp_path / "Signal", fmu_dir / "Signal.fmu",
+                             {"calls": [["setstring", vr, value], ["getstring", vr]]})
+        assert via_fmpy["statuses"] == [ERROR, OK] and via_fmpy["string"] == start  # nothing applied
+        assert [m[:2] for m in via_fmpy["log"]] == [[ERROR, "logStatusError"]] and fragment in via_fmpy["log"][0][2]
+        p = _run_args_host(args_host, str(tmp_path / "Signal" / "binaries" / "linux64" / "Signal.so"), "inst", "cs",
+                           md.guid, (tmp_path / "Signal" / "resources").as_uri(), "logger", "setstring", str(vr),
+                           "@null" if value is None else f"@hex:{value}", "getstring", str(vr))
+        assert p.stdout.splitlines() == ["instance OK", "fmi2SetString 3", "fmi2GetString 0", f"string {vr} {start}",
+                                         "end"], p.stdout + p.stderr
+        assert fragment in p.stderr
+    ok = _run_fmpy(tmp_path / "Signal", fmu_dir / "Signal.fmu",
+                   {"calls": [["setstring", vr, "0:1 0.5:2".encode().hex()], ["getstring", vr]]})
+    assert ok["statuses"] == [OK, OK] and ok["string"] == "0:1 0.5:2"
+
+
+def test_null_arrays_and_null_components_are_refused_not_dereferenced(fmu_dir, tmp_path, args_host):
+    md = _unzipped(fmu_dir, "Plant", tmp_path / "Plant")
+    p = _run_args_host(args_host, str(tmp_path / "Plant" / "binaries" / "linux64" / "Plant.so"), "inst", "cs",
+                       md.guid, (tmp_path / "Plant" / "resources").as_uri(), "logger", "nullarrays", "nullcomponent")
+    assert p.stdout.splitlines() == ["instance OK", "fmi2GetReal 3", "fmi2SetReal 3", "fmi2GetString 3",
+                                     "fmi2SetString 3", "fmi2DoStep 3", "fmi2GetReal 3", "end"], p.stderr
+    assert "fmi2GetReal: the value reference array vr[] is NULL with n = 1" in p.stderr
+    assert "fmi2SetReal: the value array is NULL with n = 1" in p.stderr
+    assert "fmi2DoStep: NULL component, not an instance made by fmi2Instantiate" in p.stderr

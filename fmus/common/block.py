@@ -7,29 +7,44 @@ A core is a plain Python object with explicit state. It declares
   bound, upper bound, initial value) is declared with :func:`bounded`, which also brings its check;
 * ``INPUTS`` / ``OUTPUTS``: :class:`Port` specs; the values live as attributes of the same name;
 * ``FEEDTHROUGH``: whether the outputs at ``t_k`` depend on the inputs at ``t_k`` (sampled controllers
-  and estimators) or only on the state (plant, trajectory).
+  and estimators) or only on the state (plant, trajectory);
+* ``STATE``: the attributes that evolve during a run besides the ports, with their kinds
+  (:mod:`fmus.common.state`), for ``get_state``/``set_state`` (FMU states, reruns).
 
-and implements ``initialize(t0)`` and ``step(t, h)``. Timing convention (spec §0.4):
+and implements ``initialize(t0)`` and, per kind, the step. Timing convention (spec §0.4):
 
-* feed-through block: ``step(t_k, h)`` reads the inputs at ``t_k``, writes the outputs valid over
-  ``[t_k, t_k+h)`` and advances its state to ``k+1``;
+* feed-through block: ``outputs()`` computes the outputs at the current sample ``t_k`` from the state
+  and the inputs as they are now, and changes no state (a host may set inputs and read outputs at one
+  instant as often as it likes); ``advance(t_k, h)`` moves the state to ``k+1`` from the sample the last
+  ``outputs()`` computed. ``step(t_k, h)`` is both: it samples unless the outputs were computed from the
+  current inputs already (``_sample``, below), then advances; afterwards the outputs are still the ones
+  of ``t_k``, the values held over ``[t_k, t_k+h)``, until an input is set;
 * state block: the outputs already describe ``t_k``; ``step(t_k, h)`` advances to ``t_k+h`` using the
   inputs held constant (zero-order hold) and writes the outputs at ``t_k+h``.
+
+``_sample`` is an ordinary attribute (so a saved FMU state carries it): ``STALE`` after an input was set
+and before the outputs were computed from it, ``SAMPLED`` when they were (``advance`` may use that
+sample), ``HELD`` after a step (the outputs are that step's; the next step samples again). Only the FMU
+adapter sets ``STALE``; in-process, inputs are plain attribute stores and ``step`` samples every time.
 
 The FMU adapter (:mod:`fmus.fmi.slave`) and the in-process master path drive the very same methods, so
 both give the same numbers.
 """
 from __future__ import annotations
 
-import copy
 import math
 from collections import namedtuple
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-__all__ = ["Block", "Family", "Param", "ParameterError", "Port", "bounded", "box", "check_families",
-           "check_params"]
+from fmus.common import state
+
+__all__ = ["Block", "Family", "HELD", "Param", "ParameterError", "Port", "SAMPLED", "STALE", "bounded", "box",
+           "check_families", "check_params"]
+
+#: values of ``Block._sample`` (see the module docstring)
+STALE, SAMPLED, HELD = 0, 1, 2
 
 
 #: the range of fmi2Integer (32 bits): the bound of every integer parameter without a tighter one
@@ -224,6 +239,10 @@ def check_params(specs: tuple[Param, ...], values: dict[str, Any], owner: str) -
     return out
 
 
+#: the kind of every port's value in the state
+_PORT = state.Real(finite=False)
+
+
 class Block:
     """Base class of every core component (see the module docstring)."""
 
@@ -234,7 +253,10 @@ class Block:
     #: whether the block accepts a communication step that changes during a run (FMI
     #: canHandleVariableCommunicationStepSize); the estimator's discretized filters do not
     VARIABLE_STEP: ClassVar[bool] = True
+    #: the attributes that evolve during a run besides the ports, and their kinds (fmus.common.state)
+    STATE: ClassVar[Mapping[str, state.Kind]] = {}
     _config_types: ClassVar[dict] = {}
+    _sample: int = HELD
 
     def __init__(self, **params: Any):
         cls = type(self)
@@ -256,20 +278,49 @@ class Block:
     def initialize(self, t0: float) -> None:  # pragma: no cover - interface
         raise NotImplementedError
 
-    def step(self, t: float, h: float) -> None:  # pragma: no cover - interface
+    def outputs(self) -> None:
+        """Feed-through blocks: the outputs at the current sample from the state and the inputs, without
+        changing the state. State blocks have nothing to do: their outputs are their state."""
+
+    def advance(self, t: float, h: float) -> None:  # pragma: no cover - interface
+        """Feed-through blocks: the state from ``t`` to ``t + h``, from the sample ``outputs()`` computed."""
         raise NotImplementedError
+
+    def step(self, t: float, h: float) -> None:
+        """Feed-through blocks: sample (unless already done for the current inputs), then advance. State
+        blocks override this with their own step."""
+        if self._sample != SAMPLED:
+            self.outputs()
+        self.advance(t, h)
+        self._sample = HELD
 
     def retune(self, name: str, value: Any) -> None:
         """Apply a new, already validated value of a tunable parameter during a run. Cores that derive
         other quantities from it at ``initialize`` override this."""
         self.cfg = self.cfg._replace(**{name.replace(".", "__"): value})
 
-    # Full internal state, for FMU get/set state and deterministic reruns.
-    def get_state(self) -> dict:
-        return copy.deepcopy({k: v for k, v in self.__dict__.items() if k != "cfg"})
+    # -- internal state (fmus.common.state), for FMU get/set state and deterministic reruns ------------
+    def state_fields(self, initialized: bool = True) -> dict[str, state.Kind]:
+        """The declared state: the ports (any float64: a host may set NaN, which the step refuses), then,
+        once initialized, the class's ``STATE``. Everything else is derived from the parameters."""
+        cls = type(self)
+        ports = {p.name: _PORT for p in cls.INPUTS + cls.OUTPUTS}
+        return {**ports, **cls.STATE} if initialized else ports
 
-    def set_state(self, state: dict) -> None:
-        self.__dict__.update(copy.deepcopy(state))
+    def get_state(self, initialized: bool = True) -> dict[str, Any]:
+        """The state as plain values ``{path: value}`` (see :func:`fmus.common.state.read`)."""
+        return state.read(self, declared=self.state_fields(initialized))
+
+    def prepare_state(self, values: Mapping[str, Any]) -> None:
+        """Build, before :meth:`set_state` writes ``values``, what the state has and a fresh initialize
+        does not (e.g. objects first made at the first step). Override as needed; raise StateError."""
+
+    def set_state(self, values: Mapping[str, Any], initialized: bool = True, finite: bool = True) -> None:
+        """Write a state given by :meth:`get_state` onto this core, built and (if ``initialized``)
+        initialized with the same parameters; every value checked (``StateError``). May stop half-way:
+        write to a fresh core and keep it only when this returns."""
+        self.prepare_state(values)
+        state.write(self, values, finite=finite, declared=self.state_fields(initialized))
 
     @classmethod
     def param(cls, name: str) -> Param:

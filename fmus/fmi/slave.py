@@ -1,7 +1,6 @@
 """``BlockSlave``: the FMI calls of pythonfmu's ``Fmi2Slave`` mapped onto a core block (see :mod:`fmus.fmi`)."""
 from __future__ import annotations
 
-import copy
 import math
 import operator
 from typing import ClassVar
@@ -12,7 +11,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
 from fmus import __version__
-from fmus.common.block import Block, Param, ParameterError
+from fmus.common.block import HELD, SAMPLED, STALE, Block, Param, ParameterError
 from fmus.fmi import phases, pythonfmu_fixes, state, variables
 from fmus.fmi.phases import CallSequenceError, Phase
 
@@ -23,8 +22,15 @@ __all__ = ["BlockSlave"]
 _CACHED_REQUESTS = 64
 #: the phases where the cached fmi2SetReal path may write the core (looked up once per phase change)
 _SETTABLE = phases.RULES["fmi2SetReal"].allowed
-#: labels of the phases after initialization, as serialized states name them
-_INITIALIZED_LABELS = tuple(p.label for p in Phase if p in phases.INITIALIZED)
+#: how far (a fraction of the step) a host's communication point may lie from the FMU's own clock and still
+#: be taken as that point. A host that accumulates t += h in floating point drifts by rounding only
+#: (measured for h = 0.4 ms: 4e-13 s after 2 s, 9e-9 s after 400 s, 1.9e-6 s = 0.5 % of a step after
+#: 10^4 s); anything further is a skipped or repeated interval and is refused
+_CLOCK_TOLERANCE = 0.01
+#: a step size within this many times (|t| + h) of the current one is the same step: a host that passes
+#: the difference of two floating-point time points (libcosim: integer nanoseconds converted at both ends)
+#: rounds it by up to one ulp of t; a larger change is a new step size
+_STEP_ROUNDING = 1e-15
 
 
 def _reported(err: BaseException) -> bool:
@@ -85,8 +91,17 @@ class BlockSlave(Fmi2Slave):
         self.core = core()
         self._advised = False
         self._enter(Phase.INSTANTIATED)
+        #: whether self.core was built from the parameters and initialized (fmi2Terminate may come first)
+        self._initialized = False
         self._t0 = 0.0
-        #: the communication point the next doStep must start at
+        # The FMU's own clock: the next communication point is t_base + n h, n steps of the same size h
+        # since t_base (t0, or the point where the host changed the step). The cores get this time, not
+        # the host's, so hosts that compute their time differently (t0 + k h, integer nanoseconds, t += h)
+        # give bit-identical results; the host's point only has to agree with it (_CLOCK_TOLERANCE).
+        self._t_base = 0.0
+        self._h = math.nan
+        self._n = 0
+        #: the communication point the next doStep starts at (t_base + n h)
         self._t_next = 0.0
         #: why the instance is FAILED (repeated on every refused doStep)
         self._failure = ""
@@ -108,6 +123,7 @@ class BlockSlave(Fmi2Slave):
         ports = set(self._in_names + self._out_names)
         self._port_names = {vr: v.name for vr, v in self.vars.items() if v.name in ports}
         self._port_names_in = {vr: n for vr, n in self._port_names.items() if n in self._in_names}
+        self._output_refs = frozenset(vr for vr, n in self._port_names.items() if n in self._out_names)
 
     # -- call sequence ---------------------------------------------------------------------------------
     def _enter(self, phase: Phase) -> None:
@@ -134,6 +150,7 @@ class BlockSlave(Fmi2Slave):
         def put(value, p=p):
             if self._phase in phases.PARAMETERS_OPEN:
                 params[p.name] = value  # checked with all the others at exitInitializationMode
+                self.core._sample = STALE  # the outputs shown in Initialization Mode depend on it
             elif not p.tunable:
                 self._refuse(ParameterError(p.name, value, "no change after initialization (fixed parameter: set it before fmi2ExitInitializationMode)"))
             else:
@@ -151,6 +168,7 @@ class BlockSlave(Fmi2Slave):
             self._refuse(err)
         value = getattr(checked.cfg, p.name.replace(".", "__"))
         self.core.retune(p.name, value)
+        self.core._sample = STALE
         self._params[p.name] = value
 
     # -- messages and refusals -----------------------------------------------------------------------
@@ -204,6 +222,8 @@ class BlockSlave(Fmi2Slave):
         return lambda core: list(getter(core))
 
     def get_real(self, vrs):
+        if self.core._sample == STALE:
+            self._refresh(vrs)
         key = tuple(vrs)
         fast = self._get_cache.get(key, False)
         if fast is False:
@@ -222,7 +242,9 @@ class BlockSlave(Fmi2Slave):
             if len(self._set_cache) < _CACHED_REQUESTS:
                 self._set_cache[key] = put
         if put is not None and self._settable:
-            put(self.core, values)
+            core = self.core
+            put(core, values)
+            core._sample = STALE
             if not math.isfinite(sum(values)):
                 self._steady = False
             return
@@ -252,6 +274,59 @@ class BlockSlave(Fmi2Slave):
                 raise
             self._bad_reference(call, vrs, kind, True)
             self._refuse(RuntimeError(f"{call} failed: {type(err).__name__}: {err}"))
+        self.core._sample = STALE
+
+    # -- outputs at the current instant (see the module docstring of fmus.common.block) -------------
+    def _refresh(self, vrs) -> None:
+        """The outputs after an input or parameter was set: in Initialization Mode the values at t0 (what
+        fmi2ExitInitializationMode would give now; computed once an output is asked for, so reading back
+        a parameter refuses nothing); while stepping, a feed-through core's sample from its state and the
+        inputs as set (no state change); otherwise the outputs stay as they are."""
+        core = self.core
+        phase = self._phase
+        if phase is Phase.INIT_MODE:
+            if not any(vr in self._output_refs for vr in vrs):
+                return
+            built = self._built()
+            for name in self._out_names:
+                setattr(core, name, getattr(built, name))
+        elif phase is Phase.STEPPING and self.CORE.FEEDTHROUGH:
+            try:
+                core.outputs()
+            except Exception as err:  # noqa: BLE001 - reported to the host
+                self._refuse(RuntimeError(f"fmi2GetReal: the outputs at t = {self._t_next!r} s could not be "
+                                          f"computed: {type(err).__name__}: {err}"))
+            core._sample = SAMPLED
+            return
+        core._sample = HELD
+
+    def _built(self) -> Block:
+        """A core built from the parameters, with the inputs set so far, initialized at t0 and (feed-through,
+        finite inputs) sampled there: what fmi2ExitInitializationMode makes. A refusal raises."""
+        old = self.core
+        try:
+            core = self.CORE(**self._params)
+        except ParameterError as err:
+            self._refuse(err)
+        for name in self._in_names:
+            setattr(core, name, getattr(old, name))
+        try:
+            core.initialize(self._t0)
+            # a non-finite input is refused by the first fmi2DoStep, with its name (state unchanged)
+            if self.CORE.FEEDTHROUGH and math.isfinite(sum(self._inputs_of(core))):
+                core.outputs()
+                core._sample = SAMPLED
+        except ParameterError as err:
+            self._refuse(err)
+        except Exception as err:  # noqa: BLE001 - reported to the host, never a silent bad instance
+            self._refuse(RuntimeError(f"initialization of {type(core).__name__} failed: "
+                                      f"{type(err).__name__}: {err}"))
+        out = self._outputs_of(core)
+        if not math.isfinite(sum(out)):
+            bad = next(n for n, v in zip(self._out_names, out) if not math.isfinite(v))
+            self._refuse(RuntimeError(f"initialization gave output '{bad}' = {getattr(core, bad)!r}; the "
+                                      "parameter values are inconsistent"))
+        return core
 
     def _get(self, base, call, kind, vrs):
         try:
@@ -292,33 +367,17 @@ class BlockSlave(Fmi2Slave):
     def enter_initialization_mode(self):
         self._require("fmi2EnterInitializationMode")
         self._enter(Phase.INIT_MODE)
+        self.core._sample = STALE
 
     @_guarded("fmi2ExitInitializationMode")
     def exit_initialization_mode(self):
         self._require("fmi2ExitInitializationMode")
-        old = self.core
-        try:
-            core = self.CORE(**self._params)
-        except ParameterError as err:
-            self._refuse(err)
-        for name in self._in_names:
-            setattr(core, name, getattr(old, name))
-        try:
-            core.initialize(self._t0)
-        except ParameterError as err:
-            self._refuse(err)
-        except Exception as err:  # noqa: BLE001 - reported to the host, never a silent bad instance
-            self._refuse(RuntimeError(f"initialization of {type(core).__name__} failed: "
-                                      f"{type(err).__name__}: {err}"))
-        out = self._outputs_of(core)
-        if not math.isfinite(sum(out)):
-            bad = next(n for n, v in zip(self._out_names, out) if not math.isfinite(v))
-            self._refuse(RuntimeError(f"initialization gave output '{bad}' = {getattr(core, bad)!r}; the "
-                                      "parameter values are inconsistent"))
+        core = self._built()
         self.core = core
+        self._initialized = True
         self._steady = False
         self._enter(Phase.STEPPING)
-        self._t_next = self._t0
+        self._t_base, self._h, self._n, self._t_next = self._t0, math.nan, 0, self._t0
         self.log(f"{self.instance_name}: initialized {type(core).__name__}", Fmi2Status.ok, "logAll")
 
     def do_step(self, current_time: float, step_size: float) -> bool:
@@ -326,16 +385,18 @@ class BlockSlave(Fmi2Slave):
         # (``_steady``: stepping, every input set since then finite, first-step advisories logged), only
         # the step size and the communication point are checked before the step, the outputs after it.
         try:
-            if self._steady and 0.0 < step_size < math.inf:
-                t_next = self._t_next
-                # the host's own t0 + k h differs from our t_prev + h by rounding only
-                if abs(current_time - t_next) <= 1e-6 * step_size + 1e-12 * abs(t_next):
-                    core = self.core
-                    core.step(current_time, step_size)
-                    if math.isfinite(sum(self._outputs_of(core))):
-                        self._t_next = current_time + step_size
-                        return True
-                    return self._bad_output(current_time)
+            h, t = self._h, self._t_next
+            if self._steady and abs(step_size - h) <= _STEP_ROUNDING * (abs(t) + h) and \
+                    abs(current_time - t) <= _CLOCK_TOLERANCE * h:
+                core = self.core
+                core.step(t, h)
+                core._sample = HELD
+                if math.isfinite(sum(self._outputs_of(core))):
+                    n = self._n + 1
+                    self._n = n
+                    self._t_next = self._t_base + n * h
+                    return True
+                return self._bad_output(current_time)
             return self._checked_step(current_time, step_size)
         except Exception as err:  # noqa: BLE001 - Discard and the reason, never an exception (see pythonfmu_fixes)
             self._enter(Phase.FAILED)
@@ -350,9 +411,16 @@ class BlockSlave(Fmi2Slave):
         if not 0.0 < step_size < math.inf:
             return self._discard(current_time, f"communicationStepSize = {step_size!r} s: allowed a finite "
                                                "number > 0")
-        t_next = self._t_next
-        if not abs(current_time - t_next) <= 1e-6 * step_size + 1e-12 * abs(t_next):
-            return self._discard(current_time, f"the expected communication point is t = {t_next!r} s (the "
+        if current_time + step_size == current_time:
+            # accepted, the step would leave time where it is: the same step again, for ever
+            return self._discard(current_time, f"currentCommunicationPoint = {current_time!r} s plus "
+                                               f"communicationStepSize = {step_size!r} s is {current_time!r} s "
+                                               "again (the step is below the resolution of a double there, "
+                                               f"{math.ulp(current_time)!r} s): allowed a step that advances "
+                                               "time")
+        t = self._t_next
+        if not abs(current_time - t) <= _CLOCK_TOLERANCE * step_size:
+            return self._discard(current_time, f"the expected communication point is t = {t!r} s (the "
                                                "previous one plus its step); this FMU does not skip or repeat "
                                                "time except through fmi2SetFMUstate")
         core = self.core
@@ -366,10 +434,16 @@ class BlockSlave(Fmi2Slave):
             self._advised = True
             for text in getattr(core, "init_warnings", lambda h: [])(step_size):
                 self.log(f"{self.instance_name}: {text}", Fmi2Status.warning, "logStatusWarning")
-        core.step(current_time, step_size)  # an exception here: FAILED, see do_step
+        same = abs(step_size - self._h) <= _STEP_ROUNDING * (abs(t) + self._h)
+        h = self._h if same else step_size
+        core.step(t, h)  # an exception here: FAILED, see do_step
+        core._sample = HELD
         if not math.isfinite(sum(self._outputs_of(core))):
             return self._bad_output(current_time)
-        self._t_next = current_time + step_size
+        if not same:  # a new step size: n counts from here
+            self._t_base, self._h, self._n = t, h, 0
+        self._n += 1
+        self._t_next = self._t_base + self._n * h
         self._steady = True
         return True
 
@@ -387,38 +461,38 @@ class BlockSlave(Fmi2Slave):
         self._steady = False
 
     # -- FMU state (see fmus.fmi.state) --------------------------------------------------------------
+    # A state is its bytes from the moment it is taken, so a state kept in memory and one given to
+    # fmi2DeSerializeFMUstate are checked alike, by fmi2SetFMUstate.
     @_guarded("fmi2GetFMUstate")
-    def _get_fmu_state(self) -> dict:
-        return state.snapshot(type(self).__name__, self._phase.label, self._t0, self._t_next, self._failure,
-                              self._params, self.core.get_state())
+    def _get_fmu_state(self) -> bytes:
+        return state.capture(type(self).__name__, self.CORE, self._phase, self._initialized, self._t0,
+                             (self._t_base, self._h, self._n), self._t_next, self._failure, self._params,
+                             self.core)
 
     @_guarded("fmi2SetFMUstate")
-    def _set_fmu_state(self, fmu_state: dict):
-        why = state.invalid(fmu_state, type(self).__name__)
-        if why is not None:
-            self._refuse(ValueError(why))
-        label = fmu_state["phase"]
+    def _set_fmu_state(self, fmu_state: bytes):
+        # everything is decoded, checked and built first; the instance changes only once all of it holds
         try:
-            core = self.CORE(**fmu_state["params"]) if label in _INITIALIZED_LABELS else self.CORE()
-        except ParameterError as err:
-            self._refuse(err)
-        core.set_state(fmu_state["core"])
-        self.core = core
+            new = state.restore(fmu_state, type(self).__name__, self.CORE)
+        except state.StateRefused as err:
+            self._refuse(state.StateRefused(f"fmi2SetFMUstate: {err}"))
+        self.core, self._initialized = new.core, new.initialized
         self._steady = False
-        self._params = copy.deepcopy(fmu_state["params"])
-        self._enter(phases.from_label(label))
-        self._t0, self._t_next, self._failure = fmu_state["t0"], fmu_state["t_next"], fmu_state["failure"]
+        self._params = new.params
+        self._enter(new.phase)
+        self._t0, self._t_next, self._failure = new.t0, new.t_next, new.failure
+        self._t_base, self._h, self._n = new.clock
 
     # pythonfmu calls these two on the class, where an exception cannot be balanced (see
-    # pythonfmu_fixes.restore_references): they never raise. A state that cannot be written or read
-    # becomes a marker that fmi2SetFMUstate refuses, with the reason.
+    # pythonfmu_fixes.restore_references): they never raise. The bytes are taken as they are; whatever
+    # is wrong with them is refused, with the reason, by the fmi2SetFMUstate that uses them.
     @classmethod
-    def _fmu_state_to_bytes(cls, fmu_state: dict) -> bytes:
-        return state.to_bytes(cls.__name__, fmu_state)
+    def _fmu_state_to_bytes(cls, fmu_state: bytes) -> bytes:
+        return fmu_state
 
     @classmethod
-    def _fmu_state_from_bytes(cls, data: bytes) -> dict:
-        return state.from_bytes(cls.__name__, data)
+    def _fmu_state_from_bytes(cls, data: bytes) -> bytes:
+        return data
 
     # -- model description completion (see fmus.fmi.variables) ---------------------------------------
     def to_xml(self, model_options=dict()) -> Element:  # noqa: B006 - signature of the base class
