@@ -81,11 +81,11 @@ def test_fast_amplifier_under_a_base_rate_gain_gauss_seidel(loop_fmus):
 
 def test_fast_amplifier_under_a_base_rate_gain_jacobi(loop_fmus):
     """Jacobi: g's command computed at t_k enters the exchange when its step ends, at t_k + 0.4 ms. Row j
-    shows G_j, the command a steps on over [t_j, t_j+1): G_0 = 0 (g's initial output), G_j = 1 - a_{j-1};
-    a_{j+1} = G_j + (a_j - G_j) q."""
+    shows G_j, the command a steps on over [t_j, t_j+1): G_0 = 1 - a_0 = 1 (g's output at t0, from its
+    inputs at t0, read before the first step), G_j = 1 - a_{j-1}; a_{j+1} = G_j + (a_j - G_j) q."""
     g, a, _ = _run(loop_fmus, {"a": 25000.0}, "jacobi")
     q = (1.0 + T / 10 * A) ** 10
-    assert g[0] == 0.0 and g[1] == 1.0 and a[1] == 0.0 and a[2] == pytest.approx(1.0 - q, abs=1e-11)
+    assert g[0] == 1.0 and g[1] == 1.0 and a[1] == pytest.approx(1.0 - q, abs=1e-11)
     np.testing.assert_allclose(g[1:], 1.0 - a[:-1], rtol=0, atol=1e-11)
     np.testing.assert_allclose(a[1:], g[:-1] + (a[:-1] - g[:-1]) * q, rtol=0, atol=1e-11)
 
@@ -105,9 +105,10 @@ def test_slow_amplifier_is_held_between_its_steps(loop_fmus):
 
 def test_slow_amplifier_jacobi(loop_fmus):
     """Jacobi, g at 25 kHz, a at 2.5 kHz: a reads at t_j g's output of the grid step before (1 - a_{j-1};
-    0 at t_0), a_{j+1} = u_j + (a_j - u_j) PHI; g at t_k reads a's output published at t_k."""
+    at t_0 g's output at t0, 1 - a_0 = 1), a_{j+1} = u_j + (a_j - u_j) PHI; g at t_k reads a's output
+    published at t_k."""
     g, a, _ = _run(loop_fmus, {"g": 25000.0}, "jacobi")
-    u = np.concatenate(([0.0], 1.0 - a[:-2]))
+    u = np.concatenate(([1.0], 1.0 - a[:-2]))
     np.testing.assert_allclose(a[1:], u + (a[:-1] - u) * PHI, rtol=0, atol=1e-11)
     np.testing.assert_allclose(g[:-1], 1.0 - a[:-1], rtol=0, atol=1e-11)
 
