@@ -51,10 +51,13 @@ def test_ecos_libcosim_and_our_jacobi_give_the_same_plant_x(fmu_dir, ecos_runs):
     d = {name: float(np.max(np.abs(x[name] - x["jacobi"]))) for name in ("ecos", "libcosim")}
     print(f"max |x_tool - x_jacobi| over 2 s: {d}")
     assert max(d.values()) <= 1e-9
-    # ecos applied every binding: with the .ssd's noise and ripple and the scenario's law, the final u is
-    # libcosim's; ecos without the set's name runs every default (0.055 V here)
-    u = {name: r["controller.u"][-1] for name, r in runs.items()}
-    assert u["ecos"] == u["libcosim"] and abs(u["ecos"] - (-0.628)) < 1e-3, u
+    # ecos applied every binding: with the .ssd's noise and ripple and the scenario's law, u is ours at every
+    # row, also u(T) (ecos sets the inputs and reads after its last step, as our row N does); libcosim reads
+    # the controller after its step, before the inputs are set: its row k + 1 is our row k. Without the
+    # set's name ecos runs every default (final u 0.055 V here).
+    u = {name: r["controller.u"] for name, r in runs.items()}
+    assert np.array_equal(u["ecos"], u["jacobi"]) and abs(u["ecos"][-1] - (-0.628)) < 1e-3, u["ecos"][-1]
+    assert np.array_equal(u["libcosim"][1:], u["jacobi"][:-1])
 
 
 def test_tools_apply_retyped_values_signals_and_linear_transformations(fmu_dir, ecos_runs, tmp_path):

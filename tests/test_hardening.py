@@ -62,13 +62,13 @@ def test_results_end_at_the_stop_time(tmp_path):
     assert n == 500 and len(res.time) == n + 1 and res.time[n] == n * (1 / 2500)
     lines = (tmp_path / "results.csv").read_text().splitlines()
     assert len(lines) == 1 + n + 1 and lines[-1].split(",")[0] == "0.2"
-    # row N holds the plant and the trajectory at T: what a run one step longer has at that instant ...
+    # row N is what a run one step longer has at that instant: the plant and the trajectory stepped to T,
+    # the feed-through controller sampled at T from its inputs at T (without the step a longer run takes)
     longer = api.simulate("ch2-p2p-pid", stop_time=0.2004, backend="core", plot=False)
-    stepped = [j for j, c in enumerate(res.columns) if c.split(".")[0] in ("plant", "trajectory")]
-    assert stepped and np.array_equal(res.data[n, stepped], longer.data[n, stepped])
-    # ... and the feed-through controller's outputs as it last computed them, at t_N-1
-    ctrl = [j for j, c in enumerate(res.columns) if c.startswith("controller.")]
-    assert np.array_equal(res.data[n, ctrl], res.data[n - 1, ctrl])
+    assert {c.split(".")[0] for c in res.columns} == {"plant", "trajectory", "controller"}
+    assert np.array_equal(res.data[n], longer.data[n])
+    ctrl = [j for j, c in enumerate(res.columns) if c == "controller.u"]
+    assert not np.array_equal(res.data[n, ctrl], res.data[n - 1, ctrl])
     # the indices stay on the steps' sampling instants, rows 0 .. N-1
     e = res["plant.x_meas"][:n] - res["trajectory.x_d"][:n]
     assert {k: res.metrics[k] for k in INDICES} == metrics.indices(res.time[:n], e, res["controller.u"][:n])

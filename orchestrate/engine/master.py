@@ -6,10 +6,11 @@ t_k = t0 + k h. A failure after the plan becomes ``Result.failure`` (what ``fail
 the rows recorded so far.
 
 Row k (k < N) is the exchange row at t_k as the step from t_k used it. After the last step, row N is the
-exchange row at the stop time T = t_N: every component that is not feed-through (plant, trajectory) has
-been stepped to T, so its outputs are its state at T. A feed-through component (controller, estimator)
-would need a step from T to compute outputs from its inputs at T, and FMI gives no step beyond the stop
-time: its outputs in row N are the ones it last computed (at t_N-1), as are the scheduled signals' values.
+exchange row at the stop time T = t_N: every component that is not feed-through (plant, trajectory,
+estimator) has been stepped to T, so its outputs are its state at T; each feed-through component
+(controller) is then given its inputs at T and read, without a step, in dependency order, so its outputs
+are the ones it would apply from T (what a set→get host such as ecos records there). The scheduled
+signals keep their last values.
 Indices (spec §7) are computed on the steps' sampling instants, rows 0 .. N-1.
 
 SIGINT (and SIGTERM under the command line) stops a run between two steps, never inside a component's
@@ -266,6 +267,11 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
         at.cpu1 = time.process_time()
         at.steps, at.t = rows_done, t0 + n * h
         if stop_row:
+            # the feed-through components' outputs at T from their inputs at T, without a step (FMI lets
+            # inputs be set and outputs read after the last step)
+            for current, c in ft:
+                c.sample()
+            current = None
             if record:
                 rec[n - base] = cur
             rows_done = n + 1
