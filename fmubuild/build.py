@@ -31,7 +31,7 @@ from fmubuild.rename import package_tag, rename_package
 from fmus.registry import FMUS, FmuEntry
 
 __all__ = ["ADAPTER_MODULE", "DEFAULT_DEST", "FmuBuildError", "KERNEL_SUFFIX", "KernelBuildError", "LIMITED_API",
-           "PACKAGE", "adapter_script", "build", "compile_kernel", "compile_kernels", "main", "runtime_files",
+           "PACKAGE", "adapter_script", "build", "build_isolated", "compile_kernel", "compile_kernels", "main", "runtime_files",
            "script_module", "shipped_names", "slave_class"]
 
 #: the package the FMUs are made of (kernels are compiled in place there)
@@ -60,7 +60,34 @@ class KernelBuildError(RuntimeError):
 
 
 class FmuBuildError(RuntimeError):
-    """An FMU's script does not load from the package copy it is built from."""
+    """An FMU's script does not load from the package copy it is built from, or the build cannot run here."""
+
+
+def _installed_pythonfmu() -> None:
+    """Refuse to build with a pythonfmu that is not the installed one. pythonfmu's binary puts an FMU's
+    resources/ on sys.path when it instantiates, and every FMU ships a trimmed pythonfmu without the
+    builder's binaries: once an FMU ran in this process, ``import pythonfmu`` may be that copy, and
+    FmuBuilder would write FMUs without binaries/."""
+    import importlib.metadata
+
+    import pythonfmu
+
+    here = Path(pythonfmu.__file__).resolve().parent
+    installed = Path(importlib.metadata.distribution("pythonfmu").locate_file("pythonfmu")).resolve()
+    if here != installed:
+        raise FmuBuildError(f"pythonfmu is imported from {here}, an FMU's copy (an FMU was loaded in this "
+                            f"process), not the installed {installed}: build in a process of its own "
+                            "(build_isolated(), `orchestrate build` or `python -m fmubuild.build`)")
+
+
+def build_isolated(dest: Path = None, names: list[str] | None = None) -> list[Path]:
+    """:func:`build` in a fresh Python process (whatever this one has loaded); the built FMUs' paths."""
+    dest = Path(dest) if dest is not None else DEFAULT_DEST
+    done = subprocess.run([sys.executable, "-m", "fmubuild.build", "--dest", str(dest), *(names or [])],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        raise FmuBuildError(f"building the FMUs into {dest} failed (exit {done.returncode}):\n{done.stderr[-4000:]}")
+    return [Path(line) for line in done.stdout.splitlines() if line.endswith(".fmu")]
 
 
 def compile_kernel(source: Path, module: str, target: Path) -> Path:
@@ -269,6 +296,7 @@ def _repack(fmu: Path, package: str, keep: set[str]) -> None:
 
 def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Path]:
     """Build the FMUs ``names`` (default: all of the registry) into ``dest``; returns their paths."""
+    _installed_pythonfmu()
     from pythonfmu.builder import FmuBuilder
 
     names = list(names or FMUS)

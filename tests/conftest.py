@@ -66,10 +66,10 @@ def core_loop():
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory):
     """All FMUs, built once per test session into a temporary folder (second-tier tests)."""
-    from fmubuild.build import build
+    from fmubuild.build import build_isolated
 
     dest = tmp_path_factory.mktemp("fmus")
-    build(dest)
+    build_isolated(dest)  # in a process of its own: whatever FMUs this one has loaded
     return dest
 
 

@@ -302,9 +302,9 @@ def test_estimator_fmu_builds_validates_and_runs(tmp_path):
     from fmpy import simulate_fmu
     from fmpy.validation import validate_fmu
 
-    from fmubuild.build import build
+    from fmubuild.build import build_isolated
 
-    (path,) = build(tmp_path, ["Estimator"])
+    (path,) = build_isolated(tmp_path, ["Estimator"])
     assert validate_fmu(str(path)) == []
     with zipfile.ZipFile(path) as z:
         shipped = z.namelist()

@@ -187,3 +187,27 @@ def test_the_shipped_binaries_need_no_newer_glibc_than_the_stated_floor(fmu_dir,
         for ver in re.findall(r"\bGLIBC_(\d+(?:\.\d+)+)\b", dump):
             newest[path.name] = max(newest.get(path.name, (0,)), tuple(int(p) for p in ver.split(".")))
     assert newest and max(newest.values()) <= GLIBC_FLOOR, newest
+
+
+def test_build_refuses_the_pythonfmu_copy_an_fmu_put_on_sys_path(tmp_path, fmu_dir):
+    """Once an FMU ran in a process, `import pythonfmu` can be the FMU's trimmed copy (pythonfmu puts the
+    FMU's resources/ on sys.path): building with it wrote FMUs without binaries/. The build refuses, saying
+    why; build_isolated() builds in a fresh process and gives complete FMUs whatever this one loaded."""
+    script = f"""
+import sys
+from fmpy import simulate_fmu
+simulate_fmu({str(fmu_dir / "Signal.fmu")!r}, stop_time=0.0008, output_interval=0.0004)
+from fmubuild import build
+try:
+    build.build({str(tmp_path / "in")!r}, ["Signal"])
+except build.FmuBuildError as e:
+    print("REFUSED", e)
+(path,) = build.build_isolated({str(tmp_path / "out")!r}, ["Signal"])
+import zipfile
+print("BINARIES", sorted(n for n in zipfile.ZipFile(path).namelist() if n.startswith("binaries/linux64/")
+                         and n.endswith(".so") and "/python/" not in n))
+"""
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "REFUSED pythonfmu is imported from" in done.stdout and "an FMU's copy" in done.stdout, done.stdout
+    assert "BINARIES ['binaries/linux64/Signal.so', 'binaries/linux64/Signal_pythonfmu.so']" in done.stdout, done.stdout

@@ -80,7 +80,7 @@ def _ssd(components, step_annotation: float | None) -> str:
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     dest = tmp_path_factory.mktemp("fmus")
-    return {f.stem: f for f in build.build(dest)}
+    return {f.stem: f for f in build.build_isolated(dest)}
 
 
 def _ssp(path, built, step_annotation=None):

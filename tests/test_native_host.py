@@ -37,7 +37,7 @@ def fmus(tmp_path_factory):
         pytest.skip(str(exc))
     dest = tmp_path_factory.mktemp("fmus")
     out = {}
-    for fmu in build.build(dest):
+    for fmu in build.build_isolated(dest):
         d = extract(str(fmu), str(dest / fmu.stem))
         out[fmu.stem] = (Path(d), read_model_description(d))
     return out
