@@ -218,6 +218,17 @@ def test_state_fuzz(name):
                           field_mutations(name, core, fields).map(lambda b: (b, True))))
     def check(data):
         mutated, sealed = data
+        try:
+            state.decode(mutated, name, core)
+            well_formed = True
+        except state.StateRefused:
+            well_formed = False
+        if not well_formed:  # refused by fmi2DeSerializeFMUstate, with its reason; nothing changed
+            r = _HOST.run(name, before + [["deserialize", "m", mutated.hex()], ["drive", 20 * H, H, 10, 4]])
+            put, after = r[-2], r[-1]
+            assert put["status"] == ERROR and any("fmi2DeSerializeFMUstate: " in m for m in errors(put)), put
+            assert after["status"] == OK and after["value"] == clean
+            return
         r = _HOST.run(name, before + [["deserialize", "m", mutated.hex()], ["setstate", "m"],
                                       ["drive", 20 * H, H, 10, 4]])
         put, after = r[-2], r[-1]

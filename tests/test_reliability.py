@@ -322,12 +322,13 @@ def test_noise_seed_makes_runs_repeatable_and_distinct(host):
     assert trace(1) != trace(2)
 
 
-def test_damaged_or_foreign_state_is_refused_by_set_state(host):
+def test_damaged_or_foreign_state_is_refused_by_deserialize(host):
     r = host.run("Trajectory", [["init"], ["getstate", "s"], ["serialize", "s"],
-                                ["deserialize", "bad", "00ff"], ["setstate", "bad"], ["gc"],
-                                ["deserialize", "cut", "53415243"], ["setstate", "cut"], ["step", 0.0, H]])
-    assert [x["status"] for x in r] == [OK, OK, OK, OK, FATAL, OK, OK, FATAL, OK]
-    assert "not a serialized state of FMU 'Trajectory' (bad header)" in messages(r[4], ERROR)[0]
+                                ["deserialize", "bad", "00ff"], ["gc"], ["deserialize", "cut", "53415243"],
+                                ["step", 0.0, H]])
+    assert [x["status"] for x in r] == [OK, OK, OK, ERROR, OK, ERROR, OK]
+    assert "fmi2DeSerializeFMUstate: the 2 bytes are not a serialized state of FMU 'Trajectory' (bad header)" \
+        in messages(r[3], ERROR)[0]
 
 
 def _sealed(body: bytes) -> bytes:
@@ -394,8 +395,9 @@ _DROP = object()
 
 @pytest.mark.parametrize("name", list(FMUS))
 def test_crafted_states_are_refused_and_change_nothing(host, name, tmp_path):
-    """Every crafted state is refused by fmi2SetFMUstate with its reason, and the instance then steps
-    exactly as one that never saw them (the set is all or nothing)."""
+    """Every crafted state is refused with its reason, and the instance then steps exactly as one that
+    never saw them: bytes that are no state of this FMU (header, size, checksum, encoding) by
+    fmi2DeSerializeFMUstate, well-formed ones with a bad value by fmi2SetFMUstate (all or nothing)."""
     n1, n2 = 30, 40
     other = "Trajectory" if name != "Trajectory" else "Plant"
     take = [["init"], ["drive", 0.0, H, n1, 3], ["getstate", "s"], ["serialize", "s"], ["hex", "s.bytes"]]
@@ -403,17 +405,35 @@ def test_crafted_states_are_refused_and_change_nothing(host, name, tmp_path):
     foreign = bytes.fromhex(host.run(other, take)[-1]["value"])
     marker = tmp_path / "exploited"
     cases = hostile_states(name, blob, foreign, marker)
+    core = FMUS[name].core_class().__name__
+
+    def well_formed(data):  # what the FMU's fmi2DeSerializeFMUstate accepts
+        try:
+            state.decode(data, name, core)
+        except state.StateRefused:
+            return False
+        return True
+
+    early = [not well_formed(data) for _, data, _ in cases]
+    assert sum(early) >= 10 and not all(early)  # both kinds of refusal are exercised
     attempts = [call for i, (_, data, _) in enumerate(cases)
-                for call in (["deserialize", f"v{i}", data.hex()], ["setstate", f"v{i}"])]
+                for call in [["deserialize", f"v{i}", data.hex()]] + ([] if early[i] else [["setstate", f"v{i}"]])]
     r = host.run(name, rich_calls(name) + [["init"], ["drive", 0.0, H, n1, 3]] + attempts
                  + [["drive", n1 * H, H, n2, 3]])
     clean = host.run(name, rich_calls(name) + [["init"], ["drive", 0.0, H, n1, 3], ["drive", n1 * H, H, n2, 3]])
-    sets = [x for x in r if x["call"][0] == "setstate"]
-    for (case, _, needle), x in zip(cases, sets):
-        assert x["status"] == FATAL, case
-        errs = messages(x, ERROR)
-        assert errs and "fmi2SetFMUstate: " in errs[0] and needle in errs[0], (case, errs)
-    assert all(x["status"] == OK for x in r if x["call"][0] == "deserialize")  # refused when used, see docs
+    deser = iter(x for x in r if x["call"][0] == "deserialize")
+    sets = iter(x for x in r if x["call"][0] == "setstate")
+    for (case, _, needle), at_deserialize in zip(cases, early):
+        x = next(deser)
+        if at_deserialize:
+            assert x["status"] == ERROR, case
+            errs, where = messages(x, ERROR), "fmi2DeSerializeFMUstate: "
+        else:
+            assert x["status"] == OK, case
+            x = next(sets)
+            assert x["status"] == FATAL, case
+            errs, where = messages(x, ERROR), "fmi2SetFMUstate: "
+        assert errs and where in errs[0] and needle in errs[0], (case, errs)
     assert r[-1]["status"] == OK and r[-1]["value"] == clean[-1]["value"]
     assert not marker.exists()
 

@@ -450,6 +450,7 @@ typedef struct {
     fmi2CallbackFunctions host;  /* as given; logger NULL when the host gave none */
     fmi2CallbackFunctions given; /* what pythonfmu gets: always a logger (proxy_logger), always memory */
     char link_dir[4096];         /* "" or the folder of the link made for pythonfmu, removed at free */
+    char script[512];            /* the module slavemodule.txt names: where the model's class lives */
 } Instance;
 
 /* A message goes to the host's logger as the format itself, every '%' doubled, with no arguments: a printf
@@ -682,10 +683,11 @@ static int read_line(const char *folder, const char *file, char *out, size_t n)
 }
 
 /* What pythonfmu reads from the folder, present; the GUID the build recorded, into guid. */
-static int check_resources(const char *folder, char *guid, size_t gn, char *why, size_t wn)
+static int check_resources(const char *folder, char *module, size_t mn, char *guid, size_t gn, char *why,
+                           size_t wn)
 {
-    char module[512], script[1100];
-    if (!read_line(folder, "slavemodule.txt", module, sizeof module)) {
+    char script[1100];
+    if (!read_line(folder, "slavemodule.txt", module, mn)) {
         snprintf(why, wn, "the resources folder %s has no slavemodule.txt (it is not this FMU's resources, or "
                  "the FMU was not unzipped whole)", folder);
         return 0;
@@ -765,7 +767,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     /* Every argument pythonfmu would crash on (a NULL string: std::logic_error, abort) or misread (the
      * location), and every one it does not check, is checked here first: a refusal is NULL and one line
      * to the host's logger, or to stderr when it gives none. */
-    char line[8192], why[6144], folder[4096], guid[256], location[4400];
+    char line[8192], why[6144], folder[4096], guid[256], location[4400], module[512];
     if (instanceName == NULL || instanceName[0] == '\0') {
         log_fatal(functions, instanceName, "fmi2Instantiate: instanceName is NULL or empty; FMI 2.0 requires "
                   "a non-empty name for the instance");
@@ -779,7 +781,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         return NULL;
     }
     if (!resource_folder(fmuResourceLocation, folder, sizeof folder, why, sizeof why) ||
-        !check_resources(folder, guid, sizeof guid, why, sizeof why)) {
+        !check_resources(folder, module, sizeof module, guid, sizeof guid, why, sizeof why)) {
         snprintf(line, sizeof line, "fmi2Instantiate: %s", why);
         log_fatal(functions, instanceName, line);
         return NULL;
@@ -804,6 +806,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         return NULL;
     }
     inst->magic = INSTANCE_MAGIC;
+    snprintf(inst->script, sizeof inst->script, "%s", module);
     if (functions != NULL)
         inst->host = *functions;
     inst->given = inst->host;
@@ -899,6 +902,75 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
     return inner.SetString(inst->inner, vr, n, v);
 }
 
+/* Asked of the model's class (BlockSlave.state_problem): why the bytes cannot be one of its states
+ * (header, size, checksum, field encoding), or None. The format lives in the FMU's Python code only. */
+static const char STATE_CHECK[] =
+    "import sys\n"
+    "check = getattr(getattr(sys.modules.get(script), model, None), 'state_problem', None)\n"
+    "message = check(data) if check is not None else None\n";
+
+/* 1 and the reason in why when the FMU's own code refuses the bytes; 0 when it accepts them or cannot
+ * say (then pythonfmu is called as before, and fmi2SetFMUstate checks them). Takes the GIL. */
+static int state_problem(const Instance *inst, const fmi2Byte *b, size_t size, char *why, size_t wn)
+{
+    DIAGSYM(gil_ensure, PyGILState_Ensure);
+    DIAGSYM(gil_release, PyGILState_Release);
+    DIAGSYM(dict_new, PyDict_New);
+    DIAGSYM(dict_set, PyDict_SetItemString);
+    DIAGSYM(dict_get, PyDict_GetItemString);
+    DIAGSYM(builtins, PyEval_GetBuiltins);
+    DIAGSYM(from_string, PyUnicode_FromString);
+    DIAGSYM(from_bytes, PyBytes_FromStringAndSize);
+    DIAGSYM(as_utf8, PyUnicode_AsUTF8);
+    DIAGSYM(run, PyRun_StringFlags);
+    DIAGSYM(err_clear, PyErr_Clear);
+    DIAGSYM(decref, Py_DecRef);
+    char model[256];
+    model_identifier(model, sizeof model);
+    int refused = 0;
+    PyGILState_STATE gil = gil_ensure();
+    PyObject *ns = dict_new(), *sc = from_string(inst->script), *m = from_string(model);
+    PyObject *data = from_bytes((const char *)b, (Py_ssize_t)size);
+    if (ns != NULL && sc != NULL && m != NULL && data != NULL && dict_set(ns, "__builtins__", builtins()) == 0 &&
+        dict_set(ns, "script", sc) == 0 && dict_set(ns, "model", m) == 0 && dict_set(ns, "data", data) == 0) {
+        PyObject *r = run(STATE_CHECK, Py_file_input, ns, ns, NULL);
+        PyObject *msg = r != NULL ? dict_get(ns, "message") : NULL; /* borrowed */
+        const char *text = msg != NULL ? as_utf8(msg) : NULL;        /* NULL for None */
+        if (text != NULL) {
+            snprintf(why, wn, "%s", text);
+            refused = 1;
+        }
+        if (r != NULL)
+            decref(r);
+    }
+    err_clear();
+    PyObject *objs[] = {data, m, sc, ns};
+    for (size_t i = 0; i < sizeof objs / sizeof *objs; i++)
+        if (objs[i] != NULL)
+            decref(objs[i]);
+    gil_release(gil);
+    return refused;
+}
+
+/* pythonfmu's fmi2DeSerializeFMUstate accepts any bytes (it calls the class, where a refusal cannot be
+ * reported): bytes that are no state of this FMU are refused here, with the reason, before it is called. */
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t size, fmi2FMUstate *s)
+{
+    Instance *inst = instance(c, "fmi2DeSerializeFMUstate");
+    if (inst == NULL)
+        return fmi2Error;
+    if ((b == NULL && size > 0) || s == NULL) {
+        instance_error(inst, "fmi2DeSerializeFMUstate: %s is NULL", s == NULL ? "the FMUstate pointer" : "the byte array");
+        return fmi2Error;
+    }
+    char why[2048];
+    if (state_problem(inst, b, size, why, sizeof why)) {
+        instance_error(inst, "fmi2DeSerializeFMUstate: %s", why);
+        return fmi2Error;
+    }
+    return inner.DeSerializeFMUstate(inst->inner, b, size, s);
+}
+
 FORWARD(SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]),
         (IC, on, n, cat))
 FORWARD(SetupExperiment,
@@ -931,8 +1003,6 @@ FORWARD(FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (IC, s))
 FORWARD(SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *size), (IC, s, size))
 FORWARD(SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size),
         (IC, s, b, size))
-FORWARD(DeSerializeFMUstate, (fmi2Component c, const fmi2Byte b[], size_t size, fmi2FMUstate *s),
-        (IC, b, size, s))
 FORWARD(GetDirectionalDerivative,
         (fmi2Component c, const fmi2ValueReference vu[], size_t nu, const fmi2ValueReference vk[],
          size_t nk, const fmi2Real dvk[], fmi2Real dvu[]),

@@ -494,6 +494,17 @@ class BlockSlave(Fmi2Slave):
     def _fmu_state_from_bytes(cls, data: bytes) -> bytes:
         return data
 
+    @classmethod
+    def state_problem(cls, data: bytes) -> str | None:
+        """Why ``data`` cannot be a serialized state of this FMU (header, size, checksum, field encoding),
+        or None. The native launcher asks at fmi2DeSerializeFMUstate, so damaged or foreign bytes are
+        refused there; the values are checked against a core by the fmi2SetFMUstate that uses them."""
+        try:
+            state.decode(data, cls.__name__, cls.CORE.__name__)
+        except state.StateRefused as err:
+            return str(err)
+        return None
+
     # -- model description completion (see fmus.fmi.variables) ---------------------------------------
     def to_xml(self, model_options=dict()) -> Element:  # noqa: B006 - signature of the base class
         root = super().to_xml(model_options)
