@@ -97,7 +97,7 @@ def test_slow_amplifier_is_held_between_its_steps(loop_fmus):
     assert len(a) == 501 and np.allclose(np.diff(res.time), T / 10)
     blocks = a[:-1].reshape(-1, 10)
     assert np.all(blocks == blocks[:, :1]), "a's output is held over its 0.4 ms step"
-    # rows of the steps; in the stop row, g's output is the one it last computed (master's docstring)
+    # rows of the steps (the stop row: see the master's docstring)
     np.testing.assert_allclose(g[:-1], 1.0 - a[:-1], rtol=0, atol=1e-11)
     aj, gj = a[::10], g[::10]
     np.testing.assert_allclose(aj[1:], gj[:-1] + (aj[:-1] - gj[:-1]) * PHI, rtol=0, atol=1e-11)
