@@ -86,7 +86,9 @@ def test_fast_amplifier_under_a_base_rate_gain_jacobi(loop_fmus):
     g, a, _ = _run(loop_fmus, {"a": 25000.0}, "jacobi")
     q = (1.0 + T / 10 * A) ** 10
     assert g[0] == 1.0 and g[1] == 1.0 and a[1] == pytest.approx(1.0 - q, abs=1e-11)
-    np.testing.assert_allclose(g[1:], 1.0 - a[:-1], rtol=0, atol=1e-11)
+    np.testing.assert_allclose(g[1:-1], 1.0 - a[:-2], rtol=0, atol=1e-11)
+    # the stop row: g given its inputs at T and read, without a step (master's docstring)
+    assert g[-1] == pytest.approx(1.0 - a[-1], abs=1e-11)
     np.testing.assert_allclose(a[1:], g[:-1] + (a[:-1] - g[:-1]) * q, rtol=0, atol=1e-11)
 
 
