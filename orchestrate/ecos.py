@@ -155,37 +155,9 @@ def run_ssp(ssp_path: str | Path, stop_time: float, step_size: float,
     ecos loads the Python FMUs into this interpreter's process from C++; as with libcosim, a child keeps
     the caller safe from its teardown, and from a crash of a native component.
     """
-    import json
-    import subprocess
-    import tempfile
+    from orchestrate.export import run_in_child
 
-    with tempfile.TemporaryDirectory(prefix="sarc_ecos_") as tmp:
-        out = Path(tmp) / "out.npz"
-        args = json.dumps([str(ssp_path), stop_time, step_size, signals, str(out)])
-        code = ("import json, os, sys\n"
-                "import numpy as np\n"
-                "from orchestrate.ecos import EcosUnavailable, run_ssp_inprocess as run_ssp\n"
-                "p, stop, h, sig, out = json.loads(sys.argv[1])\n"
-                "try:\n"
-                "    data = run_ssp(p, stop, h, [tuple(s) for s in sig])\n"
-                "    np.savez(out, **data)\n"
-                "    code = 0\n"
-                "except ValueError as e:\n"
-                "    print(e, file=sys.stderr); code = 3\n"
-                "except EcosUnavailable as e:\n"
-                "    print(e, file=sys.stderr); code = 5\n"
-                "except Exception as e:\n"
-                "    print(type(e).__name__ + ':', e, file=sys.stderr); code = 4\n"
-                "sys.stdout.flush(); sys.stderr.flush(); os._exit(code)\n")
-        p = subprocess.run([sys.executable, "-c", code, args], capture_output=True, text=True, timeout=timeout)
-        if p.returncode == 3:
-            raise ValueError(p.stderr.strip())
-        if p.returncode == 5:
-            raise EcosUnavailable(p.stderr.strip())
-        if p.returncode != 0 or not out.exists():
-            raise EcosError(p.stderr.strip() or f"ecos child exited with status {p.returncode}")
-        with np.load(out) as z:
-            return {k: z[k] for k in z.files}
+    return run_in_child(__name__, ssp_path, stop_time, step_size, signals, timeout, EcosError, EcosUnavailable)
 
 
 def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.engine.Result, imported lazily

@@ -139,6 +139,48 @@ def export(scenario: Scenario, out: Path, opts: RunOptions | None = None) -> Pat
     return write_archive(prepare(scenario, opts), Path(out))
 
 
+def run_in_child(module: str, ssp_path: str | Path, stop_time: float, step_size: float,
+                 signals: list[tuple[str, str]], timeout: float | None,
+                 failed: type[Exception], unavailable: type[Exception] | None = None) -> dict[str, np.ndarray]:
+    """``module.run_ssp_inprocess(...)`` of an SSP tool's adapter in a child process, which leaves with
+    ``os._exit`` once the data are written: the tools load the Python FMUs into the process from C++, and
+    their teardown beside the interpreter has been seen to corrupt the heap at exit; a child also keeps
+    the caller safe from a crash of a native component. A ValueError in the child (bad arguments) is
+    raised as ValueError, the module's ``unavailable`` exception as itself, anything else as ``failed``."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix=f"sarc_{module.rsplit('.', 1)[-1]}_") as tmp:
+        out = Path(tmp) / "out.npz"
+        args = json.dumps([str(ssp_path), stop_time, step_size, signals, str(out)])
+        code = ("import json, os, sys\n"
+                "import numpy as np\n"
+                f"import {module} as tool\n"
+                "p, stop, h, sig, out = json.loads(sys.argv[1])\n"
+                "try:\n"
+                "    data = tool.run_ssp_inprocess(p, stop, h, [tuple(s) for s in sig])\n"
+                "    np.savez(out, **data)\n"
+                "    code = 0\n"
+                "except ValueError as e:\n"
+                "    print(e, file=sys.stderr); code = 3\n"
+                f"except {'tool.' + unavailable.__name__ if unavailable else '()'} as e:\n"
+                "    print(e, file=sys.stderr); code = 5\n"
+                "except Exception as e:\n"
+                "    print(type(e).__name__ + ':', e, file=sys.stderr); code = 4\n"
+                "sys.stdout.flush(); sys.stderr.flush(); os._exit(code)\n")
+        p = subprocess.run([sys.executable, "-c", code, args], capture_output=True, text=True, timeout=timeout)
+        if p.returncode == 3:
+            raise ValueError(p.stderr.strip())
+        if p.returncode == 5 and unavailable is not None:
+            raise unavailable(p.stderr.strip())
+        if p.returncode != 0 or not out.exists():
+            raise failed(p.stderr.strip() or f"{module} child exited with status {p.returncode}")
+        with np.load(out) as z:
+            return {k: z[k] for k in z.files}
+
+
 def run_exported(prep: Prepared, run: Callable, engine: str, errors: tuple[type[Exception], ...]) -> Result:
     """The prepared scenario written to a temporary archive and run by an SSP tool's ``run(archive,
     stop_time, step_size, signals)`` (:func:`orchestrate.libcosim.run_ssp`, :func:`orchestrate.ecos.run_ssp`).

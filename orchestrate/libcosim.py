@@ -149,34 +149,9 @@ def run_ssp(ssp_path: str | Path, stop_time: float, step_size: float,
     process as the interpreter has been seen to corrupt the heap at exit ("corrupted double-linked list")
     now and then. A child that never runs that teardown keeps the caller safe.
     """
-    import json
-    import subprocess
-    import sys
-    import tempfile
+    from orchestrate.export import run_in_child
 
-    with tempfile.TemporaryDirectory(prefix="sarc_libcosim_") as tmp:
-        out = Path(tmp) / "out.npz"
-        args = json.dumps([str(ssp_path), stop_time, step_size, signals, str(out)])
-        code = ("import json, os, sys, traceback\n"
-                "import numpy as np\n"
-                "from orchestrate.libcosim import run_ssp_inprocess as run_ssp\n"
-                "p, stop, h, sig, out = json.loads(sys.argv[1])\n"
-                "try:\n"
-                "    data = run_ssp(p, stop, h, [tuple(s) for s in sig])\n"
-                "    np.savez(out, **data)\n"
-                "    code = 0\n"
-                "except ValueError as e:\n"
-                "    print('ValueError:', e, file=sys.stderr); code = 3\n"
-                "except Exception as e:\n"
-                "    print(type(e).__name__ + ':', e, file=sys.stderr); code = 4\n"
-                "sys.stdout.flush(); sys.stderr.flush(); os._exit(code)\n")
-        p = subprocess.run([sys.executable, "-c", code, args], capture_output=True, text=True, timeout=timeout)
-        if p.returncode == 3:
-            raise ValueError(p.stderr.strip().removeprefix("ValueError: "))
-        if p.returncode != 0 or not out.exists():
-            raise LibcosimError(p.stderr.strip() or f"libcosim child exited with status {p.returncode}")
-        with np.load(out) as z:
-            return {k: z[k] for k in z.files}
+    return run_in_child(__name__, ssp_path, stop_time, step_size, signals, timeout, LibcosimError)
 
 
 def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.engine.Result, imported lazily
