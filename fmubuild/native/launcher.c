@@ -381,8 +381,11 @@ static const char DIAGNOSIS[] =
     if (var == NULL)                                                                                \
         return 0;
 
-/* The cause of a failed inner fmi2Instantiate, into out; 0 when Python gives none. Takes the GIL. */
-static int diagnose(const char *uri, const char *model, char *out, size_t n)
+/* Runs `code` (Python, with the GIL) in a fresh namespace holding the n given variables -- each a UTF-8
+ * string, or bytes when lens[i] >= 0 -- and copies the str it leaves in `message` into out. 1 when it
+ * left one; 0 for None, or when Python cannot say (any error is cleared). */
+static int python_message(const char *code, size_t nv, const char *const names[], const char *const values[],
+                          const long lens[], char *out, size_t n)
 {
     DIAGSYM(gil_ensure, PyGILState_Ensure);
     DIAGSYM(gil_release, PyGILState_Release);
@@ -391,6 +394,7 @@ static int diagnose(const char *uri, const char *model, char *out, size_t n)
     DIAGSYM(dict_get, PyDict_GetItemString);
     DIAGSYM(builtins, PyEval_GetBuiltins);
     DIAGSYM(from_string, PyUnicode_FromString);
+    DIAGSYM(from_bytes, PyBytes_FromStringAndSize);
     DIAGSYM(as_utf8, PyUnicode_AsUTF8);
     DIAGSYM(run, PyRun_StringFlags);
     DIAGSYM(err_clear, PyErr_Clear);
@@ -399,10 +403,15 @@ static int diagnose(const char *uri, const char *model, char *out, size_t n)
     int found = 0;
     PyGILState_STATE gil = gil_ensure();
     PyObject *ns = dict_new();
-    PyObject *u = from_string(uri ? uri : ""), *m = from_string(model);
-    if (ns != NULL && u != NULL && m != NULL && dict_set(ns, "__builtins__", builtins()) == 0 &&
-        dict_set(ns, "uri", u) == 0 && dict_set(ns, "model", m) == 0) {
-        PyObject *r = run(DIAGNOSIS, Py_file_input, ns, ns, NULL);
+    int ok = ns != NULL && dict_set(ns, "__builtins__", builtins()) == 0;
+    for (size_t i = 0; i < nv && ok; i++) {
+        PyObject *v = lens[i] >= 0 ? from_bytes(values[i], (Py_ssize_t)lens[i]) : from_string(values[i]);
+        ok = v != NULL && dict_set(ns, names[i], v) == 0;
+        if (v != NULL)
+            decref(v); /* the namespace holds it */
+    }
+    if (ok) {
+        PyObject *r = run(code, Py_file_input, ns, ns, NULL);
         PyObject *msg = r != NULL ? dict_get(ns, "message") : NULL; /* borrowed */
         const char *text = msg != NULL ? as_utf8(msg) : NULL;        /* NULL for None */
         if (text != NULL) {
@@ -413,14 +422,18 @@ static int diagnose(const char *uri, const char *model, char *out, size_t n)
             decref(r);
     }
     err_clear();
-    if (u != NULL)
-        decref(u);
-    if (m != NULL)
-        decref(m);
     if (ns != NULL)
         decref(ns);
     gil_release(gil);
     return found;
+}
+
+/* The cause of a failed inner fmi2Instantiate, into out; 0 when Python gives none. */
+static int diagnose(const char *uri, const char *model, char *out, size_t n)
+{
+    const char *const names[] = {"uri", "model"}, *const values[] = {uri ? uri : "", model};
+    const long lens[] = {-1, -1};
+    return python_message(DIAGNOSIS, 2, names, values, lens, out, n);
 }
 
 /* The model identifier: the launcher's file name without its directory and ".so". */
@@ -913,43 +926,11 @@ static const char STATE_CHECK[] =
  * say (then pythonfmu is called as before, and fmi2SetFMUstate checks them). Takes the GIL. */
 static int state_problem(const Instance *inst, const fmi2Byte *b, size_t size, char *why, size_t wn)
 {
-    DIAGSYM(gil_ensure, PyGILState_Ensure);
-    DIAGSYM(gil_release, PyGILState_Release);
-    DIAGSYM(dict_new, PyDict_New);
-    DIAGSYM(dict_set, PyDict_SetItemString);
-    DIAGSYM(dict_get, PyDict_GetItemString);
-    DIAGSYM(builtins, PyEval_GetBuiltins);
-    DIAGSYM(from_string, PyUnicode_FromString);
-    DIAGSYM(from_bytes, PyBytes_FromStringAndSize);
-    DIAGSYM(as_utf8, PyUnicode_AsUTF8);
-    DIAGSYM(run, PyRun_StringFlags);
-    DIAGSYM(err_clear, PyErr_Clear);
-    DIAGSYM(decref, Py_DecRef);
     char model[256];
     model_identifier(model, sizeof model);
-    int refused = 0;
-    PyGILState_STATE gil = gil_ensure();
-    PyObject *ns = dict_new(), *sc = from_string(inst->script), *m = from_string(model);
-    PyObject *data = from_bytes((const char *)b, (Py_ssize_t)size);
-    if (ns != NULL && sc != NULL && m != NULL && data != NULL && dict_set(ns, "__builtins__", builtins()) == 0 &&
-        dict_set(ns, "script", sc) == 0 && dict_set(ns, "model", m) == 0 && dict_set(ns, "data", data) == 0) {
-        PyObject *r = run(STATE_CHECK, Py_file_input, ns, ns, NULL);
-        PyObject *msg = r != NULL ? dict_get(ns, "message") : NULL; /* borrowed */
-        const char *text = msg != NULL ? as_utf8(msg) : NULL;        /* NULL for None */
-        if (text != NULL) {
-            snprintf(why, wn, "%s", text);
-            refused = 1;
-        }
-        if (r != NULL)
-            decref(r);
-    }
-    err_clear();
-    PyObject *objs[] = {data, m, sc, ns};
-    for (size_t i = 0; i < sizeof objs / sizeof *objs; i++)
-        if (objs[i] != NULL)
-            decref(objs[i]);
-    gil_release(gil);
-    return refused;
+    const char *const names[] = {"script", "model", "data"}, *const values[] = {inst->script, model, b ? b : ""};
+    const long lens[] = {-1, -1, (long)size};
+    return python_message(STATE_CHECK, 3, names, values, lens, why, wn);
 }
 
 /* pythonfmu's fmi2DeSerializeFMUstate accepts any bytes (it calls the class, where a refusal cannot be
