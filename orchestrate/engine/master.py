@@ -13,9 +13,10 @@ are the ones it would apply from T (what a set→get host such as ecos records t
 signals keep their last values.
 Indices (spec §7) are computed on the steps' sampling instants, rows 0 .. N-1.
 
-Multi-rate runs (components at their own rates, or rows recorded at another rate than the grid's) go
-through :func:`_loop_multirate` on the grid of the plan; what each component reads at which instant is
-stated in :mod:`orchestrate.engine.plan`. A single-rate run goes through :func:`_loop` as before.
+Multi-rate runs (components at their own rates, or rows recorded at another rate than the grid's) step on
+the grid of the plan; what each component reads at which instant is stated in
+:mod:`orchestrate.engine.plan`. One loop serves both: a single-rate plan is one phase, every component due
+at every instant.
 
 SIGINT (and SIGTERM under the command line) stops a run between two steps, never inside a component's
 call (:mod:`orchestrate.engine.interrupt`): the result keeps the rows before that step and its failure,
@@ -108,8 +109,7 @@ class Master:
                                     watch=watch.check, watch_every=SCAN_ROWS, context=watch.context)
                 stamps = np.empty(plan.n_steps) if cfg.record_step_times else None
                 at.phase = "fmi2DoStep"
-                loop = _loop_multirate if plan.multirate else _loop
-                loop(plan, comps, cur, recorder, stamps, at, cfg.stop_row, stop)
+                _loop(plan, comps, cur, recorder, stamps, at, cfg.stop_row, stop)
                 recorder.scan(at.rows)
             except (ConfigurationError, SSPError):
                 raise
@@ -234,90 +234,9 @@ def _diverged_first(watch: Watch, recorder: Recorder, at: _Progress, cur: ctypes
     return out
 
 
-def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorder: Recorder,
-          stamps: np.ndarray | None, at: _Progress, stop_row: bool, stop: list[int]) -> None:
-    """Steps 0 .. n-1 along the plan, then (``stop_row``) row n; ``at`` is left at the failing step and
-    component on an exception. A signal recorded in ``stop`` ends the loop before the next step."""
-    t0, h, n, jacobi = plan.start_time, plan.step_size, plan.n_steps, plan.jacobi
-    ft = [(name, comps[name]) for name in plan.feedthrough]
-    st = [(name, comps[name]) for name in plan.others]
-    if jacobi:
-        seq_a = [(name, c.load) for name, c in ft + st]  # every input from the last exchange
-        seq_b = [(name, c.push_step_pull) for name, c in ft]
-        seq_c = [(name, c.push_step_pull) for name, c in st]
-    else:
-        seq_a = []
-        seq_b = [(name, c.exchange) for name, c in ft]  # each reads its inputs just before it steps
-        seq_c = [(name, c.load_push) for name, c in st]
-    seq_d = [] if jacobi else [(name, c.step_pull) for name, c in st]
-    rec = recorder.rows
-    record = rec is not None
-    base, flush_at = recorder.base, recorder.flush_at
-    clock = time.perf_counter
-    ev_iter = iter(plan.events)
-    next_ev, ev_values = next(ev_iter, (n, ()))
-    current, t, rows_done = None, t0, 0
-    # Everything allocated so far (modules, FMU instances, buffers) lives for the whole run: moved out of
-    # the collector's view, the cyclic GC's periodic full passes during the loop only scan what the loop
-    # itself allocates (they took ~5 % of a closed-loop step's time otherwise).
-    gc.freeze()
-    try:
-        at.cpu0 = time.process_time()
-        at.loop0 = clock()
-        for k in range(n):
-            t = t0 + k * h
-            if stop:
-                current = None
-                raise Interrupted(stop[0])
-            if k == next_ev:
-                for j, v in ev_values:
-                    cur[j] = v
-                next_ev, ev_values = next(ev_iter, (n, ()))
-            for current, load in seq_a:
-                load()
-            for current, fn in seq_b:
-                fn(t)
-            if jacobi:
-                if record:
-                    rec[k - base] = cur
-                for current, fn in seq_c:
-                    fn(t)
-            else:
-                for current, fn in seq_c:
-                    fn()
-                if record:
-                    rec[k - base] = cur
-                for current, fn in seq_d:
-                    fn(t)
-            rows_done = k + 1
-            if rows_done == flush_at:
-                base, flush_at = recorder.flush(rows_done)
-            if stamps is not None:
-                stamps[k] = clock()
-        at.loop1 = clock()
-        at.cpu1 = time.process_time()
-        at.steps, at.t = rows_done, t0 + n * h
-        if stop_row:
-            # the feed-through components' outputs at T from their inputs at T, without a step (FMI lets
-            # inputs be set and outputs read after the last step)
-            for current, c in ft:
-                c.sample()
-            current = None
-            if record:
-                rec[n - base] = cur
-            rows_done = n + 1
-    except BaseException:
-        at.component, at.t = current, t
-        at.steps = rows_done
-        raise
-    finally:
-        at.rows = at.ticks = rows_done
-        gc.unfreeze()
-
-
 def _phases(plan: Plan, comps: Mapping[str, Component]) -> list[tuple[list, list, list, list, list]]:
     """The calls of each grid instant k, by phase k mod P (P: the largest factor, a multiple of every other:
-    the factors nest). For each phase: (publish, load, first, second, post); see :func:`_loop_multirate`."""
+    the factors nest). For each phase: (publish, load, first, second, post); see :func:`_loop`."""
     period = max(plan.factor(n) for n in plan.order)
     phases = []
     for p in range(period):
@@ -342,9 +261,11 @@ def _phases(plan: Plan, comps: Mapping[str, Component]) -> list[tuple[list, list
     return phases
 
 
-def _loop_multirate(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorder: Recorder,
-                    stamps: np.ndarray | None, at: _Progress, stop_row: bool, stop: list[int]) -> None:
-    """Grid instants 0 .. n-1 of a multi-rate plan, then (``stop_row``) the row at the stop time.
+def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorder: Recorder,
+          stamps: np.ndarray | None, at: _Progress, stop_row: bool, stop: list[int]) -> None:
+    """Grid instants 0 .. n-1 of the plan, then (``stop_row``) the row at the stop time; ``at`` is left at
+    the failing instant and component on an exception. A signal recorded in ``stop`` ends the loop before
+    the next instant. A single-rate plan has one phase, every component due at every instant.
 
     At grid instant k, with the calls of phase k mod P (:func:`_phases`): the outputs of the steps that end
     at t_k are read into the exchange (``publish``); Jacobi: every due component gathers its inputs
@@ -352,9 +273,9 @@ def _loop_multirate(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Arra
     other due components step (``second``); Gauss–Seidel: the due feed-through components gather, step and
     publish in topological order (``first``), the other due components gather and set their inputs
     (``second``), the row is recorded, they step (``post``). A component stepping at every grid instant
-    reads its outputs right after its step, as in :func:`_loop`.
+    reads its outputs right after its step (all of them, single-rate).
     """
-    t0, h, n, every = plan.start_time, plan.step_size, plan.n_steps, plan.record_every
+    t0, h, n, every, jacobi = plan.start_time, plan.step_size, plan.n_steps, plan.record_every, plan.jacobi
     phases = _phases(plan, comps)
     period = len(phases)
     rec = recorder.rows
@@ -364,6 +285,9 @@ def _loop_multirate(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Arra
     ev_iter = iter(plan.events)
     next_ev, ev_values = next(ev_iter, (n, ()))
     current, t, rows_done, k_done = None, t0, 0, 0
+    # Everything allocated so far (modules, FMU instances, buffers) lives for the whole run: moved out of
+    # the collector's view, the cyclic GC's periodic full passes during the loop only scan what the loop
+    # itself allocates (they took ~5 % of a closed-loop step's time otherwise).
     gc.freeze()
     try:
         at.cpu0 = time.process_time()
@@ -384,22 +308,20 @@ def _loop_multirate(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Arra
                 fn()
             for current, fn in first:
                 fn(t)
-            if plan.jacobi:
-                if k % every == 0:
-                    if record:
-                        rec[k // every - base] = cur
-                    rows_done += 1
+            if jacobi:
+                if record and k % every == 0:
+                    rec[k // every - base] = cur
                 for current, fn in second:
                     fn(t)
             else:
                 for current, fn in second:
                     fn()
-                if k % every == 0:
-                    if record:
-                        rec[k // every - base] = cur
-                    rows_done += 1
+                if record and k % every == 0:
+                    rec[k // every - base] = cur
                 for current, fn in post:
                     fn(t)
+            # a row counts once every step of its instant is done: a failing step keeps the rows before it
+            rows_done = k // every + 1
             k_done = k + 1
             if rows_done == flush_at:
                 base, flush_at = recorder.flush(rows_done)
@@ -412,7 +334,8 @@ def _loop_multirate(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Arra
             fn()
         at.steps = rows_done
         if stop_row:
-            # as in _loop: the feed-through components' outputs at T from their inputs at T, without a step
+            # the feed-through components' outputs at T from their inputs at T, without a step (FMI lets
+            # inputs be set and outputs read after the last step)
             for current in plan.feedthrough:
                 comps[current].sample()
             current = None

@@ -94,11 +94,6 @@ class Plan:
     #: grid steps in one base step (1 / the scenario's step_size)
     base_every: int = 1
 
-    @property
-    def multirate(self) -> bool:
-        """Some component does not step at every grid instant, or rows are not recorded at every one."""
-        return self.record_every != 1 or any(f != 1 for f in (self.factors or {}).values())
-
     def factor(self, name: str) -> int:
         return (self.factors or {}).get(name, 1)
 
