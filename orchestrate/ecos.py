@@ -101,15 +101,9 @@ def run_ssp_inprocess(ssp_path: str | Path, stop_time: float, step_size: float,
     """
     from orchestrate import ssp
 
-    if not (0.0 < step_size < float("inf")):
-        raise ValueError(f"step_size = {step_size!r} s: allowed a finite number > 0")
-    n = int(round(stop_time / step_size))
-    if n < 1 or abs(n * step_size - stop_time) > 1e-9 * max(1.0, stop_time):
-        raise ValueError(f"stop_time = {stop_time!r} s must be a positive multiple of step_size = "
-                         f"{step_size!r} s")
-    path = Path(ssp_path).resolve()
-    if not path.exists():
-        raise ValueError(f"ssp_path {str(path)!r} does not exist")
+    from orchestrate.export import run_arguments
+
+    path, n = run_arguments(ssp_path, stop_time, step_size)
     load_tbb()
     try:
         from ecospy.EcosSimulation import EcosSimulation

@@ -139,6 +139,21 @@ def export(scenario: Scenario, out: Path, opts: RunOptions | None = None) -> Pat
     return write_archive(prepare(scenario, opts), Path(out))
 
 
+def run_arguments(ssp_path: str | Path, stop_time: float, step_size: float) -> tuple[Path, int]:
+    """The archive and the number of steps of an SSP tool's run (libcosim, ecos), checked; ValueError naming
+    the bad argument and what is allowed."""
+    if not (0.0 < step_size < float("inf")):
+        raise ValueError(f"step_size = {step_size!r} s: allowed a finite number > 0")
+    n = int(round(stop_time / step_size))
+    if n < 1 or abs(n * step_size - stop_time) > 1e-9 * max(1.0, stop_time):
+        raise ValueError(f"stop_time = {stop_time!r} s must be a positive multiple of step_size = "
+                         f"{step_size!r} s")
+    path = Path(ssp_path).resolve()
+    if not path.exists():
+        raise ValueError(f"ssp_path {str(path)!r} does not exist")
+    return path, n
+
+
 def run_in_child(module: str, ssp_path: str | Path, stop_time: float, step_size: float,
                  signals: list[tuple[str, str]], timeout: float | None,
                  failed: type[Exception], unavailable: type[Exception] | None = None) -> dict[str, np.ndarray]:

@@ -92,16 +92,12 @@ def run_ssp_inprocess(ssp_path: str | Path, stop_time: float, step_size: float,
 
     log_output_level(CosimLogLevel.WARNING)  # its default prints every FMI call
 
+    from orchestrate.export import run_arguments
+
+    path, n = run_arguments(ssp_path, stop_time, step_size)
     h_ns = int(round(step_size * NS))
     if h_ns <= 0 or abs(h_ns - step_size * NS) > 1e-3:
         raise ValueError(f"step_size = {step_size!r} s must be a positive whole number of nanoseconds")
-    n = int(round(stop_time / step_size))
-    if n < 1 or abs(n * step_size - stop_time) > 1e-9 * max(1.0, stop_time):
-        raise ValueError(f"stop_time = {stop_time!r} s must be a positive multiple of step_size = "
-                         f"{step_size!r} s")
-    path = Path(ssp_path).resolve()
-    if not path.exists():
-        raise ValueError(f"ssp_path {str(path)!r} does not exist")
     try:
         execution = CosimExecution.from_ssp_file(str(path), step_size=h_ns)
     except AssertionError as exc:  # libcosimpy reports a NULL execution with assert

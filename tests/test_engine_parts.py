@@ -122,3 +122,21 @@ def test_result_is_read_by_label(pid, fmu_dir):
     assert np.array_equal(r.time, np.arange(251) * scen.step_size)
     with pytest.raises(KeyError, match="no signal 'plant.nope'; recorded: "):
         r["plant.nope"]
+
+
+@pytest.mark.parametrize("stop, step, path, needle", [
+    (1.0, 0.0, "x.ssp", "step_size = 0.0 s: allowed a finite number > 0"),
+    (1.0, float("nan"), "x.ssp", "step_size = nan s: allowed a finite number > 0"),
+    (1.0, 0.3, "x.ssp", "stop_time = 1.0 s must be a positive multiple of step_size = 0.3 s"),
+    (0.0001, 0.0004, "x.ssp", "must be a positive multiple"),
+    (1.0, 0.0004, "missing.ssp", "missing.ssp' does not exist"),
+])
+def test_ssp_tool_runs_check_their_arguments_in_one_place(tmp_path, stop, step, path, needle):
+    """libcosim's and ecos's runs take their time arguments and archive through export.run_arguments."""
+    from orchestrate.export import run_arguments
+
+    (tmp_path / "x.ssp").write_bytes(b"")
+    with pytest.raises(ValueError) as err:
+        run_arguments(tmp_path / path, stop, step)
+    assert needle in str(err.value)
+    assert run_arguments(tmp_path / "x.ssp", 1.0, 0.0004) == ((tmp_path / "x.ssp").resolve(), 2500)
