@@ -484,8 +484,9 @@ class BlockSlave(Fmi2Slave):
         self._t_base, self._h, self._n = new.clock
 
     # pythonfmu calls these two on the class, where an exception cannot be balanced (see
-    # pythonfmu_fixes.restore_references): they never raise. The bytes are taken as they are; whatever
-    # is wrong with them is refused, with the reason, by the fmi2SetFMUstate that uses them.
+    # pythonfmu_fixes.restore_references): they never raise. The bytes are taken as they are: the native
+    # launcher has refused bytes that are no state of this FMU before (state_problem), and a bad value in
+    # well-formed ones is refused, with the reason, by the fmi2SetFMUstate that uses them.
     @classmethod
     def _fmu_state_to_bytes(cls, fmu_state: bytes) -> bytes:
         return fmu_state
