@@ -115,8 +115,9 @@ def test_slow_amplifier_jacobi(loop_fmus):
     np.testing.assert_allclose(g[:-1], 1.0 - a[:-1], rtol=0, atol=1e-11)
 
 
-def test_every_component_at_the_base_rate_through_the_multirate_loop_is_the_single_rate_run(loop_fmus):
-    """A record rate below the base rate takes the multi-rate loop: its rows are every other single-rate row."""
+def test_a_coarser_record_rate_keeps_every_other_row(loop_fmus):
+    """A record rate below the base rate (every component at the base rate): its rows are every other row of
+    the run recorded at the base rate."""
     for scheme in ("gauss-seidel", "jacobi"):
         g1, a1, _ = _run(loop_fmus, {}, scheme)
         g2, a2, _ = _run(loop_fmus, {"a": 2500.0}, scheme, record_rate=1250.0)
