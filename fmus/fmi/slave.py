@@ -386,8 +386,9 @@ class BlockSlave(Fmi2Slave):
         # the step size and the communication point are checked before the step, the outputs after it.
         try:
             h, t = self._h, self._t_next
-            if self._steady and abs(step_size - h) <= _STEP_ROUNDING * (abs(t) + h) and \
-                    abs(current_time - t) <= _CLOCK_TOLERANCE * h:
+            # a host that forms time as we do (t0 + k h, our master) matches exactly: no arithmetic
+            if self._steady and (step_size == h or abs(step_size - h) <= _STEP_ROUNDING * (abs(t) + h)) and \
+                    (current_time == t or abs(current_time - t) <= _CLOCK_TOLERANCE * h):
                 core = self.core
                 core.step(t, h)
                 core._sample = HELD
