@@ -131,9 +131,10 @@ def test_rates_that_do_not_nest_along_a_connection_are_refused(loop_fmus):
 
 # -- divergence (item 5) ---------------------------------------------------------------------------------
 
-def test_a_component_growing_tenfold_per_step_stops_the_run(loop_fmus, tmp_path):
-    """x' = 1e5 x + u stepped by one Euler step of 0.4 ms grows 41x per step: the run stops, failure.json
-    names the component, the time of the third tenfold step and suggests a finer rate; rows so far are kept."""
+def test_a_component_growing_geometrically_stops_the_run_at_the_verdict(loop_fmus, tmp_path):
+    """x' = 1e5 x + u stepped by one Euler step of 0.4 ms grows 41x per step; it declares no scale (FMI's
+    nominal 1): the run stops at the step ending eight growing steps counted from the floor (1e-3), beyond
+    1000; failure.json names the component and suggests a finer rate; the rows kept end at that step."""
     subprocess.run([str(QFMU / "qfmu"), "ss", "-A", "[[100000.0]]", "-B", "[[1.0]]", "-C", "[[1.0]]", "-D", "[[0.0]]",
                     "-o", "Unstable.fmu"], check=True, capture_output=True, text=True, cwd=tmp_path)
     system = ssp.SystemStructure("one", [ssp.Component("fast", str(tmp_path / "Unstable.fmu"))], [])
@@ -142,14 +143,18 @@ def test_a_component_growing_tenfold_per_step_stops_the_run(loop_fmus, tmp_path)
     f = res.failure
     assert f is not None and f["component"] == "fast" and f["divergence"]["kind"] == "growth"
     x = res["fast.y1"]
-    assert f["time_s"] == pytest.approx(3 * T) and x[3] > 10 * x[2] > 100 * x[1] > 0
+    k = int(np.argmax(x >= 1e-3))  # the first value from which growth counts
+    assert k >= 1 and np.all(x[k + 1:] > 2 * x[k:-1]) and x[-1] > 1e3
+    assert f["time_s"] == pytest.approx((k + 8) * T) and res.steps == k + 9 == len(x)
+    assert f["divergence"]["rows_kept"] == len(x) and f["divergence"]["reached_s"] == pytest.approx(SCAN_ROWS * T)
     assert "--rate fast=25000" in f["message"] and "base rate 2500 Hz" in f["message"]
-    assert 3 < res.steps <= 3 + SCAN_ROWS < 5000, "stopped at the next scan, the rows until then kept"
+    assert f"rows kept end at t = {(k + 8) * T:.6g} s" in f["message"]
 
 
 def test_the_amplifier_diverging_at_the_base_rate_is_named_not_the_plant(amp_fmu_dir, tmp_path):
-    """CoilAmp stepped once per 0.4 ms (|1 - w_c h| = 4): its output overflows, the plant then refuses the
-    non-finite input; failure.json names the amplifier and suggests --rate amp=25000 (exit 1, results kept)."""
+    """CoilAmp stepped once per 0.4 ms (|1 - w_c h| = 4): its output grows fourfold per step and
+    overflows, the plant then refuses the non-finite input; failure.json names the amplifier, at its
+    growth, and suggests --rate amp=25000 (exit 1, the results up to the verdict kept)."""
     import json
 
     from orchestrate.cli import main
@@ -163,8 +168,10 @@ def test_the_amplifier_diverging_at_the_base_rate_is_named_not_the_plant(amp_fmu
     failure = json.loads((out / "failure.json").read_text())
     assert failure["component"] == "amp" and failure["divergence"]["output"] == "y1"
     assert "--rate amp=25000" in failure["message"] and "then plant" in failure["message"]
-    assert 0.1 < failure["time_s"] < 0.3
-    assert (out / "results.csv").read_text().count("\n") > 100
+    d = failure["divergence"]
+    assert d["kind"] == "growth" and failure["time_s"] < 0.01, "found at its growth, long before it overflows"
+    assert 0.1 < d["reached_s"] < 0.3, "the run went on to the plant's refusal, before the first scan"
+    assert (out / "results.csv").read_text().count("\n") == 1 + d["rows_kept"], "the rows end at the verdict"
 
 
 # -- export and libcosim (item 3) ------------------------------------------------------------------------

@@ -6,6 +6,8 @@ A core is a plain Python object with explicit state. It declares
   validation, for the FMU's parameter variables and for the documentation; a bounded family (lower
   bound, upper bound, initial value) is declared with :func:`bounded`, which also brings its check;
 * ``INPUTS`` / ``OUTPUTS``: :class:`Port` specs; the values live as attributes of the same name;
+* ``output_bounds()``: the range each bounded output stays in under the parameters (for a master's
+  divergence check);
 * ``FEEDTHROUGH``: whether the outputs at ``t_k`` depend on the inputs at ``t_k`` (sampled controllers
   and estimators) or only on the state (plant, trajectory);
 * ``STATE``: the attributes that evolve during a run besides the ports, with their kinds
@@ -274,6 +276,13 @@ class Block:
 
     def validate(self, values: dict[str, Any]) -> None:
         """Cross-parameter consistency checks; raise :class:`ParameterError`. Override as needed."""
+
+    def output_bounds(self) -> dict[str, tuple[float, float]]:
+        """``{output: (lo, hi)}``: the closed range each bounded output stays in under this core's
+        parameters (a projected estimate inside its box, a command inside its limit). A master may take a
+        value beyond it as a failure, and a value inside it as proof that the output is not diverging.
+        Outputs not listed have no such bound. Override as needed."""
+        return {}
 
     def initialize(self, t0: float) -> None:  # pragma: no cover - interface
         raise NotImplementedError

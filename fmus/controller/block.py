@@ -108,6 +108,13 @@ class Controller(Block):
                 raise ParameterError("guub_check", "strict", "a law whose GUUB constraints hold; failed: "
                                      + rep.summary_of_failures())
 
+    def output_bounds(self) -> dict[str, tuple[float, float]]:
+        c = self.cfg
+        cfg = c._asdict()
+        law = LAWS[c.law]
+        own = {p.name: cfg[f"{law.NAME}__{p.name}"] for p in law.PARAMS}
+        return {"u": (-c.u_limit, c.u_limit), "stage": (1.0, 2.0), **law.bounds(own)}
+
     def initialize(self, t0: float) -> None:
         c = self.cfg
         cfg = c._asdict()

@@ -189,6 +189,10 @@ class Estimator(Block):
             raise ParameterError("auto_stride", p["auto_stride"],
                                  f"<= auto_settle_window = {p['auto_settle_window']}")
 
+    def output_bounds(self) -> dict[str, tuple[float, float]]:
+        c = self.cfg
+        return {"m_star": (c.m_l, c.m_u), "m_star_valid": (0.0, 1.0)}
+
     def initialize(self, t0: float) -> None:
         c = self.cfg
         cfg = c._asdict()

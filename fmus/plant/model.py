@@ -99,6 +99,10 @@ class LinearMotor(Block):
         if p["friction_model"] == "lugre" and abs(p["z0"]) > zmax:
             raise ParameterError("z0", p["z0"], f"|z0| <= alpha0 + alpha1 = {zmax:g} m (bristle bound, spec §1.6)")
 
+    def output_bounds(self) -> dict[str, tuple[float, float]]:
+        u_max = self.cfg.u_max
+        return {"u_amp": (-u_max, u_max)}
+
     def initialize(self, t0: float) -> None:
         c = self.cfg
         self._rng = random.Random(c.noise_seed)

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from orchestrate.engine.components import Component, FmiLogger, make_component
-from orchestrate.engine.divergence import SCAN_ROWS, DivergenceError, Watch
+from orchestrate.engine.divergence import Divergence, DivergenceError, Watch
 from orchestrate.engine.interrupt import Interrupted, run_scope
 from orchestrate.engine.plan import Plan, build_plan
 from orchestrate.engine.recorder import Recorder
@@ -104,19 +104,19 @@ class Master:
                 _start(plan, comps, live, at, stop)
                 columns = list(plan.columns)
                 cur = _join(plan, comps, at)
-                watch = Watch(plan)
-                recorder = Recorder(cur, plan.n_records + cfg.stop_row, cfg.window_steps, cfg.on_window,
-                                    watch=watch.check, watch_every=SCAN_ROWS, context=watch.context)
+                watch = Watch(plan, cur)
+                recorder = Recorder(cur, plan.n_records + cfg.stop_row, cfg.window_steps, cfg.on_window)
                 stamps = np.empty(plan.n_steps) if cfg.record_step_times else None
                 at.phase = "fmi2DoStep"
-                _loop(plan, comps, cur, recorder, stamps, at, cfg.stop_row, stop)
-                recorder.scan(at.rows)
+                _loop(plan, comps, cur, recorder, watch, stamps, at, cfg.stop_row, stop)
             except (ConfigurationError, SSPError):
                 raise
             except Exception as e:  # noqa: BLE001 - every runtime failure becomes a recorded failure
                 failure = _failure(e, at, comps, logger)
-                if recorder is not None and not isinstance(e, (DivergenceError, Interrupted)):
-                    failure = _diverged_first(watch, recorder, at, cur, failure, logger)
+                if isinstance(e, DivergenceError):
+                    _end_rows_at(watch, e.divergence, at)
+                elif recorder is not None and not isinstance(e, Interrupted):
+                    failure = _diverged_first(watch, at, cur, failure, logger)
             finally:
                 _teardown(live)
             if stop and failure is None:  # a signal during the teardown: the run is whole, but was stopped
@@ -221,15 +221,23 @@ def _failure(e: Exception, at: _Progress, comps: Mapping[str, Component], logger
     return err.as_dict()
 
 
-def _diverged_first(watch: Watch, recorder: Recorder, at: _Progress, cur: ctypes.Array, failure: dict,
-                    logger: FmiLogger) -> dict:
+def _end_rows_at(watch: Watch, d: Divergence, at: _Progress) -> None:
+    """Keep the rows up to the instant of the divergence ``d`` (those after it were recorded before the
+    check saw them: they are the diverged run's)."""
+    at.rows = min(at.rows, watch.rows_through(d))
+    at.steps = min(at.steps, at.rows)
+
+
+def _diverged_first(watch: Watch, at: _Progress, cur: ctypes.Array, failure: dict, logger: FmiLogger) -> dict:
     """``failure``, or — when a component's outputs had diverged by then (a component refusing a non-finite
-    input, say) — the divergence of that component, naming the failure it caused."""
-    d = watch.post_mortem(recorder.held(at.rows), recorder.base, np.frombuffer(cur, dtype=np.float64), at.t)
+    input, say) — the divergence of that component, naming the failure it caused; the rows then end at
+    the instant of the divergence."""
+    d = watch.post_mortem(at.ticks, np.frombuffer(cur, dtype=np.float64), at.t)
     if d is None:
         return failure
     then = f"{failure['component']}: {failure['call']} failed at t = {failure['time_s']:.6g} s"
-    out = watch.failure(d, logger.messages(d.component), then)
+    out = watch.failure(d, logger.messages(d.component), then, reached=failure["time_s"])
+    _end_rows_at(watch, d, at)
     log.error("%s", out["message"])
     return out
 
@@ -261,7 +269,7 @@ def _phases(plan: Plan, comps: Mapping[str, Component]) -> list[tuple[list, list
     return phases
 
 
-def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorder: Recorder,
+def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorder: Recorder, watch: Watch,
           stamps: np.ndarray | None, at: _Progress, stop_row: bool, stop: list[int]) -> None:
     """Grid instants 0 .. n-1 of the plan, then (``stop_row``) the row at the stop time; ``at`` is left at
     the failing instant and component on an exception. A signal recorded in ``stop`` ends the loop before
@@ -274,6 +282,10 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
     publish in topological order (``first``), the other due components gather and set their inputs
     (``second``), the row is recorded, they step (``post``). A component stepping at every grid instant
     reads its outputs right after its step (all of them, single-rate).
+
+    Every grid instant's exchange row, taken where the record takes one, also goes to the divergence
+    check's ring (``watch``), which is scanned when it is full, before a window of the record is handed
+    on, and at the end (:mod:`orchestrate.engine.divergence`).
     """
     t0, h, n, every, jacobi = plan.start_time, plan.step_size, plan.n_steps, plan.record_every, plan.jacobi
     phases = _phases(plan, comps)
@@ -281,6 +293,9 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
     rec = recorder.rows
     record = rec is not None
     base, flush_at = recorder.base, recorder.flush_at
+    ring, ring_base, scan_at = watch.rows, watch.base, watch.scan_at
+    if ring is None:  # nothing to watch: no outputs, no signals
+        scan_at = -1
     clock = time.perf_counter
     ev_iter = iter(plan.events)
     next_ev, ev_values = next(ev_iter, (n, ()))
@@ -311,6 +326,8 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
             if jacobi:
                 if record and k % every == 0:
                     rec[k // every - base] = cur
+                if scan_at >= 0:
+                    ring[k - ring_base] = cur
                 for current, fn in second:
                     fn(t)
             else:
@@ -318,12 +335,20 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
                     fn()
                 if record and k % every == 0:
                     rec[k // every - base] = cur
+                if scan_at >= 0:
+                    ring[k - ring_base] = cur
                 for current, fn in post:
                     fn(t)
             # a row counts once every step of its instant is done: a failing step keeps the rows before it
             rows_done = k // every + 1
             k_done = k + 1
+            if k_done == scan_at:
+                current = None
+                ring_base, scan_at = watch.scan(k_done)
             if rows_done == flush_at:
+                current = None
+                if scan_at >= 0:  # the rows handed on are checked ones
+                    ring_base, scan_at = watch.scan(k_done)
                 base, flush_at = recorder.flush(rows_done)
             if stamps is not None:
                 stamps[k] = clock()
@@ -341,7 +366,12 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
             current = None
             if record:
                 rec[rows_done - base] = cur
+            if scan_at >= 0:
+                ring[n - ring_base] = cur
             rows_done += 1
+        if scan_at >= 0:
+            current = None
+            watch.scan(n + 1 if stop_row else n)
     except BaseException:
         at.component, at.t = current, t
         at.steps = rows_done

@@ -3,15 +3,10 @@
 In memory, every row is kept. Streaming (long runs, soak) keeps one window of rows and hands each full
 window, and at the end the last partial one, to ``on_window(first_row_index, rows)``; the rows passed
 are valid during the call only (the buffer is reused).
-
-``watch(rows, first_row_index)``, when given, sees every ``watch_every`` rows the rows recorded since its
-last call (with ``context`` rows before them, where the buffer still holds them); it may raise to stop
-the run. The loop's one test per step, ``rows_done == flush_at``, covers windows and watches alike.
 """
 from __future__ import annotations
 
 import ctypes
-from collections.abc import Callable
 
 import numpy as np
 
@@ -23,14 +18,10 @@ __all__ = ["Recorder"]
 class Recorder:
     """At most ``n_rows`` copies of the exchange row ``cur``; the loop records row k by ``rows[k - base] = cur``."""
 
-    def __init__(self, cur: ctypes.Array, n_rows: int, window_steps: int = 0, on_window: WindowSink | None = None,
-                 watch: Callable[[np.ndarray, int], None] | None = None, watch_every: int = 1024, context: int = 0):
+    def __init__(self, cur: ctypes.Array, n_rows: int, window_steps: int = 0, on_window: WindowSink | None = None):
         if (window_steps > 0) != (on_window is not None):
             raise ValueError(f"window_steps = {window_steps!r} and on_window go together (streaming)")
         self.window_steps, self.on_window = window_steps, on_window
-        self.watch, self.watch_every, self.context = watch, max(1, watch_every), context
-        #: rows the watch has seen
-        self.watched = 0
         width = len(cur)
         self.data = np.full((window_steps if window_steps > 0 else max(n_rows, 1), width), np.nan)
         #: ``data`` seen as ctypes rows of the same type as ``cur``, so recording a row is one memory copy
@@ -40,30 +31,15 @@ class Recorder:
         #: the number of rows done at which the window is full (never, in memory)
         self.window_end = window_steps if window_steps > 0 else n_rows + 1
         #: the number of rows done at which the loop calls :meth:`flush`
-        self.flush_at = self._next(0)
-
-    def _next(self, rows_done: int) -> int:
-        return min(self.window_end, rows_done + self.watch_every) if self.watch is not None else self.window_end
-
-    def scan(self, rows_done: int) -> None:
-        """Show the watch the rows recorded since its last call."""
-        if self.watch is not None and self.rows is not None and rows_done > self.watched:
-            lo = max(self.base, self.watched - self.context)
-            self.watch(self.data[lo - self.base:rows_done - self.base], lo)
-            self.watched = rows_done
+        self.flush_at = self.window_end
 
     def flush(self, rows_done: int) -> tuple[int, int]:
-        """Watch the new rows, hand a full window on; the new ``(base, flush_at)``."""
-        self.scan(rows_done)
+        """Hand a full window on; the new ``(base, flush_at)``."""
         if self.window_steps > 0 and rows_done == self.window_end:
             self.on_window(self.base, self.data)
             self.base, self.window_end = rows_done, rows_done + self.window_steps
-        self.flush_at = self._next(rows_done)
+        self.flush_at = self.window_end
         return self.base, self.flush_at
-
-    def held(self, rows_done: int) -> np.ndarray:
-        """The rows of the run still in the buffer (all of them, in memory)."""
-        return self.data[:rows_done - self.base]
 
     def finish(self, rows_done: int) -> np.ndarray:
         """The rows kept for the result: all ``rows_done`` in memory; none when streaming, after the last

@@ -55,6 +55,15 @@ class Law:
         """Cross-parameter checks beyond the bounded families (which check themselves); raise
         ParameterError naming ``<law>.<param>``."""
 
+    #: diagnostic output -> (lower, upper) parameter of the box its projection keeps it in
+    BOUNDS: ClassVar[Mapping[str, tuple[str, str]]] = {}
+
+    @classmethod
+    def bounds(cls, params: Mapping[str, Any]) -> dict[str, tuple[float, float]]:
+        """``{output: (lo, hi)}`` of the projected diagnostic outputs under the law's own (unprefixed)
+        parameters (see :meth:`fmus.common.block.Block.output_bounds`)."""
+        return {out: (params[lo], params[hi]) for out, (lo, hi) in cls.BOUNDS.items()}
+
     @classmethod
     def design(cls, params: Mapping[str, Any], common: Mapping[str, Any],
                h: float | None = None) -> DesignReport | None:

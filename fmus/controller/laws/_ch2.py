@@ -78,6 +78,8 @@ class Ch2Law(Law):
     """Common constants of the known-mass laws; subclasses implement ``output`` and ``advance``."""
 
     OUTPUTS = (Z1, Z2) + THETA_HAT[:3]
+    BOUNDS = {"theta_hat_1": ("B_min", "B_max"), "theta_hat_2": ("Fsc_min", "Fsc_max"),
+              "theta_hat_3": ("d0_min", "d0_max")}
     #: the adapted estimates; the constants follow from the parameters
     STATE = {"th1": Real(), "th2": Real(), "th3": Real()}
 

@@ -10,6 +10,9 @@ limit (the input that actually acts). Without it (default) u_c = (m/K_f) u_n wit
 Parameter defaults = §3.4 SARC set = §3.7 DARC set (Gamma = diag(200, 200, 3e4[, 200]), §1.5 box and
 initial values). Diagnostics: theta_hat_1..3 = [B_m, F_scm, d_0m], theta_hat_4 = b_hat (adapt_b) or K_f/m.
 """
+from collections.abc import Mapping
+from typing import Any
+
 from fmus.common.block import Param, bounded
 from fmus.common.state import Real
 from fmus.controller.laws import THETA_HAT
@@ -31,6 +34,12 @@ class Darc(Ch2Law):
     ))
     OUTPUTS = Ch2Law.OUTPUTS + THETA_HAT[3:]
     STATE = {**Ch2Law.STATE, "b": Real()}
+
+    @classmethod
+    def bounds(cls, params: Mapping[str, Any]) -> dict[str, tuple[float, float]]:
+        # theta_hat_4 is the projected b_hat when adapted, else the constant K_f/m
+        extra = {"theta_hat_4": (params["b_min"], params["b_max"])} if params["adapt_b"] else {}
+        return {**super().bounds(params), **extra}
 
     def reset(self) -> None:
         super().reset()

@@ -67,6 +67,8 @@ class LugreArc(Law):
         Port("zf_hat1", "m", "first bristle-state observer (LuGre ARC)"),
         Port("zf_hat2", "m", "second bristle-state observer (LuGre ARC)"),
     )
+    BOUNDS = {"theta_hat_1": ("th1_min", "th1_max"), "theta_hat_2": ("th2_min", "th2_max"),
+              "theta_hat_3": ("th3_min", "th3_max")}
     #: the estimates and the two bristle-state observers
     STATE = {n: Real() for n in ("th1", "th2", "th3", "th4", "zh1", "zh2")}
 
@@ -74,6 +76,13 @@ class LugreArc(Law):
     def design(cls, params: Mapping[str, Any], common: Mapping[str, Any],
                h: float | None = None) -> DesignReport:
         return lugre_report(m_n=common["m"] / common["Kf"], k_s=params["k_s"], h=h)
+
+    @classmethod
+    def bounds(cls, params: Mapping[str, Any]) -> dict[str, tuple[float, float]]:
+        zm = params["z_max"]
+        # theta_hat_4 is the projected d0 with use_d0, else 0
+        extra = {"theta_hat_4": (params["th4_min"], params["th4_max"])} if params["use_d0"] else {}
+        return {**super().bounds(params), "zf_hat1": (-zm, zm), "zf_hat2": (-zm, zm), **extra}
 
     def reset(self) -> None:
         p = self.p

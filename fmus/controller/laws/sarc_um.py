@@ -59,6 +59,8 @@ class SarcUm(Law):
         Param("a_d_max", 12.0, "m/s2", "design-trajectory acceleration limit used in u_abd", min=0.0, max=1e6),
         Param("bounded_sigma2", False, "", "use the bounded sigma2 instead of the unbounded variant"),
     )
+    BOUNDS = {"theta_hat_1": ("B_min", "B_max"), "theta_hat_2": ("Fsc_min", "Fsc_max"),
+              "theta_hat_3": ("d0_min", "d0_max"), "theta_hat_4": ("dl_min", "dl_max")}
     #: besides these, the law sets the controller's own m_used and stage
     OUTPUTS = (Z1, Z2) + THETA_HAT
     #: the stage, m* once switched (the stage-2 gains are designed from it: state_restored), d_l and the
