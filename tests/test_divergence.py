@@ -146,3 +146,18 @@ def test_the_cores_state_the_ranges_their_projections_and_limits_keep():
     e = Estimator().output_bounds()
     assert e["m_star"][0] < e["m_star"][1] and e["m_star_valid"] == (0.0, 1.0)
     assert all(math.isfinite(x) for lo_hi in b.values() for x in lo_hi)
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("name, sets, record_rate", [
+    ("ch2-p2p-sdcarc-tuned", {"plant.m": 3.0, "plant.noise_seed": 5}, None),  # theta_hat_3 adapting from 0
+    ("ch2-p2p-sdcarc-tuned", {"plant.noise_seed": 6}, None),
+    ("ch2-p2p-pid", {}, 1250.0),  # rows spanning two steps each
+    ("ch2-p2p-sdcarc", {}, 1250.0),
+])
+def test_the_runs_that_were_stopped_run_on(fmu_dir, name, sets, record_rate):
+    from orchestrate import api
+
+    res = api.simulate(api.load(name).set_many(sets), stop_time=0.5, backend="core", fmu_dir=fmu_dir,
+                       record_rate=record_rate, plot=False)
+    assert res.failure is None and res.time[-1] == pytest.approx(0.5)

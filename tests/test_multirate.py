@@ -9,6 +9,7 @@ H, ten steps multiply x - u by q = (1 + H A)^10. What each component reads at wh
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import subprocess
 import zipfile
@@ -149,6 +150,12 @@ def test_a_component_growing_geometrically_stops_the_run_at_the_verdict(loop_fmu
     assert f["divergence"]["rows_kept"] == len(x) and f["divergence"]["reached_s"] == pytest.approx(SCAN_ROWS * T)
     assert "--rate fast=25000" in f["message"] and "base rate 2500 Hz" in f["message"]
     assert f"rows kept end at t = {(k + 8) * T:.6g} s" in f["message"]
+    # streamed in windows of 4 rows: the windows handed on end at the verdict too
+    got = []
+    streamed = Master(system, dataclasses.replace(cfg, window_steps=4,
+                                                  on_window=lambda i, rows: got.append((i, rows.copy())))).run()
+    assert streamed.failure["time_s"] == f["time_s"] and [i for i, _ in got] == list(range(0, len(x), 4))
+    assert np.array_equal(np.vstack([r for _, r in got])[:, streamed.columns.index("fast.y1")], x)
 
 
 def test_the_amplifier_diverging_at_the_base_rate_is_named_not_the_plant(amp_fmu_dir, tmp_path):
