@@ -1,9 +1,10 @@
 """The divergence check: a component whose outputs show that its numbers have run away stops the run.
 
-The verdict is taken on every step of every component, whatever rate the rows are recorded at: the
-master copies the exchange row into a ring of ``SCAN_ROWS`` rows at every grid instant (where the
-record takes a row), and scans the ring with numpy each time it is full (nothing else is added to the
-per-step calls). Component ``c`` stepping every ``f`` grid instants publishes one new set of outputs per
+The verdict is taken on every step of every component, whatever rate the rows are recorded at. The
+check reads the exchange row of every grid instant, taken where the record takes its rows: from the
+record itself when it holds a row per grid instant (nothing is added to the per-step calls), else from
+a ring of its own, into which the loop copies the row. Every ``SCAN_ROWS`` instants, and before a
+window of a streamed record is handed on, the new rows are scanned with numpy. Component ``c`` stepping every ``f`` grid instants publishes one new set of outputs per
 step, so its columns are read at the instants ``k`` with ``k mod f = 0``: one value per step of it.
 
 Each output has a *range* and a *scale* (:func:`output_ranges`): the range is the closed interval its
@@ -40,6 +41,7 @@ import numpy as np
 
 from fmus.registry import FMUS, core_class
 from orchestrate.engine.plan import Plan
+from orchestrate.engine.recorder import Recorder
 
 __all__ = ["BOUND_TOL", "Divergence", "DivergenceError", "FLOOR", "GROWTH", "GROWTH_STEPS", "LIMIT", "Range",
            "SCAN_ROWS", "Watch", "output_ranges"]
@@ -145,10 +147,12 @@ class _Group:
 
 
 class Watch:
-    """The divergence check of one run (see the module's docstring). The loop copies the exchange row of
-    grid instant ``k`` into ``rows[k - base]`` and calls :meth:`scan` when ``k + 1 == scan_at``."""
+    """The divergence check of one run (see the module's docstring). ``record``: the run's record, read
+    in place when it holds a row per grid instant. Else the loop copies the exchange row of grid instant
+    ``k`` into ``rows[k - base]``. It calls :meth:`scan` when ``k + 1 == scan_at``."""
 
-    def __init__(self, plan: Plan, cur: ctypes.Array, ranges: Mapping[str, Mapping[str, Range]] | None = None):
+    def __init__(self, plan: Plan, cur: ctypes.Array, ranges: Mapping[str, Mapping[str, Range]] | None = None,
+                 record: Recorder | None = None):
         self.t0, self.h, self.record_every = plan.start_time, plan.step_size, plan.record_every
         self.base_step = plan.step_size * plan.base_every
         self.rates = {n: 1.0 / (plan.step_size * plan.factor(n)) for n in plan.order}
@@ -173,9 +177,14 @@ class Watch:
         #: number of consecutive growing steps that ended there
         self.prev = [np.zeros(len(g.free)) for g in self.groups]
         self.run = [np.zeros(len(g.free), dtype=int) for g in self.groups]
-        self.data = np.zeros((SCAN_ROWS, len(cur)))
-        #: ``data`` as ctypes rows of the type of ``cur``: copying a row in is one memory copy
-        self.rows = (type(cur) * SCAN_ROWS).from_buffer(self.data) if len(cur) else None
+        #: the record read in place, or None
+        self.record = record if record is not None and plan.record_every == 1 else None
+        self.data = np.zeros((SCAN_ROWS if self.record is None else 0, len(cur)))
+        #: the ring as ctypes rows of the type of ``cur`` (copying a row in is one memory copy); None when
+        #: the record is read in place
+        self.rows = (type(cur) * SCAN_ROWS).from_buffer(self.data) if len(cur) and self.record is None else None
+        #: whether there is anything to check (no outputs, no signals: nothing)
+        self.active = len(cur) > 0
         #: the grid instant held in ``data[0]``
         self.base = 0
         #: the number of grid instants done at which the ring is full
@@ -184,11 +193,18 @@ class Watch:
     def scan(self, done: int) -> tuple[int, int]:
         """Check the grid instants ``base`` .. ``done - 1`` of the ring and start it again at ``done``;
         the new ``(base, scan_at)``. Raises :class:`DivergenceError` at the first divergence."""
-        d = self._scan(self.data[:done - self.base], self.base)
+        d = self._scan(self._held(done), self.base)
         if d is not None:
             raise DivergenceError(self.failure(d, [], reached=self.t0 + done * self.h), d)
         self.base, self.scan_at = done, done + SCAN_ROWS
         return self.base, self.scan_at
+
+    def _held(self, done: int) -> np.ndarray:
+        """The rows of the grid instants ``base`` .. ``done - 1``."""
+        if self.record is None:
+            return self.data[:max(done - self.base, 0)]
+        r = self.record
+        return r.data[self.base - r.base:max(done - r.base, self.base - r.base)]
 
     def _scan(self, block: np.ndarray, first: int, carry: bool = True) -> Divergence | None:
         """The earliest divergence in ``block`` (grid instants ``first``, ``first + 1``, ...), or None;
@@ -281,7 +297,7 @@ class Watch:
     def post_mortem(self, done: int, cur: np.ndarray, t: float) -> Divergence | None:
         """The earliest divergence in the ring up to grid instant ``done`` (excluded) and then in ``cur``,
         the exchange row at ``t``, the failing instant; None if there is none."""
-        d = self._scan(self.data[:max(done - self.base, 0)], self.base)
+        d = self._scan(self._held(done), self.base)
         if d is not None:
             return d
         for g in self.groups:

@@ -104,8 +104,8 @@ class Master:
                 _start(plan, comps, live, at, stop)
                 columns = list(plan.columns)
                 cur = _join(plan, comps, at)
-                watch = Watch(plan, cur)
                 recorder = Recorder(cur, plan.n_records + cfg.stop_row, cfg.window_steps, cfg.on_window)
+                watch = Watch(plan, cur, record=recorder)
                 stamps = np.empty(plan.n_steps) if cfg.record_step_times else None
                 at.phase = "fmi2DoStep"
                 _loop(plan, comps, cur, recorder, watch, stamps, at, cfg.stop_row, stop)
@@ -283,9 +283,10 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
     (``second``), the row is recorded, they step (``post``). A component stepping at every grid instant
     reads its outputs right after its step (all of them, single-rate).
 
-    Every grid instant's exchange row, taken where the record takes one, also goes to the divergence
-    check's ring (``watch``), which is scanned when it is full, before a window of the record is handed
-    on, and at the end (:mod:`orchestrate.engine.divergence`).
+    The divergence check (``watch``) reads every grid instant's exchange row, taken where the record takes
+    one: in the record itself, or (rows at another rate than the grid's) in its own ring, copied there;
+    it scans them every ``SCAN_ROWS`` instants, before a window of the record is handed on, and at the
+    end (:mod:`orchestrate.engine.divergence`).
     """
     t0, h, n, every, jacobi = plan.start_time, plan.step_size, plan.n_steps, plan.record_every, plan.jacobi
     phases = _phases(plan, comps)
@@ -293,8 +294,10 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
     rec = recorder.rows
     record = rec is not None
     base, flush_at = recorder.base, recorder.flush_at
+    # the check's own ring, when it does not read the record in place (rows at another rate than the grid's)
     ring, ring_base, scan_at = watch.rows, watch.base, watch.scan_at
-    if ring is None:  # nothing to watch: no outputs, no signals
+    copy = ring is not None
+    if not watch.active:  # no outputs, no signals: nothing to check
         scan_at = -1
     clock = time.perf_counter
     ev_iter = iter(plan.events)
@@ -326,7 +329,7 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
             if jacobi:
                 if record and k % every == 0:
                     rec[k // every - base] = cur
-                if scan_at >= 0:
+                if copy:
                     ring[k - ring_base] = cur
                 for current, fn in second:
                     fn(t)
@@ -335,7 +338,7 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
                     fn()
                 if record and k % every == 0:
                     rec[k // every - base] = cur
-                if scan_at >= 0:
+                if copy:
                     ring[k - ring_base] = cur
                 for current, fn in post:
                     fn(t)
@@ -366,7 +369,7 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
             current = None
             if record:
                 rec[rows_done - base] = cur
-            if scan_at >= 0:
+            if copy:
                 ring[n - ring_base] = cur
             rows_done += 1
         if scan_at >= 0:
