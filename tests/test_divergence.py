@@ -161,3 +161,27 @@ def test_the_runs_that_were_stopped_run_on(fmu_dir, name, sets, record_rate):
     res = api.simulate(api.load(name).set_many(sets), stop_time=0.5, backend="core", fmu_dir=fmu_dir,
                        record_rate=record_rate, plot=False)
     assert res.failure is None and res.time[-1] == pytest.approx(0.5)
+
+
+def test_the_ranges_come_from_the_model_description_and_our_cores():
+    from types import SimpleNamespace as V
+
+    from orchestrate.engine.components import Interface
+    from orchestrate.engine.divergence import output_ranges
+
+    def iface(model, variables):
+        return Interface(path=None, model_name=model, guid="", model_identifier=model, variables=variables,
+                         inputs=(), outputs=tuple(variables), input_deps=frozenset())
+
+    third = iface("Amp", {"y": V(min="-1", max="1", nominal=None), "z": V(min=None, max=None, nominal="50"),
+                          "w": V(min=None, max=None, nominal=None), "bad": V(min="abc", max="-3", nominal="nan")})
+    plant = iface("Plant", {o.name: V(min=None, max=None, nominal=None) for o in LinearMotor.OUTPUTS})
+    bindings = {"amp": Binding((), tuple(third.outputs), 0, ()), "plant": Binding((), plant.outputs, 4, ())}
+    plan = Plan(components={"amp": third, "plant": plant}, parameters={"amp": {}, "plant": {"u_max": 6.0}},
+                feedthrough=(), others=("amp", "plant"), columns=(), bindings=bindings, events=(), start_time=0.0,
+                step_size=H, n_steps=1, jacobi=False)
+    r = output_ranges(plan)
+    assert r["amp"]["y"] == Range(-1.0, 1.0, 1.0, "declared")
+    assert r["amp"]["z"] == Range(scale=50.0) and r["amp"]["w"] == Range()
+    assert r["amp"]["bad"] == Range(-math.inf, -3.0, 3.0, "declared"), "an unreadable bound is no bound"
+    assert r["plant"]["u_amp"] == Range(-6.0, 6.0, 6.0, "model") and r["plant"]["x"] == Range()

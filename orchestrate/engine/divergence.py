@@ -33,12 +33,14 @@ are not checked (a non-finite value there is how a fault is injected on purpose)
 from __future__ import annotations
 
 import ctypes
+import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
+from fmus.common.block import ParameterError
 from fmus.registry import FMUS, core_class
 from orchestrate.engine.plan import Plan
 from orchestrate.engine.recorder import Recorder
@@ -52,6 +54,8 @@ FLOOR = 1e-3
 LIMIT = 1e3
 BOUND_TOL = 1e-9
 SCAN_ROWS = 1024
+
+log = logging.getLogger("orchestrate")
 
 
 @dataclass(frozen=True)
@@ -71,11 +75,27 @@ class Range:
 
 
 def _attr(v, name: str) -> float | None:
-    """The variable's ``name`` attribute (min, max, nominal), its own or its declared type's, as a float."""
+    """The variable's ``name`` attribute (min, max, nominal), its own or its declared type's, as a finite
+    float; None when absent or not a finite number (``fmpy validate`` reports such a model description)."""
     x = getattr(v, name, None)
     if x is None and getattr(v, "declaredType", None) is not None:
         x = getattr(v.declaredType, name, None)
-    return None if x is None else float(x)
+    try:
+        x = None if x is None else float(x)
+    except (TypeError, ValueError):
+        x = None
+    return x if x is not None and math.isfinite(x) else None
+
+
+def _model_bounds(name: str, model: str, params: Mapping[str, object]) -> dict[str, tuple[float, float]]:
+    """The bounds the core of our FMU ``model`` states for its outputs under ``params``; none (logged) if
+    the core does not take these parameters (an FMU built from other sources than the running code)."""
+    try:
+        return core_class(model)(**params).output_bounds()
+    except ParameterError as e:
+        log.warning("%s: the divergence check uses only the declared ranges of its outputs (its core refuses "
+                    "the parameters: %s)", name, e)
+        return {}
 
 
 def output_ranges(plan: Plan) -> dict[str, dict[str, Range]]:
@@ -84,15 +104,16 @@ def output_ranges(plan: Plan) -> dict[str, dict[str, Range]]:
     out: dict[str, dict[str, Range]] = {}
     for name, b in plan.bindings.items():
         interface = plan.components[name]
-        model = {}
-        if interface.model_name in FMUS:
-            model = core_class(interface.model_name)(**plan.parameters[name]).output_bounds()
+        model = _model_bounds(name, interface.model_name, plan.parameters[name]) \
+            if interface.model_name in FMUS else {}
         ranges = {}
         for o in b.outputs:
             v = interface.var(o)
             lo, hi, nominal = (_attr(v, a) if v is not None else None for a in ("min", "max", "nominal"))
             lo = -math.inf if lo is None else lo
             hi = math.inf if hi is None else hi
+            if lo > hi:  # not a range: ignored (fmpy validate reports it)
+                lo, hi = -math.inf, math.inf
             source = "declared" if math.isfinite(lo) or math.isfinite(hi) else ""
             if o in model:
                 mlo, mhi = model[o]
