@@ -12,7 +12,8 @@ from fmus.controller.block import Controller
 from fmus.estimator.block import Estimator
 from fmus.plant.model import LinearMotor
 from orchestrate.engine.components import Binding
-from orchestrate.engine.divergence import FLOOR, GROWTH_STEPS, LIMIT, SCAN_ROWS, DivergenceError, Range, Watch
+from orchestrate.engine.divergence import (FLOOR, GROWTH_STEPS, LIMIT, SCAN_ROWS, Divergence, DivergenceError, Range,
+                                          Watch)
 from orchestrate.engine.plan import Plan
 
 H = 1.0 / 2500.0
@@ -131,7 +132,7 @@ def test_a_slower_component_is_judged_on_its_own_steps():
 
 def test_the_rows_kept_end_at_the_verdict_whatever_the_record_rate():
     w, _ = _watch({"c": ("y",)}, record_every=10)
-    d = type("D", (), {"tick": 57})()
+    d = Divergence("c", "y", 57, 57 * H, "growth", 2e3, Range())
     assert w.rows_through(d) == 6, "rows 0..5 (instants 0..50) lie at or before instant 57"
 
 

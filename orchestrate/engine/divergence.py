@@ -54,6 +54,8 @@ FLOOR = 1e-3
 LIMIT = 1e3
 BOUND_TOL = 1e-9
 SCAN_ROWS = 1024
+#: the growth of a whole run
+RUN_GROWTH = GROWTH ** GROWTH_STEPS
 
 log = logging.getLogger("orchestrate")
 
@@ -252,21 +254,26 @@ class Watch:
                     best = self._earlier(best, g, i, j, phase, first, "beyond its range", x[i, j])
                 if not len(g.free):
                     continue
-                peak = np.fmax(np.abs(top[g.free]), np.abs(bottom[g.free]))
-                if (peak > g.limit).any():  # a growth verdict is possible: every step of the block
-                    mag = np.abs(x[:, g.free])
-                    run = _runs(mag, self.prev[gi], self.run[gi], g.floor)
-                    hit = (run >= GROWTH_STEPS) & (mag > g.limit)
+                hi_f, lo_f = top[g.free], bottom[g.free]
+                peak = np.fmax(np.abs(hi_f), np.abs(lo_f))
+                # a run of the block's own ends beyond the limit, GROWTH ** GROWTH_STEPS times the smallest
+                # magnitude in the block (0 when the output changes sign); or continues a run of the last one
+                least = np.where(hi_f * lo_f > 0.0, np.fmin(np.abs(hi_f), np.abs(lo_f)), 0.0)
+                over = np.flatnonzero((peak > g.limit) & ((peak > RUN_GROWTH * least) | (self.run[gi] > 0)))
+                if len(over):  # a growth verdict is possible in these columns: every step of the block
+                    mag = np.abs(x[:, g.free[over]])
+                    run = _runs(mag, self.prev[gi][over], self.run[gi][over], g.floor[over])
+                    hit = (run >= GROWTH_STEPS) & (mag > g.limit[over])
                     if hit.any():
-                        i, jf = np.argwhere(hit)[0]
-                        best = self._earlier(best, g, i, g.free[jf], phase, first, "growth", x[i, g.free[jf]])
-                elif carry:  # no verdict here: the runs at the end, from the last steps only
+                        i, jo = np.argwhere(hit)[0]
+                        j = g.free[over[jo]]
+                        best = self._earlier(best, g, i, j, phase, first, "growth", x[i, j])
+                if carry:  # the runs at the block's end (capped), from its last steps only
                     tail = len(x) > GROWTH_STEPS
                     mag = np.abs(x[-GROWTH_STEPS - 1:, g.free])
                     before = mag[0] if tail else self.prev[gi]
                     mag = mag[1:] if tail else mag
                     run = _runs(mag, before, np.zeros_like(self.run[gi]) if tail else self.run[gi], g.floor)
-                if carry:
                     self.run[gi] = np.minimum(run[-1], GROWTH_STEPS)
                     self.prev[gi] = mag[-1]
         return best
