@@ -186,3 +186,8 @@ def test_the_ranges_come_from_the_model_description_and_our_cores():
     assert r["amp"]["z"] == Range(scale=50.0) and r["amp"]["w"] == Range()
     assert r["amp"]["bad"] == Range(-math.inf, -3.0, 3.0, "declared"), "an unreadable bound is no bound"
     assert r["plant"]["u_amp"] == Range(-6.0, 6.0, 6.0, "model") and r["plant"]["x"] == Range()
+
+
+def test_a_one_sided_range_is_a_bound_on_that_side():
+    assert _one(np.r_[np.ones(10), -0.5], Range(0.0, math.inf, 1.0, "declared")) == 10
+    assert _one(np.r_[np.ones(10), 1e30 * np.ones(3)], Range(0.0, math.inf, 1.0, "declared")) is None

@@ -2,10 +2,11 @@
 
 The verdict is taken on every step of every component, whatever rate the rows are recorded at. The
 check reads the exchange row of every grid instant, taken where the record takes its rows: from the
-record itself when it holds a row per grid instant (nothing is added to the per-step calls), else from
-a ring of its own, into which the loop copies the row. Every ``SCAN_ROWS`` instants, and before a
-window of a streamed record is handed on, the new rows are scanned with numpy. Component ``c`` stepping every ``f`` grid instants publishes one new set of outputs per
-step, so its columns are read at the instants ``k`` with ``k mod f = 0``: one value per step of it.
+record itself when it holds a row per grid instant (the loop gains one comparison per step), else from
+a ring of its own, into which the loop copies the row. Every ``SCAN_ROWS`` instants, before a window of
+a streamed record is handed on, and at the end, the new rows are scanned with numpy. A component
+stepping every ``f`` grid instants publishes one new set of outputs per step, so its columns are read
+at the instants ``k`` with ``k mod f = 0``: one value per step of it.
 
 Each output has a *range* and a *scale* (:func:`output_ranges`): the range is the closed interval its
 model says it stays in — the ``min``/``max`` its modelDescription declares, and for this project's FMUs
@@ -26,7 +27,7 @@ larger. An output *diverges* at a step of its component when its value there is
 
 Any of the three stops the run (``DivergenceError``); the rows kept end at the grid instant of the
 verdict (rows recorded past it, before the scan saw it, are dropped: they are the diverged run's). After
-any other failure the master scans the ring up to the failing instant and the exchange row there, so
+any other failure the master scans the rows up to the failing instant and the exchange row there, so
 that a component refusing a non-finite input names the component that produced it. Scheduled signals
 are not checked (a non-finite value there is how a fault is injected on purpose).
 """
@@ -187,7 +188,7 @@ class Watch:
         self.groups = []
         for f, cols in sorted(by_factor.items()):
             rs = [r for _, _, _, r in cols]
-            tol = np.array([BOUND_TOL * max(r.hi - r.lo, r.scale) if r.source else 0.0 for r in rs])
+            tol = np.array([BOUND_TOL * (r.hi - r.lo if r.bounded else r.scale) if r.source else 0.0 for r in rs])
             free = np.array([i for i, r in enumerate(rs) if not r.bounded], dtype=int)
             scale = np.array([r.scale for r in rs])[free]
             idx = np.array([c for c, _, _, _ in cols])
