@@ -20,7 +20,7 @@ import pytest
 
 from orchestrate import ssp
 from orchestrate.engine import ConfigurationError, Master, RunConfig, Signal
-from orchestrate.engine.divergence import SCAN_ROWS
+from orchestrate.engine.divergence import FIRST_SCAN
 
 pytestmark = pytest.mark.fmu
 
@@ -147,7 +147,7 @@ def test_a_component_growing_geometrically_stops_the_run_at_the_verdict(loop_fmu
     k = int(np.argmax(x >= 1e-3))  # the first value from which growth counts
     assert k >= 1 and np.all(x[k + 1:] > 2 * x[k:-1]) and x[-1] > 1e3
     assert f["time_s"] == pytest.approx((k + 8) * T) and res.steps == k + 9 == len(x)
-    assert f["divergence"]["rows_kept"] == len(x) and f["divergence"]["reached_s"] == pytest.approx(SCAN_ROWS * T)
+    assert f["divergence"]["rows_kept"] == len(x) and f["divergence"]["reached_s"] == pytest.approx(FIRST_SCAN * T)
     assert "--rate fast=25000" in f["message"] and "base rate 2500 Hz" in f["message"]
     assert f"rows kept end at t = {(k + 8) * T:.6g} s" in f["message"]
     # streamed in windows of 4 rows: the windows handed on end at the verdict too
@@ -156,6 +156,25 @@ def test_a_component_growing_geometrically_stops_the_run_at_the_verdict(loop_fmu
                                                   on_window=lambda i, rows: got.append((i, rows.copy())))).run()
     assert streamed.failure["time_s"] == f["time_s"] and [i for i, _ in got] == list(range(0, len(x), 4))
     assert np.array_equal(np.vstack([r for _, r in got])[:, streamed.columns.index("fast.y1")], x)
+
+
+def test_a_component_fed_an_overflow_before_the_first_scan_blames_its_producer(loop_fmus, amp_fmu_dir, tmp_path):
+    """x' = 1e200 x + u overflows in its third step; the plant refuses the non-finite input at once, long
+    before the first scan: the check of the rows so far names the producer, then the plant's refusal."""
+    subprocess.run([str(QFMU / "qfmu"), "ss", "-A", "[[1e200]]", "-B", "[[1.0]]", "-C", "[[1.0]]", "-D", "[[0.0]]",
+                    "-o", "Overflow.fmu"], check=True, capture_output=True, text=True, cwd=tmp_path)
+    system = ssp.SystemStructure("two", [ssp.Component("fast", str(tmp_path / "Overflow.fmu")),
+                                         ssp.Component("plant", str(amp_fmu_dir / "Plant.fmu"))],
+                                 [ssp.Connection("fast", "y1", "plant", "u")])
+    cfg = RunConfig(stop_time=1.0, step_size=T, signals=(Signal("fast.u1", (0.0,), (1.0,)),))
+    res = Master(system, cfg).run()
+    f = res.failure
+    assert f["component"] == "fast" and f["divergence"]["kind"] == "non-finite"
+    assert "(then plant: fmi2DoStep failed at t = " in f["message"]
+    assert f["time_s"] < FIRST_SCAN * T and f["divergence"]["reached_s"] >= f["time_s"]
+    # the row of the failing instant is not kept (its steps were not all done): the rows end before it
+    assert len(res.time) == f["divergence"]["rows_kept"] and res.time[-1] == f["divergence"]["last_row_s"]
+    assert res.time[-1] <= f["time_s"]
 
 
 def test_the_amplifier_diverging_at_the_base_rate_is_named_not_the_plant(amp_fmu_dir, tmp_path):
@@ -174,10 +193,11 @@ def test_the_amplifier_diverging_at_the_base_rate_is_named_not_the_plant(amp_fmu
     assert main(["run", str(toml), "--stop-time", "1", "--out", str(out), "--fmu-dir", str(amp_fmu_dir)]) == 1
     failure = json.loads((out / "failure.json").read_text())
     assert failure["component"] == "amp" and failure["divergence"]["output"] == "y1"
-    assert "--rate amp=25000" in failure["message"] and "then plant" in failure["message"]
+    assert "--rate amp=25000" in failure["message"]
     d = failure["divergence"]
     assert d["kind"] == "growth" and failure["time_s"] < 0.01, "found at its growth, long before it overflows"
-    assert 0.1 < d["reached_s"] < 0.3, "the run went on to the plant's refusal, before the first scan"
+    assert d["reached_s"] < 0.1, "stopped at an early scan, long before the plant would refuse the overflow"
+    assert "then plant" not in failure["message"]
     assert (out / "results.csv").read_text().count("\n") == 1 + d["rows_kept"], "the rows end at the verdict"
 
 

@@ -3,8 +3,10 @@
 The verdict is taken on every step of every component, whatever rate the rows are recorded at. The
 check reads the exchange row of every grid instant, taken where the record takes its rows: from the
 record itself when it holds a row per grid instant (the loop gains one comparison per step), else from
-a ring of its own, into which the loop copies the row. Every ``SCAN_ROWS`` instants, before a window of
-a streamed record is handed on, and at the end, the new rows are scanned with numpy. A component
+a ring of its own, into which the loop copies the row. The new rows are scanned with numpy after
+``FIRST_SCAN`` instants, then after twice as many as were done, up to every ``SCAN_ROWS`` instants (a
+component stepped at a rate it cannot take usually diverges at once: it is stopped early), before a
+window of a streamed record is handed on, and at the end. A component
 stepping every ``f`` grid instants publishes one new set of outputs per step, so its columns are read
 at the instants ``k`` with ``k mod f = 0``: one value per step of it.
 
@@ -47,7 +49,7 @@ from orchestrate.engine.plan import Plan
 from orchestrate.engine.recorder import Recorder
 
 __all__ = ["BOUND_TOL", "Divergence", "DivergenceError", "FLOOR", "GROWTH", "GROWTH_STEPS", "LIMIT", "Range",
-           "SCAN_ROWS", "Watch", "output_ranges"]
+           "FIRST_SCAN", "SCAN_ROWS", "Watch", "output_ranges"]
 
 GROWTH = 2.0
 GROWTH_STEPS = 8
@@ -55,6 +57,7 @@ FLOOR = 1e-3
 LIMIT = 1e3
 BOUND_TOL = 1e-9
 SCAN_ROWS = 1024
+FIRST_SCAN = 64
 #: the growth of a whole run
 RUN_GROWTH = GROWTH ** GROWTH_STEPS
 
@@ -211,8 +214,8 @@ class Watch:
         self.active = len(cur) > 0
         #: the grid instant held in ``data[0]``
         self.base = 0
-        #: the number of grid instants done at which the ring is full
-        self.scan_at = SCAN_ROWS
+        #: the number of grid instants done at which the loop calls :meth:`scan`
+        self.scan_at = FIRST_SCAN
 
     def scan(self, done: int) -> tuple[int, int]:
         """Check the grid instants ``base`` .. ``done - 1`` of the ring and start it again at ``done``;
@@ -220,7 +223,7 @@ class Watch:
         d = self._scan(self._held(done), self.base)
         if d is not None:
             raise DivergenceError(self.failure(d, [], reached=self.t0 + done * self.h), d)
-        self.base, self.scan_at = done, done + SCAN_ROWS
+        self.base, self.scan_at = done, done + min(SCAN_ROWS, max(FIRST_SCAN, done))
         return self.base, self.scan_at
 
     def _held(self, done: int) -> np.ndarray:
@@ -291,9 +294,10 @@ class Watch:
         return d.tick // self.record_every + 1
 
     def failure(self, d: Divergence, log_messages: list[str], then: str | None = None,
-                reached: float | None = None) -> dict:
+                reached: float | None = None, rows_done: int | None = None) -> dict:
         """What ``failure.json`` holds for ``d``; ``then``: the failure it caused, when one did;
-        ``reached``: the time the run had reached when the verdict was taken."""
+        ``reached``: the time the run had reached when the verdict was taken; ``rows_done``: the rows
+        recorded by then, when fewer than those up to the verdict (a step failing at its instant)."""
         r = d.range
         if d.kind == "non-finite":
             what = f"output '{d.output}' became non-finite ({d.value})"
@@ -310,7 +314,7 @@ class Watch:
                     f"can diverge; step it at a finer rate, e.g. --rate {d.component}={10 * base:g}")
         else:
             hint = f"it steps at {rate:g} Hz; a finer rate may help, e.g. --rate {d.component}={10 * rate:g}"
-        rows = self.rows_through(d)
+        rows = self.rows_through(d) if rows_done is None else min(self.rows_through(d), rows_done)
         last_row = self.t0 + (rows - 1) * self.record_every * self.h
         message = (f"{d.component}: diverged at t = {d.time:.6g} s: {what}; the run is stopped, the rows kept end "
                    f"at t = {last_row:.6g} s; {hint}" + (f" (then {then})" if then else ""))

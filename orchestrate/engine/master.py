@@ -236,7 +236,7 @@ def _diverged_first(watch: Watch, at: _Progress, cur: ctypes.Array, failure: dic
     if d is None:
         return failure
     then = f"{failure['component']}: {failure['call']} failed at t = {failure['time_s']:.6g} s"
-    out = watch.failure(d, logger.messages(d.component), then, reached=failure["time_s"])
+    out = watch.failure(d, logger.messages(d.component), then, reached=failure["time_s"], rows_done=at.rows)
     _end_rows_at(watch, d, at)
     log.error("%s", out["message"])
     return out
