@@ -51,6 +51,8 @@ KERNEL_SUFFIX = ".abi3.so"
 CYTHON_SHIM = "cython_shim.py"
 #: pythonfmu's binaries of other platforms are left out: only linux64 is built and tested here
 SHIPPED_PLATFORMS = ("linux64",)
+#: the module of the package the native launcher imports to make the slave (fmus.fmi.launch)
+LAUNCH_MODULE = "fmi/launch.py"
 
 log = logging.getLogger(__name__)
 
@@ -64,7 +66,7 @@ class FmuBuildError(RuntimeError):
 
 
 def _installed_pythonfmu() -> None:
-    """Refuse to build with a pythonfmu that is not the installed one. pythonfmu's binary puts an FMU's
+    """Refuse to build with a pythonfmu that is not the installed one. The launcher puts an FMU's
     resources/ on sys.path when it instantiates, and every FMU ships a trimmed pythonfmu without the
     builder's binaries: once an FMU ran in this process, ``import pythonfmu`` may be that copy, and
     FmuBuilder would write FMUs without binaries/."""
@@ -226,7 +228,8 @@ def runtime_files(folder: Path, name: str) -> set[str]:
     compiles it again under the FMU's package name).
     """
     found = _probe(folder, script_module(name), name, SHIPPED_PACKAGES)
-    files = {f for f in found["files"].values() if not f.endswith((".pyc", ".so"))}
+    # the launcher makes the slave through the launch module, which the slave itself does not import
+    files = {f for f in found["files"].values() if not f.endswith((".pyc", ".so"))} | {f"fmus/{LAUNCH_MODULE}"}
     kernels = {"fmus." + rel[:-3].replace("/", "."): rel for rel in fmus.KERNELS}
     for module, rel in kernels.items():
         if module in found["files"]:
@@ -309,17 +312,16 @@ def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Pat
     except KernelBuildError as exc:
         log.warning("the core backend's kernels stay interpreted: %s", exc)
     launcher_dir = tempfile.TemporaryDirectory(prefix="sarc_launcher_")
-    try:  # non-Python hosts need the launcher; without it the FMUs still work under fmpy
+    try:  # the FMUs' one native binary, in every host
         native = launcher.compile_launcher(Path(launcher_dir.name) / "launcher.so")
     except launcher.LauncherUnavailable as exc:
-        log.warning("FMUs will load in Python hosts only: %s", exc)
-        native = None
+        launcher_dir.cleanup()
+        raise FmuBuildError(str(exc)) from exc
     bundled = None
-    if native is not None:
-        try:  # hosts without Python run the FMU on the runtime it carries
-            bundled = runtime.assemble(Path(launcher_dir.name) / runtime.RUNTIME_DIR)
-        except runtime.RuntimeUnavailable as exc:
-            log.warning("FMUs will need this machine's Python in non-Python hosts: %s", exc)
+    try:  # hosts without Python run the FMU on the runtime it carries
+        bundled = runtime.assemble(Path(launcher_dir.name) / runtime.RUNTIME_DIR)
+    except runtime.RuntimeUnavailable as exc:
+        log.warning("FMUs will run only in Python hosts or with SARC_FMU_LIBPYTHON set: %s", exc)
     built = []
     for name in names:
         with tempfile.TemporaryDirectory(prefix="sarc_build_") as tmp:
@@ -334,14 +336,13 @@ def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Pat
                     script, dest=dest / f"{name}.fmu", project_files=[stage / package],
                     canGetAndSetFMUstate=True, canSerializeFMUstate=True,
                     canHandleVariableCommunicationStepSize=FMUS[name].core_class().VARIABLE_STEP,
-                    # with its runtime the FMU runs anywhere on its own; without, a C host needs this
-                    # machine's Python installation: an external tool in FMI's sense
+                    # with its runtime the FMU runs anywhere on its own; without, a C host needs a
+                    # Python installation (SARC_FMU_LIBPYTHON): an external tool in FMI's sense
                     needsExecutionTool=bundled is None))
             finally:
                 sys.path.remove(str(stage))
         _repack(out, package, keep)
-        if native is not None:
-            launcher.add_launcher(out, native, bundled)
+        launcher.add_launcher(out, native, f"{package}.{LAUNCH_MODULE[:-3].replace('/', '.')}", bundled)
         out.chmod(FMU_MODE)
         log.info("built %s", out)
         built.append(out)

@@ -56,7 +56,7 @@ def test_an_fmu_ships_only_its_own_runtime(fmu_dir, name):
 @pytest.mark.parametrize("name", list(FMUS))
 def test_only_the_linux64_binaries_are_shipped(fmu_dir, name):
     binaries = [n for n in _names(fmu_dir, name) if n.startswith("binaries/") and "/python/" not in n]
-    assert sorted(binaries) == [f"binaries/linux64/{name}.so", f"binaries/linux64/{name}_pythonfmu.so"]
+    assert binaries == [f"binaries/linux64/{name}.so"]  # the launcher: pythonfmu's C++ binary is left out
 
 
 @pytest.mark.parametrize("name", list(FMUS))
@@ -191,7 +191,7 @@ def test_the_shipped_binaries_need_no_newer_glibc_than_the_stated_floor(fmu_dir,
 
 def test_build_refuses_the_pythonfmu_copy_an_fmu_put_on_sys_path(tmp_path, fmu_dir):
     """Once an FMU ran in a process, `import pythonfmu` can be the FMU's trimmed copy (pythonfmu puts the
-    FMU's resources/ on sys.path): building with it wrote FMUs without binaries/. The build refuses, saying
+    FMU's resources/ on sys.path, as the launcher does): building with it wrote FMUs without binaries/. The build refuses, saying
     why; build_isolated() builds in a fresh process and gives complete FMUs whatever this one loaded."""
     script = f"""
 import sys
@@ -210,4 +210,4 @@ print("BINARIES", sorted(n for n in zipfile.ZipFile(path).namelist() if n.starts
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     assert "REFUSED pythonfmu is imported from" in done.stdout and "an FMU's copy" in done.stdout, done.stdout
-    assert "BINARIES ['binaries/linux64/Signal.so', 'binaries/linux64/Signal_pythonfmu.so']" in done.stdout, done.stdout
+    assert "BINARIES ['binaries/linux64/Signal.so']" in done.stdout, done.stdout

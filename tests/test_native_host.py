@@ -3,12 +3,12 @@
 ``tests/native/host.c`` is compiled here with the system C compiler; it dlopen()s each FMU binary
 ``RTLD_LOCAL`` like FMI Library based tools and libcosim, and is run with an empty environment, so
 nothing (PATH, PYTHONHOME, a virtualenv) helps Python start. The same fixed-step program is run in
-process through fmpy, against both the launcher and the bare pythonfmu binary, and must give the same
-numbers bit for bit; the closed loop must also equal the in-process core oracle of ``conftest``.
+process through fmpy and must give the same numbers bit for bit; the closed loop must also equal the in-process core oracle of ``conftest``.
 """
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -29,12 +29,6 @@ HOST_SRC = Path(__file__).resolve().parent / "native" / "host.c"
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory):
     """Built FMUs, unzipped: name -> (directory, model description)."""
-    if shutil.which("gcc") is None:
-        pytest.skip("no gcc: the launcher cannot be compiled")
-    try:
-        launcher.python_runtime()
-    except launcher.LauncherUnavailable as exc:
-        pytest.skip(str(exc))
     dest = tmp_path_factory.mktemp("fmus")
     out = {}
     for fmu in build.build_isolated(dest):
@@ -165,15 +159,17 @@ class Program:
         return np.array(rows)
 
 
-def test_launcher_replaces_the_pythonfmu_binary(fmus):
+def test_the_launcher_is_the_only_native_binary(fmus):
     for name, (d, md) in fmus.items():
         lib = d / "binaries" / "linux64"
         mid = md.coSimulation.modelIdentifier
-        assert (lib / f"{mid}{launcher.INNER_SUFFIX}").is_file(), name
-        # the launcher carries no Python dependency of its own: loadable by any host
+        assert sorted(p.name for p in lib.glob("*.so")) == [f"{mid}.so"], name
+        # the launcher carries no Python dependency of its own (loadable by any host) and no C++ runtime
         nm = subprocess.run(["nm", "-D", "--undefined-only", str(lib / f"{mid}.so")],
                             capture_output=True, text=True, check=True).stdout
-        assert " Py" not in nm and "_Py" not in nm, nm
+        assert " Py" not in nm and "_Py" not in nm and "GLIBCXX" not in nm and "CXXABI" not in nm, nm
+        versions = {tuple(map(int, v.split("."))) for v in re.findall(r"@GLIBC_([0-9.]+)", nm)}
+        assert max(versions) <= tuple(map(int, launcher.GLIBC_FLOOR.split("."))), sorted(versions)
 
 
 def test_plant_open_loop_in_native_host(fmus, host):
@@ -189,10 +185,7 @@ def test_plant_open_loop_in_native_host(fmus, host):
     assert v[-1] > 0 and x[-1] > 1e-5, "1 V must drive the stage forward"
     assert np.all(np.diff(x[n // 10:]) > 0), "position must increase once moving"
     assert np.max(np.abs(x_meas - x)) <= 1e-6, "encoder quantization is 1 µm"
-    via_launcher = prog.run_fmpy(H, n)
-    via_pythonfmu = prog.run_fmpy(H, n, binary="{id}" + launcher.INNER_SUFFIX[:-3])
-    np.testing.assert_array_equal(native_rows, via_launcher)
-    np.testing.assert_array_equal(via_launcher, via_pythonfmu)
+    np.testing.assert_array_equal(native_rows, prog.run_fmpy(H, n))
 
 
 def test_closed_loop_of_three_fmus_in_native_host(fmus, host, core_loop):
@@ -215,7 +208,7 @@ def test_closed_loop_of_three_fmus_in_native_host(fmus, host, core_loop):
 
 
 def test_fmu_instantiated_repeatedly_in_one_process(fmus):
-    """pythonfmu 0.7.0 frees the script module's dict on instantiation; the adapter compensates."""
+    """Instances of one FMU side by side in one process share the script module and give the same numbers."""
     d, md = fmus["Trajectory"]
     live = []
     for i in range(3):

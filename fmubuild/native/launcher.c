@@ -1,541 +1,244 @@
 /*
- * Native launcher for pythonfmu FMUs: lets non-Python FMI hosts (FMI Library based tools, OSP libcosim,
- * plain C programs) load a pythonfmu 0.7.0 FMU.
+ * The native binary of a pythonfmu FMU (binaries/linux64/<modelIdentifier>.so): every FMI 2.0
+ * co-simulation function, in C, calling the FMU's Python slave (a pythonfmu Fmi2Slave) through the
+ * CPython C API. It loads in any host: a Python host (fmpy) lends its interpreter; in a C host (FMI
+ * Library, libcosim, a plain C program) python.c starts the runtime the FMU carries.
  *
- * Why it is needed: pythonfmu's binary does not link libpython (it expects to live inside a Python
- * process). A C host gets "undefined symbol: _Py_NoneStruct"; adding libpython as a needed library is
- * not enough either, because a host that dlopen()s the FMU with RTLD_LOCAL keeps Python's symbols out of
- * the global scope, and Python's own extension modules (math, _random, ...) then fail to load.
+ * What it calls on the slave is pythonfmu 0.7.0's Python API: the class named like the model identifier
+ * in the script resources/slavemodule.txt names, constructed with instance_name, resources (the folder)
+ * and visible; setup_experiment(start, stop|None, tolerance|None), enter_/exit_initialization_mode(),
+ * do_step(t, h) -> bool, terminate(), get_<type>(vrs) -> list, set_<type>(vrs, values),
+ * _get_fmu_state(), _set_fmu_state(state), and on the class _fmu_state_to_bytes and
+ * _fmu_state_from_bytes; fmi2Reset constructs the class again. The messages the slave queues on its
+ * log_queue (pythonfmu.logmsg.LogMsg: status, category, msg) go to the host's logger after every call
+ * while debug logging is on, filtered by the categories fmi2SetDebugLogging names. A Python exception
+ * is fmi2Fatal and the line "Fatal py exception encountered: [<method>] <repr>"; do_step returning False
+ * is fmi2Discard.
  *
- * What it does: it is installed as binaries/linux64/<modelIdentifier>.so; the original pythonfmu binary
- * sits beside it as <modelIdentifier>_pythonfmu.so. On the first fmi2Instantiate it
- *   1. reuses a Python already in the process (fmpy and other Python hosts: Py_IsInitialized is found in
- *      the global scope), else dlopen()s libpython with RTLD_GLOBAL, so extension modules resolve: the
- *      runtime the FMU carries in binaries/linux64/python/ (found from this file's own path, dladdr),
- *      unless $SARC_FMU_LIBPYTHON names another;
- *   2. initializes the interpreter if nobody has (isolated config: the host's environment variables and
- *      signal handlers are left alone; on the bundled runtime exactly its zipped standard library and
- *      lib-dynload are on the module path, no site);
- *   3. releases the GIL (pythonfmu takes it per call with PyGILState_Ensure, from any thread);
- *   4. dlopen()s the pythonfmu binary RTLD_LOCAL and forwards every FMI 2.0 co-simulation function to it.
- * Python is never finalized nor unloaded: extension modules cannot be unloaded safely, and several FMUs
- * share one interpreter.
+ * Before the slave is called, every argument is checked: the resource URI (decoded per RFC 3986), the
+ * instance name, the GUID the build recorded (resources/GUID_FILE), the FMU type, NULL pointers and
+ * arrays, strings that are not UTF-8, states and their sizes. Those refusals are logged whatever the
+ * logging setting (docs/errors.md, "What the launcher checks").
  *
- * What pythonfmu would crash on is checked here first, before it is called (docs/errors.md, "What the
- * launcher checks"): fmi2Instantiate decodes fmuResourceLocation itself (RFC 3986: pythonfmu only replaces
- * "%20" and cuts "file://", so a folder such as "Plant (1)" or "ü" reached it as a path that does not
- * exist, and a failed lookup of its script then made it call a NULL function), checks the folder holds
- * what pythonfmu reads, compares fmuGUID with the GUID the build recorded (resources/GUID_FILE), refuses a
- * NULL or empty instanceName and Model Exchange; a refusal is NULL and one fmi2Fatal line. Each instance
- * is the launcher's own (Instance), wrapping pythonfmu's: it carries the host's callbacks, so that
- * fmi2SetString can refuse a NULL or non-UTF-8 string, and every Get/Set function NULL arrays, with
- * fmi2Error and a line naming the cause; a NULL component is refused too.
- *
- * When the FMU cannot run, fmi2Instantiate returns NULL and one line naming the cause and the remedy goes
- * to the host's logger (status fmi2Fatal, category logStatusFatal) whatever the logging setting: a
- * missing libpython is found here; when pythonfmu's own fmi2Instantiate fails (an import error, a Python
- * outside the supported versions), its message reaches the host only with debug logging on, so the
- * launcher loads the FMU's script once more itself to name the exception (diagnose()).
- *
- * Where libpython is looked for, first hit wins: $SARC_FMU_LIBPYTHON; the bundled runtime; for FMUs built
- * without one, the path recorded at build time (SARC_LIBPYTHON) and the sonames SARC_LIBPYTHON_SONAME and
- * libpython3.X.so through the loader's search (with the build venv's python as program name).
- * Every Python call goes through dlsym() so this library has no undefined Python symbols (it is linked
- * with -z defs); Python.h is used only for types, which fixes the interpreter's minor version.
+ * Every entry point is one line into the small core below; a call takes the GIL (PyGILState_Ensure) for
+ * its duration, so any thread may call, and instances of several FMUs share one interpreter.
  */
 #define _GNU_SOURCE 1
-#include <Python.h>
+#include "python.h"
+#include "text.h"
+
 #include <dlfcn.h>
-#include <errno.h>
-#include <libgen.h>
 #include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <strings.h>
-#include <sys/stat.h>
 #include <unistd.h>
 
 #include "fmi2/fmi2Functions.h"
 
-/* Paths and messages are cut at their buffers' size, on purpose: a cut message is still one line. */
-#pragma GCC diagnostic ignored "-Wformat-truncation"
-
-#ifndef SARC_LIBPYTHON
-#define SARC_LIBPYTHON ""
-#endif
-#ifndef SARC_LIBPYTHON_SONAME
-#define SARC_LIBPYTHON_SONAME ""
-#endif
-#ifndef SARC_PYTHON_EXE
-#define SARC_PYTHON_EXE ""
-#endif
-#ifndef SARC_PYTHON_HOME
-#define SARC_PYTHON_HOME ""
-#endif
-
 #ifndef GUID_FILE /* the file of resources/ where the build records the FMU's GUID (fmubuild.launcher) */
 #error "compile with -DGUID_FILE=..."
 #endif
+#ifndef LAUNCH_FILE /* the file of resources/ naming the module of fmus/fmi/launch.py in the FMU's package */
+#error "compile with -DLAUNCH_FILE=..."
+#endif
 
-#define STR_(x) #x
-#define STR(x) STR_(x)
-#define PYLIB_GENERIC "libpython" STR(PY_MAJOR_VERSION) "." STR(PY_MINOR_VERSION) ".so"
+/* ---- the process: the launcher's file, Python ---------------------------------------------------- */
 
-/* The inner binary's entry points; filled once by load_inner(). */
-#define FMI2_CS_FUNCTIONS(X)                                                                        \
-    X(SetDebugLogging) X(Instantiate) X(FreeInstance) X(SetupExperiment)                            \
-    X(EnterInitializationMode) X(ExitInitializationMode) X(Terminate) X(Reset) X(GetReal)           \
-    X(GetInteger) X(GetBoolean) X(GetString) X(SetReal) X(SetInteger) X(SetBoolean) X(SetString)    \
-    X(GetFMUstate) X(SetFMUstate) X(FreeFMUstate) X(SerializedFMUstateSize) X(SerializeFMUstate)    \
-    X(DeSerializeFMUstate) X(GetDirectionalDerivative) X(SetRealInputDerivatives)                   \
-    X(GetRealOutputDerivatives) X(DoStep) X(CancelStep) X(GetStatus) X(GetRealStatus)               \
-    X(GetIntegerStatus) X(GetBooleanStatus) X(GetStringStatus)
+static pthread_once_t start_once = PTHREAD_ONCE_INIT;
+static int started;
+static char *start_error; /* why Python cannot run, when it cannot */
+static char *model;       /* the model identifier: this file's name without ".so" */
 
-static struct {
-#define X(name) fmi2##name##TYPE *name;
-    FMI2_CS_FUNCTIONS(X)
-#undef X
-} inner;
-
-/* pythonfmu's finalizePythonInterpreter(), which empties its static std::shared_ptr<PyState>. */
-static void (*inner_finalize)(void);
-
-/* where Python's functions are looked up: RTLD_DEFAULT in a Python host, else the libpython loaded here */
-static void *pylib;
-
-static pthread_once_t load_once = PTHREAD_ONCE_INIT;
-static int loaded;          /* 1 once every entry point is resolved */
-static char load_error[2048];
-
-static void fail(const char *fmt, ...)
-{
-    va_list ap;
-    va_start(ap, fmt);
-    vsnprintf(load_error, sizeof load_error, fmt, ap);
-    va_end(ap);
-}
-
-/* Python in the global scope, or NULL: found when the host is a Python process (executable linked to
- * libpython or exporting its symbols), or when a previous launcher loaded libpython RTLD_GLOBAL. */
-static void *global_python(void)
-{
-    return dlsym(RTLD_DEFAULT, "Py_IsInitialized");
-}
-
-#define PYVER STR(PY_MAJOR_VERSION) "." STR(PY_MINOR_VERSION)
-#define PYVER_NODOT STR(PY_MAJOR_VERSION) STR(PY_MINOR_VERSION)
-
-/* The runtime the FMU carries beside the launcher (fmubuild/runtime.py):
- * <dir>/python/lib/{libpython3.X.so.1.0, python3X.zip, python3.X/lib-dynload/} and the libraries that
- * libpython and its extension modules link (fmubuild.runtime.BUNDLED_LIBS), loaded first by absolute
- * path so that their sonames resolve */
-static const char *const BUNDLED_LIBS[] = {"libexpat.so.1", "libffi.so.8"};
-static char rt_home[4096], rt_lib[4200], rt_zip[4200], rt_dynload[4200];
-
-static void locate_runtime(const char *launcher_path)
-{
-    char dir[4096];
-    snprintf(dir, sizeof dir, "%s", launcher_path);
-    char *slash = strrchr(dir, '/');
-    if (slash == NULL)
-        return;
-    *slash = '\0';
-    snprintf(rt_home, sizeof rt_home, "%s/python", dir);
-    snprintf(rt_lib, sizeof rt_lib, "%s/lib/libpython" PYVER ".so.1.0", rt_home);
-    snprintf(rt_zip, sizeof rt_zip, "%s/lib/python" PYVER_NODOT ".zip", rt_home);
-    snprintf(rt_dynload, sizeof rt_dynload, "%s/lib/python" PYVER "/lib-dynload", rt_home);
-}
-
-/* libpython, first hit wins: $SARC_FMU_LIBPYTHON (an override), the bundled runtime, then what the build
- * recorded (FMUs built without a runtime). *bundled says whether the bundled one was loaded. */
-static void *open_libpython(char *tried, size_t n, int *bundled)
-{
-    const char *candidates[] = {getenv("SARC_FMU_LIBPYTHON"), rt_lib, SARC_LIBPYTHON, SARC_LIBPYTHON_SONAME,
-                                PYLIB_GENERIC};
-    tried[0] = '\0';
-    for (size_t i = 0; i < sizeof candidates / sizeof *candidates; i++) {
-        const char *c = candidates[i];
-        if (c == NULL || c[0] == '\0')
-            continue;
-        if (c == rt_lib) {
-            if (access(rt_lib, F_OK) != 0)
-                continue;
-            int missing = 0;
-            for (size_t j = 0; j < sizeof BUNDLED_LIBS / sizeof *BUNDLED_LIBS && !missing; j++) {
-                char dep[4300];
-                snprintf(dep, sizeof dep, "%s/lib/%s", rt_home, BUNDLED_LIBS[j]);
-                if (dlopen(dep, RTLD_NOW | RTLD_GLOBAL) == NULL) {
-                    size_t used = strlen(tried);
-                    snprintf(tried + used, n - used, "%s%s (%s)", used ? "; " : "", dep, dlerror());
-                    missing = 1;
-                }
-            }
-            if (missing)
-                continue;
-        }
-        /* RTLD_GLOBAL also promotes a libpython the host already loaded RTLD_LOCAL. */
-        void *h = dlopen(c, RTLD_NOW | RTLD_GLOBAL);
-        if (h != NULL) {
-            *bundled = c == rt_lib;
-            return h;
-        }
-        size_t used = strlen(tried);
-        snprintf(tried + used, n - used, "%s%s (%s)", used ? "; " : "", c, dlerror());
-    }
-    return NULL;
-}
-
-#define PYSYM(lib, var, name)                                                                       \
-    __typeof__(&name) var = (__typeof__(&name))dlsym(lib, #name);                                   \
-    if (var == NULL) {                                                                              \
-        fail("libpython lacks %s", #name);                                                          \
-        return 0;                                                                                   \
-    }
-
-static int path_exists(const char *p) { return p[0] != '\0' && access(p, F_OK) == 0; }
-
-/* Isolated start-up on the bundled runtime: exactly its zip and lib-dynload on the module path, no site,
- * the host's signal handlers and working directory left alone. */
-static int configure_bundled(void *lib, PyConfig *config, PyStatus *st)
-{
-    PYSYM(lib, set_string, PyConfig_SetBytesString);
-    PYSYM(lib, status_exception, PyStatus_Exception);
-    PYSYM(lib, list_append, PyWideStringList_Append);
-    PYSYM(lib, decode, Py_DecodeLocale);
-    PYSYM(lib, raw_free, PyMem_RawFree);
-    config->site_import = 0;
-    config->install_signal_handlers = 0;
-    config->write_bytecode = 0;
-    config->pathconfig_warnings = 0;
-    config->module_search_paths_set = 1;
-    *st = set_string(config, &config->home, rt_home);
-    /* an absolute executable inside the runtime (it need not exist): nothing is probed relative to the
-     * host's working directory */
-    char exe[4300];
-    snprintf(exe, sizeof exe, "%s/bin/python" PYVER, rt_home);
-    if (!status_exception(*st))
-        *st = set_string(config, &config->executable, exe);
-    if (!status_exception(*st))
-        *st = set_string(config, &config->program_name, exe);
-    const char *paths[] = {rt_zip, rt_dynload};
-    for (size_t i = 0; i < 2 && !status_exception(*st); i++) {
-        wchar_t *w = decode(paths[i], NULL);
-        if (w == NULL) {
-            fail("cannot decode the path %s", paths[i]);
-            return 0;
-        }
-        *st = list_append(&config->module_search_paths, w);
-        raw_free(w);
-    }
-    return 1;
-}
-
-static int ensure_python(void)
-{
-    void *lib = RTLD_DEFAULT;
-    int bundled = 0;
-    if (global_python() == NULL) {
-        char tried[1536];
-        lib = open_libpython(tried, sizeof tried, &bundled);
-        if (lib == NULL) {
-            fail("no usable Python runtime; tried: %s. Remedy: the FMU's bundled runtime needs Linux "
-                 "x86-64 with glibc >= 2.35, libstdc++ (GCC >= 12) and libz; or load the FMU from a "
-                 "Python 3.10-3.13 host (fmpy), or set SARC_FMU_LIBPYTHON to a shared libpython %d.%d.",
-                 tried, PY_MAJOR_VERSION, PY_MINOR_VERSION);
-            return 0;
-        }
-    }
-    pylib = lib;
-    PYSYM(lib, is_initialized, Py_IsInitialized);
-    if (is_initialized())
-        return 1;
-
-    PYSYM(lib, init_isolated, PyConfig_InitIsolatedConfig);
-    PYSYM(lib, set_string, PyConfig_SetBytesString);
-    PYSYM(lib, init_from_config, Py_InitializeFromConfig);
-    PYSYM(lib, config_clear, PyConfig_Clear);
-    PYSYM(lib, status_exception, PyStatus_Exception);
-    PYSYM(lib, save_thread, PyEval_SaveThread);
-
-    PyConfig config;
-    init_isolated(&config);
-    PyStatus st = {0};
-    if (bundled) {
-        if (!configure_bundled(lib, &config, &st))
-            return 0;
-    } else if (path_exists(SARC_PYTHON_EXE))
-        st = set_string(&config, &config.program_name, SARC_PYTHON_EXE);
-    else if (path_exists(SARC_PYTHON_HOME))
-        st = set_string(&config, &config.home, SARC_PYTHON_HOME);
-    /* File names are UTF-8 whatever the host's locale: the isolated configuration would take them in the
-     * locale's encoding, ASCII in a host that never called setlocale (C locale), and then no module is
-     * found under a folder such as /tmp/ü. Bytes that are not UTF-8 pass through (surrogateescape). */
-    if (!status_exception(st))
-        st = set_string(&config, &config.filesystem_encoding, "utf-8");
-    if (!status_exception(st))
-        st = set_string(&config, &config.filesystem_errors, "surrogateescape");
-    if (!status_exception(st))
-        st = init_from_config(&config);
-    config_clear(&config);
-    if (status_exception(st)) {
-        fail("Python initialization failed: %s%s%s", st.func ? st.func : "", st.func ? ": " : "",
-             st.err_msg ? st.err_msg : "(no message)");
-        return 0;
-    }
-    /* Leave the GIL free: pythonfmu acquires it per call. The main thread state is kept forever. */
-    save_thread();
-    return 1;
-}
-
-static void release_inner_state(void) { inner_finalize(); }
-
-static void load_inner(void)
+static void start(void)
 {
     Dl_info self;
-    if (dladdr((void *)&load_inner, &self) == 0 || self.dli_fname == NULL) {
-        fail("dladdr cannot locate the launcher library");
+    if (dladdr((void *)&start, &self) == 0 || self.dli_fname == NULL) {
+        start_error = sarc_format("dladdr cannot locate the launcher library");
         return;
     }
-    /* <dir>/<modelIdentifier>.so -> <dir>/<modelIdentifier>_pythonfmu.so */
-    char path[4096];
-    size_t len = strlen(self.dli_fname);
-    if (len < 3 || strcmp(self.dli_fname + len - 3, ".so") != 0 || len + 16 > sizeof path) {
-        fail("unexpected launcher file name %s", self.dli_fname);
-        return;
-    }
-    memcpy(path, self.dli_fname, len - 3);
-    strcpy(path + len - 3, "_pythonfmu.so");
-
-    char real[4096];
-    locate_runtime(realpath(self.dli_fname, real) != NULL ? real : self.dli_fname);
-    if (!ensure_python())
-        return;
-    void *h = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (h == NULL) {
-        fail("cannot load %s: %s", path, dlerror());
-        return;
-    }
-#define X(name)                                                                                     \
-    inner.name = (fmi2##name##TYPE *)dlsym(h, "fmi2" #name);                                        \
-    if (inner.name == NULL) {                                                                       \
-        fail("%s does not export fmi2" #name, path);                                                \
-        return;                                                                                     \
-    }
-    FMI2_CS_FUNCTIONS(X)
-#undef X
-    /* pythonfmu 0.7.0 destroys its static std::shared_ptr<PyState> twice when its library goes away
-     * (exit, or dlclose): first its C++ static destructor (an exit handler registered when the library
-     * was loaded) frees the control block, then its ELF destructor onLibraryUnload() assigns nullptr to
-     * the destroyed pointer, which decrements -- and may free again -- that freed block (valgrind:
-     * "invalid read in finalizePythonInterpreter, inside a block free'd by __run_exit_handlers"; when the
-     * block went to an unsorted bin, the decrement hits its list pointer: "corrupted double-linked
-     * list"). Exit handlers run in reverse order of registration, so one registered now runs before
-     * that static destructor: it empties the pointer through pythonfmu's own function, and both later
-     * destructions then find an empty pointer. */
-    inner_finalize = (void (*)(void))dlsym(h, "finalizePythonInterpreter");
-    if (inner_finalize != NULL && atexit(release_inner_state) != 0) {
-        fail("cannot register the exit handler of %s", path);
-        return;
-    }
-    loaded = 1;
+    char *real = realpath(self.dli_fname, NULL);
+    char *dir = sarc_dirname(real != NULL ? real : self.dli_fname);
+    model = sarc_stem(self.dli_fname, ".so");
+    free(real);
+    if (dir == NULL || model == NULL)
+        start_error = sarc_format("the launcher's file name %s has no folder", self.dli_fname);
+    else
+        started = sarc_python_start(dir, &start_error);
+    free(dir);
 }
 
+/* ---- instances ----------------------------------------------------------------------------------- */
 
-/* Python code run by diagnose(): it reproduces what pythonfmu's fmi2Instantiate does (put resources/ on
- * sys.path, import the script named in slavemodule.txt, instantiate the model's class) and leaves in
- * `message` the cause and the remedy, or None when the FMU loads after all. */
-static const char DIAGNOSIS[] =
-    "import os, sys\n"
-    "def _diagnose():\n"
-    "    supported = (3, 10) <= sys.version_info[:2] <= (3, 13)\n"
-    "    here = 'Python %d.%d (%s)' % (sys.version_info[0], sys.version_info[1], sys.executable or sys.prefix)\n"
-    "    if not supported:\n"
-    "        return ('this FMU runs on CPython 3.10 to 3.13; the host runs ' + here +\n"
-    "                '. Remedy: load it from a host running Python 3.10 to 3.13.')\n"
-    "    try:\n"
-    "        import importlib\n"
-    "        from urllib.parse import unquote, urlparse\n"
-    "        folder = unquote(urlparse(uri).path) if uri.startswith('file:') else uri\n"
-    "        with open(os.path.join(folder, 'slavemodule.txt'), encoding='utf-8') as f:\n"
-    "            script = f.read().strip()\n"
-    "        sys.path.insert(0, folder)\n"
-    "        try:\n"
-    "            getattr(importlib.import_module(script), model)(instance_name='diagnosis', resources=folder)\n"
-    "        finally:\n"
-    "            sys.path.remove(folder)\n"
-    "    except BaseException as exc:\n"
-    "        cause = '%s: %s' % (type(exc).__name__, exc)\n"
-    "        if isinstance(exc, ImportError):\n"
-    "            remedy = ('the module is part of the FMU or of the standard library: check that the FMU '\n"
-    "                      'was unzipped whole and that ' + here + ' has its standard library')\n"
-    "        else:\n"
-    "            remedy = 'check the FMU\\'s parameters and resources, or report this line with the FMU'\n"
-    "        return 'the FMU\\'s Python code does not load in ' + here + ': ' + cause + '. Remedy: ' + remedy + '.'\n"
-    "    return None\n"
-    "message = _diagnose()\n";
+enum method {
+    M_SETUP, M_ENTER, M_EXIT, M_TERMINATE, M_STEP, M_GET_STATE, M_SET_STATE,
+    M_GET_REAL, M_GET_INTEGER, M_GET_BOOLEAN, M_GET_STRING, M_SET_REAL, M_SET_INTEGER, M_SET_BOOLEAN, M_SET_STRING,
+    M_COUNT
+};
+static const char *const METHOD[M_COUNT] = {
+    "setup_experiment", "enter_initialization_mode", "exit_initialization_mode", "terminate", "do_step",
+    "_get_fmu_state", "_set_fmu_state", "get_real", "get_integer", "get_boolean", "get_string", "set_real",
+    "set_integer", "set_boolean", "set_string"};
 
-#define DIAGSYM(var, name)                                                                          \
-    __typeof__(&name) var = (__typeof__(&name))dlsym(pylib, #name);                                 \
-    if (var == NULL)                                                                                \
-        return 0;
+enum kind { REAL, INTEGER, BOOLEAN, STRING };
 
-/* Runs `code` (Python, with the GIL) in a fresh namespace holding the n given variables -- each a UTF-8
- * string, or bytes when lens[i] >= 0 -- and copies the str it leaves in `message` into out. 1 when it
- * left one; 0 for None, or when Python cannot say (any error is cleared). */
-static int python_message(const char *code, size_t nv, const char *const names[], const char *const values[],
-                          const long lens[], char *out, size_t n)
-{
-    DIAGSYM(gil_ensure, PyGILState_Ensure);
-    DIAGSYM(gil_release, PyGILState_Release);
-    DIAGSYM(dict_new, PyDict_New);
-    DIAGSYM(dict_set, PyDict_SetItemString);
-    DIAGSYM(dict_get, PyDict_GetItemString);
-    DIAGSYM(builtins, PyEval_GetBuiltins);
-    DIAGSYM(from_string, PyUnicode_FromString);
-    DIAGSYM(from_bytes, PyBytes_FromStringAndSize);
-    DIAGSYM(as_utf8, PyUnicode_AsUTF8);
-    DIAGSYM(run, PyRun_StringFlags);
-    DIAGSYM(err_clear, PyErr_Clear);
-    DIAGSYM(decref, Py_DecRef);
-
-    int found = 0;
-    PyGILState_STATE gil = gil_ensure();
-    PyObject *ns = dict_new();
-    int ok = ns != NULL && dict_set(ns, "__builtins__", builtins()) == 0;
-    for (size_t i = 0; i < nv && ok; i++) {
-        PyObject *v = lens[i] >= 0 ? from_bytes(values[i], (Py_ssize_t)lens[i]) : from_string(values[i]);
-        ok = v != NULL && dict_set(ns, names[i], v) == 0;
-        if (v != NULL)
-            decref(v); /* the namespace holds it */
-    }
-    if (ok) {
-        PyObject *r = run(code, Py_file_input, ns, ns, NULL);
-        PyObject *msg = r != NULL ? dict_get(ns, "message") : NULL; /* borrowed */
-        const char *text = msg != NULL ? as_utf8(msg) : NULL;        /* NULL for None */
-        if (text != NULL) {
-            snprintf(out, n, "%s", text);
-            found = 1;
-        }
-        if (r != NULL)
-            decref(r);
-    }
-    err_clear();
-    if (ns != NULL)
-        decref(ns);
-    gil_release(gil);
-    return found;
-}
-
-/* The cause of a failed inner fmi2Instantiate, into out; 0 when Python gives none. */
-static int diagnose(const char *uri, const char *model, char *out, size_t n)
-{
-    const char *const names[] = {"uri", "model"}, *const values[] = {uri ? uri : "", model};
-    const long lens[] = {-1, -1};
-    return python_message(DIAGNOSIS, 2, names, values, lens, out, n);
-}
-
-/* The model identifier: the launcher's file name without its directory and ".so". */
-static void model_identifier(char *out, size_t n)
-{
-    Dl_info self;
-    out[0] = '\0';
-    if (dladdr((void *)&model_identifier, &self) == 0 || self.dli_fname == NULL)
-        return;
-    const char *base = strrchr(self.dli_fname, '/');
-    base = base ? base + 1 : self.dli_fname;
-    size_t len = strlen(base);
-    if (len > 3 && strcmp(base + len - 3, ".so") == 0)
-        len -= 3;
-    snprintf(out, n, "%.*s", (int)(len < n ? len : n - 1), base);
-}
-
-/* ---- instances --------------------------------------------------------------------------------- */
-
-/* What the launcher keeps per instance: pythonfmu's component, the host's callbacks (to log its own
- * refusals through them) and the private link it may have made to the resources (fmi2Instantiate). */
 #define INSTANCE_MAGIC 0x53415243u /* "SARC": tells our instances from NULL, freed or foreign pointers */
+#define STATE_MAGIC 0x53544154u    /* "STAT" */
+
 typedef struct {
     unsigned magic;
-    fmi2Component inner;
     char *name;
-    fmi2CallbackFunctions host;  /* as given; logger NULL when the host gave none */
-    fmi2CallbackFunctions given; /* what pythonfmu gets: always a logger (proxy_logger), always memory */
-    char link_dir[4096];         /* "" or the folder of the link made for pythonfmu, removed at free */
-    char script[512];            /* the module slavemodule.txt names: where the model's class lives */
+    fmi2CallbackFunctions host; /* as given; logger NULL when the host gave none */
+    int logging;                /* debug logging: the slave's messages reach the host */
+    size_t ncategories;
+    char **categories;          /* none: every category */
+    PyObject *kwargs;           /* what the class is called with (again by fmi2Reset) */
+    PyObject *cls, *slave, *queue;
+    PyObject *methods[M_COUNT]; /* the slave's bound methods, looked up once */
+    PyObject *strings;          /* the last fmi2GetString's values, alive until the next one */
+    fmi2Real last_successful_time;
+    fmi2Boolean terminated;     /* a step was discarded: fmi2GetBooleanStatus(fmi2Terminated) */
 } Instance;
 
-/* A message goes to the host's logger as the format itself, every '%' doubled, with no arguments: a printf
- * style logger prints the text exactly, and so does a host whose logger takes the message as plain text (a
- * Python ctypes callback, which cannot take C varargs, would otherwise print a bare "%s"). */
-static void send(const fmi2CallbackFunctions *host, fmi2String name, fmi2Status status, const char *cat,
-                 const char *text)
-{
-    char stack[4096], *buf = stack;
-    size_t len = strlen(text), pct = 0;
-    for (const char *c = text; *c; c++)
-        pct += *c == '%';
-    if (pct == 0) {
-        host->logger(host->componentEnvironment, name, status, cat, text);
-        return;
-    }
-    if (len + pct + 1 > sizeof stack && (buf = malloc(len + pct + 1)) == NULL) {
-        host->logger(host->componentEnvironment, name, status, cat, "%s", text);
-        return;
-    }
-    char *o = buf;
-    for (const char *c = text; *c; c++) {
-        *o++ = *c;
-        if (*c == '%')
-            *o++ = '%';
-    }
-    *o = '\0';
-    host->logger(host->componentEnvironment, name, status, cat, buf);
-    if (buf != stack)
-        free(buf);
-}
+typedef struct {
+    unsigned magic;
+    PyObject *value; /* what the slave's _get_fmu_state returned */
+} State;
 
-static void report(const fmi2CallbackFunctions *host, fmi2String name, fmi2Status status, const char *text)
+/* ---- messages ------------------------------------------------------------------------------------ */
+
+static const char *category_of(fmi2Status status)
 {
     static const char *const category[] = {"logStatusOK", "logStatusWarning", "logStatusDiscard",
                                            "logStatusError", "logStatusFatal", "logStatusPending"};
-    const char *cat = status >= fmi2OK && status <= fmi2Pending ? category[status] : "logStatusError";
-    if (host != NULL && host->logger != NULL)
-        send(host, name, status, cat, text);
-    else
-        fprintf(stderr, "[%s] %s: %s\n", cat, name != NULL && name[0] != '\0' ? name : "?", text);
+    return status >= fmi2OK && status <= fmi2Pending ? category[status] : "logStatusError";
 }
 
-static void log_fatal(const fmi2CallbackFunctions *functions, fmi2String instanceName, const char *message)
+/* A message goes to the host's logger as the format itself, every '%' doubled, with no arguments: a printf
+ * style logger prints the text exactly, and so does a host whose logger takes the message as plain text (a
+ * Python ctypes callback, which cannot take C varargs, would otherwise print a bare "%s"). Without a
+ * logger it goes to stderr. */
+static void send(const fmi2CallbackFunctions *host, const char *name, fmi2Status status, const char *category,
+                 const char *text)
 {
-    report(functions, instanceName, fmi2Fatal, message);
+    if (host == NULL || host->logger == NULL) {
+        fprintf(stderr, "[%s] %s: %s\n", category, name != NULL && name[0] != '\0' ? name : "?", text);
+        return;
+    }
+    size_t len = strlen(text), pct = 0;
+    for (const char *p = text; *p; p++)
+        pct += *p == '%';
+    if (pct == 0) {
+        host->logger(host->componentEnvironment, name, status, category, text);
+        return;
+    }
+    char *escaped = malloc(len + pct + 1);
+    if (escaped == NULL) {
+        host->logger(host->componentEnvironment, name, status, category, "%s", text);
+        return;
+    }
+    char *o = escaped;
+    for (const char *p = text; *p; p++) {
+        *o++ = *p;
+        if (*p == '%')
+            *o++ = '%';
+    }
+    *o = '\0';
+    host->logger(host->componentEnvironment, name, status, category, escaped);
+    free(escaped);
 }
 
-/* pythonfmu hands every message (its own, the model's) to the logger as the format string, with no
- * arguments: a '%' in it (a path, a string value) would make the host's printf read arguments that do
- * not exist. The proxy passes it on escaped (send). */
-static void proxy_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
-                         fmi2String message, ...)
+/* The launcher's own line (a refusal), whatever the logging setting; text is freed. NULL text: memory ran
+ * out while writing it. */
+static fmi2Status report(const fmi2CallbackFunctions *host, const char *name, fmi2Status status, char *text)
 {
-    const Instance *inst = env;
-    if (inst->host.logger != NULL)
-        send(&inst->host, name, status, category != NULL ? category : "logStatusError",
-             message != NULL ? message : "");
-    else
-        fprintf(stderr, "[%s] %s: %s\n", category != NULL ? category : "", name != NULL ? name : "?",
-                message != NULL ? message : "");
+    send(host, name, status, category_of(status), text != NULL ? text : "out of memory (the message is lost)");
+    free(text);
+    return status;
 }
 
-static void instance_error(const Instance *inst, const char *fmt, ...)
+#define REFUSE(inst, status, ...) report(&(inst)->host, (inst)->name, status, sarc_format(__VA_ARGS__))
+
+/* A message of the slave, shown while debug logging is on and its category is asked for. */
+static void slave_log(const Instance *inst, fmi2Status status, const char *category, const char *text)
 {
-    char text[2048];
-    va_list ap;
-    va_start(ap, fmt);
-    vsnprintf(text, sizeof text, fmt, ap);
-    va_end(ap);
-    report(&inst->host, inst->name, fmi2Error, text);
+    if (!inst->logging)
+        return;
+    int wanted = inst->ncategories == 0;
+    for (size_t i = 0; i < inst->ncategories && !wanted; i++)
+        wanted = strcmp(inst->categories[i], category) == 0;
+    if (wanted)
+        send(&inst->host, inst->name, status, category, text);
 }
+
+/* The str of o's attribute name as UTF-8 (borrowed from the object, kept in *keep), or NULL. */
+static const char *text_attr(PyObject *o, const char *name, PyObject **keep)
+{
+    *keep = py.PyObject_GetAttrString(o, name);
+    if (*keep == NULL || *keep == py.None)
+        return NULL;
+    Py_ssize_t n;
+    return py.PyUnicode_AsUTF8AndSize(*keep, &n);
+}
+
+/* Forwards and empties the slave's log queue (with the GIL, no exception pending). */
+static void drain(Instance *inst)
+{
+    if (inst->queue == NULL)
+        return;
+    Py_ssize_t n = py.PyList_Size(inst->queue);
+    if (n <= 0) {
+        if (n < 0)
+            py.PyErr_Clear();
+        return;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *msg = py.PyList_GetItem(inst->queue, i), *text_obj, *cat_obj;
+        PyObject *status_obj = msg != NULL ? py.PyObject_GetAttrString(msg, "status") : NULL;
+        long status = status_obj != NULL ? py.PyLong_AsLong(status_obj) : (long)fmi2Error;
+        const char *text = msg != NULL ? text_attr(msg, "msg", &text_obj) : NULL;
+        const char *category = msg != NULL ? text_attr(msg, "category", &cat_obj) : NULL;
+        fmi2Status st = status >= fmi2OK && status <= fmi2Pending ? (fmi2Status)status : fmi2Error;
+        slave_log(inst, st, category != NULL ? category : category_of(st),
+                  text != NULL ? text : "(a log message that is not a str)");
+        py.PyErr_Clear();
+        if (status_obj != NULL)
+            py.Py_DecRef(status_obj);
+        if (msg != NULL) {
+            if (text_obj != NULL)
+                py.Py_DecRef(text_obj);
+            if (cat_obj != NULL)
+                py.Py_DecRef(cat_obj);
+        }
+    }
+    if (py.PyList_SetSlice(inst->queue, 0, n, NULL) != 0)
+        py.PyErr_Clear();
+}
+
+/* The pending Python exception as fmi2Fatal: the slave's queued messages first (its own account of the
+ * refusal), then pythonfmu's line naming the method and the exception. */
+static fmi2Status python_failure(Instance *inst, const char *what)
+{
+    PyObject *type = NULL, *value = NULL, *tb = NULL;
+    py.PyErr_Fetch(&type, &value, &tb);
+    py.PyErr_NormalizeException(&type, &value, &tb);
+    drain(inst);
+    PyObject *repr = value != NULL ? py.PyObject_Repr(value) : NULL;
+    Py_ssize_t n;
+    const char *text = repr != NULL ? py.PyUnicode_AsUTF8AndSize(repr, &n) : NULL;
+    py.PyErr_Clear();
+    char *line = sarc_format("Fatal py exception encountered: [%s] %s", what, text != NULL ? text : "unknown error");
+    slave_log(inst, fmi2Fatal, "logStatusFatal", line != NULL ? line : "Fatal py exception encountered");
+    free(line);
+    PyObject *held[] = {repr, type, value, tb};
+    for (size_t i = 0; i < 4; i++)
+        if (held[i] != NULL)
+            py.Py_DecRef(held[i]);
+    return fmi2Fatal;
+}
+
+/* ---- the core ------------------------------------------------------------------------------------ */
 
 /* The instance behind c, or NULL (and a line on stderr: there is no logger to use) when c is none. */
 static Instance *instance(fmi2Component c, const char *function)
@@ -549,457 +252,879 @@ static Instance *instance(fmi2Component c, const char *function)
     return inst;
 }
 
-/* ---- the resource location (fmi2Instantiate) ----------------------------------------------------- */
-
-static int hex(int ch)
+/* An instance able to call Python: its slave exists (a failed fmi2Reset leaves none). */
+static Instance *live(fmi2Component c, const char *function)
 {
-    if (ch >= '0' && ch <= '9')
-        return ch - '0';
-    if (ch >= 'a' && ch <= 'f')
-        return ch - 'a' + 10;
-    if (ch >= 'A' && ch <= 'F')
-        return ch - 'A' + 10;
-    return -1;
+    Instance *inst = instance(c, function);
+    if (inst != NULL && inst->slave == NULL) {
+        REFUSE(inst, fmi2Error, "%s: the instance has no model (its fmi2Reset failed); only fmi2FreeInstance "
+               "is possible", function);
+        return NULL;
+    }
+    return inst;
 }
 
-/* Offset of the first byte that is not part of well-formed UTF-8 (RFC 3629: no overlong form, no
- * surrogate, nothing above U+10FFFF), or -1 when s is valid. */
-static long utf8_error(const char *s)
+#define NOT_NULL(inst, function, p, what)                                                           \
+    if ((p) == NULL)                                                                                \
+        return REFUSE(inst, fmi2Error, "%s: %s is NULL", function, what);
+
+static void clear(PyObject **o)
 {
-    const unsigned char *p = (const unsigned char *)s;
-    for (size_t i = 0; p[i] != 0;) {
-        unsigned c = p[i];
-        size_t len;
-        unsigned min, cp;
-        if (c < 0x80) {
-            i++;
-            continue;
-        } else if (c >= 0xC2 && c <= 0xDF)
-            len = 2, min = 0x80, cp = c & 0x1F;
-        else if (c >= 0xE0 && c <= 0xEF)
-            len = 3, min = 0x800, cp = c & 0x0F;
-        else if (c >= 0xF0 && c <= 0xF4)
-            len = 4, min = 0x10000, cp = c & 0x07;
-        else
-            return (long)i;
-        for (size_t k = 1; k < len; k++) {
-            if ((p[i + k] & 0xC0) != 0x80)
-                return (long)i;
-            cp = cp << 6 | (p[i + k] & 0x3F);
-        }
-        if (cp < min || cp > 0x10FFFF || (cp >= 0xD800 && cp <= 0xDFFF))
-            return (long)i;
-        i += len;
-    }
-    return -1;
+    if (*o != NULL)
+        py.Py_DecRef(*o);
+    *o = NULL;
 }
 
-static int is_dir(const char *p)
+static void forget_slave(Instance *inst)
 {
-    struct stat st;
-    return stat(p, &st) == 0 && S_ISDIR(st.st_mode);
+    for (size_t i = 0; i < M_COUNT; i++)
+        clear(&inst->methods[i]);
+    clear(&inst->strings);
+    clear(&inst->queue);
+    clear(&inst->slave);
 }
 
-/* The folder fmuResourceLocation names, into out; 0 and the reason in why when it names none.
- * RFC 3986 / RFC 8089: file:///abs, file:/abs and file://localhost/abs (scheme and host in any case);
- * the path ends at '?' or '#' and its %XX are decoded to bytes (UTF-8 for non-ASCII names, as Python's
- * Path.as_uri and libcosim write them). Some hosts write the path unencoded ("file:///tmp/Plant (1)"):
- * when the decoded path is no folder but the text as written is, that is the folder. A plain absolute
- * path, which pythonfmu accepted, is taken as written. */
-static int resource_folder(const char *uri, char *out, size_t n, char *why, size_t wn)
+/* The slave of the instance, and its log queue (pythonfmu's _get_log_queue is that attribute). */
+static int adopt(Instance *inst, PyObject *slave)
 {
-    if (uri == NULL) {
-        snprintf(why, wn, "fmuResourceLocation is NULL; FMI 2.0 requires the file: URI of the FMU's "
-                 "resources folder (e.g. file:///tmp/Plant/resources)");
-        return 0;
+    inst->slave = slave;
+    inst->queue = py.PyObject_GetAttrString(slave, "log_queue");
+    return inst->queue != NULL;
+}
+
+/* A new reference to the slave's method m (looked up once), or NULL with an exception set. */
+static PyObject *method(Instance *inst, enum method m)
+{
+    if (inst->methods[m] == NULL)
+        inst->methods[m] = py.PyObject_GetAttrString(inst->slave, METHOD[m]);
+    if (inst->methods[m] != NULL)
+        py.Py_IncRef(inst->methods[m]);
+    return inst->methods[m];
+}
+
+/* slave.<m>(the argc arguments) with the GIL held: the result, or NULL with an exception set. The
+ * arguments are new references, consumed; a NULL one (its creation failed) has set an exception. */
+static PyObject *call(Instance *inst, enum method m, int argc, PyObject *a, PyObject *b, PyObject *c)
+{
+    PyObject *args[3] = {a, b, c}, *result = NULL;
+    int ok = 1;
+    for (int i = 0; i < argc; i++)
+        ok = ok && args[i] != NULL;
+    PyObject *f = ok ? method(inst, m) : NULL;
+    if (f != NULL) {
+        result = argc == 0 ? py.PyObject_CallFunctionObjArgs(f, NULL)
+               : argc == 1 ? py.PyObject_CallFunctionObjArgs(f, a, NULL)
+               : argc == 2 ? py.PyObject_CallFunctionObjArgs(f, a, b, NULL)
+                           : py.PyObject_CallFunctionObjArgs(f, a, b, c, NULL);
+        py.Py_DecRef(f);
     }
-    if (uri[0] == '/') {
-        /* not a URI, but what pythonfmu took as a path: taken as written, never decoded */
-        if (strlen(uri) < n && is_dir(uri)) {
-            snprintf(out, n, "%s", uri);
-            return 1;
-        }
-        snprintf(why, wn, "fmuResourceLocation '%s' (a plain path, taken as written) %s", uri,
-                 access(uri, F_OK) == 0 ? "is not a folder" : "does not exist");
-        return 0;
+    for (int i = 0; i < argc; i++)
+        if (args[i] != NULL)
+            py.Py_DecRef(args[i]);
+    return result;
+}
+
+/* The end of every call into the slave: its result checked, its messages forwarded, the GIL released. */
+static fmi2Status finish(Instance *inst, PyGILState_STATE gil, PyObject *result, enum method m)
+{
+    fmi2Status st = fmi2OK;
+    if (result == NULL)
+        st = python_failure(inst, METHOD[m]);
+    else {
+        py.Py_DecRef(result);
+        drain(inst);
     }
-    if (strncasecmp(uri, "file:", 5) != 0) {
-        const char *colon = strchr(uri, ':'), *slash = strchr(uri, '/');
-        if (colon != NULL && (slash == NULL || colon < slash) && colon > uri)
-            snprintf(why, wn, "fmuResourceLocation '%s' has the scheme '%.*s': only a local file: URI can "
-                     "name the FMU's resources folder", uri, (int)(colon - uri), uri);
-        else
-            snprintf(why, wn, "fmuResourceLocation '%s' is a relative path, not a URI: FMI 2.0 requires the "
-                     "file: URI of the FMU's resources folder (e.g. file:///tmp/Plant/resources)", uri);
-        return 0;
+    py.PyGILState_Release(gil);
+    return st;
+}
+
+static PyObject *none(void)
+{
+    py.Py_IncRef(py.None);
+    return py.None;
+}
+
+static fmi2Status no_argument(fmi2Component c, const char *function, enum method m)
+{
+    Instance *inst = live(c, function);
+    if (inst == NULL)
+        return fmi2Error;
+    PyGILState_STATE gil = py.PyGILState_Ensure();
+    return finish(inst, gil, call(inst, m, 0, NULL, NULL, NULL), m);
+}
+
+static fmi2Status setup(fmi2Component c, fmi2Boolean tol_defined, fmi2Real tol, fmi2Real t0, fmi2Boolean stop_defined,
+                        fmi2Real stop)
+{
+    Instance *inst = live(c, "fmi2SetupExperiment");
+    if (inst == NULL)
+        return fmi2Error;
+    PyGILState_STATE gil = py.PyGILState_Ensure();
+    PyObject *r = call(inst, M_SETUP, 3, py.PyFloat_FromDouble(t0), stop_defined ? py.PyFloat_FromDouble(stop) : none(),
+                       tol_defined ? py.PyFloat_FromDouble(tol) : none());
+    return finish(inst, gil, r, M_SETUP);
+}
+
+static fmi2Status step(fmi2Component c, fmi2Real t, fmi2Real h)
+{
+    Instance *inst = live(c, "fmi2DoStep");
+    if (inst == NULL)
+        return fmi2Error;
+    PyGILState_STATE gil = py.PyGILState_Ensure();
+    PyObject *r = call(inst, M_STEP, 2, py.PyFloat_FromDouble(t), py.PyFloat_FromDouble(h), NULL);
+    int ok = r != NULL ? py.PyObject_IsTrue(r) : -1;
+    if (r != NULL && ok < 0) { /* a result without a truth value: its exception */
+        py.Py_DecRef(r);
+        r = NULL;
     }
-    const char *path = uri + 5;
-    if (path[0] == '/' && path[1] == '/') {
-        const char *authority = path + 2, *end = strchr(authority, '/');
-        size_t alen = end != NULL ? (size_t)(end - authority) : strlen(authority);
-        if (alen != 0 && !(alen == 9 && strncasecmp(authority, "localhost", 9) == 0)) {
-            snprintf(why, wn, "fmuResourceLocation '%s' names the host '%.*s': only local files "
-                     "(file:///path or file://localhost/path) can be the FMU's resources", uri, (int)alen,
-                     authority);
-            return 0;
-        }
-        path = authority + alen;
-    }
-    if (path[0] != '/') {
-        snprintf(why, wn, "fmuResourceLocation '%s' holds no absolute path (a relative file: URI); FMI 2.0 "
-                 "requires e.g. file:///tmp/Plant/resources", uri);
-        return 0;
-    }
-    size_t len = strcspn(path, "?#"), k = 0;
-    int bad = 0;
-    for (size_t i = 0; i < len && k + 1 < n; i++) {
-        if (path[i] == '%') {
-            int hi = i + 2 < len ? hex((unsigned char)path[i + 1]) : -1;
-            int lo = hi >= 0 ? hex((unsigned char)path[i + 2]) : -1;
-            if (lo < 0 || (hi == 0 && lo == 0)) {
-                bad = 1; /* not %XX, or %00 (no file name holds a NUL) */
-                break;
-            }
-            out[k++] = (char)(hi << 4 | lo);
-            i += 2;
-        } else
-            out[k++] = path[i];
-    }
-    out[k] = '\0';
-    if (!bad && is_dir(out))
+    fmi2Status st = finish(inst, gil, r, M_STEP);
+    if (st != fmi2OK)
+        return st;
+    inst->last_successful_time = ok ? t + h : t;
+    if (!ok)
+        inst->terminated = fmi2True;
+    return ok ? fmi2OK : fmi2Discard;
+}
+
+static int arrays_given(Instance *inst, const char *function, size_t n, const void *vr, const void *values)
+{
+    if (n == 0 || (vr != NULL && values != NULL))
         return 1;
-    char decoded[4096];
-    snprintf(decoded, sizeof decoded, "%s", bad ? "(invalid percent-encoding)" : out);
-    if (strlen(path) < n && is_dir(path)) {
-        snprintf(out, n, "%s", path);
-        return 1;
-    }
-    snprintf(why, wn, "fmuResourceLocation '%s' names the folder %s, which %s", uri, decoded,
-             bad ? "cannot be decoded (RFC 3986: '%' must start %XX, and %00 is no file name)"
-                 : access(decoded, F_OK) == 0 ? "is not a folder" : "does not exist");
+    REFUSE(inst, fmi2Error, "%s: %s is NULL with n = %zu", function,
+           vr == NULL ? "the value reference array vr[]" : "the value array", n);
     return 0;
 }
 
-/* The first line of folder/file, into out; 0 when unreadable. */
-static int read_line(const char *folder, const char *file, char *out, size_t n)
+/* [vr[0], ..., vr[n-1]] as Python ints, unsigned as FMI's value references are */
+static PyObject *references(const fmi2ValueReference vr[], size_t n)
 {
-    char p[4400];
-    snprintf(p, sizeof p, "%s/%s", folder, file);
-    FILE *f = fopen(p, "r");
-    if (f == NULL)
-        return 0;
-    int ok = fgets(out, (int)n, f) != NULL;
-    fclose(f);
-    if (ok)
-        out[strcspn(out, "\r\n")] = '\0';
-    return ok && out[0] != '\0';
+    PyObject *list = n <= PY_SSIZE_T_MAX ? py.PyList_New((Py_ssize_t)n) : NULL;
+    for (size_t i = 0; list != NULL && i < n; i++) {
+        PyObject *v = py.PyLong_FromUnsignedLong(vr[i]);
+        if (v == NULL || py.PyList_SetItem(list, (Py_ssize_t)i, v) != 0)
+            clear(&list);
+    }
+    return list;
 }
 
-/* What pythonfmu reads from the folder, present; the GUID the build recorded, into guid. */
-static int check_resources(const char *folder, char *module, size_t mn, char *guid, size_t gn, char *why,
-                           size_t wn)
+static PyObject *value_of(enum kind k, const void *values, size_t i)
 {
-    char script[1100];
-    if (!read_line(folder, "slavemodule.txt", module, mn)) {
-        snprintf(why, wn, "the resources folder %s has no slavemodule.txt (it is not this FMU's resources, or "
-                 "the FMU was not unzipped whole)", folder);
-        return 0;
+    switch (k) {
+    case REAL: return py.PyFloat_FromDouble(((const fmi2Real *)values)[i]);
+    case INTEGER: return py.PyLong_FromLong(((const fmi2Integer *)values)[i]);
+    case BOOLEAN: return py.PyBool_FromLong(((const fmi2Boolean *)values)[i]);
+    default: return py.PyUnicode_FromString(((const fmi2String *)values)[i]);
     }
-    snprintf(script, sizeof script, "%s/%s.py", folder, module);
-    if (access(script, R_OK) != 0) {
-        snprintf(why, wn, "the resources folder %s has no readable %s.py, the script slavemodule.txt names "
-                 "(the FMU was not unzipped whole)", folder, module);
-        return 0;
-    }
-    if (!read_line(folder, GUID_FILE, guid, gn)) {
-        snprintf(why, wn, "the resources folder %s has no %s (the GUID the build recorded): the FMU is "
-                 "incomplete or was not built by fmubuild", folder, GUID_FILE);
-        return 0;
-    }
-    return 1;
 }
 
-/* pythonfmu 0.7.0 (fmi2.cpp) turns the location into a path by replacing every "%20" by a space and
- * deleting "file://", nothing else, then gives it to Python as UTF-8 (PyUnicode_FromString). So it is
- * handed "file://" + the decoded path, which it maps back exactly -- unless that path holds "%20" or
- * bytes that are not UTF-8. Then it gets a link to the folder made in a fresh private directory
- * (mkdtemp, mode 0700) whose name is plain ASCII; the link lives as long as the instance. */
-static int pythonfmu_location(Instance *inst, const char *folder, char *out, size_t n, char *why, size_t wn)
+static fmi2Status set_values(fmi2Component c, const char *function, enum kind k, const fmi2ValueReference vr[], size_t n,
+                             const void *values)
 {
-    if (strstr(folder, "%20") == NULL && utf8_error(folder) < 0) {
-        snprintf(out, n, "file://%s", folder);
+    Instance *inst = live(c, function);
+    if (inst == NULL || !arrays_given(inst, function, n, vr, values))
+        return fmi2Error;
+    if (k == STRING) {
+        /* refused before the slave is called, so nothing of the call is applied */
+        for (size_t i = 0; i < n; i++) {
+            const char *s = ((const fmi2String *)values)[i];
+            if (s == NULL)
+                return REFUSE(inst, fmi2Error, "%s: the value of value reference %u (element %zu) is a NULL char*; "
+                              "give a string (\"\" for an empty one)", function, (unsigned)vr[i], i);
+            long at = sarc_utf8_error(s);
+            if (at >= 0)
+                return REFUSE(inst, fmi2Error, "%s: the value of value reference %u (element %zu) is not valid UTF-8 "
+                              "(byte 0x%02X at offset %ld); FMI 2.0 strings are UTF-8", function, (unsigned)vr[i], i,
+                              (unsigned)(unsigned char)s[at], at);
+        }
+    }
+    if (n == 0)
+        return fmi2OK;
+    PyGILState_STATE gil = py.PyGILState_Ensure();
+    PyObject *list = py.PyList_New((Py_ssize_t)n);
+    for (size_t i = 0; list != NULL && i < n; i++) {
+        PyObject *v = value_of(k, values, i);
+        if (v == NULL || py.PyList_SetItem(list, (Py_ssize_t)i, v) != 0)
+            clear(&list);
+    }
+    enum method m = (enum method)(M_SET_REAL + k);
+    return finish(inst, gil, call(inst, m, 2, references(vr, n), list, NULL), m);
+}
+
+/* The slave's answer to a get, stored in out[i]; 0 with an exception set, or -1 (refused in *why) */
+static int store(enum kind k, PyObject *item, void *out, size_t i, char **why, fmi2ValueReference vr)
+{
+    switch (k) {
+    case REAL: {
+        double v = py.PyFloat_AsDouble(item);
+        if (v == -1.0 && py.PyErr_Occurred())
+            return 0;
+        ((fmi2Real *)out)[i] = v;
         return 1;
     }
-    const char *tmp = getenv("TMPDIR");
-    if (tmp == NULL || tmp[0] != '/' || strstr(tmp, "%20") != NULL || utf8_error(tmp) >= 0 ||
-        strlen(tmp) > 1024 || !is_dir(tmp))
-        tmp = "/tmp";
-    snprintf(inst->link_dir, sizeof inst->link_dir, "%s/sarc_fmu_XXXXXX", tmp);
-    char link[4200];
-    if (mkdtemp(inst->link_dir) == NULL) {
-        snprintf(why, wn, "the resources folder %s cannot be handed to pythonfmu as it is (its name holds "
-                 "\"%%20\" or is not UTF-8) and no private link to it can be made in %s: %s", folder, tmp,
-                 strerror(errno));
-        inst->link_dir[0] = '\0';
-        return 0;
+    case INTEGER: {
+        long v = py.PyLong_AsLong(item);
+        if (v == -1 && py.PyErr_Occurred())
+            return 0;
+        if (v < INT32_MIN || v > INT32_MAX) {
+            *why = sarc_format("the value %ld of value reference %u is outside the range of an fmi2Integer (32 bits)",
+                               v, (unsigned)vr);
+            return -1;
+        }
+        ((fmi2Integer *)out)[i] = (fmi2Integer)v;
+        return 1;
     }
-    snprintf(link, sizeof link, "%s/resources", inst->link_dir);
-    if (symlink(folder, link) != 0) {
-        snprintf(why, wn, "cannot link %s to %s for pythonfmu: %s", link, folder, strerror(errno));
-        rmdir(inst->link_dir);
-        inst->link_dir[0] = '\0';
-        return 0;
+    case BOOLEAN: {
+        int v = py.PyObject_IsTrue(item);
+        if (v < 0)
+            return 0;
+        ((fmi2Boolean *)out)[i] = v ? fmi2True : fmi2False;
+        return 1;
     }
-    snprintf(out, n, "file://%s", link);
-    return 1;
+    default: {
+        Py_ssize_t len;
+        const char *s = py.PyUnicode_AsUTF8AndSize(item, &len);
+        if (s == NULL)
+            return 0;
+        ((fmi2String *)out)[i] = s; /* alive while inst->strings holds the list */
+        return 1;
+    }
+    }
 }
+
+static fmi2Status get_values(fmi2Component c, const char *function, enum kind k, const fmi2ValueReference vr[], size_t n,
+                             void *out)
+{
+    Instance *inst = live(c, function);
+    if (inst == NULL || !arrays_given(inst, function, n, vr, out))
+        return fmi2Error;
+    if (n == 0)
+        return fmi2OK;
+    PyGILState_STATE gil = py.PyGILState_Ensure();
+    enum method m = (enum method)(M_GET_REAL + k);
+    PyObject *r = call(inst, m, 1, references(vr, n), NULL, NULL);
+    if (r == NULL)
+        return finish(inst, gil, NULL, m);
+    Py_ssize_t got = py.PyList_Size(r);
+    char *why = NULL;
+    int ok = 1;
+    if (got != (Py_ssize_t)n) {
+        py.PyErr_Clear();
+        why = got < 0 ? sarc_format("the slave's %s returned no list", METHOD[m])
+                      : sarc_format("the slave's %s returned %zd values for %zu value references", METHOD[m], got, n);
+        ok = -1;
+    }
+    for (size_t i = 0; ok == 1 && i < n; i++)
+        ok = store(k, py.PyList_GetItem(r, (Py_ssize_t)i), out, i, &why, vr[i]);
+    if (ok == 0) {
+        py.Py_DecRef(r);
+        return finish(inst, gil, NULL, m);
+    }
+    if (ok < 0) {
+        py.Py_DecRef(r);
+        drain(inst);
+        py.PyGILState_Release(gil);
+        return REFUSE(inst, fmi2Fatal, "%s: %s", function, why != NULL ? why : "out of memory");
+    }
+    if (k == STRING) {
+        clear(&inst->strings);
+        py.Py_IncRef(r);
+        inst->strings = r;
+    }
+    return finish(inst, gil, r, m);
+}
+
+/* ---- FMU states ---------------------------------------------------------------------------------- */
+
+static State *state_of(Instance *inst, const char *function, fmi2FMUstate s)
+{
+    State *state = s;
+    if (state == NULL || state->magic != STATE_MAGIC) {
+        REFUSE(inst, fmi2Error, "%s: %s FMUstate, not one made by fmi2GetFMUstate or fmi2DeSerializeFMUstate", function,
+               state == NULL ? "a NULL" : "an unknown");
+        return NULL;
+    }
+    return state;
+}
+
+/* value (a new reference) into *s: the state the host passed back is reused (FMI 2.0: a non-NULL *s is a
+ * state of this FMU given back to be overwritten), else a new one is made. */
+static fmi2Status keep_state(Instance *inst, const char *function, fmi2FMUstate *s, PyObject *value)
+{
+    State *state = *s;
+    if (state != NULL) {
+        if (state_of(inst, function, state) == NULL) {
+            py.Py_DecRef(value);
+            return fmi2Error;
+        }
+        py.Py_DecRef(state->value);
+    } else if ((state = malloc(sizeof *state)) == NULL) {
+        py.Py_DecRef(value);
+        return REFUSE(inst, fmi2Error, "%s: out of memory for the FMUstate", function);
+    }
+    state->magic = STATE_MAGIC;
+    state->value = value;
+    *s = state;
+    return fmi2OK;
+}
+
+static fmi2Status get_state(fmi2Component c, fmi2FMUstate *s)
+{
+    Instance *inst = live(c, "fmi2GetFMUstate");
+    if (inst == NULL)
+        return fmi2Error;
+    NOT_NULL(inst, "fmi2GetFMUstate", s, "the FMUstate pointer")
+    if (*s != NULL && state_of(inst, "fmi2GetFMUstate", *s) == NULL)
+        return fmi2Error;
+    PyGILState_STATE gil = py.PyGILState_Ensure();
+    PyObject *value = call(inst, M_GET_STATE, 0, NULL, NULL, NULL);
+    if (value == NULL)
+        return finish(inst, gil, NULL, M_GET_STATE);
+    fmi2Status st = keep_state(inst, "fmi2GetFMUstate", s, value);
+    drain(inst);
+    py.PyGILState_Release(gil);
+    return st;
+}
+
+static fmi2Status set_state(fmi2Component c, fmi2FMUstate s)
+{
+    Instance *inst = live(c, "fmi2SetFMUstate");
+    State *state = inst != NULL ? state_of(inst, "fmi2SetFMUstate", s) : NULL;
+    if (state == NULL)
+        return fmi2Error;
+    PyGILState_STATE gil = py.PyGILState_Ensure();
+    py.Py_IncRef(state->value);
+    return finish(inst, gil, call(inst, M_SET_STATE, 1, state->value, NULL, NULL), M_SET_STATE);
+}
+
+static fmi2Status free_state(fmi2Component c, fmi2FMUstate *s)
+{
+    Instance *inst = instance(c, "fmi2FreeFMUstate");
+    if (inst == NULL)
+        return fmi2Error;
+    if (s == NULL || *s == NULL) /* FMI 2.0: a NULL state is ignored */
+        return fmi2OK;
+    State *state = state_of(inst, "fmi2FreeFMUstate", *s);
+    if (state == NULL)
+        return fmi2Error;
+    PyGILState_STATE gil = py.PyGILState_Ensure();
+    py.Py_DecRef(state->value);
+    py.PyGILState_Release(gil);
+    state->magic = 0;
+    free(state);
+    *s = NULL;
+    return fmi2OK;
+}
+
+/* The state's bytes (class method _fmu_state_to_bytes), a new reference, or NULL with an exception set or,
+ * when the slave returned no bytes, *why. With the GIL. */
+static PyObject *state_bytes(Instance *inst, State *state, char **data, size_t *size, char **why)
+{
+    PyObject *f = py.PyObject_GetAttrString(inst->cls, "_fmu_state_to_bytes");
+    PyObject *b = f != NULL ? py.PyObject_CallFunctionObjArgs(f, state->value, NULL) : NULL;
+    if (f != NULL)
+        py.Py_DecRef(f);
+    Py_ssize_t n = 0;
+    if (b != NULL && py.PyBytes_AsStringAndSize(b, data, &n) != 0) {
+        py.PyErr_Clear();
+        *why = sarc_format("the class's _fmu_state_to_bytes returned no bytes");
+        py.Py_DecRef(b);
+        return NULL;
+    }
+    *size = (size_t)n;
+    return b;
+}
+
+static fmi2Status serialized_size(fmi2Component c, fmi2FMUstate s, size_t *size)
+{
+    Instance *inst = live(c, "fmi2SerializedFMUstateSize");
+    if (inst == NULL)
+        return fmi2Error;
+    NOT_NULL(inst, "fmi2SerializedFMUstateSize", size, "the size pointer")
+    State *state = state_of(inst, "fmi2SerializedFMUstateSize", s);
+    if (state == NULL)
+        return fmi2Error;
+    PyGILState_STATE gil = py.PyGILState_Ensure();
+    char *data, *why = NULL;
+    PyObject *b = state_bytes(inst, state, &data, size, &why);
+    if (b == NULL && why == NULL)
+        return finish(inst, gil, NULL, M_GET_STATE);
+    fmi2Status st = b != NULL ? fmi2OK : fmi2Fatal;
+    if (b != NULL)
+        py.Py_DecRef(b);
+    drain(inst);
+    py.PyGILState_Release(gil);
+    return why == NULL ? st : REFUSE(inst, fmi2Fatal, "fmi2SerializedFMUstateSize: %s", why);
+}
+
+static fmi2Status serialize(fmi2Component c, fmi2FMUstate s, fmi2Byte bytes[], size_t size)
+{
+    Instance *inst = live(c, "fmi2SerializeFMUstate");
+    if (inst == NULL)
+        return fmi2Error;
+    NOT_NULL(inst, "fmi2SerializeFMUstate", bytes, "the byte array")
+    State *state = state_of(inst, "fmi2SerializeFMUstate", s);
+    if (state == NULL)
+        return fmi2Error;
+    PyGILState_STATE gil = py.PyGILState_Ensure();
+    char *data, *why = NULL;
+    size_t n = 0;
+    PyObject *b = state_bytes(inst, state, &data, &n, &why);
+    if (b == NULL && why == NULL)
+        return finish(inst, gil, NULL, M_GET_STATE);
+    if (b != NULL && n == size)
+        memcpy(bytes, data, n);
+    else if (b != NULL)
+        why = sarc_format("size = %zu bytes, but the state serializes to %zu (the size fmi2SerializedFMUstateSize "
+                          "gives); nothing was written", size, n);
+    if (b != NULL)
+        py.Py_DecRef(b);
+    drain(inst);
+    py.PyGILState_Release(gil);
+    return why == NULL ? fmi2OK : REFUSE(inst, fmi2Error, "fmi2SerializeFMUstate: %s", why);
+}
+
+/* The bytes are offered to the class's state_problem (BlockSlave: header, size, checksum, field encoding)
+ * first: bytes that are no state of this FMU are refused with the reason, before a state is made. */
+static fmi2Status deserialize(fmi2Component c, const fmi2Byte bytes[], size_t size, fmi2FMUstate *s)
+{
+    const char *function = "fmi2DeSerializeFMUstate";
+    Instance *inst = live(c, function);
+    if (inst == NULL)
+        return fmi2Error;
+    NOT_NULL(inst, function, s, "the FMUstate pointer")
+    if (bytes == NULL && size > 0)
+        return REFUSE(inst, fmi2Error, "%s: the byte array is NULL with size = %zu", function, size);
+    if (size > (size_t)PY_SSIZE_T_MAX)
+        return REFUSE(inst, fmi2Error, "%s: size = %zu bytes is more than any state (at most %zd)", function, size,
+                      (Py_ssize_t)PY_SSIZE_T_MAX);
+    if (*s != NULL && state_of(inst, function, *s) == NULL)
+        return fmi2Error;
+    PyGILState_STATE gil = py.PyGILState_Ensure();
+    PyObject *data = py.PyBytes_FromStringAndSize(bytes != NULL ? bytes : "", (Py_ssize_t)size);
+    PyObject *check = data != NULL ? py.PyObject_GetAttrString(inst->cls, "state_problem") : NULL;
+    if (data != NULL && check == NULL)
+        py.PyErr_Clear(); /* a class without the check: its _fmu_state_from_bytes decides */
+    PyObject *problem = check != NULL ? py.PyObject_CallFunctionObjArgs(check, data, NULL) : NULL;
+    if (check != NULL)
+        py.Py_DecRef(check);
+    if (check != NULL && problem == NULL) {
+        py.Py_DecRef(data);
+        return finish(inst, gil, NULL, M_SET_STATE);
+    }
+    if (problem != NULL && problem != py.None) {
+        Py_ssize_t len;
+        const char *why = py.PyUnicode_AsUTF8AndSize(problem, &len);
+        char *line = sarc_format("%s: %s", function, why != NULL ? why : "the bytes are no state of this FMU");
+        py.PyErr_Clear();
+        py.Py_DecRef(problem);
+        py.Py_DecRef(data);
+        drain(inst);
+        py.PyGILState_Release(gil);
+        return report(&inst->host, inst->name, fmi2Error, line);
+    }
+    if (problem != NULL)
+        py.Py_DecRef(problem);
+    PyObject *from = data != NULL ? py.PyObject_GetAttrString(inst->cls, "_fmu_state_from_bytes") : NULL;
+    PyObject *value = from != NULL ? py.PyObject_CallFunctionObjArgs(from, data, NULL) : NULL;
+    if (from != NULL)
+        py.Py_DecRef(from);
+    if (data != NULL)
+        py.Py_DecRef(data);
+    if (value == NULL)
+        return finish(inst, gil, NULL, M_SET_STATE);
+    fmi2Status st = keep_state(inst, function, s, value);
+    drain(inst);
+    py.PyGILState_Release(gil);
+    return st;
+}
+
+/* ---- instantiation ------------------------------------------------------------------------------- */
 
 static void free_instance(Instance *inst)
 {
-    if (inst->link_dir[0] != '\0') {
-        char link[4200];
-        snprintf(link, sizeof link, "%s/resources", inst->link_dir);
-        unlink(link);
-        rmdir(inst->link_dir);
-    }
+    for (size_t i = 0; i < inst->ncategories; i++)
+        free(inst->categories[i]);
+    free(inst->categories);
     inst->magic = 0;
     free(inst->name);
     free(inst);
 }
 
-/* ---- FMI 2.0 entry points ---------------------------------------------------------------------- */
-
-const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
-
-const char *fmi2GetVersion(void) { return fmi2Version; }
-
-fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
-                              fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
-                              fmi2Boolean visible, fmi2Boolean loggingOn)
+/* What the slave is made from, in the folder: the script slavemodule.txt names (it must be readable), the
+ * GUID the build recorded and the module of launch.py. 0 and *why when the folder is not this FMU's. */
+static int read_resources(const char *folder, char **script, char **guid, char **launch, char **why)
 {
-    /* Every argument pythonfmu would crash on (a NULL string: std::logic_error, abort) or misread (the
-     * location), and every one it does not check, is checked here first: a refusal is NULL and one line
-     * to the host's logger, or to stderr when it gives none. */
-    char line[8192], why[6144], folder[4096], guid[256], location[4400], module[512];
-    if (instanceName == NULL || instanceName[0] == '\0') {
-        log_fatal(functions, instanceName, "fmi2Instantiate: instanceName is NULL or empty; FMI 2.0 requires "
-                  "a non-empty name for the instance");
-        return NULL;
+    *script = sarc_read_line(folder, "slavemodule.txt");
+    if (*script == NULL) {
+        *why = sarc_format("the resources folder %s has no slavemodule.txt (it is not this FMU's resources, or the FMU "
+                           "was not unzipped whole)", folder);
+        return 0;
     }
-    if (fmuType != fmi2CoSimulation) {
-        snprintf(line, sizeof line, "fmi2Instantiate: fmuType = %d (%s) is not provided: this FMU implements "
-                 "Co-Simulation only (fmuType = fmi2CoSimulation = %d)", (int)fmuType,
-                 fmuType == fmi2ModelExchange ? "fmi2ModelExchange" : "no fmi2Type", (int)fmi2CoSimulation);
-        log_fatal(functions, instanceName, line);
-        return NULL;
+    char *file = sarc_format("%s/%s.py", folder, *script);
+    int readable = file != NULL && access(file, R_OK) == 0;
+    free(file);
+    if (!readable) {
+        *why = sarc_format("the resources folder %s has no readable %s.py, the script slavemodule.txt names (the FMU "
+                           "was not unzipped whole)", folder, *script);
+        return 0;
     }
-    if (!resource_folder(fmuResourceLocation, folder, sizeof folder, why, sizeof why) ||
-        !check_resources(folder, module, sizeof module, guid, sizeof guid, why, sizeof why)) {
-        snprintf(line, sizeof line, "fmi2Instantiate: %s", why);
-        log_fatal(functions, instanceName, line);
-        return NULL;
+    const char *const files[] = {GUID_FILE, LAUNCH_FILE};
+    char **into[] = {guid, launch};
+    for (size_t i = 0; i < 2; i++) {
+        *into[i] = sarc_read_line(folder, files[i]);
+        if (*into[i] == NULL) {
+            *why = sarc_format("the resources folder %s has no %s (written by the build): the FMU is incomplete or was "
+                               "not built by fmubuild", folder, files[i]);
+            return 0;
+        }
     }
-    if (fmuGUID == NULL || strcmp(fmuGUID, guid) != 0) {
-        snprintf(line, sizeof line, "fmi2Instantiate: fmuGUID %s%s%s does not match this FMU's GUID %s: the "
-                 "model description the host read belongs to another build of the FMU (or to another FMU)",
-                 fmuGUID ? "'" : "", fmuGUID ? fmuGUID : "is NULL and", fmuGUID ? "'" : "", guid);
-        log_fatal(functions, instanceName, line);
-        return NULL;
+    return 1;
+}
+
+/* The folder at the front of sys.path (once), as pythonfmu puts it, so that the script imports. */
+static int on_path(PyObject *folder)
+{
+    PyObject *path = py.PySys_GetObject("path"); /* borrowed */
+    int has = path != NULL ? py.PySequence_Contains(path, folder) : -1;
+    return has == 1 || (has == 0 && py.PyList_Insert(path, 0, folder) == 0);
+}
+
+/* The slave, made by launch.instantiate; NULL and *why (the cause and remedy) when there is none. With the
+ * GIL. */
+static PyObject *make_slave(Instance *inst, const char *launch, const char *script, char **why)
+{
+    PyObject *module = py.PyImport_ImportModule(launch);
+    PyObject *f = module != NULL ? py.PyObject_GetAttrString(module, "instantiate") : NULL;
+    PyObject *script_name = f != NULL ? py.PyUnicode_FromString(script) : NULL;
+    PyObject *model_name = script_name != NULL ? py.PyUnicode_FromString(model) : NULL;
+    PyObject *result = model_name != NULL ? py.PyObject_CallFunctionObjArgs(f, script_name, model_name, inst->kwargs, NULL)
+                                          : NULL;
+    if (script_name != NULL)
+        py.Py_DecRef(script_name);
+    if (model_name != NULL)
+        py.Py_DecRef(model_name);
+    PyObject *slave = NULL;
+    if (result != NULL) {
+        PyObject *made = py.PyTuple_GetItem(result, 0), *message = py.PyTuple_GetItem(result, 1);
+        Py_ssize_t n;
+        if (made != NULL && made != py.None) {
+            py.Py_IncRef(made);
+            slave = made;
+        } else if (message != NULL) {
+            const char *text = py.PyUnicode_AsUTF8AndSize(message, &n);
+            *why = sarc_format("%s", text != NULL ? text : "launch.instantiate gave no reason");
+        }
+        py.Py_DecRef(result);
     }
-    pthread_once(&load_once, load_inner);
-    if (!loaded) {
-        snprintf(line, sizeof line, "pythonfmu launcher: %s", load_error);
-        log_fatal(functions, instanceName, line);
-        return NULL;
+    if (slave == NULL && *why == NULL) {
+        PyObject *type = NULL, *value = NULL, *tb = NULL;
+        py.PyErr_Fetch(&type, &value, &tb);
+        py.PyErr_NormalizeException(&type, &value, &tb);
+        PyObject *repr = value != NULL ? py.PyObject_Repr(value) : NULL;
+        Py_ssize_t n;
+        const char *text = repr != NULL ? py.PyUnicode_AsUTF8AndSize(repr, &n) : NULL;
+        *why = sarc_format("its launch module %s does not run in this Python: %s. Remedy: check that the FMU was "
+                           "unzipped whole and that the host runs Python 3.10 to 3.13", launch,
+                           text != NULL ? text : "unknown error");
+        PyObject *held[] = {repr, type, value, tb};
+        for (size_t i = 0; i < 4; i++)
+            if (held[i] != NULL)
+                py.Py_DecRef(held[i]);
     }
+    py.PyErr_Clear();
+    if (f != NULL)
+        py.Py_DecRef(f);
+    if (module != NULL)
+        py.Py_DecRef(module);
+    return slave;
+}
+
+static PyObject *make_kwargs(const char *name, const char *folder, fmi2Boolean visible)
+{
+    PyObject *kwargs = py.PyDict_New();
+    const char *const keys[] = {"instance_name", "resources", "visible"};
+    PyObject *values[] = {py.PyUnicode_FromString(name), py.PyUnicode_DecodeFSDefault(folder),
+                          py.PyLong_FromLong(visible)};
+    for (size_t i = 0; i < 3; i++) {
+        if (kwargs != NULL && (values[i] == NULL || py.PyDict_SetItemString(kwargs, keys[i], values[i]) != 0))
+            clear(&kwargs);
+        if (values[i] != NULL)
+            py.Py_DecRef(values[i]);
+    }
+    return kwargs;
+}
+
+/* The instance, with its slave made; NULL and *why (allocated) when there is none. With the folder checked. */
+static Instance *new_instance(const char *name, const char *folder, const char *script, const char *launch,
+                              const fmi2CallbackFunctions *functions, fmi2Boolean visible, fmi2Boolean logging,
+                              char **why)
+{
     Instance *inst = calloc(1, sizeof *inst);
-    if (inst == NULL || (inst->name = strdup(instanceName)) == NULL) {
+    if (inst == NULL || (inst->name = strdup(name)) == NULL) {
         free(inst);
-        log_fatal(functions, instanceName, "fmi2Instantiate: out of memory");
+        *why = sarc_format("fmi2Instantiate: out of memory");
         return NULL;
     }
     inst->magic = INSTANCE_MAGIC;
-    snprintf(inst->script, sizeof inst->script, "%s", module);
     if (functions != NULL)
         inst->host = *functions;
-    inst->given = inst->host;
-    inst->given.logger = proxy_logger;
-    inst->given.componentEnvironment = inst;
-    if (inst->given.allocateMemory == NULL || inst->given.freeMemory == NULL) {
-        inst->given.allocateMemory = calloc;
-        inst->given.freeMemory = free;
+    inst->logging = logging != fmi2False;
+    inst->last_successful_time = 0.0 / 0.0; /* NaN until a step succeeded, as pythonfmu */
+    PyGILState_STATE gil = py.PyGILState_Ensure();
+    PyObject *dir = py.PyUnicode_DecodeFSDefault(folder);
+    inst->kwargs = make_kwargs(name, folder, visible);
+    int ok = dir != NULL && inst->kwargs != NULL && on_path(dir);
+    if (dir != NULL)
+        py.Py_DecRef(dir);
+    if (!ok) {
+        py.PyErr_Clear();
+        *why = sarc_format("fmi2Instantiate: the resources folder %s cannot be put on Python's path", folder);
+    } else {
+        char *cause = NULL;
+        PyObject *slave = make_slave(inst, launch, script, &cause);
+        if (slave == NULL || !adopt(inst, slave) || (inst->cls = py.PyObject_Type(slave)) == NULL) {
+            py.PyErr_Clear();
+            *why = sarc_format("%s FMU cannot be instantiated: %s", model, cause != NULL ? cause : "out of memory");
+        } else
+            drain(inst);
+        free(cause);
     }
-    if (!pythonfmu_location(inst, folder, location, sizeof location, why, sizeof why)) {
-        snprintf(line, sizeof line, "fmi2Instantiate: %s", why);
-        log_fatal(functions, instanceName, line);
-        free_instance(inst);
-        return NULL;
+    if (*why != NULL) {
+        forget_slave(inst);
+        clear(&inst->cls);
+        clear(&inst->kwargs);
     }
-    inst->inner = inner.Instantiate(instanceName, fmuType, fmuGUID, location, &inst->given, visible, loggingOn);
-    if (inst->inner == NULL) {
-        char model[256], cause[3072];
-        model_identifier(model, sizeof model);
-        if (!diagnose(folder, model, cause, sizeof cause))
-            snprintf(cause, sizeof cause, "pythonfmu gave no cause (run with debug logging on to see "
-                     "its messages). Remedy: check the FMU's resources and the host's Python (3.10 to 3.13)");
-        snprintf(line, sizeof line, "%s FMU cannot be instantiated: %s", model, cause);
-        log_fatal(functions, instanceName, line);
+    py.PyGILState_Release(gil);
+    if (*why != NULL) {
         free_instance(inst);
         return NULL;
     }
     return inst;
 }
 
-void fmi2FreeInstance(fmi2Component c)
+static fmi2Component instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String location,
+                                 const fmi2CallbackFunctions *functions, fmi2Boolean visible, fmi2Boolean logging)
+{
+    /* a refusal is NULL and one line to the host's logger, or to stderr when it gives none */
+    char *why = NULL, *script = NULL, *recorded = NULL, *launch = NULL, *folder = NULL;
+    Instance *inst = NULL;
+    if (name == NULL || name[0] == '\0')
+        why = sarc_format("fmi2Instantiate: instanceName is NULL or empty; FMI 2.0 requires a non-empty name for the "
+                          "instance");
+    else if (sarc_utf8_error(name) >= 0)
+        why = sarc_format("fmi2Instantiate: instanceName is not valid UTF-8 (byte offset %ld); FMI 2.0 strings are "
+                          "UTF-8", sarc_utf8_error(name));
+    else if (type != fmi2CoSimulation)
+        why = sarc_format("fmi2Instantiate: fmuType = %d (%s) is not provided: this FMU implements Co-Simulation only "
+                          "(fmuType = fmi2CoSimulation = %d)", (int)type,
+                          type == fmi2ModelExchange ? "fmi2ModelExchange" : "no fmi2Type", (int)fmi2CoSimulation);
+    else if ((folder = sarc_resource_folder(location, &why)) == NULL ||
+             !read_resources(folder, &script, &recorded, &launch, &why)) {
+        char *line = sarc_format("fmi2Instantiate: %s", why != NULL ? why : "out of memory");
+        free(why);
+        why = line;
+    } else if (guid == NULL || strcmp(guid, recorded) != 0)
+        why = sarc_format("fmi2Instantiate: fmuGUID %s%s%s does not match this FMU's GUID %s: the model description "
+                          "the host read belongs to another build of the FMU (or to another FMU)", guid ? "'" : "",
+                          guid ? guid : "is NULL and", guid ? "'" : "", recorded);
+    else if (pthread_once(&start_once, start), !started)
+        why = sarc_format("fmi2Instantiate: %s", start_error != NULL ? start_error : "out of memory");
+    else
+        inst = new_instance(name, folder, script, launch, functions, visible, logging, &why);
+    free(folder), free(script), free(recorded), free(launch);
+    if (inst == NULL)
+        report(functions, name, fmi2Fatal, why);
+    return inst;
+}
+
+static void free_component(fmi2Component c)
 {
     Instance *inst = c != NULL ? instance(c, "fmi2FreeInstance") : NULL; /* NULL: allowed, nothing to do */
     if (inst == NULL)
         return;
-    inner.FreeInstance(inst->inner);
+    PyGILState_STATE gil = py.PyGILState_Ensure();
+    drain(inst);
+    forget_slave(inst);
+    clear(&inst->cls);
+    clear(&inst->kwargs);
+    py.PyGILState_Release(gil);
     free_instance(inst);
 }
 
-/* Arrays a call reads or writes: with n > 0 neither may be NULL (pythonfmu would dereference them). */
-static int arrays_given(const Instance *inst, const char *function, size_t n, const void *vr, const void *values)
+static fmi2Status reset(fmi2Component c)
 {
-    if (n == 0 || (vr != NULL && values != NULL))
-        return 1;
-    instance_error(inst, "%s: %s is NULL with n = %zu", function,
-                   vr == NULL ? "the value reference array vr[]" : "the value array", n);
-    return 0;
-}
-
-/* Forwarded with the component unwrapped; a NULL or foreign component is refused with fmi2Error. */
-#define FORWARD(name, params, args)                                                                 \
-    fmi2Status fmi2##name params                                                                    \
-    {                                                                                               \
-        Instance *inst = instance(c, "fmi2" #name);                                                 \
-        if (inst == NULL)                                                                           \
-            return fmi2Error;                                                                       \
-        return inner.name args;                                                                     \
-    }
-#define FORWARD_ARRAYS(name, params, args, vr, v)                                                   \
-    fmi2Status fmi2##name params                                                                    \
-    {                                                                                               \
-        Instance *inst = instance(c, "fmi2" #name);                                                 \
-        if (inst == NULL)                                                                           \
-            return fmi2Error;                                                                       \
-        if (!arrays_given(inst, "fmi2" #name, n, vr, v))                                            \
-            return fmi2Error;                                                                       \
-        return inner.name args;                                                                     \
-    }
-#define IC inst->inner
-
-fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[])
-{
-    Instance *inst = instance(c, "fmi2SetString");
-    if (inst == NULL || !arrays_given(inst, "fmi2SetString", n, vr, v))
-        return fmi2Error;
-    /* pythonfmu would set None for a NULL (and return OK), and report an unrelated error for bytes that
-     * are not UTF-8 (Py_BuildValue fails, then the list holds NULL): both are refused before it is called,
-     * so nothing of the call is applied. */
-    for (size_t i = 0; i < n; i++) {
-        if (v[i] == NULL) {
-            instance_error(inst, "fmi2SetString: the value of value reference %u (element %zu) is a NULL "
-                           "char*; give a string (\"\" for an empty one)", (unsigned)vr[i], i);
-            return fmi2Error;
-        }
-        long at = utf8_error(v[i]);
-        if (at >= 0) {
-            instance_error(inst, "fmi2SetString: the value of value reference %u (element %zu) is not valid "
-                           "UTF-8 (byte 0x%02X at offset %ld); FMI 2.0 strings are UTF-8", (unsigned)vr[i], i,
-                           (unsigned)((const unsigned char *)v[i])[at], at);
-            return fmi2Error;
-        }
-    }
-    return inner.SetString(inst->inner, vr, n, v);
-}
-
-/* Asked of the model's class (BlockSlave.state_problem): why the bytes cannot be one of its states
- * (header, size, checksum, field encoding), or None. The format lives in the FMU's Python code only. */
-static const char STATE_CHECK[] =
-    "import sys\n"
-    "check = getattr(getattr(sys.modules.get(script), model, None), 'state_problem', None)\n"
-    "message = check(data) if check is not None else None\n";
-
-/* 1 and the reason in why when the FMU's own code refuses the bytes; 0 when it accepts them or cannot
- * say (then pythonfmu is called as before, and fmi2SetFMUstate checks them). Takes the GIL. */
-static int state_problem(const Instance *inst, const fmi2Byte *b, size_t size, char *why, size_t wn)
-{
-    char model[256];
-    model_identifier(model, sizeof model);
-    const char *const names[] = {"script", "model", "data"}, *const values[] = {inst->script, model, b ? b : ""};
-    const long lens[] = {-1, -1, (long)size};
-    return python_message(STATE_CHECK, 3, names, values, lens, why, wn);
-}
-
-/* pythonfmu's fmi2DeSerializeFMUstate accepts any bytes (it calls the class, where a refusal cannot be
- * reported): bytes that are no state of this FMU are refused here, with the reason, before it is called. */
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t size, fmi2FMUstate *s)
-{
-    Instance *inst = instance(c, "fmi2DeSerializeFMUstate");
+    Instance *inst = instance(c, "fmi2Reset");
     if (inst == NULL)
         return fmi2Error;
-    if ((b == NULL && size > 0) || s == NULL) {
-        instance_error(inst, "fmi2DeSerializeFMUstate: %s is NULL", s == NULL ? "the FMUstate pointer" : "the byte array");
-        return fmi2Error;
+    PyGILState_STATE gil = py.PyGILState_Ensure();
+    drain(inst);
+    forget_slave(inst);
+    PyObject *args = py.PyTuple_New(0);
+    PyObject *slave = args != NULL ? py.PyObject_Call(inst->cls, args, inst->kwargs) : NULL;
+    if (args != NULL)
+        py.Py_DecRef(args);
+    if (slave == NULL || !adopt(inst, slave)) {
+        fmi2Status st = python_failure(inst, "initialize");
+        forget_slave(inst);
+        py.PyGILState_Release(gil);
+        return st;
     }
-    char why[2048];
-    if (state_problem(inst, b, size, why, sizeof why)) {
-        instance_error(inst, "fmi2DeSerializeFMUstate: %s", why);
-        return fmi2Error;
-    }
-    return inner.DeSerializeFMUstate(inst->inner, b, size, s);
+    drain(inst);
+    py.PyGILState_Release(gil);
+    return fmi2OK;
 }
 
-FORWARD(SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]),
-        (IC, on, n, cat))
-FORWARD(SetupExperiment,
-        (fmi2Component c, fmi2Boolean tolDef, fmi2Real tol, fmi2Real t0, fmi2Boolean stopDef,
-         fmi2Real tStop),
-        (IC, tolDef, tol, t0, stopDef, tStop))
-FORWARD(EnterInitializationMode, (fmi2Component c), (IC))
-FORWARD(ExitInitializationMode, (fmi2Component c), (IC))
-FORWARD(Terminate, (fmi2Component c), (IC))
-FORWARD(Reset, (fmi2Component c), (IC))
-FORWARD_ARRAYS(GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]),
-               (IC, vr, n, v), vr, v)
-FORWARD_ARRAYS(GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]),
-               (IC, vr, n, v), vr, v)
-FORWARD_ARRAYS(GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]),
-               (IC, vr, n, v), vr, v)
-FORWARD_ARRAYS(GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]),
-               (IC, vr, n, v), vr, v)
-FORWARD_ARRAYS(SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]),
-               (IC, vr, n, v), vr, v)
-FORWARD_ARRAYS(SetInteger,
-               (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]),
-               (IC, vr, n, v), vr, v)
-FORWARD_ARRAYS(SetBoolean,
-               (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]),
-               (IC, vr, n, v), vr, v)
-FORWARD(GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (IC, s))
-FORWARD(SetFMUstate, (fmi2Component c, fmi2FMUstate s), (IC, s))
-FORWARD(FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (IC, s))
-FORWARD(SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *size), (IC, s, size))
-FORWARD(SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size),
-        (IC, s, b, size))
-FORWARD(GetDirectionalDerivative,
-        (fmi2Component c, const fmi2ValueReference vu[], size_t nu, const fmi2ValueReference vk[],
-         size_t nk, const fmi2Real dvk[], fmi2Real dvu[]),
-        (IC, vu, nu, vk, nk, dvk, dvu))
-FORWARD(SetRealInputDerivatives,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer order[],
-         const fmi2Real v[]),
-        (IC, vr, n, order, v))
-FORWARD(GetRealOutputDerivatives,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer order[],
-         fmi2Real v[]),
-        (IC, vr, n, order, v))
-FORWARD(DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior), (IC, t, h, noSetPrior))
-FORWARD(CancelStep, (fmi2Component c), (IC))
-FORWARD(GetStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Status *v), (IC, k, v))
-FORWARD(GetRealStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Real *v), (IC, k, v))
-FORWARD(GetIntegerStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Integer *v), (IC, k, v))
-FORWARD(GetBooleanStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v), (IC, k, v))
-FORWARD(GetStringStatus, (fmi2Component c, const fmi2StatusKind k, fmi2String *v), (IC, k, v))
+static fmi2Status debug_logging(fmi2Component c, fmi2Boolean on, size_t n, const fmi2String categories[])
+{
+    Instance *inst = instance(c, "fmi2SetDebugLogging");
+    if (inst == NULL)
+        return fmi2Error;
+    if (n > 0 && categories == NULL)
+        return REFUSE(inst, fmi2Error, "fmi2SetDebugLogging: the categories array is NULL with nCategories = %zu", n);
+    for (size_t i = 0; i < n; i++)
+        if (categories[i] == NULL)
+            return REFUSE(inst, fmi2Error, "fmi2SetDebugLogging: categories[%zu] is NULL; give the name of a log "
+                          "category of the model description", i);
+    char **copy = n > 0 ? calloc(n, sizeof *copy) : NULL;
+    for (size_t i = 0; copy != NULL && i < n; i++)
+        if ((copy[i] = strdup(categories[i])) == NULL) {
+            while (i > 0)
+                free(copy[--i]);
+            free(copy);
+            copy = NULL;
+        }
+    if (n > 0 && copy == NULL)
+        return REFUSE(inst, fmi2Error, "fmi2SetDebugLogging: out of memory for %zu categories", n);
+    for (size_t i = 0; i < inst->ncategories; i++)
+        free(inst->categories[i]);
+    free(inst->categories);
+    inst->ncategories = n;
+    inst->categories = copy;
+    inst->logging = on != fmi2False;
+    return fmi2OK;
+}
+
+/* What pythonfmu does not provide: the same statuses and messages (shown while debug logging is on). */
+static fmi2Status unsupported(fmi2Component c, const char *function, fmi2Status status, const char *text, const void *out)
+{
+    Instance *inst = instance(c, function);
+    if (inst == NULL)
+        return fmi2Error;
+    if (out == NULL)
+        return REFUSE(inst, fmi2Error, "%s: the value pointer is NULL", function);
+    slave_log(inst, status, category_of(status), text);
+    return status;
+}
+
+static fmi2Status real_status(fmi2Component c, fmi2StatusKind kind, fmi2Real *value)
+{
+    Instance *inst = instance(c, "fmi2GetRealStatus");
+    if (inst == NULL)
+        return fmi2Error;
+    NOT_NULL(inst, "fmi2GetRealStatus", value, "the value pointer")
+    if (kind != fmi2LastSuccessfulTime)
+        return unsupported(c, "fmi2GetRealStatus", fmi2Discard, "Invalid status inquiry for fmi2GetRealStatus", value);
+    *value = inst->last_successful_time;
+    return fmi2OK;
+}
+
+static fmi2Status boolean_status(fmi2Component c, fmi2StatusKind kind, fmi2Boolean *value)
+{
+    Instance *inst = instance(c, "fmi2GetBooleanStatus");
+    if (inst == NULL)
+        return fmi2Error;
+    NOT_NULL(inst, "fmi2GetBooleanStatus", value, "the value pointer")
+    if (kind != fmi2Terminated)
+        return unsupported(c, "fmi2GetBooleanStatus", fmi2Discard, "FMI function not supported: fmi2GetBooleanStatus",
+                           value);
+    *value = inst->terminated;
+    return fmi2OK;
+}
+
+/* ---- FMI 2.0 entry points: one line each into the core above ------------------------------------- */
+
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+const char *fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                              fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
+                              fmi2Boolean visible, fmi2Boolean loggingOn)
+{ return instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, functions, visible, loggingOn); }
+
+void fmi2FreeInstance(fmi2Component c) { free_component(c); }
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t n, const fmi2String categories[])
+{ return debug_logging(c, loggingOn, n, categories); }
+
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance, fmi2Real startTime,
+                               fmi2Boolean stopTimeDefined, fmi2Real stopTime)
+{ return setup(c, toleranceDefined, tolerance, startTime, stopTimeDefined, stopTime); }
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component c) { return no_argument(c, "fmi2EnterInitializationMode", M_ENTER); }
+fmi2Status fmi2ExitInitializationMode(fmi2Component c) { return no_argument(c, "fmi2ExitInitializationMode", M_EXIT); }
+fmi2Status fmi2Terminate(fmi2Component c) { return no_argument(c, "fmi2Terminate", M_TERMINATE); }
+fmi2Status fmi2Reset(fmi2Component c) { return reset(c); }
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[])
+{ return get_values(c, "fmi2GetReal", REAL, vr, n, v); }
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[])
+{ return get_values(c, "fmi2GetInteger", INTEGER, vr, n, v); }
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[])
+{ return get_values(c, "fmi2GetBoolean", BOOLEAN, vr, n, v); }
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[])
+{ return get_values(c, "fmi2GetString", STRING, vr, n, v); }
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[])
+{ return set_values(c, "fmi2SetReal", REAL, vr, n, v); }
+fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[])
+{ return set_values(c, "fmi2SetInteger", INTEGER, vr, n, v); }
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[])
+{ return set_values(c, "fmi2SetBoolean", BOOLEAN, vr, n, v); }
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[])
+{ return set_values(c, "fmi2SetString", STRING, vr, n, v); }
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) { return get_state(c, s); }
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) { return set_state(c, s); }
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) { return free_state(c, s); }
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *size)
+{ return serialized_size(c, s, size); }
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size)
+{ return serialize(c, s, b, size); }
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t size, fmi2FMUstate *s)
+{ return deserialize(c, b, size, s); }
+
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vu[], size_t nu,
+                                        const fmi2ValueReference vk[], size_t nk, const fmi2Real dvk[], fmi2Real dvu[])
+{
+    (void)vu, (void)nu, (void)vk, (void)nk, (void)dvk, (void)dvu;
+    return unsupported(c, "fmi2GetDirectionalDerivative", fmi2Error,
+                       "FMI function not supported: fmi2GetDirectionalDerivative", "");
+}
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                       const fmi2Integer order[], const fmi2Real v[])
+{
+    (void)vr, (void)n, (void)order, (void)v;
+    return unsupported(c, "fmi2SetRealInputDerivatives", fmi2Error,
+                       "FMI function not supported: fmi2SetRealInputDerivatives", "");
+}
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                        const fmi2Integer order[], fmi2Real v[])
+{
+    (void)vr, (void)n, (void)order, (void)v;
+    return unsupported(c, "fmi2GetRealOutputDerivatives", fmi2Error,
+                       "FMI function not supported: fmi2GetRealOutputDerivatives", "");
+}
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
+{ (void)noSetFMUStatePriorToCurrentPoint; return step(c, t, h); }
+fmi2Status fmi2CancelStep(fmi2Component c)
+{ return unsupported(c, "fmi2CancelStep", fmi2Error, "FMI function not supported: fmi2CancelStep", ""); }
+
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind k, fmi2Status *v)
+{ (void)k; return unsupported(c, "fmi2GetStatus", fmi2Error, "FMI function not supported: fmi2GetStatus", v); }
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k, fmi2Real *v) { return real_status(c, k, v); }
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind k, fmi2Integer *v)
+{ (void)k; return unsupported(c, "fmi2GetIntegerStatus", fmi2Discard, "FMI function not supported: fmi2GetIntegerStatus", v); }
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v)
+{ return boolean_status(c, k, v); }
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind k, fmi2String *v)
+{ (void)k; return unsupported(c, "fmi2GetStringStatus", fmi2Discard, "FMI function not supported: fmi2GetStringStatus", v); }

@@ -7,8 +7,8 @@ An FMU script only says which core it wraps (see ``fmus/plant/plant_fmu.py``)::
 
 Modules: :mod:`~fmus.fmi.slave` (``BlockSlave``: FMI calls -> core), :mod:`~fmus.fmi.phases` (the call
 sequence as one table), :mod:`~fmus.fmi.variables` (parameters and ports -> FMI variables, units, model
-description), :mod:`~fmus.fmi.state` (FMU state get/set/serialize), :mod:`~fmus.fmi.pythonfmu_fixes`
-(what pythonfmu 0.7.0 gets wrong, and how each is balanced).
+description), :mod:`~fmus.fmi.state` (FMU state get/set/serialize), :mod:`~fmus.fmi.launch` (what the
+native launcher, ``fmubuild/native/launcher.c``, asks of Python to make the slave).
 
 The slave declares one FMI variable per parameter and port of the core (with unit, range and
 description), maps inputs and outputs straight onto the core's attributes, and at
@@ -25,7 +25,7 @@ leaves it visible until the next set (see :mod:`fmus.common.block` and the READM
 
 Call sequence. The slave keeps the FMI 2.0 co-simulation state (instantiated → initialization mode →
 stepping → terminated, plus *failed* after a step raised) and refuses what the standard forbids, with a
-message through the FMI logger. pythonfmu 0.7.0 offers only two non-OK statuses: a Python exception in
+message through the FMI logger. The launcher, as pythonfmu 0.7.0's bridge, offers two non-OK statuses: a Python exception in
 any call becomes ``fmi2Fatal`` (its own log line ``Fatal py exception encountered: [<call>] ...``
 follows ours), and ``do_step`` returning False becomes ``fmi2Discard``. So:
 
@@ -45,7 +45,7 @@ follows ours), and ``do_step`` returning False becomes ``fmi2Discard``. So:
   fmi2Fatal after a message naming the call and the state; the instance stays usable by fmi2Reset.
   ``fmi2Get*`` after terminate is allowed, as FMI 2.0 allows it (final values).
 
-pythonfmu 0.7.0 forwards messages only while logging is on (``loggingOn = fmi2True`` at fmi2Instantiate,
+The launcher forwards the slave's messages only while logging is on (``loggingOn = fmi2True`` at fmi2Instantiate,
 or ``fmi2SetDebugLogging(fmi2True)`` later): otherwise the host sees the status alone. After a refusal
 that returned fmi2Fatal the instance still answers (fmi2Reset, or a corrected value and a second
 exitInitializationMode), although FMI 2.0 only allows fmi2FreeInstance then. See ``docs/errors.md``.
@@ -53,7 +53,7 @@ exitInitializationMode), although FMI 2.0 only allows fmi2FreeInstance then. See
 State. ``fmi2GetFMUstate``/``fmi2SetFMUstate`` save and restore the complete internal state, so a
 rerun from a restored state is bit-identical: the cores' declared state (:mod:`fmus.common.state`) in an
 explicit, checked format (:mod:`~fmus.fmi.state`); a refused ``fmi2SetFMUstate`` changes nothing. ``fmi2Reset`` is
-pythonfmu's: it creates a fresh Python instance (parameters back to their defaults).
+the launcher's: it creates a fresh Python instance (parameters back to their defaults).
 
 This package imports nothing itself, so that :mod:`~fmus.fmi.variables` can be used without the slave
 (the bench's no-op FMUs write their model structure with it).

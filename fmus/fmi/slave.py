@@ -12,7 +12,7 @@ from pythonfmu.enums import Fmi2Status
 
 from fmus import __version__
 from fmus.common.block import HELD, SAMPLED, STALE, Block, Param, ParameterError
-from fmus.fmi import phases, pythonfmu_fixes, state, variables
+from fmus.fmi import phases, state, variables
 from fmus.fmi.phases import CallSequenceError, Phase
 
 __all__ = ["BlockSlave"]
@@ -43,7 +43,7 @@ def _guarded(call: str):
         def entry(self, *args):
             try:
                 return fn(self, *args)
-            except Exception as err:  # noqa: BLE001 - reported to the host, then raised as pythonfmu wants
+            except Exception as err:  # noqa: BLE001 - reported to the host, then raised: the launcher's fmi2Fatal
                 if _reported(err):
                     raise
                 self._refuse(RuntimeError(f"{call} failed: {type(err).__name__}: {err}"))
@@ -77,13 +77,7 @@ class BlockSlave(Fmi2Slave):
         "logAll": "All messages, including informational ones.",
     }
 
-    def __init_subclass__(cls, **kwargs):
-        super().__init_subclass__(**kwargs)
-        pythonfmu_fixes.balance_find_class(cls)
-
     def __init__(self, **kwargs):
-        #: messages put on pythonfmu's log queue and not yet settled (see pythonfmu_fixes.release_drained)
-        self._handed: list = []
         super().__init__(**kwargs)
         core = self.CORE
         self.description = (core.__doc__ or core.__name__).strip().splitlines()[0]
@@ -172,20 +166,9 @@ class BlockSlave(Fmi2Slave):
         self._params[p.name] = value
 
     # -- messages and refusals -----------------------------------------------------------------------
-    def log(self, msg: str, status: Fmi2Status = Fmi2Status.ok, category: str | None = None, debug=None):
-        queue = self.log_queue
-        pythonfmu_fixes.release_drained(self._handed, queue)
-        super().log(msg, status, category, debug)
-        self._handed.append(queue[-1])
-
-    def __del__(self):
-        # the messages of the last call before fmi2FreeInstance were drained by its cleanPyObject
-        pythonfmu_fixes.release_drained(self._handed, self.log_queue)
-
     def _refuse(self, err: Exception):
-        """Log ``err`` through the FMI logger, then raise it (pythonfmu returns fmi2Fatal)."""
+        """Log ``err`` through the FMI logger, then raise it (the launcher returns fmi2Fatal)."""
         self.log(f"{self.instance_name}: {err}", Fmi2Status.error, "logStatusError")
-        pythonfmu_fixes.restore_references(self)
         err._sarc_reported = True
         raise err
 
@@ -399,7 +382,7 @@ class BlockSlave(Fmi2Slave):
                     return True
                 return self._bad_output(current_time)
             return self._checked_step(current_time, step_size)
-        except Exception as err:  # noqa: BLE001 - Discard and the reason, never an exception (see pythonfmu_fixes)
+        except Exception as err:  # noqa: BLE001 - Discard and the reason: the instance fails, the host steps on
             self._enter(Phase.FAILED)
             self._steady = False
             self._failure = f"step from t = {current_time!r} s failed: {type(err).__name__}: {err}"
@@ -484,8 +467,7 @@ class BlockSlave(Fmi2Slave):
         self._t0, self._t_next, self._failure = new.t0, new.t_next, new.failure
         self._t_base, self._h, self._n = new.clock
 
-    # pythonfmu calls these two on the class, where an exception cannot be balanced (see
-    # pythonfmu_fixes.restore_references): they never raise. The bytes are taken as they are: the native
+    # The launcher calls these two on the class. A state is its bytes, so they are taken as they are: the
     # launcher has refused bytes that are no state of this FMU before (state_problem), and a bad value in
     # well-formed ones is refused, with the reason, by the fmi2SetFMUstate that uses them.
     @classmethod
