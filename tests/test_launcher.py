@@ -79,12 +79,13 @@ def sanitized(tmp_path_factory, fmu_dir):
     return host, d, md
 
 
-def _edge(sanitized, scenario, *args, folder=None):
+def _edge(sanitized, scenario, *args, folder=None, asan=""):
     host, d, md = sanitized
     folder = folder or d
     binary = folder / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
     done = subprocess.run([str(host), str(binary), (folder / "resources").as_uri(), md.guid, scenario, *map(str, args)],
-                          capture_output=True, text=True, timeout=300, env=SANITIZER_ENV)
+                          capture_output=True, text=True, timeout=300,
+                          env={**SANITIZER_ENV, "ASAN_OPTIONS": SANITIZER_ENV["ASAN_OPTIONS"] + asan})
     assert done.returncode == 0 and "ERROR: AddressSanitizer" not in done.stderr \
         and "runtime error" not in done.stderr, done.stdout[-3000:] + done.stderr[-5000:]
     assert done.stdout.splitlines()[-1] == "end", done.stdout[-3000:]
@@ -143,7 +144,8 @@ def test_a_state_serializes_only_into_a_buffer_of_its_exact_size(sanitized):
 @pytest.mark.fmu
 @pytest.mark.slow
 def test_a_state_passed_back_to_get_fmu_state_is_reused(sanitized):
-    st, _ = _edge(sanitized, "reuse", 20000)
+    # AddressSanitizer keeps freed blocks in quarantine (256 MB): none, so that resident memory is the program's
+    st, _ = _edge(sanitized, "reuse", 20000, asan=":quarantine_size_mb=0")
     before, after = map(int, st["rss_kb"])
     assert _status(st, "getstate_reused") == OK
     # a new state per call would hold 20000 states of ~8 KB: 160 MB

@@ -226,8 +226,8 @@ def test_fmu_instantiated_repeatedly_in_one_process(fmus):
         s.freeInstance()
 
 
-#: what a receiving machine must have for the bundled runtime (the README's "Platforms")
-C_RUNTIME = ("libc.so.6", "libm.so.6", "libz.so.1", "libstdc++.so.6", "libgcc_s.so.1")
+#: what a receiving machine must have for the bundled runtime (the README's "Platforms"): no C++ runtime
+C_RUNTIME = ("libc.so.6", "libm.so.6", "libz.so.1", "libpthread.so.0", "libdl.so.2")
 
 
 @pytest.fixture(scope="module")
