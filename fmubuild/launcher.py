@@ -61,7 +61,7 @@ def compile_command(out: Path, cc: list[str] | None = None, extra: tuple[str, ..
     """The command compiling the launcher into ``out`` with ``cc`` (default :func:`zig_cc`), plus ``extra``
     flags (the tests' sanitizer build)."""
     defines = {"GUID_FILE": GUID_FILE, "LAUNCH_FILE": LAUNCH_FILE, "SARC_BUNDLED_LIBS": ":".join(BUNDLED_LIBS)}
-    return [*(cc or zig_cc()), "-shared", "-fPIC", "-O2", *WARNINGS, "-fvisibility=hidden",
+    return [*(cc or zig_cc()), "-shared", "-fPIC", "-O2", "-g0", *WARNINGS, "-fvisibility=hidden",
             # no undefined symbol may remain: Python is reached only through dlsym
             "-Wl,-z,defs", f"-I{sysconfig.get_paths()['include']}", f"-I{NATIVE}",
             *(f'-D{k}="{v}"' for k, v in defines.items()), *extra,
@@ -70,7 +70,7 @@ def compile_command(out: Path, cc: list[str] | None = None, extra: tuple[str, ..
 
 def compile_launcher(out: Path) -> Path:
     """Compile the launcher into the shared library ``out``; :class:`LauncherUnavailable` when it cannot."""
-    cmd = compile_command(out)
+    cmd = compile_command(out, extra=("-s",))  # stripped: no path of the build machine stays in the binary
     env = dict(os.environ)
     # zig caches what it builds for the glibc target: beside the checkout's other build products
     env.setdefault("ZIG_GLOBAL_CACHE_DIR", str(Path(__file__).resolve().parent.parent / "build" / "zig-cache"))

@@ -15,8 +15,8 @@ What an FMU carries (:func:`assemble`)::
     python/lib/python3.11/lib-dynload/ the extension modules that need only the C runtime
     python/LICENSE.txt, python/copyright.*   the licences (PSF, Debian's copyright files, expat)
 
-The receiving machine needs glibc >= 2.35 (libpython's ``hypot@GLIBC_2.35``), libstdc++ of GCC >= 12
-(pythonfmu's binary), libgcc_s and libz: see the README's "Platforms".
+The receiving machine needs glibc >= 2.36 (libexpat's ``arc4random_buf``, libpython's ``hypot@GLIBC_2.35``)
+and libz, no C++ runtime (the launcher is pure C): see the README's "Platforms".
 """
 from __future__ import annotations
 

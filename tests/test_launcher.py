@@ -166,9 +166,9 @@ def test_value_reference_4294967295_is_named_as_such(sanitized):
 def test_a_resources_folder_thousands_of_bytes_long_runs(sanitized, tmp_path):
     _, d, _ = sanitized
     deep = tmp_path
-    while len(str(deep)) < 3000:
+    while len(os.fsencode(deep)) < 2900:  # bytes: the kernel allows 4095 for the whole path
         deep = deep / ("ü" * 40 + "%20 (1)")
     shutil.copytree(d, deep / "Plant", symlinks=True)
     st, logs = _edge(sanitized, "nulls", folder=deep / "Plant")
     assert st["instance"] == ["OK"] and _status(st, "step") == OK, logs
-    assert len(os.fsencode(deep / "Plant" / "resources")) > 3000
+    assert len(os.fsencode(deep / "Plant" / "resources")) > 2900

@@ -28,6 +28,7 @@
 #include "text.h"
 
 #include <dlfcn.h>
+#include <math.h>
 #include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -869,7 +870,7 @@ static Instance *new_instance(const char *name, const char *folder, const char *
     if (functions != NULL)
         inst->host = *functions;
     inst->logging = logging != fmi2False;
-    inst->last_successful_time = 0.0 / 0.0; /* NaN until a step succeeded, as pythonfmu */
+    inst->last_successful_time = NAN; /* until a step succeeded, as pythonfmu */
     PyGILState_STATE gil = py.PyGILState_Ensure();
     PyObject *dir = py.PyUnicode_DecodeFSDefault(folder);
     inst->kwargs = make_kwargs(name, folder, visible);
