@@ -1,15 +1,14 @@
 """Per-call cost of an FMU's native bridge, through raw ctypes (no fmpy wrapper in the timed loop).
 
-``python benchmarks/bridge_calls.py [FMU_DIR]`` (default ``dist/fmus``) times, on the Trajectory FMU,
-one ``fmi2GetReal`` of its three outputs and one ``fmi2DoStep`` of 0.4 ms, each the median of 7 rounds of
-20 000 calls, and prints one line per call in µs. Run it on two builds (e.g. before and after a change
-of the launcher) in the same Python to compare them; docs/decisions.md holds the measured numbers.
+``python benchmarks/bridge_calls.py [FMU_DIR ...]`` (default ``dist/fmus``) times, on each build's
+Trajectory FMU, one ``fmi2GetReal`` of its three outputs and one ``fmi2DoStep`` of 0.4 ms: 15 rounds of
+20 000 calls, the builds in alternation in one process, the least round per call in µs. Give two builds
+(e.g. before and after a change of the launcher) to compare them; docs/decisions.md holds the numbers.
 """
 from __future__ import annotations
 
 import argparse
 import ctypes
-import statistics
 import sys
 import tempfile
 import time
@@ -18,70 +17,79 @@ from pathlib import Path
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 
-ROUNDS, CALLS, H = 7, 20_000, 0.0004
+ROUNDS, CALLS, H = 15, 20_000, 0.0004
 
 
-def _per_call(fn) -> float:
-    times = []
-    for _ in range(ROUNDS):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) / CALLS * 1e6)
-    return statistics.median(times)
+class Bench:
+    """One instance of the Trajectory FMU of ``fmu_dir``, initialized, with its two timed loops."""
 
-
-def measure(fmu: Path) -> dict[str, float]:
-    """µs per call of fmi2GetReal (3 values) and fmi2DoStep on the unzipped ``fmu``."""
-    with tempfile.TemporaryDirectory(prefix="sarc_bridge_bench_") as tmp:
-        d = Path(extract(str(fmu), tmp))
+    def __init__(self, fmu_dir: Path, tmp: Path):
+        fmu = fmu_dir / "Trajectory.fmu"
+        d = Path(extract(str(fmu), str(tmp)))
         md = read_model_description(str(d))
         lib = ctypes.CDLL(str(d / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"))
         lib.fmi2Instantiate.restype = ctypes.c_void_p
         lib.fmi2Instantiate.argtypes = [ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p,
                                         ctypes.c_void_p, ctypes.c_int, ctypes.c_int]
-        callbacks = fmi2CallbackFunctions()
-        callbacks.logger = fmi2CallbackLoggerTYPE(lambda *args: None)
+        self.callbacks = fmi2CallbackFunctions()
+        self.callbacks.logger = fmi2CallbackLoggerTYPE(lambda *args: None)
         c = lib.fmi2Instantiate(b"bench", 1, md.guid.encode(), (d / "resources").as_uri().encode(),
-                                ctypes.byref(callbacks), 0, 0)
+                                ctypes.byref(self.callbacks), 0, 0)
         if not c:
             raise RuntimeError(f"{fmu}: fmi2Instantiate returned NULL")
-        c = ctypes.c_void_p(c)
+        self.c, self.lib = ctypes.c_void_p(c), lib
         for name, args in (("fmi2SetupExperiment", (0, ctypes.c_double(0), ctypes.c_double(0), 0, ctypes.c_double(0))),
                            ("fmi2EnterInitializationMode", ()), ("fmi2ExitInitializationMode", ())):
-            if getattr(lib, name)(c, *args) != 0:
+            if getattr(lib, name)(self.c, *args) != 0:
                 raise RuntimeError(f"{fmu}: {name} failed")
         outputs = [v.valueReference for v in md.modelVariables if v.causality == "output"][:3]
-        vr = (ctypes.c_uint * len(outputs))(*outputs)
-        values = (ctypes.c_double * len(outputs))()
-        get_real, do_step = lib.fmi2GetReal, lib.fmi2DoStep
-        do_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int]
-        n = len(outputs)
+        self.n = len(outputs)
+        self.vr = (ctypes.c_uint * self.n)(*outputs)
+        self.values = (ctypes.c_double * self.n)()
+        lib.fmi2DoStep.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int]
+        self.k = 0
 
-        def gets():
-            for _ in range(CALLS):
-                get_real(c, vr, n, values)
+    def gets(self) -> float:
+        get_real, c, vr, n, values = self.lib.fmi2GetReal, self.c, self.vr, self.n, self.values
+        t0 = time.perf_counter()
+        for _ in range(CALLS):
+            get_real(c, vr, n, values)
+        return (time.perf_counter() - t0) / CALLS * 1e6
 
-        clock = [0]
+    def steps(self) -> float:
+        do_step, c, k = self.lib.fmi2DoStep, self.c, self.k
+        t0 = time.perf_counter()
+        for _ in range(CALLS):
+            if do_step(c, k * H, H, 1) != 0:
+                raise RuntimeError(f"fmi2DoStep at step {k} failed")
+            k += 1
+        self.k = k
+        return (time.perf_counter() - t0) / CALLS * 1e6
 
-        def steps():
-            k = clock[0]
-            for _ in range(CALLS):
-                do_step(c, k * H, H, 1)
-                k += 1
-            clock[0] = k
 
-        out = {f"fmi2GetReal ({n} values)": _per_call(gets), "fmi2DoStep": _per_call(steps)}
-        lib.fmi2Terminate(c)
-        lib.fmi2FreeInstance(c)
-        return out
+def measure(fmu_dirs: list[Path]) -> dict[Path, dict[str, float]]:
+    """µs per call (the least of the rounds: the machine's other load only adds) of fmi2GetReal (3 values)
+    and fmi2DoStep on each of ``fmu_dirs``' Trajectory FMU, the builds measured in alternation."""
+    with tempfile.TemporaryDirectory(prefix="sarc_bridge_bench_") as tmp:
+        benches = {d: Bench(d, Path(tmp, str(i))) for i, d in enumerate(fmu_dirs)}
+        best = {d: {"fmi2GetReal (3 values)": float("inf"), "fmi2DoStep": float("inf")} for d in fmu_dirs}
+        for _ in range(ROUNDS):
+            for d, b in benches.items():
+                best[d]["fmi2GetReal (3 values)"] = min(best[d]["fmi2GetReal (3 values)"], b.gets())
+                best[d]["fmi2DoStep"] = min(best[d]["fmi2DoStep"], b.steps())
+        for b in benches.values():
+            b.lib.fmi2Terminate(b.c)
+            b.lib.fmi2FreeInstance(b.c)
+        return best
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("fmu_dir", nargs="?", type=Path, default=Path("dist/fmus"))
+    ap.add_argument("fmu_dirs", nargs="*", type=Path, default=[Path("dist/fmus")])
     args = ap.parse_args(argv)
-    for call, us in measure(args.fmu_dir / "Trajectory.fmu").items():
-        print(f"{call}: {us:.3f} µs")
+    for d, calls in measure(args.fmu_dirs).items():
+        for call, us in calls.items():
+            print(f"{d}: {call}: {us:.3f} µs")
     return 0
 
 
