@@ -265,7 +265,8 @@ static Instance *live(fmi2Component c, const char *function)
     return inst;
 }
 
-#define NOT_NULL(inst, function, p, what)                                                           \
+/* returns fmi2Error from the calling function, after the line naming the argument */
+#define RETURN_ERROR_IF_NULL(inst, function, p, what)                                               \
     if ((p) == NULL)                                                                                \
         return REFUSE(inst, fmi2Error, "%s: %s is NULL", function, what);
 
@@ -573,7 +574,7 @@ static fmi2Status get_state(fmi2Component c, fmi2FMUstate *s)
     Instance *inst = live(c, "fmi2GetFMUstate");
     if (inst == NULL)
         return fmi2Error;
-    NOT_NULL(inst, "fmi2GetFMUstate", s, "the FMUstate pointer")
+    RETURN_ERROR_IF_NULL(inst, "fmi2GetFMUstate", s, "the FMUstate pointer")
     if (*s != NULL && state_of(inst, "fmi2GetFMUstate", *s) == NULL)
         return fmi2Error;
     PyGILState_STATE gil = py.PyGILState_Ensure();
@@ -640,7 +641,7 @@ static fmi2Status serialized_size(fmi2Component c, fmi2FMUstate s, size_t *size)
     Instance *inst = live(c, "fmi2SerializedFMUstateSize");
     if (inst == NULL)
         return fmi2Error;
-    NOT_NULL(inst, "fmi2SerializedFMUstateSize", size, "the size pointer")
+    RETURN_ERROR_IF_NULL(inst, "fmi2SerializedFMUstateSize", size, "the size pointer")
     State *state = state_of(inst, "fmi2SerializedFMUstateSize", s);
     if (state == NULL)
         return fmi2Error;
@@ -662,7 +663,7 @@ static fmi2Status serialize(fmi2Component c, fmi2FMUstate s, fmi2Byte bytes[], s
     Instance *inst = live(c, "fmi2SerializeFMUstate");
     if (inst == NULL)
         return fmi2Error;
-    NOT_NULL(inst, "fmi2SerializeFMUstate", bytes, "the byte array")
+    RETURN_ERROR_IF_NULL(inst, "fmi2SerializeFMUstate", bytes, "the byte array")
     State *state = state_of(inst, "fmi2SerializeFMUstate", s);
     if (state == NULL)
         return fmi2Error;
@@ -692,7 +693,7 @@ static fmi2Status deserialize(fmi2Component c, const fmi2Byte bytes[], size_t si
     Instance *inst = live(c, function);
     if (inst == NULL)
         return fmi2Error;
-    NOT_NULL(inst, function, s, "the FMUstate pointer")
+    RETURN_ERROR_IF_NULL(inst, function, s, "the FMUstate pointer")
     if (bytes == NULL && size > 0)
         return REFUSE(inst, fmi2Error, "%s: the byte array is NULL with size = %zu", function, size);
     if (size > (size_t)PY_SSIZE_T_MAX)
@@ -1022,7 +1023,7 @@ static fmi2Status real_status(fmi2Component c, fmi2StatusKind kind, fmi2Real *va
     Instance *inst = instance(c, "fmi2GetRealStatus");
     if (inst == NULL)
         return fmi2Error;
-    NOT_NULL(inst, "fmi2GetRealStatus", value, "the value pointer")
+    RETURN_ERROR_IF_NULL(inst, "fmi2GetRealStatus", value, "the value pointer")
     if (kind != fmi2LastSuccessfulTime)
         return unsupported(c, "fmi2GetRealStatus", fmi2Discard, "Invalid status inquiry for fmi2GetRealStatus", value);
     *value = inst->last_successful_time;
@@ -1034,7 +1035,7 @@ static fmi2Status boolean_status(fmi2Component c, fmi2StatusKind kind, fmi2Boole
     Instance *inst = instance(c, "fmi2GetBooleanStatus");
     if (inst == NULL)
         return fmi2Error;
-    NOT_NULL(inst, "fmi2GetBooleanStatus", value, "the value pointer")
+    RETURN_ERROR_IF_NULL(inst, "fmi2GetBooleanStatus", value, "the value pointer")
     if (kind != fmi2Terminated)
         return unsupported(c, "fmi2GetBooleanStatus", fmi2Discard, "FMI function not supported: fmi2GetBooleanStatus",
                            value);

@@ -108,20 +108,17 @@ static char *prefix_of(const char *lib)
 
 static int fill_table(void *lib, char **error)
 {
+    const char *missing = NULL;
 #define X(name)                                                                                     \
     py.name = (__typeof__(&name))dlsym(lib, #name);                                                 \
-    if (py.name == NULL) {                                                                          \
-        *error = sarc_format("no usable Python runtime: its libpython lacks %s. " REMEDY, #name);  \
-        return 0;                                                                                   \
-    }
+    missing = missing == NULL && py.name == NULL ? #name : missing;
     SARC_PY_FUNCTIONS(X)
 #undef X
     py.None = (PyObject *)dlsym(lib, "_Py_NoneStruct");
-    if (py.None == NULL) {
-        *error = sarc_format("no usable Python runtime: its libpython lacks _Py_NoneStruct. " REMEDY);
-        return 0;
-    }
-    return 1;
+    missing = missing == NULL && py.None == NULL ? "_Py_NoneStruct" : missing;
+    if (missing != NULL)
+        *error = sarc_format("no usable Python runtime: its libpython lacks %s. " REMEDY, missing);
+    return missing == NULL;
 }
 
 #define SYM(var, name)                                                                              \
