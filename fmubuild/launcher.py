@@ -2,8 +2,8 @@
 
 pythonfmu's builder writes an FMU whose ``binaries/linux64/<id>.so`` is pythonfmu's prebuilt C++ bridge.
 :func:`add_launcher` replaces it with ours, compiled once per build by :func:`compile_launcher`: pure C
-(``launcher.c`` the FMI functions, ``python.c`` which Python runs them, ``text.c`` URIs, UTF-8 and
-paths), built with zig's C compiler (PyPI ``ziglang``) for glibc 2.28, so that it loads on every Linux of
+(``fmi2.c`` the FMI entry points, one line each into ``launcher.c``, the bridge to the Python slave;
+``python.c`` which Python runs it; ``text.c`` URIs, UTF-8 and paths), built with zig's C compiler (PyPI ``ziglang``) for glibc 2.28, so that it loads on every Linux of
 the manylinux_2_28 floor (RHEL 8, Ubuntu 20.04, Debian 10 and later) and needs no C++ runtime. It reaches
 Python only through ``dlsym`` (no undefined Python symbol, ``-z defs``): in a Python host it runs the
 slave on the host's interpreter, in any other on the runtime the FMU carries (:mod:`fmubuild.runtime`,
@@ -30,7 +30,7 @@ from fmubuild.runtime import BUNDLED_LIBS, RUNTIME_DIR
 NATIVE = Path(__file__).resolve().parent / "native"
 SOURCE = NATIVE / "launcher.c"
 #: the launcher's C files, compiled into one shared library
-SOURCES = (NATIVE / "text.c", NATIVE / "python.c", SOURCE)
+SOURCES = (NATIVE / "text.c", NATIVE / "python.c", SOURCE, NATIVE / "fmi2.c")
 PLATFORM_DIR = "binaries/linux64/"
 #: the file of ``resources/`` holding the FMU's GUID, which the launcher compares with the host's ``fmuGUID``
 GUID_FILE = "fmu_guid.txt"

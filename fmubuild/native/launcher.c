@@ -1,5 +1,5 @@
 /*
- * The native binary of a pythonfmu FMU (binaries/linux64/<modelIdentifier>.so): every FMI 2.0
+ * The core of the native binary of a pythonfmu FMU (binaries/linux64/<modelIdentifier>.so): every FMI 2.0
  * co-simulation function, in C, calling the FMU's Python slave (a pythonfmu Fmi2Slave) through the
  * CPython C API. It loads in any host: a Python host (fmpy) lends its interpreter; in a C host (FMI
  * Library, libcosim, a plain C program) python.c starts the runtime the FMU carries.
@@ -20,8 +20,9 @@
  * arrays, strings that are not UTF-8, states and their sizes. Those refusals are logged whatever the
  * logging setting (docs/errors.md, "What the launcher checks").
  *
- * Every entry point is one line into the small core below; a call takes the GIL (PyGILState_Ensure) for
- * its duration, so any thread may call, and instances of several FMUs share one interpreter.
+ * This is the core the entry points of fmi2.c call, one line each (launcher.h). A call takes the GIL
+ * (PyGILState_Ensure) for its duration, so any thread may call, and instances of several FMUs share one
+ * interpreter.
  */
 #define _GNU_SOURCE 1
 #include "python.h"
@@ -36,7 +37,7 @@
 #include <string.h>
 #include <unistd.h>
 
-#include "fmi2/fmi2Functions.h"
+#include "launcher.h"
 
 #ifndef GUID_FILE /* the file of resources/ where the build records the FMU's GUID (fmubuild.launcher) */
 #error "compile with -DGUID_FILE=..."
@@ -72,17 +73,11 @@ static void start(void)
 
 /* ---- instances ----------------------------------------------------------------------------------- */
 
-enum method {
-    M_SETUP, M_ENTER, M_EXIT, M_TERMINATE, M_STEP, M_GET_STATE, M_SET_STATE,
-    M_GET_REAL, M_GET_INTEGER, M_GET_BOOLEAN, M_GET_STRING, M_SET_REAL, M_SET_INTEGER, M_SET_BOOLEAN, M_SET_STRING,
-    M_COUNT
-};
 static const char *const METHOD[M_COUNT] = {
     "setup_experiment", "enter_initialization_mode", "exit_initialization_mode", "terminate", "do_step",
     "_get_fmu_state", "_set_fmu_state", "get_real", "get_integer", "get_boolean", "get_string", "set_real",
     "set_integer", "set_boolean", "set_string"};
 
-enum kind { REAL, INTEGER, BOOLEAN, STRING };
 
 #define INSTANCE_MAGIC 0x53415243u /* "SARC": tells our instances from NULL, freed or foreign pointers */
 #define STATE_MAGIC 0x53544154u    /* "STAT" */
@@ -346,7 +341,7 @@ static PyObject *none(void)
     return py.None;
 }
 
-static fmi2Status no_argument(fmi2Component c, const char *function, enum method m)
+fmi2Status sarc_no_argument(fmi2Component c, const char *function, enum method m)
 {
     Instance *inst = live(c, function);
     if (inst == NULL)
@@ -355,7 +350,7 @@ static fmi2Status no_argument(fmi2Component c, const char *function, enum method
     return finish(inst, gil, call(inst, m, 0, NULL, NULL, NULL), m);
 }
 
-static fmi2Status setup(fmi2Component c, fmi2Boolean tol_defined, fmi2Real tol, fmi2Real t0, fmi2Boolean stop_defined,
+fmi2Status sarc_setup(fmi2Component c, fmi2Boolean tol_defined, fmi2Real tol, fmi2Real t0, fmi2Boolean stop_defined,
                         fmi2Real stop)
 {
     Instance *inst = live(c, "fmi2SetupExperiment");
@@ -367,7 +362,7 @@ static fmi2Status setup(fmi2Component c, fmi2Boolean tol_defined, fmi2Real tol, 
     return finish(inst, gil, r, M_SETUP);
 }
 
-static fmi2Status step(fmi2Component c, fmi2Real t, fmi2Real h)
+fmi2Status sarc_step(fmi2Component c, fmi2Real t, fmi2Real h)
 {
     Instance *inst = live(c, "fmi2DoStep");
     if (inst == NULL)
@@ -419,7 +414,7 @@ static PyObject *value_of(enum kind k, const void *values, size_t i)
     }
 }
 
-static fmi2Status set_values(fmi2Component c, const char *function, enum kind k, const fmi2ValueReference vr[], size_t n,
+fmi2Status sarc_set_values(fmi2Component c, const char *function, enum kind k, const fmi2ValueReference vr[], size_t n,
                              const void *values)
 {
     Instance *inst = live(c, function);
@@ -493,7 +488,7 @@ static int store(enum kind k, PyObject *item, void *out, size_t i, char **why, f
     }
 }
 
-static fmi2Status get_values(fmi2Component c, const char *function, enum kind k, const fmi2ValueReference vr[], size_t n,
+fmi2Status sarc_get_values(fmi2Component c, const char *function, enum kind k, const fmi2ValueReference vr[], size_t n,
                              void *out)
 {
     Instance *inst = live(c, function);
@@ -569,7 +564,7 @@ static fmi2Status keep_state(Instance *inst, const char *function, fmi2FMUstate 
     return fmi2OK;
 }
 
-static fmi2Status get_state(fmi2Component c, fmi2FMUstate *s)
+fmi2Status sarc_get_state(fmi2Component c, fmi2FMUstate *s)
 {
     Instance *inst = live(c, "fmi2GetFMUstate");
     if (inst == NULL)
@@ -587,7 +582,7 @@ static fmi2Status get_state(fmi2Component c, fmi2FMUstate *s)
     return st;
 }
 
-static fmi2Status set_state(fmi2Component c, fmi2FMUstate s)
+fmi2Status sarc_set_state(fmi2Component c, fmi2FMUstate s)
 {
     Instance *inst = live(c, "fmi2SetFMUstate");
     State *state = inst != NULL ? state_of(inst, "fmi2SetFMUstate", s) : NULL;
@@ -598,7 +593,7 @@ static fmi2Status set_state(fmi2Component c, fmi2FMUstate s)
     return finish(inst, gil, call(inst, M_SET_STATE, 1, state->value, NULL, NULL), M_SET_STATE);
 }
 
-static fmi2Status free_state(fmi2Component c, fmi2FMUstate *s)
+fmi2Status sarc_free_state(fmi2Component c, fmi2FMUstate *s)
 {
     Instance *inst = instance(c, "fmi2FreeFMUstate");
     if (inst == NULL)
@@ -636,7 +631,7 @@ static PyObject *state_bytes(Instance *inst, State *state, char **data, size_t *
     return b;
 }
 
-static fmi2Status serialized_size(fmi2Component c, fmi2FMUstate s, size_t *size)
+fmi2Status sarc_serialized_size(fmi2Component c, fmi2FMUstate s, size_t *size)
 {
     Instance *inst = live(c, "fmi2SerializedFMUstateSize");
     if (inst == NULL)
@@ -658,7 +653,7 @@ static fmi2Status serialized_size(fmi2Component c, fmi2FMUstate s, size_t *size)
     return why == NULL ? st : REFUSE(inst, fmi2Fatal, "fmi2SerializedFMUstateSize: %s", why);
 }
 
-static fmi2Status serialize(fmi2Component c, fmi2FMUstate s, fmi2Byte bytes[], size_t size)
+fmi2Status sarc_serialize(fmi2Component c, fmi2FMUstate s, fmi2Byte bytes[], size_t size)
 {
     Instance *inst = live(c, "fmi2SerializeFMUstate");
     if (inst == NULL)
@@ -687,7 +682,7 @@ static fmi2Status serialize(fmi2Component c, fmi2FMUstate s, fmi2Byte bytes[], s
 
 /* The bytes are offered to the class's state_problem (BlockSlave: header, size, checksum, field encoding)
  * first: bytes that are no state of this FMU are refused with the reason, before a state is made. */
-static fmi2Status deserialize(fmi2Component c, const fmi2Byte bytes[], size_t size, fmi2FMUstate *s)
+fmi2Status sarc_deserialize(fmi2Component c, const fmi2Byte bytes[], size_t size, fmi2FMUstate *s)
 {
     const char *function = "fmi2DeSerializeFMUstate";
     Instance *inst = live(c, function);
@@ -904,7 +899,7 @@ static Instance *new_instance(const char *name, const char *folder, const char *
     return inst;
 }
 
-static fmi2Component instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String location,
+fmi2Component sarc_instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String location,
                                  const fmi2CallbackFunctions *functions, fmi2Boolean visible, fmi2Boolean logging)
 {
     /* a refusal is NULL and one line to the host's logger, or to stderr when it gives none */
@@ -939,7 +934,7 @@ static fmi2Component instantiate(fmi2String name, fmi2Type type, fmi2String guid
     return inst;
 }
 
-static void free_component(fmi2Component c)
+void sarc_free_instance(fmi2Component c)
 {
     Instance *inst = c != NULL ? instance(c, "fmi2FreeInstance") : NULL; /* NULL: allowed, nothing to do */
     if (inst == NULL)
@@ -953,7 +948,7 @@ static void free_component(fmi2Component c)
     free_instance(inst);
 }
 
-static fmi2Status reset(fmi2Component c)
+fmi2Status sarc_reset(fmi2Component c)
 {
     Instance *inst = instance(c, "fmi2Reset");
     if (inst == NULL)
@@ -976,7 +971,7 @@ static fmi2Status reset(fmi2Component c)
     return fmi2OK;
 }
 
-static fmi2Status debug_logging(fmi2Component c, fmi2Boolean on, size_t n, const fmi2String categories[])
+fmi2Status sarc_debug_logging(fmi2Component c, fmi2Boolean on, size_t n, const fmi2String categories[])
 {
     Instance *inst = instance(c, "fmi2SetDebugLogging");
     if (inst == NULL)
@@ -1007,7 +1002,7 @@ static fmi2Status debug_logging(fmi2Component c, fmi2Boolean on, size_t n, const
 }
 
 /* What pythonfmu does not provide: the same statuses and messages (shown while debug logging is on). */
-static fmi2Status unsupported(fmi2Component c, const char *function, fmi2Status status, const char *text, const void *out)
+fmi2Status sarc_unsupported(fmi2Component c, const char *function, fmi2Status status, const char *text, const void *out)
 {
     Instance *inst = instance(c, function);
     if (inst == NULL)
@@ -1018,115 +1013,27 @@ static fmi2Status unsupported(fmi2Component c, const char *function, fmi2Status 
     return status;
 }
 
-static fmi2Status real_status(fmi2Component c, fmi2StatusKind kind, fmi2Real *value)
+fmi2Status sarc_real_status(fmi2Component c, fmi2StatusKind kind, fmi2Real *value)
 {
     Instance *inst = instance(c, "fmi2GetRealStatus");
     if (inst == NULL)
         return fmi2Error;
     RETURN_ERROR_IF_NULL(inst, "fmi2GetRealStatus", value, "the value pointer")
     if (kind != fmi2LastSuccessfulTime)
-        return unsupported(c, "fmi2GetRealStatus", fmi2Discard, "Invalid status inquiry for fmi2GetRealStatus", value);
+        return sarc_unsupported(c, "fmi2GetRealStatus", fmi2Discard, "Invalid status inquiry for fmi2GetRealStatus", value);
     *value = inst->last_successful_time;
     return fmi2OK;
 }
 
-static fmi2Status boolean_status(fmi2Component c, fmi2StatusKind kind, fmi2Boolean *value)
+fmi2Status sarc_boolean_status(fmi2Component c, fmi2StatusKind kind, fmi2Boolean *value)
 {
     Instance *inst = instance(c, "fmi2GetBooleanStatus");
     if (inst == NULL)
         return fmi2Error;
     RETURN_ERROR_IF_NULL(inst, "fmi2GetBooleanStatus", value, "the value pointer")
     if (kind != fmi2Terminated)
-        return unsupported(c, "fmi2GetBooleanStatus", fmi2Discard, "FMI function not supported: fmi2GetBooleanStatus",
+        return sarc_unsupported(c, "fmi2GetBooleanStatus", fmi2Discard, "FMI function not supported: fmi2GetBooleanStatus",
                            value);
     *value = inst->terminated;
     return fmi2OK;
 }
-
-/* ---- FMI 2.0 entry points: one line each into the core above ------------------------------------- */
-
-const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
-const char *fmi2GetVersion(void) { return fmi2Version; }
-
-fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
-                              fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
-                              fmi2Boolean visible, fmi2Boolean loggingOn)
-{ return instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, functions, visible, loggingOn); }
-
-void fmi2FreeInstance(fmi2Component c) { free_component(c); }
-
-fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t n, const fmi2String categories[])
-{ return debug_logging(c, loggingOn, n, categories); }
-
-fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance, fmi2Real startTime,
-                               fmi2Boolean stopTimeDefined, fmi2Real stopTime)
-{ return setup(c, toleranceDefined, tolerance, startTime, stopTimeDefined, stopTime); }
-
-fmi2Status fmi2EnterInitializationMode(fmi2Component c) { return no_argument(c, "fmi2EnterInitializationMode", M_ENTER); }
-fmi2Status fmi2ExitInitializationMode(fmi2Component c) { return no_argument(c, "fmi2ExitInitializationMode", M_EXIT); }
-fmi2Status fmi2Terminate(fmi2Component c) { return no_argument(c, "fmi2Terminate", M_TERMINATE); }
-fmi2Status fmi2Reset(fmi2Component c) { return reset(c); }
-
-fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[])
-{ return get_values(c, "fmi2GetReal", REAL, vr, n, v); }
-fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[])
-{ return get_values(c, "fmi2GetInteger", INTEGER, vr, n, v); }
-fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[])
-{ return get_values(c, "fmi2GetBoolean", BOOLEAN, vr, n, v); }
-fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[])
-{ return get_values(c, "fmi2GetString", STRING, vr, n, v); }
-fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[])
-{ return set_values(c, "fmi2SetReal", REAL, vr, n, v); }
-fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[])
-{ return set_values(c, "fmi2SetInteger", INTEGER, vr, n, v); }
-fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[])
-{ return set_values(c, "fmi2SetBoolean", BOOLEAN, vr, n, v); }
-fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[])
-{ return set_values(c, "fmi2SetString", STRING, vr, n, v); }
-
-fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) { return get_state(c, s); }
-fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) { return set_state(c, s); }
-fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) { return free_state(c, s); }
-fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *size)
-{ return serialized_size(c, s, size); }
-fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size)
-{ return serialize(c, s, b, size); }
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t size, fmi2FMUstate *s)
-{ return deserialize(c, b, size, s); }
-
-fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vu[], size_t nu,
-                                        const fmi2ValueReference vk[], size_t nk, const fmi2Real dvk[], fmi2Real dvu[])
-{
-    (void)vu, (void)nu, (void)vk, (void)nk, (void)dvk, (void)dvu;
-    return unsupported(c, "fmi2GetDirectionalDerivative", fmi2Error,
-                       "FMI function not supported: fmi2GetDirectionalDerivative", "");
-}
-fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
-                                       const fmi2Integer order[], const fmi2Real v[])
-{
-    (void)vr, (void)n, (void)order, (void)v;
-    return unsupported(c, "fmi2SetRealInputDerivatives", fmi2Error,
-                       "FMI function not supported: fmi2SetRealInputDerivatives", "");
-}
-fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
-                                        const fmi2Integer order[], fmi2Real v[])
-{
-    (void)vr, (void)n, (void)order, (void)v;
-    return unsupported(c, "fmi2GetRealOutputDerivatives", fmi2Error,
-                       "FMI function not supported: fmi2GetRealOutputDerivatives", "");
-}
-
-fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
-{ (void)noSetFMUStatePriorToCurrentPoint; return step(c, t, h); }
-fmi2Status fmi2CancelStep(fmi2Component c)
-{ return unsupported(c, "fmi2CancelStep", fmi2Error, "FMI function not supported: fmi2CancelStep", ""); }
-
-fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind k, fmi2Status *v)
-{ (void)k; return unsupported(c, "fmi2GetStatus", fmi2Error, "FMI function not supported: fmi2GetStatus", v); }
-fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k, fmi2Real *v) { return real_status(c, k, v); }
-fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind k, fmi2Integer *v)
-{ (void)k; return unsupported(c, "fmi2GetIntegerStatus", fmi2Discard, "FMI function not supported: fmi2GetIntegerStatus", v); }
-fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v)
-{ return boolean_status(c, k, v); }
-fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind k, fmi2String *v)
-{ (void)k; return unsupported(c, "fmi2GetStringStatus", fmi2Discard, "FMI function not supported: fmi2GetStringStatus", v); }
