@@ -172,3 +172,41 @@ def test_a_resources_folder_thousands_of_bytes_long_runs(sanitized, tmp_path):
     st, logs = _edge(sanitized, "nulls", folder=deep / "Plant")
     assert st["instance"] == ["OK"] and _status(st, "step") == OK, logs
     assert len(os.fsencode(deep / "Plant" / "resources")) > 2900
+
+
+def _without(sanitized, tmp_path, *remove):
+    _, d, _ = sanitized
+    copy = tmp_path / "Plant"
+    shutil.copytree(d, copy, symlinks=True)
+    for rel in remove:
+        target = copy / "binaries" / "linux64" / rel
+        shutil.rmtree(target) if target.is_dir() else target.unlink()
+    return copy
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+@pytest.mark.parametrize("remove, cause", [
+    (("python",), "the FMU's runtime is missing"),
+    (("python/lib/libexpat.so.1",), "the FMU's runtime is broken, "),
+    (("python/lib/libpython3.11.so.1.0",), "the FMU's runtime is missing"),
+])
+def test_a_missing_or_broken_runtime_is_one_fatal_line_never_another_python(sanitized, tmp_path, remove, cause):
+    """On this machine other Pythons exist (the build's, the system's): none is used in their place."""
+    st, logs = _edge(sanitized, "nulls", folder=_without(sanitized, tmp_path, *remove))
+    assert st["instance"] == ["NULL"]
+    assert len(logs) == 1 and logs[0].startswith("4 logStatusFatal fmi2Instantiate: no usable Python runtime: "), logs
+    assert cause in logs[0] and "Remedy:" in logs[0] and "glibc >= 2.28" in logs[0], logs
+    assert remove[0].split("/")[-1] in logs[0] or remove == ("python",), logs
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+def test_sarc_fmu_libpython_is_taken_as_given(sanitized, tmp_path):
+    host, d, md = sanitized
+    binary = d / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+    done = subprocess.run([str(host), str(binary), (d / "resources").as_uri(), md.guid, "nulls"], capture_output=True,
+                          text=True, timeout=120, env={**SANITIZER_ENV, "SARC_FMU_LIBPYTHON": str(tmp_path / "none.so")})
+    assert done.returncode == 0 and "instance NULL" in done.stdout, done.stdout + done.stderr
+    (fatal,) = [line for line in done.stdout.splitlines() if line.startswith("log 4 ")]
+    assert f"SARC_FMU_LIBPYTHON={tmp_path / 'none.so'} does not load" in fatal and "Remedy:" in fatal

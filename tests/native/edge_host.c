@@ -165,8 +165,10 @@ int main(int argc, char **argv)
     }
     fmi2Component c = F(Instantiate)("edge", fmi2CoSimulation, argv[3], argv[2], &callbacks, fmi2False, fmi2True);
     printf("instance %s\n", c ? "OK" : "NULL");
-    if (c == NULL)
+    if (c == NULL) {
+        printf("end\n");
         return 0;
+    }
     const char *scenario = argv[4];
     show("setup", F(SetupExperiment)(c, fmi2False, 0, 0, fmi2False, 0));
     show("enter", F(EnterInitializationMode)(c));
