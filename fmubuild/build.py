@@ -26,7 +26,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 import fmus
-from fmubuild import launcher, runtime
+from fmubuild import launcher, runtime, toolchain
 from fmubuild.rename import package_tag, rename_package
 from fmus.registry import FMUS, FmuEntry
 
@@ -93,35 +93,43 @@ def build_isolated(dest: Path = None, names: list[str] | None = None) -> list[Pa
 def compile_kernel(source: Path, module: str, target: Path) -> Path:
     """Compile the kernel ``source`` as module ``module`` (its dotted name) into the extension ``target``.
 
-    Stable ABI of :data:`LIMITED_API`: one extension serves every CPython 3.10 and later. Measured with
-    ``orchestrate bench``: the closed loop through the FMUs takes 43.3 µs per step, 43.1 with extensions
-    built for 3.11 only; the in-process core 13.4 against 12.2.
-    ``-ffp-contract=off``: no fused multiply-add, so the compiled arithmetic rounds exactly like the
-    interpreted source (tests/test_kernels.py). ``cdivision``: IEEE division without Python's zero
-    check; the kernels' divisors (m, v_s, g(v), lambda_c, the step) are > 0 by the parameter ranges.
+    Cython writes the C; :mod:`fmubuild.toolchain`'s compiler builds it for the FMUs' glibc floor, with no
+    run path and no libpython (the interpreter that imports it provides Python's symbols). Stable ABI of
+    :data:`LIMITED_API`: one extension serves every CPython 3.10 and later. ``-ffp-contract=off`` (in
+    the toolchain): no fused multiply-add, so the compiled arithmetic rounds exactly like the interpreted
+    source (tests/test_kernels.py). ``cdivision``: IEEE division without Python's zero check; the
+    kernels' divisors (m, v_s, g(v), lambda_c, the step) are > 0 by the parameter ranges.
     """
+    import sysconfig
+
     try:
-        from Cython.Build import cythonize
-        from setuptools import Distribution, Extension
-        from setuptools.command.build_ext import build_ext
+        from Cython.Compiler.Main import CompilationOptions, compile_single
     except ImportError as exc:
-        raise KernelBuildError(f"compiling {source} needs Cython and setuptools: {exc}") from exc
+        raise KernelBuildError(f"compiling {source} needs Cython: {exc}") from exc
+    try:
+        compiler = toolchain.cc()
+    except toolchain.ToolchainUnavailable as exc:
+        raise KernelBuildError(f"compiling {source}: {exc}") from exc
     version = f"0x{LIMITED_API[0]:02X}{LIMITED_API[1]:02X}0000"
     with tempfile.TemporaryDirectory(prefix="sarc_kernel_") as tmp:
-        ext = Extension(module, [str(source)], extra_compile_args=["-O2", "-ffp-contract=off"],
-                        define_macros=[("Py_LIMITED_API", version)], py_limited_api=True)
+        c_file = Path(tmp) / (source.stem + ".c")
+        options = CompilationOptions(language_level=3, output_file=str(c_file),
+                                     compiler_directives={"binding": False, "cdivision": True})
         try:
-            mods = cythonize([ext], build_dir=tmp, quiet=True,
-                             compiler_directives={"language_level": 3, "binding": False, "cdivision": True})
-            cmd = build_ext(Distribution({"ext_modules": mods}))
-            cmd.build_lib, cmd.build_temp = str(Path(tmp) / "lib"), str(Path(tmp) / "tmp")
-            cmd.ensure_finalized()
-            cmd.run()
-        except Exception as exc:  # noqa: BLE001 - compiler and Cython errors, with their message
-            raise KernelBuildError(f"compiling {source} failed: {exc}") from exc
-        built = Path(tmp, "lib", *module.split(".")[:-1], source.stem + KERNEL_SUFFIX)
-        if not built.is_file():
-            raise KernelBuildError(f"compiling {source} produced no {built.name}")
+            result = compile_single(str(source), options, full_module_name=module)
+        except Exception as exc:  # noqa: BLE001 - Cython's errors, with their message
+            raise KernelBuildError(f"cythonizing {source} failed: {exc}") from exc
+        if result.num_errors or not c_file.is_file():
+            raise KernelBuildError(f"cythonizing {source} failed with {result.num_errors} error(s)")
+        built = Path(tmp) / (source.stem + KERNEL_SUFFIX)
+        cmd = [*compiler, "-shared", "-fPIC", "-O2", "-fno-strict-aliasing", "-fwrapv", "-DNDEBUG",
+               f"-DPy_LIMITED_API={version}", f"-I{sysconfig.get_paths()['include']}",
+               # Python's symbols come from the interpreter that imports the kernel
+               "-Wl,--allow-shlib-undefined", "-Wl,-z,undefs", "-o", str(built), str(c_file)]
+        res = subprocess.run(cmd, capture_output=True, text=True, check=False, cwd=tmp)
+        if res.returncode != 0 or not built.is_file():
+            raise KernelBuildError(f"compiling {source} failed:\n{' '.join(cmd)}\n{res.stderr[-4000:]}")
+        subprocess.run([*toolchain.tool("strip"), "--strip-unneeded", str(built)], check=True)
         shutil.copy2(built, target)
     return target
 
