@@ -8,12 +8,12 @@ FMU_SOURCES := $(shell find fmus fmubuild -name '*.py' -o -name '*.c' -o -name '
 SCENARIO ?= ch2-p2p-sdcarc
 RUNTIME_STAMP := build/runtime/.stamp
 
-.PHONY: run test setup fmus runtime amp ecos reports clean bench-cold
+.PHONY: run test setup fmus runtime debian11 amp ecos reports clean bench-cold
 
 run: fmus
 	$(BIN)/orchestrate run $(SCENARIO)
 
-test: fmus amp ecos
+test: fmus amp ecos debian11
 	$(BIN)/pytest -q
 
 setup: $(STAMP)
@@ -30,14 +30,27 @@ dist/fmus/.stamp: $(STAMP) $(FMU_SOURCES) $(RUNTIME_STAMP)
 	$(BIN)/orchestrate build
 	touch $@
 
-# The Python runtime the FMUs carry for hosts without Python: Debian's libpython3.11 packages, fetched with
-# `apt-get download` and unpacked with `dpkg-deb -x` into build/runtime/ (nothing installed on the system).
-# Where that fails (no apt), the FMUs are built without it and run in Python hosts only (a warning says so).
+# The Python runtime the FMUs carry for hosts without Python: CPython 3.11 built from Debian's python3.11
+# source package by zig's clang for glibc 2.28 (fmubuild/runtime.py), cached in build/runtime/ and rebuilt
+# only when its recipe or compiler changes (about 10 min on 2 cores; then seconds). Where that fails (no
+# apt), the FMUs are built without it and run in Python hosts only (a warning says so).
 runtime: $(RUNTIME_STAMP)
 
-$(RUNTIME_STAMP): $(STAMP) fmubuild/runtime.py
+$(RUNTIME_STAMP): fmubuild/runtime.py fmubuild/toolchain.py | $(STAMP)
 	mkdir -p build/runtime
-	$(BIN)/python -m fmubuild.runtime fetch || echo "warning: FMUs built without a Python runtime run in Python hosts only; retry: rm -f $@ && make runtime"
+	nice -n 10 $(BIN)/python -m fmubuild.runtime build || echo "warning: FMUs built without a Python runtime run in Python hosts only; see build/runtime/build.log; retry: rm -f $@ && make runtime"
+	touch $@
+
+# A Debian 11 root file system (glibc 2.31, GCC 10's libstdc++, no Python) for tests/test_floor.py, which
+# runs the FMUs there in a C host: `debootstrap --variant=minbase bullseye` into build/debian11/root/, from
+# the Debian archive of this machine's apt sources (debootstrap is installed when missing; we are root).
+# Where that fails, those tests say what is missing.
+DEBIAN11_STAMP := build/debian11/.stamp
+debian11: $(DEBIAN11_STAMP)
+
+$(DEBIAN11_STAMP): | $(STAMP)
+	command -v debootstrap >/dev/null || apt-get install -y -q debootstrap >/dev/null || true
+	nice -n 10 $(BIN)/python -m fmubuild.runtime debootstrap --suite bullseye --root build/debian11/root || echo "warning: no Debian 11 root; the tests in it are skipped; retry: rm -f $@ && make debian11"
 	touch $@
 
 # The library ecos (PyPI ecospy) links beyond the C/C++ runtime, libtbb.so.12: Debian's libtbb12, fetched

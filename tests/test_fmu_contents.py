@@ -68,7 +68,7 @@ def test_the_bundled_runtime_comes_with_its_licences(fmu_dir, name):
         pytest.skip("built without the runtime (make runtime)")
     inside = {n[len("binaries/linux64/python/"):] for n in rt}
     assert {"LICENSE.txt", "lib/libpython3.11.so.1.0", "lib/python311.zip"} <= inside
-    assert {f"copyright.{p}" for p in runtime.DEB_PACKAGES} | {f"lib/{n}" for n in runtime.BUNDLED_LIBS} <= inside
+    assert set(runtime.LICENCES) | {f"lib/{n}" for n in runtime.BUNDLED_LIBS} <= inside
 
 
 @pytest.mark.parametrize("name", list(FMUS))
