@@ -6,7 +6,7 @@ fetches the source with ``apt-get source --download-only`` from a private source
 ``build/runtime/`` (nothing is installed on the system and the machine's apt configuration is not
 touched), unpacks it with ``dpkg-source -x`` and compiles it with :mod:`fmubuild.toolchain` (zig's clang
 for ``x86_64-linux-gnu.2.28``), as a shared libpython. pyexpat links CPython's own copy of expat
-(``Modules/expat``) statically; ``_ctypes`` (``ctypes.pythonapi`` is used by the adapter) links Debian's
+(``Modules/expat``) statically; ``_ctypes`` (the standard library's ctypes) links Debian's
 ``libffi8``, whose library needs GLIBC_2.27 at most and is shipped as Debian builds it; ``zlib`` links the
 receiving machine's ``libz.so.1`` (the headers of Debian's ``zlib1g-dev``). The built tree and a key of
 everything that went into it are cached in ``build/runtime/``: a second ``make runtime`` with the same
