@@ -223,6 +223,16 @@ def _lib_dir(tree: Path) -> Path:
     return tree / "usr" / "lib" / "x86_64-linux-gnu"
 
 
+def _build_date(src: Path) -> str:
+    """The make variable giving ``sys.version`` the date of the source's Debian changelog entry instead of
+    the compile time (zig rejects ``__DATE__``/``__TIME__``, which make a build unreproducible)."""
+    stamp = subprocess.run(["dpkg-parsechangelog", "-S", "Timestamp"], cwd=src, capture_output=True, text=True,
+                           check=True).stdout.strip()
+    when = time.gmtime(int(stamp))
+    return (f"EXTRA_CFLAGS=-DDATE='\"{time.strftime('%b %d %Y', when)}\"' "
+            f"-DTIME='\"{time.strftime('%H:%M:%S', when)}\"'")
+
+
 def _compile(root: Path, obj: Path, jobs: int | None) -> None:
     """Fetch the source and the packages, configure and make CPython in ``obj``."""
     src = _fetch_source(root)
@@ -248,7 +258,8 @@ def _compile(root: Path, obj: Path, jobs: int | None) -> None:
            "CPPFLAGS": f"-I{include}", "LDFLAGS": f"-L{libdir}"}
     log_file = root / "build.log"
     with open(log_file, "w", encoding="utf-8") as out:
-        for cmd in ([str(src / "configure"), *_CONFIGURE], ["make", f"-j{jobs or os.cpu_count() or 1}"]):
+        for cmd in ([str(src / "configure"), *_CONFIGURE],
+                    ["make", f"-j{jobs or os.cpu_count() or 1}", _build_date(src)]):
             log.info("runtime: %s", shlex.join(cmd))
             done = subprocess.run(cmd, cwd=obj, env=env, stdout=out, stderr=subprocess.STDOUT, check=False)
             if done.returncode != 0:
