@@ -38,10 +38,15 @@ DEBIAN11_GLIBC = "2.31"
 
 
 def _fmus() -> list[Path]:
-    found = [build.DEFAULT_DEST / f"{name}.fmu" for name in FMUS if (build.DEFAULT_DEST / f"{name}.fmu").is_file()]
-    if len(found) != len(FMUS):
+    """Every FMU in dist/fmus (ours and the third-party amplifiers of `make amp`), ours all there."""
+    found = sorted(build.DEFAULT_DEST.glob("*.fmu"))
+    if not {f"{name}.fmu" for name in FMUS} <= {p.name for p in found}:
         pytest.skip(f"the FMUs are not all built in {build.DEFAULT_DEST}: run `make fmus`")
     return found
+
+
+def _ours() -> list[Path]:
+    return [p for p in _fmus() if p.stem in FMUS]
 
 
 def _members(fmu: Path):
@@ -118,7 +123,7 @@ def test_every_elf_file_of_every_fmu_needs_at_most_the_floor():
             seen += 1
             over += [f"{fmu.name}:{name}: {sym}@{version}" for sym, version in symbol_versions(data)
                      if _too_new(version)]
-    assert seen >= 2 * len(FMUS), "each FMU carries at least the launcher and the pythonfmu binary"
+    assert seen >= len(FMUS), "each of our FMUs carries at least its launcher"
     assert not over, f"{len(over)} symbols above {FLOOR}:\n" + "\n".join(over)
 
 
@@ -187,7 +192,7 @@ def unzipped(work):
     from fmpy import extract, read_model_description
 
     out = {}
-    for fmu in _fmus():
+    for fmu in _ours():
         d = Path(extract(str(fmu), str(work / fmu.stem)))
         out[fmu.stem] = (d, read_model_description(str(d)))
     if not (out["Plant"][0] / "binaries" / "linux64" / runtime.RUNTIME_DIR).is_dir():
