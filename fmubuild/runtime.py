@@ -21,8 +21,8 @@ What an FMU carries (:func:`assemble`)::
     python/lib/python3.11/lib-dynload/ the extension modules that need only the C runtime
     python/LICENSE.txt, python/copyright.*   the licences (PSF, Debian's copyright files, expat)
 
-Every shared object of it needs GLIBC_2.28 at most; the receiving machine needs glibc >= 2.28, libz and,
-for pythonfmu's binary, libstdc++ of GCC >= 8 and libgcc_s: see the README's "Platforms".
+Every shared object of it needs GLIBC_2.28 at most; the receiving machine needs glibc >= 2.28 and libz, no
+C++ runtime (the launcher is pure C): see the README's "Platforms".
 """
 from __future__ import annotations
 
