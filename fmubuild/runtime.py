@@ -65,8 +65,13 @@ RUNTIME_DIR = "python"
 #: profile-guided passes (a build several times longer), no debug information
 _CONFIGURE = ("--enable-shared", "--prefix=/usr", "--without-ensurepip", "--with-system-ffi",
               "OPT=-DNDEBUG -fwrapv -O2")
+#: modules built by CPython's Makefile rather than setup.py: Debian's security fix to pyexpat includes
+#: CPython's internal headers, which a shared module may use only as ``Py_BUILD_CORE_MODULE`` (Debian builds
+#: pyexpat into libpython, setup.py builds it without that define)
+_SETUP_LOCAL = ("*shared*\n"
+                "pyexpat pyexpat.c -DPy_BUILD_CORE_MODULE $(MODULE_PYEXPAT_CFLAGS) $(MODULE_PYEXPAT_LDFLAGS)\n")
 #: the version of :func:`build`'s own steps: raised whenever they change what the tree holds
-_RECIPE = 1
+_RECIPE = 2
 #: standard-library folders no FMU imports (tests, GUI, packaging and build tools)
 _SKIPPED_STDLIB = {"test", "idlelib", "tkinter", "turtledemo", "lib2to3", "ensurepip", "pydoc_data", "site-packages",
                    "dist-packages", "lib-dynload", "__pycache__", "venv", "unittest", "distutils", "sqlite3",
@@ -204,10 +209,19 @@ def _wrappers(root: Path) -> Path:
     """``cc``, ``ar`` and ``ranlib`` scripts calling the toolchain: configure takes one word per tool."""
     bindir = root / "bin"
     bindir.mkdir(parents=True, exist_ok=True)
+    # CPython's Makefile names libpython's soname as -Wl,-h<name>, which zig's linker driver spells -soname
+    rewrite = 'for a do shift; case $a in -Wl,-h*) set -- "$@" "-Wl,-soname,${a#-Wl,-h}";; *) set -- "$@" "$a";; esac; done\n'
     for name, cmd in (("cc", toolchain.cc()), ("ar", toolchain.tool("ar")), ("ranlib", toolchain.tool("ranlib"))):
         script = bindir / name
-        script.write_text(f"#!/bin/sh\nexec {shlex.join(cmd)} \"$@\"\n", encoding="utf-8")
+        script.write_text(f"#!/bin/sh\n{rewrite if name == 'cc' else ''}exec {shlex.join(cmd)} \"$@\"\n",
+                          encoding="utf-8")
         script.chmod(0o755)
+    # setup.py, which builds the extension modules, asks dpkg-architecture for the multiarch folders and
+    # adds the build machine's /usr/include/x86_64-linux-gnu (glibc 2.36's headers) and /usr/lib/...; this
+    # one, first on PATH, knows none
+    stub = bindir / "dpkg-architecture"
+    stub.write_text("#!/bin/sh\nexit 1\n", encoding="utf-8")
+    stub.chmod(0o755)
     return bindir
 
 
@@ -216,7 +230,7 @@ def _key() -> dict:
     zig_version = subprocess.run([str(toolchain.zig()), "version"], capture_output=True, text=True,
                                  check=True).stdout.strip()
     return {"configure": list(_CONFIGURE), "cc": toolchain.cc()[1:], "zig": zig_version, "debs": list(DEB_PACKAGES),
-            "source": f"{SOURCE_PACKAGE}/{SUITE}", "recipe": _RECIPE}
+            "source": f"{SOURCE_PACKAGE}/{SUITE}", "setup": _SETUP_LOCAL, "recipe": _RECIPE}
 
 
 def _lib_dir(tree: Path) -> Path:
@@ -254,12 +268,18 @@ def _compile(root: Path, obj: Path, jobs: int | None) -> None:
     if obj.exists():
         shutil.rmtree(obj)
     obj.mkdir()
-    env = {**os.environ, "CC": str(bindir / "cc"), "AR": str(bindir / "ar"), "RANLIB": str(bindir / "ranlib"),
-           "CPPFLAGS": f"-I{include}", "LDFLAGS": f"-L{libdir}"}
+    env = {**os.environ, "PATH": f"{bindir}{os.pathsep}{os.environ.get('PATH', os.defpath)}", "CC": str(bindir / "cc"), "AR": str(bindir / "ar"), "RANLIB": str(bindir / "ranlib"),
+           "CPPFLAGS": f"-I{include}", "LDFLAGS": f"-L{libdir}",
+           # __FILE__ (in CPython's internal error messages) relative to build/runtime/, not this checkout's path
+           "CFLAGS": f"-ffile-prefix-map={root.resolve()}/="}
     log_file = root / "build.log"
+    make = ["make", f"-j{jobs or os.cpu_count() or 1}", _build_date(src),
+            # the stable-ABI stub libpython3.so is not shipped (zig links no library from libraries only)
+            "PY3LIBRARY="]
     with open(log_file, "w", encoding="utf-8") as out:
-        for cmd in ([str(src / "configure"), *_CONFIGURE],
-                    ["make", f"-j{jobs or os.cpu_count() or 1}", _build_date(src)]):
+        for cmd in ([str(src / "configure"), *_CONFIGURE], make):
+            if cmd is make:
+                (obj / "Modules" / "Setup.local").write_text(_SETUP_LOCAL, encoding="utf-8")
             log.info("runtime: %s", shlex.join(cmd))
             done = subprocess.run(cmd, cwd=obj, env=env, stdout=out, stderr=subprocess.STDOUT, check=False)
             if done.returncode != 0:
@@ -304,7 +324,8 @@ def build(root: Path = DEFAULT_ROOT, jobs: int | None = None) -> Path:
     libpython = f"libpython{VERSION}.so.1.0"
     shutil.copyfile(obj / libpython, lib / libpython)
     for so in (obj / "build").glob(f"lib.*-{VERSION}/*.so"):
-        shutil.copyfile(so, dynload / so.name)
+        if not so.stem.endswith("_failed"):  # setup.py's name for a module that does not import
+            shutil.copyfile(so, dynload / so.name)
     shutil.copyfile(_lib_dir(deps) / "libffi.so.8", lib / "libffi.so.8", follow_symlinks=True)
     for so in [lib / libpython, lib / "libffi.so.8", *dynload.glob("*.so")]:
         subprocess.run([*toolchain.tool("strip"), "--strip-unneeded", str(so)], check=True)
