@@ -36,7 +36,7 @@ dist/fmus/.stamp: $(STAMP) $(FMU_SOURCES) $(RUNTIME_STAMP)
 # apt), the FMUs are built without it and run in Python hosts only (a warning says so).
 runtime: $(RUNTIME_STAMP)
 
-$(RUNTIME_STAMP): fmubuild/runtime.py fmubuild/toolchain.py | $(STAMP)
+$(RUNTIME_STAMP): fmubuild/runtime.py fmubuild/toolchain.py pyproject.toml | $(STAMP)
 	mkdir -p build/runtime
 	nice -n 10 $(BIN)/python -m fmubuild.runtime build || echo "warning: FMUs built without a Python runtime run in Python hosts only; see build/runtime/build.log; retry: rm -f $@ && make runtime"
 	touch $@
