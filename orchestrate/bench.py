@@ -77,8 +77,8 @@ class {cls}(Fmi2Slave):
     author = "orchestrate.bench"
     description = "no-op stand-in for {source}"
 
-    # pythonfmu 0.7.0 releases the script module's __dict__ once too often on every fmi2Instantiate;
-    # (upstream issue #228, see fmus.fmi.pythonfmu_fixes); a function defined in the class body keeps it alive
+    # a plain pythonfmu FMU (pythonfmu 0.7.0's C++ binary) releases the script module's __dict__ once too
+    # often on every fmi2Instantiate (upstream issue #228); a function defined in the class body keeps it alive
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         for name in INPUTS:
