@@ -98,7 +98,7 @@ def _edited(args) -> api.Scenario:
 def _options(args, out: Path | None) -> RunOptions:
     return RunOptions(out=out, stop_time=args.stop_time, step_size=args.step_size, scheme=args.scheme,
                       backend=args.backend, engine=args.engine, fmu_dir=args.fmu_dir, record_all=args.record_all,
-                      record_rate=args.record_rate)
+                      record_rate=args.record_rate, record_rate_label="--record-rate")
 
 
 # -- subcommands ---------------------------------------------------------------------------------------

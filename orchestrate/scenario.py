@@ -40,6 +40,7 @@ from typing import Any, Mapping
 
 from orchestrate import ssp
 from orchestrate.engine import ConfigurationError, RateGrid, RunConfig, Signal, rate_grid
+from orchestrate.engine.plan import MAX_STEPS
 
 __all__ = ["Scenario", "ScenarioError", "RunOptions", "Prepared", "load", "names", "prepare", "parse_set",
            "fmu_dir", "horizon_problems", "SCENARIO_DIR", "DEFAULT_STEP"]
@@ -91,6 +92,8 @@ class Scenario:
     edits: tuple[Edit, ...] = ()
     #: component -> its own communication rate [Hz] (multi-rate; the others step at 1 / step_size)
     rates: Mapping[str, float] = field(default_factory=dict)
+    #: component -> where its rate was given (``--rate``, ``s.toml: [rates]``): the words a refusal uses
+    rate_labels: Mapping[str, str] = field(default_factory=dict)
 
     # -- the system as run ------------------------------------------------------------------------------
     def system(self) -> ssp.SystemStructure:
@@ -129,10 +132,11 @@ class Scenario:
             scen = scen.set(key, value)
         return scen
 
-    def with_rate(self, component: str, hz: float) -> Scenario:
-        """Step ``component`` at ``hz`` [Hz], an integer multiple or divisor of the base rate (checked when
-        the scenario is prepared, against its system and step)."""
-        return replace(self, rates={**self.rates, component: hz})
+    def with_rate(self, component: str, hz: float, label: str = "Scenario.with_rate") -> Scenario:
+        """Step ``component`` at ``hz`` [Hz], an integer multiple or divisor of the base rate within
+        MAX_RATE_RATIO of it (checked when the scenario is prepared, against its system and step);
+        ``label``: where the rate comes from, as a refusal names it."""
+        return replace(self, rates={**self.rates, component: hz}, rate_labels={**self.rate_labels, component: label})
 
     def replace_component(self, component: str, fmu: str | Path) -> Scenario:
         """Run ``component`` on another FMU with compatible ports."""
@@ -163,7 +167,7 @@ class Scenario:
                 problems.append(f"--rate {item!r}: expected 'component=HZ' (a rate in Hz, an integer multiple or "
                                 "divisor of the base rate)")
                 continue
-            scen = scen.with_rate(name.strip(), hz)
+            scen = scen.with_rate(name.strip(), hz, "--rate")
         for opt, items, sep in (("replace", replace, "="), ("add", add, "="), ("connect", connect, "->")):
             for item in items:
                 a, found, b = item.partition(sep)
@@ -213,7 +217,8 @@ def _from_system_file(path: Path) -> Scenario:
     rates = {c.name: 1.0 / (max(1, round(c.step_size_hint / step)) * step) for c in system.components
              if c.step_size_hint is not None}
     return Scenario(name=path.stem, description=f"{kind} {path.name}", system_path=path,
-                    stop_time=system.stop_time, step_size=step, rates=rates)
+                    stop_time=system.stop_time, step_size=step, rates=rates,
+                    rate_labels={k: f"{path.name}: osp:StepSizeHint" for k in rates})
 
 
 _TOML_KEYS = {"description", "thesis", "system", "stop_time", "step_size", "parameters", "signals", "metrics",
@@ -319,7 +324,8 @@ def load(name_or_path: str | Path) -> Scenario:
                     stop_time=float(raw["stop_time"]), step_size=float(raw.get("step_size", DEFAULT_STEP)),
                     thesis=raw.get("thesis", ""), parameters=raw.get("parameters", {}), signals=signals,
                     metrics={**DEFAULT_METRICS, **raw.get("metrics", {})}, record=tuple(raw.get("record", ())),
-                    extra=raw.get("extra", {}), rates={k: float(v) for k, v in raw.get("rates", {}).items()})
+                    extra=raw.get("extra", {}), rates={k: float(v) for k, v in raw.get("rates", {}).items()},
+                    rate_labels={k: f"{path.name}: [rates]" for k in raw.get("rates", {})})
 
 
 # -- the wiring edits: data edits of the system structure ------------------------------------------------
@@ -414,6 +420,8 @@ class RunOptions:
     plot: bool = True
     #: the rate the rows are recorded at [Hz] (a rate on the run's grid); None: the base rate 1 / step_size
     record_rate: float | None = None
+    #: where ``record_rate`` was given (the command line says ``--record-rate``): the words a refusal uses
+    record_rate_label: str = "record_rate"
 
     def __post_init__(self):
         problems = []
@@ -449,11 +457,14 @@ class Prepared:
     grid: RateGrid | None = None
     rates: tuple[tuple[str, float], ...] = ()
     record_rate: float | None = None
+    rate_labels: tuple[tuple[str, str], ...] = ()
+    record_rate_label: str = "record_rate"
 
     def run_config(self, **kw: Any) -> RunConfig:
         """The master's configuration for this run; ``kw`` sets the other :class:`RunConfig` fields."""
         return RunConfig(stop_time=self.stop_time, step_size=self.step_size, signals=self.signals,
-                         fmu_dir=self.fmu_dir, rates=self.rates, record_rate=self.record_rate, **kw)
+                         fmu_dir=self.fmu_dir, rates=self.rates, record_rate=self.record_rate,
+                         rate_labels=self.rate_labels, record_rate_label=self.record_rate_label, **kw)
 
     @property
     def record_step(self) -> float:
@@ -461,8 +472,6 @@ class Prepared:
         return self.grid.step_size * self.grid.record_every if self.grid is not None else self.step_size
 
 
-#: a run longer than this is refused as a mistake (a step of 1e-300 s, say); 10^4 s at 2.5 kHz is 2.5e7
-MAX_STEPS = 10**9
 
 
 def horizon_problems(stop_time: float, step_size: float) -> list[str]:
@@ -495,7 +504,9 @@ def prepare(scenario: Scenario, opts: RunOptions | None = None) -> Prepared:
         raise ConfigurationError(problems)
     system = scenario.system()
     rates = tuple(scenario.rates.items())
-    grid = rate_grid(step, dict(rates), system, round(stop / step), opts.record_rate)
+    labels = tuple((k, scenario.rate_labels.get(k, "rate")) for k in scenario.rates)
+    grid = rate_grid(step, dict(rates), system, round(stop / step), opts.record_rate, dict(labels),
+                     opts.record_rate_label)
     if opts.engine == "ecos" and len(set(grid.factors.values())) > 1:
         raise ConfigurationError(["engine 'ecos' steps every component at the one step it is given (it reads no "
                                   "osp:StepSizeHint): a multi-rate run (--rate) runs with engine 'ours' or "
@@ -504,4 +515,5 @@ def prepare(scenario: Scenario, opts: RunOptions | None = None) -> Prepared:
                     parameters={k: dict(v) for k, v in scenario.parameters.items()},
                     signals=scenario.signals, stop_time=stop, step_size=step,
                     fmu_dir=Path(opts.fmu_dir) if opts.fmu_dir is not None else fmu_dir(),
-                    archive=scenario.archive, grid=grid, rates=rates, record_rate=opts.record_rate)
+                    archive=scenario.archive, grid=grid, rates=rates, record_rate=opts.record_rate,
+                    rate_labels=labels, record_rate_label=opts.record_rate_label)

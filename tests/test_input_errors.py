@@ -157,8 +157,22 @@ def test_an_fmu_without_its_binary_is_refused_at_load(tmp_path, capsys, edit):
     (("--rate", "plant=inf"), "--rate plant=inf: allowed a finite rate > 0 Hz"),
     (("--rate", "plant"), "--rate 'plant': expected 'component=HZ'"),
     (("--rate", "plant=fast"), "--rate 'plant=fast': expected 'component=HZ'"),
-    (("--rate", "plant=1", "--stop-time", "0.4004"), "--rate plant=1: the horizon of 1001 base steps is not a whole "
-     "number of its steps of 1 s"),
+    (("--rate", "plant=2.5", "--stop-time", "0.4004"), "--rate plant=2.5: the horizon of 1001 base steps is not a "
+     "whole number of its steps of 0.4 s"),
+    (("--rate", "plant=1e300"), "--rate plant=1e+300: too fast: allowed 2.5 to 2.5e+06 Hz (the base rate "
+     "2500 Hz divided or multiplied by at most 1000, MAX_RATE_RATIO)"),
+    (("--rate", "plant=1e9"), "--rate plant=1000000000.0: too fast: allowed 2.5 to 2.5e+06 Hz"),
+    (("--rate", "plant=5e-324"), "--rate plant=5e-324: too slow: allowed 2.5 to 2.5e+06 Hz"),
+    (("--rate", "plant=1"), "--rate plant=1.0: too slow: allowed 2.5 to 2.5e+06 Hz"),
+    (("--rate", "plant=2497500", "--rate", "trajectory=2500000"), "the grid these rates need steps 999000 times per "
+     "base step (the least common multiple of 999, 1000): allowed at most 1000 (MAX_RATE_RATIO)"),
+    (("--rate", "plant=2500000", "--stop-time", "1000"), "--rate plant=2500000.0: the run would take 2.5e+09 grid "
+     "steps (2500000 base steps, 1000 grid steps each): allowed at most 1e+09 (MAX_STEPS)"),
+    (("--record-rate", "5e-324"), "--record-rate 5e-324: allowed 2.5 Hz (one row per run of 1000 grid steps) to "
+     "2500 Hz (the grid rate)"),
+    (("--record-rate", "1e300"), "--record-rate 1e+300: allowed 2.5 Hz (one row per run of 1000 grid steps) to 2500 Hz"),
+    (("--record-rate", "nan"), "--record-rate nan: allowed a finite rate > 0 Hz on the grid of 2500 Hz"),
+    (("--record-rate", "inf"), "--record-rate inf: allowed a finite rate > 0 Hz on the grid of 2500 Hz"),
     (("--rate", "plant=25000", "--record-rate", "3000"), "--record-rate 3000.0: not on the grid of 25000 Hz"),
     (("--record-rate", "0"), "--record-rate 0.0: allowed a finite rate > 0 Hz on the grid of 2500 Hz"),
     (("--rate", "plant=5000", "--engine", "ecos", "--backend", "fmu"), "engine 'ecos' steps every component at the "
@@ -167,6 +181,8 @@ def test_an_fmu_without_its_binary_is_refused_at_load(tmp_path, capsys, edit):
 ])
 def test_bad_rates_are_one_message_before_the_run(tmp_path, capsys, args, needle):
     out = tmp_path / "o"
+    if "--stop-time" not in args:
+        args = ("--stop-time", "0.4") + args
     code, err = cli(capsys, "run", "ch2-p2p-pid", "--backend", "core", "--out", str(out), *args)
     assert code == 2 and needle in err, err
     assert err.count("error:") == 1 and not out.exists(), "nothing ran"
@@ -180,12 +196,37 @@ def test_bad_rates_in_a_scenario_file(tmp_path, capsys):
     toml.write_text(f'system = "{SYSTEM}"\nstop_time = 1\n[rates]\nplant = 3000.0\n')
     code, err = cli(capsys, "run", str(toml), "--out", str(tmp_path / "o"))
     assert code == 2 and "3000 Hz is not an integer multiple or divisor of the base rate 2500 Hz" in err
+    for hz, word in (("1e20", "fast"), ("5e-324", "slow")):
+        toml.write_text(f'system = "{SYSTEM}"\nstop_time = 1\n[rates]\nplant = {hz}\n')
+        code, err = cli(capsys, "run", str(toml), "--out", str(tmp_path / "o"))
+        assert code == 2 and f"r.toml: [rates] plant = {float(hz)!r}: too {word}" in err, err
+        assert "--rate" not in err and "Traceback" not in err
 
 
 def test_bad_rate_through_the_python_api_before_the_run():
     scen = api.load("ch2-p2p-pid").with_rate("plant", 3000.0)
     with pytest.raises(api.ConfigurationError, match="not an integer multiple or divisor"):
         api.simulate(scen, stop_time=0.1, backend="core")
+    with pytest.raises(api.ConfigurationError, match=r"Scenario.with_rate plant=1e\+300: too fast"):
+        api.simulate(api.load("ch2-p2p-pid").with_rate("plant", 1e300), stop_time=0.1, backend="core")
+    with pytest.raises(api.ConfigurationError, match=r"record_rate 5e-324: allowed 10 Hz \(one row per run of 250"):
+        api.simulate("ch2-p2p-pid", stop_time=0.1, backend="core", record_rate=5e-324)
+
+
+def test_the_plan_does_not_grow_with_the_rates_ratio():
+    """A grid of 10^5 instants per period (trajectory at 100 times the base rate, plant at 1/1000 of it) runs
+    in a few MB: the stepping loop holds one phase per divisor of the period, not one per instant."""
+    import tracemalloc
+
+    scen = api.load("ch2-p2p-pid").with_rate("trajectory", 250000.0).with_rate("plant", 2.5)
+    api.simulate(scen, stop_time=0.4, backend="core", plot=False)  # imports and caches outside the measure
+    tracemalloc.start()
+    try:
+        res = api.simulate(scen, stop_time=0.4, backend="core", plot=False)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert res.steps == 1000 and peak < 10e6, peak
 
 
 def test_ssp_extraction_writes_only_the_referenced_fmus_within_a_cap(tmp_path, capsys, monkeypatch):

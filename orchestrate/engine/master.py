@@ -30,6 +30,7 @@ from __future__ import annotations
 import ctypes
 import gc
 import logging
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -234,12 +235,19 @@ def _diverged_first(watch: Watch, recorder: Recorder, at: _Progress, cur: ctypes
     return out
 
 
-def _phases(plan: Plan, comps: Mapping[str, Component]) -> list[tuple[list, list, list, list, list]]:
-    """The calls of each grid instant k, by phase k mod P (P: the largest factor, a multiple of every other:
-    the factors nest). For each phase: (publish, load, first, second, post); see :func:`_loop`."""
+def _divisors(n: int) -> list[int]:
+    small = [d for d in range(1, math.isqrt(n) + 1) if n % d == 0]
+    return sorted(set(small + [n // d for d in small]))
+
+
+def _phases(plan: Plan, comps: Mapping[str, Component]) -> tuple[int, dict[int, tuple[list, list, list, list, list]]]:
+    """P (the largest factor, a multiple of every other: the factors nest) and the calls of each grid
+    instant k, by gcd(k, P): a component of factor f (a divisor of P) is due at k when f divides k, that is
+    when f divides gcd(k, P); one entry per divisor of P, not per instant, so the plan's memory does not
+    grow with the rates' ratio. For each entry: (publish, load, first, second, post); see :func:`_loop`."""
     period = max(plan.factor(n) for n in plan.order)
-    phases = []
-    for p in range(period):
+    phases = {}
+    for p in _divisors(period):
         due = {n for n in plan.order if p % plan.factor(n) == 0}
         ft = [(n, comps[n]) for n in plan.feedthrough if n in due]
         st = [(n, comps[n]) for n in plan.others if n in due]
@@ -257,8 +265,8 @@ def _phases(plan: Plan, comps: Mapping[str, Component]) -> list[tuple[list, list
             first = [(n, c.exchange) for n, c in ft]
             second = [(n, c.load_push) for n, c in st]
             post = [(n, c.step if plan.factor(n) > 1 else c.step_pull) for n, c in st]
-        phases.append((publish, load, first, second, post))
-    return phases
+        phases[p] = (publish, load, first, second, post)
+    return period, phases
 
 
 def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorder: Recorder,
@@ -267,7 +275,7 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
     the failing instant and component on an exception. A signal recorded in ``stop`` ends the loop before
     the next instant. A single-rate plan has one phase, every component due at every instant.
 
-    At grid instant k, with the calls of phase k mod P (:func:`_phases`): the outputs of the steps that end
+    At grid instant k, with the calls of its phase gcd(k, P) (:func:`_phases`): the outputs of the steps that end
     at t_k are read into the exchange (``publish``); Jacobi: every due component gathers its inputs
     (``load``), the due feed-through components step (``first``), row k / r is recorded when r divides k, the
     other due components step (``second``); Gauss–Seidel: the due feed-through components gather, step and
@@ -276,8 +284,8 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
     reads its outputs right after its step (all of them, single-rate).
     """
     t0, h, n, every, jacobi = plan.start_time, plan.step_size, plan.n_steps, plan.record_every, plan.jacobi
-    phases = _phases(plan, comps)
-    period = len(phases)
+    period, phases = _phases(plan, comps)
+    gcd = math.gcd
     rec = recorder.rows
     record = rec is not None
     base, flush_at = recorder.base, recorder.flush_at
@@ -301,7 +309,7 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
                 for j, v in ev_values:
                     cur[j] = v
                 next_ev, ev_values = next(ev_iter, (n, ()))
-            publish, load, first, second, post = phases[k % period]
+            publish, load, first, second, post = phases[gcd(k, period)]
             for current, fn in publish:
                 fn()
             for current, fn in load:
@@ -330,7 +338,7 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
         at.loop1 = clock()
         at.cpu1 = time.process_time()
         at.t = t0 + n * h
-        for current, fn in phases[n % period][0]:  # every step has ended at the stop time
+        for current, fn in phases[gcd(n, period)][0]:  # every step has ended at the stop time
             fn()
         at.steps = rows_done
         if stop_row:

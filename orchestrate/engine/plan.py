@@ -60,7 +60,16 @@ from orchestrate.engine.files import extract_ssp
 from orchestrate.engine.types import ConfigurationError, RunConfig, Signal
 from orchestrate.ssp import Connection, SystemStructure
 
-__all__ = ["Plan", "RateGrid", "SignalEvent", "build_plan", "rate_grid"]
+__all__ = ["MAX_RATE_RATIO", "MAX_STEPS", "Plan", "RateGrid", "SignalEvent", "build_plan", "rate_grid"]
+
+#: a component's rate is at most this many times the base rate, and at least the base rate divided by it;
+#: the grid's refinement (the least common multiple of the fast components' multiples) is bounded alike.
+#: At the base rate of 2500 Hz that spans 2.5 Hz to 2.5 MHz (a 0.4 µs step): the stiffest component here,
+#: a third-party amplifier, needs 10 times the base rate; a thousand leaves two decades of room
+MAX_RATE_RATIO = 1000
+#: a run longer than this many (grid) steps is refused as a mistake (a step of 1e-300 s, a rate of
+#: 1e300 Hz): 10^4 s at 2.5 kHz is 2.5e7 steps, 10^9 steps take hours at the fastest loop
+MAX_STEPS = 10**9
 
 #: (step k, ((column, value), ...)): from step k on, these columns of the exchange row hold these values
 SignalEvent = tuple[int, tuple[tuple[int, float], ...]]
@@ -147,7 +156,8 @@ def build_plan(system: SystemStructure, config: RunConfig,
         bindings[name] = Binding(inputs=tuple([k.end_connector for k in ins] + [s.input for s in sig]),
                                  outputs=c.outputs, offset=offset, routes=tuple(routes))
         offset += len(c.outputs)
-    grid = rate_grid(config.step_size, dict(config.rates), system, config.n_steps, config.record_rate)
+    grid = rate_grid(config.step_size, dict(config.rates), system, config.n_steps, config.record_rate,
+                     dict(config.rate_labels), config.record_rate_label)
     t0, h, n = config.start_time, grid.step_size, grid.n_steps
     return Plan(components=comps, parameters={c.name: parameters_of(c, overrides) for c in system.components},
                 feedthrough=tuple(feedthrough), others=tuple(others), columns=tuple(columns), bindings=bindings,
@@ -186,22 +196,40 @@ def _allowed_rates(base: float) -> str:
         ", ".join(f"{base / d:g}" for d in (2, 4, 10))
 
 
+def _label(labels: Mapping[str, str], name: str, hz: object) -> str:
+    """How the user gave component ``name``'s rate: ``labels[name]`` (e.g. ``--rate`` or ``s.toml: [rates]``)."""
+    origin = labels.get(name, "rate")
+    if origin.endswith("[rates]"):
+        return f"{origin} {name} = {hz!r}"
+    return f"{origin} {name}={hz!r}"
+
+
 def rate_grid(step_size: float, rates: Mapping[str, float], system: SystemStructure, n_base: int,
-              record_rate: float | None = None) -> RateGrid:
+              record_rate: float | None = None, labels: Mapping[str, str] | None = None,
+              record_label: str = "record_rate") -> RateGrid:
     """The grid for per-component ``rates`` [Hz] over ``n_base`` base steps of ``step_size``; raises one
-    :class:`ConfigurationError` listing every rate that is unknown, not finite and > 0, not an integer
-    multiple or divisor of the base rate, not nested with a connected component's, or not fitting the
-    horizon; likewise ``record_rate``, which must be on the grid."""
+    :class:`ConfigurationError` listing every rate that is unknown, not finite and > 0, farther than
+    MAX_RATE_RATIO from the base rate, not an integer multiple or divisor of it, not nested with a connected
+    component's, or not fitting the horizon, and a grid of more than MAX_STEPS steps; likewise
+    ``record_rate``, which must be on the grid. ``labels``: component -> where its rate was given
+    (``--rate``, ``s.toml: [rates]``, ``Scenario.with_rate``), ``record_label`` for ``record_rate``: the
+    messages name them so. Nothing here allocates with the ratio."""
+    labels = labels or {}
     base = 1.0 / step_size
+    lo_hz, hi_hz = base / MAX_RATE_RATIO, base * MAX_RATE_RATIO
+    span = (f"allowed {lo_hz:g} to {hi_hz:g} Hz (the base rate {base:g} Hz divided or multiplied by at most "
+            f"{MAX_RATE_RATIO}, MAX_RATE_RATIO)")
     names = [c.name for c in system.components]
     problems, mult, div = [], {}, {}
     for name, hz in rates.items():
-        what = f"--rate {name}={hz!r}"
+        what = _label(labels, name, hz)
         if name not in names:
             problems.append(f"{what}: no component '{name}' (components: {', '.join(names)})")
         elif isinstance(hz, bool) or not isinstance(hz, (int, float)) or not (math.isfinite(hz) and hz > 0):
             problems.append(f"{what}: allowed a finite rate > 0 Hz, an integer multiple or divisor of the "
                             f"base rate {base:g} Hz (e.g. {_allowed_rates(base)})")
+        elif not lo_hz * (1 - 1e-9) <= hz <= hi_hz * (1 + 1e-9):
+            problems.append(f"{what}: too {'fast' if hz > hi_hz else 'slow'}: {span}")
         elif (m := _ratio(hz, base)) is not None:
             mult[name] = m
         elif (d := _ratio(base, hz)) is not None:
@@ -212,26 +240,40 @@ def rate_grid(step_size: float, rates: Mapping[str, float], system: SystemStruct
     if problems:
         raise ConfigurationError(problems)
     refine = math.lcm(*mult.values()) if mult else 1
+    if refine > MAX_RATE_RATIO:
+        raise ConfigurationError([
+            f"{', '.join(_label(labels, k, rates[k]) for k in mult)}: the grid these rates need steps "
+            f"{refine} times per base step (the least common multiple of {', '.join(map(str, mult.values()))}): "
+            f"allowed at most {MAX_RATE_RATIO} (MAX_RATE_RATIO); choose multiples of one another"])
+    if n_base * refine > MAX_STEPS:
+        raise ConfigurationError([
+            f"{', '.join(_label(labels, k, rates[k]) for k in mult)}: the run would take {n_base * refine:.3g} "
+            f"grid steps ({n_base} base steps, {refine} grid steps each): allowed at most {MAX_STEPS:.0e} "
+            "(MAX_STEPS); a shorter stop time or a slower rate"])
     factors = {n: refine // mult[n] if n in mult else refine * div.get(n, 1) for n in names}
     h, n = step_size / refine, n_base * refine
     for k in system.connections:
         a, b = factors.get(k.start_element), factors.get(k.end_element)
         if a is not None and b is not None and max(a, b) % min(a, b):
-            problems.append(f"--rate: connection {k} joins components stepping every {a * h:.6g} s and "
+            problems.append(f"rates: connection {k} joins components stepping every {a * h:.6g} s and "
                             f"{b * h:.6g} s, which do not nest; allowed: rates of which one is a multiple of "
                             "the other along every connection")
     for name in names:
         if n % factors[name]:
-            problems.append(f"--rate {name}={1.0 / (h * factors[name]):g}: the horizon of {n_base} base steps "
+            what = _label(labels, name, rates[name]) if name in rates else f"component '{name}'"
+            problems.append(f"{what}: the horizon of {n_base} base steps "
                             f"is not a whole number of its steps of {h * factors[name]:.6g} s; allowed: a stop "
                             "time that is a multiple of every component's step")
     record_every = refine
     if record_rate is not None:
         grid_rate = 1.0 / h
-        what = f"--record-rate {record_rate!r}"
+        what = f"{record_label} {record_rate!r}"
         if isinstance(record_rate, bool) or not isinstance(record_rate, (int, float)) or \
                 not (math.isfinite(record_rate) and record_rate > 0):
             problems.append(f"{what}: allowed a finite rate > 0 Hz on the grid of {grid_rate:g} Hz")
+        elif not grid_rate / n * (1 - 1e-9) <= record_rate <= grid_rate * (1 + 1e-9):
+            problems.append(f"{what}: allowed {grid_rate / n:g} Hz (one row per run of {n} grid steps) to "
+                            f"{grid_rate:g} Hz (the grid rate)")
         elif (r := _ratio(grid_rate, record_rate)) is None:
             problems.append(f"{what}: not on the grid of {grid_rate:g} Hz; allowed the grid rate divided by a "
                             f"whole number, e.g. {grid_rate:g}, {grid_rate / 2:g}, {grid_rate / 10:g}")

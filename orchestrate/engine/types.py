@@ -106,6 +106,10 @@ class RunConfig:
     rates: tuple[tuple[str, float], ...] = ()
     #: the rate rows are recorded at [Hz]; None: the base rate 1 / step_size
     record_rate: float | None = None
+    #: (component, where its rate was given: ``--rate``, ``s.toml: [rates]``), and where ``record_rate``
+    #: was: the words a refused rate is reported in
+    rate_labels: tuple[tuple[str, str], ...] = ()
+    record_rate_label: str = "record_rate"
 
     def __post_init__(self) -> None:
         problems = []
