@@ -396,6 +396,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except MemoryError as e:
+        if args.debug:
+            raise
+        print(f"error: orchestrate {args.command}: the process ran out of memory (MemoryError"
+              f"{': ' if str(e) else ''}{e}); a shorter run, fewer workers or an output folder (--out) to "
+              "stream the results need less", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

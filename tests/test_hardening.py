@@ -245,3 +245,37 @@ def test_a_long_streamed_run_stays_small(tmp_path):
     peak_mb = int(p.stdout.split()[-1]) / 1024
     assert peak_mb < 200, f"peak RSS {peak_mb:.0f} MB"
     assert len((tmp_path / "results.csv").read_text().splitlines()) == 1 + 500_001
+
+
+# -- size-like parameters bounded, memory running out said so -------------------------------------------
+
+def test_a_huge_batch_window_is_refused_before_anything_is_allocated(tmp_path, capsys):
+    toml = "benchmarks/ch2-p2p-sdcarc-estimator.toml"
+    code = main(["run", toml, "--backend", "core", "--stop-time", "0.01", "--out", str(tmp_path / "o"),
+                 "--set", "estimator.batch_mode=auto", "--set", "estimator.auto_settle_window=200000000",
+                 "--set", "estimator.auto_stride=1"])
+    err = capsys.readouterr().err
+    assert code == 1 and "parameter 'auto_settle_window' = 200000000 is invalid: allowed a finite integer " \
+        "in [1, 10000000]" in err and "Traceback" not in err
+    code = main(["run", toml, "--backend", "core", "--stop-time", "0.01", "--out", str(tmp_path / "p"),
+                 "--set", "estimator.batch_mode=auto", "--set", "estimator.auto_settle_window=10000000",
+                 "--set", "estimator.auto_stride=1"])
+    err = capsys.readouterr().err
+    assert code == 1 and "at most 4096 checkpoints of the running m per window (MAX_CHECKPOINTS)" in err
+
+
+def test_running_out_of_memory_in_a_component_says_what_ran_out(tmp_path, capsys, monkeypatch):
+    from fmus.registry import FMUS
+
+    cls = FMUS["Plant"].core_class()
+
+    def exhausted(self, t, h):
+        raise MemoryError()
+
+    monkeypatch.setattr(cls, "step", exhausted)
+    code = main(["run", "ch2-p2p-pid", "--backend", "core", "--stop-time", "0.01", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    failure = json.loads((tmp_path / "o" / "failure.json").read_text())
+    assert code == 1 and failure["component"] == "plant"
+    assert "the process ran out of memory in this call (MemoryError)" in failure["message"], failure
+    assert "Traceback" not in err

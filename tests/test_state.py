@@ -336,3 +336,53 @@ def test_a_core_terminated_before_initialization_is_restored_as_such():
     fields = state.decode(blob, "Plant", "LinearMotor")
     with pytest.raises(state.StateRefused, match="field 'fmu.initialized' = False contradicts phase 'stepping'"):
         state.restore(state.encode("Plant", "LinearMotor", {**fields, "fmu.phase": "stepping"}), "Plant", cls)
+
+
+def estimator_blob(**params) -> bytes:
+    cls = FMUS["Estimator"].core_class()
+    values = {p.name: p.default for p in cls.PARAMS}
+    values["batch_mode"] = "auto"
+    core = cls(**values)
+    core.initialize(0.0)
+    drive(core, 0, 30)
+    fields = state.decode(state.capture("Estimator", cls, Phase.STEPPING, True, 0.0, (0.0, H, 30), 30 * H, "",
+                                        values, core), "Estimator", cls.__name__)
+    return state.encode("Estimator", cls.__name__, {**fields, **{f"param.{k}": v for k, v in params.items()}})
+
+
+@pytest.mark.parametrize("params,needle", [
+    ({"auto_settle_window": 200_000_000, "auto_stride": 1},
+     "parameter 'auto_settle_window' = 200000000 is invalid: allowed a finite integer in [1, 10000000]"),
+    ({"auto_settle_window": 10_000_000, "auto_stride": 1},
+     "parameter 'auto_stride' = 1 is invalid: allowed >= 2443 with auto_settle_window = 10000000: at most 4096 "
+     "checkpoints of the running m per window (MAX_CHECKPOINTS)"),
+])
+def test_a_state_asking_for_a_huge_batch_window_is_refused_before_allocating(params, needle):
+    """The checkpoints a settling window holds (window // stride + 1) are bounded by the parameters' own
+    check, which runs before the core is built from the state: nothing sized by them is allocated."""
+    import tracemalloc
+
+    cls = FMUS["Estimator"].core_class()
+    blob = estimator_blob(**params)
+    tracemalloc.start()
+    try:
+        with pytest.raises(state.StateRefused) as err:
+            state.restore(blob, "Estimator", cls)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert needle in str(err.value) and peak < 5e6, (str(err.value), peak)
+
+
+def test_running_out_of_memory_while_restoring_says_so(monkeypatch):
+    cls = FMUS["Estimator"].core_class()
+    blob = estimator_blob()
+
+    def exhausted(self, t0):
+        raise MemoryError()
+
+    monkeypatch.setattr(cls, "initialize", exhausted)
+    with pytest.raises(state.StateRefused) as err:
+        state.restore(blob, "Estimator", cls)
+    assert "cannot take this state: the process ran out of memory building it from the state's parameters" \
+        in str(err.value)

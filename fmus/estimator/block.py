@@ -50,7 +50,7 @@ import math
 
 from fmus.common.block import Block, Param, ParameterError, Port, bounded, box
 from fmus.common.state import Nested, Real, StateError, Vector
-from fmus.estimator.methods.batch_mass import BatchMass
+from fmus.estimator.methods.batch_mass import MAX_CHECKPOINTS, MAX_SETTLE_WINDOW, BatchMass
 from fmus.estimator.methods.diarc import DirectConstant
 from fmus.estimator.methods.gradient import Gradient
 from fmus.estimator.methods.rls import Rls
@@ -140,12 +140,13 @@ class Estimator(Block):
               min=0.0, max=0.5),
         Param("auto_settle_tol", 0.01, "", "auto: maximum relative spread of the running m over the window",
               min=0.0, open_min=True, max=10.0),
-        Param("auto_settle_window", 500, "", "auto: settling window in samples", min=1, max=10**9),
+        Param("auto_settle_window", 500, "", "auto: settling window in samples", min=1, max=MAX_SETTLE_WINDOW),
         Param("auto_balance", 0.4, "", "auto: minimum share of sum a^2 from each sign of the acceleration "
               "(0 = off; use 0 for step-like runs)", min=0.0, max=0.5),
         Param("auto_holdover", 0.5, "s", "auto: keep accumulating this long after the reference stops moving",
               min=0.0, max=1e6),
-        Param("auto_stride", 25, "", "auto: samples between checkpoints of the running m", min=1, max=10**9),
+        Param("auto_stride", 25, "", "auto: samples between checkpoints of the running m", min=1,
+              max=MAX_SETTLE_WINDOW),
     )
     INPUTS = (
         Port("u", "V", "command actually applied, u_cmd (after the software limit)"),
@@ -188,6 +189,12 @@ class Estimator(Block):
         if p["auto_stride"] > p["auto_settle_window"]:
             raise ParameterError("auto_stride", p["auto_stride"],
                                  f"<= auto_settle_window = {p['auto_settle_window']}")
+        # the window holds window // stride + 1 checkpoints, all kept and compared at every checkpoint
+        if p["auto_settle_window"] // p["auto_stride"] + 1 > MAX_CHECKPOINTS:
+            low = -(-p["auto_settle_window"] // (MAX_CHECKPOINTS - 1))
+            raise ParameterError("auto_stride", p["auto_stride"],
+                                 f">= {low} with auto_settle_window = {p['auto_settle_window']}: at most "
+                                 f"{MAX_CHECKPOINTS} checkpoints of the running m per window (MAX_CHECKPOINTS)")
 
     def initialize(self, t0: float) -> None:
         c = self.cfg

@@ -46,6 +46,9 @@ def _guarded(call: str):
             except Exception as err:  # noqa: BLE001 - reported to the host, then raised as pythonfmu wants
                 if _reported(err):
                     raise
+                if isinstance(err, MemoryError):  # its text is usually empty: say what ran out
+                    self._refuse(RuntimeError(f"{call} failed: the process ran out of memory (MemoryError"
+                                              f"{': ' if str(err) else ''}{err})"))
                 self._refuse(RuntimeError(f"{call} failed: {type(err).__name__}: {err}"))
         entry.__name__, entry.__doc__ = fn.__name__, fn.__doc__
         return entry

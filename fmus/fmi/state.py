@@ -287,6 +287,10 @@ def restore(data: Any, model: str, core_cls: type[Block]) -> Restored:
         raise StateRefused(str(err)) from None
     except StateError as err:
         raise StateRefused(f"core {core_cls.__name__}, {err}") from None
+    except MemoryError as err:
+        raise StateRefused(f"the core {core_cls.__name__} cannot take this state: the process ran out of memory "
+                           f"building it from the state's parameters and fields (MemoryError{': ' if str(err) else ''}"
+                           f"{err})") from None
     except Exception as err:  # noqa: BLE001 - any failure to build the core is a refusal with its reason
         raise StateRefused(f"the core {core_cls.__name__} cannot take this state: {type(err).__name__}: "
                            f"{err}") from None

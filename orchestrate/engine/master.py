@@ -217,7 +217,10 @@ def _failure(e: Exception, at: _Progress, comps: Mapping[str, Component], logger
     name = at.component or "?"
     if getattr(e, "status", None) == 4 and name in comps:  # fmi2Fatal
         comps[name].fatal = True
-    err = SimulationError(name, getattr(e, "function", None) or at.phase, at.t, str(e), logger.messages(name))
+    message = str(e)
+    if isinstance(e, MemoryError):  # its text is usually empty: say what ran out, and where
+        message = f"the process ran out of memory in this call (MemoryError{': ' if message else ''}{message})"
+    err = SimulationError(name, getattr(e, "function", None) or at.phase, at.t, message, logger.messages(name))
     log.error("%s", err)
     return err.as_dict()
 

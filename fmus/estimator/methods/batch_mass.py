@@ -50,6 +50,15 @@ from fmus.common.filters import HighPass1
 from fmus.common.state import Bool, Integer, Nested, Real, Vector
 
 
+#: the most checkpoints of the running solution one settling window holds (``settle_window // stride + 1``):
+#: the window's spread is taken over all of them at every checkpoint, and the state carries them; the
+#: default window holds 21, a thousand-sample window checked every sample 1001
+MAX_CHECKPOINTS = 4096
+#: the longest settling window [samples]: 4000 s at 2.5 kHz, longer than any run the method is meant for
+#: (it settles within seconds of a move)
+MAX_SETTLE_WINDOW = 10**7
+
+
 class BatchMass:
     #: the sums, counters, checkpoints, running and latched results and the three filters (the running
     #: solution is NaN while the sums are singular, the raw latched one until it is latched)
@@ -68,9 +77,13 @@ class BatchMass:
             raise ValueError(f"mass bounds [{m_l!r}, {m_u!r}]: need 0 < m_l < m_u")
         if N < 1:
             raise ValueError(f"N = {N!r}: need N >= 1")
-        if stride < 1 or settle_window < stride:
+        if stride < 1 or settle_window < stride or settle_window > MAX_SETTLE_WINDOW:
             raise ValueError(f"stride = {stride!r}, settle_window = {settle_window!r}: need 1 <= stride <= "
-                             "settle_window")
+                             f"settle_window <= {MAX_SETTLE_WINDOW} (MAX_SETTLE_WINDOW)")
+        if settle_window // stride + 1 > MAX_CHECKPOINTS:
+            raise ValueError(f"stride = {stride!r}, settle_window = {settle_window!r}: the window would hold "
+                             f"{settle_window // stride + 1} checkpoints, more than {MAX_CHECKPOINTS} "
+                             "(MAX_CHECKPOINTS)")
         self.mode, self.N, self.m_l, self.m_u, self.h = mode, int(N), m_l, m_u, h
         self.cond_max = cond_max
         self.energy_a, self.energy_v, self.info_min = energy_a, energy_v, info_min
