@@ -22,6 +22,7 @@ from typing import Callable
 
 from orchestrate import api
 from orchestrate.engine.interrupt import Interrupted, stopping_on
+from orchestrate.outputs import OutputError
 from orchestrate.scenario import RunOptions, parse_set
 
 __all__ = ["main", "build_parser"]
@@ -396,6 +397,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except OutputError as e:
+        if args.debug:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     except MemoryError as e:
         if args.debug:
             raise

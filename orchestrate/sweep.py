@@ -43,17 +43,21 @@ import contextlib
 import csv
 import dataclasses
 import hashlib
+import io
 import itertools
 import json
 import logging
 import math
 import os
+import socket
 import sys
 import time
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
+
+from orchestrate.outputs import RowFile, check_folder, locked, output_error, write_text
 
 log = logging.getLogger("orchestrate")
 SWEEP_DIR = Path(__file__).resolve().parent / "sweeps"
@@ -313,39 +317,91 @@ def _columns(spec: Spec) -> list[str]:
     return ["run_id"] + spec.keys + ["status", "error"] + list(METRICS)
 
 
+#: statuses a row can have (sweeps: ok, failed, error; tuning adds infeasible)
+STATUSES = ("ok", "failed", "infeasible", "error")
+_HEX = frozenset("0123456789abcdef")
+
+
 def read_results(path: Path) -> list[dict]:
-    """The rows of a results.csv; a last line without its newline (the write was cut off) is dropped."""
+    """The rows of a results.csv; a last line without its newline (the write was cut off) is dropped.
+    :class:`SweepError` for a file that is not UTF-8 text or not CSV (a field over the csv module's limit)."""
     if not path.exists():
         return []
-    text = path.read_text()
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise SweepError(f"{path}: not a UTF-8 text file ({e.reason} at byte {e.start}): not written by "
+                         "orchestrate; use --fresh to discard it or another --out") from None
+    except OSError as e:
+        raise SweepError(f"{path}: cannot be read ({e.strerror or e})") from None
     if text and not text.endswith("\n"):
         text = text[: text.rfind("\n") + 1]
-    return list(csv.DictReader(text.splitlines(keepends=True)))
+    reader = csv.DictReader(text.splitlines(keepends=True))
+    try:
+        return list(reader)
+    except csv.Error as e:
+        raise SweepError(f"{path} line {reader.line_num}: not a results table ({e}); use --fresh to discard it "
+                         "or another --out") from None
 
 
 class ResultsTable:
-    """CSV appended one row at a time (flushed), so that an interrupted sweep can resume."""
+    """CSV appended one whole row at a time (:class:`~orchestrate.outputs.RowFile`), so that an interrupted
+    sweep can resume, and a full disk never leaves a cut row.
 
-    def __init__(self, path: Path, columns: list[str], fresh: bool, keep: tuple[str, ...] = ("ok", "failed")):
+    Rows kept from an earlier session are checked: a ``run_id`` that is not one (12 hex digits), an unknown
+    status, or a value of a ``numeric`` column that is not a finite number at or above its lower bound is
+    refused naming the line (:class:`SweepError`: the file was edited, or written by two processes before
+    the output folder was locked); ``ids``, when given, are the runs of this sweep: rows of others are not
+    kept."""
+
+    def __init__(self, path: Path, columns: list[str], fresh: bool, keep: tuple[str, ...] = ("ok", "failed"),
+                 numeric: dict[str, float] | None = None, ids: set[str] | None = None):
         self.path, self.columns = path, columns
         done = [] if fresh else read_results(path)
         if done and list(done[0].keys()) != columns:
             raise SweepError(f"{path}: its columns differ from this spec's; use --fresh or another --out")
+        for line, r in enumerate(done, start=2):
+            self._check(r, line, numeric or {})
         #: rows kept from earlier sessions: completed runs (status in ``keep``) written in full; the others,
         #: and a last row cut off by an interruption, are rerun
         self.kept = {r["run_id"]: r for r in done if r["status"] in keep
+                     and (ids is None or r["run_id"] in ids)
                      and all(r.get(c) is not None for c in columns)
                      and (r["status"] != "ok" or all(r.get(m) != "" for m in ("steps", "wall_s") if m in columns))}
-        self.f = path.open("w", newline="")
+        self.f = RowFile(path, "w")
         self.w = csv.DictWriter(self.f, fieldnames=columns, extrasaction="ignore")
         self.w.writeheader()
         for r in self.kept.values():
             self.w.writerow(r)
-        self.f.flush()
+        self.f.commit()
+
+    def _check(self, r: dict, line: int, numeric: dict[str, float]) -> None:
+        if None in r or any(v is None for v in r.values()):
+            return  # too many or too few fields: a row cut or spliced by a crash, rerun (not kept)
+        where = f"{self.path} line {line} (run_id {r.get('run_id', '')[:40]!r})"
+        rid = r.get("run_id", "")
+        if len(rid) != 12 or not set(rid) <= _HEX:
+            raise SweepError(f"{where}: not a run id (12 hex digits): the file was edited or written by two "
+                             "processes at once; use --fresh to discard it or another --out")
+        if r.get("status") not in STATUSES:
+            raise SweepError(f"{where}: status = {r.get('status', '')[:40]!r}: allowed {', '.join(STATUSES)}; use "
+                             "--fresh to discard the file or another --out")
+        for col, low in numeric.items():
+            v = r.get(col, "")
+            if v == "":
+                continue
+            try:
+                x = float(v)
+            except ValueError:
+                x = math.nan
+            if not (math.isfinite(x) and x >= low):
+                allowed = "a finite number" + ("" if low == -math.inf else f" >= {low:g}")
+                raise SweepError(f"{where}: {col} = {v[:40]!r}: allowed {allowed} (the file was edited); fix "
+                                 "or delete that row, or use --fresh")
 
     def add(self, row: dict) -> None:
         self.w.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in self.columns})
-        self.f.flush()
+        self.f.commit()
 
     def close(self) -> None:
         self.f.close()
@@ -378,6 +434,25 @@ def _kill_workers(cluster) -> None:
                 os.kill(pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
+
+
+def check_scheduler(address: str, timeout: float = 5.0) -> None:
+    """Refuse (:class:`SweepError`) a Dask scheduler address that is malformed or where nothing listens,
+    before anything runs (Dask itself waits its whole timeout, then raises)."""
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(address if "://" in address else f"tcp://{address}")
+    try:
+        host, port = parts.hostname, parts.port
+    except ValueError:
+        host, port = None, None
+    if parts.scheme not in ("tcp", "tls") or not host or port is None:
+        raise SweepError(f"--scheduler {address!r}: expected a Dask scheduler address tcp://HOST:PORT")
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as e:
+        raise SweepError(f"--scheduler {address}: no Dask scheduler reachable there ({e.strerror or e}); start "
+                         "one (dask scheduler) or leave --scheduler out to run on local workers") from None
 
 
 @contextlib.contextmanager
@@ -462,26 +537,40 @@ def _execute(tasks: list[tuple], workers: int | None, scheduler: str | None, bac
 
 def sweep(spec: Spec, out: Path, workers: int | None = None, scheduler: str | None = None,
           backend: str = "dask", fresh: bool = False, progress: bool = True, fmu_dir: Path | None = None) -> dict:
-    """Run (or resume) the sweep; returns a summary (counts, wall time, paths)."""
-    from orchestrate.scenario import fmu_dir as default_fmu_dir
-
+    """Run (or resume) the sweep; returns a summary (counts, wall time, paths). The output folder is
+    checked and locked first (:mod:`orchestrate.outputs`); a write the disk refuses stops the sweep with
+    :class:`~orchestrate.outputs.OutputError`, the rows so far whole."""
     if workers is not None and workers < 1:
         raise SweepError(f"--workers = {workers}: must be >= 1")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if scheduler is not None:
+        check_scheduler(scheduler)
+    out = check_folder(out, "sweep --out")
+    with locked(out, f"sweep {spec.name}"):
+        try:
+            return _sweep(spec, out, workers, scheduler, backend, fresh, progress, fmu_dir)
+        except OSError as e:  # the figure, the parquet file: whatever wrote last
+            raise output_error(e, Path(e.filename or out)) from None
+
+
+def _sweep(spec: Spec, out: Path, workers: int | None, scheduler: str | None, backend: str, fresh: bool,
+           progress: bool, fmu_dir: Path | None) -> dict:
+    from orchestrate.scenario import fmu_dir as default_fmu_dir
+
     fmu = Path(fmu_dir or default_fmu_dir()).resolve()
     conf = configuration(spec, fmu)
     key = config_key(conf)
     stamp = out / "sweep-config.json"
     if not fresh and stamp.exists() and (out / "results.csv").exists():
-        before = json.loads(stamp.read_text())
+        before = read_json(stamp)
         changed = sorted(k for k in set(before) | set(conf) if before.get(k) != conf.get(k))
         if changed:
             raise SweepError(f"{out} holds results of another configuration (changed: {', '.join(changed)}); "
                              "use --fresh to discard them or another --out")
-    stamp.write_text(json.dumps(conf, indent=2, sort_keys=True) + "\n")
+    write_text(stamp, json.dumps(conf, indent=2, sort_keys=True) + "\n")
     all_runs = runs(spec)
-    table = ResultsTable(out / "results.csv", _columns(spec), fresh)
+    ids = {run_id(p, key) for p in all_runs}
+    numeric = {m: 0.0 for m in METRICS}
+    table = ResultsTable(out / "results.csv", _columns(spec), fresh, numeric=numeric, ids=ids)
     todo = [p for p in all_runs if run_id(p, key) not in table.kept]
     tasks = [(spec.scenario, p, spec.stop_time, spec.backend, spec.signals, str(fmu), key) for p in todo]
     counts = {"ok": 0, "failed": 0, "error": 0}
@@ -502,7 +591,7 @@ def sweep(spec: Spec, out: Path, workers: int | None = None, scheduler: str | No
     rows = read_results(out / "results.csv")
     order = {run_id(p, key): i for i, p in enumerate(all_runs)}
     rows.sort(key=lambda r: order.get(r["run_id"], len(order)))
-    _rewrite(out / "results.csv", rows, _columns(spec))
+    write_rows(out / "results.csv", rows, _columns(spec))
     parquet = _write_parquet(out / "results.parquet", rows, spec)
     plot = summary_plot(spec, rows, out / "summary.png")
     summary = {"spec": spec.name, "scenario": spec.scenario, "runs": len(all_runs), "ran_now": len(tasks),
@@ -510,15 +599,33 @@ def sweep(spec: Spec, out: Path, workers: int | None = None, scheduler: str | No
                "workers": None if scheduler else (workers or os.cpu_count()), "scheduler": scheduler,
                "results": str(out / "results.csv"), "parquet": str(parquet) if parquet else None,
                "plot": str(plot) if plot else None}
-    (out / "sweep.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_text(out / "sweep.json", json.dumps(summary, indent=2) + "\n")
     return summary
 
 
-def _rewrite(path: Path, rows: list[dict], columns: list[str]) -> None:
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(rows)
+def read_json(path: Path) -> dict:
+    """A JSON object orchestrate wrote (``sweep-config.json``, ``tune.json``); :class:`SweepError` naming the
+    file when it is not one."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, ValueError) as e:
+        raise SweepError(f"{path}: not a JSON file written by orchestrate ({e}); use --fresh to discard the "
+                         "folder's results or another --out") from None
+    except OSError as e:
+        raise SweepError(f"{path}: cannot be read ({e.strerror or e})") from None
+    if not isinstance(data, dict):
+        raise SweepError(f"{path}: holds a JSON {type(data).__name__}, not the object orchestrate writes; use "
+                         "--fresh to discard the folder's results or another --out")
+    return data
+
+
+def write_rows(path: Path, rows: list[dict], columns: list[str]) -> None:
+    """``path`` replaced, whole or not at all, by ``rows``."""
+    text = io.StringIO()
+    w = csv.DictWriter(text, fieldnames=columns, extrasaction="ignore")
+    w.writeheader()
+    w.writerows(rows)
+    write_text(path, text.getvalue())
 
 
 def _num(v):

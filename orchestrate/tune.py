@@ -29,7 +29,6 @@ max(eM/eM_ref, Cu/Cu_ref).
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import math
@@ -41,9 +40,11 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from orchestrate import api
-from orchestrate.engine import ConfigurationError, Signal
+from orchestrate.engine import ConfigurationError, Master, Signal
+from orchestrate import scenario as scenario_mod
 from orchestrate.scenario import Scenario
-from orchestrate.sweep import ResultsTable, dask_client, read_results, run_id
+from orchestrate.outputs import check_folder, locked, output_error, write_text
+from orchestrate.sweep import ResultsTable, SweepError, check_scheduler, dask_client, read_json, read_results, run_id, write_rows
 
 __all__ = ["Bound", "Condition", "TuningSpec", "TuneResult", "SPACES", "DEFAULT_CONDITIONS", "OBJECTIVES",
            "AGGREGATES", "SAMPLERS", "make_spec", "current_value", "design_check", "evaluate", "pareto_front",
@@ -55,6 +56,8 @@ AGGREGATES = ("worst", "mean", "ratio")
 SAMPLERS = ("tpe", "nsga2", "random")
 #: indices recorded per condition (umax_V: largest |u_demand|, checked against u_limit)
 CONDITION_METRICS = ("eM_um", "eF_um", "L2e_um", "L2u_V", "Cu", "umax_V")
+#: the largest optimizer seed: numpy's and Optuna's generators take 32-bit seeds
+MAX_SEED = 2**32 - 1
 #: objective values told to the optimizer for a candidate that was not simulated (it ranks infeasible
 #: trials by their violation only, never by these)
 _UNSIMULATED = 1e9
@@ -229,8 +232,14 @@ def make_spec(scenario: Scenario | str | Path, params: Mapping[str, tuple[float,
         raise ConfigurationError([f"tune backend {spec.backend!r}: allowed 'core' or 'fmu'"])
     if not spec.conditions or len({c.name for c in spec.conditions}) != len(spec.conditions):
         raise ConfigurationError(["tune conditions: need at least one, with distinct names"])
-    if not spec.stop_time > 0.0:
-        raise ConfigurationError([f"tune stop_time = {spec.stop_time:g} s: must be > 0"])
+    if not (math.isfinite(spec.stop_time) and spec.stop_time > 0.0):
+        raise ConfigurationError([f"tune stop_time = {spec.stop_time:g} s: must be a finite number > 0"])
+    horizon = scenario_mod.horizon_problems(spec.stop_time, scen.step_size)
+    if horizon:
+        raise ConfigurationError([f"tune --stop-time: {p}" for p in horizon])
+    if isinstance(spec.seed, bool) or not isinstance(spec.seed, int) or not 0 <= spec.seed <= MAX_SEED:
+        raise ConfigurationError([f"tune seed = {spec.seed!r}: allowed an integer in [0, {MAX_SEED}] (the "
+                                  "optimizers' random generators take 32-bit seeds)"])
     return spec
 
 
@@ -507,20 +516,22 @@ def tune(scenario: Scenario | str | Path, trials: int, out: str | Path, *, worke
     """Tune ``scenario``'s law over ``trials`` candidates (trial 0: the scenario's own gains); write
     ``trials.csv``, ``pareto.png``, ``best.json`` and ``tune.json`` into ``out``. Resumes the run found
     there unless ``fresh``. Raises :class:`ConfigurationError` on bad input, before anything runs."""
-    import optuna
-    from tqdm import tqdm
-
     if not isinstance(trials, int) or trials < 1:
         raise ConfigurationError([f"tune trials = {trials!r}: must be an integer >= 1"])
     if workers is not None and workers < 1:
         raise ConfigurationError([f"tune workers = {workers}: must be >= 1"])
     spec = make_spec(scenario, params, conditions=tuple(conditions), objective=objective, aggregate=aggregate,
-                     stop_time=float(stop_time), backend=backend, seed=int(seed), sampler=sampler)
+                     stop_time=float(stop_time), backend=backend, seed=seed, sampler=sampler)
     if backend == "fmu":
         from orchestrate.scenario import fmu_dir as default_fmu_dir
 
         fmu_dir = str(Path(fmu_dir or default_fmu_dir()).resolve())
-    fmu = None if fmu_dir is None else str(fmu_dir)
+    # what every trial would fail on (missing FMUs, a --fmu-dir that does not exist) is refused once, now
+    if fmu_dir is not None and not Path(fmu_dir).is_dir():
+        raise ConfigurationError([f"tune --fmu-dir {fmu_dir}: no such folder (it holds the FMUs the trials run)"])
+    prep = scenario_mod.prepare(spec.scenario, scenario_mod.RunOptions(
+        stop_time=spec.stop_time, backend=spec.backend, fmu_dir=Path(fmu_dir) if fmu_dir else None))
+    Master(prep.system, prep.run_config(backend=spec.backend), prep.parameters, ssp_archive=prep.archive).plan()
     reference = {b.key: float(current_value(spec.scenario, b.key)) for b in spec.space}
     sampled_ref = {b.key: reference[b.key] / float(current_value(spec.scenario, b.per)) if b.per
                    else reference[b.key] for b in spec.space}
@@ -533,23 +544,46 @@ def tune(scenario: Scenario | str | Path, trials: int, out: str | Path, *, worke
         if not ref_check.ok:
             raise ConfigurationError(["tune aggregate 'ratio': the scenario's own gains (the reference) fail the "
                                       "design check: " + ref_check.reason])
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if scheduler is not None:
+        check_scheduler(scheduler)
+    out = check_folder(out, "tune --out")
+    with locked(out, f"tune {spec.scenario.name}"):
+        try:
+            return _tune(spec, trials, out, workers, scheduler, fresh, progress, fmu_dir, reference, sampled_ref,
+                         in_bounds)
+        except OSError as e:  # trials.csv, the figure, best.json: whatever wrote last
+            raise output_error(e, Path(e.filename or out)) from None
+
+
+def _tune(spec: TuningSpec, trials: int, out: Path, workers: int | None, scheduler: str | None, fresh: bool,
+          progress: bool, fmu_dir: str | None, reference: dict, sampled_ref: dict, in_bounds: bool) -> TuneResult:
+    import optuna
+    from tqdm import tqdm
+
+    fmu = None if fmu_dir is None else str(fmu_dir)
     fp = spec.fingerprint()
     cfg_path = out / "tune.json"
     earlier_wall = 0.0
     if not fresh and cfg_path.exists() and (out / "trials.csv").exists():
-        earlier_run = json.loads(cfg_path.read_text())
+        earlier_run = read_json(cfg_path)
         earlier = earlier_run.get("configuration")
         summary = earlier_run.get("summary", {})
-        earlier_wall = float(summary.get("wall_s_total", summary.get("wall_s", 0.0)))
+        try:
+            earlier_wall = float(summary.get("wall_s_total", summary.get("wall_s", 0.0)))
+        except (AttributeError, TypeError, ValueError):
+            raise SweepError(f"{cfg_path}: its summary is not the one orchestrate writes; use --fresh or another "
+                             "--out") from None
         if earlier != json.loads(json.dumps(fp)):
             raise ConfigurationError([f"tune --out {out}: holds a run of another configuration; use --fresh or "
                                       "another --out"])
     ids = _reference_ids(spec)
     names = ids + ["(umax)", "(run)"]
     columns = _columns(spec, ids)
-    table = ResultsTable(out / "trials.csv", columns, fresh, keep=("ok", "infeasible", "failed"))
+    numeric = {"trial": 0.0, "feasible": 0.0, "objective": 0.0, "Cu": 0.0, "wall_s": 0.0,
+               **{b.key: -math.inf for b in spec.space},
+               **{c: -math.inf for c in columns if c.startswith("margin")},
+               **{f"{c.name}.{k}": 0.0 for c in spec.conditions for k in CONDITION_METRICS}}
+    table = ResultsTable(out / "trials.csv", columns, fresh, keep=("ok", "infeasible", "failed"), numeric=numeric)
     dists = {b.key: optuna.distributions.FloatDistribution(b.low, b.high, log=b.log) for b in spec.space}
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(directions=["minimize", "minimize"], sampler=_sampler(spec))
@@ -638,25 +672,22 @@ def _finish(spec: TuningSpec, out: Path, columns: list[str], fp: dict, counts: d
             wall_total: float) -> TuneResult:
     rows = read_results(out / "trials.csv")
     rows.sort(key=lambda r: int(r["trial"]))
-    with (out / "trials.csv").open("w", newline="") as f:  # in trial order
-        w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(rows)
+    write_rows(out / "trials.csv", rows, columns)  # in trial order
     reference = next((r for r in rows if r["trial"] == "0"), None)
     best_row = choose(rows, reference)
     best = None if best_row is None else {b.key: float(best_row[b.key]) for b in spec.space}
     front = pareto_front(rows)
     files = {"trials": str(out / "trials.csv")}
     if best is not None:
-        (out / "best.json").write_text(json.dumps(best, indent=2) + "\n")
+        write_text(out / "best.json", json.dumps(best, indent=2) + "\n")
         files["best"] = str(out / "best.json")
     png = pareto_plot(spec, rows, reference, best_row, out / "pareto.png")
     files["pareto"] = str(png)
     result = TuneResult(out, len(rows), sum(r["status"] in ("ok", "failed") for r in rows),
                         sum(r["status"] == "infeasible" for r in rows), sum(r["status"] == "failed" for r in rows),
                         counts["resumed"], wall, wall_total, best, best_row, reference, front, files)
-    (out / "tune.json").write_text(json.dumps({"configuration": fp, "summary": result.summary()}, indent=2,
-                                              default=str) + "\n")
+    write_text(out / "tune.json", json.dumps({"configuration": fp, "summary": result.summary()}, indent=2,
+                                             default=str) + "\n")
     files["tune"] = str(out / "tune.json")
     return result
 

@@ -1,0 +1,190 @@
+"""Output folders and files that stay whole: checked before a command runs, owned by one writer at a time,
+appended in whole rows, and errors of the disk named as such.
+
+* :func:`check_folder`: an ``--out`` that is a file, lies under a file or under ``/proc`` / ``/sys``, or
+  cannot be created or written is refused before anything runs (a :class:`ConfigurationError`, exit 2).
+* :func:`locked`: one command writes into a folder at a time. The lock is an ``flock`` on
+  ``OUT/.orchestrate.lock``, which also records the holder's pid and command: the kernel releases it when
+  the holder dies, however it dies (kill -9 included), so a stale lock file is simply taken over.
+* :class:`RowFile`: rows are appended as whole lines, each batch in one write; a write the disk cannot
+  take is cut back to the rows before it, so the file never ends in a cut row.
+* :class:`OutputError`: writing failed (a full disk, a quota, a folder that became read-only); its message
+  names the file, the folder's filesystem and the cause, not the component that happened to be running.
+"""
+from __future__ import annotations
+
+import errno
+import fcntl
+import io
+import json
+import os
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from orchestrate.engine.types import ConfigurationError
+
+__all__ = ["LOCK_NAME", "FolderLocked", "OutputError", "RowFile", "check_folder", "cut_to_whole_lines",
+           "locked", "output_error", "write_text"]
+
+LOCK_NAME = ".orchestrate.lock"
+#: file systems no results belong in: writes there are refused or change the kernel's settings
+_SPECIAL = (Path("/proc"), Path("/sys"), Path("/dev"))
+
+
+class OutputError(RuntimeError):
+    """Results could not be written (disk full, quota, permissions changed during the run)."""
+
+    def __init__(self, message: str, path: Path | None = None, errno_: int | None = None):
+        super().__init__(message)
+        self.path, self.errno = path, errno_
+
+
+class FolderLocked(ConfigurationError):
+    """Another live process writes into the output folder."""
+
+
+def output_error(err: OSError, path: Path, doing: str = "write") -> OutputError:
+    """The :class:`OutputError` for ``err``, raised while doing ``doing`` on ``path``."""
+    cause = err.strerror or str(err)
+    if err.errno in (errno.ENOSPC, errno.EDQUOT):
+        cause = (f"{cause}: the disk holding {path.parent} is full (or its quota used up); free space there "
+                 "or give another --out")
+    return OutputError(f"cannot {doing} {path}: {cause}", path, err.errno)
+
+
+def _under_special(path: Path) -> Path | None:
+    for root in _SPECIAL:
+        if path == root or root in path.parents:
+            return root
+    return None
+
+
+def check_folder(out: str | Path, what: str = "out") -> Path:
+    """``out`` as a folder that exists and can be written (created if need be); a
+    :class:`ConfigurationError` naming ``what`` and the reason otherwise."""
+    out = Path(out)
+    special = _under_special(Path(os.path.abspath(out)))
+    if special is not None:
+        raise ConfigurationError([f"{what} = {str(out)!r}: cannot write results there ({special} is the kernel's "
+                                  "file system, not a place for files)"])
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise ConfigurationError([f"{what} = {str(out)!r}: cannot write results there ({e.strerror or e})"]) from None
+    return out
+
+
+@contextmanager
+def locked(out: Path, command: str) -> Iterator[Path]:
+    """Hold ``out``'s lock for the block; :class:`FolderLocked` naming the live holder if another process
+    has it. A lock file left by a dead process is not locked, so it is taken over."""
+    path = Path(out) / LOCK_NAME
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    except OSError as e:
+        raise ConfigurationError([f"{command}: cannot lock the output folder {out} ({e.strerror or e})"]) from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            try:
+                holder = json.loads(os.pread(fd, 4096, 0).decode("utf-8", "replace") or "{}")
+            except ValueError:
+                holder = {}
+            who = (f"process {holder.get('pid')} ({holder.get('command', '?')})" if isinstance(holder, dict)
+                   and holder.get("pid") else "another process")
+            raise FolderLocked([f"{command}: the output folder {out} is in use by {who}; wait for it to end, or "
+                                "give another --out"]) from None
+        info = json.dumps({"pid": os.getpid(), "command": command, "argv": sys.argv[1:]}).encode()
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, info, 0)
+        except OSError:
+            pass  # the holder's name is a courtesy; the flock alone excludes the other writers
+        yield Path(out)
+    finally:
+        os.close(fd)  # releases the flock
+
+
+def cut_to_whole_lines(path: Path) -> None:
+    """Cut ``path`` after its last newline (a write the disk refused may have left part of a row)."""
+    try:
+        with path.open("rb+") as f:
+            size = f.seek(0, os.SEEK_END)
+            pos = size
+            while pos > 0:
+                step = min(pos, 1 << 16)
+                f.seek(pos - step)
+                chunk = f.read(step)
+                i = chunk.rfind(b"\n")
+                if i >= 0:
+                    pos = pos - step + i + 1
+                    break
+                pos -= step
+            if pos != size:
+                f.truncate(pos)
+    except OSError:
+        pass  # nothing more can be done about this file; the caller reports the first error
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write ``path`` whole or not at all (a temporary file renamed over it); :class:`OutputError`."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with tmp.open("w", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise output_error(e, path) from None
+
+
+class RowFile:
+    """A text file written in whole lines: :meth:`write` buffers (what ``np.savetxt`` or a ``csv`` writer
+    hands it), :meth:`commit` appends the buffered lines in one write, or — when the disk takes only part
+    of them — cuts the file back to where it was and raises :class:`OutputError`."""
+
+    def __init__(self, path: Path, mode: str = "w"):
+        self.path = Path(path)
+        try:
+            self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_CLOEXEC |
+                              (os.O_TRUNC if mode == "w" else os.O_APPEND), 0o644)
+            self.size = os.lseek(self.fd, 0, os.SEEK_END)
+        except OSError as e:
+            raise output_error(e, self.path) from None
+        self._buf = io.StringIO()
+
+    def write(self, text: str) -> int:
+        return self._buf.write(text)
+
+    def commit(self) -> None:
+        data = self._buf.getvalue().encode()
+        self._buf = io.StringIO()
+        done = 0
+        try:
+            while done < len(data):
+                done += os.write(self.fd, data[done:])
+        except OSError as e:
+            try:
+                os.ftruncate(self.fd, self.size)
+                os.lseek(self.fd, self.size, os.SEEK_SET)
+            except OSError:
+                pass
+            raise output_error(e, self.path) from None
+        self.size += len(data)
+
+    def close(self) -> None:
+        if self.fd >= 0:
+            os.close(self.fd)
+            self.fd = -1
+
+    def __enter__(self) -> RowFile:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
