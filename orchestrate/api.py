@@ -29,6 +29,7 @@ the file (reading a signal from it raises :class:`StreamedResultError`).
 from __future__ import annotations
 
 import json
+import logging
 import math
 import shutil
 import signal
@@ -42,13 +43,18 @@ from fmus.common.block import ParameterError
 from orchestrate import metrics as metrics_mod
 from orchestrate import plots, ssp
 from orchestrate.engine import ConfigurationError, Master, Plan, Result, SimulationError
+from orchestrate.engine.types import OutputError
+from orchestrate.outputs import (RowFile, RunFolder, check_folder, cut_to_whole_lines, locked, output_error, write_text,
+                                 writing_to)
 from orchestrate.scenario import RunOptions, Scenario, ScenarioError, load, names, prepare
 from orchestrate.ssp import SSPError
 from orchestrate.sweep import SweepError
 
 __all__ = ["load", "scenarios", "simulate", "export_ssp", "Scenario", "RunOptions", "SimulationResult",
            "ConfigurationError", "ParameterError", "ScenarioError", "SSPError", "SimulationError",
-           "StreamedResultError", "USER_ERRORS", "KEEP_IN_MEMORY_BYTES"]
+           "StreamedResultError", "OutputError", "USER_ERRORS", "KEEP_IN_MEMORY_BYTES"]
+
+log = logging.getLogger("orchestrate")
 
 #: errors a user can fix by changing the input: the CLI prints their message and exits with status 2
 USER_ERRORS: tuple[type[Exception], ...] = (ConfigurationError, ScenarioError, SSPError, SweepError, ParameterError)
@@ -91,6 +97,9 @@ class SimulationResult:
     metrics: dict[str, Any]
     #: the ``results.csv`` the rows were streamed to when they are not kept in memory, else None
     streamed: Path | None = None
+    #: the folder :func:`simulate` left the run's files in: ``out``, or ``out/failed/`` for a run that failed
+    #: where an earlier run's results are (they stay); None without ``out``
+    folder: Path | None = None
 
     def _rows(self) -> Result:
         if self.streamed is not None:
@@ -168,21 +177,30 @@ class SimulationResult:
 
     def save(self, out: str | Path) -> Path:
         """Write ``results.csv``, ``metrics.json``, ``tracking.png`` (when ``options.plot``) and, after a
-        failure, ``failure.json`` into the folder ``out``; files of an earlier run there are replaced.
-        A streamed result's ``results.csv`` is copied; its figure is drawn as it streams, by :func:`simulate`."""
+        failure, ``failure.json`` (first: it is the smallest and says the most) into the folder ``out``;
+        files of an earlier run there are replaced. A streamed result's ``results.csv`` is copied; its
+        figure is drawn as it streams, by :func:`simulate`. A write the disk refuses raises
+        :class:`OutputError`, ``results.csv`` cut back to its whole rows."""
         out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        if self.streamed is None:
-            self.record.write_csv(out / "results.csv", self.recorded_columns())
-        elif self.streamed.resolve() != (out / "results.csv").resolve():
-            shutil.copyfile(self.streamed, out / "results.csv")
-        (out / "metrics.json").write_text(json.dumps(self.metrics, indent=2) + "\n")
-        (out / "failure.json").unlink(missing_ok=True)
-        (out / "tracking.png").unlink(missing_ok=True)
-        if self.failure is not None:
-            (out / "failure.json").write_text(json.dumps(self.failure, indent=2) + "\n")
-        if self.streamed is None and self.options.plot and self.steps >= 2 and "eM_um" in self.metrics:
-            self.plot(out / "tracking.png")
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            if self.failure is not None:
+                write_text(out / "failure.json", json.dumps(self.failure, indent=2) + "\n")
+            else:
+                (out / "failure.json").unlink(missing_ok=True)
+            if self.streamed is None:
+                self.record.write_csv(out / "results.csv", self.recorded_columns())
+            elif self.streamed.resolve() != (out / "results.csv").resolve():
+                shutil.copyfile(self.streamed, out / "results.csv")
+            write_text(out / "metrics.json", json.dumps(self.metrics, indent=2) + "\n")
+            (out / "tracking.png").unlink(missing_ok=True)
+            if self.streamed is None and self.options.plot and self.steps >= 2 and "eM_um" in self.metrics:
+                self.plot(out / "tracking.png")
+        except (OSError, OutputError) as e:
+            cut_to_whole_lines(out / "results.csv")
+            if isinstance(e, OutputError):
+                raise
+            raise output_error(e, Path(e.filename or out)) from None
         return out
 
 
@@ -208,17 +226,6 @@ def _options(options: RunOptions | None, kw: dict) -> RunOptions:
     return replace(opts, **kw)
 
 
-def _check_out(out: Path) -> None:
-    """The results folder must be writable before the run starts, not after it."""
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as e:
-        raise ConfigurationError([f"out = {str(out)!r}: cannot write results there ({e.strerror or e})"]) from None
-
-
 def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None, **kw: Any) -> SimulationResult:
     """Run ``scenario`` (a :class:`Scenario`, or a name or path for :func:`load`).
 
@@ -231,32 +238,50 @@ def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None,
     scen = scenario if isinstance(scenario, Scenario) else load(scenario)
     opts = _options(options, kw)
     prep = prepare(scen, opts)
-    if opts.out is not None:
-        _check_out(Path(opts.out))
-    if opts.engine != "ours":
-        from orchestrate import ecos, libcosim
-
-        record = {"libcosim": libcosim, "ecos": ecos}[opts.engine].simulate(prep)
-        res = SimulationResult(scen, opts, prep.system, record, _metrics(scen, prep, record))
-        if opts.out is not None:
-            res.save(opts.out)
+    if opts.out is None:
+        res = _run(scen, opts, prep, None)
     else:
-        cfg = prep.run_config(scheme=opts.scheme, backend=opts.backend)
-        master = Master(prep.system, cfg, prep.parameters, ssp_archive=prep.archive)
-        plan = master.plan()
-        if opts.out is not None and (plan.n_records + 1) * len(plan.columns) * 8 > KEEP_IN_MEMORY_BYTES:
-            res = _simulate_streamed(scen, opts, prep, master, plan, Path(opts.out))
-        else:
-            record = master.run(plan)
-            res = SimulationResult(scen, opts, prep.system, record, _metrics(scen, prep, record))
-            if opts.out is not None:
-                res.save(opts.out)
+        out = check_folder(opts.out)
+        with locked(out, f"run {scen.name}"), writing_to(out):
+            folder = RunFolder(out)
+            try:
+                res = _run(scen, opts, prep, folder.path)
+            except BaseException:
+                kept = folder.abandon()
+                if kept is not None:
+                    log.error("the partial results of the run are kept in %s/", kept)
+                raise
+            where = folder.install(res.ok)
+            res = replace(res, folder=where,
+                          streamed=where / "results.csv" if res.streamed is not None else None)
     if res.failure is not None:
         if res.failure.get("signal") is not None:
             # the master stopped between two steps and the results are saved: now the signal takes its
             # course (KeyboardInterrupt for Ctrl-C; the command line's handler ends the command)
             signal.raise_signal(res.failure["signal"])
         raise SimulationError.from_failure(res.failure, result=res)
+    return res
+
+
+def _run(scen: Scenario, opts: RunOptions, prep, out: Path | None) -> SimulationResult:
+    """The run of :func:`simulate`, its files written into ``out`` (the run's fresh folder) when given."""
+    if opts.engine != "ours":
+        from orchestrate import ecos, libcosim
+
+        record = {"libcosim": libcosim, "ecos": ecos}[opts.engine].simulate(prep)
+        res = SimulationResult(scen, opts, prep.system, record, _metrics(scen, prep, record))
+        if out is not None:
+            res.save(out)
+        return res
+    cfg = prep.run_config(scheme=opts.scheme, backend=opts.backend)
+    master = Master(prep.system, cfg, prep.parameters, ssp_archive=prep.archive)
+    plan = master.plan()
+    if out is not None and (plan.n_records + 1) * len(plan.columns) * 8 > KEEP_IN_MEMORY_BYTES:
+        return _simulate_streamed(scen, opts, prep, master, plan, out)
+    record = master.run(plan)
+    res = SimulationResult(scen, opts, prep.system, record, _metrics(scen, prep, record))
+    if out is not None:
+        res.save(out)
     return res
 
 
@@ -337,12 +362,14 @@ def _simulate_streamed(scen: Scenario, opts: RunOptions, prep, master: Master, p
     jm = [columns.index("estimator.m_star_valid"), columns.index("estimator.m_star")] if mass else []
     csv_path = out / "results.csv"
 
-    with csv_path.open("w") as f:
+    with RowFile(csv_path) as f:  # whole windows of rows: a write the disk refuses is cut back
         f.write(",".join(["time"] + recorded) + "\n")
+        f.commit()
 
         def on_window(first: int, rows: np.ndarray) -> None:
             t = t0 + np.arange(first, first + len(rows)) * h
             np.savetxt(f, np.column_stack([t, rows[:, idx]]), delimiter=",", fmt="%.15g")
+            f.commit()
             if have:
                 x, x_ref, u = rows[:, j[0]], rows[:, j[1]], rows[:, j[2]]
                 e = x - x_ref
@@ -357,7 +384,10 @@ def _simulate_streamed(scen: Scenario, opts: RunOptions, prep, master: Master, p
     res = SimulationResult(scen, opts, prep.system, record, metrics, streamed=csv_path)
     res.save(out)
     if trace is not None and record.steps >= 2 and "eM_um" in metrics:
-        plots.tracking(*trace.arrays(), f"{scen.name}: {scen.description}", out / "tracking.png")
+        try:
+            plots.tracking(*trace.arrays(), f"{scen.name}: {scen.description}", out / "tracking.png")
+        except OSError as e:
+            raise output_error(e, out / "tracking.png") from None
     return res
 
 

@@ -22,7 +22,7 @@ from typing import Callable
 
 from orchestrate import api
 from orchestrate.engine.interrupt import Interrupted, stopping_on
-from orchestrate.outputs import OutputError
+from orchestrate.outputs import FAILED_DIR, OutputError, check_file, check_folder, writing_to
 from orchestrate.scenario import RunOptions, parse_set
 
 __all__ = ["main", "build_parser"]
@@ -140,22 +140,26 @@ def _cmd_run(args) -> int:
     try:
         res = api.simulate(scen, _options(args, out))
     except Interrupted:
-        failure = out / "failure.json"
-        if failure.is_file() and failure.stat().st_mtime >= started:  # the run was stopped, and saved
-            print(f"error: {json.loads(failure.read_text())['message']}", file=sys.stderr)
-            print(f"results so far and failure.json kept in {out}/", file=sys.stderr)
+        for folder in (out, out / FAILED_DIR):  # the run was stopped, and saved
+            failure = folder / "failure.json"
+            if failure.is_file() and failure.stat().st_mtime >= started:
+                print(f"error: {json.loads(failure.read_text())['message']}", file=sys.stderr)
+                print(f"results so far and failure.json kept in {folder}/", file=sys.stderr)
+                break
         raise
     except api.SimulationError as err:
         res = err.result
+        where = res.folder or out
+        unchanged = f" (the earlier run's results in {out}/ are unchanged)" if where != out else ""
         print(json.dumps(res.metrics, indent=2))
         if err.signal is not None:
             print(f"error: {err}", file=sys.stderr)
-            print(f"results so far ({res.steps} steps) and failure.json kept in {out}/", file=sys.stderr)
+            print(f"results so far ({res.steps} steps) and failure.json kept in {where}/{unchanged}", file=sys.stderr)
             return 128 + err.signal
         print(f"error: run failed: {err}", file=sys.stderr)
         for line in err.log_messages[-5:]:
             print(f"  {err.component}: {line}", file=sys.stderr)
-        print(f"partial results ({res.steps} steps) and failure.json kept in {out}/", file=sys.stderr)
+        print(f"partial results ({res.steps} steps) and failure.json kept in {where}/{unchanged}", file=sys.stderr)
         return 1
     print(json.dumps(res.metrics, indent=2))
     files = ["results.csv", "metrics.json"] + (["tracking.png"] if (out / "tracking.png").exists() else [])

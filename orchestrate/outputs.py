@@ -17,28 +17,27 @@ import errno
 import fcntl
 import io
 import json
+import logging
 import os
+import shutil
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from orchestrate.engine.types import ConfigurationError
+from orchestrate.engine.types import ConfigurationError, OutputError
 
-__all__ = ["LOCK_NAME", "FolderLocked", "OutputError", "RowFile", "check_folder", "cut_to_whole_lines",
-           "locked", "output_error", "write_text"]
+__all__ = ["FAILED_DIR", "LOCK_NAME", "RUN_FILES", "FolderLocked", "OutputError", "RowFile", "RunFolder", "check_folder", "check_file",
+           "cut_to_whole_lines", "locked", "output_error", "write_text", "writing_to"]
+
+#: errors of a write that the disk or the folder refused (not of a file read)
+_WRITE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG)
+
+log = logging.getLogger("orchestrate")
 
 LOCK_NAME = ".orchestrate.lock"
 #: file systems no results belong in: writes there are refused or change the kernel's settings
 _SPECIAL = (Path("/proc"), Path("/sys"), Path("/dev"))
-
-
-class OutputError(RuntimeError):
-    """Results could not be written (disk full, quota, permissions changed during the run)."""
-
-    def __init__(self, message: str, path: Path | None = None, errno_: int | None = None):
-        super().__init__(message)
-        self.path, self.errno = path, errno_
 
 
 class FolderLocked(ConfigurationError):
@@ -47,6 +46,7 @@ class FolderLocked(ConfigurationError):
 
 def output_error(err: OSError, path: Path, doing: str = "write") -> OutputError:
     """The :class:`OutputError` for ``err``, raised while doing ``doing`` on ``path``."""
+    path = Path(path)
     cause = err.strerror or str(err)
     if err.errno in (errno.ENOSPC, errno.EDQUOT):
         cause = (f"{cause}: the disk holding {path.parent} is full (or its quota used up); free space there "
@@ -77,6 +77,29 @@ def check_folder(out: str | Path, what: str = "out") -> Path:
     except OSError as e:
         raise ConfigurationError([f"{what} = {str(out)!r}: cannot write results there ({e.strerror or e})"]) from None
     return out
+
+
+def check_file(path: str | Path, what: str = "out") -> Path:
+    """``path`` as a file that can be written: its folder as :func:`check_folder`, and not a folder itself."""
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigurationError([f"{what} = {str(path)!r}: is a folder; give the file to write"])
+    check_folder(path.parent if str(path.parent) else Path("."), what)
+    return path
+
+
+@contextmanager
+def writing_to(out: Path) -> Iterator[None]:
+    """Within the block, an OSError on a file under ``out`` (or ``out`` itself), or one the disk gave (full,
+    quota, read-only), becomes an :class:`OutputError` naming the file and the cause."""
+    try:
+        yield
+    except OSError as e:
+        where = Path(os.path.abspath(e.filename)) if e.filename else None
+        base = Path(os.path.abspath(out))
+        if e.errno in _WRITE_ERRNOS or (where is not None and (where == base or base in where.parents)):
+            raise output_error(e, where or base) from None
+        raise
 
 
 @contextmanager
@@ -188,3 +211,65 @@ class RowFile:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+#: the files of one run in its folder (``orchestrate run``, :func:`orchestrate.api.simulate`)
+RUN_FILES = ("results.csv", "tracking.png", "failure.json", "metrics.json")
+#: where a failed run's partial results go when its folder holds an earlier run's
+FAILED_DIR = "failed"
+_PARTIAL = ".partial-"
+
+
+class RunFolder:
+    """A run writes into a fresh hidden folder ``OUT/.partial-<pid>`` and its files are moved in place when
+    it ends (:meth:`install`), so a reader of ``OUT`` never sees two runs' files side by side, and a run
+    killed midway (even by kill -9) leaves ``OUT`` as it was.
+
+    A run that failed or was stopped does not replace an earlier run's results: its partial results go to
+    ``OUT/failed/`` (the earlier ones stay); into a folder without results they go to ``OUT`` itself, as
+    a complete run's would. The hidden folders of runs that died (their pid no longer holds ``OUT``'s lock,
+    which the caller holds now) are moved to ``OUT/failed/`` at the start: their rows are kept, once."""
+
+    def __init__(self, out: Path):
+        self.out = Path(out)
+        #: whether ``out`` holds an earlier run's results, which a failed run must not replace
+        self.earlier = any((self.out / f).exists() for f in RUN_FILES)
+        for stale in sorted(self.out.glob(f"{_PARTIAL}*")):
+            self._keep_failed(stale)
+        self.path = self.out / f"{_PARTIAL}{os.getpid()}"
+        shutil.rmtree(self.path, ignore_errors=True)
+        self.path.mkdir()
+
+    def _keep_failed(self, folder: Path) -> Path:
+        dest = self.out / FAILED_DIR
+        shutil.rmtree(dest, ignore_errors=True)
+        os.replace(folder, dest)
+        return dest
+
+    def install(self, ok: bool) -> Path:
+        """Move the run's files in place: into ``OUT`` when it completed or ``OUT`` held no results, else
+        into ``OUT/failed/``; returns the folder that holds them."""
+        if not ok and self.earlier:
+            return self._keep_failed(self.path)
+        new = {p.name for p in self.path.iterdir()}
+        for name in reversed(RUN_FILES):  # metrics.json first: it is what says a run is complete
+            if name not in new:
+                (self.out / name).unlink(missing_ok=True)
+        for name in RUN_FILES:  # metrics.json last
+            if name in new:
+                os.replace(self.path / name, self.out / name)
+        for p in self.path.iterdir():
+            os.replace(p, self.out / p.name)
+        self.path.rmdir()
+        return self.out
+
+    def abandon(self) -> Path | None:
+        """The run ended by an exception: keep what it wrote as a failed run's (:meth:`install`), or nothing
+        when it wrote nothing; never raises (the exception in flight is the one to report)."""
+        try:
+            if any(self.path.iterdir()):
+                return self.install(ok=False)
+            self.path.rmdir()
+        except OSError as e:
+            log.warning("the partial results in %s could not be moved: %s", self.path, e)
+        return None

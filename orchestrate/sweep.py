@@ -57,7 +57,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
-from orchestrate.outputs import RowFile, check_folder, locked, output_error, write_text
+from orchestrate.outputs import RowFile, check_folder, locked, write_text, writing_to
 
 log = logging.getLogger("orchestrate")
 SWEEP_DIR = Path(__file__).resolve().parent / "sweeps"
@@ -545,11 +545,8 @@ def sweep(spec: Spec, out: Path, workers: int | None = None, scheduler: str | No
     if scheduler is not None:
         check_scheduler(scheduler)
     out = check_folder(out, "sweep --out")
-    with locked(out, f"sweep {spec.name}"):
-        try:
-            return _sweep(spec, out, workers, scheduler, backend, fresh, progress, fmu_dir)
-        except OSError as e:  # the figure, the parquet file: whatever wrote last
-            raise output_error(e, Path(e.filename or out)) from None
+    with locked(out, f"sweep {spec.name}"), writing_to(out):
+        return _sweep(spec, out, workers, scheduler, backend, fresh, progress, fmu_dir)
 
 
 def _sweep(spec: Spec, out: Path, workers: int | None, scheduler: str | None, backend: str, fresh: bool,

@@ -43,7 +43,7 @@ from orchestrate import api
 from orchestrate.engine import ConfigurationError, Master, Signal
 from orchestrate import scenario as scenario_mod
 from orchestrate.scenario import Scenario
-from orchestrate.outputs import check_folder, locked, output_error, write_text
+from orchestrate.outputs import check_folder, locked, write_text, writing_to
 from orchestrate.sweep import ResultsTable, SweepError, check_scheduler, dask_client, read_json, read_results, run_id, write_rows
 
 __all__ = ["Bound", "Condition", "TuningSpec", "TuneResult", "SPACES", "DEFAULT_CONDITIONS", "OBJECTIVES",
@@ -547,12 +547,9 @@ def tune(scenario: Scenario | str | Path, trials: int, out: str | Path, *, worke
     if scheduler is not None:
         check_scheduler(scheduler)
     out = check_folder(out, "tune --out")
-    with locked(out, f"tune {spec.scenario.name}"):
-        try:
-            return _tune(spec, trials, out, workers, scheduler, fresh, progress, fmu_dir, reference, sampled_ref,
-                         in_bounds)
-        except OSError as e:  # trials.csv, the figure, best.json: whatever wrote last
-            raise output_error(e, Path(e.filename or out)) from None
+    with locked(out, f"tune {spec.scenario.name}"), writing_to(out):
+        return _tune(spec, trials, out, workers, scheduler, fresh, progress, fmu_dir, reference, sampled_ref,
+                     in_bounds)
 
 
 def _tune(spec: TuningSpec, trials: int, out: Path, workers: int | None, scheduler: str | None, fresh: bool,

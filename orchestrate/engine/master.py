@@ -43,7 +43,7 @@ from orchestrate.engine.divergence import SCAN_ROWS, DivergenceError, Watch
 from orchestrate.engine.interrupt import Interrupted, run_scope
 from orchestrate.engine.plan import Plan, build_plan
 from orchestrate.engine.recorder import Recorder
-from orchestrate.engine.types import ConfigurationError, Result, RunConfig, SimulationError
+from orchestrate.engine.types import ConfigurationError, OutputError, Result, RunConfig, SimulationError
 from orchestrate.ssp import SSPError, SystemStructure
 
 __all__ = ["Master"]
@@ -116,7 +116,7 @@ class Master:
                 raise
             except Exception as e:  # noqa: BLE001 - every runtime failure becomes a recorded failure
                 failure = _failure(e, at, comps, logger)
-                if recorder is not None and not isinstance(e, (DivergenceError, Interrupted)):
+                if recorder is not None and not isinstance(e, (DivergenceError, Interrupted, OutputError)):
                     failure = _diverged_first(watch, recorder, at, cur, failure, logger)
             finally:
                 _teardown(live)
@@ -214,6 +214,11 @@ def _failure(e: Exception, at: _Progress, comps: Mapping[str, Component], logger
         log.error("master: %s", message)
         return {"component": "master", "call": e.name, "time_s": at.t, "message": message,
                 "last_log_messages": [], "signal": e.signum}
+    if isinstance(e, OutputError):  # the results could not be written: the disk, not a component, failed
+        message = f"writing the results failed at t = {at.t:.6g} s: {e}; the rows before it are kept"
+        log.error("master: %s", message)
+        return {"component": "master", "call": "write results", "time_s": at.t, "message": message,
+                "last_log_messages": []}
     name = at.component or "?"
     if getattr(e, "status", None) == 4 and name in comps:  # fmi2Fatal
         comps[name].fatal = True

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ConfigurationError", "SimulationError", "Signal", "RunConfig", "Result", "WindowSink"]
+__all__ = ["ConfigurationError", "OutputError", "SimulationError", "Signal", "RunConfig", "Result", "WindowSink"]
 
 #: ``on_window(first_row_index, rows)``: receives every full window of a streamed run, then the last one
 WindowSink = Callable[[int, np.ndarray], None]
@@ -22,6 +22,15 @@ class ConfigurationError(ValueError):
         self.problems = problems
         super().__init__(problems[0] if len(problems) == 1 else
                          f"{len(problems)} problems:\n  - " + "\n  - ".join(problems))
+
+
+class OutputError(RuntimeError):
+    """Results could not be written (a full disk, a quota, a folder that became read-only): the message
+    names the file and the cause; ``path`` and ``errno`` say which and why (see :mod:`orchestrate.outputs`)."""
+
+    def __init__(self, message: str, path: Path | None = None, errno: int | None = None):
+        super().__init__(message)
+        self.path, self.errno = path, errno
 
 
 class SimulationError(RuntimeError):
