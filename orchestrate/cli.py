@@ -173,7 +173,10 @@ def _export_args(p: argparse.ArgumentParser) -> None:
 
 @command("export", "write a scenario as a self-contained SSP archive", _scenario, _export_args, _run_options)
 def _cmd_export(args) -> int:
-    print(api.export_ssp(_edited(args), args.out, _options(args, None)))
+    scen = _edited(args)
+    out = check_file(args.out, "export --out")
+    with writing_to(out):
+        print(api.export_ssp(scen, out, _options(args, None)))
     return 0
 
 
@@ -215,13 +218,14 @@ def _report_args(p: argparse.ArgumentParser) -> None:
 def _cmd_report(args) -> int:
     from orchestrate import reports
 
-    out = args.out or Path("runs") / f"report-{args.chapter}"
-    if args.chapter == "tune":
-        from orchestrate.reports import tune
+    out = check_folder(args.out or Path("runs") / f"report-{args.chapter}", "report --out")
+    with writing_to(out):
+        if args.chapter == "tune":
+            from orchestrate.reports import tune
 
-        print(tune.generate(out, args.tuning, args.trial))
-        return 0
-    print(reports.generate(args.chapter, out, _options(args, None), edit=_edit(args)))
+            print(tune.generate(out, args.tuning, args.trial))
+            return 0
+        print(reports.generate(args.chapter, out, _options(args, None), edit=_edit(args)))
     return 0
 
 
@@ -237,8 +241,9 @@ def _cmd_identify(args) -> int:
     from orchestrate.identify import experiments as identify
 
     parts = tuple(args.only) if args.only else ("ch4", "lugre")
-    out = args.out or Path("runs") / "identify"
-    result = identify.run(out, backend=args.backend, fmu_dir=args.fmu_dir, parts=parts)
+    out = check_folder(args.out or Path("runs") / "identify", "identify --out")
+    with writing_to(out):
+        result = identify.run(out, backend=args.backend, fmu_dir=args.fmu_dir, parts=parts)
     print(identify.table(result))
     print(f"saved {out / 'identify.json'}")
     return 0

@@ -16,6 +16,7 @@ import json
 from pathlib import Path
 
 from fmus.plant.model import LinearMotor
+from orchestrate.outputs import write_text
 from orchestrate.identify import procedures as ident
 
 __all__ = ["FmuPlant", "LOAD_KG", "LUGRE_PLANT", "run", "table"]
@@ -104,7 +105,7 @@ def run(out: Path | None, backend: str = "fmu", fmu_dir: Path | None = None, par
             p.close()
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        (out / "identify.json").write_text(json.dumps(result, indent=2) + "\n")
+        write_text(out / "identify.json", json.dumps(result, indent=2) + "\n")
     return result
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from orchestrate.outputs import write_text
 from orchestrate import scenario
 from orchestrate.api import SimulationError, simulate
 from orchestrate.api import SimulationResult as Outcome
@@ -209,9 +210,9 @@ def write(chapter: Chapter, outs: Outcomes, out: Path, backend: str) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     verdicts = check_claims(chapter, outs)
     figures = chapter.figures(outs, out) if chapter.figures else []
-    (out / "report.md").write_text("\n".join(_markdown(chapter, outs, out, backend, verdicts, figures)) + "\n")
+    write_text(out / "report.md", "\n".join(_markdown(chapter, outs, out, backend, verdicts, figures)) + "\n")
     report = {"indices": index_table(chapter, outs), "claims": verdicts}
-    (out / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
+    write_text(out / "report.json", json.dumps(report, indent=2, allow_nan=False) + "\n")
     return out / "report.md"
 
 

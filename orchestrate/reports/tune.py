@@ -13,9 +13,10 @@ import shutil
 from pathlib import Path
 from typing import Any, Sequence
 
+from orchestrate.outputs import write_text
 from orchestrate import api, tune
 from orchestrate.engine import Signal
-from orchestrate.sweep import read_results
+from orchestrate.sweep import read_json, read_results
 
 __all__ = ["Case", "HELD_OUT", "compare", "generate", "main"]
 
@@ -90,7 +91,10 @@ def _gains(tuning: Path | None, trial: int | None) -> tuple[dict[str, float], st
     if tuning is None or not (Path(tuning) / "best.json").exists():
         raise api.ConfigurationError([f"tune report: no scenario {TUNED!r} bundled; give --tuning (with best.json) "
                                       "or --trial"])
-    return json.loads((Path(tuning) / "best.json").read_text()), f"`{tuning}/best.json`"
+    best = read_json(Path(tuning) / "best.json")
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in best.values()):
+        raise api.ConfigurationError([f"{Path(tuning) / 'best.json'}: allowed an object of gain = number"])
+    return best, f"`{tuning}/best.json`"
 
 
 def _table(rows: list[dict[str, Any]]) -> list[str]:
@@ -123,8 +127,12 @@ def generate(out: Path, tuning: Path | None = None, trial: int | None = None) ->
     rep, _ = design_report(thesis_scn.set_many(gains), h=thesis_scn.step_size)
     summary, aggregate = None, "worst"
     if tuning is not None and (Path(tuning) / "tune.json").exists():
-        run = json.loads((Path(tuning) / "tune.json").read_text())
-        summary, aggregate = run["summary"], run["configuration"]["aggregate"]
+        run = read_json(Path(tuning) / "tune.json")
+        try:
+            summary, aggregate = run["summary"], run["configuration"]["aggregate"]
+        except (KeyError, TypeError):
+            raise api.ConfigurationError([f"{Path(tuning) / 'tune.json'}: not the summary orchestrate tune writes "
+                                          "(no summary or configuration.aggregate)"]) from None
         for name in ("pareto.png", "tune.json", "best.json"):  # trials.csv (~1 MB) stays in the run folder
             if (Path(tuning) / name).exists():
                 shutil.copyfile(Path(tuning) / name, out / name)
@@ -176,8 +184,8 @@ def generate(out: Path, tuning: Path | None = None, trial: int | None = None) ->
                       f"{p['objective'] / ref['objective']:.3f} | {p['Cu'] / ref['Cu']:.3f} |"
                       for p in summary["front"]]
         lines += ["", "![Pareto front](pareto.png)"]
-    (out / "report.md").write_text("\n".join(lines) + "\n")
-    (out / "report.json").write_text(json.dumps({"gains": gains, "tuning_conditions": on_tuning,
+    write_text(out / "report.md", "\n".join(lines) + "\n")
+    write_text(out / "report.json", json.dumps({"gains": gains, "tuning_conditions": on_tuning,
                                                  "held_out": held_out, "target_reached": reached,
                                                  "tuning": summary}, indent=2) + "\n")
     return out / "report.md"
