@@ -182,25 +182,34 @@ class SimulationResult:
         figure is drawn as it streams, by :func:`simulate`. A write the disk refuses raises
         :class:`OutputError`, ``results.csv`` cut back to its whole rows."""
         out = Path(out)
+        target = out
         try:
             out.mkdir(parents=True, exist_ok=True)
             if self.failure is not None:
                 write_text(out / "failure.json", json.dumps(self.failure, indent=2) + "\n")
             else:
                 (out / "failure.json").unlink(missing_ok=True)
+            target = out / "results.csv"
             if self.streamed is None:
-                self.record.write_csv(out / "results.csv", self.recorded_columns())
-            elif self.streamed.resolve() != (out / "results.csv").resolve():
-                shutil.copyfile(self.streamed, out / "results.csv")
+                self.record.write_csv(target, self.recorded_columns())
+            elif self.streamed.resolve() != target.resolve():
+                shutil.copyfile(self.streamed, target)
             write_text(out / "metrics.json", json.dumps(self.metrics, indent=2) + "\n")
             (out / "tracking.png").unlink(missing_ok=True)
+            target = out / "tracking.png"
             if self.streamed is None and self.options.plot and self.steps >= 2 and "eM_um" in self.metrics:
-                self.plot(out / "tracking.png")
+                self.plot(target)
         except (OSError, OutputError) as e:
             cut_to_whole_lines(out / "results.csv")
-            if isinstance(e, OutputError):
-                raise
-            raise output_error(e, Path(e.filename or out)) from None
+            err = e if isinstance(e, OutputError) else output_error(e, Path(e.filename or target))
+            if self.failure is None:  # the run was whole; its saving failed: say so where the disk allows
+                failure = {"component": "master", "call": "write results", "time_s": None, "message": str(err),
+                           "last_log_messages": []}
+                try:
+                    write_text(out / "failure.json", json.dumps(failure, indent=2) + "\n")
+                except OutputError:
+                    log.error("failure.json could not be written either: the disk is full")
+            raise err from None
         return out
 
 
@@ -366,10 +375,18 @@ def _simulate_streamed(scen: Scenario, opts: RunOptions, prep, master: Master, p
         f.write(",".join(["time"] + recorded) + "\n")
         f.commit()
 
+        refused: list[OutputError] = []
+
         def on_window(first: int, rows: np.ndarray) -> None:
+            if refused:  # the disk refused a window: the run has stopped, this is its last partial window
+                return
             t = t0 + np.arange(first, first + len(rows)) * h
             np.savetxt(f, np.column_stack([t, rows[:, idx]]), delimiter=",", fmt="%.15g")
-            f.commit()
+            try:
+                f.commit()
+            except OutputError as e:
+                refused.append(e)
+                raise
             if have:
                 x, x_ref, u = rows[:, j[0]], rows[:, j[1]], rows[:, j[2]]
                 e = x - x_ref

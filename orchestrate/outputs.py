@@ -46,7 +46,8 @@ class FolderLocked(ConfigurationError):
 
 def output_error(err: OSError, path: Path, doing: str = "write") -> OutputError:
     """The :class:`OutputError` for ``err``, raised while doing ``doing`` on ``path``."""
-    path = Path(path)
+    # a run's files are written into its hidden folder and then moved: name the file where it belongs
+    path = Path(*(part for part in Path(path).parts if not part.startswith(_PARTIAL)))
     cause = err.strerror or str(err)
     if err.errno in (errno.ENOSPC, errno.EDQUOT):
         cause = (f"{cause}: the disk holding {path.parent} is full (or its quota used up); free space there "

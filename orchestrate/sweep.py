@@ -340,7 +340,7 @@ def read_results(path: Path) -> list[dict]:
     try:
         return list(reader)
     except csv.Error as e:
-        raise SweepError(f"{path} line {reader.line_num}: not a results table ({e}); use --fresh to discard it "
+        raise SweepError(f"{path} line {reader.line_num + 1}: not a results table ({e}); use --fresh to discard it "
                          "or another --out") from None
 
 

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 from fmus.registry import FMUS
 from orchestrate.engine.components import Interface, read_interface
 from orchestrate.engine.files import extract_fmu, resolve_source
+from orchestrate.engine.interrupt import Interrupted
 from orchestrate.engine.types import ConfigurationError, RunConfig
 from orchestrate.ssp import Component, Connection, SystemStructure
 
@@ -90,6 +91,8 @@ def _read(system: SystemStructure, config: RunConfig, ssp_root: Path | None,
             interface = read_interface(path)
             # extracted now: a damaged archive is reported with the rest
             unzipped = Path(extract_fmu(path)) if config.backend == "fmu" else None
+        except Interrupted:  # a signal while unpacking: the program stops, the FMU is not to blame
+            raise
         except Exception as e:  # noqa: BLE001 - any unreadable FMU is reported with the others
             problems.append(f"component '{comp.name}': cannot read {path}: {e}")
             continue

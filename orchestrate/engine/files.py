@@ -1,13 +1,18 @@
 """Where a component's FMU file is, and the one extraction per file and process of FMUs and .ssp archives.
 
 Extractions are kept for the life of the process (removed at exit) and reused by every later run on the
-same file (path, modification time, size): a sweep extracts each FMU once. An archive is a file from
+same file (path, modification time, size): a sweep extracts each FMU once. Each process's folder holds a
+lock file the process keeps locked until it ends; the folders of processes killed before their exit
+cleanup (kill -9) are removed by the next process that extracts, never a live one's. An archive is a file from
 anyone: of an .ssp only the FMUs its system refers to are extracted, and neither kind is unpacked when
 what it would write exceeds MAX_EXTRACTED_BYTES (a few-MB zip bomb expands to GBs).
 """
 from __future__ import annotations
 
 import atexit
+import fcntl
+import logging
+import os
 import shutil
 import tempfile
 import zipfile
@@ -25,6 +30,11 @@ MAX_EXTRACTED_BYTES = 2 << 30
 
 _EXTRACTED: dict[tuple, Path] = {}
 _ROOT: list[Path] = []
+_LOCK_FD: list[int] = []
+#: the extraction folders, ``$TMPDIR/sarc_fmus_XXXXXXXX``, each with a lock file its process holds
+_PREFIX = "sarc_fmus_"
+_LOCK = ".owner.lock"
+log = logging.getLogger("orchestrate")
 
 
 class ArchiveTooLargeError(SSPError):
@@ -39,13 +49,43 @@ def _check_size(path: Path, infos: Iterable[zipfile.ZipInfo]) -> None:
             f"{MAX_EXTRACTED_BYTES / 2**20:.0f} MiB (MAX_EXTRACTED_BYTES)"])
 
 
+def _remove_stale(parent: Path) -> None:
+    """Remove the extraction folders of processes that died without their exit cleanup (kill -9): a folder
+    whose lock file no process holds. A live process holds its folder's lock from the folder's creation to
+    its exit (a child forked from it too), so no live run's extractions are touched; a folder without a
+    lock file (being created this instant, or made by another program) is left alone."""
+    for folder in parent.glob(f"{_PREFIX}*"):
+        lock = folder / _LOCK
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CLOEXEC)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            continue  # held: a live process's
+        finally:
+            os.close(fd)
+        log.info("removing %s, the FMU extractions of a process that has ended", folder)
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _make_root() -> Path:
+    root = Path(tempfile.mkdtemp(prefix=_PREFIX))
+    fd = os.open(root / _LOCK, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+    fcntl.flock(fd, fcntl.LOCK_EX)  # held for the life of the process: the file descriptor stays open
+    _LOCK_FD.append(fd)
+    atexit.register(shutil.rmtree, root, True)
+    _remove_stale(root.parent)
+    return root
+
+
 def _extracted(path: Path, unpack, extra: tuple = ()) -> Path:
     st = path.stat()
     key = (str(path.resolve()), st.st_mtime_ns, st.st_size, *extra)
     if key not in _EXTRACTED:
         if not _ROOT:
-            _ROOT.append(Path(tempfile.mkdtemp(prefix="sarc_fmus_")))
-            atexit.register(shutil.rmtree, _ROOT[0], True)
+            _ROOT.append(_make_root())
         dest = _ROOT[0] / f"{len(_EXTRACTED)}_{path.stem}"
         unpack(path, dest)
         _EXTRACTED[key] = dest
