@@ -243,6 +243,12 @@ def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None,
     Components stepping at their own rates are the scenario's (``scenario.with_rate("amp", 25000.0)``).
     Raises :class:`ConfigurationError` before anything runs, or :class:`SimulationError` (with
     ``.result``) when a component fails or diverges during the run.
+
+    With ``out``: the folder is checked and locked (another live writer is refused), the run writes into
+    a fresh folder inside it and its files are moved in place when it ends (:class:`~orchestrate.outputs.
+    RunFolder`; ``result.folder`` says where they are: ``out``, or ``out/failed/`` for a failed run beside
+    an earlier run's results, which stay). A write the disk refuses raises :class:`OutputError`, or — during
+    a streamed run — stops it as a failure of component ``master``, the rows so far whole.
     """
     scen = scenario if isinstance(scenario, Scenario) else load(scenario)
     opts = _options(options, kw)
