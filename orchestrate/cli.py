@@ -175,8 +175,14 @@ def _export_args(p: argparse.ArgumentParser) -> None:
 def _cmd_export(args) -> int:
     scen = _edited(args)
     out = check_file(args.out, "export --out")
-    with writing_to(out):
-        print(api.export_ssp(scen, out, _options(args, None)))
+    partial = out.with_name(f".{out.name}.partial-{os.getpid()}")  # an archive is whole or not there
+    try:
+        with writing_to(partial):
+            api.export_ssp(scen, partial, _options(args, None))
+            os.replace(partial, out)
+    finally:
+        partial.unlink(missing_ok=True)
+    print(out)
     return 0
 
 
