@@ -9,7 +9,9 @@ appended in whole rows, and errors of the disk named as such.
 * :class:`RowFile`: rows are appended as whole lines, each batch in one write; a write the disk cannot
   take is cut back to the rows before it, so the file never ends in a cut row.
 * :class:`OutputError`: writing failed (a full disk, a quota, a folder that became read-only); its message
-  names the file, the folder's filesystem and the cause, not the component that happened to be running.
+  names the file, the folder's filesystem and the cause, not the component that happened to be running;
+  :func:`writing_to` turns the OSErrors of a command's output into it.
+* :class:`RunFolder`: a run's files are written into a fresh folder and moved in place when it ends.
 """
 from __future__ import annotations
 
@@ -27,8 +29,8 @@ from pathlib import Path
 
 from orchestrate.engine.types import ConfigurationError, OutputError
 
-__all__ = ["FAILED_DIR", "LOCK_NAME", "RUN_FILES", "FolderLocked", "OutputError", "RowFile", "RunFolder", "check_folder", "check_file",
-           "cut_to_whole_lines", "locked", "output_error", "write_text", "writing_to"]
+__all__ = ["FAILED_DIR", "LOCK_NAME", "RUN_FILES", "FolderLocked", "OutputError", "RowFile", "RunFolder",
+           "check_file", "check_folder", "cut_to_whole_lines", "locked", "output_error", "write_text", "writing_to"]
 
 #: errors of a write that the disk or the folder refused (not of a file read)
 _WRITE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG)
@@ -37,7 +39,7 @@ log = logging.getLogger("orchestrate")
 
 LOCK_NAME = ".orchestrate.lock"
 #: file systems no results belong in: writes there are refused or change the kernel's settings
-_SPECIAL = (Path("/proc"), Path("/sys"), Path("/dev"))
+_SPECIAL = (Path("/proc"), Path("/sys"))
 
 
 class FolderLocked(ConfigurationError):
@@ -242,8 +244,14 @@ class RunFolder:
         self.path.mkdir()
 
     def _keep_failed(self, folder: Path) -> Path:
+        """Move ``folder`` to ``OUT/failed/``, replacing an earlier failed run's files there (only those: a
+        ``failed`` folder holding anything else is not ours, and the run goes to ``failed-<pid>`` instead)."""
         dest = self.out / FAILED_DIR
-        shutil.rmtree(dest, ignore_errors=True)
+        if dest.is_dir() and all(p.name in RUN_FILES for p in dest.iterdir()):
+            shutil.rmtree(dest)
+        elif dest.exists():
+            dest = self.out / f"{FAILED_DIR}-{folder.name.rpartition('-')[2]}"
+            shutil.rmtree(dest, ignore_errors=True)
         os.replace(folder, dest)
         return dest
 

@@ -349,13 +349,13 @@ class ResultsTable:
     sweep can resume, and a full disk never leaves a cut row.
 
     Rows kept from an earlier session are checked: a ``run_id`` that is not one (12 hex digits), an unknown
-    status, or a value of a ``numeric`` column that is not a finite number at or above its lower bound is
-    refused naming the line (:class:`SweepError`: the file was edited, or written by two processes before
-    the output folder was locked); ``ids``, when given, are the runs of this sweep: rows of others are not
-    kept."""
+    status, or a value of a ``numeric`` column that is not a finite number at or above its lower bound (a
+    bound of None: any number but NaN, infinities included) is refused naming the line (:class:`SweepError`:
+    the file was edited, or written by two processes before the output folder was locked). ``ids``, when
+    given, are the runs of this sweep: rows of others are not kept."""
 
     def __init__(self, path: Path, columns: list[str], fresh: bool, keep: tuple[str, ...] = ("ok", "failed"),
-                 numeric: dict[str, float] | None = None, ids: set[str] | None = None):
+                 numeric: dict[str, float | None] | None = None, ids: set[str] | None = None):
         self.path, self.columns = path, columns
         done = [] if fresh else read_results(path)
         if done and list(done[0].keys()) != columns:
@@ -375,7 +375,7 @@ class ResultsTable:
             self.w.writerow(r)
         self.f.commit()
 
-    def _check(self, r: dict, line: int, numeric: dict[str, float]) -> None:
+    def _check(self, r: dict, line: int, numeric: dict[str, float | None]) -> None:
         if None in r or any(v is None for v in r.values()):
             return  # too many or too few fields: a row cut or spliced by a crash, rerun (not kept)
         where = f"{self.path} line {line} (run_id {r.get('run_id', '')[:40]!r})"
@@ -394,8 +394,9 @@ class ResultsTable:
                 x = float(v)
             except ValueError:
                 x = math.nan
-            if not (math.isfinite(x) and x >= low):
-                allowed = "a finite number" + ("" if low == -math.inf else f" >= {low:g}")
+            if math.isnan(x) or (low is not None and not (math.isfinite(x) and x >= low)):
+                allowed = ("a number" if low is None else
+                           "a finite number" + ("" if low == -math.inf else f" >= {low:g}"))
                 raise SweepError(f"{where}: {col} = {v[:40]!r}: allowed {allowed} (the file was edited); fix "
                                  "or delete that row, or use --fresh")
 

@@ -44,7 +44,8 @@ from orchestrate.engine import ConfigurationError, Master, Signal
 from orchestrate import scenario as scenario_mod
 from orchestrate.scenario import Scenario
 from orchestrate.outputs import check_folder, locked, write_text, writing_to
-from orchestrate.sweep import ResultsTable, SweepError, check_scheduler, dask_client, read_json, read_results, run_id, write_rows
+from orchestrate.sweep import (ResultsTable, SweepError, check_scheduler, dask_client, read_json, read_results, run_id,
+                               write_rows)
 
 __all__ = ["Bound", "Condition", "TuningSpec", "TuneResult", "SPACES", "DEFAULT_CONDITIONS", "OBJECTIVES",
            "AGGREGATES", "SAMPLERS", "make_spec", "current_value", "design_check", "evaluate", "pareto_front",
@@ -578,7 +579,7 @@ def _tune(spec: TuningSpec, trials: int, out: Path, workers: int | None, schedul
     columns = _columns(spec, ids)
     numeric = {"trial": 0.0, "feasible": 0.0, "objective": 0.0, "Cu": 0.0, "wall_s": 0.0,
                **{b.key: -math.inf for b in spec.space},
-               **{c: -math.inf for c in columns if c.startswith("margin")},
+               **{c: None for c in columns if c.startswith("margin")},  # a constraint's margin may be infinite
                **{f"{c.name}.{k}": 0.0 for c in spec.conditions for k in CONDITION_METRICS}}
     table = ResultsTable(out / "trials.csv", columns, fresh, keep=("ok", "infeasible", "failed"), numeric=numeric)
     dists = {b.key: optuna.distributions.FloatDistribution(b.low, b.high, log=b.log) for b in spec.space}

@@ -170,7 +170,8 @@ def test_an_fmu_without_its_binary_is_refused_at_load(tmp_path, capsys, edit):
      "steps (2500000 base steps, 1000 grid steps each): allowed at most 1e+09 (MAX_STEPS)"),
     (("--record-rate", "5e-324"), "--record-rate 5e-324: allowed 2.5 Hz (one row per run of 1000 grid steps) to "
      "2500 Hz (the grid rate)"),
-    (("--record-rate", "1e300"), "--record-rate 1e+300: allowed 2.5 Hz (one row per run of 1000 grid steps) to 2500 Hz"),
+    (("--record-rate", "1e300"), "--record-rate 1e+300: allowed 2.5 Hz (one row per run of 1000 grid steps) to "
+     "2500 Hz"),
     (("--record-rate", "nan"), "--record-rate nan: allowed a finite rate > 0 Hz on the grid of 2500 Hz"),
     (("--record-rate", "inf"), "--record-rate inf: allowed a finite rate > 0 Hz on the grid of 2500 Hz"),
     (("--rate", "plant=25000", "--record-rate", "3000"), "--record-rate 3000.0: not on the grid of 25000 Hz"),
