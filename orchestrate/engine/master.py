@@ -248,7 +248,7 @@ def _divisors(n: int) -> list[int]:
     return sorted(set(small + [n // d for d in small]))
 
 
-def _phases(plan: Plan, comps: Mapping[str, Component]) -> tuple[int, dict[int, tuple[list, list, list, list, list]]]:
+def _phases(plan: Plan, comps: Mapping[str, Component]) -> tuple[int, dict[int, tuple[list, ...]]]:
     """P (the largest factor, a multiple of every other: the factors nest) and the calls of each grid
     instant k, by gcd(k, P): a component of factor f (a divisor of P) is due at k when f divides k, that is
     when f divides gcd(k, P); one entry per divisor of P, not per instant, so the plan's memory does not
@@ -283,8 +283,8 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
     the failing instant and component on an exception. A signal recorded in ``stop`` ends the loop before
     the next instant. A single-rate plan has one phase, every component due at every instant.
 
-    At grid instant k, with the calls of its phase gcd(k, P) (:func:`_phases`): the outputs of the steps that end
-    at t_k are read into the exchange (``publish``); Jacobi: every due component gathers its inputs
+    At grid instant k, with the calls of its phase gcd(k, P) (:func:`_phases`): the outputs of the steps that
+    end at t_k are read into the exchange (``publish``); Jacobi: every due component gathers its inputs
     (``load``), the due feed-through components step (``first``), row k / r is recorded when r divides k, the
     other due components step (``second``); Gauss–Seidel: the due feed-through components gather, step and
     publish in topological order (``first``), the other due components gather and set their inputs
