@@ -22,6 +22,7 @@ from typing import Callable
 
 from orchestrate import api
 from orchestrate.engine.interrupt import Interrupted, stopping_on
+from orchestrate.outputs import FAILED_DIR, OutputError, check_file, check_folder, writing_to
 from orchestrate.scenario import RunOptions, parse_set
 
 __all__ = ["main", "build_parser"]
@@ -98,7 +99,7 @@ def _edited(args) -> api.Scenario:
 def _options(args, out: Path | None) -> RunOptions:
     return RunOptions(out=out, stop_time=args.stop_time, step_size=args.step_size, scheme=args.scheme,
                       backend=args.backend, engine=args.engine, fmu_dir=args.fmu_dir, record_all=args.record_all,
-                      record_rate=args.record_rate)
+                      record_rate=args.record_rate, record_rate_label="--record-rate")
 
 
 # -- subcommands ---------------------------------------------------------------------------------------
@@ -139,22 +140,26 @@ def _cmd_run(args) -> int:
     try:
         res = api.simulate(scen, _options(args, out))
     except Interrupted:
-        failure = out / "failure.json"
-        if failure.is_file() and failure.stat().st_mtime >= started:  # the run was stopped, and saved
-            print(f"error: {json.loads(failure.read_text())['message']}", file=sys.stderr)
-            print(f"results so far and failure.json kept in {out}/", file=sys.stderr)
+        for folder in (out, out / FAILED_DIR):  # the run was stopped, and saved
+            failure = folder / "failure.json"
+            if failure.is_file() and failure.stat().st_mtime >= started:
+                print(f"error: {json.loads(failure.read_text())['message']}", file=sys.stderr)
+                print(f"results so far and failure.json kept in {folder}/", file=sys.stderr)
+                break
         raise
     except api.SimulationError as err:
         res = err.result
+        where = res.folder or out
+        unchanged = f" (the earlier run's results in {out}/ are unchanged)" if where != out else ""
         print(json.dumps(res.metrics, indent=2))
         if err.signal is not None:
             print(f"error: {err}", file=sys.stderr)
-            print(f"results so far ({res.steps} steps) and failure.json kept in {out}/", file=sys.stderr)
+            print(f"results so far ({res.steps} steps) and failure.json kept in {where}/{unchanged}", file=sys.stderr)
             return 128 + err.signal
         print(f"error: run failed: {err}", file=sys.stderr)
         for line in err.log_messages[-5:]:
             print(f"  {err.component}: {line}", file=sys.stderr)
-        print(f"partial results ({res.steps} steps) and failure.json kept in {out}/", file=sys.stderr)
+        print(f"partial results ({res.steps} steps) and failure.json kept in {where}/{unchanged}", file=sys.stderr)
         return 1
     print(json.dumps(res.metrics, indent=2))
     files = ["results.csv", "metrics.json"] + (["tracking.png"] if (out / "tracking.png").exists() else [])
@@ -168,7 +173,16 @@ def _export_args(p: argparse.ArgumentParser) -> None:
 
 @command("export", "write a scenario as a self-contained SSP archive", _scenario, _export_args, _run_options)
 def _cmd_export(args) -> int:
-    print(api.export_ssp(_edited(args), args.out, _options(args, None)))
+    scen = _edited(args)
+    out = check_file(args.out, "export --out")
+    partial = out.with_name(f".{out.name}.partial-{os.getpid()}")  # an archive is whole or not there
+    try:
+        with writing_to(partial):
+            api.export_ssp(scen, partial, _options(args, None))
+            os.replace(partial, out)
+    finally:
+        partial.unlink(missing_ok=True)
+    print(out)
     return 0
 
 
@@ -210,13 +224,14 @@ def _report_args(p: argparse.ArgumentParser) -> None:
 def _cmd_report(args) -> int:
     from orchestrate import reports
 
-    out = args.out or Path("runs") / f"report-{args.chapter}"
-    if args.chapter == "tune":
-        from orchestrate.reports import tune
+    out = check_folder(args.out or Path("runs") / f"report-{args.chapter}", "report --out")
+    with writing_to(out):
+        if args.chapter == "tune":
+            from orchestrate.reports import tune
 
-        print(tune.generate(out, args.tuning, args.trial))
-        return 0
-    print(reports.generate(args.chapter, out, _options(args, None), edit=_edit(args)))
+            print(tune.generate(out, args.tuning, args.trial))
+            return 0
+        print(reports.generate(args.chapter, out, _options(args, None), edit=_edit(args)))
     return 0
 
 
@@ -232,8 +247,9 @@ def _cmd_identify(args) -> int:
     from orchestrate.identify import experiments as identify
 
     parts = tuple(args.only) if args.only else ("ch4", "lugre")
-    out = args.out or Path("runs") / "identify"
-    result = identify.run(out, backend=args.backend, fmu_dir=args.fmu_dir, parts=parts)
+    out = check_folder(args.out or Path("runs") / "identify", "identify --out")
+    with writing_to(out):
+        result = identify.run(out, backend=args.backend, fmu_dir=args.fmu_dir, parts=parts)
     print(identify.table(result))
     print(f"saved {out / 'identify.json'}")
     return 0
@@ -396,6 +412,18 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except OutputError as e:
+        if args.debug:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    except MemoryError as e:
+        if args.debug:
+            raise
+        print(f"error: orchestrate {args.command}: the process ran out of memory (MemoryError"
+              f"{': ' if str(e) else ''}{e}); a shorter run, fewer workers or an output folder (--out) to "
+              "stream the results need less", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ from __future__ import annotations
 import ctypes
 import gc
 import logging
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -42,7 +43,7 @@ from orchestrate.engine.divergence import Divergence, DivergenceError, Watch
 from orchestrate.engine.interrupt import Interrupted, run_scope
 from orchestrate.engine.plan import Plan, build_plan
 from orchestrate.engine.recorder import Recorder
-from orchestrate.engine.types import ConfigurationError, Result, RunConfig, SimulationError
+from orchestrate.engine.types import ConfigurationError, OutputError, Result, RunConfig, SimulationError
 from orchestrate.ssp import SSPError, SystemStructure
 
 __all__ = ["Master"]
@@ -115,7 +116,7 @@ class Master:
                 failure = _failure(e, at, comps, logger)
                 if isinstance(e, DivergenceError):
                     _end_rows_at(watch, e.divergence, at)
-                elif recorder is not None and not isinstance(e, Interrupted):
+                elif recorder is not None and not isinstance(e, (Interrupted, OutputError)):
                     failure = _diverged_first(watch, at, cur, failure, logger)
             finally:
                 _teardown(live)
@@ -213,10 +214,18 @@ def _failure(e: Exception, at: _Progress, comps: Mapping[str, Component], logger
         log.error("master: %s", message)
         return {"component": "master", "call": e.name, "time_s": at.t, "message": message,
                 "last_log_messages": [], "signal": e.signum}
+    if isinstance(e, OutputError):  # the results could not be written: the disk, not a component, failed
+        message = f"writing the results failed at t = {at.t:.6g} s: {e}; the rows before it are kept"
+        log.error("master: %s", message)
+        return {"component": "master", "call": "write results", "time_s": at.t, "message": message,
+                "last_log_messages": []}
     name = at.component or "?"
     if getattr(e, "status", None) == 4 and name in comps:  # fmi2Fatal
         comps[name].fatal = True
-    err = SimulationError(name, getattr(e, "function", None) or at.phase, at.t, str(e), logger.messages(name))
+    message = str(e)
+    if isinstance(e, MemoryError):  # its text is usually empty: say what ran out, and where
+        message = f"the process ran out of memory in this call (MemoryError{': ' if message else ''}{message})"
+    err = SimulationError(name, getattr(e, "function", None) or at.phase, at.t, message, logger.messages(name))
     log.error("%s", err)
     return err.as_dict()
 
@@ -242,12 +251,19 @@ def _diverged_first(watch: Watch, at: _Progress, cur: ctypes.Array, failure: dic
     return out
 
 
-def _phases(plan: Plan, comps: Mapping[str, Component]) -> list[tuple[list, list, list, list, list]]:
-    """The calls of each grid instant k, by phase k mod P (P: the largest factor, a multiple of every other:
-    the factors nest). For each phase: (publish, load, first, second, post); see :func:`_loop`."""
+def _divisors(n: int) -> list[int]:
+    small = [d for d in range(1, math.isqrt(n) + 1) if n % d == 0]
+    return sorted(set(small + [n // d for d in small]))
+
+
+def _phases(plan: Plan, comps: Mapping[str, Component]) -> tuple[int, dict[int, tuple[list, ...]]]:
+    """P (the largest factor, a multiple of every other: the factors nest) and the calls of each grid
+    instant k, by gcd(k, P): a component of factor f (a divisor of P) is due at k when f divides k, that is
+    when f divides gcd(k, P); one entry per divisor of P, not per instant, so the plan's memory does not
+    grow with the rates' ratio. For each entry: (publish, load, first, second, post); see :func:`_loop`."""
     period = max(plan.factor(n) for n in plan.order)
-    phases = []
-    for p in range(period):
+    phases = {}
+    for p in _divisors(period):
         due = {n for n in plan.order if p % plan.factor(n) == 0}
         ft = [(n, comps[n]) for n in plan.feedthrough if n in due]
         st = [(n, comps[n]) for n in plan.others if n in due]
@@ -265,8 +281,8 @@ def _phases(plan: Plan, comps: Mapping[str, Component]) -> list[tuple[list, list
             first = [(n, c.exchange) for n, c in ft]
             second = [(n, c.load_push) for n, c in st]
             post = [(n, c.step if plan.factor(n) > 1 else c.step_pull) for n, c in st]
-        phases.append((publish, load, first, second, post))
-    return phases
+        phases[p] = (publish, load, first, second, post)
+    return period, phases
 
 
 def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorder: Recorder, watch: Watch,
@@ -275,8 +291,8 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
     the failing instant and component on an exception. A signal recorded in ``stop`` ends the loop before
     the next instant. A single-rate plan has one phase, every component due at every instant.
 
-    At grid instant k, with the calls of phase k mod P (:func:`_phases`): the outputs of the steps that end
-    at t_k are read into the exchange (``publish``); Jacobi: every due component gathers its inputs
+    At grid instant k, with the calls of its phase gcd(k, P) (:func:`_phases`): the outputs of the steps that
+    end at t_k are read into the exchange (``publish``); Jacobi: every due component gathers its inputs
     (``load``), the due feed-through components step (``first``), row k / r is recorded when r divides k, the
     other due components step (``second``); Gauss–Seidel: the due feed-through components gather, step and
     publish in topological order (``first``), the other due components gather and set their inputs
@@ -289,8 +305,8 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
     end (:mod:`orchestrate.engine.divergence`).
     """
     t0, h, n, every, jacobi = plan.start_time, plan.step_size, plan.n_steps, plan.record_every, plan.jacobi
-    phases = _phases(plan, comps)
-    period = len(phases)
+    period, phases = _phases(plan, comps)
+    gcd = math.gcd
     rec = recorder.rows
     record = rec is not None
     base, flush_at = recorder.base, recorder.flush_at
@@ -319,7 +335,7 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
                 for j, v in ev_values:
                     cur[j] = v
                 next_ev, ev_values = next(ev_iter, (n, ()))
-            publish, load, first, second, post = phases[k % period]
+            publish, load, first, second, post = phases[gcd(k, period)]
             for current, fn in publish:
                 fn()
             for current, fn in load:
@@ -358,7 +374,7 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
         at.loop1 = clock()
         at.cpu1 = time.process_time()
         at.t = t0 + n * h
-        for current, fn in phases[n % period][0]:  # every step has ended at the stop time
+        for current, fn in phases[gcd(n, period)][0]:  # every step has ended at the stop time
             fn()
         at.steps = rows_done
         if stop_row:
