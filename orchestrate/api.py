@@ -42,6 +42,7 @@ from fmus.common.block import ParameterError
 from orchestrate import metrics as metrics_mod
 from orchestrate import plots, ssp
 from orchestrate.engine import ConfigurationError, Master, Plan, Result, SimulationError
+from orchestrate.engine.types import write_rows
 from orchestrate.scenario import RunOptions, Scenario, ScenarioError, load, names, prepare
 from orchestrate.ssp import SSPError
 from orchestrate.sweep import SweepError
@@ -337,12 +338,12 @@ def _simulate_streamed(scen: Scenario, opts: RunOptions, prep, master: Master, p
     jm = [columns.index("estimator.m_star_valid"), columns.index("estimator.m_star")] if mass else []
     csv_path = out / "results.csv"
 
-    with csv_path.open("w") as f:
+    with csv_path.open("w", encoding="utf-8") as f:
         f.write(",".join(["time"] + recorded) + "\n")
 
         def on_window(first: int, rows: np.ndarray) -> None:
             t = t0 + np.arange(first, first + len(rows)) * h
-            np.savetxt(f, np.column_stack([t, rows[:, idx]]), delimiter=",", fmt="%.15g")
+            write_rows(f, np.column_stack([t, rows[:, idx]]))
             if have:
                 x, x_ref, u = rows[:, j[0]], rows[:, j[1]], rows[:, j[2]]
                 e = x - x_ref

@@ -195,6 +195,33 @@ def test_a_streamed_run_gives_the_in_memory_numbers_and_file(tmp_path, monkeypat
         streamed["plant.x"]
 
 
+@pytest.mark.parametrize("stream", [False, True], ids=["in memory", "streamed"])
+def test_a_run_read_back_from_its_csv_is_the_run_in_memory_bit_for_bit(tmp_path, monkeypatch, stream):
+    """Every double of results.csv is written as the shortest text that reads back as itself: the file parsed
+    by numpy (Python's float) and by pandas gives the time and every signal of the run exactly, for a run
+    saved from memory and one streamed to disk as it goes."""
+    import pandas as pd
+
+    scen = "ch3-steplike-mass-a"
+    kept = api.simulate(scen, stop_time=1.0, backend="core", record_all=True, plot=False)
+    if stream:
+        monkeypatch.setattr(api, "KEEP_IN_MEMORY_BYTES", 0)
+        api.simulate(scen, stop_time=1.0, backend="core", record_all=True, plot=False, out=tmp_path)
+    else:
+        kept.save(tmp_path)
+    path = tmp_path / "results.csv"
+    header = path.read_text().splitlines()[0].split(",")
+    assert header[0] == "time" and header[1:] == kept.recorded_columns() and len(header) > 20
+    rows = np.loadtxt(path, delimiter=",", skiprows=1)
+    frame = pd.read_csv(path)
+    assert np.array_equal(rows[:, 0], kept.time) and np.array_equal(frame["time"].to_numpy(), kept.time)
+    for j, name in enumerate(header[1:], start=1):
+        assert np.array_equal(rows[:, j], kept[name]) and np.array_equal(frame[name].to_numpy(), kept[name]), name
+    # the digits a fixed 15 significant digits lose are there: the file differs from the %.15g text
+    assert any(len(v.lstrip("-").split("e")[0].replace(".", "").lstrip("0")) > 15
+               for v in path.read_text().splitlines()[-1].split(","))
+
+
 @pytest.mark.parametrize("n", [2, 7, 129, 1000, 20011])
 @pytest.mark.parametrize("window", [1, 8, 333, 4096])
 def test_streaming_indices_are_the_whole_array_indices(n, window):

@@ -6,13 +6,25 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
-__all__ = ["ConfigurationError", "SimulationError", "Signal", "RunConfig", "Result", "WindowSink"]
+__all__ = ["ConfigurationError", "SimulationError", "Signal", "RunConfig", "Result", "WindowSink", "write_rows"]
 
 #: ``on_window(first_row_index, rows)``: receives every full window of a streamed run, then the last one
 WindowSink = Callable[[int, np.ndarray], None]
+
+
+def write_rows(f: TextIO, rows: np.ndarray) -> None:
+    """Write the 2-D array ``rows`` to the text file ``f`` as CSV lines, every double in its shortest
+    representation that reads back as the same double (Python's ``repr``): a run read back from its CSV is
+    the run in memory, bit for bit. As fast as ``np.savetxt`` with a fixed ``%.15g``
+    (see docs/decisions.md)."""
+    if rows.size == 0:
+        return
+    line = ",".join(["%r"] * rows.shape[1]) + "\n"
+    f.write("".join([line % tuple(row) for row in rows.tolist()]))
 
 
 class ConfigurationError(ValueError):
@@ -171,9 +183,9 @@ class Result:
         return {name: self.data[:, j] for j, name in enumerate(self.columns)}
 
     def write_csv(self, path: Path, columns: list[str] | None = None) -> None:
-        """``time`` then the given columns (default all), 15 significant digits (1e-15 m at 1 m)."""
+        """``time`` then the given columns (default all), each double as it reads back (:func:`write_rows`)."""
         cols = self.columns if columns is None else [c for c in self.columns if c in set(columns)]
         idx = [self.columns.index(c) for c in cols]
-        header = ",".join(["time"] + cols)
-        np.savetxt(path, np.column_stack([self.time, self.data[:, idx]]), delimiter=",", header=header,
-                   comments="", fmt="%.15g")
+        with open(path, "w", encoding="utf-8") as f:
+            f.write(",".join(["time"] + cols) + "\n")
+            write_rows(f, np.column_stack([self.time, self.data[:, idx]]))
