@@ -11,7 +11,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
 from fmus import __version__
-from fmus.common.block import HELD, SAMPLED, STALE, Block, Param, ParameterError
+from fmus.common.block import HELD, SAMPLED, STALE, Block, Param, ParameterError, check_params
 from fmus.fmi import phases, pythonfmu_fixes, state, variables
 from fmus.fmi.phases import CallSequenceError, Phase
 
@@ -87,8 +87,14 @@ class BlockSlave(Fmi2Slave):
         super().__init__(**kwargs)
         core = self.CORE
         self.description = (core.__doc__ or core.__name__).strip().splitlines()[0]
-        self._params = {p.name: p.default for p in core.PARAMS}
-        self.core = core()
+        # the FMU's own defaults: the core's, or those of a parameter defaults resource (see fmus.fmi.variables)
+        try:
+            self._params = check_params(core.PARAMS, variables.read_defaults(self.resources), core.__name__)
+            self.core = core(**self._params)
+        except variables.DefaultsError as err:
+            raise variables.DefaultsError(f"{self.instance_name}: {err}") from None
+        except ParameterError as err:
+            raise variables.DefaultsError(f"{self.instance_name}: resources/{variables.DEFAULTS_FILE}: {err}") from None
         self._advised = False
         self._enter(Phase.INSTANTIATED)
         #: whether self.core was built from the parameters and initialized (fmi2Terminate may come first)
@@ -512,4 +518,5 @@ class BlockSlave(Fmi2Slave):
         root = super().to_xml(model_options)
         variables.write_unit_definitions(root, self.vars.values())
         variables.write_model_structure(root, self.vars.values(), self.CORE.FEEDTHROUGH)
+        variables.write_vendor_annotations(root)
         return root

@@ -1,8 +1,17 @@
 """Parameters and ports of a core as FMI variables, the units table, and the model description parts
-pythonfmu 0.7.0 does not write (``UnitDefinitions``, ``unit``/``min``/``max``, ``ModelStructure``).
+pythonfmu 0.7.0 does not write (``UnitDefinitions``, ``unit``/``min``/``max``, ``ModelStructure``, the
+``VendorAnnotations`` that declare the parameter defaults resource).
+
+Parameter defaults resource. An FMU may carry ``resources/``:data:`DEFAULTS_FILE`, a JSON object of
+parameter name -> value: its parameters then start from those values instead of the core's defaults, at
+fmi2Instantiate and after fmi2Reset, and its model description's start values say the same. The export
+of a scenario writes such FMUs (:mod:`orchestrate.variant`), so that a tool which applies none of an
+archive's bindings runs the scenario's system. The built FMUs carry no such file; their model description
+declares that they apply one (:func:`write_vendor_annotations`), which is how the export knows.
 """
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterable
 from typing import Any
 from xml.etree.ElementTree import Element, SubElement
@@ -11,8 +20,14 @@ from pythonfmu import Boolean, Fmi2Causality, Fmi2Variability, Integer, Real, St
 from pythonfmu.enums import Fmi2Initial
 from pythonfmu.variables import ScalarVariable
 
-__all__ = ["UNITS", "KINDS", "UnitReal", "RangedInteger", "parameter_variable", "input_variable",
-           "output_variable", "write_unit_definitions", "write_model_structure"]
+__all__ = ["UNITS", "KINDS", "DEFAULTS_FILE", "DEFAULTS_TOOL", "DefaultsError", "UnitReal", "RangedInteger",
+           "parameter_variable", "input_variable", "output_variable", "read_defaults", "write_unit_definitions",
+           "write_model_structure", "write_vendor_annotations"]
+
+#: the file of ``resources/`` whose parameter values replace the core's defaults (see the module docstring)
+DEFAULTS_FILE = "parameter_defaults.json"
+#: the ``VendorAnnotations`` tool under which the model description declares :data:`DEFAULTS_FILE`
+DEFAULTS_TOOL = "SARC-FMI"
 
 #: SI base-unit exponents (kg, m, s, A) of every unit the FMUs use
 UNITS: dict[str, dict[str, int]] = {
@@ -50,6 +65,37 @@ UNITS: dict[str, dict[str, int]] = {
 #: FMI type name -> pythonfmu variable class (a get/set request names the type it expects)
 KINDS: dict[str, type[ScalarVariable]] = {"Real": Real, "Integer": Integer, "Boolean": Boolean,
                                           "String": String}
+
+
+class DefaultsError(ValueError):
+    """The parameter defaults resource of an FMU cannot be read or applied (the FMU does not instantiate)."""
+
+
+def read_defaults(resources: str | None) -> dict[str, Any]:
+    """The values of ``resources``/:data:`DEFAULTS_FILE` by parameter name; empty when there is none.
+
+    Only the form is checked here (a JSON object); the names and values are checked against the core's
+    parameters by whoever applies them."""
+    if not resources:
+        return {}
+    path = os.path.join(resources, DEFAULTS_FILE)
+    try:
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+    except FileNotFoundError:
+        return {}
+    except (OSError, UnicodeDecodeError) as err:
+        raise DefaultsError(f"resources/{DEFAULTS_FILE} cannot be read: {err}") from None
+    import json  # only FMUs that carry the file need it
+
+    try:
+        values = json.loads(text)
+    except ValueError as err:
+        raise DefaultsError(f"resources/{DEFAULTS_FILE} is not valid JSON: {err}") from None
+    if not isinstance(values, dict):
+        raise DefaultsError(f"resources/{DEFAULTS_FILE} holds a JSON {type(values).__name__}: allowed an object "
+                            "of parameter name -> value")
+    return values
 
 
 class UnitReal(Real):
@@ -158,3 +204,13 @@ def write_model_structure(root: Element, variables: Iterable[ScalarVariable], fe
             SubElement(out_node, "Unknown", attrs)
             SubElement(init_node, "Unknown", {"index": str(i)})
         structure.append(init_node)
+
+
+def write_vendor_annotations(root: Element) -> None:
+    """Declare, before ``ModelVariables``, that the FMU applies ``resources/``:data:`DEFAULTS_FILE` when it
+    carries one (``<Tool name="SARC-FMI"><ParameterDefaults resource="..."/></Tool>``)."""
+    annotations = Element("VendorAnnotations")
+    tool = SubElement(annotations, "Tool", name=DEFAULTS_TOOL)
+    SubElement(tool, "ParameterDefaults", resource=DEFAULTS_FILE)
+    model_variables = root.find("ModelVariables")
+    root.insert(list(root).index(model_variables), annotations)
