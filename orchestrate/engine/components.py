@@ -124,6 +124,9 @@ class Component(Protocol):
 class FmiLogger:
     """FMI logger callback routing messages to Python logging and keeping the last ones per instance."""
 
+    #: the logger fmpy's native proxy calls now (see __init__)
+    _proxied: "FmiLogger | None" = None
+
     def __init__(self, verbose: bool):
         from fmpy.fmi1 import calloc, free
         from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
@@ -139,6 +142,10 @@ class FmiLogger:
             from fmpy.logging import addLoggerProxy
 
             addLoggerProxy(ctypes.byref(self.callbacks))
+            # fmpy's proxy forwards the messages of every instance in the process that uses a proxied logger
+            # (fmpy's default callbacks too) to the logger registered last: that one must outlive this run,
+            # or a later plain-fmpy FMU's message calls freed memory
+            FmiLogger._proxied = self
         except Exception as e:  # noqa: BLE001 - proxy is optional; raw messages still arrive
             log.debug("FMI logger proxy unavailable: %s", e)
 
