@@ -2,7 +2,9 @@
 
 The archive holds every FMU under ``resources/``, the system structure with all parameter values bound
 inline (the .ssd's own bindings, then the scenario's), the run length as DefaultExperiment and the
-communication step as an annotation. A multi-rate run (``--rate``) is written on its grid: the base step
+communication step as an annotation. Each of our FMUs with bound values is there as a variant that carries
+those values as its own defaults (:mod:`orchestrate.variant`), so that a tool applying none of the bindings
+runs the same system; the bindings stay for the tools that apply them. A multi-rate run (``--rate``) is written on its grid: the base step
 annotation is the grid step (the finest rate), and each component whose step differs carries OSP's
 ``osp:StepSizeHint`` (its own step): libcosim steps it every hint / base step base steps. Input schedules (``[[signals]]``), which our master applies
 directly, become Signal FMU components wired to their targets.
@@ -19,10 +21,12 @@ prints it).
 from __future__ import annotations
 
 import copy
+import json
 import logging
 import shutil
 import tempfile
 import time
+import zipfile
 from pathlib import Path
 from typing import Callable
 
@@ -31,11 +35,12 @@ import numpy as np
 from fmpy import read_model_description
 
 from fmus.signal.source import format_schedule
-from orchestrate import ssp
+from orchestrate import ssp, variant
 from orchestrate.engine import ConfigurationError, Result, extract_ssp, resolve_source
 from orchestrate.scenario import Prepared, RunOptions, Scenario, prepare
 
-__all__ = ["build_system", "export", "run_exported", "step_hint", "typed", "write_archive"]
+__all__ = ["archive_fmus", "build_system", "carried_defaults", "export", "run_exported", "step_hint", "typed",
+           "write_archive"]
 
 log = logging.getLogger("orchestrate")
 
@@ -101,18 +106,8 @@ def write_archive(prep: Prepared, out: Path,
     """Write the prepared run as the SSP archive ``out``; ``built`` is :func:`build_system`'s result when the
     caller already has it (every FMU is found and read once)."""
     system, files = build_system(prep) if built is None else (copy.deepcopy(built[0]), built[1])
-    by_file: dict[Path, str] = {}
-    for comp in system.components:
-        f = files[comp.name].resolve()
-        if f not in by_file:
-            stem, n = f.stem, 1
-            name = f.name
-            while name in by_file.values():
-                n += 1
-                name = f"{stem}_{n}{f.suffix}"
-            by_file[f] = name
-        comp.source = f"resources/{by_file[f]}"
     kinds: dict = {}
+    carried: dict[str, dict] = {}
     for comp in system.components:
         md = read_model_description(str(files[comp.name]))
         variables = {v.name: v for v in md.modelVariables}
@@ -125,13 +120,70 @@ def write_archive(prep: Prepared, out: Path,
                 log.warning("export: component '%s': parameter '%s' = %r is an FMI Enumeration, which SSP tools do "
                             "not apply (OSP libcosim 0.0.6 and ecos 0.7.2 run its start value %s); our master "
                             "applies it", comp.name, n, v, variables[n].start)
+        carried[comp.name] = carried_defaults(comp, files[comp.name], variables)
+    contents = archive_fmus(system, files, carried)
     with tempfile.TemporaryDirectory() as tmp:
         renamed = {}
-        for path, name in by_file.items():
+        for name, (path, values) in contents.items():
             target = Path(tmp) / name
-            shutil.copyfile(path, target)
+            if values:
+                variant.write_variant(path, target, values)
+            else:
+                shutil.copyfile(path, target)
             renamed[name] = target
         return ssp.write_ssp(system, renamed, out, connector_kinds=kinds)
+
+
+def carried_defaults(comp: ssp.Component, fmu: Path, variables: dict) -> dict:
+    """The bound values of ``comp`` that its FMU in the archive carries as its own defaults (see
+    :mod:`orchestrate.variant`): all of them for an FMU that applies a defaults resource; none for another
+    FMU, with a warning naming those that a tool applying no bindings would not run (Enumerations have
+    their own warning)."""
+    if not comp.parameters:
+        return {}
+    with zipfile.ZipFile(fmu) as z:
+        accepts = variant.accepts_defaults(z.read(variant.MODEL_DESCRIPTION))
+    if accepts:
+        return dict(comp.parameters)
+    lost = [n for n in comp.parameters if n not in variables or variables[n].type != "Enumeration"]
+    if lost:
+        log.warning("export: component '%s': its FMU %s applies no parameter defaults resource, so %s %s in the "
+                    "archive's bindings only: a tool that applies no bindings runs the FMU's own start values",
+                    comp.name, fmu.name, ", ".join(f"'{n}'" for n in lost), "is" if len(lost) == 1 else "are")
+    return {}
+
+
+def archive_fmus(system: ssp.SystemStructure, files: dict[str, Path],
+                 carried: dict[str, dict]) -> dict[str, tuple[Path, dict]]:
+    """The FMU files of the archive by name under ``resources/``, each as (source FMU, defaults it carries;
+    empty: the FMU as it is); every component's ``source`` is set to its file. Components of one FMU with
+    the same defaults share a file; a file keeps its FMU's name unless its FMU has several (then
+    ``<FMU>_<first component>.fmu``)."""
+    keys: dict[str, tuple[Path, str]] = {}
+    for comp in system.components:
+        values = carried.get(comp.name) or {}
+        keys[comp.name] = (files[comp.name].resolve(), json.dumps(values, sort_keys=True) if values else "")
+    per_path: dict[Path, list[str]] = {}
+    first: dict[tuple[Path, str], str] = {}
+    for comp in system.components:
+        key = keys[comp.name]
+        first.setdefault(key, comp.name)
+        if key[1] not in per_path.setdefault(key[0], []):
+            per_path[key[0]].append(key[1])
+    contents: dict[str, tuple[Path, dict]] = {}
+    names: dict[tuple[Path, str], str] = {}
+    for key, comp_name in first.items():
+        path, values = key
+        stem = path.stem if len(per_path[path]) == 1 or not values else f"{path.stem}_{comp_name}"
+        name, n = f"{stem}{path.suffix}", 1
+        while name in contents:
+            n += 1
+            name = f"{stem}_{n}{path.suffix}"
+        names[key] = name
+        contents[name] = (path, carried[comp_name] if values else {})
+    for comp in system.components:
+        comp.source = f"resources/{names[keys[comp.name]]}"
+    return contents
 
 
 def export(scenario: Scenario, out: Path, opts: RunOptions | None = None) -> Path:
