@@ -223,7 +223,10 @@ def test_record_rate_changes_the_rows_not_the_indices(amp_fmu_dir, tmp_path):
     rows_fine = np.loadtxt(fine / "results.csv", delimiter=",", skiprows=1)
     assert len(rows_base) == 1001 and len(rows_fine) == 10001
     np.testing.assert_allclose(np.diff(rows_fine[:, 0]), T / 10, rtol=1e-9)
-    assert np.array_equal(rows_fine[::10], rows_base)
+    # every signal bit for bit; the time column is t0 + j * the record step of each run, so row 10 k of the
+    # fine run is 10 k * (T / 10), row k of the base run k * T: the same instant up to the last bit
+    assert np.array_equal(rows_fine[::10, 1:], rows_base[:, 1:])
+    assert np.max(np.abs(rows_fine[::10, 0] - rows_base[:, 0]) / np.maximum(rows_base[:, 0], T)) <= 2.0**-52
     import json
 
     m_base, m_fine = (json.loads((d / "metrics.json").read_text()) for d in (base, fine))
