@@ -54,7 +54,8 @@ def test_ecos_libcosim_and_our_jacobi_give_the_same_plant_x(fmu_dir, ecos_runs):
     # ecos applied every binding: with the .ssd's noise and ripple and the scenario's law, u is ours at every
     # row, also u(T) (ecos sets the inputs and reads after its last step, as our row N does); libcosim reads
     # the controller after its step, before the inputs are set: its row k + 1 is our row k. Without the
-    # set's name ecos runs every default (final u 0.055 V here).
+    # set's name ecos applies no binding and runs the FMUs' own defaults, which in an exported archive are
+    # the scenario's values (test_tools_run_the_archive_without_its_bindings_as_with_them).
     u = {name: r["controller.u"] for name, r in runs.items()}
     assert np.array_equal(u["ecos"], u["jacobi"]) and abs(u["ecos"][-1] - (-0.628)) < 1e-3, u["ecos"][-1]
     assert np.array_equal(u["libcosim"][1:], u["jacobi"][:-1])
@@ -212,3 +213,21 @@ def test_libcosim_starts_from_the_same_initial_values_as_our_jacobi(fmu_dir, nam
         assert lc["controller.z1"][0] == 0.01 and lc["controller.u"][0] < -1.0
     else:       # and the estimator's initial mass
         assert lc["controller.m_used"][0] == 7.8
+
+
+def test_tools_run_the_archive_without_its_bindings_as_with_them(fmu_dir, ecos_runs, tmp_path):
+    """The archive's FMUs carry the scenario's values as their own defaults: with every ParameterBindings
+    element removed (what a tool that applies none of them sees), ecos and libcosim give plant.x and u of
+    the bound archive bit for bit: SDCARC on the LuGre stage with noise and ripple, u(T) = -0.628 V, not
+    the defaults' PID on the ideal plant."""
+    from orchestrate import libcosim
+    from test_archive import _unbound
+
+    archive = export_ssp("ch2-p2p-sdcarc", tmp_path / "x.ssp", stop_time=2.0, fmu_dir=fmu_dir)
+    bare = _unbound(archive, tmp_path / "bare.ssp")
+    signals = [("plant", "x"), ("controller", "u")]
+    for tool in (ecos, libcosim):
+        bound, unbound = (tool.run_ssp(a, 2.0, 0.0004, signals) for a in (archive, bare))
+        for s in ("plant.x", "controller.u"):
+            assert np.array_equal(bound[s], unbound[s]), (tool.__name__, s)
+        assert abs(unbound["controller.u"][-1] - (-0.628)) < 1e-3, (tool.__name__, unbound["controller.u"][-1])
