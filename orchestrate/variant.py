@@ -43,9 +43,13 @@ class VariantError(ValueError):
     parameter of it)."""
 
 
-def accepts_defaults(model_description: bytes | etree._Element) -> bool:
-    """Whether the FMU of ``model_description`` applies the parameter defaults resource."""
-    root = etree.fromstring(model_description) if isinstance(model_description, bytes) else model_description
+def accepts_defaults(model_description: bytes) -> bool:
+    """Whether the FMU of ``model_description`` (the text of its modelDescription.xml) applies the parameter
+    defaults resource."""
+    return _declares(etree.fromstring(model_description))
+
+
+def _declares(root) -> bool:
     return root.find(f"VendorAnnotations/Tool[@name='{DEFAULTS_TOOL}']/ParameterDefaults"
                      f"[@resource='{DEFAULTS_FILE}']") is not None
 
@@ -80,7 +84,7 @@ def write_variant(src: Path, dest: Path, values: dict[str, Any]) -> str:
     with zipfile.ZipFile(src) as zin:
         infos = zin.infolist()
         root = etree.fromstring(zin.read(MODEL_DESCRIPTION))
-        if not accepts_defaults(root):
+        if not _declares(root):
             raise VariantError(f"{src.name}: its model description declares no parameter defaults resource "
                                f"(VendorAnnotations tool '{DEFAULTS_TOOL}'): it would not apply the values")
         names = set(zin.namelist())

@@ -309,3 +309,26 @@ def test_an_fmu_without_a_usable_runtime_says_so_in_one_fatal_line(fmus, host, n
     fatal = [line for line in res.stderr.splitlines() if "logStatusFatal" in line]
     assert len(fatal) == 1, res.stderr
     assert "no usable Python runtime" in fatal[0] and "Remedy:" in fatal[0] and "glibc" in fatal[0]
+
+
+def test_an_archive_variant_runs_its_own_defaults_in_the_native_host(fmus, host, tmp_path):
+    """A Plant variant as an exported archive holds it (LuGre friction, force noise, ripple as its own
+    defaults, its own GUID) in the C host with an empty environment, nothing set but u = 0: the launcher
+    takes the variant's GUID, the bundled runtime applies its defaults resource, and the numbers are fmpy's
+    of the same variant, not the built plant's (which stays at rest)."""
+    from orchestrate.variant import write_variant
+
+    values = {"friction_model": "lugre", "force_noise_std": 1.0, "noise_seed": 3, "cogging_amplitude": 21.87}
+    fmu = tmp_path / "PlantV.fmu"
+    write_variant(fmus["Plant"][0].parent / "Plant.fmu", fmu, values)
+    d = extract(str(fmu), str(tmp_path / "PlantV"))
+    both = {"Plant": (Path(d), read_model_description(d))}
+    assert both["Plant"][1].guid != fmus["Plant"][1].guid
+    prog = Program(both, ["Plant"]).set("Plant", "u", 0.0).print().step("Plant").out("Plant", "x") \
+        .out("Plant", "F_fric")
+    n = 500
+    native_rows = prog.run_native(host, H, n)
+    np.testing.assert_array_equal(native_rows, prog.run_fmpy(H, n))
+    built = Program(fmus, ["Plant"]).set("Plant", "u", 0.0).print().step("Plant").out("Plant", "x") \
+        .out("Plant", "F_fric").run_native(host, H, n)
+    assert np.all(built[:, 1] == 0.0) and np.max(np.abs(native_rows[:, 1])) > 1e-9
