@@ -315,7 +315,7 @@ def test_an_archive_variant_runs_its_own_defaults_in_the_native_host(fmus, host,
     """A Plant variant as an exported archive holds it (LuGre friction, force noise, ripple as its own
     defaults, its own GUID) in the C host with an empty environment, nothing set but u = 0: the launcher
     takes the variant's GUID, the bundled runtime applies its defaults resource, and the numbers are fmpy's
-    of the same variant, not the built plant's (which stays at rest)."""
+    of the same variant, not the built plant's."""
     from orchestrate.variant import write_variant
 
     values = {"friction_model": "lugre", "force_noise_std": 1.0, "noise_seed": 3, "cogging_amplitude": 21.87}
@@ -331,4 +331,5 @@ def test_an_archive_variant_runs_its_own_defaults_in_the_native_host(fmus, host,
     np.testing.assert_array_equal(native_rows, prog.run_fmpy(H, n))
     built = Program(fmus, ["Plant"]).set("Plant", "u", 0.0).print().step("Plant").out("Plant", "x") \
         .out("Plant", "F_fric").run_native(host, H, n)
-    assert np.all(built[:, 1] == 0.0) and np.max(np.abs(native_rows[:, 1])) > 1e-9
+    assert np.max(np.abs(native_rows[:, 1] - built[:, 1])) > 1e-7
+    assert not np.array_equal(native_rows[:, 2], built[:, 2])
