@@ -46,6 +46,7 @@ from orchestrate.engine import ConfigurationError, Master, Plan, Result, Simulat
 from orchestrate.engine.types import OutputError
 from orchestrate.outputs import (RowFile, RunFolder, check_folder, cut_to_whole_lines, locked, output_error, write_text,
                                  writing_to)
+from orchestrate.engine.types import write_rows
 from orchestrate.scenario import RunOptions, Scenario, ScenarioError, load, names, prepare
 from orchestrate.ssp import SSPError
 from orchestrate.sweep import SweepError
@@ -387,7 +388,7 @@ def _simulate_streamed(scen: Scenario, opts: RunOptions, prep, master: Master, p
             if refused:  # the disk refused a window: the run has stopped, this is its last partial window
                 return
             t = t0 + np.arange(first, first + len(rows)) * h
-            np.savetxt(f, np.column_stack([t, rows[:, idx]]), delimiter=",", fmt="%.15g")
+            write_rows(f, np.column_stack([t, rows[:, idx]]))
             try:
                 f.commit()
             except OutputError as e:
