@@ -22,10 +22,10 @@ __all__ = ["BlockSlave"]
 _CACHED_REQUESTS = 64
 #: the phases where the cached fmi2SetReal path may write the core (looked up once per phase change)
 _SETTABLE = phases.RULES["fmi2SetReal"].allowed
-#: how far (a fraction of the step) a host's communication point may lie from the FMU's own clock and still
-#: be taken as that point. A host that accumulates t += h in floating point drifts by rounding only
-#: (measured for h = 0.4 ms: 4e-13 s after 2 s, 9e-9 s after 400 s, 1.9e-6 s = 0.5 % of a step after
-#: 10^4 s); anything further is a skipped or repeated interval and is refused
+#: how far (a fraction of the step the clock runs at) a host's time may lie from a point of the FMU's own
+#: clock and still be taken as that point. A host that accumulates t += h in floating point drifts by
+#: rounding only (measured for h = 0.4 ms: 4e-13 s after 2 s, 9e-9 s after 400 s, 1.9e-6 s = 0.5 % of a
+#: step after 10^4 s); anything further is a skipped or repeated interval and is refused
 _CLOCK_TOLERANCE = 0.01
 #: a step size within this many times (|t| + h) of the current one is the same step: a host that passes
 #: the difference of two floating-point time points (libcosim: integer nanoseconds converted at both ends)
@@ -94,6 +94,8 @@ class BlockSlave(Fmi2Slave):
         #: whether self.core was built from the parameters and initialized (fmi2Terminate may come first)
         self._initialized = False
         self._t0 = 0.0
+        #: the host's stopTime (fmi2SetupExperiment), None where it defines none
+        self._t_stop: float | None = None
         # The FMU's own clock: the next communication point is t_base + n h, n steps of the same size h
         # since t_base (t0, or the point where the host changed the step). The cores get this time, not
         # the host's, so hosts that compute their time differently (t0 + k h, integer nanoseconds, t += h)
@@ -362,6 +364,7 @@ class BlockSlave(Fmi2Slave):
             self._refuse(ValueError(f"fmi2SetupExperiment: startTime = {start_time!r} s: allowed a finite "
                                     "number"))
         self._t0 = float(start_time)
+        self._t_stop = None if stop_time is None else float(stop_time)
 
     @_guarded("fmi2EnterInitializationMode")
     def enter_initialization_mode(self):
@@ -420,10 +423,17 @@ class BlockSlave(Fmi2Slave):
                                                f"{math.ulp(current_time)!r} s): allowed a step that advances "
                                                "time")
         t = self._t_next
-        if not abs(current_time - t) <= _CLOCK_TOLERANCE * step_size:
+        # the host's rounding grows with the steps taken at the clock's step, not with the one asked for now
+        tol = _CLOCK_TOLERANCE * (step_size if math.isnan(self._h) else self._h)
+        if not abs(current_time - t) <= tol:
             return self._discard(current_time, f"the expected communication point is t = {t!r} s (the "
                                                "previous one plus its step); this FMU does not skip or repeat "
                                                "time except through fmi2SetFMUstate")
+        if abs(current_time + step_size - t) <= tol:
+            # the step ends where this FMU already is: a host that forms t += h and cuts its last step to
+            # land on its stop time makes up for its own rounding (e.g. 4.5e-14 s after 2500 steps of
+            # 0.4 ms). Nothing happens in the FMU; its outputs are those of its own point t
+            return True
         core = self.core
         ins = self._inputs_of(core)
         if not math.isfinite(sum(ins)):
@@ -436,6 +446,9 @@ class BlockSlave(Fmi2Slave):
             for text in getattr(core, "init_warnings", lambda h: [])(step_size):
                 self.log(f"{self.instance_name}: {text}", Fmi2Status.warning, "logStatusWarning")
         same = abs(step_size - self._h) <= _STEP_ROUNDING * (abs(t) + self._h)
+        if not same and not self.CORE.VARIABLE_STEP and step_size < self._h and self._t_stop is not None \
+                and abs(current_time + step_size - self._t_stop) <= tol:
+            return self._last_short_step(t, step_size)
         h = self._h if same else step_size
         core.step(t, h)  # an exception here: FAILED, see do_step
         core._sample = HELD
@@ -446,6 +459,16 @@ class BlockSlave(Fmi2Slave):
         self._n += 1
         self._t_next = self._t_base + self._n * h
         self._steady = True
+        return True
+
+    def _last_short_step(self, t: float, step_size: float) -> bool:
+        """A core with a fixed step (no variable communication step) given a last step, shorter than its
+        own, that ends at the host's stop time: the run ends before the core's next sample, so its outputs
+        hold (a sampled system between samples) and its state stays. The clock runs at the short step from
+        here, so any further step is refused by the core (the step differs from its own)."""
+        self._t_base, self._h, self._n = t, step_size, 1
+        self._t_next = t + step_size
+        self._steady = False
         return True
 
     def _bad_output(self, current_time: float) -> bool:

@@ -133,17 +133,21 @@ def write_unit_definitions(root: Element, variables: Iterable[ScalarVariable]) -
 
 
 def write_model_structure(root: Element, variables: Iterable[ScalarVariable], feedthrough: bool) -> None:
-    """Replace ``ModelStructure`` by the outputs with their dependencies and the initial unknowns.
+    """Replace ``ModelStructure`` by the outputs with their dependencies and the initial unknowns with theirs.
 
     With ``feedthrough`` every output depends on every input (so a master can order the components).
     At initialization the outputs are computed from the parameters and the inputs set so far (a get in
-    Initialization Mode gives the values at t0), so the initial unknowns carry no ``dependencies``:
-    FMI 2.0 reads that as "depends on every known".
+    Initialization Mode gives the values at t0): an initial unknown depends on every parameter, and on
+    every input only with ``feedthrough``. Written out, because a missing ``dependencies`` means "depends
+    on every known" (FMI 2.0), every input included: a tool that orders initialization by them would see
+    an algebraic loop through each state block's outputs.
     """
     variables = list(variables)
     index = {v.value_reference: i + 1 for i, v in enumerate(variables)}
     inputs = [index[v.value_reference] for v in variables if v.causality == Fmi2Causality.input]
+    parameters = [index[v.value_reference] for v in variables if v.causality == Fmi2Causality.parameter]
     deps = " ".join(map(str, inputs)) if feedthrough else ""
+    init_deps = " ".join(map(str, sorted(parameters + (inputs if feedthrough else []))))
     structure = root.find("ModelStructure")
     for child in list(structure):
         structure.remove(child)
@@ -156,5 +160,5 @@ def write_model_structure(root: Element, variables: Iterable[ScalarVariable], fe
             if deps:
                 attrs["dependenciesKind"] = " ".join("dependent" for _ in inputs)
             SubElement(out_node, "Unknown", attrs)
-            SubElement(init_node, "Unknown", {"index": str(i)})
+            SubElement(init_node, "Unknown", {"index": str(i), "dependencies": init_deps})
         structure.append(init_node)
