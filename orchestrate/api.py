@@ -234,9 +234,9 @@ def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None,
     if opts.out is not None:
         _check_out(Path(opts.out))
     if opts.engine != "ours":
-        from orchestrate import ecos, libcosim
+        from orchestrate import ecos, libcosim, omsimulator
 
-        record = {"libcosim": libcosim, "ecos": ecos}[opts.engine].simulate(prep)
+        record = {"libcosim": libcosim, "ecos": ecos, "omsimulator": omsimulator}[opts.engine].simulate(prep)
         res = SimulationResult(scen, opts, prep.system, record, _metrics(scen, prep, record))
         if opts.out is not None:
             res.save(opts.out)

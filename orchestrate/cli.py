@@ -72,8 +72,9 @@ def _run_options(p: argparse.ArgumentParser) -> None:
                    help="stepping order (default gauss-seidel: no extra delay from controller to plant)")
     p.add_argument("--backend", choices=("fmu", "core"), default="fmu",
                    help="run the FMUs (default) or the same cores in-process")
-    p.add_argument("--engine", choices=("ours", "libcosim", "ecos"), default="ours",
-                   help="this master (default), or OSP libcosim or ecos on the exported SSP (both Jacobi)")
+    p.add_argument("--engine", choices=("ours", "libcosim", "ecos", "omsimulator"), default="ours",
+                   help="this master (default), or OSP libcosim or ecos (both Jacobi) or OMSimulator (Gauss-Seidel) "
+                        "on the exported SSP")
     p.add_argument("--record-rate", type=float, metavar="HZ",
                    help="record results.csv at this rate on the run's grid (default: the base rate 1/step-size)")
     p.add_argument("--record-all", action="store_true",

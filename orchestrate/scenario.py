@@ -390,7 +390,7 @@ def parse_set(items: list[str] | tuple[str, ...]) -> dict[str, dict[str, Any]]:
 
 SCHEMES = ("gauss-seidel", "jacobi")
 BACKENDS = ("fmu", "core")
-ENGINES = ("ours", "libcosim", "ecos")
+ENGINES = ("ours", "libcosim", "ecos", "omsimulator")
 
 
 @dataclass(frozen=True)
@@ -402,7 +402,8 @@ class RunOptions:
     scheme: str = "gauss-seidel"
     #: "fmu" (the FMUs through raw FMI calls) or "core" (the same cores in-process)
     backend: str = "fmu"
-    #: "ours" (this master), or "libcosim" / "ecos" (the scenario exported to SSP and run by that SSP tool)
+    #: "ours" (this master), or "libcosim" / "ecos" / "omsimulator" (the scenario exported to SSP and run by
+    #: that SSP tool)
     engine: str = "ours"
     #: write every output of every component to results.csv (default: the connected signals, scheduled
     #: inputs, the index signals and the scenario's ``record`` list)
@@ -496,10 +497,10 @@ def prepare(scenario: Scenario, opts: RunOptions | None = None) -> Prepared:
     system = scenario.system()
     rates = tuple(scenario.rates.items())
     grid = rate_grid(step, dict(rates), system, round(stop / step), opts.record_rate)
-    if opts.engine == "ecos" and len(set(grid.factors.values())) > 1:
-        raise ConfigurationError(["engine 'ecos' steps every component at the one step it is given (it reads no "
-                                  "osp:StepSizeHint): a multi-rate run (--rate) runs with engine 'ours' or "
-                                  "'libcosim'"])
+    if opts.engine in ("ecos", "omsimulator") and len(set(grid.factors.values())) > 1:
+        raise ConfigurationError([f"engine '{opts.engine}' steps every component at the system's one step (it "
+                                  "reads no osp:StepSizeHint): a multi-rate run (--rate) runs with engine 'ours' "
+                                  "or 'libcosim'"])
     return Prepared(scenario=scenario, system=system,
                     parameters={k: dict(v) for k, v in scenario.parameters.items()},
                     signals=scenario.signals, stop_time=stop, step_size=step,

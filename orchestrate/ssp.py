@@ -16,18 +16,23 @@ from pathlib import Path
 
 from lxml import etree
 
-__all__ = ["Component", "Connection", "SystemStructure", "SSPError", "NS", "PARAMETER_SET", "STEP_ANNOTATION",
-           "parse_ssd", "read", "to_xml", "write_ssp"]
+__all__ = ["Component", "Connection", "SystemStructure", "SSPError", "NS", "OMS_ANNOTATION", "PARAMETER_SET",
+           "STEP_ANNOTATION", "parse_ssd", "read", "to_xml", "write_ssp"]
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
     "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+    "oms": "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd",
 }
 _SCHEMA = None
 #: SSP 1.0 has no attribute for the communication step; the OSP annotation is the one libcosim reads
 STEP_ANNOTATION = "com.opensimulationplatform"
+#: OMSimulator takes a system's master algorithm and step only from its own annotation on the ``ssd:System``
+#: (``oms:SimulationInformation/oms:FixedStepMaster``), reading the first ``ssc:Annotation`` there; without
+#: it the import fails ("Unable to add System")
+OMS_ANNOTATION = "org.openmodelica"
 #: the name of every component's inline ParameterSet in written archives. One name for all: OSP libcosim
 #: applies each component's first set whatever its name, while ecos applies only the sets of the one
 #: name it is given (``init(parameter_set=...)``) and merges same-named sets across components
@@ -247,6 +252,14 @@ def to_xml(system: SystemStructure, connector_kinds: dict[str, dict[str, tuple[s
                                   endConnector=k.end_connector)
             if k.factor != 1.0 or k.offset != 0.0:
                 etree.SubElement(cn, f"{{{ssc}}}LinearTransformation", factor=repr(k.factor), offset=repr(k.offset))
+    if system.step_size is not None:
+        # OMSimulator's fixed-step master ("oms-ma"): every component steps by the system's step
+        ann = etree.SubElement(etree.SubElement(sysel, f"{{{ssd}}}Annotations"), f"{{{ssc}}}Annotation",
+                               type=OMS_ANNOTATION)
+        info = etree.SubElement(etree.SubElement(ann, f"{{{NS['oms']}}}Annotations"),
+                                f"{{{NS['oms']}}}SimulationInformation")
+        etree.SubElement(info, f"{{{NS['oms']}}}FixedStepMaster", description="oms-ma",
+                         stepSize=repr(system.step_size))
     if system.start_time is not None or system.stop_time is not None:
         attrs = {}
         if system.start_time is not None:

@@ -162,8 +162,10 @@ def test_an_fmu_without_its_binary_is_refused_at_load(tmp_path, capsys, edit):
     (("--rate", "plant=25000", "--record-rate", "3000"), "--record-rate 3000.0: not on the grid of 25000 Hz"),
     (("--record-rate", "0"), "--record-rate 0.0: allowed a finite rate > 0 Hz on the grid of 2500 Hz"),
     (("--rate", "plant=5000", "--engine", "ecos", "--backend", "fmu"), "engine 'ecos' steps every component at the "
-     "one step it is given (it reads no osp:StepSizeHint): a multi-rate run (--rate) runs with engine 'ours' or "
+     "system's one step (it reads no osp:StepSizeHint): a multi-rate run (--rate) runs with engine 'ours' or "
      "'libcosim'"),
+    (("--rate", "plant=5000", "--engine", "omsimulator", "--backend", "fmu"), "engine 'omsimulator' steps every "
+     "component at the system's one step"),
 ])
 def test_bad_rates_are_one_message_before_the_run(tmp_path, capsys, args, needle):
     out = tmp_path / "o"
