@@ -275,3 +275,19 @@ def test_master_equals_set_get_dostep_host(fmu_dir, name):
     assert not differ, f"columns that differ: {differ}"
     if name.startswith("ch3"):
         assert ours["controller.stage"][n - 1] == 2.0
+
+
+@pytest.mark.parametrize("name", sorted(FMUS))
+def test_initial_unknowns_list_what_initialization_uses(fmu_dir, name):
+    """Each output at t0 depends on every parameter, and on every input only where the block is feed-through;
+    written out (an absent ``dependencies`` means every known, inputs included: an initialization loop
+    through every state block for a tool that orders initialization by them)."""
+    md = read_model_description(str(fmu_dir / f"{name}.fmu"))
+    params = {v.name for v in md.modelVariables if v.causality == "parameter"}
+    inputs = {v.name for v in md.modelVariables if v.causality == "input"}
+    want = params | (inputs if core_class(name).FEEDTHROUGH else set())
+    unknowns = md.initialUnknowns
+    assert {u.variable.name for u in unknowns} == {v.name for v in md.modelVariables if v.causality == "output"}
+    for u in unknowns:
+        assert {d.name for d in u.dependencies} == want, (name, u.variable.name)
+    assert core_class("Plant").FEEDTHROUGH is False and core_class("Controller").FEEDTHROUGH is True
