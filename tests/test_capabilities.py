@@ -3,7 +3,7 @@
 | flag (CoSimulation) | value | proof |
 |---|---|---|
 | needsExecutionTool | false with the bundled runtime | ``test_fmu_contents.py::test_needs_execution_tool_says_whether_a_python_installation_is_needed`` (the flag follows the runtime), ``test_native_host.py::test_every_fmu_alone_without_any_python_equals_fmpy`` (each FMU runs in a C host with an empty environment in a root holding no Python) |
-| canHandleVariableCommunicationStepSize | true, Estimator false | :func:`test_variable_step_sizes_are_accepted_and_handled`, :func:`test_the_estimator_refuses_a_changed_step`, :func:`test_the_estimator_holds_over_a_short_last_step_to_the_stop_time`; a host forming t += h that cuts its last step: :func:`test_a_host_accumulating_time_and_cutting_its_last_step_runs_every_fmu_unchanged` |
+| canHandleVariableCommunicationStepSize | true, Estimator false | :func:`test_variable_step_sizes_are_accepted_and_handled`, :func:`test_the_estimator_refuses_a_changed_step`, :func:`test_the_estimator_holds_over_a_short_last_step`; a host forming t += h that cuts its last step: :func:`test_a_host_accumulating_time_and_cutting_its_last_step_runs_every_fmu_unchanged` |
 | canBeInstantiatedOnlyOncePerProcess | false | :func:`test_two_instances_at_once_in_one_process` |
 | canGetAndSetFMUstate, canSerializeFMUstate | true | :func:`test_state_saved_mid_instant_restores_in_another_instance`, and ``test_reliability.py::test_state_restore_serialization_and_reset_rerun_bit_identically`` |
 | canNotUseMemoryManagementFunctions | true | :func:`test_no_memory_callback_is_used` |
@@ -45,14 +45,14 @@ def _md(fmu_dir, name):
 class Run:
     """One instance, configured and initialized; ``step()`` sets the configuration's inputs and steps."""
 
-    def __init__(self, fmu_dir, name, params, inputs, instance="a", callbacks=None, stop_time=None):
+    def __init__(self, fmu_dir, name, params, inputs, instance="a", callbacks=None):
         path = str(fmu_dir / f"{name}.fmu")
         self.md = md = read_model_description(path)
         self.vr = {v.name: v for v in md.modelVariables}
         self.s = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), instanceName=instance,
                            modelIdentifier=md.coSimulation.modelIdentifier)
         self.s.instantiate(callbacks=callbacks)
-        self.s.setupExperiment(startTime=0.0, stopTime=stop_time)
+        self.s.setupExperiment(startTime=0.0)
         self.s.enterInitializationMode()
         for k, v in params.items():
             var = self.vr[k]
@@ -201,8 +201,8 @@ def test_a_host_accumulating_time_and_cutting_its_last_step_runs_every_fmu_uncha
     params, inputs = CONFIGS[name][0]
     steps = list(_accumulating_host(1.0, H))
     assert len(steps) == 2501 and 0.0 < steps[-1][1] < 1e-12  # the cut last step is there
-    host = Run(fmu_dir, name, params, inputs, "host", stop_time=1.0)
-    ref = Run(fmu_dir, name, params, inputs, "ref", stop_time=1.0)
+    host = Run(fmu_dir, name, params, inputs, "host")
+    ref = Run(fmu_dir, name, params, inputs, "ref")
     got, want = [], []
     for k, (t, h) in enumerate(steps):
         for key, v in inputs.items():
@@ -220,27 +220,23 @@ def test_a_host_accumulating_time_and_cutting_its_last_step_runs_every_fmu_uncha
     ref.free()
 
 
-def test_the_estimator_holds_over_a_short_last_step_to_the_stop_time(fmu_dir):
-    """canHandleVariableCommunicationStepSize = false: a step shorter than its own is taken only where it
-    ends at the host's stop time (the run ends before the next sample: the outputs hold); then no further
-    step, and without a stop time none at all (:func:`test_the_estimator_refuses_a_changed_step`)."""
+def test_the_estimator_holds_over_a_short_last_step(fmu_dir):
+    """canHandleVariableCommunicationStepSize = false: a step shorter than its own is taken as the last one
+    (a host cutting its last step to its stop time, which OMSimulator does not tell the FMU): the outputs
+    hold over it; any step after it is refused, of either size, and a longer step is refused at once
+    (:func:`test_the_estimator_refuses_a_changed_step`)."""
     params, inputs = CONFIGS["Estimator"][0]
-    stop = 10 * H + H / 2
-    r = Run(fmu_dir, "Estimator", params, inputs, stop_time=stop)
-    for _ in range(10):
-        assert r.step() == 0
-    before = r.outputs()
-    assert r.step(stop - r.t) == 0
-    assert r.outputs() == before
-    with pytest.raises(FMICallException):
-        r.s.doStep(r.t, H / 2)
-    r.free()
-    r = Run(fmu_dir, "Estimator", params, inputs, stop_time=stop)
-    for _ in range(9):
-        r.step()
-    with pytest.raises(FMICallException):  # short, but not to the stop time
-        r.s.doStep(r.t, H / 2)
-    r.free()
+    for after in (H, H / 2):
+        r = Run(fmu_dir, "Estimator", params, inputs)
+        for _ in range(10):
+            assert r.step() == 0
+        before = r.outputs()
+        assert r.step(H / 2) == 0
+        assert r.outputs() == before
+        with pytest.raises(FMICallException):
+            r.s.doStep(r.t, after)
+        assert r.outputs() == before
+        r.free()
 
 
 @pytest.mark.parametrize("name", sorted(CONFIGS))

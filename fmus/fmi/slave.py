@@ -94,8 +94,6 @@ class BlockSlave(Fmi2Slave):
         #: whether self.core was built from the parameters and initialized (fmi2Terminate may come first)
         self._initialized = False
         self._t0 = 0.0
-        #: the host's stopTime (fmi2SetupExperiment), None where it defines none
-        self._t_stop: float | None = None
         # The FMU's own clock: the next communication point is t_base + n h, n steps of the same size h
         # since t_base (t0, or the point where the host changed the step). The cores get this time, not
         # the host's, so hosts that compute their time differently (t0 + k h, integer nanoseconds, t += h)
@@ -364,7 +362,6 @@ class BlockSlave(Fmi2Slave):
             self._refuse(ValueError(f"fmi2SetupExperiment: startTime = {start_time!r} s: allowed a finite "
                                     "number"))
         self._t0 = float(start_time)
-        self._t_stop = None if stop_time is None else float(stop_time)
 
     @_guarded("fmi2EnterInitializationMode")
     def enter_initialization_mode(self):
@@ -446,9 +443,12 @@ class BlockSlave(Fmi2Slave):
             for text in getattr(core, "init_warnings", lambda h: [])(step_size):
                 self.log(f"{self.instance_name}: {text}", Fmi2Status.warning, "logStatusWarning")
         same = abs(step_size - self._h) <= _STEP_ROUNDING * (abs(t) + self._h)
-        if not same and not self.CORE.VARIABLE_STEP and step_size < self._h and self._t_stop is not None \
-                and abs(current_time + step_size - self._t_stop) <= tol:
-            return self._last_short_step(t, step_size)
+        if not same and not self.CORE.VARIABLE_STEP and not math.isnan(self._h):
+            if step_size < self._h:
+                return self._last_short_step(t, step_size)
+            return self._discard(current_time, f"communicationStepSize = {step_size!r} s: this FMU steps at a "
+                                               f"fixed step, {self._h!r} s (canHandleVariableCommunicationStep"
+                                               "Size = false); it takes a shorter last step, and none after it")
         h = self._h if same else step_size
         core.step(t, h)  # an exception here: FAILED, see do_step
         core._sample = HELD
@@ -462,10 +462,12 @@ class BlockSlave(Fmi2Slave):
         return True
 
     def _last_short_step(self, t: float, step_size: float) -> bool:
-        """A core with a fixed step (no variable communication step) given a last step, shorter than its
-        own, that ends at the host's stop time: the run ends before the core's next sample, so its outputs
-        hold (a sampled system between samples) and its state stays. The clock runs at the short step from
-        here, so any further step is refused by the core (the step differs from its own)."""
+        """A core with a fixed step (no variable communication step) given a step shorter than its own: a
+        host with a constant step cuts its last one to land on its stop time (which it need not tell:
+        OMSimulator calls fmi2SetupExperiment with stopTimeDefined = false). The run ends before the core's
+        next sample, so its outputs hold over the step (a sampled system between samples) and its state
+        stays. The clock runs at the short step from here: a step of the core's own size is refused here,
+        one of the short size by the core, so a host that goes on after a short step is told so."""
         self._t_base, self._h, self._n = t, step_size, 1
         self._t_next = t + step_size
         self._steady = False
