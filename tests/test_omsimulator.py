@@ -10,7 +10,6 @@ import zipfile
 
 import numpy as np
 import pytest
-from fmpy import read_model_description
 from lxml import etree
 
 from fmus.registry import FMUS
@@ -82,31 +81,13 @@ def test_an_archive_whose_string_binding_omsimulator_would_drop_is_refused(fmu_d
         omsimulator.run_ssp(edited, 0.2, 0.0004, [("plant", "x")])
 
 
-def _string_defaults_problem(scen, fmu_dir, tmp_path) -> str | None:
-    """Which ssv:String binding of the scenario's archive its FMU does not carry as its own default
-    (OMSimulator drops ssv:String bindings), or None."""
-    archive = export_ssp(scen, tmp_path / "check.ssp", stop_time=0.2, fmu_dir=fmu_dir)
-    system = ssp.read(archive)
-    with zipfile.ZipFile(archive) as zf:
-        zf.extractall(tmp_path / "check")
-    for comp in system.components:
-        md = read_model_description(str(tmp_path / "check" / comp.source))
-        start = {v.name: v.start for v in md.modelVariables}
-        for k, v in comp.parameters.items():
-            if isinstance(v, str) and start.get(k) != v:
-                return (f"component '{comp.name}': {k} = {v!r} is bound as ssv:String, which OMSimulator drops, "
-                        f"and the archive's FMU defaults to {start.get(k)!r}")
-    return None
-
-
 @pytest.mark.parametrize("name", ["ch2-p2p-sdcarc", "ch3-p2p-mass-a"])
 def test_the_exported_archive_runs_unchanged_as_our_gauss_seidel(fmu_dir, oms, tmp_path, name):
     """``--engine omsimulator`` runs the exported archive as it is; plant.x equals our Gauss–Seidel run
-    (OMSimulator's master steps every component, then sets the inputs in dependency order) over 2 s."""
+    (OMSimulator's master steps every component, then sets the inputs in dependency order) over 2 s. It
+    drops the archive's ssv:String bindings (law, friction model, estimator method): the archive's FMUs
+    carry the scenario's values as their own defaults."""
     scen = scenario.load(name)
-    why = _string_defaults_problem(scen, fmu_dir, tmp_path)
-    if why is not None:
-        pytest.xfail(why)
     base = dict(stop_time=2.0, fmu_dir=fmu_dir, plot=False)
     om = simulate(scen, engine="omsimulator", **base)
     gs = simulate(scen, **base)
