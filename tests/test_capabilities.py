@@ -226,7 +226,7 @@ def test_the_estimator_holds_over_a_short_last_step(fmu_dir):
     hold over it; any step after it is refused, of either size, and a longer step is refused at once
     (:func:`test_the_estimator_refuses_a_changed_step`)."""
     params, inputs = CONFIGS["Estimator"][0]
-    for after in (H, H / 2):
+    for after in (H, H / 2, H / 4):
         r = Run(fmu_dir, "Estimator", params, inputs)
         for _ in range(10):
             assert r.step() == 0

@@ -449,12 +449,18 @@ class BlockSlave(Fmi2Slave):
             for text in getattr(core, "init_warnings", lambda h: [])(step_size):
                 self.log(f"{self.instance_name}: {text}", Fmi2Status.warning, "logStatusWarning")
         same = abs(step_size - self._h) <= _STEP_ROUNDING * (abs(t) + self._h)
-        if not same and not self.CORE.VARIABLE_STEP and not math.isnan(self._h):
-            if step_size < self._h:
+        if not self.CORE.VARIABLE_STEP and not math.isnan(self._h):
+            if self._n == 0:  # see _last_short_step
+                return self._discard(current_time, f"the run ended at t = {t!r} s with a step shorter than this "
+                                                   "FMU's fixed step (canHandleVariableCommunicationStepSize = "
+                                                   "false); no step follows it")
+            if not same and step_size < self._h:
                 return self._last_short_step(t, step_size)
-            return self._discard(current_time, f"communicationStepSize = {step_size!r} s: this FMU steps at a "
-                                               f"fixed step, {self._h!r} s (canHandleVariableCommunicationStep"
-                                               "Size = false); it takes a shorter last step, and none after it")
+            if not same:
+                return self._discard(current_time, f"communicationStepSize = {step_size!r} s: this FMU steps at "
+                                                   f"a fixed step, {self._h!r} s (canHandleVariableCommunication"
+                                                   "StepSize = false); it takes a shorter last step, and none "
+                                                   "after it")
         h = self._h if same else step_size
         core.step(t, h)  # an exception here: FAILED, see do_step
         core._sample = HELD
@@ -472,9 +478,9 @@ class BlockSlave(Fmi2Slave):
         host with a constant step cuts its last one to land on its stop time (which it need not tell:
         OMSimulator calls fmi2SetupExperiment with stopTimeDefined = false). The run ends before the core's
         next sample, so its outputs hold over the step (a sampled system between samples) and its state
-        stays. The clock runs at the short step from here: a step of the core's own size is refused here,
-        one of the short size by the core, so a host that goes on after a short step is told so."""
-        self._t_base, self._h, self._n = t, step_size, 1
+        stays. The clock stands at the step's end with n = 0 (after a step n is never 0 otherwise), and any
+        step after it is refused, so a host that goes on after a short step is told so."""
+        self._t_base, self._h, self._n = t + step_size, step_size, 0
         self._t_next = t + step_size
         self._steady = False
         return True
