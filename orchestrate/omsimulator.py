@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["OMSimulatorError", "OMSimulatorUnavailable", "executable", "read_mat4", "run_ssp", "simulate",
-           "unavailable"]
+__all__ = ["DROPPED_STRING", "ENV", "OMSimulatorError", "OMSimulatorUnavailable", "executable", "read_mat4",
+           "run_ssp", "simulate", "unavailable"]
 
 #: the environment variable naming the OMSimulator executable (else ``OMSimulator`` on PATH)
 ENV = "OMSIMULATOR"
