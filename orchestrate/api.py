@@ -282,9 +282,9 @@ def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None,
 def _run(scen: Scenario, opts: RunOptions, prep, out: Path | None) -> SimulationResult:
     """The run of :func:`simulate`, its files written into ``out`` (the run's fresh folder) when given."""
     if opts.engine != "ours":
-        from orchestrate import ecos, libcosim
+        from orchestrate import ecos, libcosim, omsimulator
 
-        record = {"libcosim": libcosim, "ecos": ecos}[opts.engine].simulate(prep)
+        record = {"libcosim": libcosim, "ecos": ecos, "omsimulator": omsimulator}[opts.engine].simulate(prep)
         res = SimulationResult(scen, opts, prep.system, record, _metrics(scen, prep, record))
         if out is not None:
             res.save(out)

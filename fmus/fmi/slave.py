@@ -22,10 +22,10 @@ __all__ = ["BlockSlave"]
 _CACHED_REQUESTS = 64
 #: the phases where the cached fmi2SetReal path may write the core (looked up once per phase change)
 _SETTABLE = phases.RULES["fmi2SetReal"].allowed
-#: how far (a fraction of the step) a host's communication point may lie from the FMU's own clock and still
-#: be taken as that point. A host that accumulates t += h in floating point drifts by rounding only
-#: (measured for h = 0.4 ms: 4e-13 s after 2 s, 9e-9 s after 400 s, 1.9e-6 s = 0.5 % of a step after
-#: 10^4 s); anything further is a skipped or repeated interval and is refused
+#: how far (a fraction of the step the clock runs at) a host's time may lie from a point of the FMU's own
+#: clock and still be taken as that point. A host that accumulates t += h in floating point drifts by
+#: rounding only (measured for h = 0.4 ms: 4e-13 s after 2 s, 9e-9 s after 400 s, 1.9e-6 s = 0.5 % of a
+#: step after 10^4 s); anything further is a skipped or repeated interval and is refused
 _CLOCK_TOLERANCE = 0.01
 #: a step size within this many times (|t| + h) of the current one is the same step: a host that passes
 #: the difference of two floating-point time points (libcosim: integer nanoseconds converted at both ends)
@@ -412,10 +412,17 @@ class BlockSlave(Fmi2Slave):
                                                f"{math.ulp(current_time)!r} s): allowed a step that advances "
                                                "time")
         t = self._t_next
-        if not abs(current_time - t) <= _CLOCK_TOLERANCE * step_size:
+        # the host's rounding grows with the steps taken at the clock's step, not with the one asked for now
+        tol = _CLOCK_TOLERANCE * (step_size if math.isnan(self._h) else self._h)
+        if not abs(current_time - t) <= tol:
             return self._discard(current_time, f"the expected communication point is t = {t!r} s (the "
                                                "previous one plus its step); this FMU does not skip or repeat "
                                                "time except through fmi2SetFMUstate")
+        if abs(current_time + step_size - t) <= tol:
+            # the step ends where this FMU already is: a host that forms t += h and cuts its last step to
+            # land on its stop time makes up for its own rounding (e.g. 4.5e-14 s after 2500 steps of
+            # 0.4 ms). Nothing happens in the FMU; its outputs are those of its own point t
+            return True
         core = self.core
         ins = self._inputs_of(core)
         if not math.isfinite(sum(ins)):
@@ -428,6 +435,18 @@ class BlockSlave(Fmi2Slave):
             for text in getattr(core, "init_warnings", lambda h: [])(step_size):
                 self.log(f"{self.instance_name}: {text}", Fmi2Status.warning, "logStatusWarning")
         same = abs(step_size - self._h) <= _STEP_ROUNDING * (abs(t) + self._h)
+        if not self.CORE.VARIABLE_STEP and not math.isnan(self._h):
+            if self._n == 0:  # see _last_short_step
+                return self._discard(current_time, f"the run ended at t = {t!r} s with a step shorter than this "
+                                                   "FMU's fixed step (canHandleVariableCommunicationStepSize = "
+                                                   "false); no step follows it")
+            if not same and step_size < self._h:
+                return self._last_short_step(t, step_size)
+            if not same:
+                return self._discard(current_time, f"communicationStepSize = {step_size!r} s: this FMU steps at "
+                                                   f"a fixed step, {self._h!r} s (canHandleVariableCommunication"
+                                                   "StepSize = false); it takes a shorter last step, and none "
+                                                   "after it")
         h = self._h if same else step_size
         core.step(t, h)  # an exception here: FAILED, see do_step
         core._sample = HELD
@@ -438,6 +457,18 @@ class BlockSlave(Fmi2Slave):
         self._n += 1
         self._t_next = self._t_base + self._n * h
         self._steady = True
+        return True
+
+    def _last_short_step(self, t: float, step_size: float) -> bool:
+        """A core with a fixed step (no variable communication step) given a step shorter than its own: a
+        host with a constant step cuts its last one to land on its stop time (which it need not tell:
+        OMSimulator calls fmi2SetupExperiment with stopTimeDefined = false). The run ends before the core's
+        next sample, so its outputs hold over the step (a sampled system between samples) and its state
+        stays. The clock stands at the step's end with n = 0 (after a step n is never 0 otherwise), and any
+        step after it is refused, so a host that goes on after a short step is told so."""
+        self._t_base, self._h, self._n = t + step_size, step_size, 0
+        self._t_next = t + step_size
+        self._steady = False
         return True
 
     def _bad_output(self, current_time: float) -> bool:
