@@ -71,7 +71,7 @@ _CONFIGURE = ("--enable-shared", "--prefix=/usr", "--without-ensurepip", "--with
 _SETUP_LOCAL = ("*shared*\n"
                 "pyexpat pyexpat.c -DPy_BUILD_CORE_MODULE $(MODULE_PYEXPAT_CFLAGS) $(MODULE_PYEXPAT_LDFLAGS)\n")
 #: the version of :func:`build`'s own steps: raised whenever they change what the tree holds
-_RECIPE = 2
+_RECIPE = 3
 #: standard-library folders no FMU imports (tests, GUI, packaging and build tools)
 _SKIPPED_STDLIB = {"test", "idlelib", "tkinter", "turtledemo", "lib2to3", "ensurepip", "pydoc_data", "site-packages",
                    "dist-packages", "lib-dynload", "__pycache__", "venv", "unittest", "distutils", "sqlite3",
@@ -277,7 +277,9 @@ def _compile(root: Path, obj: Path, jobs: int | None) -> None:
             # the stable-ABI stub libpython3.so is not shipped (zig links no library from libraries only)
             "PY3LIBRARY="]
     with open(log_file, "w", encoding="utf-8") as out:
-        for cmd in ([str(src / "configure"), *_CONFIGURE], make):
+        # configure named by a relative path: the source folder it records (srcdir, VPATH, which getpath.c
+        # compiles into libpython) is then relative too, no path of this checkout
+        for cmd in ([os.path.relpath(src / "configure", obj), *_CONFIGURE], make):
             if cmd is make:
                 (obj / "Modules" / "Setup.local").write_text(_SETUP_LOCAL, encoding="utf-8")
             log.info("runtime: %s", shlex.join(cmd))
