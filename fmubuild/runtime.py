@@ -77,7 +77,7 @@ _SKIPPED_STDLIB = {"test", "idlelib", "tkinter", "turtledemo", "lib2to3", "ensur
                    "dist-packages", "lib-dynload", "__pycache__", "venv", "unittest", "distutils", "sqlite3",
                    "curses", "dbm"}
 #: libraries an extension module may link and still be shipped: the C runtime the README asks for
-_C_RUNTIME = {"libc.so.6", "libm.so.6", "libz.so.1", "libpthread.so.0", "libdl.so.2", "libutil.so.1"}
+_C_RUNTIME = {"libc.so.6", "libm.so.6", "libz.so.1", "libpthread.so.0", "libdl.so.2", "libutil.so.1", "librt.so.1"}
 
 log = logging.getLogger(__name__)
 

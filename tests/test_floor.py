@@ -7,8 +7,6 @@
 * In a Debian 11 root file system (``make debian11``: ``debootstrap --variant=minbase bullseye``, cached
   in build/debian11/; glibc 2.31, GCC 10's libstdc++, no Python) a C host built for glibc 2.31 runs every
   FMU and a four-FMU closed loop bit-identical to fmpy in this process.
-* An FMU whose bundled runtime is incomplete stops a C host with one fatal line naming the cause and the
-  remedy: nothing else of this machine is tried.
 """
 from __future__ import annotations
 
@@ -270,43 +268,3 @@ def test_closed_loop_of_four_fmus_in_debian11_equals_fmpy(debian11, unzipped, de
     rows = _run(debian11, prog, debian11_host, n)
     np.testing.assert_array_equal(rows, prog.run_fmpy(H, n))
     assert np.ptp(rows[:, 4]) > 0, "the estimate must move in this loop"
-
-
-# --- a broken runtime -----------------------------------------------------------------------------------
-
-@pytest.fixture(scope="module")
-def plain_host(tmp_path_factory):
-    """tests/native/host.c for this machine (the Python of this machine is there to fall back to)."""
-    exe = tmp_path_factory.mktemp("floor_host") / "host"
-    subprocess.run([*toolchain.cc(), "-O1", "-Wall", "-Werror", f"-I{launcher.SOURCE.parent / 'fmi2'}", "-o",
-                    str(exe), str(ROOT / "tests" / "native" / "host.c"), "-ldl"], check=True)
-    return exe
-
-
-@pytest.mark.fmu
-@pytest.mark.parametrize("removed", [
-    f"lib/{runtime.BUNDLED_LIBS[0]}", f"lib/libpython{runtime.VERSION}.so.1.0",
-    pytest.param(f"lib/python{runtime.VERSION.replace('.', '')}.zip", marks=pytest.mark.xfail(
-        strict=True, reason="the launcher leaves a missing standard library to Python's own initialization, whose "
-                            "error (init_fs_encoding: failed to get the Python codec) names no file"))])
-def test_an_incomplete_runtime_stops_a_c_host_with_one_fatal_line(plain_host, tmp_path, removed):
-    """On this machine, whose own Python could run the FMU, with an empty environment: the FMU refuses."""
-    from fmpy import extract, read_model_description
-
-    fmu = build.DEFAULT_DEST / "Controller.fmu"
-    if not fmu.is_file():
-        pytest.skip("run `make fmus`")
-    d = Path(extract(str(fmu), str(tmp_path / "Controller")))
-    rt = d / "binaries" / "linux64" / runtime.RUNTIME_DIR
-    if not rt.is_dir():
-        pytest.skip("the FMUs carry no Python runtime (make runtime failed; see build/runtime/build.log)")
-    (rt / removed).unlink()
-    md = read_model_description(str(d))
-    res = subprocess.run([str(plain_host), repr(H), "1", "fmu", "Controller",
-                          str(d / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"),
-                          (d / "resources").as_uri(), md.guid], env={}, capture_output=True, text=True, timeout=120)
-    assert res.returncode != 0, "the FMU ran on another Python than its own: " + res.stderr[-2000:]
-    fatal = [line for line in res.stderr.splitlines() if "logStatusFatal" in line]
-    assert len(fatal) == 1, res.stderr
-    assert Path(removed).name in fatal[0] and "Remedy" in fatal[0], fatal[0]
-    assert "2.28" in fatal[0], "the fatal line states the glibc floor: " + fatal[0]

@@ -188,8 +188,11 @@ def _without(sanitized, tmp_path, *remove):
 @pytest.mark.slow
 @pytest.mark.parametrize("remove, cause", [
     (("python",), "the FMU's runtime is missing"),
-    (("python/lib/libexpat.so.1",), "the FMU's runtime is broken, "),
+    (("python/lib/libffi.so.8",), "the FMU's runtime is broken, "),
     (("python/lib/libpython3.11.so.1.0",), "the FMU's runtime is missing"),
+    pytest.param(("python/lib/python311.zip",), "the FMU's runtime is broken, ", marks=pytest.mark.xfail(
+        strict=True, reason="a missing standard library is left to Python's own initialization, whose error "
+                            "(init_fs_encoding: failed to get the Python codec) names no file")),
 ])
 def test_a_missing_or_broken_runtime_is_one_fatal_line_never_another_python(sanitized, tmp_path, remove, cause):
     """On this machine other Pythons exist (the build's, the system's): none is used in their place."""

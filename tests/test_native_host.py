@@ -227,7 +227,7 @@ def test_fmu_instantiated_repeatedly_in_one_process(fmus):
 
 
 #: what a receiving machine must have for the bundled runtime (the README's "Platforms"): no C++ runtime
-C_RUNTIME = ("libc.so.6", "libm.so.6", "libz.so.1", "libpthread.so.0", "libdl.so.2")
+C_RUNTIME = ("libc.so.6", "libm.so.6", "libz.so.1", "libpthread.so.0", "libdl.so.2", "libutil.so.1", "librt.so.1")
 
 
 @pytest.fixture(scope="module")
