@@ -32,7 +32,7 @@ dist/fmus/.stamp: $(STAMP) $(FMU_SOURCES) $(RUNTIME_STAMP)
 
 # The Python runtime the FMUs carry for hosts without Python: CPython 3.11 built from Debian's python3.11
 # source package by zig's clang for glibc 2.28 (fmubuild/runtime.py), cached in build/runtime/ and rebuilt
-# only when its recipe or compiler changes (about 10 min on 2 cores; then seconds). Where that fails (no
+# only when its recipe or compiler changes (docs/decisions.md has the build time). Where that fails (no
 # apt), the FMUs are built without it and run in Python hosts only (a warning says so).
 runtime: $(RUNTIME_STAMP)
 
