@@ -23,7 +23,7 @@ pytestmark = pytest.mark.fmu
 STOP = 2.0
 
 
-def _unbound(archive: Path, out: Path, fmus: dict[str, Path] | None = None) -> Path:
+def unbound(archive: Path, out: Path, fmus: dict[str, Path] | None = None) -> Path:
     """``archive`` with every ParameterBindings element removed (a tool that applies none); ``fmus``: the
     files of resources/ to put in place of the archive's own, by name."""
     with zipfile.ZipFile(archive) as zin, zipfile.ZipFile(out, "w") as zout:
@@ -59,7 +59,7 @@ def test_the_archive_without_its_bindings_runs_the_scenario_bit_for_bit(fmu_dir,
     for key, value in edits.items():
         scen = scen.set(key, value)
     archive = api.export_ssp(scen, tmp_path / "x.ssp", stop_time=STOP, fmu_dir=fmu_dir)
-    bare = api.simulate(_unbound(archive, tmp_path / "bare.ssp"), record_all=True, plot=False)
+    bare = api.simulate(unbound(archive, tmp_path / "bare.ssp"), record_all=True, plot=False)
     ours = api.simulate(scen, stop_time=STOP, fmu_dir=fmu_dir, record_all=True, plot=False)
     assert bare.ok and ours.ok and bare.steps == ours.steps == int(round(STOP / ours.scenario.step_size))
     assert not any(c.parameters for c in ssp.read(tmp_path / "bare.ssp").components)
@@ -75,7 +75,7 @@ def test_without_the_variants_a_tool_applying_no_bindings_runs_another_system(fm
     name = "ch2-p2p-dist1v-sdcarc"
     archive = api.export_ssp(name, tmp_path / "x.ssp", stop_time=STOP, fmu_dir=fmu_dir)
     plain = {n: fmu_dir / f"{n.split('_')[0].removesuffix('.fmu')}.fmu" for n in _members(archive, tmp_path)}
-    bare = api.simulate(_unbound(archive, tmp_path / "bare.ssp", plain), record_all=True, plot=False)
+    bare = api.simulate(unbound(archive, tmp_path / "bare.ssp", plain), record_all=True, plot=False)
     ours = api.simulate(name, stop_time=STOP, fmu_dir=fmu_dir, record_all=True, plot=False)
     assert bare.ok and np.max(np.abs(bare["plant.x"] - ours["plant.x"])) > 1e-6
     assert np.all(bare["signal_plant_u_dist.y"] == 0.0)  # the Signal FMU's default schedule

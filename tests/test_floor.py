@@ -252,19 +252,7 @@ def test_closed_loop_of_four_fmus_in_debian11_equals_fmpy(debian11, unzipped, de
     from test_native_host import Program
 
     n = 1000
-    prog = Program(unzipped, ["Plant", "Trajectory", "Controller", "Estimator"])
-    for src, svar, dvar in [("Plant", "x_meas", "x_meas"), ("Trajectory", "x_d", "x_d"),
-                            ("Trajectory", "v_d", "v_d"), ("Trajectory", "a_d", "a_d"),
-                            ("Plant", "v", "v_true"), ("Estimator", "m_hat", "m_hat")]:
-        prog.copy(src, svar, "Controller", dvar)
-    for src, var in [("Controller", "u"), ("Plant", "x_meas"), ("Trajectory", "x_d"), ("Trajectory", "v_d"),
-                     ("Trajectory", "a_d"), ("Controller", "z2")]:
-        prog.copy(src, var, "Estimator", var)
-    prog.step("Controller").copy("Controller", "u", "Plant", "u").print() \
-        .step("Plant").step("Trajectory").step("Estimator")
-    for fmu, var in [("Plant", "x"), ("Trajectory", "x_d"), ("Controller", "u"), ("Estimator", "m_hat"),
-                     ("Estimator", "P_trace")]:
-        prog.out(fmu, var)
+    prog = Program.closed_loop(unzipped)
     rows = _run(debian11, prog, debian11_host, n)
     np.testing.assert_array_equal(rows, prog.run_fmpy(H, n))
     assert np.ptp(rows[:, 4]) > 0, "the estimate must move in this loop"

@@ -76,6 +76,25 @@ class Program:
         self.outs.append((fmu, var))
         return self
 
+    @classmethod
+    def closed_loop(cls, fmus, **kw) -> "Program":
+        """The four-FMU closed loop (plant, trajectory, feed-through controller, estimator) in Gauss–Seidel
+        order, printing x, x_d, u, m_hat and P_trace (column 4 moves when the estimator works)."""
+        prog = cls(fmus, ["Plant", "Trajectory", "Controller", "Estimator"], **kw)
+        for src, svar, dvar in [("Plant", "x_meas", "x_meas"), ("Trajectory", "x_d", "x_d"),
+                                ("Trajectory", "v_d", "v_d"), ("Trajectory", "a_d", "a_d"),
+                                ("Plant", "v", "v_true"), ("Estimator", "m_hat", "m_hat")]:
+            prog.copy(src, svar, "Controller", dvar)
+        for src, var in [("Controller", "u"), ("Plant", "x_meas"), ("Trajectory", "x_d"), ("Trajectory", "v_d"),
+                         ("Trajectory", "a_d"), ("Controller", "z2")]:
+            prog.copy(src, var, "Estimator", var)
+        prog.step("Controller").copy("Controller", "u", "Plant", "u").print() \
+            .step("Plant").step("Trajectory").step("Estimator")
+        for fmu, var in [("Plant", "x"), ("Trajectory", "x_d"), ("Controller", "u"), ("Estimator", "m_hat"),
+                         ("Estimator", "P_trace")]:
+            prog.out(fmu, var)
+        return prog
+
     def _md(self, name):
         return self.fmus[name][1]
 
@@ -267,19 +286,7 @@ def test_every_fmu_alone_without_any_python_equals_fmpy(fmus, host, no_python_ro
 @pytest.mark.slow
 def test_closed_loop_of_four_fmus_without_any_python_equals_fmpy(fmus, host, no_python_root):
     n = 1000
-    prog = Program(fmus, ["Plant", "Trajectory", "Controller", "Estimator"])
-    for src, svar, dvar in [("Plant", "x_meas", "x_meas"), ("Trajectory", "x_d", "x_d"),
-                            ("Trajectory", "v_d", "v_d"), ("Trajectory", "a_d", "a_d"),
-                            ("Plant", "v", "v_true"), ("Estimator", "m_hat", "m_hat")]:
-        prog.copy(src, svar, "Controller", dvar)
-    for src, var in [("Controller", "u"), ("Plant", "x_meas"), ("Trajectory", "x_d"), ("Trajectory", "v_d"),
-                     ("Trajectory", "a_d"), ("Controller", "z2")]:
-        prog.copy(src, var, "Estimator", var)
-    prog.step("Controller").copy("Controller", "u", "Plant", "u").print() \
-        .step("Plant").step("Trajectory").step("Estimator")
-    for fmu, var in [("Plant", "x"), ("Trajectory", "x_d"), ("Controller", "u"), ("Estimator", "m_hat"),
-                     ("Estimator", "P_trace")]:
-        prog.out(fmu, var)
+    prog = Program.closed_loop(fmus)
     rows = prog.run_chroot(no_python_root, host, H, n)
     np.testing.assert_array_equal(rows, prog.run_fmpy(H, n))
     assert np.ptp(rows[:, 4]) > 0, "the estimate must move in this loop"
