@@ -49,7 +49,7 @@ DEBIAN11_STAMP := build/debian11/.stamp
 debian11: $(DEBIAN11_STAMP)
 
 $(DEBIAN11_STAMP): | $(STAMP)
-	command -v debootstrap >/dev/null || apt-get install -y -q debootstrap >/dev/null || true
+	command -v debootstrap >/dev/null || apt-get install -y -q debootstrap >/dev/null 2>&1 || { apt-get update -qq && apt-get install -y -q debootstrap >/dev/null; } || true
 	nice -n 10 $(BIN)/python -m fmubuild.runtime debootstrap --suite bullseye --root build/debian11/root || echo "warning: no Debian 11 root; the tests in it are skipped; retry: rm -f $@ && make debian11"
 	touch $@
 

@@ -14,17 +14,16 @@ the FMU's own package (:data:`LAUNCH_FILE`), which makes the slave at ``fmi2Inst
 """
 from __future__ import annotations
 
-import importlib.util
 import os
 import shlex
 import subprocess
-import sys
 import sysconfig
 import tempfile
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree
 
+from fmubuild import toolchain
 from fmubuild.runtime import BUNDLED_LIBS, RUNTIME_DIR
 
 NATIVE = Path(__file__).resolve().parent / "native"
@@ -36,32 +35,28 @@ PLATFORM_DIR = "binaries/linux64/"
 GUID_FILE = "fmu_guid.txt"
 #: the file of ``resources/`` naming the launch module (``fmus_<tag>.fmi.launch``) the launcher imports
 LAUNCH_FILE = "fmu_launch.txt"
-#: the oldest glibc the launcher links against (zig's ``-target x86_64-linux-gnu.2.28``)
-GLIBC_FLOOR = "2.28"
 #: warnings are errors in the launcher's own files
 WARNINGS = ("-Wall", "-Wextra", "-Werror")
 
-__all__ = ["GLIBC_FLOOR", "GUID_FILE", "LAUNCH_FILE", "LauncherUnavailable", "SOURCE", "SOURCES", "add_launcher",
-           "compile_command", "compile_launcher", "zig_cc"]
+__all__ = ["GUID_FILE", "LAUNCH_FILE", "LauncherUnavailable", "SOURCE", "SOURCES", "add_launcher", "compile_command",
+           "compile_launcher"]
 
 
 class LauncherUnavailable(RuntimeError):
     """The launcher cannot be compiled here (no zig, a compile error); the message says which."""
 
 
-def zig_cc() -> list[str]:
-    """The C compiler command the launcher is built with: zig's, targeting glibc :data:`GLIBC_FLOOR`."""
-    if importlib.util.find_spec("ziglang") is None:
-        raise LauncherUnavailable("the launcher is compiled with zig's C compiler: pip install ziglang (pinned in "
-                                  "pyproject.toml; `make setup` installs it)")
-    return [sys.executable, "-m", "ziglang", "cc", "-target", f"x86_64-linux-gnu.{GLIBC_FLOOR}"]
-
-
 def compile_command(out: Path, cc: list[str] | None = None, extra: tuple[str, ...] = ()) -> list[str]:
-    """The command compiling the launcher into ``out`` with ``cc`` (default :func:`zig_cc`), plus ``extra``
+    """The command compiling the launcher into ``out`` with ``cc`` (default zig's, for the glibc floor:
+    :func:`fmubuild.toolchain.cc`), plus ``extra``
     flags (the tests' sanitizer build)."""
     defines = {"GUID_FILE": GUID_FILE, "LAUNCH_FILE": LAUNCH_FILE, "SARC_BUNDLED_LIBS": ":".join(BUNDLED_LIBS)}
-    return [*(cc or zig_cc()), "-shared", "-fPIC", "-O2", "-g0", *WARNINGS, "-fvisibility=hidden",
+    if cc is None:
+        try:
+            cc = toolchain.cc()
+        except toolchain.ToolchainUnavailable as exc:
+            raise LauncherUnavailable(str(exc)) from None
+    return [*cc, "-shared", "-fPIC", "-O2", "-g0", *WARNINGS, "-fvisibility=hidden",
             # no undefined symbol may remain: Python is reached only through dlsym
             "-Wl,-z,defs", f"-I{sysconfig.get_paths()['include']}", f"-I{NATIVE}",
             *(f'-D{k}="{v}"' for k, v in defines.items()), *extra,
@@ -71,10 +66,7 @@ def compile_command(out: Path, cc: list[str] | None = None, extra: tuple[str, ..
 def compile_launcher(out: Path) -> Path:
     """Compile the launcher into the shared library ``out``; :class:`LauncherUnavailable` when it cannot."""
     cmd = compile_command(out, extra=("-s",))  # stripped: no path of the build machine stays in the binary
-    env = dict(os.environ)
-    # zig caches what it builds for the glibc target: beside the checkout's other build products
-    env.setdefault("ZIG_GLOBAL_CACHE_DIR", str(Path(__file__).resolve().parent.parent / "build" / "zig-cache"))
-    res = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
+    res = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if res.returncode != 0:
         raise LauncherUnavailable(f"compiling the launcher failed:\n{shlex.join(cmd)}\n{res.stderr}")
     return out

@@ -190,9 +190,8 @@ def _without(sanitized, tmp_path, *remove):
     (("python",), "the FMU's runtime is missing"),
     (("python/lib/libffi.so.8",), "the FMU's runtime is broken, "),
     (("python/lib/libpython3.11.so.1.0",), "the FMU's runtime is missing"),
-    pytest.param(("python/lib/python311.zip",), "the FMU's runtime is broken, ", marks=pytest.mark.xfail(
-        strict=True, reason="a missing standard library is left to Python's own initialization, whose error "
-                            "(init_fs_encoding: failed to get the Python codec) names no file")),
+    (("python/lib/python311.zip",), "the FMU's runtime is broken, "),
+    (("python/lib/python3.11/lib-dynload",), "the FMU's runtime is broken, "),
 ])
 def test_a_missing_or_broken_runtime_is_one_fatal_line_never_another_python(sanitized, tmp_path, remove, cause):
     """On this machine other Pythons exist (the build's, the system's): none is used in their place."""

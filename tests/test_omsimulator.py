@@ -93,8 +93,7 @@ def test_the_exported_archive_runs_unchanged_as_our_gauss_seidel(fmu_dir, oms, t
     gs = simulate(scen, **base)
     assert om.ok and gs.ok and om.steps == gs.steps == 5000, om.failure
     d = float(np.max(np.abs(om["plant.x"] - gs["plant.x"])))
-    print(f"{name}: max |x_omsimulator - x_gauss_seidel| over 2 s = {d:.3e} m")
-    assert d <= 1e-9
+    assert d <= 1e-9, f"{name}: max |x_omsimulator - x_gauss_seidel| over 2 s = {d:.3e} m"
 
 
 def test_the_engine_runs_an_archive_whose_string_values_are_the_fmus_defaults(fmu_dir, oms):

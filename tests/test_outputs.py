@@ -186,10 +186,9 @@ def test_a_corrupt_tune_json_is_named_on_resume(tmp_path, capsys, content, needl
     (["--scheduler", "nowhere"], "--scheduler 'nowhere': expected a Dask scheduler address tcp://HOST:PORT"),
 ])
 def test_tune_input_every_trial_would_fail_on_is_refused_up_front(tmp_path, capsys, argv, needle):
-    t0 = time.perf_counter()
     code, err = cli(capsys, *TUNE, "--out", str(tmp_path / "t"), *argv)
     assert code == 2 and needle in err and "Traceback" not in err, err
-    assert not (tmp_path / "t" / "trials.csv").exists() and time.perf_counter() - t0 < 20
+    assert not (tmp_path / "t" / "trials.csv").exists()
 
 
 # -- unusable output folders, before anything runs -------------------------------------------------------

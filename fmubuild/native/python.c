@@ -231,6 +231,16 @@ int sarc_python_start(const char *dir, char **error)
                              "no Python of its own and SARC_FMU_LIBPYTHON is not set). " REMEDY, rt.lib);
         ok = 0;
     }
+    /* without its standard library Python's own initialization fails with a message naming no file */
+    const char *part = NULL;
+    if (ok && access(rt.zip, R_OK) != 0)
+        part = rt.zip;
+    else if (ok && access(rt.dynload, R_OK | X_OK) != 0)
+        part = rt.dynload;
+    if (part != NULL) {
+        *error = sarc_format("no usable Python runtime: the FMU's runtime is broken, %s: not found. " REMEDY, part);
+        ok = 0;
+    }
     ok = ok && load_bundled_libs(&rt, error);
     void *lib = NULL;
     if (ok && (lib = dlopen(rt.lib, RTLD_NOW | RTLD_GLOBAL)) == NULL) {
