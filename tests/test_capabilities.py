@@ -1,4 +1,4 @@
-"""Every capability flag of our model descriptions, and the test that proves it (issue 13 item 6).
+"""Every capability flag of our model descriptions, and the test that proves it.
 
 | flag (CoSimulation) | value | proof |
 |---|---|---|

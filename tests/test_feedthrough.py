@@ -1,4 +1,4 @@
-"""What a host reads from our FMUs at one instant (issue 13 items 1 and 2).
+"""What a host reads from our FMUs at one instant.
 
 * Initialization Mode: fmi2GetReal of any output, after any parameter or input set there, gives the
   output's value at t0 from the current parameters and inputs: what a get right after

@@ -1,4 +1,4 @@
-"""Hardening of the host side (issue 15): integer parameters in fmi2Integer's range, the state at the stop
+"""Hardening of the host side: integer parameters in fmi2Integer's range, the state at the stop
 time recorded, interrupted runs keep their results, memory bounded for any horizon."""
 from __future__ import annotations
 

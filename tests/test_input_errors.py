@@ -1,5 +1,5 @@
-"""Bad input on the command line is one message and exit status 2, before anything runs, never a traceback
-(issue 15 item 8): scenario files of wrong types, unusable --out folders, horizons that are not whole
+"""Bad input on the command line is one message and exit status 2, before anything runs, never a traceback:
+scenario files of wrong types, unusable --out folders, horizons that are not whole
 numbers of steps, corrupt archives, non-finite connection factors, malformed sweep specs."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Multi-rate co-simulation (issue 14): each component at its own rate on the finest grid.
+"""Multi-rate co-simulation: each component at its own rate on the finest grid.
 
 The hand-computed case: two third-party qfmu FMUs in a loop, a feed-through gain ``g`` (y1 = u1 - u2: the
 error between a unit step r into u1 and the amplifier's output into u2) and the first-order amplifier

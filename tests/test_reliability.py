@@ -342,7 +342,7 @@ def _header(model: str, core: str, count: int) -> bytes:
 
 
 def legacy_exploit(model: str, marker: Path) -> bytes:
-    """The blob of issue 15 item 1: format 1's header, then a pickle whose STACK_GLOBAL names a module of
+    """A blob of format 1's header, then a pickle whose STACK_GLOBAL names a module of
     the package and the dotted ``os.system``, called with a shell command that creates ``marker``."""
     cmd = f"touch {marker}".encode()
     body = (b"\x80\x04" + b"\x8c\x0bfmus.native" + b"\x8c\x09os.system" + b"\x93"
@@ -579,7 +579,7 @@ def test_many_refusals_keep_memory_flat_and_exit_cleanly(fmu_dir):
         assert marks["growth_mb"] < 3.0, marks  # it was ~18 MB per 10^5 refusals
 
 
-# -- the launcher's fmi2Instantiate arguments and string values (issue 15 items 2 and 9, issue 13 item 5) ----
+# -- the launcher's fmi2Instantiate arguments and string values ----
 
 #: extraction folders that a URI must encode (RFC 3986 reserved or not ASCII) or that pythonfmu's own
 #: parsing of the location misread; the last is not UTF-8 (the OS allows any byte but '/' and NUL)
