@@ -162,31 +162,13 @@ def test_every_fmu_runs_beside_the_others_in_one_fresh_interpreter(fmu_dir, tmp_
     assert outside == [], "modules must come from the FMUs, not from this checkout"
 
 
-#: the README's limits: every FMU zipped, and the newest glibc symbol version a shipped binary may need
+#: the README's limit of every FMU, zipped (the glibc floor of its binaries: tests/test_floor.py)
 MAX_FMU_BYTES = 25_000_000
-GLIBC_FLOOR = (2, 36)
 
 
 @pytest.mark.parametrize("name", list(FMUS))
 def test_an_fmu_stays_within_its_size_budget(fmu_dir, name):
     assert (fmu_dir / f"{name}.fmu").stat().st_size <= MAX_FMU_BYTES
-
-
-def test_the_shipped_binaries_need_no_newer_glibc_than_the_stated_floor(fmu_dir, tmp_path):
-    import re
-    import shutil
-
-    if shutil.which("objdump") is None:
-        pytest.skip("no objdump")
-    with zipfile.ZipFile(fmu_dir / "Estimator.fmu") as z:
-        elves = [Path(z.extract(n, tmp_path)) for n in z.namelist() if n.endswith(".so") or ".so." in n]
-    assert any("/python/lib/libpython" in str(p) for p in elves) or not any("python/" in str(p) for p in elves)
-    newest = {}
-    for path in elves:
-        dump = subprocess.run(["objdump", "-T", str(path)], capture_output=True, text=True, check=True).stdout
-        for ver in re.findall(r"\bGLIBC_(\d+(?:\.\d+)+)\b", dump):
-            newest[path.name] = max(newest.get(path.name, (0,)), tuple(int(p) for p in ver.split(".")))
-    assert newest and max(newest.values()) <= GLIBC_FLOOR, newest
 
 
 def test_build_refuses_the_pythonfmu_copy_an_fmu_put_on_sys_path(tmp_path, fmu_dir):

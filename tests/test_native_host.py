@@ -18,7 +18,7 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
-from fmubuild import build, launcher
+from fmubuild import build, launcher, toolchain
 from conftest import H
 
 pytestmark = pytest.mark.fmu
@@ -188,7 +188,7 @@ def test_the_launcher_is_the_only_native_binary(fmus):
                             capture_output=True, text=True, check=True).stdout
         assert " Py" not in nm and "_Py" not in nm and "GLIBCXX" not in nm and "CXXABI" not in nm, nm
         versions = {tuple(map(int, v.split("."))) for v in re.findall(r"@GLIBC_([0-9.]+)", nm)}
-        assert max(versions) <= tuple(map(int, launcher.GLIBC_FLOOR.split("."))), sorted(versions)
+        assert max(versions) <= toolchain.GLIBC_FLOOR, sorted(versions)
 
 
 def test_plant_open_loop_in_native_host(fmus, host):
