@@ -22,6 +22,7 @@ from typing import Callable
 
 from orchestrate import api
 from orchestrate.engine.interrupt import Interrupted, stopping_on
+from orchestrate.engine.plan import MAX_RATE_RATIO
 from orchestrate.outputs import FAILED_DIR, OutputError, check_file, check_folder, writing_to
 from orchestrate.scenario import RunOptions, parse_set
 
@@ -61,8 +62,8 @@ def _edits(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", action="append", default=[], metavar="'A.OUT->B.IN'",
                    help="connect an output to an input, replacing any connection into that input (repeatable)")
     p.add_argument("--rate", action="append", default=[], metavar="COMP=HZ",
-                   help="step a component at its own rate, an integer multiple or divisor of the base rate "
-                   "(repeatable; multi-rate)")
+                   help="step a component at its own rate, an integer multiple or divisor of the base rate, at "
+                   f"most {MAX_RATE_RATIO}x faster or slower (repeatable; multi-rate)")
 
 
 def _run_options(p: argparse.ArgumentParser) -> None:

@@ -168,9 +168,9 @@ def test_an_fmu_without_its_binary_is_refused_at_load(tmp_path, capsys, edit):
      "base step (the least common multiple of 999, 1000): allowed at most 1000 (MAX_RATE_RATIO)"),
     (("--rate", "plant=2500000", "--stop-time", "1000"), "--rate plant=2500000.0: the run would take 2.5e+09 grid "
      "steps (2500000 base steps, 1000 grid steps each): allowed at most 1e+09 (MAX_STEPS)"),
-    (("--record-rate", "5e-324"), "--record-rate 5e-324: allowed 2.5 Hz (one row per run of 1000 grid steps) to "
+    (("--record-rate", "5e-324"), "--record-rate 5e-324: allowed 2.5 Hz (one row for the whole run of 1000 grid steps) to "
      "2500 Hz (the grid rate)"),
-    (("--record-rate", "1e300"), "--record-rate 1e+300: allowed 2.5 Hz (one row per run of 1000 grid steps) to "
+    (("--record-rate", "1e300"), "--record-rate 1e+300: allowed 2.5 Hz (one row for the whole run of 1000 grid steps) to "
      "2500 Hz"),
     (("--record-rate", "nan"), "--record-rate nan: allowed a finite rate > 0 Hz on the grid of 2500 Hz"),
     (("--record-rate", "inf"), "--record-rate inf: allowed a finite rate > 0 Hz on the grid of 2500 Hz"),
@@ -212,7 +212,7 @@ def test_bad_rate_through_the_python_api_before_the_run():
         api.simulate(scen, stop_time=0.1, backend="core")
     with pytest.raises(api.ConfigurationError, match=r"Scenario.with_rate plant=1e\+300: too fast"):
         api.simulate(api.load("ch2-p2p-pid").with_rate("plant", 1e300), stop_time=0.1, backend="core")
-    with pytest.raises(api.ConfigurationError, match=r"record_rate 5e-324: allowed 10 Hz \(one row per run of 250"):
+    with pytest.raises(api.ConfigurationError, match=r"record_rate 5e-324: allowed 10 Hz \(one row for the whole run of 250"):
         api.simulate("ch2-p2p-pid", stop_time=0.1, backend="core", record_rate=5e-324)
 
 

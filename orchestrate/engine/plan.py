@@ -272,7 +272,7 @@ def rate_grid(step_size: float, rates: Mapping[str, float], system: SystemStruct
                 not (math.isfinite(record_rate) and record_rate > 0):
             problems.append(f"{what}: allowed a finite rate > 0 Hz on the grid of {grid_rate:g} Hz")
         elif not grid_rate / n * (1 - 1e-9) <= record_rate <= grid_rate * (1 + 1e-9):
-            problems.append(f"{what}: allowed {grid_rate / n:g} Hz (one row per run of {n} grid steps) to "
+            problems.append(f"{what}: allowed {grid_rate / n:g} Hz (one row for the whole run of {n} grid steps) to "
                             f"{grid_rate:g} Hz (the grid rate)")
         elif (r := _ratio(grid_rate, record_rate)) is None:
             problems.append(f"{what}: not on the grid of {grid_rate:g} Hz; allowed the grid rate divided by a "
