@@ -196,10 +196,10 @@ class RowFile:
             while done < len(data):
                 done += os.write(self.fd, data[done:])
         except OSError as e:
-            try:
+            try:  # cut a partly written window back to the last whole row
                 os.ftruncate(self.fd, self.size)
                 os.lseek(self.fd, self.size, os.SEEK_SET)
-            except OSError:
+            except OSError:  # the write's own error is the one to report; a reader drops a cut last line
                 pass
             raise output_error(e, self.path) from None
         self.size += len(data)
