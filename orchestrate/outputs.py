@@ -23,6 +23,7 @@ import logging
 import os
 import shutil
 import sys
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -105,6 +106,22 @@ def writing_to(out: Path) -> Iterator[None]:
         raise
 
 
+def _holder(fd: int) -> dict:
+    """What the lock's holder wrote of itself. It writes just after taking the lock, so a process that finds
+    the lock taken waits a moment for the text rather than naming nobody."""
+    deadline = time.monotonic() + 1.0
+    while True:
+        text = os.pread(fd, 4096, 0).decode("utf-8", "replace")
+        if text or time.monotonic() > deadline:
+            break
+        time.sleep(0.01)
+    try:
+        holder = json.loads(text or "{}")
+    except ValueError:
+        return {}
+    return holder if isinstance(holder, dict) else {}
+
+
 @contextmanager
 def locked(out: Path, command: str) -> Iterator[Path]:
     """Hold ``out``'s lock for the block; :class:`FolderLocked` naming the live holder if another process
@@ -118,12 +135,9 @@ def locked(out: Path, command: str) -> Iterator[Path]:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            try:
-                holder = json.loads(os.pread(fd, 4096, 0).decode("utf-8", "replace") or "{}")
-            except ValueError:
-                holder = {}
-            who = (f"process {holder.get('pid')} ({holder.get('command', '?')})" if isinstance(holder, dict)
-                   and holder.get("pid") else "another process")
+            holder = _holder(fd)
+            who = (f"process {holder['pid']} ({holder.get('command', '?')})" if holder.get("pid")
+                   else "another process")
             raise FolderLocked([f"{command}: the output folder {out} is in use by {who}; wait for it to end, or "
                                 "give another --out"]) from None
         info = json.dumps({"pid": os.getpid(), "command": command, "argv": sys.argv[1:]}).encode()
