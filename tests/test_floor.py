@@ -231,15 +231,7 @@ def _run(debian11, program, host, n):
 def test_every_fmu_alone_in_debian11_equals_fmpy(debian11, unzipped, debian11_host, name):
     from test_native_host import Program
 
-    _, md = unzipped[name]
-    prog = Program(unzipped, [name])
-    for v in md.modelVariables:
-        if v.causality == "input" and v.type == "Real":
-            prog.set(name, v.name, 0.25)
-    prog.print().step(name)
-    for v in md.modelVariables:
-        if v.causality == "output" and v.type == "Real":
-            prog.out(name, v.name)
+    prog = Program.alone(unzipped, name)
     n = 400
     rows = _run(debian11, prog, debian11_host, n)
     assert rows.shape[0] == n and np.all(np.isfinite(rows))

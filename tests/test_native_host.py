@@ -77,6 +77,20 @@ class Program:
         return self
 
     @classmethod
+    def alone(cls, fmus, name, **kw) -> "Program":
+        """FMU ``name`` alone, every Real input held at 0.25, printing every Real output."""
+        md = fmus[name][1]
+        prog = cls(fmus, [name], **kw)
+        for v in md.modelVariables:
+            if v.causality == "input" and v.type == "Real":
+                prog.set(name, v.name, 0.25)
+        prog.print().step(name)
+        for v in md.modelVariables:
+            if v.causality == "output" and v.type == "Real":
+                prog.out(name, v.name)
+        return prog
+
+    @classmethod
     def closed_loop(cls, fmus, **kw) -> "Program":
         """The four-FMU closed loop (plant, trajectory, feed-through controller, estimator) in Gauss–Seidel
         order, printing x, x_d, u, m_hat and P_trace (column 4 moves when the estimator works)."""
@@ -270,15 +284,7 @@ def no_python_root(tmp_path_factory, fmus):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["Plant", "Trajectory", "Controller", "Estimator", "Signal"])
 def test_every_fmu_alone_without_any_python_equals_fmpy(fmus, host, no_python_root, name):
-    d, md = fmus[name]
-    prog = Program(fmus, [name])
-    for v in md.modelVariables:
-        if v.causality == "input" and v.type == "Real":
-            prog.set(name, v.name, 0.25)
-    prog.print().step(name)
-    for v in md.modelVariables:
-        if v.causality == "output" and v.type == "Real":
-            prog.out(name, v.name)
+    prog = Program.alone(fmus, name)
     n = 400
     np.testing.assert_array_equal(prog.run_chroot(no_python_root, host, H, n), prog.run_fmpy(H, n))
 
