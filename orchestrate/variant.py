@@ -27,7 +27,7 @@ from typing import Any
 from lxml import etree
 
 from fmubuild.launcher import GUID_FILE
-from fmus.fmi.variables import DEFAULTS_FILE, DEFAULTS_TOOL
+from fmus.fmi.variables import DEFAULTS_FILE, DEFAULTS_TOOL, DefaultsError, parse_defaults
 
 __all__ = ["VariantError", "accepts_defaults", "write_variant"]
 
@@ -88,8 +88,11 @@ def write_variant(src: Path, dest: Path, values: dict[str, Any]) -> str:
             raise VariantError(f"{src.name}: its model description declares no parameter defaults resource "
                                f"(VendorAnnotations tool '{DEFAULTS_TOOL}'): it would not apply the values")
         names = set(zin.namelist())
-        defaults = json.loads(zin.read(f"resources/{DEFAULTS_FILE}")) if f"resources/{DEFAULTS_FILE}" in names \
-            else {}
+        try:
+            defaults = parse_defaults(zin.read(f"resources/{DEFAULTS_FILE}")) \
+                if f"resources/{DEFAULTS_FILE}" in names else {}
+        except DefaultsError as err:
+            raise VariantError(f"{src.name}: {err}") from None
         defaults.update(values)
         variables = {v.get("name"): v for v in root.iterfind("ModelVariables/ScalarVariable")}
         for name, value in defaults.items():

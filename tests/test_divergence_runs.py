@@ -85,7 +85,7 @@ def test_no_healthy_run_is_stopped(fmus):
     log.info("%d runs of %g s in %.1f s (two processes)", len(cases), STOP, wall)
     stopped = {k: v[0] for k, v in out.items() if v[0] is not None}
     assert not stopped, stopped
-    short = {k: v[1] for k, v in out.items() if abs(v[1] - STOP) > 1e-9}
+    short = {k: v[1] for k, v in out.items() if not abs(v[1] - STOP) <= 1e-9}
     assert not short, f"runs that did not reach {STOP} s: {short}"
     assert len(out) == len(cases)
 

@@ -28,7 +28,7 @@ from fmus.registry import FMUS
 
 ROOT = Path(__file__).resolve().parent.parent
 #: the newest version of each versioned library an FMU may ask for (manylinux_2_28)
-FLOOR = {"GLIBC": (2, 28), "GLIBCXX": (3, 4, 25), "CXXABI": (1, 3, 11)}
+FLOOR = {"GLIBC": toolchain.GLIBC_FLOOR, "GLIBCXX": (3, 4, 25), "CXXABI": (1, 3, 11)}
 #: the Debian 11 root file system of ``make debian11``
 DEBIAN11 = ROOT / "build" / "debian11" / "root"
 #: the glibc of Debian 11, which the host run inside it is built for

@@ -108,18 +108,20 @@ class Controller(Block):
                 raise ParameterError("guub_check", "strict", "a law whose GUUB constraints hold; failed: "
                                      + rep.summary_of_failures())
 
+    def _selected_law(self) -> tuple[type, dict]:
+        """The law the parameters select, and its own parameters by their short names."""
+        cfg = self.cfg._asdict()
+        law = LAWS[self.cfg.law]
+        return law, {p.name: cfg[f"{law.NAME}__{p.name}"] for p in law.PARAMS}
+
     def output_bounds(self) -> dict[str, tuple[float, float]]:
-        c = self.cfg
-        cfg = c._asdict()
-        law = LAWS[c.law]
-        own = {p.name: cfg[f"{law.NAME}__{p.name}"] for p in law.PARAMS}
-        return {"u": (-c.u_limit, c.u_limit), "stage": (1.0, 2.0), **law.bounds(own)}
+        law, own = self._selected_law()
+        return {"u": (-self.cfg.u_limit, self.cfg.u_limit), "stage": (1.0, 2.0), **law.bounds(own)}
 
     def initialize(self, t0: float) -> None:
         c = self.cfg
         cfg = c._asdict()
-        law = LAWS[c.law]
-        own = {p.name: cfg[f"{law.NAME}__{p.name}"] for p in law.PARAMS}
+        law, own = self._selected_law()
         common = SimpleNamespace(**{p.name: cfg[p.name] for p in COMMON})
         self.law = law(own, common)
         self._use_v_true = c.velocity_source == "input"

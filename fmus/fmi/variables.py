@@ -20,8 +20,8 @@ from pythonfmu import Boolean, Fmi2Causality, Fmi2Variability, Integer, Real, St
 from pythonfmu.enums import Fmi2Initial
 from pythonfmu.variables import ScalarVariable
 
-__all__ = ["UNITS", "KINDS", "DEFAULTS_FILE", "DEFAULTS_TOOL", "DefaultsError", "UnitReal", "RangedInteger",
-           "parameter_variable", "input_variable", "output_variable", "read_defaults", "write_unit_definitions",
+__all__ = ["UNITS", "KINDS", "DEFAULTS_FILE", "DEFAULTS_TOOL", "DefaultsError", "parse_defaults", "UnitReal",
+           "RangedInteger", "parameter_variable", "input_variable", "output_variable", "read_defaults", "write_unit_definitions",
            "write_model_structure", "write_vendor_annotations"]
 
 #: the file of ``resources/`` whose parameter values replace the core's defaults (see the module docstring)
@@ -86,6 +86,12 @@ def read_defaults(resources: str | None) -> dict[str, Any]:
         return {}
     except (OSError, UnicodeDecodeError) as err:
         raise DefaultsError(f"resources/{DEFAULTS_FILE} cannot be read: {err}") from None
+    return parse_defaults(text)
+
+
+def parse_defaults(text: str | bytes) -> dict:
+    """The parameter name -> value object of a defaults resource's text; :class:`DefaultsError` if it is
+    not one."""
     import json  # only FMUs that carry the file need it
 
     try:
