@@ -227,7 +227,7 @@ def test_tools_run_the_archive_without_its_bindings_as_with_them(fmu_dir, ecos_r
     bare = unbound(archive, tmp_path / "bare.ssp")
     signals = [("plant", "x"), ("controller", "u")]
     for tool in (ecos, libcosim):
-        bound, unbound = (tool.run_ssp(a, 2.0, 0.0004, signals) for a in (archive, bare))
+        with_b, without_b = (tool.run_ssp(a, 2.0, 0.0004, signals) for a in (archive, bare))
         for s in ("plant.x", "controller.u"):
-            assert np.array_equal(bound[s], unbound[s]), (tool.__name__, s)
-        assert abs(unbound["controller.u"][-1] - (-0.628)) < 1e-3, (tool.__name__, unbound["controller.u"][-1])
+            assert np.array_equal(with_b[s], without_b[s]), (tool.__name__, s)
+        assert abs(without_b["controller.u"][-1] - (-0.628)) < 1e-3, (tool.__name__, without_b["controller.u"][-1])

@@ -83,7 +83,8 @@ def test_an_archive_whose_string_binding_omsimulator_would_drop_is_refused(fmu_d
 
 @pytest.mark.parametrize("name", ["ch2-p2p-sdcarc", "ch3-p2p-mass-a"])
 def test_the_exported_archive_runs_unchanged_as_our_gauss_seidel(fmu_dir, oms, tmp_path, name):
-    """``--engine omsimulator`` runs the exported archive as it is; plant.x equals our Gauss–Seidel run
+    """``--engine omsimulator`` runs the exported archive as it is; plant.x and u equal our Gauss–Seidel run
+    bit for bit
     (OMSimulator's master steps every component, then sets the inputs in dependency order) over 2 s. It
     drops the archive's ssv:String bindings (law, friction model, estimator method): the archive's FMUs
     carry the scenario's values as their own defaults."""
@@ -92,8 +93,8 @@ def test_the_exported_archive_runs_unchanged_as_our_gauss_seidel(fmu_dir, oms, t
     om = simulate(scen, engine="omsimulator", **base)
     gs = simulate(scen, **base)
     assert om.ok and gs.ok and om.steps == gs.steps == 5000, om.failure
-    d = float(np.max(np.abs(om["plant.x"] - gs["plant.x"])))
-    assert d <= 1e-9, f"{name}: max |x_omsimulator - x_gauss_seidel| over 2 s = {d:.3e} m"
+    for s in ("plant.x", "controller.u"):
+        assert np.array_equal(om[s], gs[s]), (name, s, float(np.max(np.abs(om[s] - gs[s]))))
 
 
 def test_the_engine_runs_an_archive_whose_string_values_are_the_fmus_defaults(fmu_dir, oms):

@@ -221,13 +221,11 @@ def test_an_unusable_output_is_refused_before_the_run(tmp_path, capsys, request,
         base = Path("/proc/sarc")
     else:
         base = request.getfixturevalue("read_only") / "o"
-    out = base / "x.ssp" if command == "export" and where != "file" else base
+    out = base / "x.ssp" if command == "export" else base
     argv = {"run": ["run", "ch2-p2p-pid", "--backend", "core", "--stop-time", "0.01"],
             "sweep": ["sweep", str(spec), "--no-progress"], "tune": TUNE,
             "export": ["export", "ch2-p2p-pid"], "identify": ["identify", "--backend", "core"],
             "report": ["report", "ch2", "--backend", "core"]}[command]
-    if command == "export" and where == "file":
-        out = base / "x.ssp"  # under a file
     code, err = cli(capsys, *argv, "--out", str(out))
     assert code == 2 and "cannot write results there" in err and "Traceback" not in err, err
 
