@@ -308,8 +308,6 @@ def _repack(fmu: Path, package: str, keep: set[str]) -> None:
 def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Path]:
     """Build the FMUs ``names`` (default: all of the registry) into ``dest``; returns their paths."""
     _installed_pythonfmu()
-    from pythonfmu.builder import FmuBuilder
-
     names = list(names or FMUS)
     for name in names:
         _entry(name)
@@ -319,15 +317,21 @@ def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Pat
         compile_kernels()
     except KernelBuildError as exc:
         log.warning("the core backend's kernels stay interpreted: %s", exc)
-    launcher_dir = tempfile.TemporaryDirectory(prefix="sarc_launcher_")
+    with tempfile.TemporaryDirectory(prefix="sarc_launcher_") as launcher_dir:
+        return _build_all(names, dest, Path(launcher_dir))
+
+
+def _build_all(names: list[str], dest: Path, launcher_dir: Path) -> list[Path]:
+    """Every FMU of ``names`` into ``dest``, with the launcher and runtime staged in ``launcher_dir``."""
+    from pythonfmu.builder import FmuBuilder  # after build() checked which pythonfmu this is
+
     try:  # the FMUs' one native binary, in every host
-        native = launcher.compile_launcher(Path(launcher_dir.name) / "launcher.so")
+        native = launcher.compile_launcher(launcher_dir / "launcher.so")
     except launcher.LauncherUnavailable as exc:
-        launcher_dir.cleanup()
         raise FmuBuildError(str(exc)) from exc
     bundled = None
     try:  # hosts without Python run the FMU on the runtime it carries
-        bundled = runtime.assemble(Path(launcher_dir.name) / runtime.RUNTIME_DIR)
+        bundled = runtime.assemble(launcher_dir / runtime.RUNTIME_DIR)
     except runtime.RuntimeUnavailable as exc:
         log.warning("FMUs will run only in Python hosts or with SARC_FMU_LIBPYTHON set: %s", exc)
     built = []
@@ -354,7 +358,6 @@ def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Pat
         out.chmod(FMU_MODE)
         log.info("built %s", out)
         built.append(out)
-    launcher_dir.cleanup()
     return built
 
 

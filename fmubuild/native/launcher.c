@@ -189,7 +189,8 @@ static void drain(Instance *inst)
             py.PyErr_Clear();
         return;
     }
-    for (Py_ssize_t i = 0; i < n; i++) {
+    /* the slave queues every message whatever the setting: with logging off none is read, only dropped */
+    for (Py_ssize_t i = 0; i < n && inst->logging; i++) {
         PyObject *msg = py.PyList_GetItem(inst->queue, i), *text_obj, *cat_obj;
         PyObject *status_obj = msg != NULL ? py.PyObject_GetAttrString(msg, "status") : NULL;
         long status = status_obj != NULL ? py.PyLong_AsLong(status_obj) : (long)fmi2Error;
