@@ -262,9 +262,15 @@ static Instance *live(fmi2Component c, const char *function)
 }
 
 /* returns fmi2Error from the calling function, after the line naming the argument */
-#define RETURN_ERROR_IF_NULL(inst, function, p, what)                                               \
-    if ((p) == NULL)                                                                                \
-        return REFUSE(inst, fmi2Error, "%s: %s is NULL", function, what);
+/* inst when the pointer argument p (`what`) is given; NULL, after the refusal line, when p is NULL (or inst) */
+static Instance *given(Instance *inst, const char *function, const void *p, const char *what)
+{
+    if (inst != NULL && p == NULL) {
+        REFUSE(inst, fmi2Error, "%s: %s is NULL", function, what);
+        return NULL;
+    }
+    return inst;
+}
 
 static void clear(PyObject **o)
 {
@@ -567,10 +573,9 @@ static fmi2Status keep_state(Instance *inst, const char *function, fmi2FMUstate 
 
 fmi2Status sarc_get_state(fmi2Component c, fmi2FMUstate *s)
 {
-    Instance *inst = live(c, "fmi2GetFMUstate");
+    Instance *inst = given(live(c, "fmi2GetFMUstate"), "fmi2GetFMUstate", s, "the FMUstate pointer");
     if (inst == NULL)
         return fmi2Error;
-    RETURN_ERROR_IF_NULL(inst, "fmi2GetFMUstate", s, "the FMUstate pointer")
     if (*s != NULL && state_of(inst, "fmi2GetFMUstate", *s) == NULL)
         return fmi2Error;
     PyGILState_STATE gil = py.PyGILState_Ensure();
@@ -634,10 +639,9 @@ static PyObject *state_bytes(Instance *inst, State *state, char **data, size_t *
 
 fmi2Status sarc_serialized_size(fmi2Component c, fmi2FMUstate s, size_t *size)
 {
-    Instance *inst = live(c, "fmi2SerializedFMUstateSize");
+    Instance *inst = given(live(c, "fmi2SerializedFMUstateSize"), "fmi2SerializedFMUstateSize", size, "the size pointer");
     if (inst == NULL)
         return fmi2Error;
-    RETURN_ERROR_IF_NULL(inst, "fmi2SerializedFMUstateSize", size, "the size pointer")
     State *state = state_of(inst, "fmi2SerializedFMUstateSize", s);
     if (state == NULL)
         return fmi2Error;
@@ -656,10 +660,9 @@ fmi2Status sarc_serialized_size(fmi2Component c, fmi2FMUstate s, size_t *size)
 
 fmi2Status sarc_serialize(fmi2Component c, fmi2FMUstate s, fmi2Byte bytes[], size_t size)
 {
-    Instance *inst = live(c, "fmi2SerializeFMUstate");
+    Instance *inst = given(live(c, "fmi2SerializeFMUstate"), "fmi2SerializeFMUstate", bytes, "the byte array");
     if (inst == NULL)
         return fmi2Error;
-    RETURN_ERROR_IF_NULL(inst, "fmi2SerializeFMUstate", bytes, "the byte array")
     State *state = state_of(inst, "fmi2SerializeFMUstate", s);
     if (state == NULL)
         return fmi2Error;
@@ -686,10 +689,9 @@ fmi2Status sarc_serialize(fmi2Component c, fmi2FMUstate s, fmi2Byte bytes[], siz
 fmi2Status sarc_deserialize(fmi2Component c, const fmi2Byte bytes[], size_t size, fmi2FMUstate *s)
 {
     const char *function = "fmi2DeSerializeFMUstate";
-    Instance *inst = live(c, function);
+    Instance *inst = given(live(c, function), function, s, "the FMUstate pointer");
     if (inst == NULL)
         return fmi2Error;
-    RETURN_ERROR_IF_NULL(inst, function, s, "the FMUstate pointer")
     if (bytes == NULL && size > 0)
         return REFUSE(inst, fmi2Error, "%s: the byte array is NULL with size = %zu", function, size);
     if (size > (size_t)PY_SSIZE_T_MAX)
@@ -1005,21 +1007,18 @@ fmi2Status sarc_debug_logging(fmi2Component c, fmi2Boolean on, size_t n, const f
 /* What pythonfmu does not provide: the same statuses and messages (shown while debug logging is on). */
 fmi2Status sarc_unsupported(fmi2Component c, const char *function, fmi2Status status, const char *text, const void *out)
 {
-    Instance *inst = instance(c, function);
+    Instance *inst = given(instance(c, function), function, out, "the value pointer");
     if (inst == NULL)
         return fmi2Error;
-    if (out == NULL)
-        return REFUSE(inst, fmi2Error, "%s: the value pointer is NULL", function);
     slave_log(inst, status, category_of(status), text);
     return status;
 }
 
 fmi2Status sarc_real_status(fmi2Component c, fmi2StatusKind kind, fmi2Real *value)
 {
-    Instance *inst = instance(c, "fmi2GetRealStatus");
+    Instance *inst = given(instance(c, "fmi2GetRealStatus"), "fmi2GetRealStatus", value, "the value pointer");
     if (inst == NULL)
         return fmi2Error;
-    RETURN_ERROR_IF_NULL(inst, "fmi2GetRealStatus", value, "the value pointer")
     if (kind != fmi2LastSuccessfulTime)
         return sarc_unsupported(c, "fmi2GetRealStatus", fmi2Discard, "Invalid status inquiry for fmi2GetRealStatus", value);
     *value = inst->last_successful_time;
@@ -1028,10 +1027,9 @@ fmi2Status sarc_real_status(fmi2Component c, fmi2StatusKind kind, fmi2Real *valu
 
 fmi2Status sarc_boolean_status(fmi2Component c, fmi2StatusKind kind, fmi2Boolean *value)
 {
-    Instance *inst = instance(c, "fmi2GetBooleanStatus");
+    Instance *inst = given(instance(c, "fmi2GetBooleanStatus"), "fmi2GetBooleanStatus", value, "the value pointer");
     if (inst == NULL)
         return fmi2Error;
-    RETURN_ERROR_IF_NULL(inst, "fmi2GetBooleanStatus", value, "the value pointer")
     if (kind != fmi2Terminated)
         return sarc_unsupported(c, "fmi2GetBooleanStatus", fmi2Discard, "FMI function not supported: fmi2GetBooleanStatus",
                            value);
