@@ -148,27 +148,17 @@ def test_edited_trials_are_refused_on_resume_naming_the_row(tmp_path, capsys, co
     assert "Traceback" not in err
 
 
-@pytest.mark.parametrize("content,needle", [
-    (b"run_id,trial\n\xff\xfe\n", "trials.csv: not a UTF-8 text file (invalid start byte at byte 13)"),
-    (b"run_id,trial\n" + b"x" * (200 << 10) + b",1\n", "trials.csv line 2: not a results table (field larger "
-     "than field limit (131072))"),
-], ids=["not-utf8", "long-field"])
-def test_an_unreadable_trials_file_is_named_on_resume(tmp_path, capsys, content, needle):
+@pytest.mark.parametrize("name,content,needle", [
+    ("trials.csv", b"run_id,trial\n\xff\xfe\n", "trials.csv: not a UTF-8 text file (invalid start byte at byte 13)"),
+    ("trials.csv", b"run_id,trial\n" + b"x" * (200 << 10) + b",1\n", "trials.csv line 2: not a results table (field "
+     "larger than field limit (131072))"),
+    ("tune.json", b"{not json", "tune.json: not a JSON file written by orchestrate"),
+    ("tune.json", b"[1, 2]", "tune.json: holds a JSON list, not the object orchestrate writes"),
+], ids=["trials-not-utf8", "trials-long-field", "tune-not-json", "tune-list"])
+def test_an_unreadable_file_of_the_tuning_is_named_on_resume(tmp_path, capsys, name, content, needle):
     out = tmp_path / "t"
     assert cli(capsys, *TUNE, "--out", str(out))[0] == 0
-    (out / "trials.csv").write_bytes(content)
-    code, err = cli(capsys, *TUNE, "--out", str(out))
-    assert code == 2 and needle in err and "Traceback" not in err, err
-
-
-@pytest.mark.parametrize("content,needle", [
-    ("{not json", "tune.json: not a JSON file written by orchestrate"),
-    ("[1, 2]", "tune.json: holds a JSON list, not the object orchestrate writes"),
-])
-def test_a_corrupt_tune_json_is_named_on_resume(tmp_path, capsys, content, needle):
-    out = tmp_path / "t"
-    assert cli(capsys, *TUNE, "--out", str(out))[0] == 0
-    (out / "tune.json").write_text(content)
+    (out / name).write_bytes(content)
     code, err = cli(capsys, *TUNE, "--out", str(out))
     assert code == 2 and needle in err and "Traceback" not in err, err
 
