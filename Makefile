@@ -41,7 +41,7 @@ $(RUNTIME_STAMP): fmubuild/runtime.py fmubuild/toolchain.py pyproject.toml | $(S
 	nice -n 10 $(BIN)/python -m fmubuild.runtime build || echo "warning: FMUs built without a Python runtime run in Python hosts only; see build/runtime/build.log; retry: rm -f $@ && make runtime"
 	touch $@
 
-# A Debian 11 root file system (glibc 2.31, GCC 10's libstdc++, no Python) for tests/test_floor.py, which
+# A Debian 11 root file system (glibc 2.31, GCC 10's libstdc++, no Python) for tests/launcher/test_floor.py, which
 # runs the FMUs there in a C host: `debootstrap --variant=minbase bullseye` into build/debian11/root/, from
 # the Debian archive of this machine's apt sources (debootstrap is installed when missing; we are root).
 # Where that fails, those tests say what is missing.

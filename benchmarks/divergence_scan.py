@@ -15,8 +15,8 @@ import timeit
 from pathlib import Path
 
 from orchestrate import api
-from orchestrate.engine import Master
-from orchestrate.engine.divergence import SCAN_ROWS, Watch
+from orchestrate.cosim import Master
+from orchestrate.cosim.divergence import SCAN_ROWS, Watch
 from orchestrate.scenario import RunOptions, prepare
 
 log = logging.getLogger("orchestrate.bench")

@@ -99,7 +99,7 @@ def compile_kernel(source: Path, module: str, target: Path) -> Path:
     run path and no libpython (the interpreter that imports it provides Python's symbols). Stable ABI of
     :data:`LIMITED_API`: one extension serves every CPython 3.10 and later. ``-ffp-contract=off`` (in
     the toolchain): no fused multiply-add, so the compiled arithmetic rounds exactly like the interpreted
-    source (tests/test_kernels.py). ``cdivision``: IEEE division without Python's zero check; the
+    source (tests/cores/test_kernels.py). ``cdivision``: IEEE division without Python's zero check; the
     kernels' divisors (m, v_s, g(v), lambda_c, the step) are > 0 by the parameter ranges.
     """
     import sysconfig

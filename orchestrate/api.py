@@ -39,14 +39,14 @@ from typing import Any
 
 import numpy as np
 
-from fmus.common.block import ParameterError
+from fmus.common.contract import ParameterError
 from orchestrate import metrics as metrics_mod
 from orchestrate import plots, ssp
-from orchestrate.engine import ConfigurationError, Master, Plan, Result, SimulationError
-from orchestrate.engine.types import OutputError
+from orchestrate.cosim import ConfigurationError, Master, Plan, Result, SimulationError
+from orchestrate.cosim.types import OutputError
 from orchestrate.outputs import (RowFile, RunFolder, check_folder, cut_to_whole_lines, locked, output_error, write_text,
                                  writing_to)
-from orchestrate.engine.types import write_rows
+from orchestrate.cosim.types import write_rows
 from orchestrate.scenario import RunOptions, Scenario, ScenarioError, load, names, prepare
 from orchestrate.ssp import SSPError
 from orchestrate.sweep import SweepError

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from orchestrate import scenario as scenario_mod
-from orchestrate.engine import (ConfigurationError, FmiLogger, FmuComponent, Master, RunConfig, build_plan,
+from orchestrate.cosim import (ConfigurationError, FmiLogger, FmuComponent, Master, RunConfig, build_plan,
                                 read_interface, resolve_source)
 from orchestrate.ssp import SystemStructure
 

@@ -21,8 +21,8 @@ from pathlib import Path
 from typing import Callable
 
 from orchestrate import api
-from orchestrate.engine.interrupt import Interrupted, stopping_on
-from orchestrate.engine.plan import MAX_RATE_RATIO
+from orchestrate.cosim.interrupt import Interrupted, stopping_on
+from orchestrate.cosim.plan import MAX_RATE_RATIO
 from orchestrate.outputs import FAILED_DIR, OutputError, check_file, check_folder, writing_to
 from orchestrate.scenario import RunOptions, parse_set
 

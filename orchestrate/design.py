@@ -9,10 +9,10 @@ from __future__ import annotations
 from typing import Any
 
 from fmus.controller.block import COMMON, Controller
-from fmus.controller.design import DesignReport
+from fmus.controller.guub import DesignReport
 from fmus.controller.laws import LAWS
 from fmus.trajectory.profiles import Trajectory
-from orchestrate.engine import ConfigurationError
+from orchestrate.cosim import ConfigurationError
 from orchestrate.scenario import Scenario
 
 __all__ = ["design_report"]
@@ -24,7 +24,7 @@ def design_report(scen: Scenario, overrides: dict[str, dict[str, Any]] | None = 
     and notes, with ``overrides`` (component -> parameter -> value) applied and the sampling period ``h``.
 
     Raises :class:`ConfigurationError` when the scenario has no ``controller`` or ``trajectory``, and
-    :class:`~fmus.common.block.ParameterError` (naming the parameter and its range) for a value the
+    :class:`~fmus.common.contract.ParameterError` (naming the parameter and its range) for a value the
     controller or the trajectory refuses.
     """
     system = scen.system()

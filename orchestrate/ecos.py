@@ -1,7 +1,7 @@
 """Run an SSP system with ecos (PyPI ``ecospy``) and return sampled signals.
 
 A second SSP tool beside OSP libcosim (:mod:`orchestrate.libcosim`), run on the same exported archive.
-What ecos (ecospy 0.7.2) does with an SSP, checked by ``tests/test_engines.py``:
+What ecos (ecospy 0.7.2) does with an SSP, checked by ``tests/tools/test_engines.py``:
 
 * Parameter sets: ``init(parameter_set=NAME)`` applies the sets of that one name, merged across the
   components; without a name, none. The export gives every component's set the same name
@@ -154,14 +154,14 @@ def run_ssp(ssp_path: str | Path, stop_time: float, step_size: float,
     return run_in_child(__name__, ssp_path, stop_time, step_size, signals, timeout, EcosError, EcosUnavailable)
 
 
-def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.engine.Result, imported lazily
+def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.cosim.Result, imported lazily
     """A prepared scenario (:func:`orchestrate.scenario.prepare`) exported and run by ecos (Jacobi).
 
     Row k of the returned record is ecos's sample at t_k, k = 0..N, of every Real output of every
     component; an ecos failure is the record's ``failure`` (component ``ecos``). Raises
-    :class:`~orchestrate.engine.ConfigurationError` before anything runs when ecos cannot run here.
+    :class:`~orchestrate.cosim.ConfigurationError` before anything runs when ecos cannot run here.
     """
-    from orchestrate.engine import ConfigurationError
+    from orchestrate.cosim import ConfigurationError
     from orchestrate.export import run_exported
 
     why = unavailable()

@@ -12,7 +12,7 @@ directly, become Signal FMU components wired to their targets.
 Each value is written in its FMU variable's type (``--set plant.m=4`` as ``ssv:Real``): SSP tools apply a
 binding only in the variable's own type, and libcosim skips a mismatch with a warning of its own (it ran
 ``m = 4`` as the default 3.34). OSP libcosim and ecos apply everything else these archives hold (parameter
-sets, signal components, linear transformations: ``tests/test_engines.py``) but for the values of FMI
+sets, signal components, linear transformations: ``tests/tools/test_engines.py``) but for the values of FMI
 Enumeration parameters: written as ``ssv:Integer`` both run the FMU's start value, written as
 ``ssv:Enumeration`` libcosim fails and ecos refuses the archive. The export keeps ``ssv:Integer`` (what our
 master applies) and warns, naming each such parameter, on the ``orchestrate`` logger (the command line
@@ -36,7 +36,7 @@ from fmpy import read_model_description
 
 from fmus.signal.source import format_schedule
 from orchestrate import ssp, variant
-from orchestrate.engine import ConfigurationError, Result, extract_ssp, resolve_source
+from orchestrate.cosim import ConfigurationError, Result, extract_ssp, resolve_source
 from orchestrate.scenario import Prepared, RunOptions, Scenario, prepare
 
 __all__ = ["archive_fmus", "build_system", "carried_defaults", "export", "run_exported", "step_hint", "typed",

@@ -4,7 +4,7 @@ An alternative engine to the fmpy master: libcosim parses the .ssp/.ssd itself, 
 C++ (hence the native launcher of :mod:`fmubuild.launcher`, although inside this Python process the running
 interpreter is found and reused) and steps them with its fixed-step algorithm.
 
-What libcosim (libcosimpy 0.0.6) does with an SSP, checked by ``tests/test_libcosim_engine.py``:
+What libcosim (libcosimpy 0.0.6) does with an SSP, checked by ``tests/tools/test_libcosim_engine.py``:
 
 * Elements are ``ssd:Component`` with ``source`` relative to the .ssd; connectors need an explicit
   ``ssc:Real``/``ssc:Integer``/``ssc:Boolean``/``ssc:String`` type child (no Enumeration/Binary). The
@@ -150,7 +150,7 @@ def run_ssp(ssp_path: str | Path, stop_time: float, step_size: float,
     return run_in_child(__name__, ssp_path, stop_time, step_size, signals, timeout, LibcosimError)
 
 
-def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.engine.Result, imported lazily
+def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.cosim.Result, imported lazily
     """A prepared scenario (:func:`orchestrate.scenario.prepare`) exported and run by libcosim (Jacobi).
 
     Row k of the returned record is libcosim's sample at t_k, k = 0..N (the stop time), of every Real output

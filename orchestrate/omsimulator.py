@@ -4,7 +4,7 @@ A third SSP tool beside OSP libcosim (:mod:`orchestrate.libcosim`) and ecos (:mo
 the same exported archive through its command line, ``OMSimulator archive.ssp --stopTime=T --resultFile=r.mat``.
 The executable is the ``OMSIMULATOR`` environment variable or ``OMSimulator`` on ``PATH``; this project does
 not build or ship it (OpenModelica's releases carry it). What OMSimulator does with these archives, checked
-by ``tests/test_omsimulator.py``:
+by ``tests/tools/test_omsimulator.py``:
 
 * The system's master and step come only from its own annotation on the ``ssd:System``
   (:data:`orchestrate.ssp.OMS_ANNOTATION`, ``oms:FixedStepMaster stepSize=...``), which the export writes
@@ -196,15 +196,15 @@ def _last_row_per_instant(t: np.ndarray, n: int, step_size: float) -> np.ndarray
     return np.r_[np.nonzero(np.diff(k))[0], len(k) - 1]
 
 
-def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.engine.Result, imported lazily
+def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.cosim.Result, imported lazily
     """A prepared scenario (:func:`orchestrate.scenario.prepare`) exported and run by OMSimulator.
 
     Row k of the returned record is OMSimulator's sample at t_k, k = 0..N, of every Real output of every
     component; an OMSimulator failure is the record's ``failure`` (component ``omsimulator``). Raises
-    :class:`~orchestrate.engine.ConfigurationError` before anything runs when OMSimulator cannot run here
+    :class:`~orchestrate.cosim.ConfigurationError` before anything runs when OMSimulator cannot run here
     (a run with components at their own rates is refused by :func:`orchestrate.scenario.prepare`).
     """
-    from orchestrate.engine import ConfigurationError
+    from orchestrate.cosim import ConfigurationError
     from orchestrate.export import run_exported
 
     why = unavailable()

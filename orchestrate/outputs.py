@@ -28,7 +28,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from orchestrate.engine.types import ConfigurationError, OutputError
+from orchestrate.cosim.types import ConfigurationError, OutputError
 
 __all__ = ["FAILED_DIR", "LOCK_NAME", "RUN_FILES", "FolderLocked", "OutputError", "RowFile", "RunFolder",
            "check_file", "check_folder", "cut_to_whole_lines", "locked", "output_error", "write_text", "writing_to"]

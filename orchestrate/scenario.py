@@ -39,8 +39,8 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from orchestrate import ssp
-from orchestrate.engine import ConfigurationError, RateGrid, RunConfig, Signal, rate_grid
-from orchestrate.engine.plan import MAX_STEPS
+from orchestrate.cosim import ConfigurationError, RateGrid, RunConfig, Signal, rate_grid
+from orchestrate.cosim.plan import MAX_STEPS
 
 __all__ = ["Scenario", "ScenarioError", "RunOptions", "Prepared", "load", "names", "prepare", "parse_set",
            "fmu_dir", "horizon_problems", "SCENARIO_DIR", "DEFAULT_STEP"]
@@ -454,7 +454,7 @@ class Prepared:
     step_size: float
     fmu_dir: Path
     archive: Path | None
-    #: the grid of the run: the components' factors and the record stride (:func:`engine.rate_grid`)
+    #: the grid of the run: the components' factors and the record stride (:func:`orchestrate.cosim.plan.rate_grid`)
     grid: RateGrid | None = None
     rates: tuple[tuple[str, float], ...] = ()
     record_rate: float | None = None

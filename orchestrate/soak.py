@@ -40,7 +40,7 @@ def rss_mb() -> float:
 def soak(scenario_name: str = "ch2-p2p-pid", sim_time: float = 3600.0, window: float = 60.0,
          fmu_dir: Path | None = None, backend: str = "fmu", progress=None) -> dict:
     from orchestrate import scenario as scenario_mod
-    from orchestrate.engine import Master
+    from orchestrate.cosim import Master
 
     scen = scenario_mod.load(scenario_name)
     prep = scenario_mod.prepare(scen, scenario_mod.RunOptions(stop_time=sim_time, fmu_dir=fmu_dir))

@@ -283,7 +283,7 @@ def run_one(scenario: str, params: dict, stop_time: float | None, backend: str, 
     row = {"run_id": run_id(params, config), **params, "status": "ok", "error": ""}
     try:
         from orchestrate import api
-        from orchestrate.engine import Signal
+        from orchestrate.cosim import Signal
 
         scen = api.load(scenario)
         if signals:

@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from orchestrate import api
-from orchestrate.engine import ConfigurationError, Master, Signal
+from orchestrate.cosim import ConfigurationError, Master, Signal
 from orchestrate import scenario as scenario_mod
 from orchestrate.scenario import Scenario
 from orchestrate.outputs import check_folder, locked, write_text, writing_to
@@ -268,7 +268,7 @@ def _nested(candidate: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
 def design_check(spec: TuningSpec, candidate: Mapping[str, Any]) -> DesignCheck:
     """The GUUB design check (:func:`orchestrate.design.design_report`) of ``candidate`` under every
     condition; a parameter the law refuses (e.g. L12 <= L11) makes the candidate infeasible too."""
-    from fmus.common.block import ParameterError
+    from fmus.common.contract import ParameterError
     from orchestrate.design import design_report
 
     margins: dict[str, float] = {}

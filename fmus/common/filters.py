@@ -3,7 +3,7 @@
 Both are the bilinear (Tustin) transform at the sample time ``h`` of the continuous filters, realised in
 scalar Python with explicit state (no numpy: they run once per sample per signal). ``orchestrate build``
 compiles this module with Cython (pure Python mode, the ``cython.*`` declarations below; bit-identical to
-the interpreted source, ``tests/test_kernels.py``): the estimator steps seven of them every sample.
+the interpreted source, ``tests/cores/test_kernels.py``): the estimator steps seven of them every sample.
 
 * :class:`LowPass2` — H_f1(s) = w^2 / (s^2 + 2 zeta w s + w^2) in state-space form with states
   [y, dy/dt]. Trapezoidal integration of a linear ODE *is* the bilinear transform of every state's

@@ -4,7 +4,7 @@ and written back with every value checked.
 A core class (and every object it holds that has a state of its own: a control law, a filter, an RLS)
 declares ``STATE``, a mapping of attribute name to :class:`Kind`. Everything not declared is derived from
 the parameters by ``initialize`` (constants, designs) or is a cache rebuilt on demand. The ports of a
-:class:`~fmus.common.block.Block` (its ``INPUTS`` and ``OUTPUTS``) are state too, declared once by the
+:class:`~fmus.common.contract.Block` (its ``INPUTS`` and ``OUTPUTS``) are state too, declared once by the
 ports themselves.
 
 :func:`read` flattens an object's declared state into ``{path: value}`` with dotted paths

@@ -4,7 +4,7 @@ Per sample k (spec §0.4): x2m(k) = (x1m(k) - x1m(k-1)) / (t_k - t_k-1) with x2m
 input when ``velocity_source = "input"``, as the Ch. 5 scenarios do); u_c = law(sample);
 u = sat(u_c, u_limit), held by the plant over [t_k, t_k+1).
 
-A feed-through block (see :mod:`fmus.common.block`): :meth:`Controller.outputs` is the sample at t_k
+A feed-through block (see :mod:`fmus.common.contract`): :meth:`Controller.outputs` is the sample at t_k
 from the state and the inputs as they are (no state change, so a host may set and read at one instant
 as often as it likes); :meth:`Controller.advance` then moves the state on to t_k+1 from that sample.
 
@@ -21,7 +21,7 @@ import dataclasses
 from collections.abc import Iterable
 from types import SimpleNamespace
 
-from fmus.common.block import HELD, SAMPLED, STALE, Block, Param, ParameterError, Port, check_families
+from fmus.common.contract import HELD, SAMPLED, STALE, Block, Param, ParameterError, Port, check_families
 from fmus.common.state import Integer, Nested, Real
 from fmus.controller.laws import LAWS, Law
 

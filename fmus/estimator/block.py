@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import math
 
-from fmus.common.block import Block, Param, ParameterError, Port, bounded, box
+from fmus.common.contract import Block, Param, ParameterError, Port, bounded, box
 from fmus.common.state import Nested, Real, StateError, Vector
 from fmus.estimator.methods.batch_mass import MAX_CHECKPOINTS, MAX_SETTLE_WINDOW, BatchMass
 from fmus.estimator.methods.diarc import DirectConstant

@@ -1,4 +1,4 @@
-"""FMI 2.0 co-simulation slaves of the cores, on pythonfmu: a core :class:`~fmus.common.block.Block` becomes an FMU.
+"""FMI 2.0 co-simulation slaves of the cores, on pythonfmu: a core :class:`~fmus.common.contract.Block` becomes an FMU.
 
 An FMU script only says which core it wraps (see ``fmus/plant/plant_fmu.py``)::
 
@@ -7,7 +7,7 @@ An FMU script only says which core it wraps (see ``fmus/plant/plant_fmu.py``)::
 
 Modules: :mod:`~fmus.fmi.slave` (``BlockSlave``: FMI calls -> core), :mod:`~fmus.fmi.phases` (the call
 sequence as one table), :mod:`~fmus.fmi.variables` (parameters and ports -> FMI variables, units, model
-description), :mod:`~fmus.fmi.state` (FMU state get/set/serialize), :mod:`~fmus.fmi.launch` (what the
+description), :mod:`~fmus.fmi.fmustate` (FMU state get/set/serialize), :mod:`~fmus.fmi.launch` (what the
 native launcher, ``fmubuild/native/launcher.c``, asks of Python to make the slave).
 
 The slave declares one FMI variable per parameter and port of the core (with unit, range and
@@ -21,7 +21,7 @@ Outputs at one instant. In Initialization Mode a get after any set returns the o
 current parameters and inputs (a core is built and initialized for it, as exitInitializationMode will).
 While stepping, a set marks a feed-through core's outputs stale and the next get recomputes them from
 the state and the inputs (``Block.outputs``, no state change); doStep advances from that sample and
-leaves it visible until the next set (see :mod:`fmus.common.block` and the README's call-by-call table).
+leaves it visible until the next set (see :mod:`fmus.common.contract` and the README's call-by-call table).
 
 Call sequence. The slave keeps the FMI 2.0 co-simulation state (instantiated → initialization mode →
 stepping → terminated, plus *failed* after a step raised) and refuses what the standard forbids, with a
@@ -52,7 +52,7 @@ exitInitializationMode), although FMI 2.0 only allows fmi2FreeInstance then. See
 
 State. ``fmi2GetFMUstate``/``fmi2SetFMUstate`` save and restore the complete internal state, so a
 rerun from a restored state is bit-identical: the cores' declared state (:mod:`fmus.common.state`) in an
-explicit, checked format (:mod:`~fmus.fmi.state`); a refused ``fmi2SetFMUstate`` changes nothing. ``fmi2Reset`` is
+explicit, checked format (:mod:`~fmus.fmi.fmustate`); a refused ``fmi2SetFMUstate`` changes nothing. ``fmi2Reset`` is
 the launcher's: it creates a fresh Python instance (parameters back to their defaults).
 
 This package imports nothing itself, so that :mod:`~fmus.fmi.variables` can be used without the slave

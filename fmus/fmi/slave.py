@@ -11,7 +11,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
 from fmus import __version__
-from fmus.common.block import HELD, SAMPLED, STALE, Block, Param, ParameterError, check_params
+from fmus.common.contract import HELD, SAMPLED, STALE, Block, Param, ParameterError, check_params
 from fmus.fmi import phases, state, variables
 from fmus.fmi.phases import CallSequenceError, Phase
 
@@ -268,7 +268,7 @@ class BlockSlave(Fmi2Slave):
             self._refuse(RuntimeError(f"{call} failed: {type(err).__name__}: {err}"))
         self.core._sample = STALE
 
-    # -- outputs at the current instant (see the module docstring of fmus.common.block) -------------
+    # -- outputs at the current instant (see the module docstring of fmus.common.contract) -------------
     def _refresh(self, vrs) -> None:
         """The outputs after an input or parameter was set: in Initialization Mode the values at t0 (what
         fmi2ExitInitializationMode would give now; computed once an output is asked for, so reading back
@@ -484,7 +484,7 @@ class BlockSlave(Fmi2Slave):
         self._enter(Phase.TERMINATED)
         self._steady = False
 
-    # -- FMU state (see fmus.fmi.state) --------------------------------------------------------------
+    # -- FMU state (see fmus.fmi.fmustate) --------------------------------------------------------------
     # A state is its bytes from the moment it is taken, so a state kept in memory and one given to
     # fmi2DeSerializeFMUstate are checked alike, by fmi2SetFMUstate.
     @_guarded("fmi2GetFMUstate")

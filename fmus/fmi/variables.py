@@ -144,7 +144,7 @@ class RangedInteger(Integer):
 
 
 def parameter_variable(p: Any, getter: Callable[[], Any], setter: Callable[[Any], None]) -> ScalarVariable:
-    """The FMI variable of the core parameter ``p`` (a :class:`~fmus.common.block.Param`)."""
+    """The FMI variable of the core parameter ``p`` (a :class:`~fmus.common.contract.Param`)."""
     common = dict(causality=Fmi2Causality.parameter,
                   variability=Fmi2Variability.tunable if p.tunable else Fmi2Variability.fixed,
                   description=p.description or p.name, start=p.default, getter=getter, setter=setter)
@@ -161,7 +161,7 @@ def parameter_variable(p: Any, getter: Callable[[], Any], setter: Callable[[Any]
 
 
 def input_variable(port: Any, getter: Callable[[], float], setter: Callable[[float], None]) -> UnitReal:
-    """The FMI variable of the core input ``port`` (a :class:`~fmus.common.block.Port`)."""
+    """The FMI variable of the core input ``port`` (a :class:`~fmus.common.contract.Port`)."""
     return UnitReal(port.name, port.unit, causality=Fmi2Causality.input, variability=Fmi2Variability.continuous,
                     description=port.description, start=port.start, getter=getter, setter=setter)
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import random
 
-from fmus.common.block import Block, Param, ParameterError, Port
+from fmus.common.contract import Block, Param, ParameterError, Port
 from fmus.common.state import Generator, Integer, Real, Vector
 from fmus.common.friction import SF_GAIN, SF_K
 from fmus.plant.rk4 import lugre_step as _lugre_step, rk4_cv as _rk4_cv, rk4_lugre as _rk4_lugre

@@ -4,7 +4,7 @@
 that every FMU carries; without it (a checkout that was never built) the same source runs interpreted.
 Both give the same numbers bit for bit: C double arithmetic in the order written (compiled with
 ``-ffp-contract=off``, so no fused multiply-add), the same libm ``exp``/``sin``/``atan`` as CPython's
-``math``; ``tests/test_kernels.py`` checks it. Every divisor is > 0 by the parameter ranges, so C division
+``math``; ``tests/cores/test_kernels.py`` checks it. Every divisor is > 0 by the parameter ranges, so C division
 (no zero check) and Python division agree.
 
 Why compiled: the LuGre stage takes 10-22 RK4 sub-steps of four stages per 0.4 ms step, ~20 µs

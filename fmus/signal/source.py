@@ -9,7 +9,7 @@ from __future__ import annotations
 import bisect
 import math
 
-from fmus.common.block import Block, Param, ParameterError, Port
+from fmus.common.contract import Block, Param, ParameterError, Port
 
 
 def parse_schedule(text: str) -> tuple[list[float], list[float]]:

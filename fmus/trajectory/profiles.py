@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from fmus.common.block import Block, Param, ParameterError, Port
+from fmus.common.contract import Block, Param, ParameterError, Port
 from fmus.common.state import Bool, Nested, Real
 from fmus.trajectory.steplike import BangCoastBang
 

@@ -15,7 +15,7 @@ from typing import Any, Sequence
 
 from orchestrate.outputs import write_text
 from orchestrate import api, tune
-from orchestrate.engine import Signal
+from orchestrate.cosim import Signal
 from orchestrate.sweep import read_json, read_results
 
 __all__ = ["Case", "HELD_OUT", "compare", "generate", "main"]

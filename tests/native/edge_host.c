@@ -1,6 +1,6 @@
 /*
  * A native FMI 2.0 host for the edges of the FMI API: NULL pointers, state buffers of the wrong size, states
- * passed back to be overwritten, sizes above 2^63, value reference 4294967295. tests/test_launcher.py builds
+ * passed back to be overwritten, sizes above 2^63, value reference 4294967295. tests/launcher/test_launcher.py builds
  * it (and the launcher) with -fsanitize=address,undefined, so a read or write past a buffer is a test failure.
  *
  *   edge_host BINARY URI GUID SCENARIO [N]

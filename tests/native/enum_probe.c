@@ -1,5 +1,5 @@
 /* A third-party-like FMI 2.0 co-simulation FMU with one Enumeration parameter `mode` (items 1, 2, 3; start 1)
- * and one Real output y = mode: what SSP tools do with an Enumeration binding (tests/test_engines.py). */
+ * and one Real output y = mode: what SSP tools do with an Enumeration binding (tests/tools/test_engines.py). */
 #include <stdlib.h>
 #include "fmi2Functions.h"
 

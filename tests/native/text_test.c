@@ -1,6 +1,6 @@
 /*
  * Unit test of the launcher's pure C pieces (fmubuild/native/text.c): UTF-8 checks, the resource URI,
- * paths and lines of any length. Run by tests/test_launcher.py as `text_test DIR`, DIR an empty scratch
+ * paths and lines of any length. Run by tests/launcher/test_launcher.py as `text_test DIR`, DIR an empty scratch
  * folder; prints one line per failed check and exits 1 when any failed.
  */
 #include "text.h"

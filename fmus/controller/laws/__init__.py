@@ -21,8 +21,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
-from fmus.common.block import Param, Port
-from fmus.controller.design import DesignReport
+from fmus.common.contract import Param, Port
+from fmus.controller.guub import DesignReport
 
 __all__ = ["LAWS", "Law", "THETA_HAT", "Z1", "Z2"]
 
@@ -61,7 +61,7 @@ class Law:
     @classmethod
     def bounds(cls, params: Mapping[str, Any]) -> dict[str, tuple[float, float]]:
         """``{output: (lo, hi)}`` of the projected diagnostic outputs under the law's own (unprefixed)
-        parameters (see :meth:`fmus.common.block.Block.output_bounds`)."""
+        parameters (see :meth:`fmus.common.contract.Block.output_bounds`)."""
         return {out: (params[lo], params[hi]) for out, (lo, hi) in cls.BOUNDS.items()}
 
     @classmethod

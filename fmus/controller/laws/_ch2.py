@@ -9,11 +9,11 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from fmus.common.block import Param, ParameterError, bounded, box
+from fmus.common.contract import Param, ParameterError, bounded, box
 from fmus.common.friction import smooth_sign
 from fmus.common.state import Real
 from fmus.common.saturation import sigma1, sigma1_m1, sigma2, sigma2_l22
-from fmus.controller.design import DesignReport, ch2_report
+from fmus.controller.guub import DesignReport, ch2_report
 from fmus.controller.laws import THETA_HAT, Z1, Z2, Law
 
 

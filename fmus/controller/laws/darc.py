@@ -13,7 +13,7 @@ initial values). Diagnostics: theta_hat_1..3 = [B_m, F_scm, d_0m], theta_hat_4 =
 from collections.abc import Mapping
 from typing import Any
 
-from fmus.common.block import Param, bounded
+from fmus.common.contract import Param, bounded
 from fmus.common.state import Real
 from fmus.controller.laws import THETA_HAT
 from fmus.controller.laws._ch2 import DESIGN_PARAMS, Ch2Law, box_params, sigma_params

@@ -18,10 +18,10 @@ Diagnostics: z1 = e, z2 = p, theta_hat_1..4, f_hat (V), zf_hat1, zf_hat2.
 from collections.abc import Mapping
 from typing import Any
 
-from fmus.common.block import Param, Port, bounded, box
+from fmus.common.contract import Param, Port, bounded, box
 from fmus.common.friction import stribeck_g
 from fmus.common.state import Real
-from fmus.controller.design import DesignReport, lugre_report
+from fmus.controller.guub import DesignReport, lugre_report
 from fmus.controller.laws import THETA_HAT, Z1, Z2, Law
 
 

@@ -4,7 +4,7 @@ Default gains place the closed-loop poles at -500, -600 and -50 rad/s (the SARC 
 plus an integrator pole). No feedforward and, by default, no anti-windup: the windup under the 6 V
 strike is the behaviour the thesis reports.
 """
-from fmus.common.block import Param
+from fmus.common.contract import Param
 from fmus.common.state import Real
 from fmus.controller.laws import Z1, Z2, Law
 

@@ -7,7 +7,7 @@ Per sample (§3.6 algorithm):
    with theta_hat = [B_hat, Fsc_hat, d0_hat] taken from the estimator inputs (RLS, §4.2), clipped to the box;
 4. dl_hat <- clip(dl_hat + T gamma_dl z2, [dl_min, dl_max])   (3.28), forward Euler.
 
-Gains: stage 1 from the §3.6 design rule with m_d = m_u (fmus.controller.design.design_ch3); when the
+Gains: stage 1 from the §3.6 design rule with m_d = m_u (fmus.controller.guub.design_ch3); when the
 input ``m_star_valid`` rises (>= 0.5) the law switches, once, at that sample boundary: m* is clipped to
 [m_l, m_u], the gains are recomputed with the design mass (1 + mu) m* (mass margin, PROPOSED option of §3.6)
 and u_abd recomputed, and from that same sample on (3.27) uses m_c = m* (the clipped estimate itself).
@@ -25,11 +25,11 @@ stage = 1 or 2. ``reports`` holds the stage design reports (a3)–(d3), then (a4
 from collections.abc import Mapping
 from typing import Any
 
-from fmus.common.block import Param, ParameterError, bounded
+from fmus.common.contract import Param, ParameterError, bounded
 from fmus.common.friction import smooth_sign
 from fmus.common.saturation import sigma1, sigma2
 from fmus.common.state import Integer, Real, StateError
-from fmus.controller.design import Ch3Box, DesignReport, design_ch3
+from fmus.controller.guub import Ch3Box, DesignReport, design_ch3
 from fmus.controller.laws import THETA_HAT, Z1, Z2, Law
 
 

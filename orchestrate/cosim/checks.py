@@ -1,0 +1,192 @@
+"""Everything that can be wrong with a configuration, found before anything runs and reported at once.
+
+:func:`check` locates and reads every component's FMU and checks the parameters, the .ssd's connectors,
+the connections and the signals against the FMUs' variables; it raises one :class:`ConfigurationError`
+listing every problem. Value ranges are the FMUs' own checks (at fmi2ExitInitializationMode).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from fmus.registry import FMUS
+from orchestrate.cosim.components import Interface, read_interface
+from orchestrate.cosim.files import extract_fmu, resolve_source
+from orchestrate.cosim.interrupt import Interrupted
+from orchestrate.cosim.types import ConfigurationError, RunConfig
+from orchestrate.ssp import Component, Connection, SystemStructure
+
+if TYPE_CHECKING:
+    from fmpy.model_description import ScalarVariable
+
+__all__ = ["check", "parameters_of"]
+
+
+def parameters_of(comp: Component, overrides: Mapping[str, Mapping[str, object]]) -> dict[str, object]:
+    """The parameters ``comp`` is run with: the .ssd's bindings, then the overrides (``--set``)."""
+    params = dict(comp.parameters)
+    params.update(overrides.get(comp.name, {}))
+    return params
+
+
+def check(system: SystemStructure, config: RunConfig, overrides: Mapping[str, Mapping[str, object]],
+          ssp_root: Path | None = None) -> dict[str, Interface]:
+    """Every component's interface, in the system's order; raises ConfigurationError on any problem."""
+    problems: list[str] = []
+    comps = _read(system, config, ssp_root, problems)
+    names = {c.name for c in system.components}
+    for comp in system.components:
+        c = comps.get(comp.name)
+        if c is None:
+            continue
+        params = parameters_of(comp, overrides)
+        for pname in params:
+            v = c.var(pname)
+            if v is None or v.causality != "parameter":
+                known = sorted(n for n, x in c.variables.items() if x.causality == "parameter")
+                problems.append(f"component '{comp.name}': no parameter '{pname}' (parameters: "
+                                f"{', '.join(known)})")
+            elif (why := _value_problem(v, params[pname])) is not None:
+                problems.append(f"component '{comp.name}': parameter '{pname}' = {why}")
+        problems.extend(_connector_problems(comp, c))
+    for name in overrides:
+        if name not in names:
+            problems.append(f"--set names unknown component '{name}'")
+    seen_inputs: dict[tuple[str, str], str] = {}
+    for k in system.connections:
+        problems.extend(_connection_problems(k, comps, names))
+        problems.extend(_unit_problems(k, comps))
+        key = (k.end_element, k.end_connector)
+        if key in seen_inputs:
+            problems.append(f"input '{k.end_element}.{k.end_connector}' is connected twice "
+                            f"({seen_inputs[key]} and {k})")
+        seen_inputs[key] = str(k)
+    for s in config.signals:
+        elem, conn = s.component, s.input
+        c = comps.get(elem)
+        if elem not in names:
+            problems.append(f"signal {s.target}: no component '{elem}'")
+        elif c is not None and (c.var(conn) is None or c.var(conn).causality != "input"):
+            problems.append(f"signal {s.target}: '{conn}' is not an input of '{elem}'")
+        elif (elem, conn) in seen_inputs:
+            problems.append(f"signal {s.target}: the input is already connected ({seen_inputs[(elem, conn)]})")
+    if problems:
+        raise ConfigurationError(problems)
+    return comps
+
+
+def _read(system: SystemStructure, config: RunConfig, ssp_root: Path | None,
+          problems: list[str]) -> dict[str, Interface]:
+    """The interfaces of the FMUs that can be found and read; the others' problems into ``problems``."""
+    comps = {}
+    for comp in system.components:
+        path = resolve_source(system, comp, config.fmu_dir, ssp_root)
+        if path is None:
+            problems.append(f"component '{comp.name}': FMU '{comp.source}' not found"
+                            + (f" (looked in {system.base} and {config.fmu_dir})" if system.base else ""))
+            continue
+        try:
+            interface = read_interface(path)
+            # extracted now: a damaged archive is reported with the rest
+            unzipped = Path(extract_fmu(path)) if config.backend == "fmu" else None
+        except Interrupted:  # a signal while unpacking: the program stops, the FMU is not to blame
+            raise
+        except Exception as e:  # noqa: BLE001 - any unreadable FMU is reported with the others
+            problems.append(f"component '{comp.name}': cannot read {path}: {e}")
+            continue
+        if interface.model_identifier is None:
+            problems.append(f"component '{comp.name}': {path.name} is not a co-simulation FMU")
+            continue
+        if unzipped is not None:  # a missing binary or a wrong modelIdentifier: refused now, not at instantiate
+            binary = unzipped / "binaries" / "linux64" / f"{interface.model_identifier}.so"
+            if not binary.is_file():
+                found = sorted(p.name for p in (unzipped / "binaries" / "linux64").glob("*.so")) \
+                    if (unzipped / "binaries" / "linux64").is_dir() else []
+                problems.append(f"component '{comp.name}': {path.name} has no binary for Linux x86-64 named after "
+                                f"its modelIdentifier '{interface.model_identifier}' (binaries/linux64/"
+                                f"{interface.model_identifier}.so; found: {', '.join(found) or 'none'})")
+                continue
+        if config.backend == "core" and interface.model_name not in FMUS:
+            problems.append(f"component '{comp.name}': backend 'core' needs one of this project's "
+                            f"FMUs ({', '.join(FMUS)}), not '{interface.model_name}'")
+            continue
+        comps[comp.name] = interface
+    return comps
+
+
+#: fmi2Integer is a 32-bit int: a larger value would wrap modulo 2**32 on its way into the FMU
+INT32_MIN, INT32_MAX = -2**31, 2**31 - 1
+
+
+def _value_problem(v: ScalarVariable, value: object) -> str | None:
+    """Why ``value`` cannot be given to FMI variable ``v`` (its type, and for an Integer the 32-bit range
+    of fmi2Integer), or None. The models' own ranges are the FMU's checks."""
+    kind = v.type
+    if kind == "Real":
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    elif kind in ("Integer", "Enumeration"):
+        ok = (isinstance(value, int) and not isinstance(value, bool)) or \
+            (isinstance(value, float) and math.isfinite(value) and value == int(value))
+        if ok and not INT32_MIN <= value <= INT32_MAX:
+            return (f"{value!r} is outside the range of an FMI {kind} (32 bits): allowed an integer in "
+                    f"[{INT32_MIN}, {INT32_MAX}]")
+    elif kind == "Boolean":
+        ok = isinstance(value, bool) or value in (0, 1)
+    else:
+        ok = isinstance(value, str)
+    return None if ok else f"{value!r} is not a{'n' if kind[0] in 'IE' else ''} {kind} value"
+
+
+def _connector_problems(comp: Component, c: Interface) -> list[str]:
+    """The .ssd's declared connectors against the FMU's variables: name, kind and type must agree."""
+    problems = []
+    kinds = {"input": ("input",), "output": ("output",), "parameter": ("parameter",),
+             "calculatedParameter": ("calculatedParameter",), "inout": ("input", "output")}
+    for name, (kind, typ) in comp.connectors.items():
+        v = c.var(name)
+        if v is None:  # only a problem if connected (reported with the connection): --replace may drop it
+            continue
+        if kind in kinds and v.causality not in kinds[kind]:
+            problems.append(f"component '{comp.name}': connector '{name}' is declared {kind} in the .ssd but "
+                            f"is an {v.causality} of {c.model_name}")
+        if typ is not None and typ != v.type and not (typ == "Enumeration" and v.type == "Integer"):
+            problems.append(f"component '{comp.name}': connector '{name}' is declared {typ} in the .ssd but "
+                            f"is of type {v.type} in {c.model_name}")
+    return problems
+
+
+def _connection_problems(k: Connection, comps: Mapping[str, Interface], names: set[str]) -> list[str]:
+    """Both ends of ``k`` exist, are an output into an input, and are Real."""
+    problems = []
+    for elem, conn, kind in ((k.start_element, k.start_connector, "output"),
+                             (k.end_element, k.end_connector, "input")):
+        if elem not in names:
+            problems.append(f"connection {k}: no component '{elem}'")
+            continue
+        c = comps.get(elem)
+        if c is None:
+            continue
+        v = c.var(conn)
+        if v is None:
+            problems.append(f"connection {k}: component '{elem}' has no variable '{conn}' "
+                            f"({kind}s: {', '.join(c.outputs if kind == 'output' else c.inputs)})")
+        elif v.causality != kind:
+            problems.append(f"connection {k}: '{elem}.{conn}' is an {v.causality}, not an {kind}")
+        elif v.type != "Real":
+            problems.append(f"connection {k}: '{elem}.{conn}' is of type {v.type}; only Real "
+                            "signals can be connected")
+    return problems
+
+
+def _unit_problems(k: Connection, comps: Mapping[str, Interface]) -> list[str]:
+    """A connection without a conversion between variables of different declared units."""
+    a, b = comps.get(k.start_element), comps.get(k.end_element)
+    va = a.var(k.start_connector) if a is not None else None
+    vb = b.var(k.end_connector) if b is not None else None
+    ua, ub = getattr(va, "unit", None), getattr(vb, "unit", None)
+    if ua and ub and ua != ub and k.factor == 1.0 and k.offset == 0.0:
+        return [f"connection {k}: unit mismatch, {ua} into {ub} (give a LinearTransformation if intended)"]
+    return []
+
