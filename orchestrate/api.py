@@ -49,17 +49,12 @@ from orchestrate.outputs import (RowFile, RunFolder, check_folder, cut_to_whole_
 from orchestrate.cosim.types import write_rows
 from orchestrate.scenario import RunOptions, Scenario, ScenarioError, load, names, prepare
 from orchestrate.ssp import SSPError
-from orchestrate.sweep import SweepError
 
 __all__ = ["load", "scenarios", "simulate", "export_ssp", "Scenario", "RunOptions", "SimulationResult",
            "ConfigurationError", "ParameterError", "ScenarioError", "SSPError", "SimulationError",
-           "StreamedResultError", "OutputError", "USER_ERRORS", "KEEP_IN_MEMORY_BYTES"]
+           "StreamedResultError", "OutputError", "KEEP_IN_MEMORY_BYTES"]
 
 log = logging.getLogger("orchestrate")
-
-#: errors a user can fix by changing the input: the CLI prints their message and exits with status 2
-USER_ERRORS: tuple[type[Exception], ...] = (ConfigurationError, ScenarioError, SSPError, SweepError, ParameterError)
-
 
 #: with ``out``, a record up to this size is kept in memory as well as written; a larger one is only
 #: streamed to ``out/results.csv`` [bytes]

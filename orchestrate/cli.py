@@ -1,9 +1,9 @@
 """``orchestrate``: the command line, a thin layer over the Python API (:mod:`orchestrate.api`) and tools.
 
 Every subcommand is one function ``(args) -> exit status`` registered with :func:`command`, which also
-names the argument groups its parser takes. Errors a user can fix (``api.USER_ERRORS``: unknown
-scenario, bad parameter, malformed system or sweep spec) are printed as one message naming what is
-wrong, with exit status 2; a run that fails midway keeps its results, writes ``failure.json`` and exits
+names the argument groups its parser takes. Errors a user can fix (:data:`orchestrate.errors.USER_ERRORS`:
+unknown scenario, bad parameter, malformed system or sweep spec) are printed as one message naming what
+is wrong, with exit status 2; a run that fails midway keeps its results, writes ``failure.json`` and exits
 with status 1. SIGINT and SIGTERM stop a run between two steps: its results so far and a ``failure.json``
 ("interrupted at t = …") are written and the exit status is 130 or 143 (128 + the signal); any other
 command unwinds (cleanup runs) with the same status. No tracebacks unless ``--debug``.
@@ -23,6 +23,7 @@ from typing import Callable
 from orchestrate import api
 from orchestrate.cosim.interrupt import Interrupted, stopping_on
 from orchestrate.cosim.plan import MAX_RATE_RATIO
+from orchestrate.errors import USER_ERRORS
 from orchestrate.outputs import FAILED_DIR, OutputError, check_file, check_folder, writing_to
 from orchestrate.scenario import RunOptions, parse_set
 
@@ -403,7 +404,7 @@ def main(argv: list[str] | None = None) -> int:
         # SIGTERM as an exception, not the default death: the extraction folders' atexit cleanup still runs
         with stopping_on(signal.SIGINT, signal.SIGTERM):
             return args.func(args)
-    except api.USER_ERRORS as e:
+    except USER_ERRORS as e:
         if args.debug:
             raise
         print(f"error: {e}", file=sys.stderr)

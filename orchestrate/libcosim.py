@@ -49,10 +49,26 @@ class LibcosimError(RuntimeError):
     """libcosim refused the system or failed while running it; the message is libcosim's."""
 
 
-def _last_error() -> str:
-    from libcosimpy._internal import get_last_error_message
+def _libcosimc() -> ctypes.CDLL:
+    """The libcosimc C library that libcosimpy loaded, for the two C functions this module calls itself.
 
-    return str(get_last_error_message() or "(no message)")
+    libcosimpy keeps its handle in a private module (``libcosimpy._internal``) and has no public call for
+    either function; loading the same file again gives the same handle (``dlopen`` counts references),
+    so the observer pointers libcosimpy hands out are valid here. Only the package's file layout is
+    assumed: ``libcosimc/libcosimc.so`` beside its modules, else the default search path, as libcosimpy
+    itself does.
+    """
+    import libcosimpy
+
+    bundled = Path(libcosimpy.__file__).resolve().parent / "libcosimc" / "libcosimc.so"
+    return ctypes.CDLL(str(bundled) if bundled.is_file() else "libcosimc.so")
+
+
+def _last_error() -> str:
+    func = _libcosimc().cosim_last_error_message
+    func.restype, func.argtypes = ctypes.c_char_p, []
+    message = func()
+    return message.decode("utf-8", "replace") if message else "(no message)"
 
 
 def _real_samples(observer, slave: int, vr: int, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -61,15 +77,15 @@ def _real_samples(observer, slave: int, vr: int, n: int) -> tuple[np.ndarray, np
     libcosimpy's ``time_series_real_samples`` drops every sample whose step number is 0 when it trims
     its result; the C function's return value is the true count.
     """
-    from libcosimpy._internal import libcosimc, wrap_function
     from libcosimpy.CosimObserver import CosimObserver
 
     values = (ctypes.c_double * n)()
     steps = (ctypes.c_int64 * n)()
     times = (ctypes.c_int64 * n)()
-    get = wrap_function(libcosimc(), "cosim_observer_slave_get_real_samples", ctypes.c_int64,
-                        [ctypes.POINTER(CosimObserver), ctypes.c_int, ctypes.c_uint32, ctypes.c_int64,
-                         ctypes.c_size_t, ctypes.c_double * n, ctypes.c_int64 * n, ctypes.c_int64 * n])
+    get = _libcosimc().cosim_observer_slave_get_real_samples
+    get.restype = ctypes.c_int64
+    get.argtypes = [ctypes.POINTER(CosimObserver), ctypes.c_int, ctypes.c_uint32, ctypes.c_int64,
+                    ctypes.c_size_t, ctypes.c_double * n, ctypes.c_int64 * n, ctypes.c_int64 * n]
     count = get(observer.ptr(), slave, vr, 0, n, values, steps, times)
     if count < 0:
         raise LibcosimError(f"reading samples of slave {slave} vr {vr}: {_last_error()}")

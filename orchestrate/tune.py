@@ -41,6 +41,7 @@ from typing import Any, Mapping, Sequence
 
 from orchestrate import api
 from orchestrate.cosim import ConfigurationError, Master, Signal
+from orchestrate.errors import USER_ERRORS
 from orchestrate import scenario as scenario_mod
 from orchestrate.scenario import Scenario
 from orchestrate.outputs import check_folder, locked, write_text, writing_to
@@ -306,7 +307,7 @@ def evaluate(scenario: Scenario, candidate: dict, conditions: tuple[Condition, .
         try:
             res = api.simulate(cond.apply(base), stop_time=stop_time, backend=backend, plot=False,
                                fmu_dir=Path(fmu_dir) if fmu_dir else None)
-        except (api.SimulationError, *api.USER_ERRORS) as err:  # e.g. strict guub_check refusing the set
+        except (api.SimulationError, *USER_ERRORS) as err:  # e.g. strict guub_check refusing the set
             out.update(status="failed", error=f"{cond.name}: {err}")
             return out
         demand = res["controller.u_demand"] if "controller.u_demand" in res else res[scenario.metrics["input"]]

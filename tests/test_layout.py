@@ -10,8 +10,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("fmus", "fmubuild", "orchestrate", "tools", "benchmarks")
 
-#: underscore names that are public API of the standard library: namedtuple's methods and fields, the
-#: exit that skips cleanup handlers (a child process after fork), and the interpreter-chosen sentinel
+#: underscore names that are documented public API of the standard library: namedtuple's methods and
+#: fields, and ``os._exit`` (the exit that skips cleanup handlers, for a child process)
 PUBLIC_UNDERSCORE = frozenset({"_replace", "_asdict", "_fields", "_field_defaults", "_make", "_exit"})
 
 
@@ -137,23 +137,33 @@ def _dotted(node: ast.expr) -> str | None:
     return None
 
 
-def _own_names(module: str) -> set[str]:
-    """Private names this module defines: its functions, classes and methods, the names it assigns
-    (class attributes among them) and the attributes it assigns on ``self`` or ``cls``. Using these on
-    an object is within the module: the object is of one of its classes."""
-    own = set()
+@cache
+def _defined(module: str) -> tuple[set[str], set[str]]:
+    """Private names ``module`` defines (its functions, classes, methods, the names it assigns, class
+    attributes among them, and the attributes it assigns on ``self`` or ``cls``), and the private
+    attributes it assigns on other objects."""
+    own, tagged = set(), set()
     for node in ast.walk(_tree(_modules()[module])):
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
             own.add(node.name)
-        elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store) \
-                and _dotted(node.value) in ("self", "cls"):
-            own.add(node.attr)
         elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
             own.add(node.id)
+        elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store):
+            (own if _dotted(node.value) in ("self", "cls") else tagged).add(node.attr)
         elif isinstance(node, ast.Call) and _dotted(node.func) in ("setattr", "object.__setattr__") \
                 and len(node.args) > 1 and isinstance(node.args[1], ast.Constant):
             own.add(node.args[1].value)
-    return {n for n in own if isinstance(n, str) and _private(n)}
+    return {n for n in own if isinstance(n, str) and _private(n)}, {n for n in tagged if _private(n)}
+
+
+@cache
+def _own_names(module: str) -> frozenset[str]:
+    """The private attribute names that are ``module``'s own: those it defines, and those it sets on
+    other objects (a mark on an exception it raises) when no other module defines them. Using these on
+    an object is within the module."""
+    own, tagged = _defined(module)
+    elsewhere = set().union(*(_defined(m)[0] for m in _modules() if m != module))
+    return frozenset(own | (tagged - elsewhere))
 
 
 def private_uses(module: str) -> list[str]:
@@ -213,13 +223,13 @@ def _check_source(tmp_path, monkeypatch, files: dict[str, str]):
         (tmp_path / rel).write_text(text)
     monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path)
     monkeypatch.setattr(__import__(__name__), "PACKAGES", ("pkg",))
-    _modules.cache_clear()
-    _tree.cache_clear()
+    for cached in (_modules, _tree, _defined, _own_names):
+        cached.cache_clear()
     try:
         return circles(import_graph()), {m: private_uses(m) for m in _modules()}
     finally:
-        _modules.cache_clear()
-        _tree.cache_clear()
+        for cached in (_modules, _tree, _defined, _own_names):
+            cached.cache_clear()
 
 
 def test_the_checks_see_a_circle_through_a_function_level_import(tmp_path, monkeypatch):
@@ -261,7 +271,8 @@ def test_the_checks_see_private_names_of_modules_and_objects(tmp_path, monkeypat
         "pkg/slave.py": "import sys\nimport pkg.core as c\nfrom pkg.core import _helper\n"
                         "from lib._internal import f\n"
                         "def g(core):\n    core._sample = 1\n    sys._getframe(1)\n"
-                        "    return c._helper, core._sample\n",
+                        "    return c._helper, core._sample\n"
+                        "def h(err):\n    err._reported = True\n    return err._reported\n",
     })
     assert uses["pkg.core"] == []
     assert uses["pkg.slave"] == [

@@ -19,15 +19,16 @@ and implements ``initialize(t0)`` and, per kind, the step. Timing convention (sp
   and the inputs as they are now, and changes no state (a host may set inputs and read outputs at one
   instant as often as it likes); ``advance(t_k, h)`` moves the state to ``k+1`` from the sample the last
   ``outputs()`` computed. ``step(t_k, h)`` is both: it samples unless the outputs were computed from the
-  current inputs already (``_sample``, below), then advances; afterwards the outputs are still the ones
+  current inputs already (``sample``, below), then advances; afterwards the outputs are still the ones
   of ``t_k``, the values held over ``[t_k, t_k+h)``, until an input is set;
 * state block: the outputs already describe ``t_k``; ``step(t_k, h)`` advances to ``t_k+h`` using the
   inputs held constant (zero-order hold) and writes the outputs at ``t_k+h``.
 
-``_sample`` is an ordinary attribute (so a saved FMU state carries it): ``STALE`` after an input was set
-and before the outputs were computed from it, ``SAMPLED`` when they were (``advance`` may use that
-sample), ``HELD`` after a step (the outputs are that step's; the next step samples again). Only the FMU
-adapter sets ``STALE``; in-process, inputs are plain attribute stores and ``step`` samples every time.
+``sample`` is a public, ordinary attribute (the FMU adapter writes it; a saved FMU state carries it):
+``STALE`` after an input was set and before the outputs were computed from it, ``SAMPLED`` when they
+were (``advance`` may use that sample), ``HELD`` after a step (the outputs are that step's; the next step
+samples again). Only the FMU adapter sets ``STALE``; in-process, inputs are plain attribute stores and
+``step`` samples every time.
 
 The FMU adapter (:mod:`fmus.fmi.slave`) and the in-process master path drive the very same methods, so
 both give the same numbers.
@@ -45,7 +46,7 @@ from fmus.common import state
 __all__ = ["Block", "Family", "HELD", "Param", "ParameterError", "Port", "SAMPLED", "STALE", "bounded", "box",
            "check_families", "check_params"]
 
-#: values of ``Block._sample`` (see the module docstring)
+#: values of ``Block.sample`` (see the module docstring)
 STALE, SAMPLED, HELD = 0, 1, 2
 
 
@@ -258,7 +259,7 @@ class Block:
     #: the attributes that evolve during a run besides the ports, and their kinds (fmus.common.state)
     STATE: ClassVar[Mapping[str, state.Kind]] = {}
     _config_types: ClassVar[dict] = {}
-    _sample: int = HELD
+    sample: int = HELD
 
     def __init__(self, **params: Any):
         cls = type(self)
@@ -298,10 +299,10 @@ class Block:
     def step(self, t: float, h: float) -> None:
         """Feed-through blocks: sample (unless already done for the current inputs), then advance. State
         blocks override this with their own step."""
-        if self._sample != SAMPLED:
+        if self.sample != SAMPLED:
             self.outputs()
         self.advance(t, h)
-        self._sample = HELD
+        self.sample = HELD
 
     def retune(self, name: str, value: Any) -> None:
         """Apply a new, already validated value of a tunable parameter during a run. Cores that derive

@@ -83,13 +83,13 @@ class Controller(Block):
     #: the law's own state, the previous sample of the backward difference (none before the first), and
     #: whether the outputs shown are those of the current inputs (a state taken between a set and a get)
     STATE = {"law": Nested(), "_x_prev": Real(optional=True), "_h_prev": Real(optional=True),
-             "_sample": Integer(STALE, HELD)}
+             "sample": Integer(STALE, HELD)}
 
     def state_restored(self) -> None:
         # a state taken between outputs() and advance(): the law's pending sample is not part of the state,
         # the next outputs() recomputes it, bit for bit, from the restored state and inputs
-        if self._sample == SAMPLED:
-            self._sample = STALE
+        if self.sample == SAMPLED:
+            self.sample = STALE
 
     def validate(self, p: dict) -> None:
         law = LAWS[p["law"]]
@@ -153,9 +153,9 @@ class Controller(Block):
 
     def step(self, t: float, h: float) -> None:
         # Block.step with advance() written out: one Python call less on every sample of the loop
-        if self._sample != SAMPLED:
+        if self.sample != SAMPLED:
             self.outputs()
         self._x_prev = self.x_meas
         self._h_prev = h
         self.law.advance(self, h)
-        self._sample = HELD
+        self.sample = HELD

@@ -153,7 +153,7 @@ class BlockSlave(Fmi2Slave):
         def put(value, p=p):
             if self._phase in phases.PARAMETERS_OPEN:
                 params[p.name] = value  # checked with all the others at exitInitializationMode
-                self.core._sample = STALE  # the outputs shown in Initialization Mode depend on it
+                self.core.sample = STALE  # the outputs shown in Initialization Mode depend on it
             elif not p.tunable:
                 self._refuse(ParameterError(p.name, value, "no change after initialization (fixed parameter: set it before fmi2ExitInitializationMode)"))
             else:
@@ -171,7 +171,7 @@ class BlockSlave(Fmi2Slave):
             self._refuse(err)
         value = getattr(checked.cfg, p.name.replace(".", "__"))
         self.core.retune(p.name, value)
-        self.core._sample = STALE
+        self.core.sample = STALE
         self._params[p.name] = value
 
     # -- messages and refusals -----------------------------------------------------------------------
@@ -214,7 +214,7 @@ class BlockSlave(Fmi2Slave):
         return lambda core: list(getter(core))
 
     def get_real(self, vrs):
-        if self.core._sample == STALE:
+        if self.core.sample == STALE:
             self._refresh(vrs)
         key = tuple(vrs)
         fast = self._get_cache.get(key, False)
@@ -236,7 +236,7 @@ class BlockSlave(Fmi2Slave):
         if put is not None and self._settable:
             core = self.core
             put(core, values)
-            core._sample = STALE
+            core.sample = STALE
             if not math.isfinite(sum(values)):
                 self._steady = False
             return
@@ -266,7 +266,7 @@ class BlockSlave(Fmi2Slave):
                 raise
             self._bad_reference(call, vrs, kind, True)
             self._refuse(RuntimeError(f"{call} failed: {type(err).__name__}: {err}"))
-        self.core._sample = STALE
+        self.core.sample = STALE
 
     # -- outputs at the current instant (see the module docstring of fmus.common.contract) -------------
     def _refresh(self, vrs) -> None:
@@ -288,9 +288,9 @@ class BlockSlave(Fmi2Slave):
             except Exception as err:  # noqa: BLE001 - reported to the host
                 self._refuse(RuntimeError(f"fmi2GetReal: the outputs at t = {self._t_next!r} s could not be "
                                           f"computed: {type(err).__name__}: {err}"))
-            core._sample = SAMPLED
+            core.sample = SAMPLED
             return
-        core._sample = HELD
+        core.sample = HELD
 
     def _built(self) -> Block:
         """A core built from the parameters, with the inputs set so far, initialized at t0 and (feed-through,
@@ -307,7 +307,7 @@ class BlockSlave(Fmi2Slave):
             # a non-finite input is refused by the first fmi2DoStep, with its name (state unchanged)
             if self.CORE.FEEDTHROUGH and math.isfinite(sum(self._inputs_of(core))):
                 core.outputs()
-                core._sample = SAMPLED
+                core.sample = SAMPLED
         except ParameterError as err:
             self._refuse(err)
         except Exception as err:  # noqa: BLE001 - reported to the host, never a silent bad instance
@@ -359,7 +359,7 @@ class BlockSlave(Fmi2Slave):
     def enter_initialization_mode(self):
         self._require("fmi2EnterInitializationMode")
         self._enter(Phase.INIT_MODE)
-        self.core._sample = STALE
+        self.core.sample = STALE
 
     @_guarded("fmi2ExitInitializationMode")
     def exit_initialization_mode(self):
@@ -383,7 +383,7 @@ class BlockSlave(Fmi2Slave):
                     (current_time == t or abs(current_time - t) <= _CLOCK_TOLERANCE * h):
                 core = self.core
                 core.step(t, h)
-                core._sample = HELD
+                core.sample = HELD
                 if math.isfinite(sum(self._outputs_of(core))):
                     n = self._n + 1
                     self._n = n
@@ -449,7 +449,7 @@ class BlockSlave(Fmi2Slave):
                                                    "after it")
         h = self._h if same else step_size
         core.step(t, h)  # an exception here: FAILED, see do_step
-        core._sample = HELD
+        core.sample = HELD
         if not math.isfinite(sum(self._outputs_of(core))):
             return self._bad_output(current_time)
         if not same:  # a new step size: n counts from here

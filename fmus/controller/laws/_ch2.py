@@ -14,7 +14,7 @@ from fmus.common.friction import smooth_sign
 from fmus.common.state import Real
 from fmus.common.saturation import sigma1, sigma1_m1, sigma2, sigma2_l22
 from fmus.controller.guub import DesignReport, ch2_report
-from fmus.controller.laws import THETA_HAT, Z1, Z2, Law
+from fmus.controller.laws.law import THETA_HAT, Z1, Z2, Law
 
 
 def sigma_params(L11, L12, k1, L21, k21, k22) -> tuple[Param, ...]:

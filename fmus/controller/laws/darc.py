@@ -15,7 +15,7 @@ from typing import Any
 
 from fmus.common.contract import Param, bounded
 from fmus.common.state import Real
-from fmus.controller.laws import THETA_HAT
+from fmus.controller.laws.law import THETA_HAT
 from fmus.controller.laws._ch2 import DESIGN_PARAMS, Ch2Law, box_params, sigma_params
 
 

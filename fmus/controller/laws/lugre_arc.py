@@ -22,7 +22,7 @@ from fmus.common.contract import Param, Port, bounded, box
 from fmus.common.friction import stribeck_g
 from fmus.common.state import Real
 from fmus.controller.guub import DesignReport, lugre_report
-from fmus.controller.laws import THETA_HAT, Z1, Z2, Law
+from fmus.controller.laws.law import THETA_HAT, Z1, Z2, Law
 
 
 class LugreArc(Law):

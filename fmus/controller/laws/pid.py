@@ -6,7 +6,7 @@ strike is the behaviour the thesis reports.
 """
 from fmus.common.contract import Param
 from fmus.common.state import Real
-from fmus.controller.laws import Z1, Z2, Law
+from fmus.controller.laws.law import Z1, Z2, Law
 
 
 class Pid(Law):

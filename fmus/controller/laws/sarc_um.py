@@ -30,7 +30,7 @@ from fmus.common.friction import smooth_sign
 from fmus.common.saturation import sigma1, sigma2
 from fmus.common.state import Integer, Real, StateError
 from fmus.controller.guub import Ch3Box, DesignReport, design_ch3
-from fmus.controller.laws import THETA_HAT, Z1, Z2, Law
+from fmus.controller.laws.law import THETA_HAT, Z1, Z2, Law
 
 
 class SarcUm(Law):
