@@ -12,7 +12,7 @@ from pythonfmu.enums import Fmi2Status
 
 from fmus import __version__
 from fmus.common.contract import HELD, SAMPLED, STALE, Block, Param, ParameterError, check_params
-from fmus.fmi import phases, state, variables
+from fmus.fmi import fmustate, phases, variables
 from fmus.fmi.phases import CallSequenceError, Phase
 
 __all__ = ["BlockSlave"]
@@ -489,7 +489,7 @@ class BlockSlave(Fmi2Slave):
     # fmi2DeSerializeFMUstate are checked alike, by fmi2SetFMUstate.
     @_guarded("fmi2GetFMUstate")
     def _get_fmu_state(self) -> bytes:
-        return state.capture(type(self).__name__, self.CORE, self._phase, self._initialized, self._t0,
+        return fmustate.capture(type(self).__name__, self.CORE, self._phase, self._initialized, self._t0,
                              (self._t_base, self._h, self._n), self._t_next, self._failure, self._params,
                              self.core)
 
@@ -497,9 +497,9 @@ class BlockSlave(Fmi2Slave):
     def _set_fmu_state(self, fmu_state: bytes):
         # everything is decoded, checked and built first; the instance changes only once all of it holds
         try:
-            new = state.restore(fmu_state, type(self).__name__, self.CORE)
-        except state.StateRefused as err:
-            self._refuse(state.StateRefused(f"fmi2SetFMUstate: {err}"))
+            new = fmustate.restore(fmu_state, type(self).__name__, self.CORE)
+        except fmustate.StateRefused as err:
+            self._refuse(fmustate.StateRefused(f"fmi2SetFMUstate: {err}"))
         self.core, self._initialized = new.core, new.initialized
         self._steady = False
         self._params = new.params
@@ -524,8 +524,8 @@ class BlockSlave(Fmi2Slave):
         or None. The native launcher asks at fmi2DeSerializeFMUstate, so damaged or foreign bytes are
         refused there; the values are checked against a core by the fmi2SetFMUstate that uses them."""
         try:
-            state.decode(data, cls.__name__, cls.CORE.__name__)
-        except state.StateRefused as err:
+            fmustate.decode(data, cls.__name__, cls.CORE.__name__)
+        except fmustate.StateRefused as err:
             return str(err)
         return None
 
