@@ -117,3 +117,14 @@ def dask_scheduler(tmp_path, fmu_dir):
             except subprocess.TimeoutExpired:
                 proc.kill()
         log.close()
+
+
+@pytest.fixture(scope="module")
+def fmi_host(fmu_dir):
+    """The FMUs of ``fmu_dir`` driven through fmpy in a host process of its own (``fmi_host.Host``): a
+    crash of the host fails the test instead of killing pytest."""
+    from fmi_host import Host
+
+    h = Host(fmu_dir)
+    yield h
+    h.close()

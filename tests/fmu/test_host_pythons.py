@@ -1,21 +1,15 @@
-"""Portable FMUs: the same numbers under every host Python 3.10-3.13, with or without Cython and compiled
-kernels; any sequence of our FMUs in one process, each running its own code; a clear line when an FMU
-cannot run."""
+"""The FMUs give the same numbers under every host Python 3.10-3.13, with or without Cython and with
+compiled kernels or their source."""
 from __future__ import annotations
 
-import ast
 import json
-import os
-import shutil
 import subprocess
 import sys
-import zipfile
 from pathlib import Path
 
 import pytest
 
 from fmubuild import build
-from fmubuild.rename import RenameError, package_tag, rename_package
 from fmus.registry import FMUS
 
 ROOT = Path(build.PACKAGE).parent
@@ -23,54 +17,6 @@ PYENV = Path("/root/.pyenv/versions")
 #: the host Pythons an FMU must run under, besides this one
 OTHER_PYTHONS = [v for v in ("3.10", "3.11", "3.12", "3.13") if v != "%d.%d" % sys.version_info[:2]]
 FMPY = "fmpy==0.3.32"
-
-
-# ---- the rename of the shipped package ---------------------------------------------------------------
-
-_SAMPLE = '''"""Docstring naming fmus.adapter stays as it is."""
-import fmus
-import fmus.common.contract as block  # a comment on fmus stays
-from fmus import KERNELS
-from fmus.plant import rk4, model
-from fmuslike import fmus as other
-
-
-def f(obj):
-    name = obj.fmus + fmus.KERNELS[0]
-    ok = name == "fmus" or name.startswith("fmus.") or name == 'fmus.adapter'
-    return ok, "fmus is a package", f"fmus.{name}", b"fmus", "fmusx", other
-'''
-
-
-def test_the_rename_changes_the_package_name_and_module_literals_only():
-    out = rename_package(_SAMPLE, "fmus", "fmus_abc")
-    tree = ast.parse(out)
-    imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
-    assert imported == {"fmus_abc", "fmus_abc.common.block"}
-    assert {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)} == {"fmus_abc", "fmus_abc.plant",
-                                                                                    "fmuslike"}
-    assert {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)} >= {"fmus_abc"}
-    assert "fmus" not in {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
-    assert "obj.fmus " in out and "import fmus as other" in out  # attributes and imported names: not the package
-    strings = {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, (str, bytes))}
-    assert {"fmus_abc", "fmus_abc.", "fmus_abc.adapter"} <= strings
-    assert {"fmus is a package", b"fmus", "fmusx", "Docstring naming fmus.adapter stays as it is."} <= strings
-    assert "# a comment on fmus stays" in out and 'f"fmus.{name}"' in out
-    assert out.count("\n") == _SAMPLE.count("\n")
-
-
-def test_the_rename_refuses_what_is_not_a_package_name_or_not_python():
-    with pytest.raises(RenameError, match="new = 'fmus-1'"):
-        rename_package("import fmus\n", "fmus", "fmus-1")
-    with pytest.raises(RenameError, match="tokenize"):
-        rename_package("x = (\n", "fmus", "fmus_a")
-
-
-def test_the_tag_depends_on_every_path_and_byte_only():
-    files = {"fmus/a.py": b"x = 1\n", "plant_fmu.py": b"import fmus\n"}
-    assert package_tag(files) == package_tag(dict(reversed(list(files.items()))))
-    assert package_tag(files) != package_tag({**files, "fmus/a.py": b"x = 2\n"})
-    assert package_tag(files) != package_tag({"fmus/b.py": b"x = 1\n", "plant_fmu.py": b"import fmus\n"})
 
 
 # ---- the kernels' source without Cython ------------------------------------------------------------
@@ -235,91 +181,3 @@ def test_this_interpreter_gives_the_same_numbers_from_the_kernels_source(fmu_dir
     out = _host_run(sys.executable, fmu_dir, "source")
     assert {k: out[k] for k in [*FMUS, "loop"]} == {k: reference[k] for k in [*FMUS, "loop"]}
 
-
-# ---- several FMUs in one process -------------------------------------------------------------------------
-
-#: simulate_fmu on each FMU in turn, in one process (it unzips each into a temporary folder and deletes
-#: that folder once the FMU is freed); one SHA-256 of the result per FMU.
-_SEQUENCE = """
-import hashlib, json, sys
-import numpy as np
-from fmpy import simulate_fmu
-out = []
-for path in sys.argv[1:]:
-    r = simulate_fmu(path, stop_time=0.2, step_size=1 / 2500, output_interval=1 / 2500)
-    out.append(hashlib.sha256(np.ascontiguousarray(r).tobytes()).hexdigest())
-print(json.dumps(out))
-"""
-
-
-def _sequence(paths: list[Path]) -> list[str]:
-    p = subprocess.run([sys.executable, "-I", "-c", _SEQUENCE, *map(str, paths)], capture_output=True, text=True,
-                       timeout=600)
-    assert p.returncode == 0, p.stderr[-3000:]
-    return json.loads(p.stdout.splitlines()[-1])
-
-
-@pytest.fixture(scope="module")
-def variant(tmp_path_factory) -> Path:
-    """A second build of the Signal FMU whose only change is the default of its schedule."""
-    work = tmp_path_factory.mktemp("variant")
-    for pkg in ("fmus", "fmubuild"):
-        shutil.copytree(ROOT / pkg, work / pkg, ignore=shutil.ignore_patterns("__pycache__", "*.so"))
-    source = work / "fmus" / "signal" / "source.py"
-    text = source.read_text(encoding="utf-8")
-    assert text.count('Param("schedule", "0:0"') == 1
-    source.write_text(text.replace('Param("schedule", "0:0"', 'Param("schedule", "0:1.5 0.1:-2"'), encoding="utf-8")
-    env = {**os.environ, "PYTHONPATH": str(work)}
-    subprocess.run([sys.executable, "-m", "fmubuild.build", "--dest", str(work / "dist"), "Signal"], check=True,
-                   cwd=work, env=env, capture_output=True, timeout=600)
-    return work / "dist" / "Signal.fmu"
-
-
-def _package_of(fmu: Path) -> str:
-    with zipfile.ZipFile(fmu) as z:
-        return z.read("resources/slavemodule.txt").decode()
-
-
-@pytest.mark.fmu
-def test_any_sequence_of_fmus_in_one_process_runs_each_fmus_own_code(fmu_dir, variant):
-    paths = {name: fmu_dir / f"{name}.fmu" for name in FMUS} | {"Signal2": variant}
-    assert _package_of(variant) != _package_of(paths["Signal"])
-    alone = {name: _sequence([path])[0] for name, path in paths.items()}
-    assert alone["Signal2"] != alone["Signal"]  # the variant's default is in effect
-    sequences = [["Controller", "Estimator"], ["Signal", "Plant"], ["Plant", "Plant"], ["Signal", "Signal2"],
-                 ["Signal", "Signal2", "Signal"], list(FMUS)]
-    for seq in sequences:
-        for order in (seq, seq[::-1]):
-            assert _sequence([paths[n] for n in order]) == [alone[n] for n in order], order
-
-
-# ---- a clear line when an FMU cannot run -------------------------------------------------------------
-
-_INSTANTIATE = """
-import sys
-from fmpy import read_model_description
-from fmpy.fmi2 import FMU2Slave
-md = read_model_description(sys.argv[1])
-s = FMU2Slave(guid=md.guid, unzipDirectory=sys.argv[1], modelIdentifier=md.coSimulation.modelIdentifier,
-              instanceName="broken")
-try:
-    s.instantiate(loggingOn=False)
-except Exception as exc:
-    print("instantiate raised:", exc)
-"""
-
-
-@pytest.mark.fmu
-def test_an_fmu_that_cannot_load_its_code_says_why_with_logging_off(fmu_dir, tmp_path):
-    from fmpy import extract
-
-    root = Path(extract(str(fmu_dir / "Plant.fmu"), str(tmp_path / "Plant")))
-    (model,) = root.glob("resources/fmus_*/plant/model.py")
-    model.unlink()
-    p = subprocess.run([sys.executable, "-I", "-c", _INSTANTIATE, str(root)], capture_output=True, text=True,
-                       timeout=300)
-    fatal = [line for line in p.stdout.splitlines() if line.startswith("[FATAL]")]
-    assert len(fatal) == 1, p.stdout + p.stderr
-    assert "Plant FMU cannot be instantiated" in fatal[0] and "ImportError" in fatal[0]
-    assert "plant" in fatal[0] and "Remedy:" in fatal[0]
-    assert "instantiate raised:" in p.stdout

@@ -25,6 +25,7 @@ import pytest
 from conftest import H
 from fmubuild import build, launcher, runtime, toolchain
 from fmus.registry import FMUS
+from helpers import Program
 
 ROOT = Path(__file__).resolve().parents[2]
 #: the newest version of each versioned library an FMU may ask for (manylinux_2_28)
@@ -229,8 +230,6 @@ def _run(debian11, program, host, n):
 @pytest.mark.fmu
 @pytest.mark.parametrize("name", list(FMUS))
 def test_every_fmu_alone_in_debian11_equals_fmpy(debian11, unzipped, debian11_host, name):
-    from test_native_host import Program
-
     prog = Program.alone(unzipped, name)
     n = 400
     rows = _run(debian11, prog, debian11_host, n)
@@ -241,8 +240,6 @@ def test_every_fmu_alone_in_debian11_equals_fmpy(debian11, unzipped, debian11_ho
 @pytest.mark.slow
 @pytest.mark.fmu
 def test_closed_loop_of_four_fmus_in_debian11_equals_fmpy(debian11, unzipped, debian11_host):
-    from test_native_host import Program
-
     n = 1000
     prog = Program.closed_loop(unzipped)
     rows = _run(debian11, prog, debian11_host, n)

@@ -20,6 +20,7 @@ from fmpy.fmi2 import FMU2Slave
 
 from fmubuild import build, launcher, toolchain
 from conftest import H
+from helpers import Program, value_reference
 
 pytestmark = pytest.mark.fmu
 
@@ -43,153 +44,6 @@ def host(tmp_path_factory):
     subprocess.run(["gcc", "-O1", "-Wall", "-Werror", f"-I{launcher.SOURCE.parent / 'fmi2'}", "-o", str(exe),
                     str(HOST_SRC), "-ldl"], check=True)
     return exe
-
-
-def _vr(md, name):
-    return next(v.valueReference for v in md.modelVariables if v.name == name)
-
-
-class Program:
-    """A fixed-step co-simulation program in the vocabulary of ``host.c``, by variable names."""
-
-    def __init__(self, fmus, names, binary="{id}.so"):
-        self.fmus, self.names, self.binary = fmus, names, binary
-        self.sets, self.body, self.outs = [], [], []
-
-    def set(self, fmu, var, value):
-        self.sets.append((fmu, var, value))
-        return self
-
-    def copy(self, src, svar, dst, dvar):
-        self.body.append(("copy", src, svar, dst, dvar))
-        return self
-
-    def step(self, fmu):
-        self.body.append(("step", fmu))
-        return self
-
-    def print(self):
-        self.body.append(("print",))
-        return self
-
-    def out(self, fmu, var):
-        self.outs.append((fmu, var))
-        return self
-
-    @classmethod
-    def alone(cls, fmus, name, **kw) -> "Program":
-        """FMU ``name`` alone, every Real input held at 0.25, printing every Real output."""
-        md = fmus[name][1]
-        prog = cls(fmus, [name], **kw)
-        for v in md.modelVariables:
-            if v.causality == "input" and v.type == "Real":
-                prog.set(name, v.name, 0.25)
-        prog.print().step(name)
-        for v in md.modelVariables:
-            if v.causality == "output" and v.type == "Real":
-                prog.out(name, v.name)
-        return prog
-
-    @classmethod
-    def closed_loop(cls, fmus, **kw) -> "Program":
-        """The four-FMU closed loop (plant, trajectory, feed-through controller, estimator) in Gauss–Seidel
-        order, printing x, x_d, u, m_hat and P_trace (column 4 moves when the estimator works)."""
-        prog = cls(fmus, ["Plant", "Trajectory", "Controller", "Estimator"], **kw)
-        for src, svar, dvar in [("Plant", "x_meas", "x_meas"), ("Trajectory", "x_d", "x_d"),
-                                ("Trajectory", "v_d", "v_d"), ("Trajectory", "a_d", "a_d"),
-                                ("Plant", "v", "v_true"), ("Estimator", "m_hat", "m_hat")]:
-            prog.copy(src, svar, "Controller", dvar)
-        for src, var in [("Controller", "u"), ("Plant", "x_meas"), ("Trajectory", "x_d"), ("Trajectory", "v_d"),
-                         ("Trajectory", "a_d"), ("Controller", "z2")]:
-            prog.copy(src, var, "Estimator", var)
-        prog.step("Controller").copy("Controller", "u", "Plant", "u").print() \
-            .step("Plant").step("Trajectory").step("Estimator")
-        for fmu, var in [("Plant", "x"), ("Trajectory", "x_d"), ("Controller", "u"), ("Estimator", "m_hat"),
-                         ("Estimator", "P_trace")]:
-            prog.out(fmu, var)
-        return prog
-
-    def _md(self, name):
-        return self.fmus[name][1]
-
-    def argv(self, host, h, n):
-        args = [str(host), repr(h), str(n)]
-        for name in self.names:
-            d, md = self.fmus[name]
-            mid = md.coSimulation.modelIdentifier
-            args += ["fmu", name, str(d / "binaries" / "linux64" / self.binary.format(id=mid)),
-                     (d / "resources").as_uri(), md.guid]
-        for fmu, var, value in self.sets:
-            args += ["set", fmu, str(_vr(self._md(fmu), var)), repr(value)]
-        for item in self.body:
-            if item[0] == "copy":
-                _, s, sv, t, tv = item
-                args += ["copy", s, str(_vr(self._md(s), sv)), t, str(_vr(self._md(t), tv))]
-            else:
-                args += list(item[:1]) + list(item[1:])
-        for fmu, var in self.outs:
-            args += ["out", fmu, str(_vr(self._md(fmu), var))]
-        return args
-
-    def run_native(self, host, h, n):
-        res = subprocess.run(self.argv(host, h, n), env={}, capture_output=True, text=True, timeout=120)
-        assert res.returncode == 0, res.stderr
-        return np.loadtxt(res.stdout.splitlines(), ndmin=2)
-
-    def run_chroot(self, root, host, h, n):
-        """The program in ``root`` (a chroot holding the C runtime only): each FMU folder is copied to the
-        same path inside it, the host to ``/host``; no Python is visible there, the FMUs' own runtime runs."""
-        for name in self.names:
-            d = self.fmus[name][0]
-            inside = root / d.relative_to("/")
-            if not inside.exists():
-                shutil.copytree(d, inside, symlinks=True)
-        shutil.copy2(host, root / "host")
-        argv = ["/host", *self.argv(host, h, n)[1:]]
-        res = subprocess.run([shutil.which("chroot") or "/usr/sbin/chroot", str(root), *argv], env={},
-                             capture_output=True, text=True, timeout=300)
-        assert res.returncode == 0, res.stderr[-3000:] + res.stdout[-1000:]
-        return np.loadtxt(res.stdout.splitlines(), ndmin=2)
-
-    def run_fmpy(self, h, n, binary=None):
-        """The same program in this process through fmpy; ``binary`` picks the library by identifier."""
-        slaves = {}
-        for name in self.names:
-            d, md = self.fmus[name]
-            mid = md.coSimulation.modelIdentifier
-            s = FMU2Slave(guid=md.guid, unzipDirectory=str(d), instanceName=name,
-                          modelIdentifier=(binary or "{id}").format(id=mid))
-            s.instantiate()
-            s.setupExperiment(startTime=0.0)
-            s.enterInitializationMode()
-            slaves[name] = s
-        for fmu, var, value in self.sets:
-            slaves[fmu].setReal([_vr(self._md(fmu), var)], [value])
-        for s in slaves.values():
-            s.exitInitializationMode()
-        body = []
-        for item in self.body:
-            if item[0] == "copy":
-                _, src, svar, dst, dvar = item
-                body.append(("copy", slaves[src], _vr(self._md(src), svar), slaves[dst],
-                             _vr(self._md(dst), dvar)))
-            else:
-                body.append((item[0], slaves.get(item[1]) if len(item) > 1 else None))
-        outs = [(slaves[f], _vr(self._md(f), v)) for f, v in self.outs]
-        rows = []
-        for k in range(n):
-            t = k * h
-            for kind, a, *rest in body:
-                if kind == "copy":
-                    rest[1].setReal([rest[2]], a.getReal([rest[0]]))
-                elif kind == "step":
-                    a.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-                else:
-                    rows.append([t] + [s.getReal([vr])[0] for s, vr in outs])
-        for s in slaves.values():
-            s.terminate()
-            s.freeInstance()
-        return np.array(rows)
 
 
 def test_the_launcher_is_the_only_native_binary(fmus):
@@ -252,7 +106,7 @@ def test_fmu_instantiated_repeatedly_in_one_process(fmus):
         s.enterInitializationMode()
         s.exitInitializationMode()
         s.doStep(currentCommunicationPoint=0.0, communicationStepSize=H)
-        live.append((s, s.getReal([_vr(md, "x_d")])[0]))
+        live.append((s, s.getReal([value_reference(md, "x_d")])[0]))
     assert len({x for _, x in live}) == 1, "identical instances must give identical outputs"
     for s, _ in live:
         s.terminate()

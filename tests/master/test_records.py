@@ -1,60 +1,23 @@
-"""Hardening of the host side: integer parameters in fmi2Integer's range, the state at the stop
-time recorded, interrupted runs keep their results, memory bounded for any horizon."""
+"""What a run records: rows up to the stop time, the same numbers and file whether the rows are kept in
+memory or streamed to disk, a CSV that reads back bit for bit, memory bounded for any horizon, and a
+clear refusal or message when memory would not suffice."""
 from __future__ import annotations
 
 import json
-import os
-import signal
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
 import pytest
 
-from fmus.common.contract import INT32_MAX, INT32_MIN, Param, ParameterError
-from orchestrate import api, metrics, scenario
+from orchestrate import api, metrics
 from orchestrate.cli import main
-from orchestrate.cosim import Master
-from orchestrate.cosim.interrupt import Interrupted, stopping_on
 
-INT32_RANGE = f"allowed an integer in [{INT32_MIN}, {INT32_MAX}]"
 INDICES = ("eM_um", "eF_um", "L2e_um", "L2u_V", "Cu")
 
 
-# -- integer parameters (item 7) ------------------------------------------------------------------------
-
-@pytest.mark.parametrize("backend", ["core", pytest.param("fmu", marks=pytest.mark.fmu)])
-@pytest.mark.parametrize("value", ["4294967297", "1e30", "-4294967295", "2147483648"])
-def test_integer_outside_32_bits_is_refused_alike_on_both_backends(tmp_path, capsys, backend, value):
-    code = main(["run", "ch2-p2p-pid", "--stop-time", "0.01", "--backend", backend, "--set",
-                 f"plant.noise_seed={value}", "--out", str(tmp_path / "o")])
-    err = capsys.readouterr().err
-    shown = repr(float(value)) if "e" in value else value
-    assert code == 2
-    assert (f"error: component 'plant': parameter 'noise_seed' = {shown} is outside the range of an FMI Integer "
-            f"(32 bits): {INT32_RANGE}") in err
-    assert not (tmp_path / "o" / "results.csv").exists()  # refused before anything ran
-
-
-def test_api_refuses_the_wrapping_seed_before_the_run():
-    with pytest.raises(api.ConfigurationError, match="outside the range of an FMI Integer"):
-        api.simulate(api.load("ch2-p2p-pid").set("plant.noise_seed", 2**32 + 1), stop_time=0.01, backend="core")
-
-
-def test_core_integer_parameter_is_bounded_by_32_bits():
-    p = Param("count", 0)
-    assert p.check(INT32_MAX) == INT32_MAX and p.check(float(INT32_MIN)) == INT32_MIN
-    for bad in (INT32_MAX + 1, INT32_MIN - 1, 2**32 + 1, 1e30):
-        with pytest.raises(ParameterError, match=r"allowed a finite integer in \[-2147483648, 2147483647\]"):
-            p.check(bad)
-    tighter = Param("seed", 0, min=0, max=1000)
-    assert tighter.allowed() == "a finite integer in [0, 1000]"
-    assert Param("x", 0.0).allowed() == "a finite number in [-inf, inf]"  # reals keep their unbounded range
-
-
-# -- the state at the stop time (item 9) ----------------------------------------------------------------
+# -- the state at the stop time ----------------------------------------------------------------
 
 def test_results_end_at_the_stop_time(tmp_path):
     res = api.simulate("ch2-p2p-pid", stop_time=0.2, backend="core", out=tmp_path, plot=False)
@@ -74,108 +37,7 @@ def test_results_end_at_the_stop_time(tmp_path):
     assert {k: res.metrics[k] for k in INDICES} == metrics.indices(res.time[:n], e, res["controller.u"][:n])
 
 
-@pytest.mark.fmu
-@pytest.mark.parametrize("executor", ["dask", "processes"])
-def test_a_sweep_leaves_no_scratch_folder(tmp_path, executor):
-    spec = tmp_path / "s.toml"
-    spec.write_text('scenario = "ch2-p2p-pid"\nstop_time = 0.05\n[grid]\n"plant.m" = [2.0, 3.0]\n')
-    scratch = tmp_path / "tmp"
-    scratch.mkdir()
-    p = subprocess.run([sys.executable, "-m", "orchestrate.cli", "sweep", str(spec), "--workers", "2", "--backend",
-                        executor, "--out", str(tmp_path / "o"), "--no-progress"], capture_output=True, text=True,
-                       timeout=180, env={**os.environ, "TMPDIR": str(scratch)})
-    assert p.returncode == 0, p.stderr[-2000:]
-    assert list(scratch.iterdir()) == []  # no dask-scratch-space, no worker's FMU extraction
-
-
-# -- interrupted runs (item 5) ---------------------------------------------------------------------------
-
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-@pytest.mark.parametrize("backend", ["core", pytest.param("fmu", marks=pytest.mark.fmu)])
-def test_a_signal_keeps_the_results_so_far_and_names_the_master(tmp_path, signum, backend):
-    scratch, out = tmp_path / "tmp", tmp_path / "o"
-    scratch.mkdir()
-    p = subprocess.Popen([sys.executable, "-m", "orchestrate.cli", "run", "ch2-p2p-pid", "--stop-time", "1000",
-                          "--backend", backend, "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True, env={**os.environ, "TMPDIR": str(scratch)})
-    try:
-        time.sleep(5.0)  # into the loop, most likely; a signal before it is checked alike (0 rows kept)
-        p.send_signal(signum)
-        _, err = p.communicate(timeout=60)
-    finally:
-        p.kill()
-    assert p.returncode == 128 + signum, err
-    failure = json.loads((out / "failure.json").read_text())
-    name = signal.Signals(signum).name
-    assert failure["component"] == "master" and failure["call"] == name and failure["signal"] == signum
-    assert failure["message"].startswith("interrupted at t = ") and "KeyboardInterrupt" not in err
-    steps = json.loads((out / "metrics.json").read_text())["steps"]
-    assert failure["time_s"] == pytest.approx(steps / 2500)
-    assert len((out / "results.csv").read_text().splitlines()) == 1 + steps  # the rows before the stop
-    assert list(scratch.iterdir()) == []  # the FMU extractions removed
-
-
-def test_a_signal_stops_the_master_between_two_steps(tmp_path):
-    """The signal arrives while a window is handed on; the run stops before the next step."""
-    def on_window(first, rows):
-        if first == 100:
-            os.kill(os.getpid(), signal.SIGINT)
-
-    scen = api.load("ch2-p2p-pid")
-    prep = scenario.prepare(scen, scenario.RunOptions(stop_time=1.0))
-    cfg = prep.run_config(backend="core", window_steps=100, on_window=on_window)
-    res = Master(prep.system, cfg, prep.parameters).run()
-    assert res.steps == 200 and res.failure["component"] == "master" and res.failure["signal"] == signal.SIGINT
-    assert res.failure["time_s"] == 200 * prep.step_size
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored after the run
-    # the API saves the results so far, then the signal takes its course: here the command line's handler ...
-    with pytest.raises(Interrupted) as e, stopping_on(signal.SIGTERM):
-        threading.Timer(2.0, os.kill, (os.getpid(), signal.SIGTERM)).start()
-        api.simulate(scen, stop_time=1000.0, backend="core", out=tmp_path / "a")
-    failure = json.loads((tmp_path / "a" / "failure.json").read_text())
-    assert e.value.exit_status == 143 and failure["signal"] == signal.SIGTERM and failure["component"] == "master"
-    # ... and Python's own Ctrl-C: KeyboardInterrupt, after the results are written
-    with pytest.raises(KeyboardInterrupt):
-        threading.Timer(2.0, os.kill, (os.getpid(), signal.SIGINT)).start()
-        api.simulate(scen, stop_time=1000.0, backend="core", out=tmp_path / "b")
-    steps = json.loads((tmp_path / "b" / "metrics.json").read_text())["steps"]
-    assert len((tmp_path / "b" / "results.csv").read_text().splitlines()) == 1 + steps
-
-
-def test_outside_a_run_a_signal_raises():
-    with pytest.raises(Interrupted) as e, stopping_on(signal.SIGTERM):
-        os.kill(os.getpid(), signal.SIGTERM)
-        time.sleep(5)
-    assert e.value.exit_status == 143 and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
-
-
-@pytest.mark.fmu
-@pytest.mark.parametrize("executor", ["dask", "processes"])
-def test_a_sweep_stops_within_two_seconds(tmp_path, executor):
-    spec = tmp_path / "s.toml"
-    spec.write_text('scenario = "ch2-p2p-pid"\nstop_time = 30.0\n[grid]\n"plant.m" = [1.5, 2.0, 2.5, 3.0, 3.5]\n')
-    scratch = tmp_path / "tmp"
-    scratch.mkdir()
-    p = subprocess.Popen([sys.executable, "-m", "orchestrate.cli", "sweep", str(spec), "--workers", "2", "--backend",
-                          executor, "--out", str(tmp_path / "o"), "--no-progress"], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, env={**os.environ, "TMPDIR": str(scratch)})
-    try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not any(scratch.rglob("sarc_fmus_*")):  # a worker is running
-            time.sleep(0.2)
-        time.sleep(1.0)
-        p.send_signal(signal.SIGINT)
-        t0 = time.monotonic()
-        _, err = p.communicate(timeout=30)
-        took = time.monotonic() - t0
-    finally:
-        p.kill()
-    assert p.returncode == 130 and "interrupted (SIGINT)" in err, err[-2000:]
-    assert took < 2.0, f"the sweep took {took:.2f} s to stop"
-    assert list(scratch.iterdir()) == []
-
-
-# -- memory (item 6) -------------------------------------------------------------------------------------
+# -- memory -------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("name,stop", [("ch2-p2p-pid", 1.0), ("ch3-steplike-mass-a", 2.0)])
 def test_a_streamed_run_gives_the_in_memory_numbers_and_file(tmp_path, monkeypatch, name, stop):

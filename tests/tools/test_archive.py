@@ -16,30 +16,12 @@ from lxml import etree
 
 from fmubuild.launcher import GUID_FILE
 from fmus.fmi.variables import DEFAULTS_FILE
+from helpers import unbound
 from orchestrate import api, ssp, variant
 
 pytestmark = pytest.mark.fmu
 
 STOP = 2.0
-
-
-def unbound(archive: Path, out: Path, fmus: dict[str, Path] | None = None) -> Path:
-    """``archive`` with every ParameterBindings element removed (a tool that applies none); ``fmus``: the
-    files of resources/ to put in place of the archive's own, by name."""
-    with zipfile.ZipFile(archive) as zin, zipfile.ZipFile(out, "w") as zout:
-        for info in zin.infolist():
-            data = zin.read(info)
-            if info.filename == "SystemStructure.ssd":
-                root = etree.fromstring(data)
-                for pb in list(root.iter(f"{{{ssp.NS['ssd']}}}ParameterBindings")):
-                    pb.getparent().remove(pb)
-                data = etree.tostring(root, xml_declaration=True, encoding="UTF-8")
-            elif fmus is not None and info.filename.startswith("resources/"):
-                continue
-            zout.writestr(info, data)
-        for name, path in (fmus or {}).items():
-            zout.write(path, f"resources/{name}")
-    return out
 
 
 def _members(archive: Path, tmp_path: Path) -> dict[str, Path]:

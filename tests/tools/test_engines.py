@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from lxml import etree
 
+from helpers import unbound
 from orchestrate import ecos, scenario, ssp
 from orchestrate.api import export_ssp, simulate
 
@@ -221,8 +222,6 @@ def test_tools_run_the_archive_without_its_bindings_as_with_them(fmu_dir, ecos_r
     the bound archive bit for bit: SDCARC on the LuGre stage with noise and ripple, u(T) = -0.628 V, not
     the defaults' PID on the ideal plant."""
     from orchestrate import libcosim
-    from test_archive import unbound
-
     archive = export_ssp("ch2-p2p-sdcarc", tmp_path / "x.ssp", stop_time=2.0, fmu_dir=fmu_dir)
     bare = unbound(archive, tmp_path / "bare.ssp")
     signals = [("plant", "x"), ("controller", "u")]
