@@ -6,9 +6,9 @@ pythonfmu's builder writes an FMU whose ``binaries/linux64/<id>.so`` is pythonfm
 ``python.c`` which Python runs it; ``text.c`` URIs, UTF-8 and paths), built with zig's C compiler (PyPI ``ziglang``) for glibc 2.28, so that it loads on every Linux of
 the manylinux_2_28 floor (RHEL 8, Ubuntu 20.04, Debian 10 and later) and needs no C++ runtime. It reaches
 Python only through ``dlsym`` (no undefined Python symbol, ``-z defs``): in a Python host it runs the
-slave on the host's interpreter, in any other on the runtime the FMU carries (:mod:`fmubuild.runtime`,
-``binaries/linux64/python/``) or the libpython ``SARC_FMU_LIBPYTHON`` names; it records no path of the
-build machine. The build writes into ``resources/`` the GUID of the model description
+slave on the host's interpreter, in any other on the libpython ``SARC_FMU_LIBPYTHON`` names when it is
+set, else on the runtime the FMU carries (:mod:`fmubuild.runtime`, ``binaries/linux64/python/``; see
+``native/python.c``); it records no path of the build machine. The build writes into ``resources/`` the GUID of the model description
 (:data:`GUID_FILE`, compared with the host's ``fmuGUID``) and the module of :mod:`fmus.fmi.launch` in
 the FMU's own package (:data:`LAUNCH_FILE`), which makes the slave at ``fmi2Instantiate``.
 """

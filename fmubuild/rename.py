@@ -8,9 +8,9 @@ after a hash of what it ships, so FMUs never share a module unless they ship the
 The rewrite works on tokens and changes two things only: the bare name of the package (``import fmus``,
 ``from fmus.x import y``, ``fmus.x.f()`` after ``import fmus.x``), never an attribute nor a name imported
 from another module that happens to be called ``fmus``; and string literals that are exactly a dotted
-module name in the package or such a name's prefix (``"fmus"``, ``"fmus.adapter"``, ``"fmus."``), which is
-how code names its own modules (the ``__module__`` checks of an unpickler). Comments, docstrings and
-every other byte stay as they are.
+module name in the package or such a name's prefix (``"fmus"``, ``"fmus.fmi.slave"``, ``"fmus."``), which
+is how code names its own modules (``importlib.import_module`` of a registry entry). Comments, docstrings
+and every other byte stay as they are.
 """
 from __future__ import annotations
 

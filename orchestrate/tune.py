@@ -7,17 +7,15 @@ a candidate that breaks a GUUB constraint (or a parameter rule such as L11 < L12
 margin and never simulated. A feasible one is simulated under every condition of the robustness set
 (:data:`DEFAULT_CONDITIONS`: nominal; +1 V input disturbance from 3 s; plant mass at 2.5 and 4.2 kg, i.e.
 -25 % / +25 % of the 3.34 kg the known-mass laws assume, 2.5 kg being about the least mass whose B/m the
-Ch. 2 box B_m <= 20 1/s admits with B = 49.63 N.s/m (at 1.5 kg, the Ch. 3 range, most candidates but the
-thesis's limit-cycled in a first run); a second noise seed), with ``guub_check = strict`` on the
+Ch. 2 box B_m <= 20 1/s admits with B = 49.63 N.s/m (at 1.5 kg, the Ch. 3 range, most candidates other
+than the thesis's gains limit-cycle); a second noise seed), with ``guub_check = strict`` on the
 controller, and must keep the demanded command within ``u_limit`` in every condition. The objectives —
 eM (or L2[e]) and the chattering index Cu — are the worst case (or the mean) over the conditions.
 
 The optimizer is Optuna's multi-objective TPE with constraints (infeasible trials ranked by their total
-violation), chosen by measurement: 120 trials of 2 s runs on ch2-p2p-sdcarc, seeds 0/1/2, gave 46/42/47
-feasible trials with TPE, 8/17/17 with NSGA-II (population 20) and 4/5/9 with random search (which spends
-~90 % of its budget on candidates the design check refuses), and fronts of hypervolume 1.54/1.72/1.68 against
-1.18/1.08/1.49 and 1.00/1.14/1.26 (eM and Cu ratios to the thesis gains, reference point (2, 2)). NSGA-II
-and random search stay selectable (``sampler``). Trial 0 is the scenario's own gains,
+violation): it finds several times more feasible candidates and larger fronts than NSGA-II or random
+search, which spends most of its budget on candidates the design check refuses (the comparison is in
+``docs/decisions.md``). NSGA-II and random search stay selectable (``sampler``). Trial 0 is the scenario's own gains,
 the reference every ratio refers to. Candidates go out in batches of one per worker, told back in the
 order they were asked, so a run is reproducible for a given seed and worker count; rows are keyed by a
 hash of the whole configuration and the trial, so an interrupted run resumes by replaying the optimizer

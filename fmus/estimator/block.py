@@ -35,8 +35,8 @@ t_k (including the controller's command u_cmd(k) and z2(k), which it stores for 
 publishes the estimates updated with it, which the controller uses from t_k+1 on. This is exactly the
 per-sample order of §3.6 (control with the current estimates, then update; §0.4 item 5) and it keeps the
 controller -> estimator -> controller connection free of an algebraic loop (the master refuses a cycle
-of feed-through components). The task brief asked for FEEDTHROUGH = True; with the controller reading
-m_hat and the estimator reading u that declaration would be a loop, so it is not used.
+of feed-through components): the controller reads m_hat and the estimator reads u, so a feed-through
+estimator would close one.
 
 Batch mass m* (§4.4, §8.1): :mod:`fmus.estimator.methods.batch_mass`, ``batch_mode`` off | fixed | auto.
 In auto mode only samples with a moving reference (|v_d| > gate_v or |a_d| > gate_a), or at most

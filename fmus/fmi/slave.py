@@ -24,8 +24,8 @@ _CACHED_REQUESTS = 64
 _SETTABLE = phases.RULES["fmi2SetReal"].allowed
 #: how far (a fraction of the step the clock runs at) a host's time may lie from a point of the FMU's own
 #: clock and still be taken as that point. A host that accumulates t += h in floating point drifts by
-#: rounding only (measured for h = 0.4 ms: 4e-13 s after 2 s, 9e-9 s after 400 s, 1.9e-6 s = 0.5 % of a
-#: step after 10^4 s); anything further is a skipped or repeated interval and is refused
+#: rounding only, far less than this over any run (docs/decisions.md); anything further is a skipped or
+#: repeated interval and is refused
 _CLOCK_TOLERANCE = 0.01
 #: a step size within this many times (|t| + h) of the current one is the same step: a host that passes
 #: the difference of two floating-point time points (libcosim: integer nanoseconds converted at both ends)
@@ -189,7 +189,7 @@ class BlockSlave(Fmi2Slave):
     # -- FMI calls -----------------------------------------------------------------------------------
     # The hot path of a co-simulation: the same fmi2GetReal/fmi2SetReal request (the same value
     # references, in the same order) every step. pythonfmu's own get_real/set_real look every variable
-    # up, test isinstance(var, Real) (for our UnitReal subclass an ABCMeta check, ~0.2 µs) and call a
+    # up, test isinstance(var, Real) (for our UnitReal subclass an ABCMeta check) and call a
     # getter lambda per variable. Here a request made only of ports is resolved once to a C-level
     # attrgetter (get) or one dict update (set) on the core and cached by its value references; anything
     # else (parameters, unknown references) goes through the checked generic path below.

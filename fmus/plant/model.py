@@ -8,12 +8,9 @@ sub-steps is ``substeps`` (10 by default) or more: it is raised, per communicati
 sub-step times the fastest local rate (Coulomb slope Fsc S_f'(0)/m, bristle rate |v|/g(v)) stays below
 0.25, which keeps LuGre with physical bristle stiffness (sigma0 ~ 1e5 N/m) stable at 0.4 ms. The |v|
 kink of the LuGre bristle dynamics makes RK4 locally low-order where the velocity changes sign, so a
-sub-step whose stage velocities straddle zero is redone as ``reversal_refine`` (8) shorter ones. On
-the 2 s square-wave test against a Radau reference: uniform 10 sub-steps give 2.3e-9 m, uniform 40
-5.9e-10 m, uniform 160 1.8e-11 m; 10 refined 4x at reversals give the same 5.9e-10 m as uniform 40,
-refined 8x 5.3e-11 m. On the Ch. 2 stage that is 13.6 sub-steps per step on average instead of 40
-(Coulomb–viscous with uniform 10: 4.4e-11 m). The loops are in :mod:`fmus.plant.rk4`, compiled with
-Cython at build time.
+sub-step whose stage velocities straddle zero is redone as ``reversal_refine`` (8) shorter ones: the
+accuracy of uniform sub-steps several times finer at a fraction of their cost (the measurements are in
+``docs/decisions.md``). The loops are in :mod:`fmus.plant.rk4`, compiled with Cython at build time.
 
 Sensor (§1.4): x_meas = q round((x + n)/q), n ~ N(0, noise_std^2) seeded; q = 0 gives an ideal sensor.
 """

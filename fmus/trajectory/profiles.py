@@ -35,7 +35,8 @@ class SineSquaredMove:
         object.__setattr__(self, "Ta", Ta)
         object.__setattr__(self, "Tc", (D - V * Ta) / V)
         object.__setattr__(self, "Tm", 2.0 * Ta + (D - V * Ta) / V)
-        # per-sample constants, computed once (same expressions as before, so the same numbers)
+        # per-sample constants, computed once: each is the expression the sample formulas need, so the
+        # numbers are those of evaluating it at every sample
         object.__setattr__(self, "_w", 2.0 * math.pi / Ta)
         object.__setattr__(self, "_x_cruise0", self._acc_phase(Ta)[0])
 

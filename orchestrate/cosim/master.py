@@ -321,7 +321,7 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
     current, t, rows_done, k_done = None, t0, 0, 0
     # Everything allocated so far (modules, FMU instances, buffers) lives for the whole run: moved out of
     # the collector's view, the cyclic GC's periodic full passes during the loop only scan what the loop
-    # itself allocates (they took ~5 % of a closed-loop step's time otherwise).
+    # itself allocates, not every object of the run.
     gc.freeze()
     try:
         at.cpu0 = time.process_time()

@@ -5,7 +5,7 @@
 | needsExecutionTool | false with the bundled runtime | ``test_fmu_contents.py::test_needs_execution_tool_says_whether_a_python_installation_is_needed`` (the flag follows the runtime), ``test_native_host.py::test_every_fmu_alone_without_any_python_equals_fmpy`` (each FMU runs in a C host with an empty environment in a root holding no Python) |
 | canHandleVariableCommunicationStepSize | true, Estimator false | :func:`test_variable_step_sizes_are_accepted_and_handled`, :func:`test_the_estimator_refuses_a_changed_step`, :func:`test_the_estimator_holds_over_a_short_last_step`; a host forming t += h that cuts its last step: :func:`test_a_host_accumulating_time_and_cutting_its_last_step_runs_every_fmu_unchanged` |
 | canBeInstantiatedOnlyOncePerProcess | false | :func:`test_two_instances_at_once_in_one_process` |
-| canGetAndSetFMUstate, canSerializeFMUstate | true | :func:`test_state_saved_mid_instant_restores_in_another_instance`, and ``test_reliability.py::test_state_restore_serialization_and_reset_rerun_bit_identically`` |
+| canGetAndSetFMUstate, canSerializeFMUstate | true | :func:`test_state_saved_mid_instant_restores_in_another_instance`, and ``test_state_calls.py::test_state_restore_serialization_and_reset_rerun_bit_identically`` |
 | canNotUseMemoryManagementFunctions | true | :func:`test_no_memory_callback_is_used` |
 | canInterpolateInputs | false | :func:`test_unclaimed_functions_are_refused` (fmi2SetRealInputDerivatives) |
 | maxOutputDerivativeOrder | 0 (absent) | the same (fmi2GetRealOutputDerivatives) |

@@ -125,7 +125,7 @@ def test_init_mode_outputs_are_the_values_at_t0(fmu, name):
     assert all(math.isfinite(v) for v in during.values())
 
 
-def test_init_mode_values_named_in_the_issue(fmu):
+def test_init_mode_values_follow_the_parameters_and_inputs_set(fmu):
     plant = fmu("Plant")
     plant.enter()
     plant.set(x0=0.01)

@@ -7,8 +7,8 @@
   unknown or missing is refused naming the field;
 * the format refuses every damaged, cut, oversized or foreign blob before it allocates or builds anything.
 
-The same states through the real FMUs (fmpy): tests/fmu/test_reliability.py (crafted states, all-or-nothing
-set, determinism) and tests/fmu/test_fuzz.py (mutated states).
+The same states through the real FMUs (fmpy): tests/fmu/test_state_calls.py (reruns, crafted and
+mutated states, an all-or-nothing set).
 """
 from __future__ import annotations
 

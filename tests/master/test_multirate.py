@@ -130,7 +130,7 @@ def test_rates_that_do_not_nest_along_a_connection_are_refused(loop_fmus):
         _run(loop_fmus, {"a": 5000.0, "g": 7500.0}, "gauss-seidel")
 
 
-# -- divergence (item 5) ---------------------------------------------------------------------------------
+# -- divergence ---------------------------------------------------------------------------------
 
 def test_a_component_growing_geometrically_stops_the_run_at_the_verdict(loop_fmus, tmp_path):
     """x' = 1e5 x + u stepped by one Euler step of 0.4 ms grows 41x per step; it declares no scale (FMI's
@@ -201,7 +201,7 @@ def test_the_amplifier_diverging_at_the_base_rate_is_named_not_the_plant(amp_fmu
     assert (out / "results.csv").read_text().count("\n") == 1 + d["rows_kept"], "the rows end at the verdict"
 
 
-# -- export and libcosim (item 3) ------------------------------------------------------------------------
+# -- export and libcosim ------------------------------------------------------------------------
 
 def test_export_writes_the_grid_and_step_size_hints_and_reads_them_back(amp_fmu_dir, tmp_path):
     """The exported archive's base step is the grid step (40 us); every component but the amplifier carries

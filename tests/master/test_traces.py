@@ -1,9 +1,8 @@
-"""Full traces of four scenarios, one per chapter, against hashes stored before the host-side refactor.
+"""Full traces of four scenarios, one per chapter, against stored hashes (``tests/data/trace_hashes.json``:
+sha256 of each column's float64 bytes over rows 0 .. N-1; the row at the stop time is not hashed).
 
-Every recorded signal of every row must stay bit-identical through refactors of the host side; the
-hashes (sha256 of each column's float64 bytes) were taken from the code before it
-(``tests/data/trace_hashes.json``), rows 0 .. N-1; row N, at the stop time, was added after them. A
-deliberate change of the numbers regenerates that file and says why in its commit.
+Every recorded signal of every row stays bit-identical through changes of the host side. A deliberate
+change of the numbers regenerates that file and says why in its commit.
 """
 from __future__ import annotations
 
@@ -21,7 +20,7 @@ REFERENCE = json.loads((Path(__file__).resolve().parents[1] / "data" / "trace_ha
 
 
 def _hashes(result, n: int) -> dict[str, str]:
-    """The hashes of rows 0 .. n-1 (the hashes were taken before the row at the stop time was recorded)."""
+    """The hashes of rows 0 .. n-1, the rows the stored hashes cover."""
     out = {"time": hashlib.sha256(result.time[:n].tobytes()).hexdigest()[:16]}
     for i, col in enumerate(result.columns):
         out[col] = hashlib.sha256(result.data[:n, i].copy().tobytes()).hexdigest()[:16]

@@ -26,7 +26,7 @@ class Sdcarc(Ch2Law):
     def reset(self) -> None:
         super().reset()
         p = self.p
-        # the constants update() reads, in one tuple (one attribute load instead of ~20 dict lookups)
+        # the constants output() reads, in one tuple (one attribute load instead of ~20 dict lookups)
         self._c = (p["k1"], p["L11"], p["L12"], p["gamma_B"], p["B_min"], p["B_max"], p["gamma_Fsc"],
                    p["Fsc_min"], p["Fsc_max"], p["gamma_d0"], p["d0_min"], p["d0_max"], p["k21"], p["k22"],
                    p["L21"], p["bounded_sigma2"])
