@@ -49,7 +49,7 @@ from orchestrate.outputs import (RowFile, RunFolder, check_folder, cut_to_whole_
 from orchestrate.cosim.types import write_rows
 from orchestrate.scenario import RunOptions, Scenario, ScenarioError, load, names, prepare
 from orchestrate.ssp import SSPError
-from orchestrate.sweep import SweepError
+from orchestrate.runs import SweepError
 
 __all__ = ["load", "scenarios", "simulate", "export_ssp", "Scenario", "RunOptions", "SimulationResult",
            "ConfigurationError", "ParameterError", "ScenarioError", "SSPError", "SimulationError",

@@ -13,13 +13,13 @@ soak and the sweeps run (the edited system, the parameter values, the signals, t
     system = "systems/p2p_loop.ssd"     # relative to the TOML file
     stop_time = 40.0
     step_size = 0.0004                  # optional; 1/2500 s by default
+    record = ["plant.z"]                # also written to results.csv (connected signals always are)
     [parameters.controller]             # applied on top of the .ssd's ParameterBindings
     law = "sarc"
     [[signals]]                         # piecewise-constant signals into unconnected inputs
     target = "plant.u_dist"
     times = [0.0, 3.0]
     values = [0.0, 1.0]
-    record = ["plant.z"]                # also written to results.csv (connected signals always are)
     [rates]                             # optional: components stepping at their own rate [Hz] (multi-rate)
     amp = 25000.0                       # an integer multiple or divisor of the base rate 1 / step_size
     [metrics]                           # which signals the indices use (these are the defaults)
@@ -38,12 +38,13 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping
 
-from orchestrate import ssp
+from orchestrate import schema, ssp
 from orchestrate.cosim import ConfigurationError, RateGrid, RunConfig, Signal, rate_grid
 from orchestrate.cosim.plan import MAX_STEPS
+from orchestrate.schema import Key
 
 __all__ = ["Scenario", "ScenarioError", "RunOptions", "Prepared", "load", "names", "prepare", "parse_set",
-           "fmu_dir", "horizon_problems", "SCENARIO_DIR", "DEFAULT_STEP"]
+           "fmu_dir", "horizon_problems", "SCENARIO_DIR", "DEFAULT_STEP", "SCHEMA", "SIGNAL", "SIGNALS"]
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 DEFAULT_STEP = 1.0 / 2500.0
@@ -221,79 +222,48 @@ def _from_system_file(path: Path) -> Scenario:
                     rate_labels={k: f"{path.name}: osp:StepSizeHint" for k in rates})
 
 
-_TOML_KEYS = {"description", "thesis", "system", "stop_time", "step_size", "parameters", "signals", "metrics",
-              "record", "extra", "rates"}
+def _signal_problems(sig: Mapping[str, Any]) -> list[str]:
+    times, values = sig["times"], sig["values"]
+    out = []
+    if any(b < a for a, b in zip(times, times[1:])):
+        out.append(f"times = {times!r}: must be non-decreasing")
+    if len(values) != len(times):
+        out.append(f"{len(times)} times but {len(values)} values")
+    return out
 
 
-def _is_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+#: one ``[[signals]]`` entry of a scenario or sweep file
+SIGNAL = schema.Table({
+    "target": Key("'component.input'", schema.endpoint, required=True),
+    "times": Key("a non-empty array of finite numbers [s]", schema.array_of(schema.finite, non_empty=True),
+                 required=True),
+    # a non-finite value is allowed: it is how a fault is injected into an input
+    "values": Key("an array of numbers", schema.array_of(schema.is_number), required=True),
+}, check=_signal_problems)
 
+SIGNALS = Key("an array of tables [[signals]] with target, times and values", schema.array_of(schema.table),
+              items=SIGNAL)
 
-def _toml_problems(raw: dict, path: Path) -> list[str]:
-    """Every key of a scenario file of the wrong type or value, named with what is allowed."""
-    problems = [f"unknown key '{k}'; allowed: {', '.join(sorted(_TOML_KEYS))}" for k in sorted(set(raw) - _TOML_KEYS)]
-    problems += [f"missing '{k}'" for k in ("system", "stop_time") if k not in raw]
-    for key in ("description", "thesis"):
-        if key in raw and not isinstance(raw[key], str):
-            problems.append(f"'{key}' = {raw[key]!r}: allowed a string")
-    if "system" in raw:
-        system = raw["system"]
-        if not isinstance(system, str) or not system:
-            problems.append(f"'system' = {system!r}: allowed the path of an .ssd or .ssp file (a string)")
-        elif not (path.parent / system).is_file():
-            problems.append(f"'system' = {system!r}: no such file {path.parent / system}")
-    for key in ("stop_time", "step_size"):
-        if key in raw and not (_is_number(raw[key]) and math.isfinite(raw[key]) and raw[key] > 0):
-            problems.append(f"'{key}' = {raw[key]!r}: allowed a finite number > 0 [s]")
-    params = raw.get("parameters", {})
-    if not isinstance(params, dict) or not all(isinstance(v, dict) for v in params.values()):
-        problems.append(f"'parameters' = {params!r}: allowed tables [parameters.COMPONENT] of name = value")
-    else:
-        for comp, values in params.items():
-            for name, value in values.items():
-                if not isinstance(value, (bool, int, float, str)):
-                    problems.append(f"parameters.{comp}.{name} = {value!r}: allowed a number, boolean or string")
-    signals = raw.get("signals", [])
-    if not isinstance(signals, list) or not all(isinstance(s, dict) for s in signals):
-        problems.append("'signals': allowed an array of tables [[signals]] with target, times and values")
-    else:
-        for i, sig in enumerate(signals):
-            where = f"[[signals]] #{i + 1}"
-            if set(sig) != {"target", "times", "values"}:
-                problems.append(f"{where}: keys {sorted(sig)}; allowed exactly target, times, values")
-                continue
-            target, times, values = sig["target"], sig["times"], sig["values"]
-            if not isinstance(target, str) or _endpoint(target) is None:
-                problems.append(f"{where}: target = {target!r}: allowed 'component.input'")
-            if not (isinstance(times, list) and times and all(_is_number(t) and math.isfinite(t) for t in times)):
-                problems.append(f"{where}: times = {times!r}: allowed a non-empty array of finite numbers [s]")
-            elif any(b < a for a, b in zip(times, times[1:])):
-                problems.append(f"{where}: times = {times!r}: must be non-decreasing")
-            # a non-finite value is allowed: it is how a fault is injected into an input
-            if not (isinstance(values, list) and all(_is_number(v) for v in values)):
-                problems.append(f"{where}: values = {values!r}: allowed an array of numbers")
-            elif isinstance(times, list) and len(values) != len(times):
-                problems.append(f"{where}: {len(times)} times but {len(values)} values")
-    metrics = raw.get("metrics", {})
-    if not isinstance(metrics, dict) or not all(isinstance(v, str) and _endpoint(v) for v in metrics.values()):
-        problems.append(f"'metrics' = {metrics!r}: allowed a table of 'component.variable' strings")
-    elif set(metrics) - set(DEFAULT_METRICS):
-        problems.append(f"'metrics': unknown key(s) {sorted(set(metrics) - set(DEFAULT_METRICS))}; allowed: "
-                        f"{', '.join(DEFAULT_METRICS)}")
-    record = raw.get("record", [])
-    if not isinstance(record, list) or not all(isinstance(v, str) and _endpoint(v) for v in record):
-        problems.append(f"'record' = {record!r}: allowed an array of 'component.variable' strings")
-    rates = raw.get("rates", {})
-    if not isinstance(rates, dict):
-        problems.append(f"'rates' = {rates!r}: allowed a table [rates] of component = rate [Hz]")
-    else:
-        for comp, hz in rates.items():
-            if not (_is_number(hz) and math.isfinite(hz) and hz > 0):
-                problems.append(f"rates.{comp} = {hz!r}: allowed a finite rate > 0 Hz, an integer multiple or "
-                                "divisor of the base rate 1 / step_size")
-    if not isinstance(raw.get("extra", {}), dict):
-        problems.append(f"'extra' = {raw['extra']!r}: allowed a table")
-    return problems
+#: the keys of a scenario file (the module docstring shows them in use)
+SCHEMA = schema.Table({
+    "description": Key("a string", schema.string),
+    "thesis": Key("a string", schema.string),
+    "system": Key("the path of an .ssd or .ssp file (a string)", lambda v: isinstance(v, str) and bool(v),
+                  required=True),
+    "stop_time": Key("a finite number > 0 [s]", schema.positive, required=True),
+    "step_size": Key("a finite number > 0 [s]", schema.positive),
+    "parameters": Key("tables [parameters.COMPONENT] of name = value", schema.table,
+                      entries=Key("a table [parameters.COMPONENT] of name = value", schema.table,
+                                  entries=Key("a number, boolean or string", schema.scalar))),
+    "signals": SIGNALS,
+    "metrics": Key("a table [metrics] of 'component.variable' strings", schema.table, fields=schema.Table(
+        {k: Key(f"a 'component.variable' string (default {v!r})", schema.endpoint) for k, v in DEFAULT_METRICS.items()})),
+    "record": Key("an array of 'component.variable' strings", schema.array_of(schema.endpoint)),
+    "rates": Key("a table [rates] of component = rate [Hz]", schema.table,
+                 entries=Key("a finite rate > 0 Hz, an integer multiple or divisor of the base rate 1 / step_size",
+                             schema.positive)),
+    "extra": Key("a table", schema.table),
+})
 
 
 def load(name_or_path: str | Path) -> Scenario:
@@ -314,7 +284,10 @@ def load(name_or_path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: not a UTF-8 text file ({e.reason} at byte {e.start})") from None
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{path}: {e}") from None
-    problems = _toml_problems(raw, path)
+    problems = schema.problems(raw, SCHEMA)
+    system = raw.get("system")
+    if isinstance(system, str) and system and not (path.parent / system).is_file():
+        problems.append(f"system = {system!r}: no such file {path.parent / system}")
     if problems:
         raise ScenarioError(f"{path}: " + problems[0] if len(problems) == 1 else
                             f"{path}: {len(problems)} problems:\n  - " + "\n  - ".join(problems))

@@ -33,7 +33,6 @@ import dataclasses
 import json
 import math
 import os
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,8 +43,8 @@ from orchestrate.cosim import ConfigurationError, Master, Signal
 from orchestrate import scenario as scenario_mod
 from orchestrate.scenario import Scenario
 from orchestrate.outputs import check_folder, locked, write_text, writing_to
-from orchestrate.sweep import (ResultsTable, SweepError, check_scheduler, dask_client, read_json, read_results, run_id,
-                               write_rows)
+from orchestrate.runs import (Executor, ResultsTable, SweepError, changed_keys, check_scheduler, progress_bar,
+                              read_json, run_id, sorted_rows)
 
 __all__ = ["Bound", "Condition", "TuningSpec", "TuneResult", "SPACES", "DEFAULT_CONDITIONS", "OBJECTIVES",
            "AGGREGATES", "SAMPLERS", "make_spec", "current_value", "design_check", "evaluate", "pareto_front",
@@ -376,66 +375,15 @@ def choose(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any] | Non
     return min(front, key=lambda r: max(_f(r["objective"]) / o_ref, _f(r["Cu"]) / c_ref))
 
 
-# -- executors --------------------------------------------------------------------------------------------
-
-class _InProcess:
-    """Runs the batch here, one candidate after the other (``--workers 1``)."""
-
-    slots = 1
-
-    def map(self, tasks: list[tuple]) -> list[dict]:
-        return [_timed(*t) for t in tasks]
-
-
-class _Dask:
-    """One batch at a time on a Dask cluster (local or at a scheduler address)."""
-
-    def __init__(self, client):
-        self.client = client
-        self.slots = max(1, sum(client.nthreads().values()))
-        self.token = os.urandom(4).hex()
-        self.n = 0
-
-    def map(self, tasks: list[tuple]) -> list[dict]:
-        futures = []
-        for t in tasks:
-            self.n += 1
-            futures.append(self.client.submit(_timed, *t, pure=False, key=f"tune-{self.token}-{self.n}"))
-        rows = []
-        for fut in futures:
-            try:
-                rows.append(fut.result())
-            except Exception as e:  # noqa: BLE001 - a lost worker is an error row, retried on resume
-                rows.append({"status": "error", "error": f"{type(e).__name__}: {e}"})
-        return rows
-
+# -- the tuning loop -------------------------------------------------------------------------------------
 
 def _timed(*task) -> dict:
+    """:func:`evaluate` of one candidate (the executor's task), with its wall time."""
     t0 = time.perf_counter()
     row = evaluate(*task)
     row["wall_s"] = round(time.perf_counter() - t0, 3)
     return row
 
-
-class _Executor:
-    """In this process for one local worker, else a Dask client (local cluster or scheduler)."""
-
-    def __init__(self, workers: int, scheduler: str | None):
-        self.workers, self.scheduler, self.ctx = workers, scheduler, None
-
-    def __enter__(self):
-        if self.scheduler is None and self.workers == 1:
-            return _InProcess()
-        self.ctx = dask_client(self.workers, self.scheduler)
-        return _Dask(self.ctx.__enter__())
-
-    def __exit__(self, *exc):
-        if self.ctx is not None:
-            return self.ctx.__exit__(*exc)
-        return False
-
-
-# -- the tuning loop -------------------------------------------------------------------------------------
 
 @dataclass
 class TuneResult:
@@ -509,6 +457,79 @@ def _reference_ids(spec: TuningSpec) -> list[str]:
     return sorted(check.margins) if check.margins else []
 
 
+@dataclass(frozen=True)
+class _Reference:
+    """The scenario's own gains (trial 0): as ``--set`` values, as a point of the search space (ratios for
+    a bound ``per`` another parameter), and whether that point lies within the bounds searched."""
+
+    values: dict[str, float]
+    sampled: dict[str, float]
+    in_bounds: bool
+
+
+def _reference(spec: TuningSpec) -> _Reference:
+    """The reference point; with ``aggregate = ratio`` (every objective relative to it) it must lie within
+    the bounds and pass the design check (:class:`ConfigurationError`)."""
+    values = {b.key: float(current_value(spec.scenario, b.key)) for b in spec.space}
+    sampled = {b.key: values[b.key] / float(current_value(spec.scenario, b.per)) if b.per else values[b.key]
+               for b in spec.space}
+    in_bounds = all(b.low <= sampled[b.key] <= b.high for b in spec.space)
+    if spec.aggregate == "ratio":
+        if not in_bounds:
+            raise ConfigurationError(["tune aggregate 'ratio': the scenario's own gains (the reference) lie "
+                                      "outside the bounds searched"])
+        check = design_check(spec, values)
+        if not check.ok:
+            raise ConfigurationError(["tune aggregate 'ratio': the scenario's own gains (the reference) fail the "
+                                      "design check: " + check.reason])
+    return _Reference(values, sampled, in_bounds)
+
+
+def _check_runnable(spec: TuningSpec, fmu_dir: str | Path | None) -> str | None:
+    """The FMU folder the trials run from (resolved; None for the core backend without one), once what every
+    trial would fail on (missing FMUs, a --fmu-dir that does not exist, a wiring edit) is refused."""
+    if spec.backend == "fmu":
+        fmu_dir = str(Path(fmu_dir or scenario_mod.fmu_dir()).resolve())
+    if fmu_dir is not None and not Path(fmu_dir).is_dir():
+        raise ConfigurationError([f"tune --fmu-dir {fmu_dir}: no such folder (it holds the FMUs the trials run)"])
+    prep = scenario_mod.prepare(spec.scenario, scenario_mod.RunOptions(
+        stop_time=spec.stop_time, backend=spec.backend, fmu_dir=Path(fmu_dir) if fmu_dir else None))
+    Master(prep.system, prep.run_config(backend=spec.backend), prep.parameters, ssp_archive=prep.archive).plan()
+    return None if fmu_dir is None else str(fmu_dir)
+
+
+def _executor(workers: int | None, scheduler: str | None) -> Executor:
+    """In this process for one local worker, else a Dask cluster (local, or the one at ``scheduler``)."""
+    if workers is not None and workers < 1:
+        raise ConfigurationError([f"tune workers = {workers}: must be >= 1"])
+    if scheduler is not None:
+        check_scheduler(scheduler)
+    workers = workers or os.cpu_count() or 1
+    kind = "inprocess" if scheduler is None and workers == 1 else "dask"
+    return Executor(kind, workers, scheduler, label="tune")
+
+
+def _earlier_wall(spec: TuningSpec, out: Path, fresh: bool) -> float:
+    """The wall time of the earlier sessions of the run resumed in ``out`` (0 when it starts afresh);
+    :class:`ConfigurationError` when ``out`` holds a run of another configuration."""
+    cfg_path = out / "tune.json"
+    if fresh or not (cfg_path.exists() and (out / "trials.csv").exists()):
+        return 0.0
+    earlier = read_json(cfg_path)
+    summary = earlier.get("summary", {})
+    try:
+        wall = float(summary.get("wall_s_total", summary.get("wall_s", 0.0)))
+    except (AttributeError, TypeError, ValueError):
+        raise SweepError(f"{cfg_path}: its summary is not the one orchestrate writes; use --fresh or another "
+                         "--out") from None
+    before = earlier.get("configuration")
+    changed = changed_keys(before, spec.fingerprint()) if isinstance(before, dict) else ["configuration"]
+    if changed:
+        raise ConfigurationError([f"tune --out {out}: holds a run of another configuration (changed: "
+                                  f"{', '.join(changed)}); use --fresh or another --out"])
+    return wall
+
+
 def tune(scenario: Scenario | str | Path, trials: int, out: str | Path, *, workers: int | None = None,
          scheduler: str | None = None, params: Mapping[str, tuple[float, float] | None] | None = None,
          seed: int = 0, objective: str = "eM", aggregate: str = "worst", stop_time: float = 10.0,
@@ -519,158 +540,149 @@ def tune(scenario: Scenario | str | Path, trials: int, out: str | Path, *, worke
     there unless ``fresh``. Raises :class:`ConfigurationError` on bad input, before anything runs."""
     if not isinstance(trials, int) or trials < 1:
         raise ConfigurationError([f"tune trials = {trials!r}: must be an integer >= 1"])
-    if workers is not None and workers < 1:
-        raise ConfigurationError([f"tune workers = {workers}: must be >= 1"])
     spec = make_spec(scenario, params, conditions=tuple(conditions), objective=objective, aggregate=aggregate,
                      stop_time=float(stop_time), backend=backend, seed=seed, sampler=sampler)
-    if backend == "fmu":
-        from orchestrate.scenario import fmu_dir as default_fmu_dir
-
-        fmu_dir = str(Path(fmu_dir or default_fmu_dir()).resolve())
-    # what every trial would fail on (missing FMUs, a --fmu-dir that does not exist) is refused once, now
-    if fmu_dir is not None and not Path(fmu_dir).is_dir():
-        raise ConfigurationError([f"tune --fmu-dir {fmu_dir}: no such folder (it holds the FMUs the trials run)"])
-    prep = scenario_mod.prepare(spec.scenario, scenario_mod.RunOptions(
-        stop_time=spec.stop_time, backend=spec.backend, fmu_dir=Path(fmu_dir) if fmu_dir else None))
-    Master(prep.system, prep.run_config(backend=spec.backend), prep.parameters, ssp_archive=prep.archive).plan()
-    reference = {b.key: float(current_value(spec.scenario, b.key)) for b in spec.space}
-    sampled_ref = {b.key: reference[b.key] / float(current_value(spec.scenario, b.per)) if b.per
-                   else reference[b.key] for b in spec.space}
-    in_bounds = all(b.low <= sampled_ref[b.key] <= b.high for b in spec.space)
-    if spec.aggregate == "ratio":
-        if not in_bounds:
-            raise ConfigurationError(["tune aggregate 'ratio': the scenario's own gains (the reference) lie "
-                                      "outside the bounds searched"])
-        ref_check = design_check(spec, reference)
-        if not ref_check.ok:
-            raise ConfigurationError(["tune aggregate 'ratio': the scenario's own gains (the reference) fail the "
-                                      "design check: " + ref_check.reason])
-    if scheduler is not None:
-        check_scheduler(scheduler)
+    executor = _executor(workers, scheduler)
+    fmu = _check_runnable(spec, fmu_dir)
+    reference = _reference(spec)
     out = check_folder(out, "tune --out")
     with locked(out, f"tune {spec.scenario.name}"), writing_to(out):
-        return _tune(spec, trials, out, workers, scheduler, fresh, progress, fmu_dir, reference, sampled_ref,
-                     in_bounds)
-
-
-def _tune(spec: TuningSpec, trials: int, out: Path, workers: int | None, scheduler: str | None, fresh: bool,
-          progress: bool, fmu_dir: str | None, reference: dict, sampled_ref: dict, in_bounds: bool) -> TuneResult:
-    import optuna
-    from tqdm import tqdm
-
-    fmu = None if fmu_dir is None else str(fmu_dir)
-    fp = spec.fingerprint()
-    cfg_path = out / "tune.json"
-    earlier_wall = 0.0
-    if not fresh and cfg_path.exists() and (out / "trials.csv").exists():
-        earlier_run = read_json(cfg_path)
-        earlier = earlier_run.get("configuration")
-        summary = earlier_run.get("summary", {})
+        earlier_wall = _earlier_wall(spec, out, fresh)
+        search = _Search(spec, out, fresh, reference, fmu)
+        t0 = time.perf_counter()
         try:
-            earlier_wall = float(summary.get("wall_s_total", summary.get("wall_s", 0.0)))
-        except (AttributeError, TypeError, ValueError):
-            raise SweepError(f"{cfg_path}: its summary is not the one orchestrate writes; use --fresh or another "
-                             "--out") from None
-        if earlier != json.loads(json.dumps(fp)):
-            raise ConfigurationError([f"tune --out {out}: holds a run of another configuration; use --fresh or "
-                                      "another --out"])
-    ids = _reference_ids(spec)
-    names = ids + ["(umax)", "(run)"]
-    columns = _columns(spec, ids)
-    numeric = {"trial": 0.0, "feasible": 0.0, "objective": 0.0, "Cu": 0.0, "wall_s": 0.0,
-               **{b.key: -math.inf for b in spec.space},
-               **{c: None for c in columns if c.startswith("margin")},  # a constraint's margin may be infinite
-               **{f"{c.name}.{k}": 0.0 for c in spec.conditions for k in CONDITION_METRICS}}
-    table = ResultsTable(out / "trials.csv", columns, fresh, keep=("ok", "infeasible", "failed"), numeric=numeric)
-    dists = {b.key: optuna.distributions.FloatDistribution(b.low, b.high, log=b.log) for b in spec.space}
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(directions=["minimize", "minimize"], sampler=_sampler(spec))
-    if in_bounds:
-        study.enqueue_trial(sampled_ref)
-    ref_row: dict[str, Any] = {}  # trial 0's row, which ``ratio`` divides by
-    counts = {"ok": 0, "infeasible": 0, "failed": 0, "error": 0, "resumed": 0}
-    bar = tqdm(total=trials, disable=not progress, unit="trial", file=sys.stderr, dynamic_ncols=True)
-    t0 = time.perf_counter()
+            search.run(trials, executor, progress)
+        finally:
+            search.close()
+        wall = round(time.perf_counter() - t0, 3)
+        return _finish(spec, out, search.columns, search.counts["resumed"], wall, round(earlier_wall + wall, 3))
 
-    def tell(trial, row: Mapping[str, Any], check: DesignCheck) -> None:
-        # everything told is recomputed from the candidate and the stored indices, so that a resumed run
-        # tells the optimizer exactly what the first session told it
-        design_v = [check.violations.get(cid, 0.0) for cid in ids]
+
+@dataclass
+class _Asked:
+    """A trial asked of the optimizer: its candidate, run id, design check, and its row once it has one
+    (stored by an earlier session, or made now)."""
+
+    trial: Any
+    candidate: dict[str, float]
+    run_id: str
+    check: DesignCheck
+    row: dict | None = None
+
+
+class _Search:
+    """One session of the optimizer over ``trials.csv``: asks candidates in batches of one per executor
+    slot, records the design check's refusals without simulating them, simulates the others not stored by
+    an earlier session, and tells the results in the order asked (so that the run does not depend on which
+    worker finished first). Everything told is recomputed from the candidate and the stored indices: a
+    resumed session tells the optimizer exactly what the first one did, and asks the same trials."""
+
+    def __init__(self, spec: TuningSpec, out: Path, fresh: bool, reference: _Reference, fmu_dir: str | None):
+        import optuna
+
+        self.spec, self.fmu_dir = spec, fmu_dir
+        self.fingerprint = spec.fingerprint()
+        self.ids = _reference_ids(spec)
+        self.names = self.ids + ["(umax)", "(run)"]
+        self.columns = _columns(spec, self.ids)
+        numeric = {"trial": 0.0, "feasible": 0.0, "objective": 0.0, "Cu": 0.0, "wall_s": 0.0,
+                   **{b.key: -math.inf for b in spec.space},
+                   **{c: None for c in self.columns if c.startswith("margin")},  # a margin may be infinite
+                   **{f"{c.name}.{k}": 0.0 for c in spec.conditions for k in CONDITION_METRICS}}
+        self.table = ResultsTable(out / "trials.csv", self.columns, fresh, keep=("ok", "infeasible", "failed"),
+                                  numeric=numeric)
+        self.dists = {b.key: optuna.distributions.FloatDistribution(b.low, b.high, log=b.log) for b in spec.space}
+        optuna.logging.set_verbosity(optuna.logging.WARNING)
+        self.study = optuna.create_study(directions=["minimize", "minimize"], sampler=_sampler(spec))
+        if reference.in_bounds:
+            self.study.enqueue_trial(reference.sampled)
+        self.reference_row: dict | None = None  # trial 0's row, which ``ratio`` divides by
+        self.counts = {"ok": 0, "infeasible": 0, "failed": 0, "error": 0, "resumed": 0}
+        self.bar = None
+
+    def close(self) -> None:
+        self.table.close()
+
+    def run(self, trials: int, executor: Executor, progress: bool) -> None:
+        with executor, progress_bar(trials, "trial", progress) as self.bar:
+            asked = 0
+            while asked < trials:
+                batch, asked = self._ask(asked, trials, executor.slots)
+                todo = [a for a in batch if a.row is None]
+                sims = executor.map(_timed, [(self.spec.scenario, a.candidate, self.spec.conditions,
+                                              self.spec.stop_time, self.spec.backend, self.fmu_dir) for a in todo])
+                for a, sim in zip(todo, sims):
+                    a.row = self._record(a, sim)
+                for a in batch:
+                    self._tell(a)
+
+    def _ask(self, asked: int, trials: int, slots: int) -> tuple[list[_Asked], int]:
+        """The next batch of candidates to simulate (or stored by an earlier session), up to ``slots`` of
+        them; an infeasible one is recorded and told at once, and takes no slot."""
+        batch: list[_Asked] = []
+        while asked < trials and len(batch) < slots:
+            trial = self.study.ask(self.dists)
+            asked += 1
+            cand = _candidate(self.spec, trial.params)
+            rid = run_id({"configuration": self.fingerprint, "trial": trial.number, "candidate": cand})
+            a = _Asked(trial, cand, rid, design_check(self.spec, cand), self.table.kept.get(rid))
+            if a.row is not None:
+                self.counts["resumed"] += 1
+                if trial.number == 0:
+                    self.reference_row = a.row
+            elif not a.check.ok:
+                a.row = self._record(a, {"status": "infeasible", "error": a.check.reason})
+            if a.row is not None and a.row["status"] == "infeasible":
+                self._tell(a)
+            else:
+                batch.append(a)
+        return batch, asked
+
+    def _record(self, a: _Asked, sim: dict) -> dict:
+        """The row of a trial from its simulations (or its refusal), appended to the table unless it is an
+        error (a lost worker: rerun when the run resumes)."""
+        row = {"run_id": a.run_id, "trial": a.trial.number, **a.candidate, **sim}
+        row.update({f"margin{cid}": m for cid, m in a.check.margins.items()})
+        if a.trial.number == 0:
+            self.reference_row = row
         if row["status"] == "ok":
-            obj, cu, umargin = _objectives(spec, row, ref_row.get("row"))
+            obj, cu, umargin = _objectives(self.spec, row, self.reference_row)
+            row.update({"objective": obj, "Cu": cu, "margin(umax)": umargin, "feasible": int(umargin >= 0)})
+        else:
+            row["feasible"] = 0
+        self.counts[row["status"]] = self.counts.get(row["status"], 0) + 1
+        if row["status"] != "error":
+            self.table.add(row)
+        return row
+
+    def _tell(self, a: _Asked) -> None:
+        import optuna
+
+        row = a.row
+        if row["status"] == "error":
+            self.study.tell(a.trial, state=optuna.trial.TrialState.FAIL)
+            self.bar.update()
+            return
+        design_v = [a.check.violations.get(cid, 0.0) for cid in self.ids]
+        if row["status"] == "ok":
+            obj, cu, umargin = _objectives(self.spec, row, self.reference_row)
             violations, values = design_v + [max(0.0, -umargin), 0.0], [obj, cu]
         else:
             # not simulated, or a run that failed: ranked by violation only; refused parameters (no
             # margins) and failed runs count as fully violating
             refused = row["status"] == "failed" or not any(v > 0 for v in design_v)
             violations, values = design_v + [0.0, 1.0 if refused else 0.0], [_UNSIMULATED, _UNSIMULATED]
-        for name, v in zip(names, violations):
-            trial.set_constraint(name, v)
-        study.tell(trial, values)
-        bar.update()
-
-    def finish(trial, cand: dict, rid: str, sim: dict, check: DesignCheck) -> dict:
-        row = {"run_id": rid, "trial": trial.number, **cand, **sim}
-        row.update({f"margin{cid}": m for cid, m in check.margins.items()})
-        if trial.number == 0:
-            ref_row["row"] = row
-        if row["status"] == "ok":
-            obj, cu, umargin = _objectives(spec, row, ref_row.get("row"))
-            row.update({"objective": obj, "Cu": cu, "margin(umax)": umargin, "feasible": int(umargin >= 0)})
-        else:
-            row["feasible"] = 0
-        counts[row["status"]] = counts.get(row["status"], 0) + 1
-        if row["status"] != "error":
-            table.add(row)
-        return row
-
-    try:
-        with _Executor(workers or os.cpu_count() or 1, scheduler) as ex:
-            asked = 0
-            while asked < trials:
-                batch: list[tuple] = []  # (trial, candidate, run id, design check, stored row or None)
-                while asked < trials and len(batch) < ex.slots:
-                    trial = study.ask(dists)
-                    asked += 1
-                    cand = _candidate(spec, trial.params)
-                    rid = run_id({"configuration": fp, "trial": trial.number, "candidate": cand})
-                    check = design_check(spec, cand)
-                    stored = table.kept.get(rid)
-                    if stored is not None:
-                        counts["resumed"] += 1
-                        if trial.number == 0:
-                            ref_row["row"] = stored
-                    elif not check.ok:
-                        stored = finish(trial, cand, rid, {"status": "infeasible", "error": check.reason}, check)
-                    if stored is not None and stored["status"] == "infeasible":
-                        tell(trial, stored, check)
-                    else:
-                        batch.append((trial, cand, rid, check, stored))
-                todo = [b for b in batch if b[4] is None]
-                sims = ex.map([(spec.scenario, b[1], spec.conditions, spec.stop_time, spec.backend, fmu)
-                               for b in todo])
-                done = {id(b): s for b, s in zip(todo, sims)}
-                for b in batch:  # told in the order asked: the run does not depend on which worker was first
-                    trial, cand, rid, check, row = b
-                    if row is None:
-                        row = finish(trial, cand, rid, done[id(b)], check)
-                    if row["status"] == "error":
-                        study.tell(trial, state=optuna.trial.TrialState.FAIL)
-                        bar.update()
-                    else:
-                        tell(trial, row, check)
-    finally:
-        table.close()
-        bar.close()
-    wall = round(time.perf_counter() - t0, 3)
-    return _finish(spec, out, columns, fp, counts, wall, round(earlier_wall + wall, 3))
+        for name, v in zip(self.names, violations):
+            a.trial.set_constraint(name, v)
+        self.study.tell(a.trial, values)
+        self.bar.update()
 
 
-def _finish(spec: TuningSpec, out: Path, columns: list[str], fp: dict, counts: dict, wall: float,
+def _finish(spec: TuningSpec, out: Path, columns: list[str], resumed: int, wall: float,
             wall_total: float) -> TuneResult:
-    rows = read_results(out / "trials.csv")
-    rows.sort(key=lambda r: int(r["trial"]))
-    write_rows(out / "trials.csv", rows, columns)  # in trial order
+    """The run's files once the session's trials are told: trials.csv in trial order, best.json, pareto.png
+    and tune.json (the configuration and the summary)."""
+    rows = sorted_rows(out / "trials.csv", columns, lambda r: int(r["trial"]))
     reference = next((r for r in rows if r["trial"] == "0"), None)
     best_row = choose(rows, reference)
     best = None if best_row is None else {b.key: float(best_row[b.key]) for b in spec.space}
@@ -683,9 +695,9 @@ def _finish(spec: TuningSpec, out: Path, columns: list[str], fp: dict, counts: d
     files["pareto"] = str(png)
     result = TuneResult(out, len(rows), sum(r["status"] in ("ok", "failed") for r in rows),
                         sum(r["status"] == "infeasible" for r in rows), sum(r["status"] == "failed" for r in rows),
-                        counts["resumed"], wall, wall_total, best, best_row, reference, front, files)
-    write_text(out / "tune.json", json.dumps({"configuration": fp, "summary": result.summary()}, indent=2,
-                                             default=str) + "\n")
+                        resumed, wall, wall_total, best, best_row, reference, front, files)
+    write_text(out / "tune.json", json.dumps({"configuration": spec.fingerprint(), "summary": result.summary()},
+                                             indent=2, default=str) + "\n")
     files["tune"] = str(out / "tune.json")
     return result
 

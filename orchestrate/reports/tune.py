@@ -16,7 +16,7 @@ from typing import Any, Sequence
 from orchestrate.outputs import write_text
 from orchestrate import api, tune
 from orchestrate.cosim import Signal
-from orchestrate.sweep import read_json, read_results
+from orchestrate.runs import read_json, read_results
 
 __all__ = ["Case", "HELD_OUT", "compare", "generate", "main"]
 

@@ -20,11 +20,11 @@ def cli(capsys, *args: str) -> tuple[int, str]:
 
 
 @pytest.mark.parametrize("body,needle", [
-    ('stop_time = "abc"', "'stop_time' = 'abc': allowed a finite number > 0 [s]"),
-    ("stop_time = [1]", "'stop_time' = [1]: allowed a finite number > 0"),
-    ("stop_time = true", "'stop_time' = True: allowed a finite number > 0"),
-    ("stop_time = 1\nparameters = \"x\"", "'parameters' = 'x': allowed tables"),
-    ("stop_time = 1\nrecord = \"plant.v\"", "'record' = 'plant.v': allowed an array of 'component.variable'"),
+    ('stop_time = "abc"', "stop_time = 'abc': allowed a finite number > 0 [s]"),
+    ("stop_time = [1]", "stop_time = [1]: allowed a finite number > 0"),
+    ("stop_time = true", "stop_time = True: allowed a finite number > 0"),
+    ("stop_time = 1\nparameters = \"x\"", "parameters = 'x': allowed tables"),
+    ("stop_time = 1\nrecord = \"plant.v\"", "record = 'plant.v': allowed an array of 'component.variable'"),
     ("stop_time = 1\n[[signals]]\ntarget = \"plant.u_dist\"\ntimes = [0.0, nan]\nvalues = [0.0, 1.0]",
      "times = [0.0, nan]: allowed a non-empty array of finite numbers"),
     ("stop_time = 1\n[[signals]]\ntarget = \"plant.u_dist\"\ntimes = [0.0]\nvalues = [0.0, 1.0]",
@@ -39,7 +39,7 @@ def test_scenario_file_of_wrong_types(tmp_path, capsys, body, needle):
 
 
 @pytest.mark.parametrize("text,needle", [
-    (b"system = 3\nstop_time = 1\n", "'system' = 3: allowed the path of an .ssd or .ssp file"),
+    (b"system = 3\nstop_time = 1\n", "system = 3: allowed the path of an .ssd or .ssp file"),
     (b"\xff\xfe not text", "not a UTF-8 text file"),
 ])
 def test_scenario_file_that_is_not_a_scenario(tmp_path, capsys, text, needle):

@@ -97,7 +97,7 @@ def test_bad_spec_is_named(tmp_path):
     with pytest.raises(sweep.SweepError, match="'mass': expected 'component.parameter'"):
         sweep.load_spec(str(path))
     path.write_text('scenario = "ch2-p2p-pid"\n[random]\n"plant.m" = { lognormal = [1, 2] }\n')
-    with pytest.raises(sweep.SweepError, match="must be one of"):
+    with pytest.raises(sweep.SweepError, match=re.escape('random."plant.m" = {\'lognormal\': [1, 2]}: allowed one of')):
         sweep.load_spec(str(path))
 
 
