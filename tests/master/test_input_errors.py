@@ -29,6 +29,12 @@ def cli(capsys, *args: str) -> tuple[int, str]:
      "times = [0.0, nan]: allowed a non-empty array of finite numbers"),
     ("stop_time = 1\n[[signals]]\ntarget = \"plant.u_dist\"\ntimes = [0.0]\nvalues = [0.0, 1.0]",
      "1 times but 2 values"),
+    ("stop_time = 1\nstoptime = 2", "unknown key 'stoptime' (did you mean 'stop_time'?); allowed: description,"),
+    ("stop_time = 1\n[[signals]]\ntarget = \"plant.u_dist\"\ntimes = [0.0]\nvalues = [0.0]\nrecord = [\"plant.z\"]",
+     "[[signals]] #1: unknown key 'record'; allowed: target, times, values"),
+    ("stop_time = 1\n[parameters.plant]\nm = [3]\n[metrics]\nposition = 3",
+     "2 problems:\n  - parameters.plant.m = [3]: allowed a number, boolean or string\n  - metrics.position = 3: "
+     "allowed a 'component.variable' string"),
 ])
 def test_scenario_file_of_wrong_types(tmp_path, capsys, body, needle):
     toml = tmp_path / "s.toml"

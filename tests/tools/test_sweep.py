@@ -154,3 +154,25 @@ def test_spec_of_wrong_types_is_named(tmp_path, line, needle):
     path.write_text(line + "\n" + text)
     with pytest.raises(sweep.SweepError, match=re.escape(needle)):
         sweep.load_spec(str(path))
+
+
+def test_misspelled_parameters_are_refused_before_any_run(fmu_dir, tmp_path, capsys):
+    """Every key that names no parameter or signal entry is listed once, with the nearest name; nothing runs."""
+    from orchestrate.cli import main
+
+    spec = write_spec(tmp_path)
+    spec.write_text(spec.read_text().replace('"signal.plant.u_dist.values.1" = [0.5, 2.0]\n', "") + "\n".join([
+        '"plant.noise_sed" = [1, 2]', '"plant.mass" = [1.0]', '"plnt.m" = [1.0]',
+        '"signal.plant.u_dist.values.7" = [1.0]', '"signal.plant.u_dst.values.1" = [1.0]']) + "\n")
+    code = main(["sweep", str(spec), "--out", str(tmp_path / "out"), "--fmu-dir", str(fmu_dir), "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1, err
+    for needle in ("grid key 'plant.noise_sed': component 'plant' has no parameter 'noise_sed' (did you mean "
+                   "'plant.noise_seed'?)",
+                   "grid key 'plant.mass': component 'plant' has no parameter 'mass'; its parameters: B, Fsc, Kf,",
+                   "grid key 'plnt.m': no component 'plnt' in scenario ch2-p2p-pid (did you mean 'plant'?)",
+                   "grid key 'signal.plant.u_dist.values.7': signal plant.u_dist has 2 values (indices 0 to 1)",
+                   "no signal into plant.u_dst (did you mean 'plant.u_dist'?)"):
+        assert err.count(needle) == 1, (needle, err)
+    assert "key 'plant.m'" not in err  # the good key is not named
+    assert not (tmp_path / "out").exists()  # nothing ran, nothing written
