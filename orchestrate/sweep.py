@@ -24,7 +24,9 @@ Spec (``orchestrate/sweeps/*.toml`` are bundled examples)::
 Parameter keys: ``component.parameter`` (as ``--set``; e.g. ``plant.m``, ``controller.pid.Kp``,
 ``plant.noise_seed``) or ``signal.<component>.<input>.values.<i>`` / ``.times.<i>`` (entry i of a
 signal: amplitude and timing of a disturbance). Distributions: ``uniform = [lo, hi]``,
-``normal = [mean, std]``, ``integers = [lo, hi]`` (inclusive), ``choice = [...]``.
+``normal = [mean, std]``, ``integers = [lo, hi]`` (inclusive), ``choice = [...]``. The file is checked
+against :data:`SCHEMA` (every problem named at once); its keys against the scenario's components,
+their parameters and its signals before any run (:func:`check_names`, with the nearest name).
 
 Runs = grid points × samples, in a fixed order; each has an id derived from its parameters. Results go
 to ``OUT/results.csv`` (one row per run: id, parameters, status, error, metrics), appended as runs
@@ -32,10 +34,10 @@ finish, so an interrupted sweep resumes where it stopped (rows with status ok or
 that errored are retried). A run that fails is a row with its error, never a lost sweep. At the end
 ``results.parquet`` is written too when pyarrow is installed, and ``summary.png`` plots the metrics.
 
-Executors: a local Dask cluster (``--workers N`` processes, one thread each: pythonfmu FMUs of one
-process share one interpreter), a plain process pool (``--backend processes``), or an existing Dask
-distributed cluster (``--scheduler tcp://host:8786``), whose workers must have this package installed
-and the FMU folder at the same path.
+Executors (:class:`orchestrate.runs.Executor`): a local Dask cluster (``--workers N`` processes, one
+thread each: pythonfmu FMUs of one process share one interpreter), a plain process pool (``--backend
+processes``), or an existing Dask distributed cluster (``--scheduler tcp://host:8786``), whose workers must
+have this package installed and the FMU folder at the same path.
 """
 from __future__ import annotations
 
