@@ -26,12 +26,14 @@ import logging
 import math
 import os
 import shutil
+import signal
 import socket
 import sys
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 from orchestrate.outputs import RowFile, write_text
 
@@ -205,8 +207,6 @@ def progress_bar(total: int, unit: str, enabled: bool):
 def check_scheduler(address: str, timeout: float = 5.0) -> None:
     """Refuse (:class:`SweepError`) a Dask scheduler address that is malformed or where nothing listens,
     before anything runs (Dask itself waits its whole timeout, then raises)."""
-    from urllib.parse import urlsplit
-
     parts = urlsplit(address if "://" in address else f"tcp://{address}")
     try:
         host, port = parts.hostname, parts.port
@@ -223,8 +223,6 @@ def check_scheduler(address: str, timeout: float = 5.0) -> None:
 
 def _kill_workers(cluster) -> None:
     """End a local cluster's worker processes now: asked to close, a worker busy in a run takes seconds."""
-    import signal
-
     for nanny in list(cluster.workers.values()):
         pid = getattr(nanny, "pid", None)
         if pid:
@@ -268,8 +266,6 @@ def dask_client(workers: int | None, scheduler: str | None, scratch: str | None 
 def _worker_init(scratch: str) -> None:
     """A pool worker: its temporary files (FMU extractions) under the executor's scratch folder, removed with
     it even if the worker is killed; Ctrl-C (SIGINT to the whole process group) is the parent's to handle."""
-    import signal
-
     os.environ["TMPDIR"] = tempfile.tempdir = scratch
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 

@@ -56,7 +56,7 @@ from typing import Any, Mapping
 
 from orchestrate import api, schema
 from orchestrate import scenario as scenario_mod
-from orchestrate.cosim import Signal
+from orchestrate.cosim import Master, Signal
 from orchestrate.outputs import check_folder, locked, write_text, writing_to
 from orchestrate.runs import (Executor, ResultsTable, SweepError, changed_keys, check_scheduler, config_key,
                               progress_bar, read_json, run_id, sorted_rows)
@@ -212,8 +212,6 @@ def check_names(spec: Spec, fmu_dir: Path) -> None:
     of its scenario (``component.parameter``) or no entry of one of its signals: one :class:`SweepError`
     naming every such key with the nearest existing name. Also raises what every run would fail on (an
     FMU not found, a wiring edit that cannot be applied): :class:`ConfigurationError`."""
-    from orchestrate.cosim import Master
-
     scen = _with_signals(api.load(spec.scenario), spec.signals)
     prep = scenario_mod.prepare(scen, scenario_mod.RunOptions(stop_time=spec.stop_time, backend=spec.backend,
                                                               fmu_dir=fmu_dir))
