@@ -114,32 +114,32 @@ def did_you_mean(name: str, allowed: list[str], prefix: str = "") -> str:
     return f" (did you mean {prefix + near[0]!r}?)" if near else ""
 
 
-def problems(raw: Mapping[str, Any], schema: Table, where: str = "") -> list[str]:
-    """Every problem of ``raw`` against ``schema``; ``where`` prefixes the names (a nested table's)."""
-    prefix = f"{where}: " if where and where.startswith("[[") else ""
-    parent = "" if prefix else where
+def problems(raw: Mapping[str, Any], schema: Table, parent: str = "", item: str = "") -> list[str]:
+    """Every problem of ``raw`` against ``schema``. A nested table's keys are named under ``parent``
+    (``rates.plant``); an element of an array of tables is named by ``item`` (``[[signals]] #2``)."""
+    prefix = f"{item}: " if item else ""
     allowed = sorted(schema.keys)
     out = [f"{prefix}unknown key {_name(parent, k)!r}{did_you_mean(k, allowed)}; allowed: {', '.join(allowed)}"
            for k in sorted(set(raw) - set(schema.keys))]
     out += [f"{prefix}missing {_name(parent, k)!r}" for k, key in schema.keys.items() if key.required and k not in raw]
     for k, key in schema.keys.items():
         if k in raw:
-            out += _value_problems(raw[k], key, _name(parent, k), prefix)
+            out += _value_problems(raw[k], key, _name(parent, k), item)
     if not out and schema.check is not None:
         out += [prefix + p for p in schema.check(raw)]
     return out
 
 
-def _value_problems(value: Any, key: Key, name: str, prefix: str) -> list[str]:
+def _value_problems(value: Any, key: Key, name: str, item: str) -> list[str]:
     if not key.ok(value):
-        return [f"{prefix}{name} = {value!r}: allowed {key.allowed}"]
+        return [f"{item + ': ' if item else ''}{name} = {value!r}: allowed {key.allowed}"]
     out: list[str] = []
     if key.fields is not None:
-        out += problems(value, key.fields, name)
+        out += problems(value, key.fields, name, item)
     if key.entries is not None:
         for k, v in value.items():
-            out += _value_problems(v, key.entries, _name(name, k), prefix)
+            out += _value_problems(v, key.entries, _name(name, k), item)
     if key.items is not None:
-        for i, item in enumerate(value):
-            out += problems(item, key.items, f"[[{name}]] #{i + 1}")
+        for i, element in enumerate(value):
+            out += problems(element, key.items, item=f"[[{name}]] #{i + 1}")
     return out
