@@ -11,7 +11,7 @@ from fmus.common.contract import ParameterError
 from orchestrate.cosim.types import ConfigurationError
 from orchestrate.scenario import ScenarioError
 from orchestrate.ssp import SSPError
-from orchestrate.sweep import SweepError
+from orchestrate.runs import SweepError
 
 __all__ = ["USER_ERRORS"]
 
