@@ -2,7 +2,11 @@
 
 :func:`check` locates and reads every component's FMU and checks the parameters, the .ssd's connectors,
 the connections and the signals against the FMUs' variables; it raises one :class:`ConfigurationError`
-listing every problem. Value ranges are the FMUs' own checks (at fmi2ExitInitializationMode).
+listing every problem. A parameter value is checked against its variable's type and declared range
+(``min``/``max`` of the model description) and, for this project's FMUs, by the component's own core with
+the run's parameters (open bounds, choices, bounded families, cross-parameter rules): the check the FMU
+makes at fmi2ExitInitializationMode, made before anything is instantiated. A value given for a law (or
+another choice) the component does not run is refused: it would change nothing.
 """
 from __future__ import annotations
 
@@ -11,17 +15,24 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from fmus.registry import FMUS
+from fmus.common.contract import ParameterError
+from fmus.registry import FMUS, core_class
 from orchestrate.cosim.components import Interface, read_interface
 from orchestrate.cosim.files import extract_fmu, resolve_source
 from orchestrate.cosim.interrupt import Interrupted
-from orchestrate.cosim.types import ConfigurationError, RunConfig
+from orchestrate.cosim.types import ConfigurationError, RunConfig, close_matches, did_you_mean
 from orchestrate.ssp import Component, Connection, SystemStructure
 
 if TYPE_CHECKING:
     from fmpy.model_description import ScalarVariable
 
-__all__ = ["check", "parameters_of"]
+__all__ = ["check", "parameters_of", "start_value", "FMUS_NOT_FOUND"]
+
+#: said once when one of this project's FMUs is not found
+FMUS_NOT_FOUND = ("build this project's FMUs with `orchestrate build` (into dist/fmus/ of a checkout), or name the "
+                  "folder that holds them with --fmu-dir or the SARC_FMU_DIR environment variable")
+#: a component's parameters are listed in a message only up to this many (the controller has ~130)
+LIST_AT_MOST = 30
 
 
 def parameters_of(comp: Component, overrides: Mapping[str, Mapping[str, object]]) -> dict[str, object]:
@@ -41,19 +52,11 @@ def check(system: SystemStructure, config: RunConfig, overrides: Mapping[str, Ma
         c = comps.get(comp.name)
         if c is None:
             continue
-        params = parameters_of(comp, overrides)
-        for pname in params:
-            v = c.var(pname)
-            if v is None or v.causality != "parameter":
-                known = sorted(n for n, x in c.variables.items() if x.causality == "parameter")
-                problems.append(f"component '{comp.name}': no parameter '{pname}' (parameters: "
-                                f"{', '.join(known)})")
-            elif (why := _value_problem(v, params[pname])) is not None:
-                problems.append(f"component '{comp.name}': parameter '{pname}' = {why}")
+        problems.extend(_parameter_problems(comp, c, parameters_of(comp, overrides), overrides.get(comp.name, {})))
         problems.extend(_connector_problems(comp, c))
     for name in overrides:
         if name not in names:
-            problems.append(f"--set names unknown component '{name}'")
+            problems.append(f"--set names unknown component '{name}'{did_you_mean(name, names)}")
     seen_inputs: dict[tuple[str, str], str] = {}
     for k in system.connections:
         problems.extend(_connection_problems(k, comps, names))
@@ -67,7 +70,7 @@ def check(system: SystemStructure, config: RunConfig, overrides: Mapping[str, Ma
         elem, conn = s.component, s.input
         c = comps.get(elem)
         if elem not in names:
-            problems.append(f"signal {s.target}: no component '{elem}'")
+            problems.append(f"signal {s.target}: no component '{elem}'{did_you_mean(elem, names)}")
         elif c is not None and (c.var(conn) is None or c.var(conn).causality != "input"):
             problems.append(f"signal {s.target}: '{conn}' is not an input of '{elem}'")
         elif (elem, conn) in seen_inputs:
@@ -81,11 +84,13 @@ def _read(system: SystemStructure, config: RunConfig, ssp_root: Path | None,
           problems: list[str]) -> dict[str, Interface]:
     """The interfaces of the FMUs that can be found and read; the others' problems into ``problems``."""
     comps = {}
+    ours_missing = False
     for comp in system.components:
         path = resolve_source(system, comp, config.fmu_dir, ssp_root)
         if path is None:
             problems.append(f"component '{comp.name}': FMU '{comp.source}' not found"
                             + (f" (looked in {system.base} and {config.fmu_dir})" if system.base else ""))
+            ours_missing = ours_missing or Path(comp.source or "").stem in FMUS
             continue
         try:
             interface = read_interface(path)
@@ -113,6 +118,8 @@ def _read(system: SystemStructure, config: RunConfig, ssp_root: Path | None,
                             f"FMUs ({', '.join(FMUS)}), not '{interface.model_name}'")
             continue
         comps[comp.name] = interface
+    if ours_missing:
+        problems.append(FMUS_NOT_FOUND)
     return comps
 
 
@@ -120,9 +127,85 @@ def _read(system: SystemStructure, config: RunConfig, ssp_root: Path | None,
 INT32_MIN, INT32_MAX = -2**31, 2**31 - 1
 
 
-def _value_problem(v: ScalarVariable, value: object) -> str | None:
-    """Why ``value`` cannot be given to FMI variable ``v`` (its type, and for an Integer the 32-bit range
-    of fmi2Integer), or None. The models' own ranges are the FMU's checks."""
+def start_value(v: ScalarVariable) -> object:
+    """The start value of ``v`` (the FMU's default) as a Python value of its type, or None."""
+    text = v.start
+    if text is None:
+        return None
+    if v.type == "Real":
+        return float(text)
+    if v.type in ("Integer", "Enumeration"):
+        return int(text)
+    if v.type == "Boolean":
+        return text in ("true", "1")
+    return text
+
+
+def _parameter_problems(comp: Component, c: Interface, params: Mapping[str, object],
+                        given: Mapping[str, object]) -> list[str]:
+    """The parameters ``params`` of ``comp`` against its FMU: names (with the closest ones when unknown, the
+    list of its parameters once), types, declared ranges, and for our FMUs the core's own check; ``given``:
+    the values of the scenario and the edits (a value for a law the component does not run is refused)."""
+    known = [n for n, x in c.variables.items() if x.causality == "parameter"]
+    spec = core_class(c.model_name) if c.model_name in FMUS else None
+    own = {p.name: p for p in spec.PARAMS} if spec is not None else {}
+    choices = {p.name: p.choices for p in own.values() if p.choices}
+    problems, unknown, checked = [], [], {}
+    for pname, value in params.items():
+        v = c.var(pname)
+        if v is None or v.causality != "parameter":
+            unknown.append(pname)
+            continue
+        why = _value_problem(v, value, ranges=pname not in own)
+        if why is None and pname in own:
+            try:  # the core's own statement of the range (open bounds, choices)
+                own[pname].check(value)
+            except ParameterError as e:
+                why = f"{value!r} is invalid: allowed {e.allowed}"
+        if why is not None:
+            problems.append(f"component '{comp.name}': parameter '{pname}' = {why}")
+        else:
+            checked[pname] = value
+
+    def effective(name: str) -> object:
+        return params[name] if name in params else start_value(c.variables[name])
+
+    selected = {effective(n) for n in choices if n in c.variables}
+    cands = sorted(known, key=lambda k: k.partition(".")[0] not in selected)  # the selected law's first
+    far = []
+    for pname in unknown:
+        if close_matches(pname, cands):
+            problems.append(f"component '{comp.name}': no parameter '{pname}'{did_you_mean(pname, cands)}")
+        else:
+            far.append(f"'{pname}'")
+    if far:
+        listed = ", ".join(sorted(known)) if len(known) <= LIST_AT_MOST else "`orchestrate info SCENARIO` lists them"
+        problems.append(f"component '{comp.name}': no parameter {', '.join(far)} ({c.model_name} has "
+                        f"{len(known)} parameters: {listed})")
+    for pname in given:
+        owner, dot, rest = pname.partition(".")
+        for choice, allowed in choices.items():
+            if dot and pname in c.variables and owner in allowed and choice in c.variables \
+                    and effective(choice) != owner:
+                now = effective(choice)
+                alt = f"{now}.{rest}"
+                hint = f"'{comp.name}.{alt}' is the one {choice} = '{now}' uses, " if alt in c.variables else ""
+                problems.append(f"component '{comp.name}': parameter '{pname}' would change nothing: it is "
+                                f"used only when {choice} = '{owner}', and this run has {choice} = '{now}' "
+                                f"({hint}or set {comp.name}.{choice}={owner})")
+    if spec is not None and not problems and checked:
+        defaults = {n: start_value(c.variables[n]) for n in known if c.variables[n].start is not None}
+        try:  # the FMU's check at fmi2ExitInitializationMode, on the same values, before anything runs
+            spec(**{**defaults, **checked})
+        except ParameterError as e:
+            problems.append(f"component '{comp.name}': {e}")
+    return problems
+
+
+def _value_problem(v: ScalarVariable, value: object, ranges: bool = True) -> str | None:
+    """Why ``value`` cannot be given to FMI variable ``v`` (its type, its declared ``min``/``max``, and
+    for an Integer the 32-bit range of fmi2Integer), or None; ``ranges=False``: not the declared range
+    (a core states it more exactly: an open bound, a unit)."""
     kind = v.type
     if kind == "Real":
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
@@ -136,7 +219,19 @@ def _value_problem(v: ScalarVariable, value: object) -> str | None:
         ok = isinstance(value, bool) or value in (0, 1)
     else:
         ok = isinstance(value, str)
-    return None if ok else f"{value!r} is not a{'n' if kind[0] in 'IE' else ''} {kind} value"
+    if not ok:
+        return f"{value!r} is not a{'n' if kind[0] in 'IE' else ''} {kind} value"
+    if ranges and kind in ("Real", "Integer"):
+        lo = float(v.min) if v.min is not None else None
+        hi = float(v.max) if v.max is not None else None
+        x = float(value)
+        if not math.isfinite(x) or (lo is not None and x < lo) or (hi is not None and x > hi):
+            unit = getattr(v, "unit", None) or (v.declaredType.unit if getattr(v, "declaredType", None) else None)
+            a = "-inf" if lo is None else v.min
+            b = "inf" if hi is None else v.max
+            what = "integer" if kind == "Integer" else "number"
+            return f"{value!r} is invalid: allowed a finite {what} in [{a}, {b}]{' ' + unit if unit else ''}"
+    return None
 
 
 def _connector_problems(comp: Component, c: Interface) -> list[str]:
@@ -163,15 +258,16 @@ def _connection_problems(k: Connection, comps: Mapping[str, Interface], names: s
     for elem, conn, kind in ((k.start_element, k.start_connector, "output"),
                              (k.end_element, k.end_connector, "input")):
         if elem not in names:
-            problems.append(f"connection {k}: no component '{elem}'")
+            problems.append(f"connection {k}: no component '{elem}'{did_you_mean(elem, names)}")
             continue
         c = comps.get(elem)
         if c is None:
             continue
         v = c.var(conn)
         if v is None:
-            problems.append(f"connection {k}: component '{elem}' has no variable '{conn}' "
-                            f"({kind}s: {', '.join(c.outputs if kind == 'output' else c.inputs)})")
+            ports = c.outputs if kind == "output" else c.inputs
+            hint = did_you_mean(conn, ports) or f" ({kind}s: {', '.join(ports)})"
+            problems.append(f"connection {k}: component '{elem}' has no variable '{conn}'{hint}")
         elif v.causality != kind:
             problems.append(f"connection {k}: '{elem}.{conn}' is an {v.causality}, not an {kind}")
         elif v.type != "Real":

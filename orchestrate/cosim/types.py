@@ -2,8 +2,9 @@
 from __future__ import annotations
 
 import bisect
+import difflib
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
@@ -11,7 +12,7 @@ from typing import TextIO
 import numpy as np
 
 __all__ = ["ConfigurationError", "OutputError", "SimulationError", "Signal", "RunConfig", "Result", "WindowSink",
-           "write_rows"]
+           "close_matches", "did_you_mean", "write_rows"]
 
 #: ``on_window(first_row_index, rows)``: receives every full window of a streamed run, then the last one
 WindowSink = Callable[[int, np.ndarray], None]
@@ -26,6 +27,29 @@ def write_rows(f: TextIO, rows: np.ndarray) -> None:
         return
     line = ",".join(["%r"] * rows.shape[1]) + "\n"
     f.write("".join([line % tuple(row) for row in rows.tolist()]))
+
+
+def close_matches(name: str, candidates: Iterable[str], n: int = 3) -> list[str]:
+    """The ``candidates`` a user most likely meant by ``name``, in the order given: those whose last
+    dotted part is ``name`` (``k1`` -> ``sdcarc.k1``), then the closest spellings of the whole name or of
+    its last part (difflib, case ignored); at most ``n``."""
+    cands = list(dict.fromkeys(candidates))
+    low = name.lower()
+    last = {c: c.lower().rsplit(".", 1)[-1] for c in cands}
+    exact = [c for c in cands if last[c] == low or c.lower().endswith("." + low)]
+    close = set(difflib.get_close_matches(low, [c.lower() for c in cands], n=n, cutoff=0.6))
+    close_last = set(difflib.get_close_matches(low, list(last.values()), n=n, cutoff=0.75))
+    near = [c for c in cands if c.lower() in close] + [c for c in cands if "." in c and last[c] in close_last]
+    return list(dict.fromkeys(exact + near))[:n]
+
+
+def did_you_mean(name: str, candidates: Iterable[str], n: int = 3) -> str:
+    """``"; did you mean 'a' or 'b'?"`` for :func:`close_matches`, or ``""`` when nothing is close."""
+    found = close_matches(name, candidates, n)
+    if not found:
+        return ""
+    quoted = [f"'{c}'" for c in found]
+    return "; did you mean " + (quoted[0] if len(quoted) == 1 else ", ".join(quoted[:-1]) + " or " + quoted[-1]) + "?"
 
 
 class ConfigurationError(ValueError):
