@@ -214,6 +214,12 @@ class SimulationResult:
         return out
 
 
+def recorded_columns(scen: Scenario, opts: RunOptions, system: ssp.SystemStructure, columns) -> list[str]:
+    """The columns of ``results.csv`` of ``scen`` run with ``opts`` on ``system`` (as run), among the
+    master's ``columns``: see :meth:`SimulationResult.recorded_columns`."""
+    return _recorded_columns(scen, opts, system, columns)
+
+
 def _recorded_columns(scen: Scenario, opts: RunOptions, system: ssp.SystemStructure, columns) -> list[str]:
     """The columns of ``results.csv``: see :meth:`SimulationResult.recorded_columns`."""
     if opts.record_all:

@@ -6,26 +6,31 @@ API (``set``, ``replace``, ``add``, ``connect``) are methods returning a new sce
 :func:`prepare` turns a scenario and the run options into what the master, the export, the bench, the
 soak and the sweeps run (the edited system, the parameter values, the signals, the run settings).
 
-``orchestrate/scenarios/<name>.toml``::
+A scenario file (``orchestrate/scenarios/<name>.toml``; the README's "Scenario files" section has a
+complete example, run as a test)::
 
     description = "..."
     thesis = "S2.5 ..."                 # what the thesis reports for it (informative)
-    system = "systems/p2p_loop.ssd"     # relative to the TOML file
+    system = "systems/p2p_loop.ssd"     # relative to the TOML file; "bundled:systems/p2p_loop.ssd" names
+                                        # a bundled system from anywhere
     stop_time = 40.0
     step_size = 0.0004                  # optional; 1/2500 s by default
+    record = ["plant.z"]                # also written to results.csv (connected signals always are)
     [parameters.controller]             # applied on top of the .ssd's ParameterBindings
     law = "sarc"
     [[signals]]                         # piecewise-constant signals into unconnected inputs
     target = "plant.u_dist"
     times = [0.0, 3.0]
     values = [0.0, 1.0]
-    record = ["plant.z"]                # also written to results.csv (connected signals always are)
     [rates]                             # optional: components stepping at their own rate [Hz] (multi-rate)
     amp = 25000.0                       # an integer multiple or divisor of the base rate 1 / step_size
     [metrics]                           # which signals the indices use (these are the defaults)
     position = "plant.x_meas"
     reference = "trajectory.x_d"
     input = "controller.u"
+
+Top-level keys come before the first table (``[parameters.…]``, ``[[signals]]``, …): in TOML a key
+after a table header belongs to that table.
 """
 from __future__ import annotations
 
@@ -40,16 +45,19 @@ from typing import Any, Mapping
 
 from orchestrate import ssp
 from orchestrate.cosim import ConfigurationError, RateGrid, RunConfig, Signal, rate_grid
+from orchestrate.cosim.types import did_you_mean
 from orchestrate.cosim.plan import MAX_STEPS
 
 __all__ = ["Scenario", "ScenarioError", "RunOptions", "Prepared", "load", "names", "prepare", "parse_set",
-           "fmu_dir", "horizon_problems", "SCENARIO_DIR", "DEFAULT_STEP"]
+           "fmu_dir", "horizon_problems", "system_path", "SCENARIO_DIR", "DEFAULT_STEP", "BUNDLED"]
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 DEFAULT_STEP = 1.0 / 2500.0
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_FMU_DIR = REPO / "dist" / "fmus"
 DEFAULT_METRICS = {"position": "plant.x_meas", "reference": "trajectory.x_d", "input": "controller.u"}
+#: a scenario file's ``system = "bundled:systems/x.ssd"`` names a system of the bundled scenarios' folder
+BUNDLED = "bundled:"
 
 
 class ScenarioError(ValueError):
@@ -94,6 +102,9 @@ class Scenario:
     rates: Mapping[str, float] = field(default_factory=dict)
     #: component -> where its rate was given (``--rate``, ``s.toml: [rates]``): the words a refusal uses
     rate_labels: Mapping[str, str] = field(default_factory=dict)
+    #: ``component.parameter`` -> where its value in ``parameters`` was given (``s.toml``, ``--set``,
+    #: ``Scenario.set``), as :meth:`describe` shows it
+    parameter_labels: Mapping[str, str] = field(default_factory=dict)
 
     # -- the system as run ------------------------------------------------------------------------------
     def system(self) -> ssp.SystemStructure:
@@ -106,12 +117,26 @@ class Scenario:
         return self.system_path if self.system_path.suffix == ".ssp" else None
 
     # -- edits --------------------------------------------------------------------------------------------
-    def with_parameters(self, overrides: Mapping[str, Mapping[str, Any]]) -> Scenario:
-        """Parameter values ``{component: {parameter: value}}`` on top of the current ones."""
+    def with_parameters(self, overrides: Mapping[str, Mapping[str, Any]],
+                        label: str = "Scenario.with_parameters") -> Scenario:
+        """Parameter values ``{component: {parameter: value}}`` on top of the current ones; ``label``:
+        where they come from, as :meth:`describe` says."""
         merged = {k: dict(v) for k, v in self.parameters.items()}
+        labels = dict(self.parameter_labels)
         for comp, values in overrides.items():
             merged.setdefault(comp, {}).update(values)
-        return replace(self, parameters=merged)
+            labels.update({f"{comp}.{name}": label for name in values})
+        return replace(self, parameters=merged, parameter_labels=labels)
+
+    def describe(self, options: RunOptions | None = None):
+        """What this scenario runs, resolved with ``options`` (an
+        :class:`orchestrate.describe.Description`): the components and their FMU files, every parameter
+        with its effective value, unit, range and where the value comes from (FMU default, the system's
+        bindings, the scenario file, an edit), the connections, signals, rates and recorded columns.
+        Raises :class:`ConfigurationError` as a run would, before anything runs."""
+        from orchestrate.describe import describe
+
+        return describe(self, options)
 
     def set(self, key: str, value: Any) -> Scenario:
         """One value: ``component.parameter`` (a parameter of a component; names may hold dots, e.g.
@@ -123,7 +148,7 @@ class Scenario:
         if not dot or not comp or not param:
             raise ConfigurationError([f"set {key!r}: expected 'component.parameter' or "
                                       "'signal.component.input.times|values.INDEX'"])
-        return self.with_parameters({comp: {param: value}})
+        return self.with_parameters({comp: {param: value}}, "Scenario.set")
 
     def set_many(self, values: Mapping[str, Any]) -> Scenario:
         """:meth:`set` for every ``key: value`` of ``values``."""
@@ -155,7 +180,7 @@ class Scenario:
         """The command line's edits: ``--set`` (parsed by :func:`parse_set`), ``--replace comp=path.fmu``,
         ``--add name=path.fmu``, ``--connect 'a.y->b.u'``, ``--rate comp=HZ``. Every malformed item is
         reported at once."""
-        scen = self.with_parameters(set or {})
+        scen = self.with_parameters(set or {}, "--set")
         problems = []
         for item in rate:
             name, eq, text = item.partition("=")
@@ -240,8 +265,10 @@ def _toml_problems(raw: dict, path: Path) -> list[str]:
         system = raw["system"]
         if not isinstance(system, str) or not system:
             problems.append(f"'system' = {system!r}: allowed the path of an .ssd or .ssp file (a string)")
-        elif not (path.parent / system).is_file():
-            problems.append(f"'system' = {system!r}: no such file {path.parent / system}")
+        elif not system_path(path, system).is_file():
+            problems.append(f"'system' = {system!r}: no such file {system_path(path, system)}"
+                            + (f" (bundled systems: {', '.join(_bundled_systems())})" if system.startswith(BUNDLED)
+                               else f"; a bundled system is named '{BUNDLED}systems/NAME.ssd'"))
     for key in ("stop_time", "step_size"):
         if key in raw and not (_is_number(raw[key]) and math.isfinite(raw[key]) and raw[key] > 0):
             problems.append(f"'{key}' = {raw[key]!r}: allowed a finite number > 0 [s]")
@@ -296,6 +323,18 @@ def _toml_problems(raw: dict, path: Path) -> list[str]:
     return problems
 
 
+def system_path(toml: Path, system: str) -> Path:
+    """The system file a scenario file ``toml`` names: relative to the file, or with the prefix
+    ``bundled:`` relative to the bundled scenarios' folder (``bundled:systems/p2p_loop.ssd``)."""
+    if system.startswith(BUNDLED):
+        return SCENARIO_DIR / system[len(BUNDLED):]
+    return toml.parent / system
+
+
+def _bundled_systems() -> list[str]:
+    return sorted(f"{BUNDLED}{p.relative_to(SCENARIO_DIR)}" for p in (SCENARIO_DIR / "systems").glob("*.ssd"))
+
+
 def load(name_or_path: str | Path) -> Scenario:
     """A bundled scenario by name (``orchestrate list``), or a ``.toml``, ``.ssd`` or ``.ssp`` file."""
     path = Path(name_or_path)
@@ -307,7 +346,14 @@ def load(name_or_path: str | Path) -> Scenario:
     if path.suffix != ".toml":
         path = SCENARIO_DIR / f"{name_or_path}.toml"
     if not path.is_file():
-        raise ScenarioError(f"unknown scenario {str(name_or_path)!r}; known scenarios: {', '.join(names())}")
+        if Path(name_or_path).suffix == ".toml":
+            raise ScenarioError(f"scenario file {path} does not exist")
+        known = names()
+        hint = did_you_mean(str(name_or_path), known)
+        raise ScenarioError(f"unknown scenario {str(name_or_path)!r}{hint} (`orchestrate list` shows the "
+                            f"{len(known)} bundled ones; a file path ends in .toml, .ssd or .ssp)" if hint else
+                            f"unknown scenario {str(name_or_path)!r}; bundled scenarios: {', '.join(known)} "
+                            "(a file path ends in .toml, .ssd or .ssp)")
     try:
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except UnicodeDecodeError as e:
@@ -320,12 +366,13 @@ def load(name_or_path: str | Path) -> Scenario:
                             f"{path}: {len(problems)} problems:\n  - " + "\n  - ".join(problems))
     signals = tuple(Signal(s["target"], tuple(map(float, s["times"])), tuple(map(float, s["values"])))
                     for s in raw.get("signals", []))
-    return Scenario(name=path.stem, description=raw.get("description", ""), system_path=path.parent / raw["system"],
+    labels = {f"{comp}.{name}": path.name for comp, values in raw.get("parameters", {}).items() for name in values}
+    return Scenario(name=path.stem, description=raw.get("description", ""), system_path=system_path(path, raw["system"]),
                     stop_time=float(raw["stop_time"]), step_size=float(raw.get("step_size", DEFAULT_STEP)),
                     thesis=raw.get("thesis", ""), parameters=raw.get("parameters", {}), signals=signals,
                     metrics={**DEFAULT_METRICS, **raw.get("metrics", {})}, record=tuple(raw.get("record", ())),
                     extra=raw.get("extra", {}), rates={k: float(v) for k, v in raw.get("rates", {}).items()},
-                    rate_labels={k: f"{path.name}: [rates]" for k in raw.get("rates", {})})
+                    rate_labels={k: f"{path.name}: [rates]" for k in raw.get("rates", {})}, parameter_labels=labels)
 
 
 # -- the wiring edits: data edits of the system structure ------------------------------------------------

@@ -26,7 +26,7 @@ from orchestrate.ssp import Component, Connection, SystemStructure
 if TYPE_CHECKING:
     from fmpy.model_description import ScalarVariable
 
-__all__ = ["check", "parameters_of", "start_value", "FMUS_NOT_FOUND"]
+__all__ = ["check", "parameters_of", "start_value", "unused_by_choice", "FMUS_NOT_FOUND"]
 
 #: said once when one of this project's FMUs is not found
 FMUS_NOT_FOUND = ("build this project's FMUs with `orchestrate build` (into dist/fmus/ of a checkout), or name the "
@@ -141,6 +141,21 @@ def start_value(v: ScalarVariable) -> object:
     return text
 
 
+def unused_by_choice(c: Interface, pname: str, params: Mapping[str, object]) -> tuple[str, str, object] | None:
+    """For a parameter of one of our FMUs named after a choice (``pid.Kp``: law ``pid``) that the values
+    ``params`` (else the FMU's defaults) do not select: ``(choice parameter, the value that would use it,
+    the value this run has)``, e.g. ``("law", "pid", "sdcarc")``; None for a parameter the run uses."""
+    owner, dot, _ = pname.partition(".")
+    if not dot or pname not in c.variables or c.model_name not in FMUS:
+        return None
+    for p in core_class(c.model_name).PARAMS:
+        if p.choices and owner in p.choices and p.name in c.variables:
+            now = params.get(p.name, start_value(c.variables[p.name]))
+            if now != owner:
+                return p.name, owner, now
+    return None
+
+
 def _parameter_problems(comp: Component, c: Interface, params: Mapping[str, object],
                         given: Mapping[str, object]) -> list[str]:
     """The parameters ``params`` of ``comp`` against its FMU: names (with the closest ones when unknown, the
@@ -167,10 +182,7 @@ def _parameter_problems(comp: Component, c: Interface, params: Mapping[str, obje
         else:
             checked[pname] = value
 
-    def effective(name: str) -> object:
-        return params[name] if name in params else start_value(c.variables[name])
-
-    selected = {effective(n) for n in choices if n in c.variables}
+    selected = {params.get(n, start_value(c.variables[n])) for n in choices if n in c.variables}
     cands = sorted(known, key=lambda k: k.partition(".")[0] not in selected)  # the selected law's first
     far = []
     for pname in unknown:
@@ -183,16 +195,14 @@ def _parameter_problems(comp: Component, c: Interface, params: Mapping[str, obje
         problems.append(f"component '{comp.name}': no parameter {', '.join(far)} ({c.model_name} has "
                         f"{len(known)} parameters: {listed})")
     for pname in given:
-        owner, dot, rest = pname.partition(".")
-        for choice, allowed in choices.items():
-            if dot and pname in c.variables and owner in allowed and choice in c.variables \
-                    and effective(choice) != owner:
-                now = effective(choice)
-                alt = f"{now}.{rest}"
-                hint = f"'{comp.name}.{alt}' is the one {choice} = '{now}' uses, " if alt in c.variables else ""
-                problems.append(f"component '{comp.name}': parameter '{pname}' would change nothing: it is "
-                                f"used only when {choice} = '{owner}', and this run has {choice} = '{now}' "
-                                f"({hint}or set {comp.name}.{choice}={owner})")
+        unused = unused_by_choice(c, pname, params)
+        if unused is not None:
+            choice, owner, now = unused
+            alt = f"{now}.{pname.partition('.')[2]}"
+            hint = f"'{comp.name}.{alt}' is the one {choice} = '{now}' uses, " if alt in c.variables else ""
+            problems.append(f"component '{comp.name}': parameter '{pname}' would change nothing: it is used "
+                            f"only when {choice} = '{owner}', and this run has {choice} = '{now}' ({hint}or set "
+                            f"{comp.name}.{choice}={owner})")
     if spec is not None and not problems and checked:
         defaults = {n: start_value(c.variables[n]) for n in known if c.variables[n].start is not None}
         try:  # the FMU's check at fmi2ExitInitializationMode, on the same values, before anything runs
