@@ -1,22 +1,28 @@
-"""``orchestrate``: the command line, a thin layer over the Python API (:mod:`orchestrate.api`) and tools.
+"""orchestrate: run, check, export and study SARC-FMI co-simulation scenarios from the command line.
 
-Every subcommand is one function ``(args) -> exit status`` registered with :func:`command`, which also
-names the argument groups its parser takes. Errors a user can fix (``api.USER_ERRORS``: unknown
-scenario, bad parameter, malformed system or sweep spec) are printed as one message naming what is
-wrong, with exit status 2; a run that fails midway keeps its results, writes ``failure.json`` and exits
-with status 1. SIGINT and SIGTERM stop a run between two steps: its results so far and a ``failure.json``
-("interrupted at t = …") are written and the exit status is 130 or 143 (128 + the signal); any other
-command unwinds (cleanup runs) with the same status. No tracebacks unless ``--debug``.
+The command line is a thin layer over the Python API (orchestrate.api) and tools. Every subcommand is
+one function ``(args) -> exit status`` registered with :func:`command`: its docstring is the
+subcommand's description (plain text: help shows it as written), ``example`` its epilog, and the
+argument groups it names add its options; the global flags (``--debug``) are accepted before and after
+the subcommand. Errors a user can fix (``api.USER_ERRORS``: unknown scenario, bad parameter, malformed
+system or sweep spec) are printed as one message naming what is wrong, with exit status 2; a run that
+fails midway keeps its results, writes ``failure.json`` and exits with status 1. SIGINT and SIGTERM stop
+a run between two steps: its results so far and a ``failure.json`` ("interrupted at t = …") are written
+and the exit status is 130 or 143 (128 + the signal); any other command unwinds (cleanup runs) with the
+same status. Output into a closed pipe (``orchestrate list | head``) ends the command quietly with
+status 141 (128 + SIGPIPE, as a shell reports a command killed by it). No tracebacks unless ``--debug``.
 """
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import logging
 import os
 import signal
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -31,13 +37,27 @@ __all__ = ["main", "build_parser"]
 log = logging.getLogger("orchestrate")
 
 Handler = Callable[[argparse.Namespace], int]
-_COMMANDS: list[tuple[str, str, tuple[Callable[[argparse.ArgumentParser], None], ...], Handler]] = []
+Arguments = Callable[[argparse.ArgumentParser], None]
 
 
-def command(name: str, help: str, *arguments: Callable[[argparse.ArgumentParser], None]):
-    """Register the decorated function as subcommand ``name``; ``arguments`` add its options."""
+@dataclass(frozen=True)
+class Command:
+    name: str
+    help: str
+    arguments: tuple[Arguments, ...]
+    func: Handler
+    example: str
+
+
+_COMMANDS: list[Command] = []
+
+
+def command(name: str, help: str, *arguments: Arguments, example: str = ""):
+    """Register the decorated function as subcommand ``name``: ``help`` is its line in the command list,
+    its docstring its description, ``example`` (one command per line) its epilog; ``arguments`` add its
+    options."""
     def register(fn: Handler) -> Handler:
-        _COMMANDS.append((name, help, arguments, fn))
+        _COMMANDS.append(Command(name, help, arguments, fn, example))
         return fn
     return register
 
@@ -49,7 +69,8 @@ def _scenario(p: argparse.ArgumentParser) -> None:
 
 
 def _fmu_dir(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--fmu-dir", type=Path, help="where the FMUs are (default dist/fmus)")
+    p.add_argument("--fmu-dir", type=Path, help="where the FMUs are (default: $SARC_FMU_DIR, else dist/fmus of the "
+                   "checkout)")
 
 
 def _edits(p: argparse.ArgumentParser) -> None:
@@ -66,23 +87,37 @@ def _edits(p: argparse.ArgumentParser) -> None:
                    f"most {MAX_RATE_RATIO}x faster or slower (repeatable; multi-rate)")
 
 
-def _run_options(p: argparse.ArgumentParser) -> None:
-    _edits(p)
+def _horizon(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stop-time", type=float, help="simulated time [s] (default: the scenario's)")
     p.add_argument("--step-size", type=float, help="communication step [s] (default: the scenario's, 1/2500)")
-    p.add_argument("--scheme", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
-                   help="stepping order (default gauss-seidel: no extra delay from controller to plant)")
+
+
+def _backend(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", choices=("fmu", "core"), default="fmu",
                    help="run the FMUs (default) or the same cores in-process")
+
+
+def _stepping(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scheme", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
+                   help="stepping order (default gauss-seidel: no extra delay from controller to plant)")
+    _backend(p)
     p.add_argument("--engine", choices=("ours", "libcosim", "ecos", "omsimulator"), default="ours",
                    help="this master (default), or OSP libcosim or ecos (both Jacobi) or OMSimulator (Gauss-Seidel) "
                         "on the exported SSP")
+
+
+def _recording(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record-rate", type=float, metavar="HZ",
                    help="record results.csv at this rate on the run's grid (default: the base rate 1/step-size)")
     p.add_argument("--record-all", action="store_true",
                    help="write every output of every component to results.csv (default: connected signals, "
                    "scheduled inputs, index signals and the scenario's record list)")
-    _fmu_dir(p)
+
+
+def _run_options(p: argparse.ArgumentParser) -> None:
+    """The options of a run: its edits, horizon, stepping, recording and FMU folder."""
+    for add in (_edits, _horizon, _stepping, _recording, _fmu_dir):
+        add(p)
 
 
 def _edit(args) -> Callable[[api.Scenario], api.Scenario]:
@@ -99,29 +134,57 @@ def _edited(args) -> api.Scenario:
 
 
 def _options(args, out: Path | None) -> RunOptions:
-    return RunOptions(out=out, stop_time=args.stop_time, step_size=args.step_size, scheme=args.scheme,
-                      backend=args.backend, engine=args.engine, fmu_dir=args.fmu_dir, record_all=args.record_all,
-                      record_rate=args.record_rate, record_rate_label="--record-rate")
+    """The run options of the command line; a command that does not offer an option runs its default."""
+    given = {f: getattr(args, f) for f in ("stop_time", "step_size", "scheme", "backend", "engine", "fmu_dir",
+                                           "record_all", "record_rate") if getattr(args, f, None) is not None}
+    return RunOptions(out=out, record_rate_label="--record-rate", **given)
 
 
 # -- subcommands ---------------------------------------------------------------------------------------
 
-@command("list", "list the bundled scenarios")
+@command("list", "list the bundled scenarios", example="orchestrate list\norchestrate list | grep ch3")
 def _cmd_list(args) -> int:
+    """List the bundled scenarios, one a line: its name (what run, info, design, export and tune take)
+    and its description."""
     for name in api.scenarios():
         print(f"{name:28s} {api.load(name).description}")
+    return 0
+
+
+def _info_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="print the description as JSON (for scripts)")
+    p.add_argument("--all", action="store_true",
+                   help="also the parameters of the laws and methods the scenario does not select")
+
+
+@command("info", "show what a scenario runs: components, parameters with values and sources, wiring",
+         _scenario, _info_args, _edits, _horizon, _backend, _fmu_dir,
+         example="orchestrate info ch2-p2p-sdcarc\norchestrate info ch2-p2p-sdcarc --set plant.m=4 --json | jq "
+                 "'.parameters[] | select(.component == \"plant\")'")
+def _cmd_info(args) -> int:
+    """Show a scenario as it would run, with the same edits as run: its components and their FMU files,
+    every parameter with its effective value, unit, allowed range and where the value comes from (FMU
+    default, the system's bindings, the scenario file, --set), the connections, the input signals, the
+    rates and the signals results.csv records. Checks the configuration as a run would (exit 2 naming
+    every problem), and runs nothing."""
+    desc = _edited(args).describe(_options(args, None))
+    print(json.dumps(desc.to_dict(), indent=2) if args.json else desc.text(unused=args.all))
     return 0
 
 
 def _build_args(p: argparse.ArgumentParser) -> None:
     from fmubuild.build import DEFAULT_DEST
 
-    p.add_argument("--dest", type=Path, default=DEFAULT_DEST)
+    p.add_argument("--dest", type=Path, default=DEFAULT_DEST, help=f"folder the FMUs are written to (default "
+                   f"{DEFAULT_DEST})")
     p.add_argument("names", nargs="*", help="FMUs to build (default all)")
 
 
-@command("build", "build the FMUs into dist/fmus/", _build_args)
+@command("build", "build the FMUs into dist/fmus/", _build_args,
+         example="orchestrate build\norchestrate build Plant Controller --dest /tmp/fmus")
 def _cmd_build(args) -> int:
+    """Build this project's FMUs (all, or those named) into a folder; the runs find them there, or where
+    --fmu-dir or SARC_FMU_DIR says."""
     from fmubuild import build
 
     for path in build.build(args.dest, args.names or None):
@@ -134,8 +197,12 @@ def _out(p: argparse.ArgumentParser) -> None:
 
 
 @command("run", "run a scenario (name from 'orchestrate list', or a .toml/.ssd/.ssp path)", _scenario, _out,
-         _run_options)
+         _run_options, example="orchestrate run ch2-p2p-pid\n"
+         "orchestrate run ch2-p2p-sdcarc --stop-time 5 --set plant.m=4 --backend core --out runs/heavy")
 def _cmd_run(args) -> int:
+    """Run a scenario and write results.csv, metrics.json and tracking.png into the output folder; print
+    the indices. A run that fails keeps its results so far and failure.json (exit 1); where an earlier
+    run's results are, they stay, and the failed run's go to OUT/failed/."""
     scen = _edited(args)
     out = args.out or Path("runs") / scen.name
     started = time.time()
@@ -173,8 +240,12 @@ def _export_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="the .ssp file to write")
 
 
-@command("export", "write a scenario as a self-contained SSP archive", _scenario, _export_args, _run_options)
+@command("export", "write a scenario as a self-contained SSP archive", _scenario, _export_args, _edits, _horizon,
+         _fmu_dir, example="orchestrate export ch2-p2p-sdcarc --out sdcarc.ssp\n"
+         "orchestrate run sdcarc.ssp --engine libcosim")
 def _cmd_export(args) -> int:
+    """Write a scenario, with its edits, stop time and step, as a self-contained SSP archive (its FMUs,
+    every parameter bound, input signals as Signal FMUs) that OSP libcosim, ecos and OMSimulator run."""
     scen = _edited(args)
     out = check_file(args.out, "export --out")
     partial = out.with_name(f".{out.name}.partial-{os.getpid()}")  # an archive is whole or not there
@@ -189,12 +260,17 @@ def _cmd_export(args) -> int:
 
 
 def _design_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--set", action="append", default=[], metavar="COMP.PARAM=VALUE")
+    p.add_argument("--set", action="append", default=[], metavar="COMP.PARAM=VALUE",
+                   help="override a parameter before the check, as run --set does (repeatable)")
 
 
 @command("design", "GUUB design check of a scenario's controller: u_abd, M2, L22, tolerable h, constraints "
-         "with margins", _scenario, _design_args)
+         "with margins", _scenario, _design_args,
+         example="orchestrate design ch2-p2p-sdcarc\norchestrate design ch2-p2p-sdcarc --set controller.sdcarc.k1=900")
 def _cmd_design(args) -> int:
+    """Check the GUUB design constraints of the scenario's control law (spec section 3): u_abd, M2, L22,
+    the largest tolerable step, every constraint with both sides and its margin. Exit status 1 when a
+    constraint is not met (so a script can stop on it), 0 when all are met or the law has none."""
     from orchestrate.design import design_report
 
     scen = api.load(args.scenario)
@@ -208,7 +284,7 @@ def _cmd_design(args) -> int:
     print(rep.table())
     failed = rep.failed()
     print(f"{len(failed)} constraint(s) not met" if failed else "all constraints met")
-    return 0
+    return 1 if failed else 0
 
 
 def _report_args(p: argparse.ArgumentParser) -> None:
@@ -222,8 +298,11 @@ def _report_args(p: argparse.ArgumentParser) -> None:
 
 
 @command("report", "run a chapter's scenarios and write report.md with the thesis's numbers beside ours",
-         _report_args, _run_options)
+         _report_args, _run_options, example="orchestrate report ch2\norchestrate report ch3 --backend core --out "
+         "runs/ch3\norchestrate report tune --tuning runs/tune/ch2-p2p-sdcarc")
 def _cmd_report(args) -> int:
+    """Run a thesis chapter's scenarios and write report.md (the thesis's numbers beside ours, its claims
+    checked) and the figures into the output folder; the run options apply to every run of the chapter."""
     from orchestrate import reports
 
     out = check_folder(args.out or Path("runs") / f"report-{args.chapter}", "report --out")
@@ -240,12 +319,17 @@ def _cmd_report(args) -> int:
 def _identify_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, help="output folder (default runs/identify)")
     p.add_argument("--only", action="append", choices=("ch4", "lugre"), help="run only this part (repeatable)")
-    p.add_argument("--backend", choices=("fmu", "core"), default="fmu")
+    p.add_argument("--backend", choices=("fmu", "core"), default="fmu",
+                   help="run the Plant FMU (default) or its core in-process")
 
 
 @command("identify", "offline identification: Ch. 4 square-wave LS (and Kf from the added load), Ch. 6 LuGre "
-         "procedure; estimates against the plant's true values", _identify_args, _fmu_dir)
+         "procedure; estimates against the plant's true values", _identify_args, _fmu_dir,
+         example="orchestrate identify\norchestrate identify --only ch4 --backend core")
 def _cmd_identify(args) -> int:
+    """Identify the plant offline through the Plant FMU: the Ch. 4 square-wave least squares (and Kf from
+    the added load) and the Ch. 6 LuGre procedure; prints the estimates against the plant's true values
+    and writes identify.json."""
     from orchestrate.identify import experiments as identify
 
     parts = tuple(args.only) if args.only else ("ch4", "lugre")
@@ -266,8 +350,10 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
 
 
 @command("bench", "time the closed loop against the FMI floor, fmpy, the cores and libcosim", _bench_args,
-         _fmu_dir)
+         _fmu_dir, example="orchestrate bench\norchestrate bench --scenario ch2-p2p-pid --stop-time 2 --repeat 1")
 def _cmd_bench(args) -> int:
+    """Time one closed loop per row (no-op FMUs: the FMI floor; our master; plain fmpy; the cores
+    in-process; OSP libcosim), print the table and the ratios against their targets, write bench.json."""
     from orchestrate import bench
 
     name = args.scenario or bench.default_scenario()
@@ -283,23 +369,41 @@ def _sweep_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("spec", help="sweep spec: a .toml path or a bundled name (orchestrate/sweeps/)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: CPU count)")
     p.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://host:8786")
-    p.add_argument("--backend", choices=("dask", "processes"), default="dask",
+    p.add_argument("--executor", choices=("dask", "processes"), default=None,
                    help="local executor: a Dask LocalCluster (default) or a process pool")
+    p.add_argument("--backend", choices=("fmu", "core", "dask", "processes"), metavar="{fmu,core}",
+                   help="run the FMUs or the cores in-process (default: the spec's backend); 'dask' and "
+                   "'processes' are the deprecated spelling of --executor")
     p.add_argument("--out", type=Path, help="output folder (default runs/sweeps/SPEC)")
     p.add_argument("--fresh", action="store_true", help="discard earlier results instead of resuming")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-@command("sweep", "run a grid / Monte-Carlo sweep (SPEC.toml) on parallel workers", _sweep_args, _fmu_dir)
+@command("sweep", "run a grid / Monte-Carlo sweep (SPEC.toml) on parallel workers", _sweep_args, _fmu_dir,
+         example="orchestrate sweep sdcarc-dist-mass --workers 2\n"
+         "orchestrate sweep my.toml --executor processes --backend core\n"
+         "orchestrate sweep my.toml --scheduler tcp://host:8786")
 def _cmd_sweep(args) -> int:
+    """Run every point of a sweep spec (a grid and/or seeded random samples over parameters and signal
+    entries of one scenario) on parallel workers; results.csv gets a row per run as runs finish, so an
+    interrupted sweep resumes; summary.png plots the metrics."""
+    import dataclasses
+
     from orchestrate import sweep
 
+    executor = args.executor or "dask"
+    if args.backend in ("dask", "processes"):
+        log.warning("sweep --backend %s is deprecated: it is --executor %s (--backend means fmu|core, as in "
+                    "every command)", args.backend, args.backend)
+        executor = args.executor or args.backend
     spec = sweep.load_spec(args.spec)
+    if args.backend in ("fmu", "core"):
+        spec = dataclasses.replace(spec, backend=args.backend)
     out = args.out or Path("runs") / "sweeps" / spec.name
-    where = args.scheduler or f"{args.workers or os.cpu_count()} local worker(s) ({args.backend})"
+    where = args.scheduler or f"{args.workers or os.cpu_count()} local worker(s) ({executor})"
     print(f"sweep {spec.name}: scenario {spec.scenario}, {len(sweep.runs(spec))} runs, backend {spec.backend}, "
           f"on {where}", flush=True)
-    summary = sweep.sweep(spec, out, workers=args.workers, scheduler=args.scheduler, backend=args.backend,
+    summary = sweep.sweep(spec, out, workers=args.workers, scheduler=args.scheduler, backend=executor,
                           fresh=args.fresh, progress=not args.no_progress, fmu_dir=args.fmu_dir)
     print(json.dumps(summary, indent=2))
     return 0 if summary["error"] == 0 else 1
@@ -329,8 +433,12 @@ def _tune_args(p: argparse.ArgumentParser) -> None:
 
 
 @command("tune", "search the law's gains by simulation inside its GUUB design constraints (Pareto eM/Cu)",
-         _scenario, _tune_args, _fmu_dir)
+         _scenario, _tune_args, _fmu_dir, example="orchestrate tune ch2-p2p-sdcarc --trials 200 --workers 2\n"
+         "orchestrate tune ch2-p2p-sdcarc --trials 50 --param k1=300:1500 --objective L2e")
 def _cmd_tune(args) -> int:
+    """Search the design parameters of the scenario's law by simulation: every candidate's GUUB design
+    check first, then runs under the robustness conditions; trials.csv holds every candidate, pareto.png
+    the front, best.json the chosen point as --set keys. Resumable."""
     from orchestrate import tune
 
     params = {}
@@ -353,16 +461,23 @@ def _cmd_tune(args) -> int:
 
 
 def _soak_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", default="ch2-p2p-pid")
+    p.add_argument("--scenario", default="ch2-p2p-pid",
+                   help="the scenario to run (a name or a .toml/.ssd/.ssp path; default ch2-p2p-pid)")
     p.add_argument("--sim-time", type=float, default=3600.0, help="simulated time [s] (default 3600)")
-    p.add_argument("--window", type=float, default=60.0, help="report window [s of simulated time]")
-    p.add_argument("--backend", choices=("fmu", "core"), default="fmu")
+    p.add_argument("--window", type=float, default=60.0,
+                   help="simulated time per report line [s] (default 60): memory, step time and error per window")
+    p.add_argument("--backend", choices=("fmu", "core"), default="fmu",
+                   help="run the FMUs (default) or the same cores in-process")
     p.add_argument("--out", type=Path, help="write the report as JSON here")
 
 
 @command("soak", "run the closed loop for a long simulated time; report memory, step time and error at start "
-         "and end", _soak_args, _fmu_dir)
+         "and end", _soak_args, _fmu_dir, example="orchestrate soak\n"
+         "orchestrate soak --scenario ch2-p2p-sdcarc --sim-time 600 --window 30 --out runs/soak.json")
 def _cmd_soak(args) -> int:
+    """Run the closed loop for a long simulated time and print, window by window, memory, wall time per
+    step and the largest tracking error; exit 1 when memory or step time grew, or the error of the last
+    window exceeds 1.5 times that of the first ones."""
     from orchestrate import soak
 
     def show(w):
@@ -383,19 +498,51 @@ def _cmd_soak(args) -> int:
 
 # -- the parser and the entry point --------------------------------------------------------------------
 
+def _global_flags(p: argparse.ArgumentParser, default: object) -> None:
+    """The flags every command takes, before or after its name; ``default``: what an absent flag sets
+    (a subcommand's parser leaves the top level's value alone: ``argparse.SUPPRESS``)."""
+    p.add_argument("--debug", action="store_true", default=default,
+                   help="show tracebacks and FMU debug messages")
+
+
+def _description(fn: Handler) -> str:
+    return inspect.cleandoc(fn.__doc__ or "")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="orchestrate", description=__doc__.splitlines()[0])
-    ap.add_argument("--debug", action="store_true", help="show tracebacks and FMU debug messages")
-    sub = ap.add_subparsers(dest="command", required=True)
-    for name, help_, arguments, fn in _COMMANDS:
-        p = sub.add_parser(name, help=help_)
-        for add in arguments:
+    doc = __doc__.split("\n\n")[0].replace("\n", " ")
+    ap = argparse.ArgumentParser(prog="orchestrate", description=doc,
+                                 epilog="'orchestrate COMMAND --help' describes a command, with an example.")
+    _global_flags(ap, False)
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for c in _COMMANDS:
+        epilog = "example:\n" + "\n".join(f"  {line}" for line in c.example.splitlines()) if c.example else None
+        p = sub.add_parser(c.name, help=c.help, description=_description(c.func) or c.help, epilog=epilog,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        for add in c.arguments:
             add(p)
-        p.set_defaults(func=fn)
+        _global_flags(p, argparse.SUPPRESS)
+        p.set_defaults(func=c.func)
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except BrokenPipeError:
+        # the reader went away (``orchestrate list | head``): nothing more to say, and no traceback; stdout
+        # is pointed at /dev/null so the interpreter's last flush does not fail again
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):  # a stdout without a file descriptor (captured): nothing to redirect
+            pass
+        finally:
+            os.close(devnull)
+        return 128 + signal.SIGPIPE
+
+
+def _main(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.debug else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
