@@ -260,14 +260,16 @@ def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None,
     scen = scenario if isinstance(scenario, Scenario) else load(scenario)
     opts = _options(options, kw)
     prep = prepare(scen, opts)
+    # engine ours: every problem of the configuration is found before anything is written
+    planned = _planned(prep, opts) if opts.engine == "ours" else None
     if opts.out is None:
-        res = _run(scen, opts, prep, None)
+        res = _run(scen, opts, prep, None, planned)
     else:
         out = check_folder(opts.out)
         with locked(out, f"run {scen.name}"), writing_to(out):
             folder = RunFolder(out)
             try:
-                res = _run(scen, opts, prep, folder.path)
+                res = _run(scen, opts, prep, folder.path, planned)
             except BaseException:
                 kept = folder.abandon()
                 if kept is not None:
@@ -285,8 +287,17 @@ def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None,
     return res
 
 
-def _run(scen: Scenario, opts: RunOptions, prep, out: Path | None) -> SimulationResult:
-    """The run of :func:`simulate`, its files written into ``out`` (the run's fresh folder) when given."""
+def _planned(prep, opts: RunOptions) -> tuple[Master, Plan]:
+    """This master for the run and its checked plan (raises ConfigurationError listing every problem)."""
+    master = Master(prep.system, prep.run_config(scheme=opts.scheme, backend=opts.backend), prep.parameters,
+                    ssp_archive=prep.archive)
+    return master, master.plan()
+
+
+def _run(scen: Scenario, opts: RunOptions, prep, out: Path | None,
+         planned: tuple[Master, Plan] | None = None) -> SimulationResult:
+    """The run of :func:`simulate`, its files written into ``out`` (the run's fresh folder) when given;
+    ``planned``: :func:`_planned` (engine ``ours``), made before ``out`` was."""
     if opts.engine != "ours":
         from orchestrate import ecos, libcosim, omsimulator
 
@@ -295,9 +306,7 @@ def _run(scen: Scenario, opts: RunOptions, prep, out: Path | None) -> Simulation
         if out is not None:
             res.save(out)
         return res
-    cfg = prep.run_config(scheme=opts.scheme, backend=opts.backend)
-    master = Master(prep.system, cfg, prep.parameters, ssp_archive=prep.archive)
-    plan = master.plan()
+    master, plan = planned if planned is not None else _planned(prep, opts)
     if out is not None and (plan.n_records + 1) * len(plan.columns) * 8 > KEEP_IN_MEMORY_BYTES:
         return _simulate_streamed(scen, opts, prep, master, plan, out)
     record = master.run(plan)

@@ -33,7 +33,7 @@ that errored are retried). A run that fails is a row with its error, never a los
 ``results.parquet`` is written too when pyarrow is installed, and ``summary.png`` plots the metrics.
 
 Executors: a local Dask cluster (``--workers N`` processes, one thread each: pythonfmu FMUs of one
-process share one interpreter), a plain process pool (``--backend processes``), or an existing Dask
+process share one interpreter), a plain process pool (``--executor processes``), or an existing Dask
 distributed cluster (``--scheduler tcp://host:8786``), whose workers must have this package installed
 and the FMU folder at the same path.
 """

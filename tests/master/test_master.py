@@ -74,9 +74,10 @@ def cli(args, fmu_dir, cwd):
 
 
 @pytest.mark.parametrize("args,code,needle", [
-    (["run", "ch2-p2p-pid", "--set", "plant.m=0"], 1, "parameter 'm' = 0"),
-    (["run", "ch2-p2p-pid", "--set", "plant.m=-3.3"], 1, "parameter 'm' = -3.3"),
-    (["run", "ch2-p2p-pid", "--set", "plant.B=nan"], 1, "parameter 'B' = nan"),
+    (["run", "ch2-p2p-pid", "--set", "plant.m=0"], 2, "parameter 'm' = 0 is invalid: allowed a finite number in (0, "
+     "10000] kg"),
+    (["run", "ch2-p2p-pid", "--set", "plant.m=-3.3"], 2, "parameter 'm' = -3.3"),
+    (["run", "ch2-p2p-pid", "--set", "plant.B=nan"], 2, "parameter 'B' = nan"),
     (["run", "ch2-p2p-pid", "--set", "plant.mass=3"], 2, "no parameter 'mass'"),
     (["run", "no-such-scenario"], 2, "unknown scenario 'no-such-scenario'"),
     (["run", "ch2-p2p-pid", "--connect", "plant.x_meas-controller.x_meas"], 2, "expected 'component.output"),

@@ -74,7 +74,7 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path, capsys, command)
     spec = tmp_path / "two.toml"
     spec.write_text(SWEEP)
     argv = {"run": ["run", "ch2-p2p-pid", "--backend", "core", "--stop-time", "0.01"],
-            "sweep": ["sweep", str(spec), "--backend", "processes", "--workers", "1", "--no-progress"],
+            "sweep": ["sweep", str(spec), "--executor", "processes", "--workers", "1", "--no-progress"],
             "tune": TUNE}[command]
     with outputs.locked(out, "sweep other"):
         code, err = cli(capsys, *argv, "--out", str(out))
@@ -93,12 +93,12 @@ def test_a_lock_left_by_a_dead_process_is_taken_over(tmp_path, capsys):
 
 
 def test_two_sweeps_started_together_into_one_folder(tmp_path):
-    """Both with --backend processes: one runs the sweep, the other is refused (exit 2) naming the folder;
+    """Both with --executor processes: one runs the sweep, the other is refused (exit 2) naming the folder;
     the table holds each grid point once, whole."""
     spec = tmp_path / "two.toml"
     spec.write_text(SWEEP)
     out = tmp_path / "o"
-    argv = [sys.executable, "-m", "orchestrate.cli", "sweep", str(spec), "--backend", "processes", "--workers",
+    argv = [sys.executable, "-m", "orchestrate.cli", "sweep", str(spec), "--executor", "processes", "--workers",
             "2", "--no-progress", "--out", str(out)]
     procs = [subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
     results = [p.communicate(timeout=300) for p in procs]
@@ -117,7 +117,7 @@ def test_a_spliced_row_is_refused_on_resume(tmp_path, capsys):
     spec = tmp_path / "two.toml"
     spec.write_text(SWEEP)
     out = tmp_path / "o"
-    sweep = ["sweep", str(spec), "--backend", "processes", "--workers", "1", "--no-progress", "--out", str(out)]
+    sweep = ["sweep", str(spec), "--executor", "processes", "--workers", "1", "--no-progress", "--out", str(out)]
     assert cli(capsys, *sweep)[0] == 0
     lines = (out / "results.csv").read_text().splitlines(keepends=True)
     lines[2] = "a" + lines[2]  # a 13-character run id, as two writers splicing their rows made
@@ -243,7 +243,7 @@ def test_a_full_disk_stops_a_sweep_and_a_tune_with_whole_rows(tiny_disk, tmp_pat
     spec = tmp_path / "two.toml"
     spec.write_text(SWEEP)
     fill(tiny_disk, leave=0)
-    code, err = cli(capsys, "sweep", str(spec), "--backend", "processes", "--workers", "1", "--no-progress",
+    code, err = cli(capsys, "sweep", str(spec), "--executor", "processes", "--workers", "1", "--no-progress",
                     "--out", str(tiny_disk / "s"))
     assert code == 1 and "No space left on device: the disk holding" in err and "Traceback" not in err, err
     code, err = cli(capsys, *TUNE, "--out", str(tiny_disk / "t"))
@@ -305,16 +305,23 @@ def test_a_killed_run_leaves_the_earlier_results_as_they_were(tmp_path, capsys):
 def test_a_failed_run_keeps_the_earlier_results_and_says_where_its_own_are(tmp_path, capsys):
     out = tmp_path / "o"
     assert cli(capsys, "run", "ch2-p2p-pid", "--backend", "core", "--stop-time", "0.4", "--out", str(out))[0] == 0
-    before = (out / "metrics.json").read_bytes()
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    # a refused value: nothing runs, nothing is written
     code, err = cli(capsys, "run", "ch2-p2p-pid", "--backend", "core", "--stop-time", "0.4", "--set",
                     "plant.m=-1", "--out", str(out))
+    assert code == 2 and "allowed a finite number in (0, 10000] kg" in err
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before and not (out / "failed").exists()
+    # a run that fails midway (a NaN into the plant at 0.1 s)
+    toml = tmp_path / "nan.toml"
+    toml.write_text('system = "bundled:systems/ch2_stage.ssd"\nstop_time = 0.4\n[[signals]]\ntarget = '
+                    '"plant.u_dist"\ntimes = [0.0, 0.1]\nvalues = [0.0, nan]\n')
+    code, err = cli(capsys, "run", str(toml), "--backend", "fmu", "--out", str(out))
     assert code == 1
     assert f"failure.json kept in {out / 'failed'}/ (the earlier run's results in {out}/ are unchanged)" in err
-    assert (out / "metrics.json").read_bytes() == before and not (out / "failure.json").exists()
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
     assert json.loads((out / "failed" / "failure.json").read_text())["component"] == "plant"
     # into a folder without results, the failed run's files are where they always were
-    code, err = cli(capsys, "run", "ch2-p2p-pid", "--backend", "core", "--stop-time", "0.4", "--set",
-                    "plant.m=-1", "--out", str(tmp_path / "new"))
+    code, err = cli(capsys, "run", str(toml), "--backend", "fmu", "--out", str(tmp_path / "new"))
     assert code == 1 and (tmp_path / "new" / "failure.json").exists()
 
 
