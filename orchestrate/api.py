@@ -43,7 +43,7 @@ from fmus.common.contract import ParameterError
 from orchestrate import metrics as metrics_mod
 from orchestrate import plots, ssp
 from orchestrate.cosim import ConfigurationError, Master, Plan, Result, SimulationError
-from orchestrate.cosim.types import OutputError
+from orchestrate.cosim.types import OutputError, did_you_mean
 from orchestrate.outputs import (RowFile, RunFolder, check_folder, cut_to_whole_lines, locked, output_error, write_text,
                                  writing_to)
 from orchestrate.cosim.types import write_rows
@@ -237,7 +237,8 @@ def _options(options: RunOptions | None, kw: dict) -> RunOptions:
     known = {f.name for f in fields(RunOptions)}
     unknown = sorted(set(kw) - known)
     if unknown:
-        raise ConfigurationError([f"simulate: unknown option {k!r}; options: {', '.join(sorted(known))}"
+        raise ConfigurationError([f"simulate: unknown option {k!r}" + (did_you_mean(k, sorted(known)) or
+                                                                      f"; options: {', '.join(sorted(known))}")
                                   for k in unknown])
     return replace(opts, **kw)
 

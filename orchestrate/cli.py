@@ -220,7 +220,8 @@ def _cmd_run(args) -> int:
         res = err.result
         where = res.folder or out
         unchanged = f" (the earlier run's results in {out}/ are unchanged)" if where != out else ""
-        print(json.dumps(res.metrics, indent=2))
+        if "metrics_error" not in res.metrics:  # a run that failed before its first row has no indices to show
+            print(json.dumps(res.metrics, indent=2))
         if err.signal is not None:
             print(f"error: {err}", file=sys.stderr)
             print(f"results so far ({res.steps} steps) and failure.json kept in {where}/{unchanged}", file=sys.stderr)

@@ -103,8 +103,8 @@ class Scenario:
     #: component -> where its rate was given (``--rate``, ``s.toml: [rates]``): the words a refusal uses
     rate_labels: Mapping[str, str] = field(default_factory=dict)
     #: ``component.parameter`` -> where its value in ``parameters`` was given (``s.toml``, ``--set``,
-    #: ``Scenario.set``), as :meth:`describe` shows it
-    parameter_labels: Mapping[str, str] = field(default_factory=dict)
+    #: ``Scenario.set``), as :meth:`describe` shows it; not compared: the same values are the same scenario
+    parameter_labels: Mapping[str, str] = field(default_factory=dict, compare=False)
 
     # -- the system as run ------------------------------------------------------------------------------
     def system(self) -> ssp.SystemStructure:
@@ -392,7 +392,8 @@ def _apply_edits(system: ssp.SystemStructure, edits: tuple[Edit, ...]) -> ssp.Sy
         if e.kind in ("replace", "add"):
             what = f"--{e.kind} {e.a}={e.b}"
             if e.kind == "replace" and e.a not in names_:
-                problems.append(f"{what}: no component '{e.a}' (components: {', '.join(sorted(names_))})")
+                problems.append(f"{what}: no component '{e.a}'" + (did_you_mean(e.a, sorted(names_)) or
+                                                                    f" (components: {', '.join(sorted(names_))})"))
             elif e.kind == "add" and e.a in names_:
                 problems.append(f"{what}: a component '{e.a}' already exists")
             elif not Path(e.b).is_file():

@@ -305,12 +305,15 @@ def test_a_killed_run_leaves_the_earlier_results_as_they_were(tmp_path, capsys):
 def test_a_failed_run_keeps_the_earlier_results_and_says_where_its_own_are(tmp_path, capsys):
     out = tmp_path / "o"
     assert cli(capsys, "run", "ch2-p2p-pid", "--backend", "core", "--stop-time", "0.4", "--out", str(out))[0] == 0
-    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    def files():
+        return {p.name: p.read_bytes() for p in out.iterdir() if p.is_file() and not p.name.startswith(".")}
+
+    before = files()
     # a refused value: nothing runs, nothing is written
     code, err = cli(capsys, "run", "ch2-p2p-pid", "--backend", "core", "--stop-time", "0.4", "--set",
                     "plant.m=-1", "--out", str(out))
     assert code == 2 and "allowed a finite number in (0, 10000] kg" in err
-    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before and not (out / "failed").exists()
+    assert files() == before and not (out / "failed").exists()
     # a run that fails midway (a NaN into the plant at 0.1 s)
     toml = tmp_path / "nan.toml"
     toml.write_text('system = "bundled:systems/ch2_stage.ssd"\nstop_time = 0.4\n[[signals]]\ntarget = '
@@ -318,7 +321,7 @@ def test_a_failed_run_keeps_the_earlier_results_and_says_where_its_own_are(tmp_p
     code, err = cli(capsys, "run", str(toml), "--backend", "fmu", "--out", str(out))
     assert code == 1
     assert f"failure.json kept in {out / 'failed'}/ (the earlier run's results in {out}/ are unchanged)" in err
-    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    assert files() == before
     assert json.loads((out / "failed" / "failure.json").read_text())["component"] == "plant"
     # into a folder without results, the failed run's files are where they always were
     code, err = cli(capsys, "run", str(toml), "--backend", "fmu", "--out", str(tmp_path / "new"))

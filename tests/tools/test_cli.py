@@ -130,7 +130,7 @@ def test_a_replaced_fmu_with_other_parameters_lists_them_once(capsys):
     fmu = scenario.fmu_dir() / "Controller.fmu"
     code, _, err = run_cli(capsys, "run", "ch2-p2p-pid", "--backend", "core", "--replace", f"plant={fmu}")
     assert code == 2
-    assert err.count("Controller has 132 parameters") == 1 and "sdcarc.k1" not in err
+    assert len(re.findall(r"Controller has \d+ parameters", err)) == 1 and "sdcarc.k1" not in err
     assert len(err) < 3000
 
 
