@@ -75,7 +75,8 @@ def _fmu_dir(p: argparse.ArgumentParser) -> None:
 
 def _edits(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", default=[], metavar="COMP.PARAM=VALUE",
-                   help="override a parameter (repeatable)")
+                   help="override a parameter, e.g. plant.m=4 or controller.sdcarc.k1=900, or a signal entry, "
+                   "signal.plant.u_dist.values.1=0.5 (repeatable; 'orchestrate info SCENARIO' lists the parameters)")
     p.add_argument("--replace", action="append", default=[], metavar="COMP=PATH.fmu",
                    help="replace a component's FMU by a compatible one (repeatable)")
     p.add_argument("--add", action="append", default=[], metavar="NAME=PATH.fmu",

@@ -27,7 +27,7 @@ class ComponentInfo:
     name: str
     #: the FMU's modelName
     model: str
-    #: the FMU file the run uses
+    #: the FMU file the run uses (``ARCHIVE.ssp!/resources/X.fmu`` inside an archive)
     fmu: str
     #: the component's communication rate [Hz]
     rate_hz: float
@@ -152,8 +152,9 @@ def describe(scenario: Scenario, options: RunOptions | None = None) -> Descripti
     for name, iface in plan.components.items():
         comp = prep.system.component(name)
         factor = plan.factor(name) / plan.base_every
-        components.append(ComponentInfo(name, iface.model_name, str(iface.path), base_hz / factor,
-                                        bool(iface.input_deps)))
+        # inside an archive: the entry, not the temporary folder it is extracted to
+        fmu = f"{prep.archive}!/{comp.source}" if prep.archive is not None else str(iface.path)
+        components.append(ComponentInfo(name, iface.model_name, fmu, base_hz / factor, bool(iface.input_deps)))
         given = plan.parameters.get(name, {})
         for var in iface.variables.values():
             if var.causality != "parameter":

@@ -41,11 +41,14 @@ import os
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 from orchestrate import ssp
 from orchestrate.cosim import ConfigurationError, RateGrid, RunConfig, Signal, rate_grid
 from orchestrate.cosim.types import did_you_mean
+
+if TYPE_CHECKING:
+    from orchestrate.describe import Description
 from orchestrate.cosim.plan import MAX_STEPS
 
 __all__ = ["Scenario", "ScenarioError", "RunOptions", "Prepared", "load", "names", "prepare", "parse_set",
@@ -128,7 +131,7 @@ class Scenario:
             labels.update({f"{comp}.{name}": label for name in values})
         return replace(self, parameters=merged, parameter_labels=labels)
 
-    def describe(self, options: RunOptions | None = None):
+    def describe(self, options: RunOptions | None = None) -> Description:
         """What this scenario runs, resolved with ``options`` (an
         :class:`orchestrate.describe.Description`): the components and their FMU files, every parameter
         with its effective value, unit, range and where the value comes from (FMU default, the system's
