@@ -303,6 +303,9 @@ def run_one(scenario: str, params: dict, stop_time: float | None, backend: str, 
             # an interrupted run is not a result: an error row, rerun when the sweep resumes
             row["status"] = "error" if err.signal is not None else "failed"
             row["error"] = " | ".join([res.failure["message"]] + said)
+        except api.USER_ERRORS as err:  # refused before it ran (a value out of range): failed, not rerun
+            row["status"], row["error"] = "failed", str(err)
+            return row
         for key in METRICS:
             if key in res.metrics:
                 row[key] = res.metrics[key]
