@@ -35,7 +35,7 @@ that errored are retried). A run that fails is a row with its error, never a los
 ``results.parquet`` is written too when pyarrow is installed, and ``summary.png`` plots the metrics.
 
 Executors (:class:`orchestrate.runs.Executor`): a local Dask cluster (``--workers N`` processes, one
-thread each: pythonfmu FMUs of one process share one interpreter), a plain process pool (``--backend
+thread each: pythonfmu FMUs of one process share one interpreter), a plain process pool (``--executor
 processes``), or an existing Dask distributed cluster (``--scheduler tcp://host:8786``), whose workers must
 have this package installed and the FMU folder at the same path.
 """
@@ -58,6 +58,7 @@ from orchestrate import api, schema
 from orchestrate import scenario as scenario_mod
 from orchestrate.cosim import Master, Signal
 from orchestrate.outputs import check_folder, locked, write_text, writing_to
+from orchestrate.errors import USER_ERRORS
 from orchestrate.runs import (Executor, ResultsTable, SweepError, changed_keys, check_scheduler, config_key,
                               progress_bar, read_json, run_id, sorted_rows)
 from orchestrate.schema import Key
@@ -319,6 +320,9 @@ def run_one(scenario: str, params: dict, stop_time: float | None, backend: str, 
             # an interrupted run is not a result: an error row, rerun when the sweep resumes
             row["status"] = "error" if err.signal is not None else "failed"
             row["error"] = " | ".join([res.failure["message"]] + said)
+        except USER_ERRORS as err:  # refused before it ran (a value out of range): failed, not rerun
+            row["status"], row["error"] = "failed", str(err)
+            return row
         for key in METRICS:
             if key in res.metrics:
                 row[key] = res.metrics[key]
