@@ -28,11 +28,15 @@ the file (reading a signal from it raises :class:`StreamedResultError`).
 """
 from __future__ import annotations
 
+import dataclasses
+import difflib
+import fnmatch
 import json
 import logging
 import math
 import shutil
 import signal
+from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -41,17 +45,18 @@ import numpy as np
 
 from fmus.common.contract import ParameterError
 from orchestrate import metrics as metrics_mod
-from orchestrate import plots, ssp
+from orchestrate import plots, progress, ssp
 from orchestrate.cosim import ConfigurationError, Master, Plan, Result, SimulationError
-from orchestrate.cosim.types import OutputError
+from orchestrate.cosim.types import OutputError, Signal, write_rows
 from orchestrate.outputs import (RowFile, RunFolder, check_folder, cut_to_whole_lines, locked, output_error, write_text,
                                  writing_to)
-from orchestrate.cosim.types import write_rows
-from orchestrate.scenario import RunOptions, Scenario, ScenarioError, load, names, prepare
+from orchestrate.cosim.inputs import InputTable, read_inputs
+from orchestrate.scenario import Edit, RunOptions, Scenario, ScenarioError, load, names, prepare
 from orchestrate.ssp import SSPError
 from orchestrate.sweep import SweepError
 
-__all__ = ["load", "scenarios", "simulate", "export_ssp", "Scenario", "RunOptions", "SimulationResult",
+__all__ = ["load", "scenarios", "simulate", "read_result", "read_inputs", "export_ssp", "Scenario", "RunOptions",
+           "SimulationResult", "InputTable",
            "ConfigurationError", "ParameterError", "ScenarioError", "SSPError", "SimulationError",
            "StreamedResultError", "OutputError", "USER_ERRORS", "KEEP_IN_MEMORY_BYTES"]
 
@@ -64,6 +69,8 @@ USER_ERRORS: tuple[type[Exception], ...] = (ConfigurationError, ScenarioError, S
 #: with ``out``, a record up to this size is kept in memory as well as written; a larger one is only
 #: streamed to ``out/results.csv`` [bytes]
 KEEP_IN_MEMORY_BYTES = 32 << 20
+#: a run shows its progress (where a command turned it on) once it has lasted this long [s]
+RUN_PROGRESS_DELAY = 2.0
 #: rows per window of a streamed run (~1 MB for 30 signals)
 STREAM_WINDOW_ROWS = 4096
 #: a streamed run's tracking.png keeps each signal's extremes over at most this many intervals, about two per
@@ -172,8 +179,11 @@ class SimulationResult:
                               f"{self.scenario.name}: {self.scenario.description}", Path(path))
 
     def recorded_columns(self) -> list[str]:
-        """What ``results.csv`` holds by default: the connected signals of the system as run, scheduled
-        inputs, the index signals and the scenario's ``record`` list."""
+        """What ``results.csv`` holds: by default the connected signals of the system as run (each
+        connection's source output), the scheduled and driven inputs (``[[signals]]``, input tables), the
+        index signals and the signals the scenario's ``record`` list and ``options.record`` name or match;
+        with ``options.record_all`` every column of the record (every output of every component, then the
+        scheduled and driven inputs)."""
         return _recorded_columns(self.scenario, self.options, self.system, self.record.columns)
 
     def save(self, out: str | Path) -> Path:
@@ -190,6 +200,11 @@ class SimulationResult:
                 write_text(out / "failure.json", json.dumps(self.failure, indent=2) + "\n")
             else:
                 (out / "failure.json").unlink(missing_ok=True)
+            target = out / RUN_JSON
+            write_text(target, json.dumps(_metadata(self), indent=2, default=str) + "\n")
+            for i, tab in enumerate(self.options.inputs):
+                target = out / _inputs_name(i)
+                tab.write_csv(target)
             target = out / "results.csv"
             if self.streamed is None:
                 self.record.write_csv(target, self.recorded_columns())
@@ -214,14 +229,110 @@ class SimulationResult:
         return out
 
 
-def _recorded_columns(scen: Scenario, opts: RunOptions, system: ssp.SystemStructure, columns) -> list[str]:
+def _recorded_columns(scen: Scenario, opts: RunOptions, system: ssp.SystemStructure | None, columns) -> list[str]:
     """The columns of ``results.csv``: see :meth:`SimulationResult.recorded_columns`."""
-    if opts.record_all:
+    if opts.record_all or system is None:  # None: a result read back, whose columns are the saved ones
         return list(columns)
     cols = {f"{k.start_element}.{k.start_connector}" for k in system.connections}
-    cols |= {s.target for s in scen.signals} | set(scen.metrics.values()) | set(scen.record)
+    cols |= {s.target for s in scen.signals} | set(scen.metrics.values())
+    cols |= {c for tab in opts.inputs for c in tab.columns}
     cols |= {c for c in columns if c.startswith("signal_")}
+    cols |= {c for c in columns if any(fnmatch.fnmatchcase(c, p) for p in scen.record + opts.record)}
     return [c for c in columns if c in cols]
+
+
+def record_problems(scen: Scenario, opts: RunOptions, columns: Sequence[str]) -> list[str]:
+    """Every ``record`` name or pattern (the scenario's, ``options.record``) that matches no signal of the
+    run, with the nearest names; the signals a run records are the outputs of its components and the
+    inputs it schedules or drives."""
+    problems = []
+    for origin, patterns in (("record", opts.record), (f"{scen.name}: record", scen.record)):
+        for p in patterns:
+            if not any(fnmatch.fnmatchcase(c, p) for c in columns):
+                near = difflib.get_close_matches(p, columns, n=3, cutoff=0.6)
+                comp = p.partition(".")[0]
+                same = [c for c in columns if c.partition(".")[0] == comp]
+                hint = (f"did you mean {' or '.join(near)}?" if near else
+                        f"signals of '{comp}': {', '.join(same)}" if same else
+                        f"components: {', '.join(sorted({c.partition('.')[0] for c in columns}))}")
+                problems.append(f"{origin} {p!r} matches no signal of the run; {hint}")
+    return problems
+
+
+#: the run's description in its folder: what :func:`read_result` reads back besides the rows
+RUN_JSON = "run.json"
+
+
+def _inputs_name(i: int) -> str:
+    return "inputs.csv" if i == 0 else f"inputs-{i + 1}.csv"
+
+
+def _metadata(res: SimulationResult) -> dict[str, Any]:
+    """What :func:`read_result` needs besides ``results.csv``, ``metrics.json`` and ``failure.json``: the
+    scenario and the options as run, and the record's statistics."""
+    scen, opts, rec = res.scenario, res.options, res.record
+    scenario = {f.name: getattr(scen, f.name) for f in fields(Scenario)}
+    scenario["system_path"] = str(scen.system_path)
+    scenario["signals"] = [dataclasses.asdict(x) for x in scen.signals]
+    scenario["edits"] = [dataclasses.asdict(e) for e in scen.edits]
+    options = {f.name: getattr(opts, f.name) for f in fields(RunOptions) if f.name != "inputs"}
+    for key in ("fmu_dir", "out"):
+        options[key] = None if options[key] is None else str(options[key])
+    options["inputs"] = [{"file": _inputs_name(i), "interpolation": t.interpolation, "source": t.source}
+                         for i, t in enumerate(opts.inputs)]
+    return {"scenario": scenario, "options": options, "steps": rec.steps, "wall_s": rec.wall_s, "loop_s": rec.loop_s, "loop_cpu_s": rec.loop_cpu_s,
+            "log_messages": rec.log_messages}
+
+
+def _read_json(path: Path, what: str) -> Any:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise ScenarioError(f"{path}: cannot read the run's {what} ({e})") from None
+
+
+def read_result(folder: str | Path) -> SimulationResult:
+    """The :class:`SimulationResult` a run saved into ``folder`` (``orchestrate run --out``,
+    :meth:`SimulationResult.save`): the rows of ``results.csv`` (bit for bit: they are written in the
+    shortest text that reads back as the same double), ``metrics.json``, ``failure.json`` when the run
+    failed, and from ``run.json`` the scenario, the options (input tables from ``inputs*.csv``), steps,
+    timing and log messages. Its columns are the saved ones (:meth:`~SimulationResult.recorded_columns`
+    of the run). A folder without these files raises :class:`ScenarioError` naming what is missing."""
+    folder = Path(folder)
+    missing = [f for f in ("results.csv", "metrics.json", RUN_JSON) if not (folder / f).is_file()]
+    if missing:
+        raise ScenarioError(f"{folder}: not a run's folder (no {', '.join(missing)}; a run saved by orchestrate run "
+                            "--out or SimulationResult.save holds them)")
+    meta = _read_json(folder / RUN_JSON, "description")
+    metrics = _read_json(folder / "metrics.json", "indices")
+    failure = _read_json(folder / "failure.json", "failure") if (folder / "failure.json").is_file() else None
+    sc = dict(meta["scenario"])
+    sc["system_path"] = Path(sc["system_path"])
+    sc["signals"] = tuple(Signal(x["target"], tuple(x["times"]), tuple(x["values"])) for x in sc["signals"])
+    sc["edits"] = tuple(Edit(**e) for e in sc["edits"])
+    sc["record"] = tuple(sc["record"])
+    scen = Scenario(**sc)
+    op = dict(meta["options"])
+    for key in ("fmu_dir", "out"):
+        op[key] = None if op[key] is None else Path(op[key])
+    tables = []
+    for t in op.pop("inputs"):
+        tab = read_inputs(folder / t["file"], t["interpolation"])
+        tables.append(replace(tab, source=t["source"]))
+    opts = RunOptions(**op, inputs=tuple(tables))
+    path = folder / "results.csv"
+    try:
+        with open(path, encoding="utf-8") as f:
+            header = f.readline().rstrip("\n").split(",")
+        rows = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, dtype=np.float64)
+    except (OSError, ValueError) as e:
+        raise ScenarioError(f"{path}: cannot read the run's rows ({e})") from None
+    if header[0] != "time" or rows.shape[1] not in (0, len(header)):
+        raise ScenarioError(f"{path}: a header 'time,component.variable,...' and rows of as many numbers expected")
+    rows = rows.reshape(-1, len(header))
+    record = Result(rows[:, 0].copy(), header[1:], np.ascontiguousarray(rows[:, 1:]), meta["steps"], meta["wall_s"],
+                    failure, meta["log_messages"], loop_s=meta["loop_s"], loop_cpu_s=meta["loop_cpu_s"])
+    return SimulationResult(scen, opts, None, record, metrics, folder=folder)
 
 
 def _options(options: RunOptions | None, kw: dict) -> RunOptions:
@@ -233,14 +344,29 @@ def _options(options: RunOptions | None, kw: dict) -> RunOptions:
     if unknown:
         raise ConfigurationError([f"simulate: unknown option {k!r}; options: {', '.join(sorted(known))}"
                                   for k in unknown])
+    if "inputs" in kw:
+        kw = dict(kw, inputs=_tables(kw["inputs"]))
     return replace(opts, **kw)
+
+
+def _tables(inputs: Any) -> tuple[InputTable, ...]:
+    """``inputs=`` of :func:`simulate`: one table (anything :func:`read_inputs` reads) or a list of them."""
+    if inputs is None:
+        return ()
+    if isinstance(inputs, (list, tuple)):
+        return tuple(read_inputs(x) for x in inputs)
+    return (read_inputs(inputs),)
 
 
 def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None, **kw: Any) -> SimulationResult:
     """Run ``scenario`` (a :class:`Scenario`, or a name or path for :func:`load`).
 
     ``options`` and/or keyword arguments set the :class:`RunOptions` fields (``stop_time``, ``step_size``,
-    ``scheme``, ``backend``, ``engine``, ``record_all``, ``fmu_dir``, ``out``, ``plot``, ``record_rate``).
+    ``scheme``, ``backend``, ``engine``, ``record_all``, ``record``, ``inputs``, ``fmu_dir``, ``out``,
+    ``plot``, ``record_rate``). ``record``: more signals for ``results.csv``, names or glob patterns
+    (``"plant.*"``). ``inputs``: a table (or a list of them) driving inputs from time series, anything
+    :func:`read_inputs` reads (a CSV file, a numpy structured array, a mapping of columns, a DataFrame);
+    each column ``component.input`` replaces that input's connection, if it has one.
     Components stepping at their own rates are the scenario's (``scenario.with_rate("amp", 25000.0)``).
     Raises :class:`ConfigurationError` before anything runs, or :class:`SimulationError` (with
     ``.result``) when a component fails or diverges during the run.
@@ -285,6 +411,9 @@ def _run(scen: Scenario, opts: RunOptions, prep, out: Path | None) -> Simulation
         from orchestrate import ecos, libcosim, omsimulator
 
         record = {"libcosim": libcosim, "ecos": ecos, "omsimulator": omsimulator}[opts.engine].simulate(prep)
+        problems = record_problems(scen, opts, record.columns)
+        if problems:
+            raise ConfigurationError(problems)
         res = SimulationResult(scen, opts, prep.system, record, _metrics(scen, prep, record))
         if out is not None:
             res.save(out)
@@ -292,9 +421,20 @@ def _run(scen: Scenario, opts: RunOptions, prep, out: Path | None) -> Simulation
     cfg = prep.run_config(scheme=opts.scheme, backend=opts.backend)
     master = Master(prep.system, cfg, prep.parameters, ssp_archive=prep.archive)
     plan = master.plan()
-    if out is not None and (plan.n_records + 1) * len(plan.columns) * 8 > KEEP_IN_MEMORY_BYTES:
-        return _simulate_streamed(scen, opts, prep, master, plan, out)
-    record = master.run(plan)
+    problems = record_problems(scen, opts, plan.columns)
+    if problems:
+        raise ConfigurationError(problems)
+    # shown once the run has lasted RUN_PROGRESS_DELAY s, in simulated seconds (only where a command asked)
+    with progress.task(prep.stop_time, f"run {scen.name}", "s simulated", delay=RUN_PROGRESS_DELAY,
+                       interval=5.0) as bar:
+        if bar.show:
+            step = plan.record_step
+            master = Master(prep.system, replace(cfg, on_progress=lambda rows: bar.set(rows * step)), prep.parameters,
+                            ssp_archive=prep.archive)
+        if out is not None and (plan.n_records + 1) * len(plan.columns) * 8 > KEEP_IN_MEMORY_BYTES:
+            return _simulate_streamed(scen, opts, prep, master, plan, out)
+        record = master.run(plan)
+        bar.set(record.steps * plan.record_step)
     res = SimulationResult(scen, opts, prep.system, record, _metrics(scen, prep, record))
     if out is not None:
         res.save(out)

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from orchestrate import progress
 from orchestrate import scenario as scenario_mod
 from orchestrate.cosim import (ConfigurationError, FmiLogger, FmuComponent, Master, RunConfig, build_plan,
                                 read_interface, resolve_source)
@@ -357,31 +358,42 @@ def run_bench(scenario: str | None = None, stop_time: float = 20.0, out: Path | 
         noop = build_noop_fmus(system, fmu_dir, tmp / "noop")
         best: dict[str, Row] = {}
         plain_data = None
-        for i in range(repeat):
-            say(f"pass {i + 1}/{repeat}")
-            rows = [
-                _master_row("floor", "no-op pythonfmu FMUs, same interfaces and wiring, our master", noop, {},
-                            cfg),
-                _master_row("loop", f"{name} through our master (FMU backend)", system, prep.parameters, cfg),
-                _master_row("core", f"{name} in-process on the core objects (master, core backend)", system,
-                            prep.parameters, replace(cfg, backend="core")),
-            ]
-            loop_s, cpu_s, plain_data = fmpy_plain(system, prep.parameters, replace(cfg, record_step_times=False))
-            rows.append(_timed(Row("fmpy_plain", "the same loop through fmpy's FMU2Slave setReal/getReal/doStep"),
-                               loop_s, cfg.n_steps, cfg.step_size))
-            rows[-1].cpu_us_per_step = 1e6 * cpu_s / cfg.n_steps
-            rows += _multirate_rows(min(stop_time, MULTIRATE_STOP), fmu_dir)
-            for row in rows:
-                if row.name not in best or (row.us_per_step is not None and
-                                            (best[row.name].us_per_step is None or
-                                             row.us_per_step < best[row.name].us_per_step)):
-                    best[row.name] = row
-        loop, core = best["loop"].result, best["core"].result
-        if not np.array_equal(loop.data, core.data, equal_nan=True):
-            raise BenchError("core and loop rows differ: " + _first_difference(loop.data, core.data, loop.columns))
-        plain_equal = bool(np.array_equal(loop.data, plain_data, equal_nan=True))
-        say("libcosim")
-        best["libcosim"] = _libcosim_row(scen, cfg, tmp)
+        # rows of a pass: floor, loop, core, fmpy_plain, then multirate and all_25k together; libcosim once
+        with progress.task(repeat * 5 + 1, "bench", "rows") as bar:
+            for i in range(repeat):
+                def timed(what, fn, *a):
+                    bar.update(0, note=f"pass {i + 1}/{repeat}: {what}")
+                    r = fn(*a)
+                    bar.update(1)
+                    return r
+
+                rows = [
+                    timed("floor", _master_row, "floor", "no-op pythonfmu FMUs, same interfaces and wiring, our "
+                          "master", noop, {}, cfg),
+                    timed("loop", _master_row, "loop", f"{name} through our master (FMU backend)", system,
+                          prep.parameters, cfg),
+                    timed("core", _master_row, "core", f"{name} in-process on the core objects (master, core "
+                          "backend)", system, prep.parameters, replace(cfg, backend="core")),
+                ]
+                loop_s, cpu_s, plain_data = timed("fmpy_plain", fmpy_plain, system, prep.parameters,
+                                                  replace(cfg, record_step_times=False))
+                rows.append(_timed(Row("fmpy_plain", "the same loop through fmpy's FMU2Slave setReal/getReal/"
+                                       "doStep"), loop_s, cfg.n_steps, cfg.step_size))
+                rows[-1].cpu_us_per_step = 1e6 * cpu_s / cfg.n_steps
+                rows += timed("multirate, all_25k", _multirate_rows, min(stop_time, MULTIRATE_STOP), fmu_dir)
+                for row in rows:
+                    if row.name not in best or (row.us_per_step is not None and
+                                                (best[row.name].us_per_step is None or
+                                                 row.us_per_step < best[row.name].us_per_step)):
+                        best[row.name] = row
+            loop, core = best["loop"].result, best["core"].result
+            if not np.array_equal(loop.data, core.data, equal_nan=True):
+                raise BenchError("core and loop rows differ: " + _first_difference(loop.data, core.data,
+                                                                                  loop.columns))
+            plain_equal = bool(np.array_equal(loop.data, plain_data, equal_nan=True))
+            bar.update(0, note="libcosim")
+            best["libcosim"] = _libcosim_row(scen, cfg, tmp)
+            bar.update(1)
 
     us = {k: r.us_per_step for k, r in best.items()}
 

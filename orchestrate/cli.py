@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from orchestrate import api
+from orchestrate import api, progress
 from orchestrate.cosim.interrupt import Interrupted, stopping_on
 from orchestrate.cosim.plan import MAX_RATE_RATIO
 from orchestrate.outputs import FAILED_DIR, OutputError, check_file, check_folder, writing_to
@@ -82,7 +82,27 @@ def _run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record-all", action="store_true",
                    help="write every output of every component to results.csv (default: connected signals, "
                    "scheduled inputs, index signals and the scenario's record list)")
+    _record(p)
     _fmu_dir(p)
+
+
+def _record(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--record", action="append", default=[], metavar="PATTERN",
+                   help="also write these signals to results.csv: 'comp.var' or a glob such as 'plant.*' "
+                   "(repeatable; a pattern matching no signal is refused before the run)")
+
+
+def _inputs(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--input-file", action="append", default=[], type=Path, metavar="CSV",
+                   help="drive inputs from a time table: a header 'time,comp.input,...', rows of numbers; each "
+                   "column replaces its input's connection (repeatable)")
+    p.add_argument("--interpolation", choices=("linear", "hold"), default="linear",
+                   help="between the rows of --input-file: linear (default) or hold (zero-order hold); a time "
+                   "given twice is a step, as in fmpy")
+
+
+def _input_tables(args) -> tuple:
+    return tuple(api.read_inputs(path, args.interpolation) for path in getattr(args, "input_file", []))
 
 
 def _edit(args) -> Callable[[api.Scenario], api.Scenario]:
@@ -101,7 +121,8 @@ def _edited(args) -> api.Scenario:
 def _options(args, out: Path | None) -> RunOptions:
     return RunOptions(out=out, stop_time=args.stop_time, step_size=args.step_size, scheme=args.scheme,
                       backend=args.backend, engine=args.engine, fmu_dir=args.fmu_dir, record_all=args.record_all,
-                      record_rate=args.record_rate, record_rate_label="--record-rate")
+                      record_rate=args.record_rate, record_rate_label="--record-rate",
+                      record=tuple(args.record), inputs=_input_tables(args))
 
 
 # -- subcommands ---------------------------------------------------------------------------------------
@@ -134,13 +155,15 @@ def _out(p: argparse.ArgumentParser) -> None:
 
 
 @command("run", "run a scenario (name from 'orchestrate list', or a .toml/.ssd/.ssp path)", _scenario, _out,
-         _run_options)
+         _run_options, _inputs)
 def _cmd_run(args) -> int:
     scen = _edited(args)
     out = args.out or Path("runs") / scen.name
     started = time.time()
+    opts = _options(args, out)
+    _say_replaced(scen, opts)
     try:
-        res = api.simulate(scen, _options(args, out))
+        res = api.simulate(scen, opts)
     except Interrupted:
         for folder in (out, out / FAILED_DIR):  # the run was stopped, and saved
             failure = folder / "failure.json"
@@ -167,6 +190,17 @@ def _cmd_run(args) -> int:
     files = ["results.csv", "metrics.json"] + (["tracking.png"] if (out / "tracking.png").exists() else [])
     print(f"results in {out}/ ({', '.join(files)})")
     return 0
+
+
+def _say_replaced(scen: api.Scenario, opts: RunOptions) -> None:
+    """Name the connections the input tables replace (what the run does differently from the scenario)."""
+    driven = {c: t.source for t in opts.inputs for c in t.columns}
+    if not driven:
+        return
+    for k in scen.system().connections:
+        target = f"{k.end_element}.{k.end_connector}"
+        if target in driven:
+            print(f"note: {driven[target]} drives {target} in place of the connection {k}", file=sys.stderr)
 
 
 def _export_args(p: argparse.ArgumentParser) -> None:
@@ -273,7 +307,9 @@ def _cmd_bench(args) -> int:
     name = args.scenario or bench.default_scenario()
     print(f"bench scenario: {name}", flush=True)  # which loop was used, before the long run
     report = bench.run_bench(name, stop_time=args.stop_time, out=args.out, fmu_dir=args.fmu_dir,
-                             repeat=args.repeat, progress=lambda m: print(f"  {m}", file=sys.stderr, flush=True))
+                             repeat=args.repeat,
+                             progress=(lambda m: print(f"bench: {m}", file=sys.stderr, flush=True))
+                             if progress.enabled() else None)
     print(bench.table(report))
     print(f"written {args.out / 'bench.json'}")
     return 0
@@ -300,7 +336,7 @@ def _cmd_sweep(args) -> int:
     print(f"sweep {spec.name}: scenario {spec.scenario}, {len(sweep.runs(spec))} runs, backend {spec.backend}, "
           f"on {where}", flush=True)
     summary = sweep.sweep(spec, out, workers=args.workers, scheduler=args.scheduler, backend=args.backend,
-                          fresh=args.fresh, progress=not args.no_progress, fmu_dir=args.fmu_dir)
+                          fresh=args.fresh, progress=not args.no_progress and progress.enabled(), fmu_dir=args.fmu_dir)
     print(json.dumps(summary, indent=2))
     return 0 if summary["error"] == 0 else 1
 
@@ -347,7 +383,7 @@ def _cmd_tune(args) -> int:
     res = tune.tune(args.scenario, args.trials, out, workers=args.workers, scheduler=args.scheduler,
                     params=params or None, seed=args.seed, objective=args.objective, aggregate=args.aggregate,
                     stop_time=args.stop_time, backend=args.backend, sampler=args.sampler, fresh=args.fresh,
-                    progress=not args.no_progress, fmu_dir=args.fmu_dir)
+                    progress=not args.no_progress and progress.enabled(), fmu_dir=args.fmu_dir)
     print(json.dumps(res.summary(), indent=2))
     return 0 if res.best is not None else 1
 
@@ -386,6 +422,8 @@ def _cmd_soak(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="orchestrate", description=__doc__.splitlines()[0])
     ap.add_argument("--debug", action="store_true", help="show tracebacks and FMU debug messages")
+    ap.add_argument("-q", "--quiet", action="store_true",
+                    help="no progress (a bar on a terminal, else a line now and then, on stderr)")
     sub = ap.add_subparsers(dest="command", required=True)
     for name, help_, arguments, fn in _COMMANDS:
         p = sub.add_parser(name, help=help_)
@@ -399,6 +437,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.debug else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
+    progress.configure(not getattr(args, "quiet", False))
     try:
         # SIGTERM as an exception, not the default death: the extraction folders' atexit cleanup still runs
         with stopping_on(signal.SIGINT, signal.SIGTERM):

@@ -231,7 +231,7 @@ class RowFile:
 
 
 #: the files of one run in its folder (``orchestrate run``, :func:`orchestrate.api.simulate`)
-RUN_FILES = ("results.csv", "tracking.png", "failure.json", "metrics.json")
+RUN_FILES = ("results.csv", "inputs.csv", "run.json", "tracking.png", "failure.json", "metrics.json")
 #: where a failed run's partial results go when its folder holds an earlier run's
 FAILED_DIR = "failed"
 _PARTIAL = ".partial-"

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import logging
 import math
 import os
 import tomllib
@@ -40,10 +41,13 @@ from typing import Any, Mapping
 
 from orchestrate import ssp
 from orchestrate.cosim import ConfigurationError, RateGrid, RunConfig, Signal, rate_grid
+from orchestrate.cosim.inputs import InputTable
 from orchestrate.cosim.plan import MAX_STEPS
 
 __all__ = ["Scenario", "ScenarioError", "RunOptions", "Prepared", "load", "names", "prepare", "parse_set",
            "fmu_dir", "horizon_problems", "SCENARIO_DIR", "DEFAULT_STEP"]
+
+log = logging.getLogger("orchestrate")
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 DEFAULT_STEP = 1.0 / 2500.0
@@ -423,9 +427,30 @@ class RunOptions:
     record_rate: float | None = None
     #: where ``record_rate`` was given (the command line says ``--record-rate``): the words a refusal uses
     record_rate_label: str = "record_rate"
+    #: more signals to write to results.csv: ``component.variable`` names or glob patterns (``plant.*``,
+    #: ``*.u``), on top of the default selection (``--record``)
+    record: tuple[str, ...] = ()
+    #: tables driving inputs from time series (``--input-file``; :func:`orchestrate.cosim.inputs.read_inputs`);
+    #: a driven input's connection, if it has one, is replaced by the table
+    inputs: tuple[InputTable, ...] = ()
 
     def __post_init__(self):
         problems = []
+        if isinstance(self.record, str):
+            object.__setattr__(self, "record", (self.record,))
+        object.__setattr__(self, "record", tuple(self.record))
+        if isinstance(self.inputs, InputTable):
+            object.__setattr__(self, "inputs", (self.inputs,))
+        object.__setattr__(self, "inputs", tuple(self.inputs))
+        for pattern in self.record:
+            if not isinstance(pattern, str) or not pattern.strip():
+                problems.append(f"record {pattern!r}: allowed 'component.variable' or a glob pattern such as 'plant.*'")
+        for tab in self.inputs:
+            if not isinstance(tab, InputTable):
+                problems.append(f"inputs: {type(tab).__name__}: allowed InputTable (orchestrate.read_inputs)")
+        if self.inputs and self.engine != "ours":
+            problems.append(f"engine {self.engine!r}: input tables (inputs, --input-file) drive inputs in this master "
+                            "only; allowed engine 'ours'")
         for name, value, allowed in (("scheme", self.scheme, SCHEMES), ("backend", self.backend, BACKENDS),
                                      ("engine", self.engine, ENGINES)):
             if value not in allowed:
@@ -460,12 +485,17 @@ class Prepared:
     record_rate: float | None = None
     rate_labels: tuple[tuple[str, str], ...] = ()
     record_rate_label: str = "record_rate"
+    #: the tables driving inputs (:attr:`RunOptions.inputs`)
+    inputs: tuple[InputTable, ...] = ()
+    #: the system's connections the tables replace (``a.y -> b.u`` strings), in the system's order
+    replaced: tuple[str, ...] = ()
 
     def run_config(self, **kw: Any) -> RunConfig:
         """The master's configuration for this run; ``kw`` sets the other :class:`RunConfig` fields."""
         return RunConfig(stop_time=self.stop_time, step_size=self.step_size, signals=self.signals,
                          fmu_dir=self.fmu_dir, rates=self.rates, record_rate=self.record_rate,
-                         rate_labels=self.rate_labels, record_rate_label=self.record_rate_label, **kw)
+                         rate_labels=self.rate_labels, record_rate_label=self.record_rate_label,
+                         inputs=self.inputs, **kw)
 
     @property
     def record_step(self) -> float:
@@ -503,7 +533,7 @@ def prepare(scenario: Scenario, opts: RunOptions | None = None) -> Prepared:
     problems = horizon_problems(stop, step)
     if problems:
         raise ConfigurationError(problems)
-    system = scenario.system()
+    system, replaced = _driven(scenario, scenario.system(), opts.inputs)
     rates = tuple(scenario.rates.items())
     labels = tuple((k, scenario.rate_labels.get(k, "rate")) for k in scenario.rates)
     grid = rate_grid(step, dict(rates), system, round(stop / step), opts.record_rate, dict(labels),
@@ -517,4 +547,40 @@ def prepare(scenario: Scenario, opts: RunOptions | None = None) -> Prepared:
                     signals=scenario.signals, stop_time=stop, step_size=step,
                     fmu_dir=Path(opts.fmu_dir) if opts.fmu_dir is not None else fmu_dir(),
                     archive=scenario.archive, grid=grid, rates=rates, record_rate=opts.record_rate,
-                    rate_labels=labels, record_rate_label=opts.record_rate_label)
+                    rate_labels=labels, record_rate_label=opts.record_rate_label, inputs=opts.inputs,
+                    replaced=replaced)
+
+
+def _driven(scenario: Scenario, system: ssp.SystemStructure,
+            inputs: tuple[InputTable, ...]) -> tuple[ssp.SystemStructure, tuple[str, ...]]:
+    """``system`` without the connections into the inputs the tables drive (the table replaces a connection
+    of the system); a driven input that a ``--connect`` edit or the scenario's ``[[signals]]`` also feed is
+    refused: the user asked for two sources, and neither is to win silently."""
+    if not inputs:
+        return system, ()
+    problems = []
+    connected = {e.b.replace(" ", ""): e.a for e in scenario.edits if e.kind == "connect"}
+    signalled = {s.target for s in scenario.signals}
+    driven = {}
+    for tab in inputs:
+        for target in tab.columns:
+            if target in connected:
+                problems.append(f"{tab.source}: column {target}: '--connect {connected[target]}->{target}' feeds this "
+                                "input too; drop one of them")
+            elif target in signalled:
+                problems.append(f"{tab.source}: column {target}: the scenario's [[signals]] drive this input too; drop "
+                                "one of them")
+            driven.setdefault(target, tab.source)
+    if problems:
+        raise ConfigurationError(problems)
+    s = copy.deepcopy(system)
+    keep, replaced = [], []
+    for k in s.connections:
+        target = f"{k.end_element}.{k.end_connector}"
+        if target in driven:
+            replaced.append(str(k))
+            log.info("%s drives %s in place of its connection %s", driven[target], target, k)
+        else:
+            keep.append(k)
+    s.connections = keep
+    return s, tuple(replaced)

@@ -50,7 +50,6 @@ import logging
 import math
 import os
 import socket
-import sys
 import time
 import tomllib
 from dataclasses import dataclass, field
@@ -58,6 +57,7 @@ from pathlib import Path
 from typing import Iterator
 
 from orchestrate.outputs import RowFile, check_folder, locked, write_text, writing_to
+from orchestrate.progress import task as progress_task
 
 log = logging.getLogger("orchestrate")
 SWEEP_DIR = Path(__file__).resolve().parent / "sweeps"
@@ -500,9 +500,7 @@ def _execute(tasks: list[tuple], workers: int | None, scheduler: str | None, bac
     import shutil
     import tempfile
 
-    from tqdm import tqdm
-
-    bar = tqdm(total=len(tasks), disable=not progress, unit="run", file=sys.stderr, dynamic_ncols=True)
+    bar = progress_task(len(tasks), "sweep", "runs", show=progress)
     scratch = tempfile.mkdtemp(prefix="sarc_sweep_")
     try:
         if backend == "processes" and scheduler is None:

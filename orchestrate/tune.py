@@ -33,7 +33,6 @@ import dataclasses
 import json
 import math
 import os
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +43,7 @@ from orchestrate.cosim import ConfigurationError, Master, Signal
 from orchestrate import scenario as scenario_mod
 from orchestrate.scenario import Scenario
 from orchestrate.outputs import check_folder, locked, write_text, writing_to
+from orchestrate.progress import task as progress_task
 from orchestrate.sweep import (ResultsTable, SweepError, check_scheduler, dask_client, read_json, read_results, run_id,
                                write_rows)
 
@@ -556,7 +556,6 @@ def tune(scenario: Scenario | str | Path, trials: int, out: str | Path, *, worke
 def _tune(spec: TuningSpec, trials: int, out: Path, workers: int | None, scheduler: str | None, fresh: bool,
           progress: bool, fmu_dir: str | None, reference: dict, sampled_ref: dict, in_bounds: bool) -> TuneResult:
     import optuna
-    from tqdm import tqdm
 
     fmu = None if fmu_dir is None else str(fmu_dir)
     fp = spec.fingerprint()
@@ -589,7 +588,7 @@ def _tune(spec: TuningSpec, trials: int, out: Path, workers: int | None, schedul
         study.enqueue_trial(sampled_ref)
     ref_row: dict[str, Any] = {}  # trial 0's row, which ``ratio`` divides by
     counts = {"ok": 0, "infeasible": 0, "failed": 0, "error": 0, "resumed": 0}
-    bar = tqdm(total=trials, disable=not progress, unit="trial", file=sys.stderr, dynamic_ncols=True)
+    bar = progress_task(trials, "tune", "trials", show=progress)
     t0 = time.perf_counter()
 
     def tell(trial, row: Mapping[str, Any], check: DesignCheck) -> None:

@@ -72,6 +72,27 @@ def check(system: SystemStructure, config: RunConfig, overrides: Mapping[str, Ma
             problems.append(f"signal {s.target}: '{conn}' is not an input of '{elem}'")
         elif (elem, conn) in seen_inputs:
             problems.append(f"signal {s.target}: the input is already connected ({seen_inputs[(elem, conn)]})")
+    signalled = {s.target for s in config.signals}
+    driven: dict[str, str] = {}
+    for tab in config.inputs:
+        for target in tab.columns:
+            elem, _, conn = target.partition(".")
+            c = comps.get(elem)
+            what = f"{tab.source}: column {target}"
+            if elem not in names:
+                problems.append(f"{what}: no component '{elem}' (components: {', '.join(sorted(names))})")
+            elif c is not None and (c.var(conn) is None or c.var(conn).causality != "input"):
+                problems.append(f"{what}: '{conn}' is not an input of '{elem}' (inputs: {', '.join(c.inputs)})")
+            elif c is not None and c.var(conn).type != "Real":
+                problems.append(f"{what}: '{target}' is of type {c.var(conn).type}; only Real inputs can be driven")
+            elif (elem, conn) in seen_inputs:
+                problems.append(f"{what}: the input is connected ({seen_inputs[(elem, conn)]}); a table replaces "
+                                "its connection only through the scenario's run (orchestrate.scenario.prepare)")
+            elif target in signalled:
+                problems.append(f"{what}: the scenario's [[signals]] drive this input too; drop one of them")
+            elif target in driven:
+                problems.append(f"{what}: {driven[target]} drives this input too; drop one of them")
+            driven.setdefault(target, tab.source)
     if problems:
         raise ConfigurationError(problems)
     return comps

@@ -50,13 +50,14 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from orchestrate.cosim.checks import check, parameters_of
 from orchestrate.cosim.components import Binding, Interface
 from orchestrate.cosim.files import extract_ssp
+from orchestrate.cosim.inputs import EventStream
 from orchestrate.cosim.types import ConfigurationError, RunConfig, Signal
 from orchestrate.ssp import Connection, SystemStructure
 
@@ -91,7 +92,9 @@ class Plan:
     columns: tuple[str, ...]
     #: component -> its outputs' place and its inputs' routes in the exchange row
     bindings: Mapping[str, Binding]
-    events: tuple[SignalEvent, ...]
+    #: a tuple; an :class:`~orchestrate.cosim.inputs.EventStream` (computed as the loop iterates) when input
+    #: tables drive inputs
+    events: Sequence[SignalEvent]
     start_time: float
     step_size: float
     n_steps: int
@@ -145,7 +148,8 @@ def build_plan(system: SystemStructure, config: RunConfig,
     ssp_root = extract_ssp(ssp_archive, (c.source for c in system.components)) if ssp_archive is not None else None
     comps = check(system, config, overrides, ssp_root)
     feedthrough, others = _order(comps, system.connections)
-    columns = [f"{n}.{o}" for n, c in comps.items() for o in c.outputs] + [s.target for s in config.signals]
+    driven = [target for tab in config.inputs for target in tab.columns]
+    columns = [f"{n}.{o}" for n, c in comps.items() for o in c.outputs] + [s.target for s in config.signals] + driven
     col = {name: i for i, name in enumerate(columns)}
     bindings, offset = {}, 0
     for name, c in comps.items():
@@ -153,15 +157,21 @@ def build_plan(system: SystemStructure, config: RunConfig,
         sig = [s for s in config.signals if s.component == name]
         routes = [(i, col[f"{k.start_element}.{k.start_connector}"], k.factor, k.offset) for i, k in enumerate(ins)]
         routes += [(len(ins) + i, col[s.target], 1.0, 0.0) for i, s in enumerate(sig)]
-        bindings[name] = Binding(inputs=tuple([k.end_connector for k in ins] + [s.input for s in sig]),
+        tab = [d for d in driven if d.partition(".")[0] == name]
+        routes += [(len(ins) + len(sig) + i, col[d], 1.0, 0.0) for i, d in enumerate(tab)]
+        bindings[name] = Binding(inputs=tuple([k.end_connector for k in ins] + [s.input for s in sig] +
+                                              [d.partition(".")[2] for d in tab]),
                                  outputs=c.outputs, offset=offset, routes=tuple(routes))
         offset += len(c.outputs)
     grid = rate_grid(config.step_size, dict(config.rates), system, config.n_steps, config.record_rate,
                      dict(config.rate_labels), config.record_rate_label)
     t0, h, n = config.start_time, grid.step_size, grid.n_steps
+    events = _signal_events(config.signals, [col[s.target] for s in config.signals], t0, h, n)
+    if config.inputs:
+        events = EventStream(events, [(tab, tuple(col[c] for c in tab.columns)) for tab in config.inputs], t0, h, n)
     return Plan(components=comps, parameters={c.name: parameters_of(c, overrides) for c in system.components},
                 feedthrough=tuple(feedthrough), others=tuple(others), columns=tuple(columns), bindings=bindings,
-                events=_signal_events(config.signals, [col[s.target] for s in config.signals], t0, h, n),
+                events=events,
                 start_time=t0, step_size=h, n_steps=n, jacobi=config.scheme == "jacobi",
                 factors=grid.factors, record_every=grid.record_every, base_every=grid.refine)
 

@@ -6,15 +6,23 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
+if TYPE_CHECKING:
+    from orchestrate.cosim.inputs import InputTable
+
 __all__ = ["ConfigurationError", "OutputError", "SimulationError", "Signal", "RunConfig", "Result", "WindowSink",
-           "write_rows"]
+           "ProgressSink", "PROGRESS_ROWS", "write_rows"]
 
 #: ``on_window(first_row_index, rows)``: receives every full window of a streamed run, then the last one
 WindowSink = Callable[[int, np.ndarray], None]
+#: ``on_progress(rows_done)``: hears where a run is, every ``RunConfig.progress_rows`` rows
+ProgressSink = Callable[[int], None]
+#: rows between two calls of ``on_progress`` (about 3 s of simulated time at 2.5 kHz; a multiple of the
+#: divergence check's scan, which the loop also runs where it tells the progress)
+PROGRESS_ROWS = 8192
 
 
 def write_rows(f: TextIO, rows: np.ndarray) -> None:
@@ -132,6 +140,11 @@ class RunConfig:
     #: was: the words a refused rate is reported in
     rate_labels: tuple[tuple[str, str], ...] = ()
     record_rate_label: str = "record_rate"
+    #: tables driving inputs, each column into the input it names (:mod:`orchestrate.cosim.inputs`)
+    inputs: tuple[InputTable, ...] = ()
+    #: hears the number of rows done every ``progress_rows`` rows (a progress bar; never during a step)
+    on_progress: ProgressSink | None = None
+    progress_rows: int = PROGRESS_ROWS
 
     def __post_init__(self) -> None:
         problems = []

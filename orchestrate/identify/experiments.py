@@ -16,6 +16,7 @@ import json
 from pathlib import Path
 
 from fmus.plant.model import LinearMotor
+from orchestrate import progress
 from orchestrate.outputs import write_text
 from orchestrate.identify import procedures as ident
 
@@ -77,8 +78,10 @@ def run(out: Path | None, backend: str = "fmu", fmu_dir: Path | None = None, par
     fmu_dir = fmu_dir or default_fmu_dir()
     live: list[FmuPlant] = []
     result: dict = {"backend": backend}
+    bar = progress.task(len(parts), "identify", "parts")
     try:
         if "ch4" in parts:
+            bar.update(0, note="ch4: square-wave least squares, unloaded and loaded")
             base = LinearMotor().cfg
             loaded = {"m": base.m + LOAD_KG}
             r = ident.chapter4(_factory({}, backend, fmu_dir, live), _factory(loaded, backend, fmu_dir, live),
@@ -92,7 +95,9 @@ def run(out: Path | None, backend: str = "fmu", fmu_dir: Path | None = None, par
                              "theta_k": {f"{load}/{kind}": {"record": list(map(float, rec["theta_k"])),
                                                             "segment_mean": list(map(float, rec["theta_k_mean"]))}
                                          for (load, kind), rec in r["records"].items()}}
+            bar.update(1)
         if "lugre" in parts:
+            bar.update(0, note="lugre: the LuGre procedure")
             c = LinearMotor(**LUGRE_PLANT).cfg
             r = ident.lugre(_factory(LUGRE_PLANT, backend, fmu_dir, live), c.Kf, m=c.m)
             truth = {"Fc": c.sigma0 * c.alpha0, "Fs": c.sigma0 * (c.alpha0 + c.alpha1), "v_s": c.v_s,
@@ -100,7 +105,9 @@ def run(out: Path | None, backend: str = "fmu", fmu_dir: Path | None = None, par
                      "alpha1": c.alpha1, "d0": c.d0}
             result["lugre"] = {k: {"estimate": r["nominal"][k], "true": truth[k],
                                    "range": list(r["range"][k]) if k in r["range"] else None} for k in truth}
+            bar.update(1)
     finally:
+        bar.close()
         for p in live:
             p.close()
     if out is not None:

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from orchestrate.outputs import write_text
-from orchestrate import scenario
+from orchestrate import progress, scenario
 from orchestrate.api import SimulationError, simulate
 from orchestrate.api import SimulationResult as Outcome
 from orchestrate.scenario import RunOptions, Scenario
@@ -120,17 +120,19 @@ def run_all(chapter: Chapter, out: Path, opts: RunOptions | None = None,
     result}. A run that fails is kept with what it recorded, and the report says it failed."""
     opts = opts or RunOptions()
     outs: dict[str, Outcome] = {}
-    for spec in chapter.runs:
-        log.warning("report %s: running %s", chapter.name, spec.key)
-        run_opts = spec.options(opts, out)
-        # the claims and figures read whole signals: keep the record in memory (a long run given an
-        # output folder would stream it to disk), then save it into the run's folder
-        try:
-            res = simulate(spec.scenario_for(edit), replace(run_opts, out=None))
-        except SimulationError as err:
-            res = err.result
-        res.save(run_opts.out)
-        outs[spec.key] = res
+    with progress.task(len(chapter.runs), f"report {chapter.name}", "runs") as bar:
+        for spec in chapter.runs:
+            bar.update(0, note=spec.key)
+            run_opts = spec.options(opts, out)
+            # the claims and figures read whole signals: keep the record in memory (a long run given an
+            # output folder would stream it to disk), then save it into the run's folder
+            try:
+                res = simulate(spec.scenario_for(edit), replace(run_opts, out=None))
+            except SimulationError as err:
+                res = err.result
+            res.save(run_opts.out)
+            outs[spec.key] = res
+            bar.update(1)
     return outs
 
 
