@@ -465,6 +465,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{': ' if str(e) else ''}{e}); a shorter run, fewer workers or an output folder (--out) to "
               "stream the results need less", file=sys.stderr)
         return 1
+    finally:
+        progress.configure(False)  # off again, as for any library call: main may run again in this process
 
 
 if __name__ == "__main__":

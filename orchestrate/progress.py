@@ -61,8 +61,11 @@ class Progress:
         if self.show and _is_terminal(self.stream):
             from tqdm import tqdm
 
+            # a total that is not a count (simulated seconds) is shown to 4 digits, not as a float's repr
+            fmt = None if isinstance(total, int) else \
+                "{l_bar}{bar}| {n:.4g}/{total:.4g} {unit} [{elapsed}<{remaining}, {rate_fmt}]"
             self.bar = tqdm(total=total, desc=desc, unit=unit or "it", file=self.stream, delay=delay,
-                            dynamic_ncols=True, leave=True)
+                            dynamic_ncols=True, leave=True, bar_format=fmt)
 
     def update(self, n: float = 1, note: str | None = None) -> None:
         """``n`` more done; ``note``: what is being done now (a run's name)."""

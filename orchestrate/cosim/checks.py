@@ -91,7 +91,7 @@ def check(system: SystemStructure, config: RunConfig, overrides: Mapping[str, Ma
             elif target in signalled:
                 problems.append(f"{what}: the scenario's [[signals]] drive this input too; drop one of them")
             elif target in driven:
-                problems.append(f"{what}: {driven[target]} drives this input too; drop one of them")
+                problems.append(f"{what}: another table ({driven[target]}) drives this input too; drop one of them")
             driven.setdefault(target, tab.source)
     if problems:
         raise ConfigurationError(problems)

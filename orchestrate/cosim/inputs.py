@@ -49,14 +49,14 @@ def _isclose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 class InputTable:
     """Rows ``times[i]``, ``values[i, j]`` for the inputs ``columns[j]`` (``component.input``).
 
-    ``source`` names where the table came from (a file, ``inputs``) in messages. Equal tables have the
+    ``source`` names where the table came from (``input file PATH``, ``input table``) in messages. Equal tables have the
     same columns, interpolation and values, bit for bit."""
 
     times: np.ndarray
     columns: tuple[str, ...]
     values: np.ndarray
     interpolation: str = "linear"
-    source: str = "inputs"
+    source: str = "input table"
 
     def __post_init__(self) -> None:
         problems = []
@@ -227,16 +227,16 @@ def read_inputs(source: Any, interpolation: str = "linear") -> InputTable:
     if isinstance(source, (str, Path)):
         return _read_csv(Path(source), interpolation)
     if isinstance(source, np.ndarray) and source.dtype.names:
-        return _from_columns({n: source[n] for n in source.dtype.names}, interpolation, "inputs")
+        return _from_columns({n: source[n] for n in source.dtype.names}, interpolation, "input table")
     if hasattr(source, "columns") and hasattr(source, "index"):  # a pandas DataFrame
         cols = list(source.columns)
         if "time" in cols:
             data = {"time": source["time"].to_numpy(), **{c: source[c].to_numpy() for c in cols if c != "time"}}
         else:
             data = {"time": source.index.to_numpy(), **{c: source[c].to_numpy() for c in cols}}
-        return _from_columns(data, interpolation, "inputs")
+        return _from_columns(data, interpolation, "input table")
     if isinstance(source, Mapping):
-        return _from_columns(dict(source), interpolation, "inputs")
+        return _from_columns(dict(source), interpolation, "input table")
     raise ConfigurationError([f"inputs = {type(source).__name__}: allowed a CSV file path, a numpy structured array, "
                               "a mapping of columns (time first), a pandas DataFrame or an InputTable"])
 

@@ -100,3 +100,50 @@ def test_readme_component_test_runs():
     text = README.read_text()
     section = text[text.index("### Testing one component open-loop"):]
     exec(compile(re.search(r"```python\n(.*?)```", section, re.S).group(1), "README.md", "exec"), {})
+
+
+def test_a_driven_input_replaces_its_connection_and_two_sources_are_refused():
+    import orchestrate as sarc
+    from orchestrate.scenario import RunOptions, prepare
+
+    zero = {"time": [0.0, 1.0], "controller.x_meas": [0.0, 0.0]}
+    prep = prepare(sarc.load("ch2-p2p-pid"), RunOptions(inputs=(read_inputs(zero),)))
+    assert prep.replaced == ("plant.x_meas->controller.x_meas",)
+    assert not [k for k in prep.system.connections if k.end_connector == "x_meas"]
+    res = sarc.simulate("ch2-p2p-pid", stop_time=0.01, backend="core", inputs=zero)
+    assert not res["controller.x_meas"].any() and "controller.x_meas" in res.recorded_columns()
+
+    def refused(scen, *tables, **kw):
+        with pytest.raises(ConfigurationError) as e:
+            sarc.simulate(scen, stop_time=0.01, backend="core", inputs=list(tables), **kw)
+        return str(e.value)
+
+    assert "'--connect plant.x->controller.x_meas' feeds this input too" in \
+        refused(sarc.load("ch2-p2p-pid").connect("plant.x", "controller.x_meas"), zero)
+    assert "the scenario's [[signals]] drive this input too" in \
+        refused("ch2-p2p-dist1v-pid", {"time": [0.0], "plant.u_dist": [1.0]})
+    msg = refused("ch2-p2p-pid", {"time": [0.0], "plant.uu": [1.0], "nobody.u": [1.0]}, zero, zero)
+    assert "column plant.uu: 'uu' is not an input of 'plant' (inputs: " in msg
+    assert "column nobody.u: no component 'nobody'" in msg
+    assert "column controller.x_meas: another table (input table) drives this input too" in msg
+    assert "allowed engine 'ours'" in refused("ch2-p2p-pid", zero, engine="libcosim")
+
+
+def test_cli_input_file_says_which_connection_it_replaces(tmp_path):
+    import subprocess
+    import sys
+
+    table = tmp_path / "measured.csv"
+    table.write_text("time,controller.x_meas\n0,0\n0.01,1e-6\n0.01,2e-6\n0.02,2e-6\n")
+    out = tmp_path / "r"
+    p = subprocess.run([sys.executable, "-m", "orchestrate.cli", "run", "ch2-p2p-pid", "--stop-time", "0.02",
+                        "--backend", "core", "--out", str(out), "--input-file", str(table), "--interpolation", "hold"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert f"note: input file {table} drives controller.x_meas in place of the connection " \
+           "plant.x_meas->controller.x_meas" in p.stderr
+    rows = np.loadtxt(out / "results.csv", delimiter=",", skiprows=1)
+    header = (out / "results.csv").read_text().splitlines()[0].split(",")
+    x = rows[:, header.index("controller.x_meas")]
+    assert x[:25].tolist() == [0.0] * 25 and x[25:50].tolist() == [2e-6] * 25  # the step at 0.01 s, to its 2nd row
+    assert (out / "inputs.csv").read_text().splitlines()[1:] == ["0.0,0.0", "0.01,1e-06", "0.01,2e-06", "0.02,2e-06"]
