@@ -562,4 +562,9 @@ def export_ssp(scenario: Scenario | str | Path, out: str | Path, options: RunOpt
     from orchestrate import export as export_mod
 
     scen = scenario if isinstance(scenario, Scenario) else load(scenario)
-    return export_mod.export(scen, Path(out), _options(options, kw))
+    opts = _options(options, kw)
+    if opts.inputs:
+        raise ConfigurationError(["export_ssp: input tables (inputs) cannot be carried into an SSP archive (its Signal "
+                                  "FMUs hold piecewise-constant schedules); give the schedule as the scenario's "
+                                  "[[signals]], or run the tables with simulate"])
+    return export_mod.export(scen, Path(out), opts)

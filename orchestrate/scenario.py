@@ -89,7 +89,8 @@ class Scenario:
     parameters: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     signals: tuple[Signal, ...] = ()
     metrics: Mapping[str, str] = field(default_factory=lambda: dict(DEFAULT_METRICS))
-    #: signals written to results.csv besides the connected ones (``component.variable``)
+    #: signals written to results.csv besides the connected ones (``component.variable``, or glob patterns
+    #: such as ``plant.*``)
     record: tuple[str, ...] = ()
     extra: Mapping[str, Any] = field(default_factory=dict)
     #: wiring edits applied by :meth:`system`, in order
@@ -286,7 +287,8 @@ def _toml_problems(raw: dict, path: Path) -> list[str]:
                         f"{', '.join(DEFAULT_METRICS)}")
     record = raw.get("record", [])
     if not isinstance(record, list) or not all(isinstance(v, str) and _endpoint(v) for v in record):
-        problems.append(f"'record' = {record!r}: allowed an array of 'component.variable' strings")
+        problems.append(f"'record' = {record!r}: allowed an array of 'component.variable' strings or glob patterns "
+                        "('plant.*')")
     rates = raw.get("rates", {})
     if not isinstance(rates, dict):
         problems.append(f"'rates' = {rates!r}: allowed a table [rates] of component = rate [Hz]")

@@ -127,6 +127,8 @@ def test_a_driven_input_replaces_its_connection_and_two_sources_are_refused():
     assert "column nobody.u: no component 'nobody'" in msg
     assert "column controller.x_meas: another table (input table) drives this input too" in msg
     assert "allowed engine 'ours'" in refused("ch2-p2p-pid", zero, engine="libcosim")
+    with pytest.raises(ConfigurationError, match="cannot be carried into an SSP archive"):
+        sarc.export_ssp("ch2-p2p-pid", "never-written.ssp", inputs=zero)
 
 
 def test_cli_input_file_says_which_connection_it_replaces(tmp_path):
