@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from orchestrate import api
+from orchestrate import api, progress
 from orchestrate.cosim.interrupt import Interrupted, stopping_on
 from orchestrate.cosim.plan import MAX_RATE_RATIO
 from orchestrate.errors import USER_ERRORS
@@ -114,12 +114,32 @@ def _recording(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record-all", action="store_true",
                    help="write every output of every component to results.csv (default: connected signals, "
                    "scheduled inputs, index signals and the scenario's record list)")
+    _record(p)
 
 
 def _run_options(p: argparse.ArgumentParser) -> None:
     """The options of a run: its edits, horizon, stepping, recording and FMU folder."""
     for add in (_edits, _horizon, _stepping, _recording, _fmu_dir):
         add(p)
+
+
+def _record(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--record", action="append", default=[], metavar="PATTERN",
+                   help="also write these signals to results.csv: 'comp.var' or a glob such as 'plant.*' "
+                   "(repeatable; a pattern matching no signal is refused before the run)")
+
+
+def _inputs(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--input-file", action="append", default=[], type=Path, metavar="CSV",
+                   help="drive inputs from a time table: a header 'time,comp.input,...', rows of numbers; each "
+                   "column replaces its input's connection (repeatable)")
+    p.add_argument("--interpolation", choices=("linear", "hold"), default="linear",
+                   help="between the rows of --input-file: linear (default) or hold (zero-order hold); a time "
+                   "given twice is a step, as in fmpy")
+
+
+def _input_tables(args) -> tuple:
+    return tuple(api.read_inputs(path, args.interpolation) for path in getattr(args, "input_file", []))
 
 
 def _edit(args) -> Callable[[api.Scenario], api.Scenario]:
@@ -139,7 +159,8 @@ def _options(args, out: Path | None) -> RunOptions:
     """The run options of the command line; a command that does not offer an option runs its default."""
     given = {f: getattr(args, f) for f in ("stop_time", "step_size", "scheme", "backend", "engine", "fmu_dir",
                                            "record_all", "record_rate") if getattr(args, f, None) is not None}
-    return RunOptions(out=out, record_rate_label="--record-rate", **given)
+    return RunOptions(out=out, record_rate_label="--record-rate", record=tuple(getattr(args, "record", ())),
+                      inputs=_input_tables(args), **given)
 
 
 # -- subcommands ---------------------------------------------------------------------------------------
@@ -199,8 +220,9 @@ def _out(p: argparse.ArgumentParser) -> None:
 
 
 @command("run", "run a scenario (name from 'orchestrate list', or a .toml/.ssd/.ssp path)", _scenario, _out,
-         _run_options, example="orchestrate run ch2-p2p-pid\n"
-         "orchestrate run ch2-p2p-sdcarc --stop-time 5 --set plant.m=4 --backend core --out runs/heavy")
+         _run_options, _inputs, example="orchestrate run ch2-p2p-pid\n"
+         "orchestrate run ch2-p2p-sdcarc --stop-time 5 --set plant.m=4 --backend core --out runs/heavy\n"
+         "orchestrate run ch2-p2p-pid --record 'plant.*' --input-file measured.csv")
 def _cmd_run(args) -> int:
     """Run a scenario and write results.csv, metrics.json and tracking.png into the output folder; print
     the indices. A run that fails keeps its results so far and failure.json (exit 1); where an earlier
@@ -208,8 +230,10 @@ def _cmd_run(args) -> int:
     scen = _edited(args)
     out = args.out or Path("runs") / scen.name
     started = time.time()
+    opts = _options(args, out)
+    _say_replaced(scen, opts)
     try:
-        res = api.simulate(scen, _options(args, out))
+        res = api.simulate(scen, opts)
     except Interrupted:
         for folder in (out, out / FAILED_DIR):  # the run was stopped, and saved
             failure = folder / "failure.json"
@@ -237,6 +261,17 @@ def _cmd_run(args) -> int:
     files = ["results.csv", "metrics.json"] + (["tracking.png"] if (out / "tracking.png").exists() else [])
     print(f"results in {out}/ ({', '.join(files)})")
     return 0
+
+
+def _say_replaced(scen: api.Scenario, opts: RunOptions) -> None:
+    """Name the connections the input tables replace (what the run does differently from the scenario)."""
+    driven = {c: t.source for t in opts.inputs for c in t.columns}
+    if not driven:
+        return
+    for k in scen.system().connections:
+        target = f"{k.end_element}.{k.end_connector}"
+        if target in driven:
+            print(f"note: {driven[target]} drives {target} in place of the connection {k}", file=sys.stderr)
 
 
 def _export_args(p: argparse.ArgumentParser) -> None:
@@ -362,7 +397,9 @@ def _cmd_bench(args) -> int:
     name = args.scenario or bench.default_scenario()
     print(f"bench scenario: {name}", flush=True)  # which loop was used, before the long run
     report = bench.run_bench(name, stop_time=args.stop_time, out=args.out, fmu_dir=args.fmu_dir,
-                             repeat=args.repeat, progress=lambda m: print(f"  {m}", file=sys.stderr, flush=True))
+                             repeat=args.repeat,
+                             progress=(lambda m: print(f"bench: {m}", file=sys.stderr, flush=True))
+                             if progress.enabled() else None)
     print(bench.table(report))
     print(f"written {args.out / 'bench.json'}")
     return 0
@@ -407,7 +444,7 @@ def _cmd_sweep(args) -> int:
     print(f"sweep {spec.name}: scenario {spec.scenario}, {len(sweep.runs(spec))} runs, backend {spec.backend}, "
           f"on {where}", flush=True)
     summary = sweep.sweep(spec, out, workers=args.workers, scheduler=args.scheduler, backend=executor,
-                          fresh=args.fresh, progress=not args.no_progress, fmu_dir=args.fmu_dir)
+                          fresh=args.fresh, progress=not args.no_progress and progress.enabled(), fmu_dir=args.fmu_dir)
     print(json.dumps(summary, indent=2))
     return 0 if summary["error"] == 0 else 1
 
@@ -458,7 +495,7 @@ def _cmd_tune(args) -> int:
     res = tune.tune(args.scenario, args.trials, out, workers=args.workers, scheduler=args.scheduler,
                     params=params or None, seed=args.seed, objective=args.objective, aggregate=args.aggregate,
                     stop_time=args.stop_time, backend=args.backend, sampler=args.sampler, fresh=args.fresh,
-                    progress=not args.no_progress, fmu_dir=args.fmu_dir)
+                    progress=not args.no_progress and progress.enabled(), fmu_dir=args.fmu_dir)
     print(json.dumps(res.summary(), indent=2))
     return 0 if res.best is not None else 1
 
@@ -506,6 +543,8 @@ def _global_flags(p: argparse.ArgumentParser, default: object) -> None:
     (a subcommand's parser leaves the top level's value alone: ``argparse.SUPPRESS``)."""
     p.add_argument("--debug", action="store_true", default=default,
                    help="show tracebacks and FMU debug messages")
+    p.add_argument("-q", "--quiet", action="store_true", default=default,
+                   help="no progress (a bar on a terminal, else a line now and then, on stderr)")
 
 
 def _description(fn: Handler) -> str:
@@ -549,6 +588,7 @@ def _main(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.debug else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
+    progress.configure(not getattr(args, "quiet", False))
     try:
         # SIGTERM as an exception, not the default death: the extraction folders' atexit cleanup still runs
         with stopping_on(signal.SIGINT, signal.SIGTERM):
@@ -576,6 +616,8 @@ def _main(argv: list[str] | None) -> int:
               f"{': ' if str(e) else ''}{e}); a shorter run, fewer workers or an output folder (--out) to "
               "stream the results need less", file=sys.stderr)
         return 1
+    finally:
+        progress.configure(False)  # off again, as for any library call: main may run again in this process
 
 
 if __name__ == "__main__":

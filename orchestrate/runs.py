@@ -28,7 +28,6 @@ import os
 import shutil
 import signal
 import socket
-import sys
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -38,7 +37,7 @@ from urllib.parse import urlsplit
 from orchestrate.outputs import RowFile, write_text
 
 __all__ = ["SweepError", "STATUSES", "EXECUTORS", "run_id", "config_key", "changed_keys", "read_results",
-           "read_json", "write_rows", "ResultsTable", "check_scheduler", "dask_client", "Executor", "progress_bar"]
+           "read_json", "write_rows", "ResultsTable", "check_scheduler", "dask_client", "Executor"]
 
 log = logging.getLogger("orchestrate")
 
@@ -196,13 +195,6 @@ def sorted_rows(path: Path, columns: list[str], order: Callable[[dict], Any]) ->
 
 
 # -- execution ------------------------------------------------------------------------------------------------
-
-def progress_bar(total: int, unit: str, enabled: bool):
-    """A progress bar on stderr (tqdm), drawn only when ``enabled``."""
-    from tqdm import tqdm
-
-    return tqdm(total=total, disable=not enabled, unit=unit, file=sys.stderr, dynamic_ncols=True)
-
 
 def check_scheduler(address: str, timeout: float = 5.0) -> None:
     """Refuse (:class:`SweepError`) a Dask scheduler address that is malformed or where nothing listens,

@@ -59,8 +59,9 @@ from orchestrate import scenario as scenario_mod
 from orchestrate.cosim import Master, Signal
 from orchestrate.outputs import check_folder, locked, write_text, writing_to
 from orchestrate.errors import USER_ERRORS
+from orchestrate.progress import task as progress_task
 from orchestrate.runs import (Executor, ResultsTable, SweepError, changed_keys, check_scheduler, config_key,
-                              progress_bar, read_json, run_id, sorted_rows)
+                              read_json, run_id, sorted_rows)
 from orchestrate.schema import Key
 
 __all__ = ["Spec", "SweepError", "SCHEMA", "METRICS", "load_spec", "runs", "configuration", "check_names", "run_one",
@@ -369,7 +370,7 @@ def _run(tasks: list[tuple], executor: Executor, table: ResultsTable, counts: di
     whose worker was lost is an error row (rerun when the sweep resumes)."""
     if not tasks:
         return
-    with executor, progress_bar(len(tasks), "run", progress) as bar:
+    with executor, progress_task(len(tasks), "sweep", "runs", show=progress) as bar:
         for i, row in executor.imap(run_one, tasks):
             if "run_id" not in row:
                 params, key = tasks[i][1], tasks[i][6]

@@ -42,7 +42,8 @@ from orchestrate.errors import USER_ERRORS
 from orchestrate import scenario as scenario_mod
 from orchestrate.scenario import Scenario
 from orchestrate.outputs import check_folder, locked, write_text, writing_to
-from orchestrate.runs import (Executor, ResultsTable, SweepError, changed_keys, check_scheduler, progress_bar,
+from orchestrate.progress import task as progress_task
+from orchestrate.runs import (Executor, ResultsTable, SweepError, changed_keys, check_scheduler,
                               read_json, run_id, sorted_rows)
 
 __all__ = ["Bound", "Condition", "TuningSpec", "TuneResult", "SPACES", "DEFAULT_CONDITIONS", "OBJECTIVES",
@@ -603,7 +604,7 @@ class _Search:
         self.table.close()
 
     def run(self, trials: int, executor: Executor, progress: bool) -> None:
-        with executor, progress_bar(trials, "trial", progress) as self.bar:
+        with executor, progress_task(trials, "tune", "trials", show=progress) as self.bar:
             asked = 0
             while asked < trials:
                 batch, asked = self._ask(asked, trials, executor.slots)
