@@ -57,6 +57,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
+from orchestrate import plots
 from orchestrate.outputs import RowFile, check_folder, locked, write_text, writing_to
 
 log = logging.getLogger("orchestrate")
@@ -591,7 +592,7 @@ def _sweep(spec: Spec, out: Path, workers: int | None, scheduler: str | None, ba
     rows.sort(key=lambda r: order.get(r["run_id"], len(order)))
     write_rows(out / "results.csv", rows, _columns(spec))
     parquet = _write_parquet(out / "results.parquet", rows, spec)
-    plot = summary_plot(spec, rows, out / "summary.png")
+    plot = plots.summary_plot(spec, rows, out / "summary.png")
     summary = {"spec": spec.name, "scenario": spec.scenario, "runs": len(all_runs), "ran_now": len(tasks),
                "resumed": len(all_runs) - len(tasks), **counts, "wall_s": round(wall, 3),
                "workers": None if scheduler else (workers or os.cpu_count()), "scheduler": scheduler,
@@ -644,39 +645,4 @@ def _write_parquet(path: Path, rows: list[dict], spec: Spec) -> Path | None:
         vals = [r.get(c, "") for r in rows]
         cols[c] = vals if c in FIXED else [_num(v) for v in vals]
     pq.write_table(pa.table(cols), path)
-    return path
-
-
-def summary_plot(spec: Spec, rows: list[dict], path: Path) -> Path | None:
-    """Each metric against the first swept parameter, one line per value of the second (grid), or a
-    scatter coloured by it (Monte Carlo)."""
-    from matplotlib.figure import Figure
-
-    keys = spec.keys
-    ok = [r for r in rows if r["status"] == "ok"]
-    if not keys or not ok:
-        return None
-    x_key, c_key = keys[0], (keys[1] if len(keys) > 1 else None)
-    fig = Figure(figsize=(5.5 * len(spec.metrics), 4.2), layout="constrained")
-    axes = fig.subplots(1, len(spec.metrics), squeeze=False)[0]
-    for ax, metric in zip(axes, spec.metrics):
-        if c_key is not None and c_key in spec.grid and not spec.random:
-            for cv in spec.grid[c_key]:
-                pts = sorted((_num(r[x_key]), _num(r.get(metric))) for r in ok if _num(r[c_key]) == _num(cv))
-                if pts:
-                    ax.plot(*zip(*pts), marker="o", label=f"{c_key} = {cv}")
-            ax.legend(fontsize=8)
-        else:
-            xs = [_num(r[x_key]) for r in ok]
-            ys = [_num(r.get(metric)) for r in ok]
-            if c_key is not None:
-                sc = ax.scatter(xs, ys, c=[_num(r[c_key]) for r in ok], cmap="viridis", s=18)
-                fig.colorbar(sc, ax=ax, label=c_key)
-            else:
-                ax.scatter(xs, ys, s=18)
-        ax.set_xlabel(x_key)
-        ax.set_ylabel(metric)
-        ax.grid(True, alpha=0.3)
-    fig.suptitle(f"{spec.name} on {Path(spec.scenario).stem}\n{spec.description}", fontsize=9)
-    fig.savefig(path, dpi=110)
     return path

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from orchestrate import api
+from orchestrate import api, plots
 from orchestrate.cosim import ConfigurationError, Master, Signal
 from orchestrate import scenario as scenario_mod
 from orchestrate.scenario import Scenario
@@ -49,7 +49,7 @@ from orchestrate.sweep import (ResultsTable, SweepError, check_scheduler, dask_c
 
 __all__ = ["Bound", "Condition", "TuningSpec", "TuneResult", "SPACES", "DEFAULT_CONDITIONS", "OBJECTIVES",
            "AGGREGATES", "SAMPLERS", "make_spec", "current_value", "design_check", "evaluate", "pareto_front",
-           "choose", "pareto_plot", "tune"]
+           "choose", "tune"]
 
 #: objective name -> the per-condition index it minimizes (Cu is always the second objective)
 OBJECTIVES = {"eM": "eM_um", "L2e": "L2e_um"}
@@ -679,7 +679,7 @@ def _finish(spec: TuningSpec, out: Path, columns: list[str], fp: dict, counts: d
     if best is not None:
         write_text(out / "best.json", json.dumps(best, indent=2) + "\n")
         files["best"] = str(out / "best.json")
-    png = pareto_plot(spec, rows, reference, best_row, out / "pareto.png")
+    png = plots.pareto_plot(spec, rows, front, reference, best_row, out / "pareto.png")
     files["pareto"] = str(png)
     result = TuneResult(out, len(rows), sum(r["status"] in ("ok", "failed") for r in rows),
                         sum(r["status"] == "infeasible" for r in rows), sum(r["status"] == "failed" for r in rows),
@@ -688,38 +688,3 @@ def _finish(spec: TuningSpec, out: Path, columns: list[str], fp: dict, counts: d
                                              default=str) + "\n")
     files["tune"] = str(out / "tune.json")
     return result
-
-
-def pareto_plot(spec: TuningSpec, rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any] | None,
-                chosen: Mapping[str, Any] | None, path: Path) -> Path:
-    """Objective against Cu: every feasible simulated trial, the front, the reference and chosen points."""
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(6.4, 4.6), layout="constrained")
-    ax = fig.subplots()
-    feas = [r for r in rows if str(r.get("feasible")) == "1"]
-    unsafe = [r for r in rows if r["status"] == "ok" and str(r.get("feasible")) != "1"]
-    ax.scatter([_f(r["Cu"]) for r in feas], [_f(r["objective"]) for r in feas], s=14, c="0.6",
-               label=f"feasible trials ({len(feas)})")
-    if unsafe:
-        ax.scatter([_f(r["Cu"]) for r in unsafe], [_f(r["objective"]) for r in unsafe], s=14, marker="x",
-                   c="tab:orange", label=f"|u_demand| > u_limit ({len(unsafe)})")
-    front = pareto_front(rows)
-    if front:
-        ax.plot([_f(r["Cu"]) for r in front], [_f(r["objective"]) for r in front], "-o", c="tab:blue", ms=4,
-                label=f"Pareto front ({len(front)})")
-    if reference is not None and reference.get("status") == "ok":
-        ax.plot(_f(reference["Cu"]), _f(reference["objective"]), "*", c="tab:red", ms=14, label="thesis gains")
-    if chosen is not None:
-        ax.plot(_f(chosen["Cu"]), _f(chosen["objective"]), "D", mfc="none", mec="k", ms=10,
-                label=f"chosen (trial {chosen['trial']})")
-    n_inf = sum(r["status"] == "infeasible" for r in rows)
-    how = ("worst ratio to the thesis gains'" if spec.aggregate == "ratio" else spec.aggregate)
-    ax.set_xlabel(f"Cu ({how} over {len(spec.conditions)} conditions)")
-    ax.set_ylabel(f"{OBJECTIVES[spec.objective]} ({how})")
-    ax.set_title(f"tune {spec.scenario.name}: {len(rows)} trials, {n_inf} infeasible (not simulated), "
-                 f"{spec.stop_time:g} s runs", fontsize=9)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.savefig(path, dpi=110)
-    return path
