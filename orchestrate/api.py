@@ -35,7 +35,7 @@ import shutil
 import signal
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -166,10 +166,23 @@ class SimulationResult:
         m = self.scenario.metrics
         return self[m["position"]] - self[m["reference"]]
 
-    def plot(self, path: str | Path) -> Path:
-        """The thesis-style figure (tracking error and control input against time) saved to ``path``."""
-        return plots.tracking(self.time, self.tracking_error(), self[self.scenario.metrics["input"]],
-                              f"{self.scenario.name}: {self.scenario.description}", Path(path))
+    def plot(self, path: str | Path | None = None, signals: Sequence[str] | None = None):
+        """The run's figure, saved to ``path`` (returns the path) or returned (a matplotlib ``Figure``).
+
+        Without ``signals``: the figure ``tracking.png`` holds — position and reference, the tracking error
+        over the run and zoomed on the move with the largest error (a run of many moves), the control
+        input, the failure marked; titled with the scenario, its edits and how it was run. With
+        ``signals``: those of :attr:`columns` (names or glob patterns, ``["plant.x", "controller.*"]``)
+        against time, one panel per unit."""
+        out = None if path is None else Path(path)
+        if signals is not None:
+            names = plots.match_signals(list(signals), self.columns)
+            when, text = plots.failure_marker(self.failure)
+            title = plots.run_title(self.scenario, self.options, self.failure, what=", ".join(names))
+            return plots.signals_plot(self.time, {n: self[n] for n in names}, title, out, when, text)
+        m = self.scenario.metrics
+        return plots.tracking(_tracking_data(self.scenario, self.options, self.failure, self.time,
+                                             self[m["position"]], self[m["reference"]], self[m["input"]]), out)
 
     def recorded_columns(self) -> list[str]:
         """What ``results.csv`` holds by default: the connected signals of the system as run, scheduled
@@ -222,6 +235,16 @@ def _recorded_columns(scen: Scenario, opts: RunOptions, system: ssp.SystemStruct
     cols |= {s.target for s in scen.signals} | set(scen.metrics.values()) | set(scen.record)
     cols |= {c for c in columns if c.startswith("signal_")}
     return [c for c in columns if c in cols]
+
+
+def _tracking_data(scen: Scenario, opts: RunOptions, failure: dict | None, t: np.ndarray, x: np.ndarray,
+                   x_ref: np.ndarray, u: np.ndarray) -> plots.TrackingData:
+    """What tracking.png shows of a run: its index signals, its title, its failure and planned horizon."""
+    m = scen.metrics
+    when, text = plots.failure_marker(failure)
+    return plots.TrackingData(t, x, x_ref, u, plots.run_title(scen, opts, failure),
+                              (m["position"], m["reference"], m["input"]), when, text,
+                              opts.stop_time if opts.stop_time is not None else scen.stop_time)
 
 
 def _options(options: RunOptions | None, kw: dict) -> RunOptions:
@@ -325,19 +348,21 @@ def _metrics(scen: Scenario, prep, record: Result) -> dict[str, Any]:
 class _PlotTrace:
     """The rows of tracking.png, kept while a run streams: every row of a short run; of a long one, in
     each interval of ``bucket`` rows the rows where e and u reach their minimum and maximum (the figure
-    shows the same envelope at a fraction of the points). Stored in arrays allocated once: small arrays
-    kept per window would fragment the heap of a long run (RSS grew ~4 bytes a row)."""
+    shows the same envelope at a fraction of the points), with the position and reference there. Stored in
+    arrays allocated once: small arrays kept per window would fragment the heap of a long run (RSS grew
+    ~4 bytes a row)."""
 
     def __init__(self, n_rows: int):
         d = max(1, math.ceil(n_rows / PLOT_BUCKETS))
         self.bucket = 1 if d <= 4 else d  # four extremes of up to four rows: every row
         size = n_rows if self.bucket == 1 else 4 * math.ceil(n_rows / self.bucket)
-        self.t, self.e, self.u = np.empty(size), np.empty(size), np.empty(size)
+        self.t, self.x, self.x_ref, self.u = (np.empty(size) for _ in range(4))
         self.used = 0
 
-    def add(self, t: np.ndarray, e: np.ndarray, u: np.ndarray) -> None:
+    def add(self, t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, u: np.ndarray) -> None:
         """Rows starting at a multiple of ``bucket`` (the windows are)."""
         d = self.bucket
+        e = x - x_ref
         if d == 1:
             keep = slice(None)
         else:
@@ -351,12 +376,12 @@ class _PlotTrace:
                     picks.append((base + ext).ravel())
             keep = np.unique(np.concatenate(picks))
         k = len(t[keep])
-        for dest, src in ((self.t, t), (self.e, e), (self.u, u)):
+        for dest, src in ((self.t, t), (self.x, x), (self.x_ref, x_ref), (self.u, u)):
             dest[self.used:self.used + k] = src[keep]
         self.used += k
 
-    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return self.t[:self.used], self.e[:self.used], self.u[:self.used]
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return self.t[:self.used], self.x[:self.used], self.x_ref[:self.used], self.u[:self.used]
 
 
 def _simulate_streamed(scen: Scenario, opts: RunOptions, prep, master: Master, plan: Plan,
@@ -400,7 +425,7 @@ def _simulate_streamed(scen: Scenario, opts: RunOptions, prep, master: Master, p
                 valid, m_star = (rows[:, jm[0]], rows[:, jm[1]]) if mass else (None, None)
                 stream.add(e, u, valid=valid, m_star=m_star, x=x, x_ref=x_ref)
                 if trace is not None:
-                    trace.add(t, e, u)
+                    trace.add(t, x, x_ref, u)
 
         cfg = replace(master.config, window_steps=window, on_window=on_window)
         record = Master(prep.system, cfg, prep.parameters, ssp_archive=prep.archive).run(plan)
@@ -409,7 +434,7 @@ def _simulate_streamed(scen: Scenario, opts: RunOptions, prep, master: Master, p
     res.save(out)
     if trace is not None and record.steps >= 2 and "eM_um" in metrics:
         try:
-            plots.tracking(*trace.arrays(), f"{scen.name}: {scen.description}", out / "tracking.png")
+            plots.tracking(_tracking_data(scen, opts, record.failure, *trace.arrays()), out / "tracking.png")
         except OSError as e:
             raise output_error(e, out / "tracking.png") from None
     return res

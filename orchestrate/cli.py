@@ -169,6 +169,23 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _plot_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run's folder (orchestrate run --out)")
+    p.add_argument("signals", nargs="+", metavar="SIGNAL",
+                   help="signals of its results.csv: names or glob patterns, e.g. plant.x 'controller.*'")
+    p.add_argument("--out", type=Path, help="the figure to write (default RUN_DIR/plot.png)")
+
+
+@command("plot", "plot a run's recorded signals against time, one panel per unit, the failure marked", _plot_args)
+def _cmd_plot(args) -> int:
+    from orchestrate import plots
+
+    out = check_file(args.out, "plot --out") if args.out is not None else args.run_dir / "plot.png"
+    with writing_to(out):
+        print(plots.plot_run_folder(args.run_dir, args.signals, out))
+    return 0
+
+
 def _export_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="the .ssp file to write")
 

@@ -1,6 +1,7 @@
 """Chapter 3: SARC with unknown mass — batch mass estimate, gain switch, step-like replanning (Table 3.1)."""
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -117,28 +118,75 @@ def _settling(outs: Outcomes) -> tuple[bool, str]:
     return ok, ", ".join(f"({r}) {_num(v)} s" for r, v in zip("abc", vals)) + " (thesis 0.342 / 0.320 / 0.321 s)"
 
 
+#: one colour per mass range, the same in both panels; fixed N solid, automatic N dashed
+_RANGE_COLOURS = {"a": "tab:blue", "b": "tab:green", "c": "tab:purple"}
+
+
+def _running_mass(o: Outcome) -> np.ndarray:
+    """The running batch mass estimate, NaN where it is undefined (the estimator outputs 0 there)."""
+    m = np.array(o["estimator.m_star_running"], dtype=float)
+    m[m == 0.0] = np.nan
+    return m
+
+
+def _shown_until(outs: Outcomes, keys: list[str]) -> float:
+    """The end of the figure's common time range: a little after the last instant any running estimate
+    is defined (the runs go on without one), within the longest run."""
+    last, end = 0.0, 0.0
+    for key in keys:
+        o = outs[key]
+        defined = np.flatnonzero(np.isfinite(_running_mass(o)))
+        end = max(end, float(o.time[-1]))
+        if defined.size:
+            last = max(last, float(o.time[defined[-1]]))
+    return min(end, math.ceil(last * 1.15 / 0.1) * 0.1) if last > 0 else end
+
+
+def mass_figure(outs: Outcomes, kind: str):
+    """The figure of the ``kind`` runs (``p2p`` or ``steplike``), fixed and automatic N for ranges (a)–(c):
+    the running batch mass estimate (NaN, not drawn, where it is undefined) with the true mass and each
+    gain switch, and the tracking error, over one common time range."""
+    what = {"p2p": "P2P", "steplike": "step-like"}[kind]
+    label = {spec.key: spec.condition for spec in RUNS}
+    keys = [key for r in "abc" for key in (f"ch3-{kind}-mass-{r}", f"ch3-{kind}-mass-{r}+auto")]
+    until = _shown_until(outs, keys)
+    fig, axes = plots.figure(2, size=(8, 7))
+    ax_m, ax_e = axes[0, 0], axes[1, 0]
+    errors = {key: tracking_error(outs[key]) for key in keys}
+    factor, unit = plots.length_scale(np.concatenate([e[outs[key].time <= until] for key, e in errors.items()]))
+    for key in keys:
+        o, r = outs[key], key.split("-")[3][0]
+        style = dict(color=_RANGE_COLOURS[r], ls="--" if key.endswith("+auto") else "-")
+        t = o.time
+        ax_m.plot(t, _running_mass(o), lw=0.9, label=label[key], **style)
+        ax_e.plot(t, errors[key] * factor, lw=0.6, **style)
+        t_sw, m_sw = o.metrics.get("t_m_star_s"), o.metrics.get("m_star_kg")
+        if t_sw is not None and m_sw is not None:
+            ax_m.plot(t_sw, m_sw, "o", ms=5, mfc="white", mec=style["color"])
+            ax_e.axvline(t_sw, lw=0.6, alpha=0.6, **style)
+    ax_m.axhline(TRUE_MASS, color="k", lw=0.9, ls=":", label=f"true mass {TRUE_MASS} kg")
+    ax_m.plot([], [], "o", ms=5, mfc="white", mec="k", ls="", label="m* becomes valid (gain switch)")
+    ax_m.set_ylabel("running batch mass estimate [kg]")
+    ax_m.legend(fontsize=7, ncol=3, loc="upper right")
+    ax_e.set_ylabel(f"tracking error e [{unit}]")
+    ax_e.set_xlabel("time [s]")
+    ax_e.set_title("vertical lines: the gain switch of each run", fontsize=8, loc="left")
+    ax_m.set_xlim(0.0, until)
+    for ax in axes[:, 0]:
+        ax.grid(True, alpha=0.3)
+    longest = max(float(outs[key].time[-1]) for key in keys)
+    span = f"the first {until:g} s of {longest:g} s runs" if until < longest else f"{longest:g} s runs"
+    fig.suptitle(plots.wrap([f"Chapter 3, {what} moves, mass ranges (a)–(c): running batch mass estimate "
+                             f"(undefined: not drawn) and tracking error, {span}",
+                             "fixed N solid, automatic N dashed"]), fontsize=9)
+    return fig
+
+
 def _figures(outs: Outcomes, out: Path) -> list[tuple[str, str]]:
     figs = []
     for kind in ("p2p", "steplike"):
-        fig, axes = plots.figure(2, size=(8, 6), sharex=False)
-        for r in "abc":
-            for key, ls in ((f"ch3-{kind}-mass-{r}", "-"), (f"ch3-{kind}-mass-{r}+auto", "--")):
-                o = outs[key]
-                t = o.time
-                axes[0, 0].plot(t, o["estimator.m_star_running"], ls=ls, lw=0.8, label=f"{key}")
-                axes[1, 0].plot(t, tracking_error(o) * 1e6, ls=ls, lw=0.6, label=key)
-        axes[0, 0].axhline(TRUE_MASS, color="k", lw=0.6)
-        axes[0, 0].set_ylim(0, 8)
-        axes[0, 0].set_ylabel("running batch m [kg]")
-        axes[0, 0].legend(fontsize=6, ncol=2)
-        axes[1, 0].set_ylabel("tracking error [µm]")
-        axes[1, 0].set_xlabel("time [s]")
-        if kind == "p2p":
-            axes[0, 0].set_xlim(0, 3)
-        for ax in axes[:, 0]:
-            ax.grid(True, alpha=0.3)
         path = out / f"ch3-{kind}-mass.png"
-        fig.savefig(path, dpi=120)
+        mass_figure(outs, kind).savefig(path, dpi=120)
         figs.append((f"{kind}: running batch mass estimate (fixed N solid, automatic dashed) and tracking error",
                      path.name))
     return figs

@@ -20,6 +20,8 @@ _SIGNALS = {  # estimate signals per law: theta1 [1/s], theta2 [m/s2], theta3 [m
     "iarc": ("estimator.theta1_hat", "estimator.theta2_hat", "estimator.theta3_hat", "estimator.b_hat"),
     "diarc": ("estimator.theta1_hat", "estimator.theta2_hat", "estimator.theta3_hat", "estimator.b_hat"),
 }
+#: line style per law (DIARC dotted over IARC's wider dashes: the two often coincide)
+_STYLES = {"darc": "-", "iarc": "--", "diarc": ":"}
 _LOADS = (("", "no load"), ("-load", "9.06 kg load"))  # scenario-name suffix, condition
 RUNS: tuple[RunSpec, ...] = tuple(RunSpec(f"ch4-online-{law}{sfx}", law.upper(), cond)
                                   for sfx, cond in _LOADS for law in _SIGNALS)
@@ -61,14 +63,16 @@ def _figures(outs: Outcomes, out: Path) -> list[tuple[str, str]]:
         for law in _SIGNALS:
             o = outs[f"ch4-online-{law}{sfx}"]
             truth = _plant_truth(o)
-            for i, sig in enumerate(_SIGNALS[law]):
-                axes[i, 0].plot(o.time, o[sig], lw=0.8, label=law.upper())
+            for i, sig in enumerate(_SIGNALS[law]):  # IARC and DIARC often coincide: both stay visible
+                axes[i, 0].plot(o.time, o[sig], lw=1.4 if law == "iarc" else 0.8, ls=_STYLES[law],
+                                label=law.upper())
         for i in range(4):
-            axes[i, 0].axhline(truth[i], color="k", lw=0.8, ls="--", label="true")
+            axes[i, 0].axhline(truth[i], color="k", lw=0.8, ls=":", label="plant's true value")
             axes[i, 0].set_ylabel(labels[i], fontsize=8)
             axes[i, 0].grid(True, alpha=0.3)
-        axes[0, 0].legend(fontsize=7, ncol=4)
-        axes[0, 0].set_title(f"online estimates, {cond} (as Figs. 4.7–4.8)", fontsize=9)
+        axes[0, 0].legend(fontsize=7, ncol=4, loc="lower left", bbox_to_anchor=(0.0, 1.0), frameon=False)
+        fig.suptitle(f"Chapter 4: online parameter estimates of DARC, IARC and DIARC, {cond} (as Figs. 4.7–4.8)",
+                     fontsize=9)
         axes[3, 0].set_xlabel("time [s]")
         path = out / f"ch4-estimates{sfx or '-noload'}.png"
         fig.savefig(path, dpi=120)

@@ -25,21 +25,26 @@ def _figures(outs: Outcomes, out: Path) -> list[tuple[str, str]]:
         r = outs[name]
         fig, axes = plots.figure(3, size=(8, 7))
         t = r.time
-        axes[0, 0].plot(t, r["plant.z"], lw=0.8, label="z (plant)")
-        axes[0, 0].plot(t, r["controller.zf_hat1"], lw=0.8, ls="--", label="ẑ1")
-        axes[0, 0].plot(t, r["controller.zf_hat2"], lw=0.8, ls=":", label="ẑ2")
-        axes[0, 0].set_ylabel("bristle state [m]")
+        zs = {"z (plant)": r["plant.z"], "ẑ1 (observer 1)": r["controller.zf_hat1"],
+              "ẑ2 (observer 2)": r["controller.zf_hat2"]}
+        fz, zunit = plots.length_scale(np.concatenate(list(zs.values())))
+        for (label, z), ls in zip(zs.items(), ("-", "--", ":")):
+            axes[0, 0].plot(t, z * fz, lw=0.8, ls=ls, label=label)
+        axes[0, 0].set_ylabel(f"bristle state [{zunit}]")
         axes[0, 0].legend(loc="upper right", fontsize=8)
-        axes[1, 0].plot(t, r["plant.F_fric"], lw=0.8, label="friction f")
-        axes[1, 0].plot(t, r["controller.f_hat"], lw=0.8, ls="--", label="estimate f̂")
-        axes[1, 0].set_ylabel("friction [V]")
+        axes[1, 0].plot(t, r["plant.F_fric"], lw=0.8, label="friction f (plant)")
+        axes[1, 0].plot(t, r["controller.f_hat"], lw=0.8, ls="--", label="estimate f̂ (controller)")
+        axes[1, 0].set_ylabel("friction, normalized (Kf = 1) [V]")
         axes[1, 0].legend(loc="upper right", fontsize=8)
-        axes[2, 0].plot(t, (r["plant.x"] - r["trajectory.x_d"]) * 1e6, lw=0.7)
-        axes[2, 0].set_ylabel("tracking error [µm]")
+        e = r["plant.x"] - r["trajectory.x_d"]
+        fe, eunit = plots.length_scale(e)
+        axes[2, 0].plot(t, e * fe, lw=0.7)
+        axes[2, 0].set_ylabel(f"tracking error x − x_d [{eunit}]")
         axes[2, 0].set_xlabel("time [s]")
         for ax in axes[:, 0]:
             ax.grid(True, alpha=0.3)
-        axes[0, 0].set_title(f"{name}: friction state, friction force and tracking error", fontsize=9)
+        fig.suptitle(plots.wrap([f"{name}: friction state and its observers, friction and its estimate, tracking error "
+                                 "(true position)", r.scenario.description]), fontsize=9)
         path = out / f"{name}-friction.png"
         fig.savefig(path, dpi=120)
         figs.append((f"{name}: friction state and its observers, friction and its estimate", path.name))
