@@ -29,8 +29,9 @@ from matplotlib.figure import Figure
 
 from orchestrate.cosim import ConfigurationError
 
-__all__ = ["LABELS", "Quantity", "TrackingData", "axis_label", "figure", "length_scale", "match_signals",
-           "pareto_plot", "quantity", "run_title", "signals_plot", "summary_plot", "tracking", "wrap"]
+__all__ = ["LABELS", "Quantity", "TrackingData", "axis_label", "failure_marker", "failure_summary", "figure",
+           "length_scale", "match_signals", "pareto_plot", "plot_run_folder", "quantity", "read_run_folder",
+           "run_title", "signals_plot", "summary_plot", "tracking", "unit_text", "wrap", "zoom_window"]
 
 #: characters per title line at the figures' title font size (9 pt on an 8 in wide figure)
 TITLE_WIDTH = 100
@@ -146,14 +147,6 @@ def length_scale(values: np.ndarray | Sequence[float]) -> tuple[float, str]:
     return 1.0, "m"
 
 
-def _scaled(values: np.ndarray, unit: str) -> tuple[np.ndarray, str]:
-    """``values`` in a unit that reads well: lengths by :func:`length_scale`, the rest as they are."""
-    if unit == "m":
-        f, u = length_scale(values)
-        return values * f, u
-    return values, unit
-
-
 def wrap(lines: Iterable[str], width: int = TITLE_WIDTH) -> str:
     """Title lines, each wrapped to ``width`` characters (a long description stays whole, on more lines)."""
     out: list[str] = []
@@ -181,9 +174,10 @@ def _signal_text(sig) -> str:
     return f"{sig.target} = {steps}"
 
 
-def _edits(scen) -> list[str]:
+def _edits(scen) -> tuple[list[str], bool]:
     """The scenario's edits against the bundled scenario of its name (parameters, signals, rates, wiring),
-    as ``--set``-like items; all its parameters and signals when it is not a bundled one."""
+    as ``--set``-like items, and whether it is a bundled one; of another scenario, all its parameters,
+    signals, rates and wiring edits."""
     from orchestrate import scenario as scenario_mod
 
     base = None
@@ -208,7 +202,7 @@ def _edits(scen) -> list[str]:
     for e in scen.edits:
         items.append({"replace": f"{e.a} replaced by {Path(e.b).name}", "add": f"{e.a} added ({Path(e.b).name})",
                       "connect": f"{e.a} -> {e.b}"}.get(e.kind, f"{e.kind} {e.a} {e.b}"))
-    return items
+    return items, base is not None
 
 
 _MISSING = object()
@@ -230,11 +224,11 @@ def run_title(scen, options=None, failure: Mapping[str, Any] | None = None, what
         lines.append(f"{head} — FAILED{at}: {failure_summary(failure)}")
     else:
         lines.append(head)
-    edits = _edits(scen)
+    edits, bundled = _edits(scen)
     if scen.description:
-        lines.append(("bundled as: " if edits else "") + scen.description)
+        lines.append(("bundled as: " if edits and bundled else "") + scen.description)
     if edits:
-        lines.append("edited: " + "; ".join(edits))
+        lines.append(("edited: " if bundled else "its settings: ") + "; ".join(edits))
     if options is not None:
         h = options.step_size or scen.step_size
         stop = options.stop_time if options.stop_time is not None else scen.stop_time
