@@ -507,6 +507,9 @@ def _with_unit(v: Any, unit: str) -> str:
     return f"{text} {u}" if u and u != "–" else text
 
 
+_MARKERS = ("o", "s", "^", "D", "v", "P", "X")
+
+
 def summary_plot(spec, rows: list[dict], path: Path) -> Path | None:
     """Each metric against the first swept parameter, one line per value of the second (grid), or a
     scatter coloured by it (Monte Carlo); axes and legend by name and unit (:func:`quantity`)."""
@@ -531,11 +534,12 @@ def summary_plot(spec, rows: list[dict], path: Path) -> Path | None:
     axes = fig.subplots(1, len(spec.metrics), squeeze=False)[0]
     for ax, metric in zip(axes, spec.metrics):
         if c_key is not None and c_key in spec.grid and not spec.random:
-            for cv in spec.grid[c_key]:
+            for i, cv in enumerate(spec.grid[c_key]):
                 pts = sorted((_number(r[x_key]), _number(r.get(metric))) for r in ok
                              if _number(r[c_key]) == _number(cv))
-                if pts:
-                    ax.plot(*zip(*pts), marker="o", label=_with_unit(cv, cq.unit))
+                if pts:  # markers shrinking line by line: lines that coincide stay visible
+                    ax.plot(*zip(*pts), marker=_MARKERS[i % len(_MARKERS)], ms=max(3.0, 8.0 - i),
+                            mfc="none" if i % 2 else None, label=_with_unit(cv, cq.unit))
             ax.legend(title=axis_label(cq), fontsize=7, title_fontsize=7)
         else:
             xs = [_number(r[x_key]) for r in ok]
