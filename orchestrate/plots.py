@@ -69,6 +69,9 @@ LABELS: dict[str, Quantity] = {
     "m_star_running": Quantity("running batch mass estimate", "kg"),
 }
 
+#: what an axis of signals of one unit shows, by the unit
+_DIMENSIONS = {"m": "length", "m/s": "velocity", "m/s2": "acceleration", "V": "voltage", "N": "force",
+               "kg": "mass", "s": "time", "N.s/m": "viscous coefficient", "1/s": "rate"}
 #: how the figures write the units the cores declare (:data:`fmus.fmi.variables.UNITS` spellings)
 _UNIT_TEXT = {"m/s2": "m/s²", "m/(s2.V)": "m/(s²·V)", "N.s/m": "N·s/m", "1/s2": "1/s²", "1/s3": "1/s³",
               "N/V": "N/V"}
@@ -410,7 +413,7 @@ def signals_plot(time: np.ndarray, signals: Mapping[str, np.ndarray], title: str
         f, shown = length_scale(np.concatenate(values)) if unit == "m" else (1.0, unit)
         for k, v in zip(names, values):
             ax.plot(t, v * f, lw=0.8, label=quantity(k).name)
-        ax.set_ylabel(f"[{unit_text(shown)}]" if shown else "[–]")
+        ax.set_ylabel(f"{_DIMENSIONS.get(unit, 'value')} [{unit_text(shown) or '–'}]")
         ax.legend(loc="upper right", fontsize=7)
         ax.grid(True, alpha=0.3)
         if failure_time is not None:

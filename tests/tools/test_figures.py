@@ -117,7 +117,7 @@ def test_plot_signals_globs_units_and_refusals(tmp_path):
     res = _result(api.load("ch2-p2p-sarc"), sig, t)
     fig = res.plot(signals=["plant.x*", "trajectory.x_d", "estimator.m_star_running"])
     ylabels = [ax.get_ylabel() for ax in fig.axes]
-    assert ylabels == ["[mm]", "[kg]"]  # one panel per unit, lengths scaled
+    assert ylabels == ["length [mm]", "mass [kg]"]  # one panel per unit, lengths scaled
     legend = [text.get_text() for text in fig.axes[0].get_legend().get_texts()]
     assert legend == ["measured position x_meas (plant)", "true position x (plant)", "reference x_d (trajectory)"]
     assert fig.get_suptitle().startswith("ch2-p2p-sarc: plant.x_meas, plant.x, trajectory.x_d, estimator.m_star_running")
