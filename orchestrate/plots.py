@@ -585,7 +585,7 @@ def pareto_plot(spec, rows: Sequence[Mapping[str, Any]], front: Sequence[Mapping
                 ms=4, label=f"Pareto front ({len(front)})")
     if reference is not None and reference.get("status") == "ok":
         ax.plot(_number(reference["Cu"]), _number(reference["objective"]), "*", c="tab:red", ms=14,
-                label="thesis gains (trial 0)")
+                label="the scenario's gains (trial 0)")
     if chosen is not None:
         ax.plot(_number(chosen["Cu"]), _number(chosen["objective"]), "D", mfc="none", mec="k", ms=10,
                 label=f"chosen (trial {chosen['trial']})")
@@ -593,8 +593,8 @@ def pareto_plot(spec, rows: Sequence[Mapping[str, Any]], front: Sequence[Mapping
     n = len(spec.conditions)
     obj, cu = quantity(OBJECTIVES[spec.objective]), quantity("Cu")
     if spec.aggregate == "ratio":
-        ax.set_xlabel(f"{cu.name}, worst ratio to the thesis gains' over {n} conditions [–]")
-        ax.set_ylabel(f"{obj.name}, worst ratio to the thesis gains' [–]")
+        ax.set_xlabel(f"{cu.name}, worst ratio to the scenario's gains' over {n} conditions [–]")
+        ax.set_ylabel(f"{obj.name}, worst ratio to the scenario's gains' [–]")
     else:
         ax.set_xlabel(f"{cu.name}, {spec.aggregate} over {n} conditions [–]")
         ax.set_ylabel(f"{obj.name}, {spec.aggregate} over {n} conditions [{unit_text(obj.unit)}]")

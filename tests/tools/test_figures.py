@@ -178,7 +178,7 @@ def test_sweep_summary_names_axes_and_legend(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("aggregate, ylabel", [
     ("worst", "e_M = max |e|, worst over 5 conditions [µm]"),
-    ("ratio", "e_M = max |e|, worst ratio to the thesis gains' [–]")])
+    ("ratio", "e_M = max |e|, worst ratio to the scenario's gains' [–]")])
 def test_pareto_axes_say_the_index_its_unit_and_the_aggregate(tmp_path, monkeypatch, aggregate, ylabel):
     spec = SimpleNamespace(objective="eM", aggregate=aggregate, conditions=(1, 2, 3, 4, 5),
                            scenario=SimpleNamespace(name="ch2-p2p-sdcarc"), stop_time=10.0)
