@@ -31,7 +31,8 @@ from orchestrate.cosim import ConfigurationError
 
 __all__ = ["LABELS", "Quantity", "TrackingData", "axis_label", "failure_marker", "failure_summary", "figure",
            "length_scale", "match_signals", "pareto_plot", "plot_run_folder", "quantity", "read_run_folder",
-           "run_title", "signals_plot", "summary_plot", "tracking", "unit_text", "wrap", "zoom_window"]
+           "run_title", "signals_plot", "summary_plot", "tracking", "unit_text", "wrap", "zoom_window",
+           "error_band"]
 
 #: characters per title line at the figures' title font size (9 pt on an 8 in wide figure)
 TITLE_WIDTH = 100
@@ -261,13 +262,15 @@ class TrackingData:
 
 #: a run with at least this many moves of its reference gets a zoom panel on the one with the largest error
 ZOOM_MIN_MOVES = 3
+#: a zoom over more than this share of the run shows what the full panel shows
+ZOOM_MAX_SHARE = 0.25
 
 
 def zoom_window(t: np.ndarray, reference: np.ndarray, e: np.ndarray) -> tuple[float, float] | None:
     """The interval a zoom panel shows, or None when the whole run reads at a glance: from the start of
     the move (a stretch where the reference changes) in which |e| is largest to the start of the next,
-    when the reference moves at least :data:`ZOOM_MIN_MOVES` times and that interval is under half the
-    run."""
+    when the reference moves at least :data:`ZOOM_MIN_MOVES` times and that interval is under
+    :data:`ZOOM_MAX_SHARE` of the run."""
     if len(t) < 3:
         return None
     moving = np.concatenate(([False], np.diff(reference) != 0))
@@ -282,7 +285,7 @@ def zoom_window(t: np.ndarray, reference: np.ndarray, e: np.ndarray) -> tuple[fl
     lo = t[starts[i]] if i >= 0 else t[0]
     hi = t[starts[i + 1]] if i + 1 < len(starts) else t[-1]
     lo = max(t[0], lo - 0.05 * (hi - lo))  # the move's start in view, not on the frame
-    if hi - lo >= 0.5 * (t[-1] - t[0]) or hi <= lo:
+    if hi - lo >= ZOOM_MAX_SHARE * (t[-1] - t[0]) or hi <= lo:
         return None
     return float(lo), float(hi)
 
@@ -313,21 +316,38 @@ def _mark_failure(axes, data: TrackingData) -> None:
         axes[0].set_xlim(data.time[0], data.stop_time)
 
 
+#: the largest |e| over this many times the run's typical |e| (its 75th percentile) hides the rest of the
+#: error: the figure draws it again with its y-range cut
+PEAK_HIDES = 30.0
+
+
+def error_band(e: np.ndarray) -> float | None:
+    """The half-height of a second error panel when one peak hides the rest of the error: four times the
+    75th percentile of |e| when the largest |e| exceeds :data:`PEAK_HIDES` times that; else None."""
+    ae = np.abs(e[np.isfinite(e)])
+    if ae.size < 3:
+        return None
+    typical = float(np.percentile(ae, 75))
+    if typical <= 0.0 or float(ae.max()) <= PEAK_HIDES * typical:
+        return None
+    return 4.0 * typical
+
+
 def tracking(data: TrackingData, out: Path | None = None) -> Path | Figure:
     """Draw ``tracking.png``: position and reference; the tracking error e = position − reference over
-    the run and, for a run of many moves, zoomed on the move with the largest |e| (:func:`zoom_window`);
-    the control input; the failure marked. Lengths in µm, mm or m by their range. Saved to ``out``
-    (returns the path), else the figure is returned."""
+    the run, and a second error panel where the first hides it — zoomed on the move with the largest |e|
+    for a run of many moves (:func:`zoom_window`), else with its y-range cut when one peak dwarfs the
+    rest (:func:`error_band`); the control input; the failure marked. Lengths in µm, mm or m by their
+    range. Saved to ``out`` (returns the path), else the figure is returned."""
     t, x, r, u = (np.asarray(a, dtype=float) for a in (data.time, data.position, data.reference, data.input))
     e = x - r
     zoom = zoom_window(t, r, e)
-    rows = 4 if zoom else 3
-    fig = Figure(figsize=(8, 8.8 if zoom else 7.2), layout="constrained")
+    band = error_band(e) if zoom is None else None
+    second = zoom is not None or band is not None
+    fig = Figure(figsize=(8, 8.8 if second else 7.2), layout="constrained")
     FigureCanvasAgg(fig)
-    axes = fig.subplots(rows, 1, height_ratios=[1, 1.2, 1.2, 1][:rows] if zoom else [1, 1.3, 1])
-    ax_x, ax_e = axes[0], axes[1]
-    ax_z = axes[2] if zoom else None
-    ax_u = axes[-1]
+    axes = fig.subplots(4 if second else 3, 1, height_ratios=[1, 1.2, 1.2, 1] if second else [1, 1.3, 1])
+    ax_x, ax_e, ax_u = axes[0], axes[1], axes[-1]
     time_axes = [ax_x, ax_e, ax_u]
     for ax in (ax_e, ax_u):
         ax.sharex(ax_x)
@@ -339,11 +359,11 @@ def tracking(data: TrackingData, out: Path | None = None) -> Path | Figure:
     ax_x.set_ylabel(f"position [{unit}]")
 
     fe, eunit = length_scale(e)
-    e_label = f"tracking error e [{eunit}]"
     ax_e.plot(t, e * fe, lw=0.6, color="tab:blue")
-    ax_e.set_ylabel(e_label)
+    ax_e.set_ylabel(f"tracking error e [{eunit}]")
     ax_e.set_title(f"e = {pos_name} − {ref_name}", fontsize=8, loc="left")
-    if zoom:
+    if zoom is not None:
+        ax_z = axes[2]
         lo, hi = zoom
         ax_e.axvspan(lo, hi, color="tab:orange", alpha=0.2, lw=0)
         sel = (t >= lo) & (t <= hi)
@@ -356,6 +376,17 @@ def tracking(data: TrackingData, out: Path | None = None) -> Path | Figure:
         ax_z.set_xlabel("time [s]", fontsize=8)
         if data.failure_time is not None and lo <= data.failure_time <= hi:
             ax_z.axvline(data.failure_time, color="tab:red", lw=1.2, ls="--")
+    elif band is not None:
+        ax_b = axes[2]
+        ax_b.sharex(ax_x)
+        time_axes.insert(2, ax_b)
+        fb, bunit = length_scale([band])
+        k = int(np.nanargmax(np.abs(e)))
+        ax_b.plot(t, e * fb, lw=0.6, color="tab:orange")
+        ax_b.set_ylim(-band * fb, band * fb)
+        ax_b.set_ylabel(f"e, y-range cut [{bunit}]")
+        ax_b.set_title(f"e within ±{band * fb:.3g} {bunit}: the peak of {e[k] * fe:.3g} {eunit} at "
+                       f"{t[k]:.4g} s is off this scale", fontsize=8, loc="left")
 
     ax_u.plot(t, u, lw=0.6, color="tab:red")
     ax_u.set_ylabel(f"control input [{unit_text(quantity(u_name).unit) or '–'}]")
@@ -366,7 +397,7 @@ def tracking(data: TrackingData, out: Path | None = None) -> Path | Figure:
                 borderaxespad=0.2)
     for ax in axes:
         ax.grid(True, alpha=0.3)
-    for ax in (ax_x, ax_e):
+    for ax in time_axes[:-1]:
         ax.tick_params(labelbottom=False)
     fig.suptitle(data.title, fontsize=9)
     if out is None:

@@ -219,3 +219,15 @@ def test_ch3_mass_figure_masks_undefined_estimates_and_labels_every_trace():
     assert np.isnan(y[:10]).all() and not (y == 0.0).any()  # undefined: not drawn, never 0 kg
     assert ax_m.get_ylabel() == "running batch mass estimate [kg]" and ax_e.get_ylabel() == "tracking error e [µm]"
 
+
+
+def test_one_peak_that_hides_the_rest_gets_a_panel_with_its_y_range_cut():
+    t = np.arange(0, 14.0, 10 * H)
+    e = 1e-6 * np.sin(20 * t)
+    e[(t > 3.0) & (t < 4.0)] = 0.05  # a 50 mm strike among µm errors
+    fig = _result(api.load("ch2-strike6v-sarc"), _loop(t, e), t).plot()
+    band = fig.axes[2]
+    assert band.get_ylabel() == "e, y-range cut [µm]"
+    assert band.get_title("left").endswith("the peak of 50 mm at 3.001 s is off this scale")
+    assert 1.0 < band.get_ylim()[1] < 10.0
+    assert plots.error_band(1e-6 * np.sin(20 * t)) is None  # no peak dwarfs the rest: no such panel
