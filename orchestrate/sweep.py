@@ -54,7 +54,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from orchestrate import api, schema
+from orchestrate import api, plots, schema
 from orchestrate import scenario as scenario_mod
 from orchestrate.cosim import Master, Signal
 from orchestrate.outputs import check_folder, locked, write_text, writing_to
@@ -65,7 +65,7 @@ from orchestrate.runs import (Executor, ResultsTable, SweepError, changed_keys, 
 from orchestrate.schema import Key
 
 __all__ = ["Spec", "SweepError", "SCHEMA", "METRICS", "load_spec", "runs", "configuration", "check_names", "run_one",
-           "sweep", "summary_plot"]
+           "sweep"]
 
 log = logging.getLogger("orchestrate")
 SWEEP_DIR = Path(__file__).resolve().parent / "sweeps"
@@ -419,7 +419,7 @@ def _finish(spec: Spec, out: Path, ids: list[str], summary: dict) -> dict:
     order = {rid: i for i, rid in enumerate(ids)}
     rows = sorted_rows(out / "results.csv", _columns(spec), lambda r: order.get(r["run_id"], len(order)))
     parquet = _write_parquet(out / "results.parquet", rows, spec)
-    plot = summary_plot(spec, rows, out / "summary.png")
+    plot = plots.summary_plot(spec, rows, out / "summary.png")
     summary = {**summary, "results": str(out / "results.csv"), "parquet": str(parquet) if parquet else None,
                "plot": str(plot) if plot else None}
     write_text(out / "sweep.json", json.dumps(summary, indent=2) + "\n")
@@ -444,39 +444,4 @@ def _write_parquet(path: Path, rows: list[dict], spec: Spec) -> Path | None:
         vals = [r.get(c, "") for r in rows]
         cols[c] = vals if c in FIXED else [_num(v) for v in vals]
     pq.write_table(pa.table(cols), path)
-    return path
-
-
-def summary_plot(spec: Spec, rows: list[dict], path: Path) -> Path | None:
-    """Each metric against the first swept parameter, one line per value of the second (grid), or a
-    scatter coloured by it (Monte Carlo)."""
-    from matplotlib.figure import Figure
-
-    keys = spec.keys
-    ok = [r for r in rows if r["status"] == "ok"]
-    if not keys or not ok:
-        return None
-    x_key, c_key = keys[0], (keys[1] if len(keys) > 1 else None)
-    fig = Figure(figsize=(5.5 * len(spec.metrics), 4.2), layout="constrained")
-    axes = fig.subplots(1, len(spec.metrics), squeeze=False)[0]
-    for ax, metric in zip(axes, spec.metrics):
-        if c_key is not None and c_key in spec.grid and not spec.random:
-            for cv in spec.grid[c_key]:
-                pts = sorted((_num(r[x_key]), _num(r.get(metric))) for r in ok if _num(r[c_key]) == _num(cv))
-                if pts:
-                    ax.plot(*zip(*pts), marker="o", label=f"{c_key} = {cv}")
-            ax.legend(fontsize=8)
-        else:
-            xs = [_num(r[x_key]) for r in ok]
-            ys = [_num(r.get(metric)) for r in ok]
-            if c_key is not None:
-                sc = ax.scatter(xs, ys, c=[_num(r[c_key]) for r in ok], cmap="viridis", s=18)
-                fig.colorbar(sc, ax=ax, label=c_key)
-            else:
-                ax.scatter(xs, ys, s=18)
-        ax.set_xlabel(x_key)
-        ax.set_ylabel(metric)
-        ax.grid(True, alpha=0.3)
-    fig.suptitle(f"{spec.name} on {Path(spec.scenario).stem}\n{spec.description}", fontsize=9)
-    fig.savefig(path, dpi=110)
     return path
