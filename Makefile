@@ -1,28 +1,49 @@
-# The two commands of the README. Each sets up .venv when needed (pinned versions from pyproject.toml),
-# builds the FMUs into dist/fmus/, then runs the default scenario or the whole test suite.
+# The two commands of the README. Each sets up .venv when needed (the versions constraints.txt pins, within
+# pyproject.toml's ranges), builds the FMUs into dist/fmus/, then runs the default scenario or the test suite.
 PYTHON ?= python3.11
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
+CONSTRAINTS := constraints.txt
+EXTRAS := test,tune,dask,libcosim,ecos
+# The second interpreter of `make test`: Python 3.10 with pyproject.toml's lower bounds (constraints.txt
+# pins them for 3.10), the quick tier and a scenario run on the FMUs of dist/fmus/
+PYTHON_LOW ?= $(or $(wildcard $(shell pyenv root 2>/dev/null)/versions/3.10.*/bin/python3.10),python3.10)
+VENV_LOW := .venv-py310
+STAMP_LOW := $(VENV_LOW)/.installed-stamp
 FMU_SOURCES := $(shell find fmus fmubuild -name '*.py' -o -name '*.c' -o -name '*.h' | grep -v __pycache__)
 SCENARIO ?= ch2-p2p-sdcarc
 RUNTIME_STAMP := build/runtime/.stamp
 
-.PHONY: run test setup fmus runtime debian11 amp ecos reports clean bench-cold
+.PHONY: run test test-py310 setup fmus runtime debian11 amp ecos reports clean bench-cold
 
 run: fmus
 	$(BIN)/orchestrate run $(SCENARIO)
 
 test: fmus amp ecos debian11
 	$(BIN)/pytest -q
+	$(MAKE) --no-print-directory test-py310
+
+# the quick tier (no FMU built or loaded by the tests) on 3.10, then one scenario on the FMUs, read back
+test-py310: $(STAMP_LOW) fmus
+	$(VENV_LOW)/bin/pytest -q -m "not fmu" -p no:cacheprovider
+	SARC_FMU_DIR=$(CURDIR)/dist/fmus $(VENV_LOW)/bin/orchestrate run ch2-p2p-pid --stop-time 2 --out runs/py310
+	$(VENV_LOW)/bin/python -c "import json; m = json.load(open('runs/py310/metrics.json')); assert m['steps'] == 5000, m; print('py310: ch2-p2p-pid eM =', m['eM_um'], 'um')"
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(CONSTRAINTS)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[test]'
+	$(BIN)/python -m pip install -q -c $(CONSTRAINTS) --upgrade pip
+	$(BIN)/python -m pip install -q -c $(CONSTRAINTS) -e '.[$(EXTRAS)]'
 	touch $(STAMP)
+
+# the same checkout, editable; libcosimpy and ecospy are left out (their tests are FMU-level)
+$(STAMP_LOW): pyproject.toml $(CONSTRAINTS)
+	test -x $(VENV_LOW)/bin/python || $(PYTHON_LOW) -m venv $(VENV_LOW)
+	$(VENV_LOW)/bin/python -m pip install -q -c $(CONSTRAINTS) --upgrade pip
+	$(VENV_LOW)/bin/python -m pip install -q -c $(CONSTRAINTS) -e '.[test,tune,dask]'
+	touch $(STAMP_LOW)
 
 fmus: dist/fmus/.stamp
 

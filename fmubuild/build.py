@@ -1,4 +1,7 @@
-"""Build the FMUs named in fmus/registry.py into dist/fmus/ (``orchestrate build`` or ``python -m fmubuild.build``).
+"""Build the FMUs named in fmus/registry.py (``orchestrate build`` or ``python -m fmubuild.build``).
+
+They are built into :func:`fmubuild.default_fmu_dir`: ``$SARC_FMU_DIR``, else a checkout's ``dist/fmus/``,
+else (an installed package) a folder of the user's cache, where the master also builds them on first use.
 
 Each FMU's adapter script is generated from the registry. The FMU carries only what runs inside it: the
 modules of the ``fmus`` and ``pythonfmu`` packages that a fresh interpreter imports to load the script
@@ -26,7 +29,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 import fmus
-from fmubuild import launcher, runtime, toolchain
+from fmubuild import CHECKOUT, default_fmu_dir, installed_fmu_dir, launcher, runtime, toolchain
 from fmubuild.rename import package_tag, rename_package
 from fmus.registry import FMUS, FmuEntry
 
@@ -38,7 +41,9 @@ __all__ = ["ADAPTER_MODULE", "DEFAULT_DEST", "FmuBuildError", "KERNEL_SUFFIX", "
 PACKAGE = Path(fmus.__file__).resolve().parent
 #: where every generated script imports the generic slave class ``BlockSlave`` from
 ADAPTER_MODULE = "fmus.fmi.slave"
-DEFAULT_DEST = PACKAGE.parent / "dist" / "fmus"
+#: where the FMUs go when neither ``--dest`` nor ``$SARC_FMU_DIR`` says: a checkout's dist/fmus, else the
+#: user cache folder of this version (never the installed package)
+DEFAULT_DEST = CHECKOUT / "dist" / "fmus" if CHECKOUT is not None else installed_fmu_dir()
 #: the packages an FMU carries (pythonfmu embeds itself; of both, only the modules that are imported)
 SHIPPED_PACKAGES = ("fmus", "pythonfmu")
 #: FMU files are read by other users' tools
@@ -82,9 +87,9 @@ def _installed_pythonfmu() -> None:
                             "(build_isolated(), `orchestrate build` or `python -m fmubuild.build`)")
 
 
-def build_isolated(dest: Path = None, names: list[str] | None = None) -> list[Path]:
+def build_isolated(dest: Path | None = None, names: list[str] | None = None) -> list[Path]:
     """:func:`build` in a fresh Python process (whatever this one has loaded); the built FMUs' paths."""
-    dest = Path(dest) if dest is not None else DEFAULT_DEST
+    dest = Path(dest) if dest is not None else default_fmu_dir()
     done = subprocess.run([sys.executable, "-m", "fmubuild.build", "--dest", str(dest), *(names or [])],
                           capture_output=True, text=True)
     if done.returncode != 0:
@@ -139,11 +144,15 @@ def compile_kernel(source: Path, module: str, target: Path) -> Path:
 def compile_kernels(force: bool = False) -> list[Path]:
     """Compile :data:`fmus.KERNELS` in place (``fmus/plant/rk4.abi3.so``) for the in-process core backend.
 
-    Skipped while up to date. Extensions of this interpreter's own ABI beside the source (left by older
+    Only in a source checkout: an installed package is never written to, and its core backend runs the
+    kernels' source (the same numbers, interpreted). Skipped while up to date. Extensions of this interpreter's own ABI beside the source (left by older
     builds) are removed: Python would import them in preference to the stable-ABI one.
     """
     import sysconfig
 
+    if CHECKOUT is None or PACKAGE.parent != CHECKOUT:
+        log.info("the core backend's kernels stay interpreted: %s is an installed package", PACKAGE)
+        return []
     out = []
     for rel in fmus.KERNELS:
         src = PACKAGE / rel
@@ -305,13 +314,14 @@ def _repack(fmu: Path, package: str, keep: set[str]) -> None:
         raise
 
 
-def build(dest: Path = DEFAULT_DEST, names: list[str] | None = None) -> list[Path]:
-    """Build the FMUs ``names`` (default: all of the registry) into ``dest``; returns their paths."""
+def build(dest: Path | None = None, names: list[str] | None = None) -> list[Path]:
+    """Build the FMUs ``names`` (default: all of the registry) into ``dest`` (default
+    :func:`fmubuild.default_fmu_dir`); returns their paths."""
     _installed_pythonfmu()
     names = list(names or FMUS)
     for name in names:
         _entry(name)
-    dest = Path(dest)
+    dest = Path(dest) if dest is not None else default_fmu_dir()
     dest.mkdir(parents=True, exist_ok=True)
     try:  # for the in-process core backend; without them it computes the same numbers, interpreted
         compile_kernels()
@@ -363,7 +373,8 @@ def _build_all(names: list[str], dest: Path, launcher_dir: Path) -> list[Path]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--dest", type=Path, default=DEFAULT_DEST)
+    ap.add_argument("--dest", type=Path, default=None,
+                    help=f"the folder the FMUs are written into (default $SARC_FMU_DIR, else {DEFAULT_DEST})")
     ap.add_argument("names", nargs="*", help=f"FMUs to build (default all: {', '.join(FMUS)})")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")

@@ -40,7 +40,7 @@ import time
 import zipfile
 from pathlib import Path
 
-from fmubuild import toolchain
+from fmubuild import toolchain, work_dir
 
 __all__ = ["BUNDLED_LIBS", "DEB_PACKAGES", "DEFAULT_ROOT", "LICENCES", "RUNTIME_DIR", "RuntimeUnavailable", "assemble", "build",
            "debian_mirror", "debootstrap", "fetch_debs", "main", "unpacked"]
@@ -58,7 +58,8 @@ LICENCES = {"LICENSE.txt": "LICENSE", f"copyright.{SOURCE_PACKAGE}": "copyright.
              "copyright.libffi8": "copyright.libffi8", "COPYING.expat": "COPYING.expat"}
 #: the keyring Debian's archive is verified with (the machine's own, package debian-archive-keyring)
 _KEYRING = "/usr/share/keyrings/debian-archive-keyring.gpg"
-DEFAULT_ROOT = Path(__file__).resolve().parent.parent / "build" / "runtime"
+#: the checkout's build/runtime, or the user cache folder's runtime/ for an installed package
+DEFAULT_ROOT = work_dir("runtime")
 #: the runtime's folder inside an FMU, relative to the launcher's binaries/linux64/
 RUNTIME_DIR = "python"
 #: configure's arguments: a shared libpython, no pip, the optimisation of Debian's build without its
@@ -95,8 +96,8 @@ def unpacked(root: Path = DEFAULT_ROOT) -> Path:
     not run."""
     tree = _tree(root)
     if not (tree / "lib" / f"python{VERSION}" / "os.py").is_file() or not (tree / "key.json").is_file():
-        raise RuntimeUnavailable(f"no built Python runtime in {tree}: run `make runtime` "
-                                 f"(python -m fmubuild.runtime build)")
+        raise RuntimeUnavailable(f"no built Python runtime in {tree}: run `orchestrate build --runtime` "
+                                 f"(in a checkout: make runtime)")
     return tree
 
 

@@ -15,13 +15,16 @@ import os
 import shutil
 from pathlib import Path
 
+from fmubuild import work_dir
+
 __all__ = ["GLIBC_FLOOR", "TARGET", "ToolchainUnavailable", "cc", "tool", "zig"]
 
 #: the newest glibc symbol version any shared object of an FMU may need
 GLIBC_FLOOR = (2, 28)
 TARGET = f"x86_64-linux-gnu.{GLIBC_FLOOR[0]}.{GLIBC_FLOOR[1]}"
-#: where zig keeps what it compiles once (glibc stubs, compiler-rt): the checkout's build/, not $HOME
-CACHE = Path(__file__).resolve().parent.parent / "build" / "zig-cache"
+#: where zig keeps what it compiles once (glibc stubs, compiler-rt): the checkout's build/ (the user cache
+#: folder of an installed package), not zig's default under $HOME
+CACHE = work_dir("zig-cache")
 
 
 class ToolchainUnavailable(RuntimeError):
@@ -33,8 +36,8 @@ def zig() -> Path:
     try:
         import ziglang
     except ImportError as exc:
-        raise ToolchainUnavailable("the ziglang package is not installed: run `make setup` "
-                                   "(pip install -e '.[test]')") from exc
+        raise ToolchainUnavailable("the ziglang package is not installed: pip install sarc-fmi installs it "
+                                   "(in a checkout: make setup)") from exc
     exe = Path(ziglang.__file__).resolve().parent / "zig"
     if not (exe.is_file() and os.access(exe, os.X_OK)):
         raise ToolchainUnavailable(f"{exe} is not an executable zig: reinstall ziglang")

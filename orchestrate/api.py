@@ -44,6 +44,7 @@ from orchestrate import metrics as metrics_mod
 from orchestrate import plots, ssp
 from orchestrate.cosim import ConfigurationError, Master, Plan, Result, SimulationError
 from orchestrate.cosim.types import OutputError
+from orchestrate.extras import MissingExtraError
 from orchestrate.outputs import (RowFile, RunFolder, check_folder, cut_to_whole_lines, locked, output_error, write_text,
                                  writing_to)
 from orchestrate.cosim.types import write_rows
@@ -53,12 +54,14 @@ from orchestrate.sweep import SweepError
 
 __all__ = ["load", "scenarios", "simulate", "export_ssp", "Scenario", "RunOptions", "SimulationResult",
            "ConfigurationError", "ParameterError", "ScenarioError", "SSPError", "SimulationError",
-           "StreamedResultError", "OutputError", "USER_ERRORS", "KEEP_IN_MEMORY_BYTES"]
+           "StreamedResultError", "OutputError", "MissingExtraError", "USER_ERRORS", "KEEP_IN_MEMORY_BYTES"]
 
 log = logging.getLogger("orchestrate")
 
-#: errors a user can fix by changing the input: the CLI prints their message and exits with status 2
-USER_ERRORS: tuple[type[Exception], ...] = (ConfigurationError, ScenarioError, SSPError, SweepError, ParameterError)
+#: errors a user can fix by changing the input (or installing the extra named): the CLI prints their message
+#: and exits with status 2
+USER_ERRORS: tuple[type[Exception], ...] = (ConfigurationError, ScenarioError, SSPError, SweepError, ParameterError,
+                                            MissingExtraError)
 
 
 #: with ``out``, a record up to this size is kept in memory as well as written; a larger one is only

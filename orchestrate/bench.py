@@ -41,9 +41,10 @@ from orchestrate.ssp import SystemStructure
 
 log = logging.getLogger("orchestrate")
 
+#: the bench scenarios, bundled with the package (not listed by ``orchestrate list``)
+BENCH_SCENARIO_DIR = scenario_mod.SCENARIO_DIR / "bench"
 #: the loop the performance targets are stated for: ch2-p2p-sdcarc with the estimator connected
-PREFERRED_SCENARIO = str(Path(__file__).resolve().parent.parent / "benchmarks" / "ch2-p2p-sdcarc-estimator.toml")
-FALLBACK_SCENARIO = "ch2-p2p-sdcarc"
+DEFAULT_SCENARIO = BENCH_SCENARIO_DIR / "ch2-p2p-sdcarc-estimator.toml"
 #: targets of the performance issue, checked (and reported) on the full run only
 TARGETS = {"loop_over_floor": ("<=", 1.5), "libcosim_over_loop": (">=", 5.0), "loop_over_core": (">=", 3.0),
            "p99_us": ("<", 400.0)}
@@ -53,10 +54,18 @@ MULTIRATE_STOP = 4.0
 
 
 def default_scenario() -> str:
-    """benchmarks/ch2-p2p-sdcarc-estimator.toml in a source checkout, else ch2-p2p-sdcarc."""
-    if Path(PREFERRED_SCENARIO).exists():
-        return PREFERRED_SCENARIO
-    return FALLBACK_SCENARIO
+    """The bench loop, :data:`DEFAULT_SCENARIO` (package data); a missing file is an error, never another loop."""
+    if not DEFAULT_SCENARIO.is_file():
+        raise scenario_mod.ScenarioError(f"the bench scenario {DEFAULT_SCENARIO} is missing: the package is "
+                                         "incomplete (reinstall sarc-fmi), or name one with --scenario")
+    return str(DEFAULT_SCENARIO)
+
+
+def bench_scenario(name: str) -> str:
+    """``name`` as :func:`orchestrate.scenario.load` takes it: a bench scenario's bare name (``orchestrate
+    bench --scenario sdcarc-reference-plant``) is its file in :data:`BENCH_SCENARIO_DIR`."""
+    path = BENCH_SCENARIO_DIR / f"{name}.toml"
+    return str(path) if Path(name).suffix == "" and path.is_file() else name
 
 
 # -- the FMI floor: generated no-op FMUs -----------------------------------------------------------------
@@ -344,7 +353,7 @@ def run_bench(scenario: str | None = None, stop_time: float = 20.0, out: Path | 
     and keep each row's fastest run; the latency percentiles come from the loop row's fastest run."""
     if repeat < 1:
         raise ValueError(f"repeat = {repeat!r}: must be an integer >= 1")
-    scen = scenario_mod.load(scenario or default_scenario())
+    scen = scenario_mod.load(bench_scenario(scenario) if scenario else default_scenario())
     name = scen.name
     prep = scenario_mod.prepare(scen, scenario_mod.RunOptions(stop_time=stop_time, fmu_dir=fmu_dir))
     fmu_dir, system = prep.fmu_dir, prep.system

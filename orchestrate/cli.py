@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
+from fmus import __version__
 from orchestrate import api
 from orchestrate.cosim.interrupt import Interrupted, stopping_on
 from orchestrate.cosim.plan import MAX_RATE_RATIO
@@ -49,7 +50,8 @@ def _scenario(p: argparse.ArgumentParser) -> None:
 
 
 def _fmu_dir(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--fmu-dir", type=Path, help="where the FMUs are (default dist/fmus)")
+    p.add_argument("--fmu-dir", type=Path, help="where the FMUs are (default $SARC_FMU_DIR, else dist/fmus in a "
+                   "checkout, else the user cache folder, where they are built on first use)")
 
 
 def _edits(p: argparse.ArgumentParser) -> None:
@@ -116,14 +118,24 @@ def _cmd_list(args) -> int:
 def _build_args(p: argparse.ArgumentParser) -> None:
     from fmubuild.build import DEFAULT_DEST
 
-    p.add_argument("--dest", type=Path, default=DEFAULT_DEST)
+    p.add_argument("--dest", type=Path, default=None,
+                   help=f"the folder the FMUs are written into (default $SARC_FMU_DIR, else {DEFAULT_DEST})")
+    p.add_argument("--runtime", action="store_true",
+                   help="first build the Python runtime the FMUs carry for hosts without Python, as `make runtime` "
+                   "does (CPython from Debian's source: needs apt-get and dpkg-dev, about 6 min once, then cached)")
     p.add_argument("names", nargs="*", help="FMUs to build (default all)")
 
 
-@command("build", "build the FMUs into dist/fmus/", _build_args)
+@command("build", "build the FMUs (into dist/fmus/ in a checkout, else the user cache folder)", _build_args)
 def _cmd_build(args) -> int:
-    from fmubuild import build
+    from fmubuild import build, runtime, toolchain
 
+    if args.runtime:
+        try:
+            print(runtime.build())
+        except (runtime.RuntimeUnavailable, toolchain.ToolchainUnavailable) as exc:
+            print(f"error: orchestrate build --runtime: {exc}", file=sys.stderr)
+            return 1
     for path in build.build(args.dest, args.names or None):
         print(path)
     return 0
@@ -259,8 +271,8 @@ def _cmd_identify(args) -> int:
 
 def _bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("runs") / "bench", help="folder for bench.json")
-    p.add_argument("--scenario", help="scenario name or .toml (default benchmarks/ch2-p2p-sdcarc-estimator.toml: "
-                   "ch2-p2p-sdcarc with the estimator connected)")
+    p.add_argument("--scenario", help="scenario name or .toml, or a bench scenario's name (default the bundled "
+                   "bench/ch2-p2p-sdcarc-estimator.toml: ch2-p2p-sdcarc with the estimator connected)")
     p.add_argument("--stop-time", type=float, default=20.0, help="simulated time per row [s] (default 20)")
     p.add_argument("--repeat", type=int, default=3, help="runs per row, fastest kept (default 3)")
 
@@ -386,6 +398,7 @@ def _cmd_soak(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="orchestrate", description=__doc__.splitlines()[0])
     ap.add_argument("--debug", action="store_true", help="show tracebacks and FMU debug messages")
+    ap.add_argument("--version", action="version", version=f"%(prog)s (sarc-fmi) {__version__}")
     sub = ap.add_subparsers(dest="command", required=True)
     for name, help_, arguments, fn in _COMMANDS:
         p = sub.add_parser(name, help=help_)

@@ -29,13 +29,16 @@ from pathlib import Path
 
 import numpy as np
 
+from fmubuild import work_dir
+
 __all__ = ["DEB_PACKAGES", "DEFAULT_ROOT", "TBB_SONAME", "EcosError", "EcosUnavailable", "fetch", "load_tbb", "main", "run_ssp",
            "run_ssp_inprocess", "simulate", "unavailable"]
 
 #: the Debian package of the one library libecosc.so needs beyond the C/C++ runtime
 DEB_PACKAGES = ("libtbb12",)
 TBB_SONAME = "libtbb.so.12"
-DEFAULT_ROOT = Path(__file__).resolve().parent.parent / "build" / "ecos"
+#: the checkout's build/ecos, or the user cache folder's ecos/ for an installed package
+DEFAULT_ROOT = work_dir("ecos")
 
 
 class EcosUnavailable(RuntimeError):
@@ -68,7 +71,7 @@ def unavailable(root: Path = DEFAULT_ROOT) -> str | None:
     import importlib.util
 
     if importlib.util.find_spec("ecospy") is None:
-        return "ecospy is not installed: pip install ecospy==0.7.2 (a dependency of this package)"
+        return "ecospy is not installed: pip install 'sarc-fmi[ecos]'"
     if ctypes.util.find_library("tbb") != TBB_SONAME and not (_tbb_dir(root / "tree") / TBB_SONAME).is_file():
         return (f"ecos needs {TBB_SONAME} (Debian's libtbb12), which is neither installed nor in "
                 f"{_tbb_dir(root / 'tree')}: run `make ecos` (python -m orchestrate.ecos fetch)")
@@ -109,7 +112,7 @@ def run_ssp_inprocess(ssp_path: str | Path, stop_time: float, step_size: float,
         from ecospy.EcosSimulation import EcosSimulation
         from ecospy.lib import EcosLib
     except ImportError as exc:
-        raise EcosUnavailable(f"ecospy cannot be imported ({exc}): pip install ecospy==0.7.2") from None
+        raise EcosUnavailable(f"ecospy cannot be imported ({exc}): pip install 'sarc-fmi[ecos]'") from None
 
     EcosLib.set_log_level("warn")
     try:
@@ -163,7 +166,9 @@ def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.cosim.Result, import
     """
     from orchestrate.cosim import ConfigurationError
     from orchestrate.export import run_exported
+    from orchestrate.extras import require
 
+    require("ecos", "--engine ecos")
     why = unavailable()
     if why is not None:
         raise ConfigurationError([f"engine 'ecos': {why}"])

@@ -157,5 +157,7 @@ def simulate(prep) -> "Result":  # noqa: F821 - orchestrate.cosim.Result, import
     of every component; a libcosim failure is the record's ``failure`` (component ``libcosim``).
     """
     from orchestrate.export import run_exported
+    from orchestrate.extras import require
 
+    require("libcosim", "--engine libcosim")
     return run_exported(prep, run_ssp, "libcosim", (LibcosimError, ValueError))

@@ -32,12 +32,17 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-import os
-import tomllib
+import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping
 
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # the same parser, as a package before 3.11
+    import tomli as tomllib
+
+from fmubuild import default_fmu_dir
 from orchestrate import ssp
 from orchestrate.cosim import ConfigurationError, RateGrid, RunConfig, Signal, rate_grid
 from orchestrate.cosim.plan import MAX_STEPS
@@ -47,8 +52,6 @@ __all__ = ["Scenario", "ScenarioError", "RunOptions", "Prepared", "load", "names
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 DEFAULT_STEP = 1.0 / 2500.0
-REPO = Path(__file__).resolve().parent.parent
-DEFAULT_FMU_DIR = REPO / "dist" / "fmus"
 DEFAULT_METRICS = {"position": "plant.x_meas", "reference": "trajectory.x_d", "input": "controller.u"}
 
 
@@ -57,8 +60,9 @@ class ScenarioError(ValueError):
 
 
 def fmu_dir() -> Path:
-    """Where this project's built FMUs are: ``$SARC_FMU_DIR``, else ``dist/fmus`` of the checkout."""
-    return Path(os.environ.get("SARC_FMU_DIR", DEFAULT_FMU_DIR))
+    """Where this project's built FMUs are: ``$SARC_FMU_DIR``, else ``dist/fmus`` of a checkout, else the
+    user cache folder an installed package builds them into on first use (:func:`fmubuild.default_fmu_dir`)."""
+    return default_fmu_dir()
 
 
 @dataclass(frozen=True)

@@ -52,11 +52,16 @@ import os
 import socket
 import sys
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # the same parser, as a package before 3.11
+    import tomli as tomllib
+
+from orchestrate.extras import require
 from orchestrate.outputs import RowFile, check_folder, locked, write_text, writing_to
 
 log = logging.getLogger("orchestrate")
@@ -462,6 +467,7 @@ def dask_client(workers: int | None, scheduler: str | None, scratch: str | None 
     one thread each (pythonfmu FMUs of one process share one interpreter), their scratch space (Dask's
     spill folder, their temporary files) under ``scratch`` when given; closed on exit. An exception in
     the block (an interruption) kills the local workers at once instead of waiting for their runs."""
+    require("dask", "a Dask cluster (sweep --backend dask or --scheduler, tune with more than one worker)")
     import dask
     from dask.distributed import Client, LocalCluster
 
@@ -543,6 +549,8 @@ def sweep(spec: Spec, out: Path, workers: int | None = None, scheduler: str | No
     :class:`~orchestrate.outputs.OutputError`, the rows so far whole."""
     if workers is not None and workers < 1:
         raise SweepError(f"--workers = {workers}: must be >= 1")
+    if backend == "dask" or scheduler is not None:
+        require("dask", "orchestrate sweep --backend dask")
     if scheduler is not None:
         check_scheduler(scheduler)
     out = check_folder(out, "sweep --out")

@@ -41,6 +41,7 @@ from typing import Any, Mapping, Sequence
 
 from orchestrate import api
 from orchestrate.cosim import ConfigurationError, Master, Signal
+from orchestrate.extras import require
 from orchestrate import scenario as scenario_mod
 from orchestrate.scenario import Scenario
 from orchestrate.outputs import check_folder, locked, write_text, writing_to
@@ -517,18 +518,21 @@ def tune(scenario: Scenario | str | Path, trials: int, out: str | Path, *, worke
     """Tune ``scenario``'s law over ``trials`` candidates (trial 0: the scenario's own gains); write
     ``trials.csv``, ``pareto.png``, ``best.json`` and ``tune.json`` into ``out``. Resumes the run found
     there unless ``fresh``. Raises :class:`ConfigurationError` on bad input, before anything runs."""
+    require("tune", "orchestrate tune")
     if not isinstance(trials, int) or trials < 1:
         raise ConfigurationError([f"tune trials = {trials!r}: must be an integer >= 1"])
     if workers is not None and workers < 1:
         raise ConfigurationError([f"tune workers = {workers}: must be >= 1"])
     spec = make_spec(scenario, params, conditions=tuple(conditions), objective=objective, aggregate=aggregate,
                      stop_time=float(stop_time), backend=backend, seed=seed, sampler=sampler)
+    given = fmu_dir
     if backend == "fmu":
         from orchestrate.scenario import fmu_dir as default_fmu_dir
 
         fmu_dir = str(Path(fmu_dir or default_fmu_dir()).resolve())
     # what every trial would fail on (missing FMUs, a --fmu-dir that does not exist) is refused once, now
-    if fmu_dir is not None and not Path(fmu_dir).is_dir():
+    # (the default folder of an installed package is made when the FMUs are built there on first use)
+    if given is not None and not Path(fmu_dir).is_dir():
         raise ConfigurationError([f"tune --fmu-dir {fmu_dir}: no such folder (it holds the FMUs the trials run)"])
     prep = scenario_mod.prepare(spec.scenario, scenario_mod.RunOptions(
         stop_time=spec.stop_time, backend=spec.backend, fmu_dir=Path(fmu_dir) if fmu_dir else None))

@@ -6,6 +6,11 @@ lock file the process keeps locked until it ends; the folders of processes kille
 cleanup (kill -9) are removed by the next process that extracts, never a live one's. An archive is a file from
 anyone: of an .ssp only the FMUs its system refers to are extracted, and neither kind is unpacked when
 what it would write exceeds MAX_EXTRACTED_BYTES (a few-MB zip bomb expands to GBs).
+
+The project's own FMUs are found in :func:`fmubuild.default_fmu_dir` (``$SARC_FMU_DIR``, a checkout's
+``dist/fmus``, else the user cache folder of an installed package). An installed package that has none
+there builds them on first use, once per version, under a lock that other processes (sweep workers)
+wait on; nothing is ever written into the installed package.
 """
 from __future__ import annotations
 
@@ -22,7 +27,8 @@ from pathlib import Path, PurePosixPath
 
 from orchestrate.ssp import Component, SSPError, SystemStructure
 
-__all__ = ["MAX_EXTRACTED_BYTES", "ArchiveTooLargeError", "extract_fmu", "extract_ssp", "resolve_source"]
+__all__ = ["MAX_EXTRACTED_BYTES", "ArchiveTooLargeError", "FmusNotBuiltError", "build_on_first_use", "extract_fmu",
+           "extract_ssp", "resolve_source"]
 
 #: the most one archive may write when unpacked (declared sizes: zipfile refuses a member that inflates
 #: past its declared size, by its CRC check); our FMUs take 8 MB, a large third-party one a few hundred
@@ -39,6 +45,55 @@ log = logging.getLogger("orchestrate")
 
 class ArchiveTooLargeError(SSPError):
     """An archive that would write more than MAX_EXTRACTED_BYTES (a configuration problem: nothing ran)."""
+
+
+class FmusNotBuiltError(SSPError):
+    """The project's FMUs are missing from the cache folder and could not be built there."""
+
+
+def _missing(folder: Path) -> list[str]:
+    from fmus.registry import FMUS
+
+    return [name for name in FMUS if not (folder / f"{name}.fmu").is_file()]
+
+
+def build_on_first_use(folder: Path) -> bool:
+    """Build the project's FMUs into ``folder`` unless they are all there; whether it built them.
+
+    Only for the default folder of an installed package (a checkout's is ``make fmus``'s, and a folder
+    the user names is theirs). The FMUs are built into a folder beside it and moved in one by one, under a
+    lock: a concurrent process waits and then finds them all.
+    """
+    from fmubuild import CHECKOUT, FMU_DIR_VARIABLE, installed_fmu_dir
+
+    folder = Path(folder)
+    if CHECKOUT is not None or os.environ.get(FMU_DIR_VARIABLE) or folder != installed_fmu_dir():
+        return False
+    if not _missing(folder):
+        return False
+    from fmubuild.build import FmuBuildError, build_isolated
+
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(folder.parent / f"{folder.name}.lock", os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        if not _missing(folder):
+            return False  # another process built them while this one waited
+        log.warning("building the FMUs into %s (once for this version of sarc-fmi, about 2 minutes; "
+                    "$%s names another folder)", folder, FMU_DIR_VARIABLE)
+        with tempfile.TemporaryDirectory(prefix=f".{folder.name}.", dir=folder.parent) as tmp:
+            try:
+                built = build_isolated(Path(tmp))
+            except FmuBuildError as exc:
+                raise FmusNotBuiltError(str(folder), [f"building the FMUs on first use failed: {exc}",
+                                                      "`orchestrate build` retries; "
+                                                      f"${FMU_DIR_VARIABLE} names a folder of built FMUs"]) from None
+            folder.mkdir(exist_ok=True)
+            for path in built:
+                os.replace(path, folder / path.name)
+        return True
+    finally:
+        os.close(fd)
 
 
 def _check_size(path: Path, infos: Iterable[zipfile.ZipInfo]) -> None:
@@ -137,4 +192,6 @@ def resolve_source(system: SystemStructure, comp: Component, fmu_dir: Path | Non
     for cand in (system.base / src, (fmu_dir / p.name) if fmu_dir else None):
         if cand is not None and cand.exists():
             return cand
+    if fmu_dir is not None and build_on_first_use(fmu_dir) and (fmu_dir / p.name).exists():
+        return fmu_dir / p.name
     return None

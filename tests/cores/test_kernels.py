@@ -103,7 +103,7 @@ sys.stdout.buffer.write(pickle.dumps(out))
 @pytest.mark.fmu
 def test_whole_runs_equal_compiled_and_interpreted(fmu_dir, compiled):
     names = ["ch2-p2p-sdcarc", "ch3-p2p-mass-a", "ch4-online-diarc", "ch5-lugre-set1",
-             str(ROOT.parent / "benchmarks" / "ch2-p2p-sdcarc-estimator.toml")]
+             str(ROOT.parent / "orchestrate" / "scenarios" / "bench" / "ch2-p2p-sdcarc-estimator.toml")]
     runs = {}
     for mode in ("compiled", "interpreted"):
         p = subprocess.run([sys.executable, "-c", _RUN, str(fmu_dir), mode, str(ROOT), *names],

@@ -277,7 +277,7 @@ def test_a_long_streamed_run_stays_small(tmp_path):
 # -- size-like parameters bounded, memory running out said so -------------------------------------------
 
 def test_a_huge_batch_window_is_refused_before_anything_is_allocated(tmp_path, capsys):
-    toml = "benchmarks/ch2-p2p-sdcarc-estimator.toml"
+    toml = "orchestrate/scenarios/bench/ch2-p2p-sdcarc-estimator.toml"
     code = main(["run", toml, "--backend", "core", "--stop-time", "0.01", "--out", str(tmp_path / "o"),
                  "--set", "estimator.batch_mode=auto", "--set", "estimator.auto_settle_window=200000000",
                  "--set", "estimator.auto_stride=1"])
