@@ -131,6 +131,11 @@ def _cmd_build(args) -> int:
     from fmubuild import build, runtime, toolchain
 
     if args.runtime:
+        if f"{sys.version_info[0]}.{sys.version_info[1]}" != runtime.VERSION:
+            print(f"error: orchestrate build --runtime: the bundled runtime is CPython {runtime.VERSION}, whose "
+                  f"standard library is compiled by the building interpreter: run it from a Python {runtime.VERSION} "
+                  f"venv (this is {sys.version_info[0]}.{sys.version_info[1]})", file=sys.stderr)
+            return 2
         try:
             print(runtime.build())
         except (runtime.RuntimeUnavailable, toolchain.ToolchainUnavailable) as exc:

@@ -79,8 +79,16 @@ def build_on_first_use(folder: Path) -> bool:
         fcntl.flock(fd, fcntl.LOCK_EX)
         if not _missing(folder):
             return False  # another process built them while this one waited
+        from fmubuild import runtime
+
+        try:
+            runtime.unpacked()
+            carried = ""
+        except runtime.RuntimeUnavailable:
+            carried = ("; without the Python runtime that hosts without Python need: `orchestrate build --runtime` "
+                       "adds it")
         log.warning("building the FMUs into %s (once for this version of sarc-fmi, about 2 minutes; "
-                    "$%s names another folder)", folder, FMU_DIR_VARIABLE)
+                    "$%s names another folder%s)", folder, FMU_DIR_VARIABLE, carried)
         with tempfile.TemporaryDirectory(prefix=f".{folder.name}.", dir=folder.parent) as tmp:
             try:
                 built = build_isolated(Path(tmp))
