@@ -48,6 +48,7 @@ from orchestrate import metrics as metrics_mod
 from orchestrate import plots, progress, ssp
 from orchestrate.cosim import ConfigurationError, Master, Plan, Result, SimulationError
 from orchestrate.cosim.types import OutputError, Signal, did_you_mean, write_rows
+from orchestrate.extras import MissingExtraError
 from orchestrate.outputs import (RowFile, RunFolder, check_folder, cut_to_whole_lines, locked, output_error, write_text,
                                  writing_to)
 from orchestrate.cosim.inputs import InputTable, read_inputs
@@ -57,7 +58,7 @@ from orchestrate.ssp import SSPError
 __all__ = ["load", "scenarios", "simulate", "read_result", "read_inputs", "export_ssp", "Scenario", "RunOptions",
            "SimulationResult", "InputTable",
            "ConfigurationError", "ParameterError", "ScenarioError", "SSPError", "SimulationError",
-           "StreamedResultError", "OutputError", "KEEP_IN_MEMORY_BYTES"]
+           "StreamedResultError", "OutputError", "MissingExtraError", "KEEP_IN_MEMORY_BYTES"]
 
 log = logging.getLogger("orchestrate")
 

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from fmus import __version__
 from orchestrate import api, progress
 from orchestrate.cosim.interrupt import Interrupted, stopping_on
 from orchestrate.cosim.plan import MAX_RATE_RATIO
@@ -70,8 +71,8 @@ def _scenario(p: argparse.ArgumentParser) -> None:
 
 
 def _fmu_dir(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--fmu-dir", type=Path, help="where the FMUs are (default: $SARC_FMU_DIR, else dist/fmus of the "
-                   "checkout)")
+    p.add_argument("--fmu-dir", type=Path, help="where the FMUs are (default $SARC_FMU_DIR, else dist/fmus in a "
+                   "checkout, else the user cache folder, where they are built on first use)")
 
 
 def _edits(p: argparse.ArgumentParser) -> None:
@@ -198,18 +199,32 @@ def _cmd_info(args) -> int:
 def _build_args(p: argparse.ArgumentParser) -> None:
     from fmubuild.build import DEFAULT_DEST
 
-    p.add_argument("--dest", type=Path, default=DEFAULT_DEST, help=f"folder the FMUs are written to (default "
-                   f"{DEFAULT_DEST})")
+    p.add_argument("--dest", type=Path, default=None,
+                   help=f"the folder the FMUs are written into (default $SARC_FMU_DIR, else {DEFAULT_DEST})")
+    p.add_argument("--runtime", action="store_true",
+                   help="first build the Python runtime the FMUs carry for hosts without Python, as `make runtime` "
+                   "does (CPython from Debian's source: needs apt-get and dpkg-dev, about 6 min once, then cached)")
     p.add_argument("names", nargs="*", help="FMUs to build (default all)")
 
 
-@command("build", "build the FMUs into dist/fmus/", _build_args,
-         example="orchestrate build\norchestrate build Plant Controller --dest /tmp/fmus")
+@command("build", "build the FMUs (into dist/fmus/ in a checkout, else the user cache folder)", _build_args,
+         example="orchestrate build\norchestrate build Plant Controller --dest /tmp/fmus\norchestrate build --runtime")
 def _cmd_build(args) -> int:
     """Build this project's FMUs (all, or those named) into a folder; the runs find them there, or where
-    --fmu-dir or SARC_FMU_DIR says."""
-    from fmubuild import build
+    --fmu-dir or SARC_FMU_DIR says. With --runtime, first the Python runtime the FMUs carry for C hosts."""
+    from fmubuild import build, runtime, toolchain
 
+    if args.runtime:
+        if f"{sys.version_info[0]}.{sys.version_info[1]}" != runtime.VERSION:
+            print(f"error: orchestrate build --runtime: the bundled runtime is CPython {runtime.VERSION}, whose "
+                  f"standard library is compiled by the building interpreter: run it from a Python {runtime.VERSION} "
+                  f"venv (this is {sys.version_info[0]}.{sys.version_info[1]})", file=sys.stderr)
+            return 2
+        try:
+            print(runtime.build())
+        except (runtime.RuntimeUnavailable, toolchain.ToolchainUnavailable) as exc:
+            print(f"error: orchestrate build --runtime: {exc}", file=sys.stderr)
+            return 1
     for path in build.build(args.dest, args.names or None):
         print(path)
     return 0
@@ -398,8 +413,8 @@ def _cmd_identify(args) -> int:
 
 def _bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("runs") / "bench", help="folder for bench.json")
-    p.add_argument("--scenario", help="scenario name or .toml (default benchmarks/ch2-p2p-sdcarc-estimator.toml: "
-                   "ch2-p2p-sdcarc with the estimator connected)")
+    p.add_argument("--scenario", help="scenario name or .toml, or a bench scenario's name (default the bundled "
+                   "bench/ch2-p2p-sdcarc-estimator.toml: ch2-p2p-sdcarc with the estimator connected)")
     p.add_argument("--stop-time", type=float, default=20.0, help="simulated time per row [s] (default 20)")
     p.add_argument("--repeat", type=int, default=3, help="runs per row, fastest kept (default 3)")
 
@@ -572,6 +587,7 @@ def build_parser() -> argparse.ArgumentParser:
     doc = __doc__.split("\n\n")[0].replace("\n", " ")
     ap = argparse.ArgumentParser(prog="orchestrate", description=doc,
                                  epilog="'orchestrate COMMAND --help' describes a command, with an example.")
+    ap.add_argument("--version", action="version", version=f"%(prog)s (sarc-fmi) {__version__}")
     _global_flags(ap, False)
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for c in _COMMANDS:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from fmus.common.contract import ParameterError
 from orchestrate.cosim.types import ConfigurationError
+from orchestrate.extras import MissingExtraError
 from orchestrate.scenario import ScenarioError
 from orchestrate.ssp import SSPError
 from orchestrate.runs import SweepError
@@ -16,5 +17,7 @@ from orchestrate.runs import SweepError
 __all__ = ["USER_ERRORS"]
 
 #: errors a user can fix by changing the input: a configuration that cannot run, an unknown or malformed
-#: scenario, system structure or sweep spec, a parameter value out of its range
-USER_ERRORS: tuple[type[Exception], ...] = (ConfigurationError, ScenarioError, SSPError, SweepError, ParameterError)
+#: scenario, system structure or sweep spec, a parameter value out of its range, an optional dependency
+#: not installed (the message names the extra that installs it)
+USER_ERRORS: tuple[type[Exception], ...] = (ConfigurationError, ScenarioError, SSPError, SweepError, ParameterError,
+                                            MissingExtraError)

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
+from orchestrate.extras import require
 from orchestrate.outputs import RowFile, write_text
 
 __all__ = ["SweepError", "STATUSES", "EXECUTORS", "run_id", "config_key", "changed_keys", "read_results",
@@ -230,6 +231,7 @@ def dask_client(workers: int | None, scheduler: str | None, scratch: str | None 
     one thread each (pythonfmu FMUs of one process share one interpreter), their scratch space (Dask's
     spill folder, their temporary files) under ``scratch`` when given; closed on exit. An exception in
     the block (an interruption) kills the local workers at once instead of waiting for their runs."""
+    require("dask", "a Dask cluster (sweep --executor dask or --scheduler, tune with more than one worker)")
     import dask
     from dask.distributed import Client, LocalCluster
 

@@ -38,21 +38,26 @@ import copy
 import dataclasses
 import logging
 import math
-import os
-import tomllib
+import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Mapping
 
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # the same parser, as a package before 3.11
+    import tomli as tomllib
+
+from fmubuild import default_fmu_dir
 from orchestrate import schema, ssp
 from orchestrate.cosim import ConfigurationError, RateGrid, RunConfig, Signal, rate_grid
 from orchestrate.cosim.inputs import InputTable
+from orchestrate.cosim.plan import MAX_STEPS
 from orchestrate.cosim.types import did_you_mean
+from orchestrate.schema import Key
 
 if TYPE_CHECKING:
     from orchestrate.describe import Description
-from orchestrate.cosim.plan import MAX_STEPS
-from orchestrate.schema import Key
 
 __all__ = ["Scenario", "ScenarioError", "RunOptions", "Prepared", "load", "names", "prepare", "parse_set",
            "fmu_dir", "horizon_problems", "system_path", "SCENARIO_DIR", "DEFAULT_STEP", "BUNDLED", "SCHEMA",
@@ -62,8 +67,6 @@ log = logging.getLogger("orchestrate")
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 DEFAULT_STEP = 1.0 / 2500.0
-REPO = Path(__file__).resolve().parent.parent
-DEFAULT_FMU_DIR = REPO / "dist" / "fmus"
 DEFAULT_METRICS = {"position": "plant.x_meas", "reference": "trajectory.x_d", "input": "controller.u"}
 #: a scenario file's ``system = "bundled:systems/x.ssd"`` names a system of the bundled scenarios' folder
 BUNDLED = "bundled:"
@@ -74,8 +77,9 @@ class ScenarioError(ValueError):
 
 
 def fmu_dir() -> Path:
-    """Where this project's built FMUs are: ``$SARC_FMU_DIR``, else ``dist/fmus`` of the checkout."""
-    return Path(os.environ.get("SARC_FMU_DIR", DEFAULT_FMU_DIR))
+    """Where this project's built FMUs are: ``$SARC_FMU_DIR``, else ``dist/fmus`` of a checkout, else the
+    user cache folder an installed package builds them into on first use (:func:`fmubuild.default_fmu_dir`)."""
+    return default_fmu_dir()
 
 
 @dataclass(frozen=True)

@@ -48,17 +48,23 @@ import json
 import logging
 import math
 import os
+import sys
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # the same parser, as a package before 3.11
+    import tomli as tomllib
 
 from orchestrate import api, plots, schema
 from orchestrate import scenario as scenario_mod
 from orchestrate.cosim import Master, Signal
 from orchestrate.outputs import check_folder, locked, write_text, writing_to
 from orchestrate.errors import USER_ERRORS
+from orchestrate.extras import require
 from orchestrate.progress import task as progress_task
 from orchestrate.runs import (Executor, ResultsTable, SweepError, changed_keys, check_scheduler, config_key,
                               read_json, run_id, sorted_rows)
@@ -386,6 +392,8 @@ def sweep(spec: Spec, out: Path, workers: int | None = None, scheduler: str | No
     paths). Its executor options and parameter names (:func:`check_names`) are checked and the output
     folder checked and locked (:mod:`orchestrate.outputs`) before any run; a write the disk refuses stops the
     sweep with :class:`~orchestrate.outputs.OutputError`, the rows so far whole."""
+    if backend == "dask" or scheduler is not None:
+        require("dask", "orchestrate sweep --executor dask")
     executor = _executor(backend, workers, scheduler)
     fmu = Path(fmu_dir or scenario_mod.fmu_dir()).resolve()
     check_names(spec, fmu)

@@ -39,6 +39,7 @@ from typing import Any, Mapping, Sequence
 from orchestrate import api, plots
 from orchestrate.cosim import ConfigurationError, Master, Signal
 from orchestrate.errors import USER_ERRORS
+from orchestrate.extras import require
 from orchestrate import scenario as scenario_mod
 from orchestrate.scenario import Scenario
 from orchestrate.outputs import check_folder, locked, write_text, writing_to
@@ -488,9 +489,11 @@ def _reference(spec: TuningSpec) -> _Reference:
 def _check_runnable(spec: TuningSpec, fmu_dir: str | Path | None) -> str | None:
     """The FMU folder the trials run from (resolved; None for the core backend without one), once what every
     trial would fail on (missing FMUs, a --fmu-dir that does not exist, a wiring edit) is refused."""
+    given = fmu_dir
     if spec.backend == "fmu":
         fmu_dir = str(Path(fmu_dir or scenario_mod.fmu_dir()).resolve())
-    if fmu_dir is not None and not Path(fmu_dir).is_dir():
+    # the default folder of an installed package is made when the FMUs are built there on first use
+    if given is not None and not Path(fmu_dir).is_dir():
         raise ConfigurationError([f"tune --fmu-dir {fmu_dir}: no such folder (it holds the FMUs the trials run)"])
     prep = scenario_mod.prepare(spec.scenario, scenario_mod.RunOptions(
         stop_time=spec.stop_time, backend=spec.backend, fmu_dir=Path(fmu_dir) if fmu_dir else None))
@@ -538,6 +541,7 @@ def tune(scenario: Scenario | str | Path, trials: int, out: str | Path, *, worke
     """Tune ``scenario``'s law over ``trials`` candidates (trial 0: the scenario's own gains); write
     ``trials.csv``, ``pareto.png``, ``best.json`` and ``tune.json`` into ``out``. Resumes the run found
     there unless ``fresh``. Raises :class:`ConfigurationError` on bad input, before anything runs."""
+    require("tune", "orchestrate tune")
     if not isinstance(trials, int) or trials < 1:
         raise ConfigurationError([f"tune trials = {trials!r}: must be an integer >= 1"])
     spec = make_spec(scenario, params, conditions=tuple(conditions), objective=objective, aggregate=aggregate,
