@@ -338,88 +338,205 @@ def _first_difference(a: np.ndarray, b: np.ndarray, columns: list[str]) -> str:
     return f"row {k}, column {columns[j]}: {a[k, j]!r} vs {b[k, j]!r}"
 
 
+def spread(values: list[float]) -> dict:
+    """Median, min, max and the half-range about the median in % (``spread_pct``: every pass lies within
+    ± that of the median) of one quantity over the passes."""
+    v = np.asarray([x for x in values if x is not None], dtype=float)
+    if v.size == 0:
+        return {"median": None, "min": None, "max": None, "spread_pct": None, "passes": []}
+    med = float(np.median(v))
+    half = float(np.max(np.abs(v - med))) if v.size > 1 else 0.0
+    return {"median": med, "min": float(v.min()), "max": float(v.max()),
+            "spread_pct": 100.0 * half / med if med else None, "passes": [float(x) for x in v]}
+
+
+#: the ratios the bench reports: name -> (numerator row, denominator row)
+RATIOS = {"loop_over_floor": ("loop", "floor"), "libcosim_over_loop": ("libcosim", "loop"),
+          "loop_over_core": ("loop", "core"), "plain_over_loop": ("fmpy_plain", "loop")}
+ROW_ORDER = ("floor", "loop", "fmpy_plain", "core", "libcosim", "multirate", "all_25k")
+
+
+def _pass(system, prep, cfg, noop, scen, tmp, stop_time, fmu_dir) -> dict[str, Row]:
+    """One pass: every row once, in ROW_ORDER's sequence, the loop and core rows checked bit for bit."""
+    name = scen.name
+    rows = [
+        _master_row("floor", "no-op pythonfmu FMUs, same interfaces and wiring, our master", noop, {}, cfg),
+        _master_row("loop", f"{name} through our master (FMU backend)", system, prep.parameters, cfg),
+    ]
+    loop_s, cpu_s, plain_data = fmpy_plain(system, prep.parameters, replace(cfg, record_step_times=False))
+    plain = _timed(Row("fmpy_plain", "the same loop through fmpy's FMU2Slave setReal/getReal/doStep"),
+                   loop_s, cfg.n_steps, cfg.step_size)
+    plain.cpu_us_per_step = 1e6 * cpu_s / cfg.n_steps
+    plain.result = plain_data
+    rows.append(plain)
+    rows.append(_master_row("core", f"{name} in-process on the core objects (master, core backend)", system,
+                            prep.parameters, replace(cfg, backend="core")))
+    rows.append(_libcosim_row(scen, cfg, tmp))
+    rows += _multirate_rows(min(stop_time, MULTIRATE_STOP), fmu_dir)
+    out = {r.name: r for r in rows}
+    loop, core = out["loop"].result, out["core"].result
+    if not np.array_equal(loop.data, core.data, equal_nan=True):
+        raise BenchError("core and loop rows differ: " + _first_difference(loop.data, core.data, loop.columns))
+    return out
+
+
 def run_bench(scenario: str | None = None, stop_time: float = 20.0, out: Path | None = None,
-              fmu_dir: Path | None = None, repeat: int = 3, progress=None) -> dict:
-    """Run every row ``repeat`` times (interleaved, so a load burst on the machine hits all rows alike)
-    and keep each row's fastest run; the latency percentiles come from the loop row's fastest run."""
+              fmu_dir: Path | None = None, repeat: int = 5, progress=None, instructions: bool = False) -> dict:
+    """Run every row once per pass, ``repeat`` passes back to back (floor, loop, …, then again), so that
+    a load burst on the machine hits the rows of one pass alike. Each ratio is taken within a pass and
+    reported as the median over the passes with its spread (:func:`spread`), from wall time and from CPU
+    time; the rows' µs/step likewise. The latency percentiles pool the loop row's steps of every pass.
+    ``instructions``: also count the instructions per step of the floor, loop and core rows under
+    valgrind (:func:`instruction_counts`), a figure that load on the machine does not move."""
     if repeat < 1:
         raise ValueError(f"repeat = {repeat!r}: must be an integer >= 1")
-    scen = scenario_mod.load(scenario or default_scenario())
-    name = scen.name
+    source = str(scenario or default_scenario())
+    scen = scenario_mod.load(source)
     prep = scenario_mod.prepare(scen, scenario_mod.RunOptions(stop_time=stop_time, fmu_dir=fmu_dir))
     fmu_dir, system = prep.fmu_dir, prep.system
     cfg = prep.run_config(record_step_times=True, stop_row=False)  # the rows of the steps, as fmpy_plain's
     say = progress or (lambda msg: None)
     estimator = any("estimator" in c.name.lower() or "Estimator" in (c.source or "") for c in system.components)
+    passes: list[dict[str, Row]] = []
     with tempfile.TemporaryDirectory(prefix="sarc_bench_") as tmp:
         tmp = Path(tmp)
         say(f"building no-op FMUs for {len(system.components)} components")
         noop = build_noop_fmus(system, fmu_dir, tmp / "noop")
-        best: dict[str, Row] = {}
-        plain_data = None
         for i in range(repeat):
             say(f"pass {i + 1}/{repeat}")
-            rows = [
-                _master_row("floor", "no-op pythonfmu FMUs, same interfaces and wiring, our master", noop, {},
-                            cfg),
-                _master_row("loop", f"{name} through our master (FMU backend)", system, prep.parameters, cfg),
-                _master_row("core", f"{name} in-process on the core objects (master, core backend)", system,
-                            prep.parameters, replace(cfg, backend="core")),
-            ]
-            loop_s, cpu_s, plain_data = fmpy_plain(system, prep.parameters, replace(cfg, record_step_times=False))
-            rows.append(_timed(Row("fmpy_plain", "the same loop through fmpy's FMU2Slave setReal/getReal/doStep"),
-                               loop_s, cfg.n_steps, cfg.step_size))
-            rows[-1].cpu_us_per_step = 1e6 * cpu_s / cfg.n_steps
-            rows += _multirate_rows(min(stop_time, MULTIRATE_STOP), fmu_dir)
-            for row in rows:
-                if row.name not in best or (row.us_per_step is not None and
-                                            (best[row.name].us_per_step is None or
-                                             row.us_per_step < best[row.name].us_per_step)):
-                    best[row.name] = row
-        loop, core = best["loop"].result, best["core"].result
-        if not np.array_equal(loop.data, core.data, equal_nan=True):
-            raise BenchError("core and loop rows differ: " + _first_difference(loop.data, core.data, loop.columns))
-        plain_equal = bool(np.array_equal(loop.data, plain_data, equal_nan=True))
-        say("libcosim")
-        best["libcosim"] = _libcosim_row(scen, cfg, tmp)
+            passes.append(_pass(system, prep, cfg, noop, scen, tmp, stop_time, fmu_dir))
+            loop_data = passes[-1]["loop"].result.data
+            plain_equal = bool(np.array_equal(loop_data, passes[-1]["fmpy_plain"].result, equal_nan=True))
+            for row in passes[-1].values():  # only the numbers are kept across passes
+                if row.name != "loop":
+                    row.result = None
+        counts = instruction_counts(source, scen.step_size, noop, fmu_dir, say) if instructions else None
 
-    us = {k: r.us_per_step for k, r in best.items()}
+    def stat(name, attr):
+        return spread([getattr(p[name], attr) for p in passes])
 
-    def ratio(a, b):
-        return None if us.get(a) is None or us.get(b) is None else us[a] / us[b]
+    rows = {}
+    for name in ROW_ORDER:
+        last = passes[-1][name]
+        rows[name] = {"description": last.description, "steps": last.steps,
+                      "us_per_step": stat(name, "us_per_step")["median"], "rtf": stat(name, "rtf")["median"],
+                      "cpu_us_per_step": stat(name, "cpu_us_per_step")["median"],
+                      "wall": stat(name, "us_per_step"), "cpu": stat(name, "cpu_us_per_step")}
+        unavailable = [p[name].unavailable for p in passes if p[name].unavailable]
+        if unavailable:
+            rows[name]["unavailable"] = unavailable[0]
+        if counts and name in counts:
+            rows[name]["instructions_per_step"] = counts[name]
 
-    ratios = {"loop_over_floor": ratio("loop", "floor"), "libcosim_over_loop": ratio("libcosim", "loop"),
-              "loop_over_core": ratio("loop", "core"), "plain_over_loop": ratio("fmpy_plain", "loop")}
+    def per_pass(attr, a, b):
+        return [getattr(p[a], attr) / getattr(p[b], attr)
+                if getattr(p[a], attr) is not None and getattr(p[b], attr) else None for p in passes]
+
+    ratios = {k: spread(per_pass("us_per_step", a, b)) for k, (a, b) in RATIOS.items()}
     # the same ratios from CPU time: when other processes share the machine, wall time also counts the
     # time this process waited for a core; CPU time does not
-    cpu = {k: r.cpu_us_per_step for k, r in best.items()}
-    ratios_cpu = {k: (cpu[a] / cpu[b] if cpu.get(a) and cpu.get(b) else None)
-                  for k, (a, b) in {"loop_over_floor": ("loop", "floor"), "loop_over_core": ("loop", "core"),
-                                    "plain_over_loop": ("fmpy_plain", "loop")}.items()}
-    lat = 1e6 * loop.step_wall
+    ratios_cpu = {k: spread(per_pass("cpu_us_per_step", a, b)) for k, (a, b) in RATIOS.items()}
+    ratios_instr = None
+    if counts:
+        ratios_instr = {k: (counts[a] / counts[b] if counts.get(a) and counts.get(b) else None)
+                        for k, (a, b) in RATIOS.items() if a in counts and b in counts}
+    lat = 1e6 * np.concatenate([p["loop"].result.step_wall for p in passes])
     latency = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
-    checks = dict(ratios, p99_us=latency["p99"])
+    checks = {k: r["median"] for k, r in ratios.items()} | {"p99_us": latency["p99"]}
     targets = {}
     for key, (op, bound) in TARGETS.items():
         v = checks[key]
         met = None if v is None else (v <= bound if op == "<=" else v >= bound if op == ">=" else v < bound)
         targets[key] = {"target": f"{op} {bound:g}", "value": v, "met": met}
-    order = ("floor", "loop", "fmpy_plain", "core", "libcosim", "multirate", "all_25k")
     report = {
-        "scenario": name, "estimator_connected": estimator, "stop_time_s": stop_time,
+        "scenario": scen.name, "estimator_connected": estimator, "stop_time_s": stop_time,
         "step_size_s": scen.step_size, "steps": cfg.n_steps, "repeat": repeat,
+        "method": "rows interleaved pass by pass; ratios taken per pass, median and ± half-range over the passes",
         "components": [c.name for c in system.components],
-        "rows": {k: best[k].as_dict() for k in order},
-        "ratios": ratios, "ratios_cpu_time": ratios_cpu, "latency_us": latency, "targets": targets,
+        "rows": rows, "ratios": ratios, "ratios_cpu_time": ratios_cpu, "ratios_instructions": ratios_instr,
+        "latency_us": latency, "targets": targets,
         "core_equals_loop": True, "fmpy_plain_equals_loop": plain_equal,
         "python": sys.version.split()[0], "machine": _machine(),
+        "multirate_stop_time_s": min(stop_time, MULTIRATE_STOP),
     }
-    report["multirate_stop_time_s"] = min(stop_time, MULTIRATE_STOP)
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "bench.json").write_text(json.dumps(report, indent=2) + "\n")
     return report
+
+
+# -- instruction counts: valgrind, two horizons, the marginal count per step --------------------------
+
+#: the rows counted, and the two horizons [steps]: their difference cancels start-up, imports, loading
+INSTRUCTION_ROWS = ("floor", "loop", "core")
+INSTRUCTION_STEPS = (250, 750)
+
+
+def instruction_counts(source: str, h: float, noop: SystemStructure, fmu_dir: Path | None,
+                       say=lambda msg: None) -> dict[str, float | None]:
+    """Instructions per step of the floor, loop and core rows: each row runs in a child process under
+    ``valgrind --tool=cachegrind --cache-sim=no`` for :data:`INSTRUCTION_STEPS` steps and the difference of
+    the two totals is divided by the difference of the steps. Valgrind counts user-space instructions of
+    the whole process, so the figure does not move with the machine's load; it is None (with a log line
+    saying why) where valgrind is missing or a child fails."""
+    import shutil
+    import subprocess
+
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        log.warning("bench: no instruction counts: valgrind is not installed (Debian: apt-get install valgrind)")
+        return dict.fromkeys(INSTRUCTION_ROWS)
+    with tempfile.TemporaryDirectory(prefix="sarc_instr_") as tmp:
+        noop_file = Path(tmp) / "noop.json"
+        noop_file.write_text(json.dumps({c.name: c.source for c in noop.components}))
+        jobs = {}
+        for row in INSTRUCTION_ROWS:
+            for steps in INSTRUCTION_STEPS:
+                out = Path(tmp) / f"{row}-{steps}.cg"
+                cmd = [valgrind, "--tool=cachegrind", "--cache-sim=no", f"--cachegrind-out-file={out}",
+                       sys.executable, "-m", "orchestrate.bench", row, source, f"{steps * h!r}",
+                       str(fmu_dir or ""), str(noop_file)]
+                jobs[(row, steps)] = (out, subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                                            text=True))
+            say(f"instructions: {row} under valgrind")
+        totals = {}
+        for key, (out, proc) in jobs.items():
+            _, err = proc.communicate()
+            totals[key] = _cachegrind_total(out) if proc.returncode == 0 else None
+            if totals[key] is None:
+                log.warning("bench: instruction count of %s at %d steps failed: %s", key[0], key[1],
+                            err.strip()[-500:])
+    lo, hi = INSTRUCTION_STEPS
+    return {row: ((totals[(row, hi)] - totals[(row, lo)]) / (hi - lo)
+                  if totals[(row, hi)] is not None and totals[(row, lo)] is not None else None)
+            for row in INSTRUCTION_ROWS}
+
+
+def _cachegrind_total(path: Path) -> int | None:
+    """The ``summary:`` line of a cachegrind output file: the instructions executed (Ir)."""
+    for line in Path(path).read_text().splitlines():
+        if line.startswith("summary:"):
+            return int(line.split()[1])
+    return None
+
+
+def _child(row: str, scenario: str, stop_time: float, fmu_dir: str, noop_file: str) -> None:
+    """One row of :func:`instruction_counts`, run by ``python -m orchestrate.bench``."""
+    scen = scenario_mod.load(scenario)
+    prep = scenario_mod.prepare(scen, scenario_mod.RunOptions(stop_time=stop_time, fmu_dir=fmu_dir or None))
+    cfg = prep.run_config(stop_row=False)
+    system, parameters = prep.system, prep.parameters
+    if row == "floor":
+        sources = json.loads(Path(noop_file).read_text())
+        system = replace(system, components=[replace(c, parameters={}, source=sources[c.name])
+                                             for c in system.components])
+        parameters = {}
+    elif row == "core":
+        cfg = replace(cfg, backend="core")
+    result = Master(system, cfg, parameters).run()
+    if result.failure is not None:
+        raise BenchError(f"{row}: the run failed: {result.failure['message']}")
 
 
 def _machine() -> dict:
@@ -434,21 +551,36 @@ def _fmt(v, spec):
     return "-" if v is None else format(v, spec)
 
 
+def _pm(stat: dict, spec: str) -> str:
+    if stat is None or stat.get("median") is None:
+        return "-"
+    return f"{format(stat['median'], spec)} ± {stat['spread_pct']:.1f} %"
+
+
 def table(report: dict) -> str:
-    """The bench table as Markdown (the README shows it)."""
+    """The bench table as Markdown (the README shows it): medians over the passes ± their half-range."""
+    instr = report.get("ratios_instructions")
     lines = [f"scenario {report['scenario']}, {report['stop_time_s']:g} s at {1 / report['step_size_s']:g} Hz "
-             f"({report['steps']} steps), best of {report['repeat']}",
-             "", "| row | µs/step | real-time factor | CPU µs/step | note |", "|---|---:|---:|---:|---|"]
+             f"({report['steps']} steps), {report['repeat']} passes: medians ± the half-range over the passes",
+             "", "| row | µs/step (wall) | CPU µs/step | instructions/step | real-time factor | note |",
+             "|---|---:|---:|---:|---:|---|"]
     for name, r in report["rows"].items():
         note = f"unavailable: {r['unavailable']}" if r.get("unavailable") else r["description"]
-        lines.append(f"| {name} | {_fmt(r['us_per_step'], '.1f')} | {_fmt(r['rtf'], '.1f')} | "
-                     f"{_fmt(r.get('cpu_us_per_step'), '.1f')} | {note} |")
-    lines += ["", "| ratio / latency | value | from CPU time | target |", "|---|---:|---:|---|"]
+        ins = r.get("instructions_per_step")
+        lines.append(f"| {name} | {_pm(r['wall'], '.1f')} | {_pm(r['cpu'], '.1f')} | "
+                     f"{'-' if ins is None else format(ins, ',.0f')} | {_fmt(r['rtf'], '.1f')} | {note} |")
+    lines += ["", "| ratio / latency | wall time | CPU time | instructions | target |", "|---|---:|---:|---:|---|"]
     for key, v in report["ratios"].items():
         t = report["targets"].get(key)
         verdict = "" if not t else t["target"] + ("" if t["met"] is None else " met" if t["met"] else " NOT met")
-        lines.append(f"| {key} | {_fmt(v, '.2f')} | {_fmt(report['ratios_cpu_time'].get(key), '.2f')} | {verdict} |")
+        i = None if not instr else instr.get(key)
+        lines.append(f"| {key} | {_pm(v, '.2f')} | {_pm(report['ratios_cpu_time'].get(key), '.2f')} | "
+                     f"{_fmt(i, '.2f')} | {verdict} |")
     lat, t = report["latency_us"], report["targets"]["p99_us"]
-    lines.append(f"| loop step p50 / p99 / max [µs] | {lat['p50']:.1f} / {lat['p99']:.1f} / {lat['max']:.0f} | | "
+    lines.append(f"| loop step p50 / p99 / max [µs] | {lat['p50']:.1f} / {lat['p99']:.1f} / {lat['max']:.0f} | | | "
                  f"p99 {t['target']}{' met' if t['met'] else ' NOT met'} |")
     return "\n".join(lines)
+
+
+if __name__ == "__main__":  # a child of instruction_counts
+    _child(*sys.argv[1:6])

@@ -262,7 +262,10 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", help="scenario name or .toml (default benchmarks/ch2-p2p-sdcarc-estimator.toml: "
                    "ch2-p2p-sdcarc with the estimator connected)")
     p.add_argument("--stop-time", type=float, default=20.0, help="simulated time per row [s] (default 20)")
-    p.add_argument("--repeat", type=int, default=3, help="runs per row, fastest kept (default 3)")
+    p.add_argument("--repeat", type=int, default=5, help="passes over every row (default 5); each ratio is the "
+                   "median of the per-pass ratios, with its spread")
+    p.add_argument("--instructions", action="store_true", help="also count instructions per step of the floor, "
+                   "loop and core rows under valgrind (load-independent; a few minutes)")
 
 
 @command("bench", "time the closed loop against the FMI floor, fmpy, the cores and libcosim", _bench_args,
@@ -273,7 +276,7 @@ def _cmd_bench(args) -> int:
     name = args.scenario or bench.default_scenario()
     print(f"bench scenario: {name}", flush=True)  # which loop was used, before the long run
     report = bench.run_bench(name, stop_time=args.stop_time, out=args.out, fmu_dir=args.fmu_dir,
-                             repeat=args.repeat, progress=lambda m: print(f"  {m}", file=sys.stderr, flush=True))
+                             repeat=args.repeat, instructions=args.instructions, progress=lambda m: print(f"  {m}", file=sys.stderr, flush=True))
     print(bench.table(report))
     print(f"written {args.out / 'bench.json'}")
     return 0

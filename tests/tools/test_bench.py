@@ -1,6 +1,7 @@
 """``orchestrate bench`` as a smoke test: a short horizon, every row present, no timing assertions."""
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -51,7 +52,7 @@ def test_noop_fmus_mirror_the_interfaces_and_order(fmu_dir, tmp_path):
 
 def test_bench_smoke_core_equals_loop(fmu_dir, tmp_path):
     env = dict(os.environ, SARC_FMU_DIR=str(fmu_dir))
-    p = subprocess.run([sys.executable, "-m", "orchestrate.cli", "bench", "--stop-time", "0.2", "--repeat", "1",
+    p = subprocess.run([sys.executable, "-m", "orchestrate.cli", "bench", "--stop-time", "0.2", "--repeat", "2",
                         "--out", str(tmp_path / "b")], capture_output=True, text=True, env=env, cwd=tmp_path,
                        timeout=300)
     assert p.returncode == 0, p.stderr
@@ -69,18 +70,51 @@ def test_bench_smoke_core_equals_loop(fmu_dir, tmp_path):
         assert f"| {name} |" in p.stdout
     lib = report["rows"]["libcosim"]
     if lib["us_per_step"] is None:  # never a made-up number
-        assert lib["unavailable"] and report["ratios"]["libcosim_over_loop"] is None
+        assert lib["unavailable"] and report["ratios"]["libcosim_over_loop"]["median"] is None
         assert "unavailable: " in p.stdout
     for name in ("multirate", "all_25k"):  # per base step; CoilAmp.fmu comes from `make amp`
         row = report["rows"][name]
         assert (row["us_per_step"] > 0 and row["steps"] == 500) if row["us_per_step"] is not None else \
             "make amp" in row["unavailable"]
     assert set(report["ratios"]) == {"loop_over_floor", "libcosim_over_loop", "loop_over_core", "plain_over_loop"}
-    r = report["ratios"]
-    assert r["loop_over_floor"] == pytest.approx(report["rows"]["loop"]["us_per_step"] /
-                                                 report["rows"]["floor"]["us_per_step"])
+    # each ratio is taken within a pass: the median of the per-pass ratios, with the passes' spread
+    rows, r = report["rows"], report["ratios"]["loop_over_floor"]
+    per_pass = [a / b for a, b in zip(rows["loop"]["wall"]["passes"], rows["floor"]["wall"]["passes"])]
+    assert r["passes"] == pytest.approx(per_pass) and len(per_pass) == 2
+    assert r["median"] == pytest.approx(sum(per_pass) / 2)
+    assert r["spread_pct"] == pytest.approx(100 * abs(per_pass[0] - per_pass[1]) / 2 / r["median"])
+    assert "± " in p.stdout and "2 passes" in p.stdout
     lat = report["latency_us"]
     assert 0 < lat["p50"] <= lat["p99"] <= lat["max"]
+
+
+def test_spread_is_the_half_range_about_the_median():
+    s = bench.spread([1.0, 1.1, 0.95, None])
+    assert s["median"] == 1.0 and s["min"] == 0.95 and s["max"] == 1.1
+    assert s["spread_pct"] == pytest.approx(10.0) and s["passes"] == [1.0, 1.1, 0.95]
+    assert bench.spread([2.0])["spread_pct"] == 0.0
+    assert bench.spread([None])["median"] is None
+
+
+def test_cachegrind_summary_is_read(tmp_path):
+    out = tmp_path / "x.cg"
+    out.write_text("desc: I1 cache: ...\ncmd: python\nevents: Ir\nfl=a.c\nfn=f\n1 5\nsummary: 123456789\n")
+    assert bench._cachegrind_total(out) == 123456789
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed (apt-get install valgrind)")
+def test_instruction_counts_are_marginal_per_step(fmu_dir, tmp_path):
+    """Under valgrind, each row's instructions per step: the loop costs more than the no-op floor, the
+    in-process core less than the loop, and a second count gives the same figure within 1 %."""
+    scen = scenario.load("ch2-p2p-pid")
+    noop = bench.build_noop_fmus(scen.system(), fmu_dir, tmp_path / "noop")
+    first = bench.instruction_counts("ch2-p2p-pid", scen.step_size, noop, fmu_dir)
+    assert all(v is not None and v > 0 for v in first.values()), first
+    assert first["loop"] > first["floor"] and first["core"] < first["loop"]
+    again = bench.instruction_counts("ch2-p2p-pid", scen.step_size, noop, fmu_dir)
+    for row, v in first.items():
+        assert again[row] == pytest.approx(v, rel=0.01)
 
 
 from fmus.controller.block import Controller  # noqa: E402
