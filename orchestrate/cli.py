@@ -416,11 +416,15 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", help="scenario name or .toml, or a bench scenario's name (default the bundled "
                    "bench/ch2-p2p-sdcarc-estimator.toml: ch2-p2p-sdcarc with the estimator connected)")
     p.add_argument("--stop-time", type=float, default=20.0, help="simulated time per row [s] (default 20)")
-    p.add_argument("--repeat", type=int, default=3, help="runs per row, fastest kept (default 3)")
+    p.add_argument("--repeat", type=int, default=5, help="passes over every row (default 5); each ratio is the "
+                   "median of the per-pass ratios, with its spread")
+    p.add_argument("--instructions", action="store_true", help="also count instructions per step of the floor, "
+                   "loop and core rows under valgrind (load-independent; a few minutes)")
 
 
 @command("bench", "time the closed loop against the FMI floor, fmpy, the cores and libcosim", _bench_args,
-         _fmu_dir, example="orchestrate bench\norchestrate bench --scenario ch2-p2p-pid --stop-time 2 --repeat 1")
+         _fmu_dir, example="orchestrate bench\norchestrate bench --instructions\n"
+         "orchestrate bench --scenario ch2-p2p-pid --stop-time 2 --repeat 2")
 def _cmd_bench(args) -> int:
     """Time one closed loop per row (no-op FMUs: the FMI floor; our master; plain fmpy; the cores
     in-process; OSP libcosim), print the table and the ratios against their targets, write bench.json."""
@@ -429,8 +433,8 @@ def _cmd_bench(args) -> int:
     name = args.scenario or bench.default_scenario()
     print(f"bench scenario: {name}", flush=True)  # which loop was used, before the long run
     report = bench.run_bench(name, stop_time=args.stop_time, out=args.out, fmu_dir=args.fmu_dir,
-                             repeat=args.repeat,
-                             progress=(lambda m: print(f"bench: {m}", file=sys.stderr, flush=True))
+                             repeat=args.repeat, instructions=args.instructions,
+                             say=(lambda m: print(f"bench: {m}", file=sys.stderr, flush=True))
                              if progress.enabled() else None)
     print(bench.table(report))
     print(f"written {args.out / 'bench.json'}")
