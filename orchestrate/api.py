@@ -36,7 +36,6 @@ import logging
 import math
 import shutil
 import signal
-from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Sequence
@@ -52,7 +51,7 @@ from orchestrate.extras import MissingExtraError
 from orchestrate.outputs import (RowFile, RunFolder, check_folder, cut_to_whole_lines, locked, output_error, write_text,
                                  writing_to)
 from orchestrate.cosim.inputs import InputTable, read_inputs
-from orchestrate.scenario import Edit, RunOptions, Scenario, ScenarioError, load, names, prepare
+from orchestrate.scenario import Edit, RunOptions, Scenario, ScenarioError, load, names, prepare, recorded_columns
 from orchestrate.ssp import SSPError
 
 __all__ = ["load", "scenarios", "simulate", "read_result", "read_inputs", "export_ssp", "Scenario", "RunOptions",
@@ -193,7 +192,7 @@ class SimulationResult:
         index signals and the signals the scenario's ``record`` list and ``options.record`` name or match;
         with ``options.record_all`` every column of the record (every output of every component, then the
         scheduled and driven inputs)."""
-        return _recorded_columns(self.scenario, self.options, self.system, self.record.columns)
+        return recorded_columns(self.scenario, self.options, self.system, self.record.columns)
 
     def save(self, out: str | Path) -> Path:
         """Write ``results.csv``, ``metrics.json``, ``tracking.png`` (when ``options.plot``) and, after a
@@ -236,24 +235,6 @@ class SimulationResult:
                     log.error("failure.json could not be written either: the disk is full")
             raise err from None
         return out
-
-
-def recorded_columns(scen: Scenario, opts: RunOptions, system: ssp.SystemStructure, columns) -> list[str]:
-    """The columns of ``results.csv`` of ``scen`` run with ``opts`` on ``system`` (as run), among the
-    master's ``columns``: see :meth:`SimulationResult.recorded_columns`."""
-    return _recorded_columns(scen, opts, system, columns)
-
-
-def _recorded_columns(scen: Scenario, opts: RunOptions, system: ssp.SystemStructure | None, columns) -> list[str]:
-    """The columns of ``results.csv``: see :meth:`SimulationResult.recorded_columns`."""
-    if opts.record_all or system is None:  # None: a result read back, whose columns are the saved ones
-        return list(columns)
-    cols = {f"{k.start_element}.{k.start_connector}" for k in system.connections}
-    cols |= {s.target for s in scen.signals} | set(scen.metrics.values())
-    cols |= {c for tab in opts.inputs for c in tab.columns}
-    cols |= {c for c in columns if c.startswith("signal_")}
-    cols |= {c for c in columns if any(fnmatch.fnmatchcase(c, p) for p in scen.record + opts.record)}
-    return [c for c in columns if c in cols]
 
 
 def record_problems(scen: Scenario, opts: RunOptions, columns: Sequence[str]) -> list[str]:
@@ -543,7 +524,7 @@ def _simulate_streamed(scen: Scenario, opts: RunOptions, prep, master: Master, p
     """Run ``plan`` writing ``out/results.csv`` window by window, with the indices and the figure's rows
     computed on the way; the result holds no rows (``streamed``)."""
     columns = list(plan.columns)
-    recorded = _recorded_columns(scen, opts, prep.system, columns)
+    recorded = recorded_columns(scen, opts, prep.system, columns)
     idx = [columns.index(c) for c in recorded]
     t0, h, n = plan.start_time, plan.record_step, plan.n_records
     names = [scen.metrics.get(k) for k in ("position", "reference", "input")]

@@ -296,8 +296,12 @@ def _plot_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, help="the figure to write (default RUN_DIR/plot.png)")
 
 
-@command("plot", "plot a run's recorded signals against time, one panel per unit, the failure marked", _plot_args)
+@command("plot", "plot a run's recorded signals against time, one panel per unit, the failure marked", _plot_args,
+         example="orchestrate plot runs/ch2-p2p-pid plant.x trajectory.x_d\n"
+         "orchestrate plot runs/ch2-p2p-pid 'controller.*' --out controller.png")
 def _cmd_plot(args) -> int:
+    """Draw a run folder's recorded signals (names or glob patterns of results.csv's columns) against
+    time, one panel per unit, titled with the run and its failure marked, into RUN_DIR/plot.png or --out."""
     from orchestrate import plots
 
     out = check_file(args.out, "plot --out") if args.out is not None else args.run_dir / "plot.png"

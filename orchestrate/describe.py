@@ -2,21 +2,20 @@
 
 The components come from the checked plan of the run (:meth:`orchestrate.cosim.Master.plan`), so the
 interface shown is the one the chosen backend uses; a configuration that cannot run raises the same
-:class:`~orchestrate.cosim.ConfigurationError` a run would, before anything runs.
+:class:`~orchestrate.cosim.ConfigurationError` a run would, before anything runs. This module holds the
+description and how it reads; :meth:`orchestrate.scenario.Scenario.describe` prepares and plans the run
+and hands both to :func:`build` (so that the description sits below the scenario, not beside it).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, Sequence
 
 from fmus.registry import FMUS, core_class
-from orchestrate.api import recorded_columns
-from orchestrate.cosim import Master
 from orchestrate.cosim.checks import start_value, unused_by_choice
-from orchestrate.scenario import RunOptions, Scenario, prepare
 
-__all__ = ["Description", "ComponentInfo", "ParameterInfo", "describe", "FMU_DEFAULT"]
+__all__ = ["Description", "ComponentInfo", "ParameterInfo", "build", "FMU_DEFAULT"]
 
 #: the source of a value no one gave: the FMU's own start value
 FMU_DEFAULT = "FMU default"
@@ -139,13 +138,10 @@ def _range_of(model: str, var) -> str:
     return ""
 
 
-def describe(scenario: Scenario, options: RunOptions | None = None) -> Description:
-    """:meth:`Scenario.describe`."""
-    opts = options or RunOptions()
-    prep = prepare(scenario, opts)
-    master = Master(prep.system, prep.run_config(scheme=opts.scheme, backend=opts.backend), prep.parameters,
-                    ssp_archive=prep.archive)
-    plan = master.plan()
+def build(scenario, opts, prep, plan, record: Sequence[str]) -> Description:
+    """The description of ``scenario`` (an :class:`orchestrate.scenario.Scenario`) run with ``opts``: from
+    its prepared run ``prep`` (:func:`orchestrate.scenario.prepare`), the run's checked ``plan`` and the
+    columns it records (``record``)."""
     system_name = scenario.system_path.name
     base_hz = 1.0 / prep.step_size
     components, params = [], []
@@ -173,7 +169,6 @@ def describe(scenario: Scenario, options: RunOptions | None = None) -> Descripti
     connections = tuple({"from": f"{k.start_element}.{k.start_connector}", "to": f"{k.end_element}.{k.end_connector}",
                          "factor": k.factor, "offset": k.offset} for k in prep.system.connections)
     signals = tuple({"target": s.target, "times": list(s.times), "values": list(s.values)} for s in prep.signals)
-    record = tuple(recorded_columns(scenario, opts, prep.system, plan.columns))
     return Description(scenario.name, scenario.description, str(scenario.system_path), prep.stop_time,
                        prep.step_size, opts.backend, tuple(components), tuple(params), connections, signals,
-                       dict(scenario.metrics), record)
+                       dict(scenario.metrics), tuple(record))

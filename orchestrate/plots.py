@@ -317,8 +317,9 @@ def _mark_failure(axes, data: TrackingData) -> None:
 
 
 #: the largest |e| over this many times the run's typical |e| (its 75th percentile) hides the rest of the
-#: error: the figure draws it again with its y-range cut
-PEAK_HIDES = 30.0
+#: error, in a zoom on its move too (the rest is under 1 % of the panel's height): the figure draws it
+#: again with its y-range cut
+PEAK_HIDES = 100.0
 
 
 def error_band(e: np.ndarray) -> float | None:
@@ -335,14 +336,15 @@ def error_band(e: np.ndarray) -> float | None:
 
 def tracking(data: TrackingData, out: Path | None = None) -> Path | Figure:
     """Draw ``tracking.png``: position and reference; the tracking error e = position − reference over
-    the run, and a second error panel where the first hides it — zoomed on the move with the largest |e|
-    for a run of many moves (:func:`zoom_window`), else with its y-range cut when one peak dwarfs the
-    rest (:func:`error_band`); the control input; the failure marked. Lengths in µm, mm or m by their
+    the run, and a second error panel where the first hides it — with its y-range cut when one peak
+    dwarfs the rest (:func:`error_band`), else zoomed on the move with the largest |e| for a run of many
+    moves (:func:`zoom_window`); the control input; the failure marked. Lengths in µm, mm or m by their
     range. Saved to ``out`` (returns the path), else the figure is returned."""
     t, x, r, u = (np.asarray(a, dtype=float) for a in (data.time, data.position, data.reference, data.input))
     e = x - r
-    zoom = zoom_window(t, r, e)
-    band = error_band(e) if zoom is None else None
+    # one peak that dwarfs the rest hides it in a zoom on its own move too: the cut y-range shows the rest
+    band = error_band(e)
+    zoom = zoom_window(t, r, e) if band is None else None
     second = zoom is not None or band is not None
     fig = Figure(figsize=(8, 8.8 if second else 7.2), layout="constrained")
     FigureCanvasAgg(fig)
@@ -596,11 +598,11 @@ def summary_plot(spec, rows: list[dict], path: Path) -> Path | None:
 
 
 def pareto_plot(spec, rows: Sequence[Mapping[str, Any]], front: Sequence[Mapping[str, Any]],
-                reference: Mapping[str, Any] | None, chosen: Mapping[str, Any] | None, path: Path) -> Path:
+                reference: Mapping[str, Any] | None, chosen: Mapping[str, Any] | None, path: Path,
+                objective_index: str) -> Path:
     """Objective against Cu: every feasible simulated trial, the front, the reference and chosen points;
-    the axes say the index, its unit and how the conditions are aggregated."""
-    from orchestrate.tune import OBJECTIVES
-
+    the axes say the index (``objective_index``, the metric the objective is, e.g. ``eM_um``), its unit
+    and how the conditions are aggregated."""
     fig = Figure(figsize=(6.4, 4.8), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.subplots()
@@ -622,7 +624,7 @@ def pareto_plot(spec, rows: Sequence[Mapping[str, Any]], front: Sequence[Mapping
                 label=f"chosen (trial {chosen['trial']})")
     n_inf = sum(r["status"] == "infeasible" for r in rows)
     n = len(spec.conditions)
-    obj, cu = quantity(OBJECTIVES[spec.objective]), quantity("Cu")
+    obj, cu = quantity(objective_index), quantity("Cu")
     if spec.aggregate == "ratio":
         ax.set_xlabel(f"{cu.name}, worst ratio to the scenario's gains' over {n} conditions [–]")
         ax.set_ylabel(f"{obj.name}, worst ratio to the scenario's gains' [–]")

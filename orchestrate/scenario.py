@@ -36,12 +36,13 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import fnmatch
 import logging
 import math
 import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import Any, Mapping, Sequence
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -50,17 +51,16 @@ else:  # the same parser, as a package before 3.11
 
 from fmubuild import default_fmu_dir
 from orchestrate import schema, ssp
-from orchestrate.cosim import ConfigurationError, RateGrid, RunConfig, Signal, rate_grid
+from orchestrate.cosim import ConfigurationError, Master, RateGrid, RunConfig, Signal, rate_grid
 from orchestrate.cosim.inputs import InputTable
 from orchestrate.cosim.plan import MAX_STEPS
 from orchestrate.cosim.types import did_you_mean
+from orchestrate.describe import Description, build as build_description
 from orchestrate.schema import Key
 
-if TYPE_CHECKING:
-    from orchestrate.describe import Description
 
 __all__ = ["Scenario", "ScenarioError", "RunOptions", "Prepared", "load", "names", "prepare", "parse_set",
-           "fmu_dir", "horizon_problems", "system_path", "SCENARIO_DIR", "DEFAULT_STEP", "BUNDLED", "SCHEMA",
+           "fmu_dir", "horizon_problems", "recorded_columns", "system_path", "SCENARIO_DIR", "DEFAULT_STEP", "BUNDLED", "SCHEMA",
            "SIGNAL", "SIGNALS"]
 
 log = logging.getLogger("orchestrate")
@@ -148,9 +148,11 @@ class Scenario:
         with its effective value, unit, range and where the value comes from (FMU default, the system's
         bindings, the scenario file, an edit), the connections, signals, rates and recorded columns.
         Raises :class:`ConfigurationError` as a run would, before anything runs."""
-        from orchestrate.describe import describe
-
-        return describe(self, options)
+        opts = options or RunOptions()
+        prep = prepare(self, opts)
+        plan = Master(prep.system, prep.run_config(scheme=opts.scheme, backend=opts.backend), prep.parameters,
+                      ssp_archive=prep.archive).plan()
+        return build_description(self, opts, prep, plan, recorded_columns(self, opts, prep.system, plan.columns))
 
     def set(self, key: str, value: Any) -> Scenario:
         """One value: ``component.parameter`` (a parameter of a component; names may hold dots, e.g.
@@ -550,6 +552,22 @@ def horizon_problems(stop_time: float, step_size: float) -> list[str]:
         return [f"stop_time = {stop_time!r} s is not a whole number of steps of {step_size!r} s ({n:.6g} steps); "
                 f"use stop_time = {lo:.12g} or {hi:.12g}"]
     return []
+
+
+def recorded_columns(scen: Scenario, opts: RunOptions, system: ssp.SystemStructure | None,
+                     columns: Sequence[str]) -> list[str]:
+    """The columns of ``results.csv`` of ``scen`` run with ``opts`` on ``system`` (as run), among the
+    master's ``columns``: the connected signals, scheduled and driven inputs, index and ``signal_`` columns
+    and the record patterns; every column with ``record_all``, or for a result read back (``system`` None,
+    whose columns are the saved ones). See :meth:`orchestrate.api.SimulationResult.recorded_columns`."""
+    if opts.record_all or system is None:
+        return list(columns)
+    cols = {f"{k.start_element}.{k.start_connector}" for k in system.connections}
+    cols |= {s.target for s in scen.signals} | set(scen.metrics.values())
+    cols |= {c for tab in opts.inputs for c in tab.columns}
+    cols |= {c for c in columns if c.startswith("signal_")}
+    cols |= {c for c in columns if any(fnmatch.fnmatchcase(c, p) for p in scen.record + opts.record)}
+    return [c for c in columns if c in cols]
 
 
 def prepare(scenario: Scenario, opts: RunOptions | None = None) -> Prepared:

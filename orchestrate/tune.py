@@ -695,7 +695,8 @@ def _finish(spec: TuningSpec, out: Path, columns: list[str], resumed: int, wall:
     if best is not None:
         write_text(out / "best.json", json.dumps(best, indent=2) + "\n")
         files["best"] = str(out / "best.json")
-    png = plots.pareto_plot(spec, rows, front, reference, best_row, out / "pareto.png")
+    png = plots.pareto_plot(spec, rows, front, reference, best_row, out / "pareto.png",
+                            OBJECTIVES[spec.objective])
     files["pareto"] = str(png)
     result = TuneResult(out, len(rows), sum(r["status"] in ("ok", "failed") for r in rows),
                         sum(r["status"] == "infeasible" for r in rows), sum(r["status"] == "failed" for r in rows),

@@ -7,12 +7,9 @@ import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, TextIO
+from typing import TextIO
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from orchestrate.cosim.inputs import InputTable
 
 __all__ = ["ConfigurationError", "OutputError", "SimulationError", "Signal", "RunConfig", "Result", "WindowSink",
            "ProgressSink", "PROGRESS_ROWS", "close_matches", "did_you_mean", "write_rows"]
@@ -164,8 +161,9 @@ class RunConfig:
     #: was: the words a refused rate is reported in
     rate_labels: tuple[tuple[str, str], ...] = ()
     record_rate_label: str = "record_rate"
-    #: tables driving inputs, each column into the input it names (:mod:`orchestrate.cosim.inputs`)
-    inputs: tuple[InputTable, ...] = ()
+    #: tables driving inputs, each column into the input it names: :class:`orchestrate.cosim.inputs.InputTable`
+    #: (not imported here: that module builds on these types)
+    inputs: tuple = ()
     #: hears the number of rows done every ``progress_rows`` rows (a progress bar; never during a step)
     on_progress: ProgressSink | None = None
     progress_rows: int = PROGRESS_ROWS

@@ -1,7 +1,7 @@
 """``orchestrate report CHAPTER``: run a chapter's scenarios and write ``report.md`` and ``report.json``.
 
 Each report puts the thesis's numbers beside ours (with their ratio) and checks every qualitative claim
-of the spec's §6.1 for that chapter with a measured yes/no. The runner is :mod:`orchestrate.reports.chapter`;
+of the spec's §6.1 for that chapter with a measured yes/no. The runner is :mod:`orchestrate.reports.runner`;
 each chapter is one module here (``ch2`` … ``ch5``) declaring its runs, tables, figures and claims.
 """
 from __future__ import annotations
@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Callable
 from orchestrate.scenario import ScenarioError
 
 if TYPE_CHECKING:
-    from orchestrate.reports.chapter import Chapter
+    from orchestrate.reports.runner import Chapter
     from orchestrate.scenario import RunOptions, Scenario
 
 __all__ = ["CHAPTERS", "chapter", "generate"]
@@ -33,6 +33,6 @@ def generate(name: str, out: Path, opts: RunOptions | None = None,
              edit: Callable[[Scenario], Scenario] | None = None) -> Path:
     """Run the chapter ``name`` (each scenario first edited by ``edit``, e.g. the command line's --set) into
     ``out`` and write its report there; the path of ``report.md``."""
-    from orchestrate.reports import chapter as runner
+    from orchestrate.reports import runner
 
     return runner.generate(chapter(name), out, opts, edit)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from orchestrate.reports.chapter import Chapter, Claim, Outcomes, RunSpec, tracking_error
+from orchestrate.reports.runner import Chapter, Claim, Outcomes, RunSpec, tracking_error
 
 __all__ = ["CHAPTER", "RUNS", "TABLE_2_1"]
 

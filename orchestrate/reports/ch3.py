@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from orchestrate import plots
-from orchestrate.reports.chapter import Chapter, Claim, Outcomes, RunSpec, tracking_error
+from orchestrate.reports.runner import Chapter, Claim, Outcomes, RunSpec, tracking_error
 from orchestrate.api import SimulationResult as Outcome
 
 __all__ = ["AUTO_P2P", "AUTO_STEPLIKE", "CHAPTER", "NO_REPLAN", "RUNS", "TABLE_3_1", "TRUE_MASS"]

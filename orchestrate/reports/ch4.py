@@ -7,7 +7,7 @@ import numpy as np
 
 from fmus.plant.model import LinearMotor
 from orchestrate import plots
-from orchestrate.reports.chapter import Chapter, Claim, Outcomes, RunSpec
+from orchestrate.reports.runner import Chapter, Claim, Outcomes, RunSpec
 from orchestrate.api import SimulationResult as Outcome
 
 __all__ = ["CHAPTER", "RUNS", "TABLE_4_2"]

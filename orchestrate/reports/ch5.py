@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from orchestrate import plots
-from orchestrate.reports.chapter import Chapter, Claim, Outcomes, RunSpec
+from orchestrate.reports.runner import Chapter, Claim, Outcomes, RunSpec
 
 __all__ = ["CHAPTER", "RUNS"]
 

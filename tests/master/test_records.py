@@ -144,8 +144,10 @@ def test_a_huge_batch_window_is_refused_before_anything_is_allocated(tmp_path, c
                  "--set", "estimator.batch_mode=auto", "--set", "estimator.auto_settle_window=200000000",
                  "--set", "estimator.auto_stride=1"])
     err = capsys.readouterr().err
-    assert code == 1 and "parameter 'auto_settle_window' = 200000000 is invalid: allowed a finite integer " \
+    # refused by the checks before the run (a user error: exit 2), so no row is allocated
+    assert code == 2 and "parameter 'auto_settle_window' = 200000000 is invalid: allowed a finite integer " \
         "in [1, 10000000]" in err and "Traceback" not in err
+    assert not (tmp_path / "o" / "results.csv").exists()
     code = main(["run", toml, "--backend", "core", "--stop-time", "0.01", "--out", str(tmp_path / "p"),
                  "--set", "estimator.batch_mode=auto", "--set", "estimator.auto_settle_window=10000000",
                  "--set", "estimator.auto_stride=1"])

@@ -186,7 +186,7 @@ def test_pareto_axes_say_the_index_its_unit_and_the_aggregate(tmp_path, monkeypa
             for i in range(3)]
     saved = {}
     monkeypatch.setattr(Figure, "savefig", lambda self, path, **kw: saved.setdefault("fig", self))
-    plots.pareto_plot(spec, rows, rows, rows[0], rows[2], tmp_path / "pareto.png")
+    plots.pareto_plot(spec, rows, rows, rows[0], rows[2], tmp_path / "pareto.png", "eM_um")
     ax = saved["fig"].axes[0]
     assert ax.get_ylabel() == ylabel
     assert ax.get_xlabel().startswith("C_u = L2[Δu] / L2[u], ") and ax.get_xlabel().endswith("[–]")
@@ -226,8 +226,10 @@ def test_one_peak_that_hides_the_rest_gets_a_panel_with_its_y_range_cut():
     e = 1e-6 * np.sin(20 * t)
     e[(t > 3.0) & (t < 4.0)] = 0.05  # a 50 mm strike among µm errors
     fig = _result(api.load("ch2-strike6v-sarc"), _loop(t, e), t).plot()
+    assert len(fig.axes) == 4
     band = fig.axes[2]
     assert band.get_ylabel() == "e, y-range cut [µm]"
-    assert band.get_title("left").endswith("the peak of 50 mm at 3.001 s is off this scale")
+    peak_at = t[np.argmax(np.abs(e))]  # the first sample after 3 s
+    assert band.get_title("left").endswith(f"the peak of 50 mm at {peak_at:.4g} s is off this scale")
     assert 1.0 < band.get_ylim()[1] < 10.0
     assert plots.error_band(1e-6 * np.sin(20 * t)) is None  # no peak dwarfs the rest: no such panel

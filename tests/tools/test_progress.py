@@ -1,15 +1,13 @@
 """Progress of long commands: plain lines when stderr is not a terminal, nothing when quiet, never a log record."""
 from __future__ import annotations
 
-import importlib
 import io
 import logging
 
 import pytest
 
 from orchestrate import api, cli, progress
-
-chapter = importlib.import_module("orchestrate.reports.chapter")  # the package's attribute is its function
+from orchestrate.reports import runner as chapter
 
 
 @pytest.fixture

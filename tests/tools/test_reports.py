@@ -10,7 +10,7 @@ import pytest
 
 from orchestrate import reports
 from orchestrate.cosim import Result
-from orchestrate.reports.chapter import INDICES, Chapter, Claim, RunSpec, write
+from orchestrate.reports.runner import INDICES, Chapter, Claim, RunSpec, write
 from orchestrate.api import SimulationResult as Outcome
 from orchestrate.scenario import RunOptions
 from orchestrate import ssp
