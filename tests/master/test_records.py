@@ -152,7 +152,7 @@ def test_a_huge_batch_window_is_refused_before_anything_is_allocated(tmp_path, c
                  "--set", "estimator.batch_mode=auto", "--set", "estimator.auto_settle_window=10000000",
                  "--set", "estimator.auto_stride=1"])
     err = capsys.readouterr().err
-    assert code == 1 and "at most 4096 checkpoints of the running m per window (MAX_CHECKPOINTS)" in err
+    assert code == 2 and "at most 4096 checkpoints of the running m per window (MAX_CHECKPOINTS)" in err
 
 
 def test_running_out_of_memory_in_a_component_says_what_ran_out(tmp_path, capsys, monkeypatch):
