@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
 import tempfile
 import time
@@ -504,14 +505,16 @@ def instruction_counts(source: str, h: float, noop: SystemStructure, fmu_dir: Pa
         noop_file = Path(tmp) / "noop.json"
         noop_file.write_text(json.dumps({c.name: c.source for c in noop.components}))
         jobs = {}
+        env = dict(os.environ, PYTHONHASHSEED="0")
         for row in INSTRUCTION_ROWS:
             for steps in INSTRUCTION_STEPS:
                 out = Path(tmp) / f"{row}-{steps}.cg"
                 cmd = [valgrind, "--tool=cachegrind", "--cache-sim=no", f"--cachegrind-out-file={out}",
                        sys.executable, "-m", "orchestrate.bench", row, source, f"{steps * h!r}",
                        str(fmu_dir or ""), str(noop_file)]
+                # one hash seed: string hashing decides dict layouts and so the instructions a run executes
                 jobs[(row, steps)] = (out, subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                                            text=True))
+                                                            text=True, env=env))
             say(f"instructions: {row} under valgrind")
         totals = {}
         for key, (out, proc) in jobs.items():
@@ -553,7 +556,6 @@ def _child(row: str, scenario: str, stop_time: float, fmu_dir: str, noop_file: s
 
 
 def _machine() -> dict:
-    import os
     import platform
 
     return {"platform": platform.platform(), "cpus": os.cpu_count(),
@@ -595,5 +597,5 @@ def table(report: dict) -> str:
     return "\n".join(lines)
 
 
-if __name__ == "__main__":  # a child of instruction_counts
-    _child(*sys.argv[1:6])
+if __name__ == "__main__":  # a child of instruction_counts: ROW SCENARIO STOP_TIME FMU_DIR NOOP_JSON
+    _child(sys.argv[1], sys.argv[2], float(sys.argv[3]), sys.argv[4], sys.argv[5])

@@ -77,7 +77,7 @@ def test_pip_install_runs_a_scenario_from_any_folder(built, tmp_path, fmu_dir):
     assert version.startswith("orchestrate (sarc-fmi) ")
     first = _run([orchestrate, "run", SCENARIO, "--stop-time", STOP, "--out", "out"], cwd=work, env=env)
     assert "building the FMUs into" in first.stderr
-    (folder,) = (cache / "sarc-fmi" / "fmus").iterdir()
+    (folder,) = [p for p in (cache / "sarc-fmi" / "fmus").iterdir() if p.is_dir()]  # beside it: its lock file
     assert sorted(p.name for p in folder.glob("*.fmu")) == sorted(p.name for p in fmu_dir.glob("*.fmu"))
     again = _run([orchestrate, "run", SCENARIO, "--stop-time", STOP, "--out", "again"], cwd=work, env=env)
     assert "building the FMUs" not in again.stderr
