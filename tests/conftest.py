@@ -63,9 +63,18 @@ def core_loop():
     return run_cores
 
 
+def pytest_collection_modifyitems(items):
+    """A test that uses the built FMUs (the ``fmu_dir`` fixture, directly or through another fixture) is an
+    ``fmu`` test: ``pytest -m "not fmu"`` runs without building or finding any FMU."""
+    for item in items:
+        if "fmu_dir" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.fmu)
+
+
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory):
-    """All FMUs, built once per test session into a temporary folder (second-tier tests)."""
+    """All FMUs, built once per test session into a temporary folder (second-tier tests; marked ``fmu`` by
+    :func:`pytest_collection_modifyitems`)."""
     from fmubuild.build import build_isolated
 
     dest = tmp_path_factory.mktemp("fmus")

@@ -8,7 +8,7 @@ configuration problem at once), ``plan`` (order, exchange layout, recorded colum
 ``master`` (the loop).
 """
 from orchestrate.cosim.components import (Binding, Component, CoreComponent, FmiLogger, FmuComponent, Interface,
-                                           make_component, read_interface)
+                                           block_interface, make_component, read_interface)
 from orchestrate.cosim.files import extract_fmu, extract_ssp, resolve_source
 from orchestrate.cosim.interrupt import Interrupted, stopping_on
 from orchestrate.cosim.master import Master
@@ -18,5 +18,5 @@ from orchestrate.cosim.types import ConfigurationError, Result, RunConfig, Signa
 
 __all__ = ["Binding", "Component", "ConfigurationError", "CoreComponent", "FmiLogger", "FmuComponent", "Interface",
            "Interrupted", "Master", "Plan", "RateGrid", "Recorder", "Result", "RunConfig", "Signal", "SimulationError",
-           "build_plan", "extract_fmu", "rate_grid", "extract_ssp", "make_component", "read_interface", "resolve_source",
+           "block_interface", "build_plan", "extract_fmu", "rate_grid", "extract_ssp", "make_component", "read_interface", "resolve_source",
            "stopping_on"]

@@ -1,18 +1,19 @@
 """Everything that can be wrong with a configuration, found before anything runs and reported at once.
 
-:func:`check` locates and reads every component's FMU and checks the parameters, the .ssd's connectors,
-the connections and the signals against the FMUs' variables; it raises one :class:`ConfigurationError`
+:func:`check` locates and reads every component's FMU (the core backend takes the interface of the core an
+FMU wraps from its Block class instead, and needs no FMU file) and checks the parameters, the .ssd's
+connectors, the connections and the signals against the FMUs' variables; it raises one :class:`ConfigurationError`
 listing every problem. Value ranges are the FMUs' own checks (at fmi2ExitInitializationMode).
 """
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import TYPE_CHECKING
 
 from fmus.registry import FMUS
-from orchestrate.cosim.components import Interface, read_interface
+from orchestrate.cosim.components import Interface, block_interface, read_interface
 from orchestrate.cosim.files import extract_fmu, resolve_source
 from orchestrate.cosim.interrupt import Interrupted
 from orchestrate.cosim.types import ConfigurationError, RunConfig
@@ -79,41 +80,68 @@ def check(system: SystemStructure, config: RunConfig, overrides: Mapping[str, Ma
 
 def _read(system: SystemStructure, config: RunConfig, ssp_root: Path | None,
           problems: list[str]) -> dict[str, Interface]:
-    """The interfaces of the FMUs that can be found and read; the others' problems into ``problems``."""
+    """The interfaces of the FMUs that can be found and read (backend ``core``: of the cores they name); the
+    others' problems into ``problems``."""
+    read = _core_interface if config.backend == "core" else _fmu_interface
     comps = {}
     for comp in system.components:
-        path = resolve_source(system, comp, config.fmu_dir, ssp_root)
-        if path is None:
-            problems.append(f"component '{comp.name}': FMU '{comp.source}' not found"
-                            + (f" (looked in {system.base} and {config.fmu_dir})" if system.base else ""))
-            continue
+        interface = read(system, comp, config, ssp_root, problems)
+        if interface is not None:
+            comps[comp.name] = interface
+    return comps
+
+
+def _fmu_interface(system: SystemStructure, comp: Component, config: RunConfig, ssp_root: Path | None,
+                   problems: list[str]) -> Interface | None:
+    """Backend ``fmu``: the interface read from the FMU file of ``comp``, extracted with its binary checked."""
+    path = resolve_source(system, comp, config.fmu_dir, ssp_root)
+    if path is None:
+        problems.append(f"component '{comp.name}': FMU '{comp.source}' not found"
+                        + (f" (looked in {system.base} and {config.fmu_dir})" if system.base else ""))
+        return None
+    try:
+        interface = read_interface(path)
+        # extracted now: a damaged archive is reported with the rest
+        unzipped = Path(extract_fmu(path))
+    except Interrupted:  # a signal while unpacking: the program stops, the FMU is not to blame
+        raise
+    except Exception as e:  # noqa: BLE001 - any unreadable FMU is reported with the others
+        problems.append(f"component '{comp.name}': cannot read {path}: {e}")
+        return None
+    if interface.model_identifier is None:
+        problems.append(f"component '{comp.name}': {path.name} is not a co-simulation FMU")
+        return None
+    # a missing binary or a wrong modelIdentifier: refused now, not at instantiate
+    binaries = unzipped / "binaries" / "linux64"
+    if not (binaries / f"{interface.model_identifier}.so").is_file():
+        found = sorted(p.name for p in binaries.glob("*.so")) if binaries.is_dir() else []
+        problems.append(f"component '{comp.name}': {path.name} has no binary for Linux x86-64 named after "
+                        f"its modelIdentifier '{interface.model_identifier}' (binaries/linux64/"
+                        f"{interface.model_identifier}.so; found: {', '.join(found) or 'none'})")
+        return None
+    return interface
+
+
+def _core_interface(system: SystemStructure, comp: Component, config: RunConfig, ssp_root: Path | None,
+                    problems: list[str]) -> Interface | None:
+    """Backend ``core``: the interface of the core of the FMU ``comp`` names, from its Block class; no FMU
+    file is needed. The FMU is named by its file name (``resources/Plant.fmu``); a file of another name,
+    where it is found, by the model name of its model description."""
+    model = PurePosixPath(comp.source or "").stem
+    if model not in FMUS and (path := resolve_source(system, comp, config.fmu_dir, ssp_root)) is not None:
         try:
-            interface = read_interface(path)
-            # extracted now: a damaged archive is reported with the rest
-            unzipped = Path(extract_fmu(path)) if config.backend == "fmu" else None
-        except Interrupted:  # a signal while unpacking: the program stops, the FMU is not to blame
+            model = read_interface(path).model_name
+        except Interrupted:
             raise
         except Exception as e:  # noqa: BLE001 - any unreadable FMU is reported with the others
             problems.append(f"component '{comp.name}': cannot read {path}: {e}")
-            continue
-        if interface.model_identifier is None:
-            problems.append(f"component '{comp.name}': {path.name} is not a co-simulation FMU")
-            continue
-        if unzipped is not None:  # a missing binary or a wrong modelIdentifier: refused now, not at instantiate
-            binary = unzipped / "binaries" / "linux64" / f"{interface.model_identifier}.so"
-            if not binary.is_file():
-                found = sorted(p.name for p in (unzipped / "binaries" / "linux64").glob("*.so")) \
-                    if (unzipped / "binaries" / "linux64").is_dir() else []
-                problems.append(f"component '{comp.name}': {path.name} has no binary for Linux x86-64 named after "
-                                f"its modelIdentifier '{interface.model_identifier}' (binaries/linux64/"
-                                f"{interface.model_identifier}.so; found: {', '.join(found) or 'none'})")
-                continue
-        if config.backend == "core" and interface.model_name not in FMUS:
-            problems.append(f"component '{comp.name}': backend 'core' needs one of this project's "
-                            f"FMUs ({', '.join(FMUS)}), not '{interface.model_name}'")
-            continue
-        comps[comp.name] = interface
-    return comps
+            return None
+    if model not in FMUS:
+        problems.append(f"component '{comp.name}': backend 'core' needs one of this project's FMUs "
+                        f"({', '.join(f'{name}.fmu' for name in FMUS)}), not '{comp.source}'"
+                        + (f" (model '{model}')" if model != PurePosixPath(comp.source or "").stem else ""))
+        return None
+    return block_interface(model)
 
 
 #: fmi2Integer is a 32-bit int: a larger value would wrap modulo 2**32 on its way into the FMU

@@ -9,12 +9,12 @@ shared exchange row ``cur``.
 from __future__ import annotations
 
 import ctypes
-import keyword
 import logging
 import operator
 import struct
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
+from functools import partial
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
@@ -26,7 +26,7 @@ if TYPE_CHECKING:
     from fmpy.model_description import ScalarVariable
 
 __all__ = ["Binding", "Component", "CoreComponent", "FmiLogger", "FmuComponent", "Interface", "Route",
-           "make_component", "read_interface"]
+           "block_interface", "checked", "make_component", "read_interface", "routed"]
 
 log = logging.getLogger("orchestrate")
 
@@ -38,9 +38,10 @@ Route = tuple[int, int, float, float]
 class Interface:
     """What the master needs of an FMU's model description."""
 
-    path: Path
+    #: the FMU file; None for an interface taken from the core's Block class (:func:`block_interface`)
+    path: Path | None
     model_name: str
-    guid: str
+    guid: str | None
     #: the co-simulation model identifier; None for an FMU without co-simulation
     model_identifier: str | None
     variables: Mapping[str, ScalarVariable]
@@ -71,6 +72,54 @@ def read_interface(path: Path) -> Interface:
                      input_deps=frozenset(deps))
 
 
+def block_interface(model_name: str) -> Interface:
+    """The interface of this project's FMU ``model_name`` (a name of :data:`fmus.registry.FMUS`) from its
+    core's Block class, without the FMU: the variables its model description declares, in its order
+    (parameters, inputs, outputs: the value references 0, 1, ...), in fmpy's form (attributes as the
+    XML's text); every output depends on every input if the block is ``FEEDTHROUGH``. ``KeyError`` for a
+    model that is not one of ours."""
+    from fmpy.model_description import ModelVariable
+
+    cls = core_class(model_name)
+    variables: list[ModelVariable] = []
+
+    def add(name: str, fmi_type: str, causality: str, variability: str, initial: str, description: str,
+            start: str | None, unit: str = "", lo: str | None = None, hi: str | None = None) -> None:
+        variables.append(ModelVariable(name=name, valueReference=len(variables), type=fmi_type,
+                                       description=description, causality=causality, variability=variability,
+                                       initial=initial, start=start, unit=unit or None, min=lo, max=hi))
+
+    for p in cls.PARAMS:
+        kind, variability = p.kind, "tunable" if p.tunable else "fixed"
+        description = p.description or p.name
+        if kind == "real":
+            add(p.name, "Real", "parameter", variability, "exact", description, _real_text(p.default), p.unit,
+                _real_text(p.min), _real_text(p.max))
+        elif kind == "integer":
+            add(p.name, "Integer", "parameter", variability, "exact", description, str(p.default),
+                lo=None if p.min is None else str(int(p.min)), hi=None if p.max is None else str(int(p.max)))
+        elif kind == "boolean":
+            add(p.name, "Boolean", "parameter", variability, "exact", description, str(p.default).lower())
+        else:
+            if p.choices:
+                description = f"{description} ({' | '.join(p.choices)})"
+            add(p.name, "String", "parameter", variability, "exact", description, p.default)
+    for port in cls.INPUTS:
+        add(port.name, "Real", "input", "continuous", "exact", port.description, _real_text(port.start), port.unit)
+    for port in cls.OUTPUTS:
+        add(port.name, "Real", "output", "continuous", "calculated", port.description, None, port.unit)
+    inputs = tuple(port.name for port in cls.INPUTS)
+    return Interface(path=None, model_name=model_name, guid=None, model_identifier=model_name,
+                     variables={v.name: v for v in variables}, inputs=inputs,
+                     outputs=tuple(port.name for port in cls.OUTPUTS),
+                     input_deps=frozenset(inputs if cls.FEEDTHROUGH and cls.OUTPUTS else ()))
+
+
+def _real_text(x: float | None) -> str | None:
+    """A Real attribute as the model description writes it: 16 significant digits (pythonfmu's form)."""
+    return None if x is None else f"{x:.16g}"
+
+
 @dataclass(frozen=True)
 class Binding:
     """A component's place in the exchange row: its outputs are ``cur[offset:offset + len(outputs)]``;
@@ -84,29 +133,18 @@ class Binding:
 
 @runtime_checkable
 class Component(Protocol):
-    """A component backend. The nine callables exist once :meth:`bind` has run."""
+    """A component backend. The three verbs of a step exist once :meth:`bind` has run; the master composes
+    them into Gauss–Seidel, Jacobi and multi-rate steps (:mod:`orchestrate.cosim.master`)."""
 
     name: str
     #: set after an fmi2Fatal status: the FMI standard allows no further call on the instance
     fatal: bool
-    #: gather the routed inputs (Jacobi: every input from the last exchange, before anything steps)
-    load: Callable[[], None]
+    #: set the inputs to their routed values in the exchange row, as it is now
+    set_inputs: Callable[[], None]
+    #: step from t by h (the outputs are not read: ``get_outputs`` reads them)
+    do_step: Callable[[float, float], None]
     #: read the outputs into the exchange row
-    pull: Callable[[], None]
-    #: gather and set the inputs
-    load_push: Callable[[], None]
-    #: gather and set the inputs, then read the outputs at the same instant (no step)
-    sample: Callable[[], None]
-    #: step from t by h, then read the outputs
-    step_pull: Callable[[float], None]
-    #: set the gathered inputs, step from t by h, read the outputs
-    push_step_pull: Callable[[float], None]
-    #: gather and set the inputs, step from t by h, read the outputs
-    exchange: Callable[[float], None]
-    #: step from t by h (multi-rate: the outputs are read when the step ends, by ``pull``)
-    step: Callable[[float], None]
-    #: set the gathered inputs, step from t by h
-    push_step: Callable[[float], None]
+    get_outputs: Callable[[], None]
 
     def instantiate(self) -> None: ...
 
@@ -114,11 +152,105 @@ class Component(Protocol):
 
     def initialize(self, t0: float, t_end: float) -> None: ...
 
-    def bind(self, binding: Binding, cur: ctypes.Array, h: float) -> None: ...
+    def bind(self, binding: Binding, cur: ctypes.Array) -> None: ...
+
+    def sample(self) -> None: ...
 
     def terminate(self) -> None: ...
 
     def free(self) -> None: ...
+
+
+def _nothing() -> None:
+    """The verb of a component that has no inputs (or no outputs) to exchange."""
+
+
+def routed(routes: tuple[Route, ...], cur: ctypes.Array) -> Callable[[], Sequence[float]]:
+    """``values()``: the routed inputs ``cur[j] * factor + offset``, in input order, as they are in ``cur``
+    now. They are gathered by one C-level ``itemgetter``; only the routes with a conversion compute one
+    (an unconverted value is the source's, bit for bit: ``-0.0 * 1.0 + 0.0`` would be ``+0.0``)."""
+    routes = sorted(routes)
+    columns = [j for _, j, _, _ in routes]
+    if len(columns) == 1:  # itemgetter of one index gives the value, not a sequence of it
+        gather = partial(operator.itemgetter(slice(columns[0], columns[0] + 1)), cur)
+    else:
+        gather = partial(operator.itemgetter(*columns), cur) if columns else tuple
+    converted = [(i, f, o) for i, (_, _, f, o) in enumerate(routes) if not (f == 1.0 and o == 0.0)]
+    if not converted:
+        return gather
+
+    def values() -> list[float]:
+        out = list(gather())
+        for i, f, o in converted:
+            out[i] = out[i] * f + o
+        return out
+
+    return values
+
+
+class _Backend:
+    """What both backends share: :meth:`bind` builds the three verbs of :class:`Component` from the
+    backend's own way of writing inputs, stepping and reading outputs."""
+
+    name: str
+
+    def bind(self, binding: Binding, cur: ctypes.Array) -> None:
+        """Join the exchange row ``cur``: afterwards ``set_inputs`` writes the routed values of
+        ``binding.inputs`` into the component, ``get_outputs`` writes ``binding.outputs`` into
+        ``cur[offset:offset + len(outputs)]``."""
+        if sorted(i for i, _, _, _ in binding.routes) != list(range(len(binding.inputs))):
+            raise ValueError(f"{self.name}: the binding's routes must give each of its {len(binding.inputs)} "
+                             f"inputs once, got {binding.routes}")
+        self.set_inputs = self._input_writer(binding.inputs, routed(binding.routes, cur)) \
+            if binding.inputs else _nothing
+        self.do_step = self._stepper()
+        self.get_outputs = self._output_reader(binding.outputs, cur, binding.offset) if binding.outputs else _nothing
+
+    def sample(self) -> None:
+        """Set the inputs and read the outputs at the same instant, without a step (the initial exchange,
+        the row at the stop time)."""
+        self.set_inputs()
+        self._outputs_now()
+        self.get_outputs()
+
+    def _input_writer(self, names: tuple[str, ...], values: Callable[[], Sequence[float]]) -> Callable[[], None]:
+        raise NotImplementedError
+
+    def _stepper(self) -> Callable[[float, float], None]:
+        raise NotImplementedError
+
+    def _output_reader(self, names: tuple[str, ...], cur: ctypes.Array, offset: int) -> Callable[[], None]:
+        raise NotImplementedError
+
+    def _outputs_now(self) -> None:
+        """Make the outputs those of the inputs just set (an FMU does it when its outputs are read)."""
+
+
+#: fmi2SetReal and fmi2GetReal (instance, value references, their number, values), fmi2DoStep (instance,
+#: currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint)
+_REAL_IO = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint), ctypes.c_size_t,
+                             ctypes.POINTER(ctypes.c_double))
+_STEP = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+#: fmi2Warning: a status above it (fmi2Discard, fmi2Error, fmi2Fatal) is a failed call
+FMI2_WARNING = 1
+
+
+def checked(component: str, call: str, function: Callable[..., int], *args: object) -> Callable[..., None]:
+    """``function`` bound to ``args``, its status checked as fmpy checks every call it makes: a status
+    above fmi2Warning raises fmpy's ``FMICallException`` naming ``call`` and the status, with its
+    ``component`` attribute set. The one place the hot loop's FMI statuses are checked."""
+    from fmpy.fmi1 import FMICallException
+
+    bound = partial(function, *args)
+
+    def checked_call(*more: object) -> None:
+        status = bound(*more)
+        if status > FMI2_WARNING:
+            error = FMICallException(call, status)
+            error.component = component
+            raise error
+
+    return checked_call
 
 
 class FmiLogger:
@@ -162,7 +294,7 @@ class FmiLogger:
         return list(self.last.get(name, ()))
 
 
-class FmuComponent:
+class FmuComponent(_Backend):
     """The component through its FMU (fmpy loads the binary; the loop calls it through ctypes)."""
 
     def __init__(self, name: str, interface: Interface, logger: FmiLogger):
@@ -197,93 +329,39 @@ class FmuComponent:
         self.slave.enterInitializationMode()
         self.slave.exitInitializationMode()
 
-    def bind(self, binding: Binding, cur: ctypes.Array, h: float) -> None:
-        """Preallocate the exchange and build the hot-loop calls.
+    # The FMI functions are called through their raw ctypes pointers (fmpy's wrappers rebuild arguments
+    # and look up loggers on every call), as ``PYFUNCTYPE``: the GIL stays held, since the master is
+    # single-threaded and a Python FMU would take it back at once (≈ 0.1 µs a call saved). Each is bound
+    # to its preallocated arguments once, here, and checked by :func:`checked`.
+    def _input_writer(self, names: tuple[str, ...], values: Callable[[], Sequence[float]]) -> Callable[[], None]:
+        """The routed values copied into one preallocated array, sent with one fmi2SetReal."""
+        vrs, buffer = self._refs(names), (ctypes.c_double * len(names))()
+        send = checked(self.name, "fmi2SetReal", _REAL_IO(("fmi2SetReal", self.slave.dll)), self._instance(),
+                       vrs, len(names), buffer)
 
-        Outputs are read by one fmi2GetReal straight into ``cur[offset:offset + len(outputs)]``; inputs
-        are gathered from ``cur`` along the routes into one preallocated array and sent with one
-        fmi2SetReal. The FMI functions are called through their raw ctypes pointers (fmpy's wrappers
-        rebuild arguments and look up loggers on every call), as ``PYFUNCTYPE``: the GIL stays held,
-        since the master is single-threaded and a Python FMU would take it back at once (≈ 0.1 µs a call
-        saved). The status is checked here and a failure raises fmpy's FMICallException naming the
-        function, as fmpy's wrappers would.
-        """
-        from fmpy.fmi1 import FMICallException
-        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+        def set_inputs() -> None:
+            buffer[:] = values()
+            send()
 
-        variables = self.interface.variables
-        n_in, n_out = len(binding.inputs), len(binding.outputs)
-        in_vr = (fmi2ValueReference * n_in)(*[variables[n].valueReference for n in binding.inputs])
-        ib = (fmi2Real * n_in)()
-        out_vr = (fmi2ValueReference * n_out)(*[variables[n].valueReference for n in binding.outputs])
-        ob = (fmi2Real * n_out).from_buffer(cur, binding.offset * ctypes.sizeof(fmi2Real))
-        real_io = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(fmi2ValueReference),
-                                   ctypes.c_size_t, ctypes.POINTER(fmi2Real))
-        step_t = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
-        dll = self.slave.dll
-        set_real, get_real = real_io(("fmi2SetReal", dll)), real_io(("fmi2GetReal", dll))
-        do_step = step_t(("fmi2DoStep", dll))
-        comp = ctypes.c_void_p(self.slave.component)
-        load = _fmu_loader(ib, binding.routes, cur)
+        return set_inputs
 
-        def pull():
-            if n_out:
-                st = get_real(comp, out_vr, n_out, ob)
-                if st > 1:
-                    raise FMICallException("fmi2GetReal", st)
+    def _stepper(self) -> Callable[[float, float], None]:
+        # noSetFMUStatePriorToCurrentPoint = fmi2True, the prototype's default: do_step(t, h) is then the
+        # checked call itself, without a Python function of ours around it
+        step = _STEP(("fmi2DoStep", self.slave.dll), ((1, "c"), (1, "t"), (1, "h"), (1, "no_set_prior", 1)))
+        return checked(self.name, "fmi2DoStep", step, self._instance())
 
-        def load_push():
-            load()
-            if n_in:
-                st = set_real(comp, in_vr, n_in, ib)
-                if st > 1:
-                    raise FMICallException("fmi2SetReal", st)
+    def _output_reader(self, names: tuple[str, ...], cur: ctypes.Array, offset: int) -> Callable[[], None]:
+        """One fmi2GetReal straight into the outputs' span of the exchange row."""
+        span = (ctypes.c_double * len(names)).from_buffer(cur, offset * ctypes.sizeof(ctypes.c_double))
+        return checked(self.name, "fmi2GetReal", _REAL_IO(("fmi2GetReal", self.slave.dll)), self._instance(),
+                       self._refs(names), len(names), span)
 
-        def step_pull(t):
-            st = do_step(comp, t, h, 1)
-            if st > 1:
-                raise FMICallException("fmi2DoStep", st)
-            if n_out:
-                st = get_real(comp, out_vr, n_out, ob)
-                if st > 1:
-                    raise FMICallException("fmi2GetReal", st)
+    def _refs(self, names: tuple[str, ...]) -> ctypes.Array:
+        return (ctypes.c_uint * len(names))(*[self.interface.variables[n].valueReference for n in names])
 
-        def push_step_pull(t):
-            if n_in:
-                st = set_real(comp, in_vr, n_in, ib)
-                if st > 1:
-                    raise FMICallException("fmi2SetReal", st)
-            st = do_step(comp, t, h, 1)
-            if st > 1:
-                raise FMICallException("fmi2DoStep", st)
-            if n_out:
-                st = get_real(comp, out_vr, n_out, ob)
-                if st > 1:
-                    raise FMICallException("fmi2GetReal", st)
-
-        def exchange(t):
-            load()
-            push_step_pull(t)
-
-        def step(t):
-            st = do_step(comp, t, h, 1)
-            if st > 1:
-                raise FMICallException("fmi2DoStep", st)
-
-        def push_step(t):
-            if n_in:
-                st = set_real(comp, in_vr, n_in, ib)
-                if st > 1:
-                    raise FMICallException("fmi2SetReal", st)
-            step(t)
-
-        def sample():
-            load_push()
-            pull()
-
-        self.load, self.pull, self.load_push, self.sample = load, pull, load_push, sample
-        self.step_pull, self.push_step_pull, self.exchange = step_pull, push_step_pull, exchange
-        self.step, self.push_step = step, push_step
+    def _instance(self) -> ctypes.c_void_p:
+        return ctypes.c_void_p(self.slave.component)
 
     # After fmi2Fatal the FMI standard allows no further call on the instance; pythonfmu's binary
     # crashes (intermittently) on fmi2Terminate after a fatal exitInitializationMode. Leak it instead.
@@ -297,28 +375,7 @@ class FmuComponent:
         self.slave = None
 
 
-def _fmu_loader(ib: ctypes.Array, routes: tuple[Route, ...], cur: ctypes.Array) -> Callable[[], None]:
-    """``load()`` copying the routed values ``cur[j] * factor + offset`` into the input array ``ib``."""
-    plain = [(i, j) for i, j, f, o in routes if f == 1.0 and o == 0.0]
-    lin = [(i, j, f, o) for i, j, f, o in routes if not (f == 1.0 and o == 0.0)]
-    if not routes:
-        def load():
-            pass
-    elif not lin and len(plain) >= 2 and [i for i, _ in plain] == list(range(len(ib))):
-        gather = operator.itemgetter(*[j for _, j in plain])
-
-        def load():
-            ib[:] = gather(cur)
-    else:
-        def load():
-            for i, j in plain:
-                ib[i] = cur[j]
-            for i, j, f, o in lin:
-                ib[i] = cur[j] * f + o
-    return load
-
-
-class CoreComponent:
+class CoreComponent(_Backend):
     """The same component in-process: the core object its FMU wraps, without FMI."""
 
     def __init__(self, name: str, interface: Interface):
@@ -340,50 +397,32 @@ class CoreComponent:
         # the outputs at t0 from the inputs as they are, as the FMU gives them after initialization
         self.core.outputs()
 
-    def bind(self, binding: Binding, cur: ctypes.Array, h: float) -> None:
-        """The same calls as :meth:`FmuComponent.bind`; inputs are set on the core's attributes directly.
-
-        The calls are generated as straight-line code (one attribute store per routed input, one C-level
-        gather and pack of all outputs): in-process, the exchange itself is most of what a step costs
-        besides the cores' arithmetic.
-        """
+    # In-process a step costs the cores' arithmetic and little else: the verbs below are plain attribute
+    # stores and reads, the outputs packed into the row by one C call.
+    def _input_writer(self, names: tuple[str, ...], values: Callable[[], Sequence[float]]) -> Callable[[], None]:
         core = self.core
-        out_names = binding.outputs
-        n_out = len(out_names)
-        env = {"core": core, "cur": cur, "core_step": core.step, "core_outputs": core.outputs, "h": h,
-               "setattr": setattr}
-        load = []
-        for n, (i, j, f, o) in enumerate(binding.routes):
-            value = f"cur[{int(j)}]" if (f == 1.0 and o == 0.0) else f"cur[{int(j)}] * f{n} + o{n}"
-            name = binding.inputs[i]
-            env[f"f{n}"], env[f"o{n}"], env[f"name{n}"] = f, o, name
-            load.append(f"core.{name} = {value}" if name.isidentifier() and not keyword.iskeyword(name)
-                        else f"setattr(core, name{n}, {value})")
+
+        def set_inputs() -> None:
+            for name, value in zip(names, values()):
+                setattr(core, name, value)
+
+        return set_inputs
+
+    def _stepper(self) -> Callable[[float, float], None]:
+        return self.core.step
+
+    def _output_reader(self, names: tuple[str, ...], cur: ctypes.Array, offset: int) -> Callable[[], None]:
         # struct.pack_into converts like c_double does, at half the cost of a ctypes slice assignment
-        env["pack"] = struct.Struct(f"{n_out}d").pack_into
-        env["at"] = binding.offset * ctypes.sizeof(ctypes.c_double)
-        if n_out > 1:
-            env["outputs"] = operator.attrgetter(*out_names)
-            pull = ["pack(cur, at, *outputs(core))"]
-        elif n_out == 1:
-            env["out0"] = out_names[0]
-            pull = ["pack(cur, at, getattr(core, out0))"]
-        else:
-            pull = []
-        # sample: the outputs are recomputed but not kept as the step's sample (in-process, ``step``
-        # samples every time; see fmus.common.contract)
-        src = {"load": ([], load), "pull": ([], pull), "step_pull": (["t"], ["core_step(t, h)"] + pull),
-               "exchange": (["t"], load + ["core_step(t, h)"] + pull), "step": (["t"], ["core_step(t, h)"]),
-               "sample": ([], load + ["core_outputs()"] + pull)}
-        fns = {}
-        for fname, (args, body) in src.items():
-            code = f"def {fname}({', '.join(args)}):\n" + "".join(f"    {line}\n" for line in body or ["pass"])
-            exec(compile(code, f"<core exchange {self.name}.{fname}>", "exec"), env)  # noqa: S102 - own code
-            fns[fname] = env[fname]
-        # in-process, setting an input is the load itself
-        self.load, self.pull, self.load_push, self.sample = fns["load"], fns["pull"], fns["load"], fns["sample"]
-        self.step_pull, self.push_step_pull, self.exchange = fns["step_pull"], fns["step_pull"], fns["exchange"]
-        self.step, self.push_step = fns["step"], fns["step"]
+        core, pack, at = self.core, struct.Struct(f"{len(names)}d").pack_into, offset * ctypes.sizeof(ctypes.c_double)
+        if len(names) == 1:
+            read_one = operator.attrgetter(names[0])
+            return lambda: pack(cur, at, read_one(core))
+        read = operator.attrgetter(*names)
+        return lambda: pack(cur, at, *read(core))
+
+    def _outputs_now(self) -> None:
+        # recomputed, not kept as the step's sample: in-process, ``step`` samples every time (fmus.common.contract)
+        self.core.outputs()
 
     def terminate(self) -> None:
         pass

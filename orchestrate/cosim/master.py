@@ -187,10 +187,10 @@ def _join(plan: Plan, comps: Mapping[str, Component], at: _Progress) -> ctypes.A
     """
     cur = (ctypes.c_double * len(plan.columns))()
     for name, c in comps.items():
-        c.bind(plan.bindings[name], cur, plan.step_size * plan.factor(name))
+        c.bind(plan.bindings[name], cur)
     for name, c in comps.items():
         at.component = name
-        c.pull()
+        c.get_outputs()
     if plan.events and plan.events[0][0] == 0:
         for j, v in plan.events[0][1]:
             cur[j] = v
@@ -219,7 +219,7 @@ def _failure(e: Exception, at: _Progress, comps: Mapping[str, Component], logger
         log.error("master: %s", message)
         return {"component": "master", "call": "write results", "time_s": at.t, "message": message,
                 "last_log_messages": []}
-    name = at.component or "?"
+    name = getattr(e, "component", None) or at.component or "?"
     if getattr(e, "status", None) == 4 and name in comps:  # fmi2Fatal
         comps[name].fatal = True
     message = str(e)
@@ -260,27 +260,45 @@ def _phases(plan: Plan, comps: Mapping[str, Component]) -> tuple[int, dict[int, 
     """P (the largest factor, a multiple of every other: the factors nest) and the calls of each grid
     instant k, by gcd(k, P): a component of factor f (a divisor of P) is due at k when f divides k, that is
     when f divides gcd(k, P); one entry per divisor of P, not per instant, so the plan's memory does not
-    grow with the rates' ratio. For each entry: (publish, load, first, second, post); see :func:`_loop`."""
+    grow with the rates' ratio. For each entry: (publish, load, first, second, post); see :func:`_loop`.
+
+    Each is composed of the components' three verbs: ``publish`` lists ``(name, get_outputs)``, ``load`` and
+    ``second`` ``(name, set_inputs)``, ``first`` and ``post`` the steps ``(name, set_inputs or None,
+    do_step, h, get_outputs or None)``. A verb with nothing to exchange (no inputs, no outputs) is left out.
+    """
     period = max(plan.factor(n) for n in plan.order)
+
+    def setter(n: str):
+        return comps[n].set_inputs if plan.bindings[n].inputs else None
+
+    def getter(n: str):
+        return comps[n].get_outputs if plan.bindings[n].outputs else None
+
+    # A component of factor > 1 publishes its outputs when its step ends, not when it is taken; except,
+    # under Gauss–Seidel, a feed-through one: the components after it read them at once.
+    def deferred(n: str) -> bool:
+        return plan.factor(n) > 1 and (plan.jacobi or n in plan.others)
+
+    def step(n: str, set_first: bool):
+        return (n, setter(n) if set_first else None, comps[n].do_step, plan.step_size * plan.factor(n),
+                None if deferred(n) else getter(n))
+
     phases = {}
     for p in _divisors(period):
-        due = {n for n in plan.order if p % plan.factor(n) == 0}
-        ft = [(n, comps[n]) for n in plan.feedthrough if n in due]
-        st = [(n, comps[n]) for n in plan.others if n in due]
+        due = [n for n in plan.order if p % plan.factor(n) == 0]
+        ft = [n for n in plan.feedthrough if n in due]
+        st = [n for n in plan.others if n in due]
         # components whose step ended at this instant, and whose outputs were not read when it was taken
-        deferred = {n for n in plan.order if p % plan.factor(n) == 0 and plan.factor(n) > 1 and
-                    (plan.jacobi or n in plan.others)}
-        publish = [(n, comps[n].pull) for n in plan.order if n in deferred]
-        if plan.jacobi:
-            load = [(n, c.load) for n, c in ft + st]
-            first = [(n, c.push_step if plan.factor(n) > 1 else c.push_step_pull) for n, c in ft]
-            second = [(n, c.push_step if plan.factor(n) > 1 else c.push_step_pull) for n, c in st]
-            post = []
+        publish = [(n, getter(n)) for n in due if deferred(n) and getter(n) is not None]
+        if plan.jacobi:  # every input from the last exchange, set before anything steps
+            load = [(n, setter(n)) for n in ft + st if setter(n) is not None]
+            first = [step(n, set_first=False) for n in ft]
+            second = []
         else:
             load = []
-            first = [(n, c.exchange) for n, c in ft]
-            second = [(n, c.load_push) for n, c in st]
-            post = [(n, c.step if plan.factor(n) > 1 else c.step_pull) for n, c in st]
+            first = [step(n, set_first=True) for n in ft]
+            second = [(n, setter(n)) for n in st if setter(n) is not None]
+        post = [step(n, set_first=False) for n in st]
         phases[p] = (publish, load, first, second, post)
     return period, phases
 
@@ -292,21 +310,21 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
     the next instant. A single-rate plan has one phase, every component due at every instant.
 
     At grid instant k, with the calls of its phase gcd(k, P) (:func:`_phases`): the outputs of the steps that
-    end at t_k are read into the exchange (``publish``); Jacobi: every due component gathers its inputs
+    end at t_k are read into the exchange (``publish``); Jacobi: every due component sets its inputs
     (``load``), the due feed-through components step (``first``), row k / r is recorded when r divides k, the
-    other due components step (``second``); Gauss–Seidel: the due feed-through components gather, step and
-    publish in topological order (``first``), the other due components gather and set their inputs
+    other due components step (``post``); Gauss–Seidel: the due feed-through components set their inputs,
+    step and get their outputs in topological order (``first``), the other due components set their inputs
     (``second``), the row is recorded, they step (``post``). A component stepping at every grid instant
-    reads its outputs right after its step (all of them, single-rate).
+    gets its outputs right after its step (all of them, single-rate).
 
     The divergence check (``watch``) reads every grid instant's exchange row, taken where the record takes
     one: in the record itself, or (rows at another rate than the grid's) in its own ring, copied there;
     it scans them every ``SCAN_ROWS`` instants, before a window of the record is handed on, and at the
     end (:mod:`orchestrate.cosim.divergence`).
     """
-    t0, h, n, every, jacobi = plan.start_time, plan.step_size, plan.n_steps, plan.record_every, plan.jacobi
+    t0, h, n, every = plan.start_time, plan.step_size, plan.n_steps, plan.record_every
     period, phases = _phases(plan, comps)
-    gcd = math.gcd
+    gcd, multirate, single = math.gcd, period > 1, phases[1]
     rec = recorder.rows
     record = rec is not None
     base, flush_at = recorder.base, recorder.flush_at
@@ -335,29 +353,27 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
                 for j, v in ev_values:
                     cur[j] = v
                 next_ev, ev_values = next(ev_iter, (n, ()))
-            publish, load, first, second, post = phases[gcd(k, period)]
-            for current, fn in publish:
-                fn()
-            for current, fn in load:
-                fn()
-            for current, fn in first:
-                fn(t)
-            if jacobi:
-                if record and k % every == 0:
-                    rec[k // every - base] = cur
-                if copy:
-                    ring[k - ring_base] = cur
-                for current, fn in second:
-                    fn(t)
-            else:
-                for current, fn in second:
-                    fn()
-                if record and k % every == 0:
-                    rec[k // every - base] = cur
-                if copy:
-                    ring[k - ring_base] = cur
-                for current, fn in post:
-                    fn(t)
+            publish, load, first, second, post = phases[gcd(k, period)] if multirate else single
+            for current, get in publish:
+                get()
+            for current, put in load:
+                put()
+            for current, put, step, hc, get in first:
+                if put is not None:
+                    put()
+                step(t, hc)
+                if get is not None:
+                    get()
+            for current, put in second:
+                put()
+            if record and k % every == 0:
+                rec[k // every - base] = cur
+            if copy:
+                ring[k - ring_base] = cur
+            for current, _, step, hc, get in post:
+                step(t, hc)
+                if get is not None:
+                    get()
             # a row counts once every step of its instant is done: a failing step keeps the rows before it
             rows_done = k // every + 1
             k_done = k + 1

@@ -457,14 +457,14 @@ def test_fatal_mid_run_writes_partial_results_and_failure(fmu_dir, tmp_path, mon
 
     def failing_bind(self, *args, **kwargs):
         bind(self, *args, **kwargs)
-        if self.name == "controller":  # Gauss–Seidel steps a feed-through component through ``exchange``
-            exchange = self.exchange
+        if self.name == "controller":
+            do_step = self.do_step
 
-            def exchange_then_fail(t):
+            def step_then_fail(t, h):
                 if t >= 0.02 - 1e-12:
                     raise FMICallException("fmi2DoStep", 4)
-                return exchange(t)
-            self.exchange = exchange_then_fail
+                return do_step(t, h)
+            self.do_step = step_then_fail
 
     monkeypatch.setattr(master_mod.FmuComponent, "bind", failing_bind)
     with pytest.raises(SimulationError) as err:

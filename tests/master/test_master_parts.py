@@ -18,13 +18,14 @@ def pid():
     return scen, scen.system()
 
 
-def _cfg(scen, fmu_dir, **kw):
+def _cfg(scen, fmu_dir=None, **kw):
+    """The run's configuration; the core backend needs no ``fmu_dir`` (no FMU file)."""
     return RunConfig(stop_time=0.1, step_size=scen.step_size, signals=scen.signals, fmu_dir=fmu_dir, **kw)
 
 
-def test_plan_is_what_the_loop_records(pid, fmu_dir):
+def test_plan_is_what_the_loop_records(pid):
     scen, system = pid
-    cfg = _cfg(scen, fmu_dir, backend="core")
+    cfg = _cfg(scen, backend="core")
     plan = build_plan(system, cfg, scen.parameters)
     result = Master(system, cfg, scen.parameters).run(plan)
     assert result.failure is None and result.columns == list(plan.columns) and result.steps == plan.n_steps == 250
@@ -43,10 +44,10 @@ def test_plan_is_what_the_loop_records(pid, fmu_dir):
                 assert plan.columns[j] == f"{name}.{b.inputs[i]}"  # a signal, at its target's column
 
 
-def test_signal_events_give_the_values_of_signal_at(pid, fmu_dir):
+def test_signal_events_give_the_values_of_signal_at(pid):
     scen, system = pid
     sig = Signal("plant.u_dist", (0.0, 0.0101, 0.0101, 0.05, 0.07), (0.5, 1.0, -2.0, 3.0, 0.0))
-    cfg = replace(_cfg(scen, fmu_dir, backend="core"), signals=(sig,))
+    cfg = replace(_cfg(scen, backend="core"), signals=(sig,))
     plan = build_plan(system, cfg, scen.parameters)
     j = plan.column("plant.u_dist")
     value, per_step = 0.0, []
@@ -58,9 +59,9 @@ def test_signal_events_give_the_values_of_signal_at(pid, fmu_dir):
     assert len(plan.events) == 4  # t = 0, 0.0104 (first grid point after 0.0101), 0.05, 0.07
 
 
-def test_plan_lists_every_problem(pid, fmu_dir):
+def test_plan_lists_every_problem(pid):
     scen, system = pid
-    cfg = replace(_cfg(scen, fmu_dir), signals=(Signal("plant.nope", (0.0,), (1.0,)),))
+    cfg = replace(_cfg(scen, backend="core"), signals=(Signal("plant.nope", (0.0,), (1.0,)),))
     with pytest.raises(ConfigurationError) as e:
         build_plan(system, cfg, {"plant": {"mass": 1.0}, "ghost": {}})
     assert len(e.value.problems) == 3
@@ -68,7 +69,6 @@ def test_plan_lists_every_problem(pid, fmu_dir):
     assert "signal plant.nope: 'nope' is not an input of 'plant'" in str(e.value)
 
 
-@pytest.mark.fmu
 @pytest.mark.parametrize("backend", ["fmu", "core"])
 def test_both_backends_satisfy_the_component_protocol(pid, fmu_dir, backend):
     scen, system = pid
@@ -80,9 +80,9 @@ def test_both_backends_satisfy_the_component_protocol(pid, fmu_dir, backend):
         c.set_parameters(plan.parameters["plant"])
         c.initialize(plan.start_time, plan.stop_time)
         cur = (ctypes.c_double * len(plan.columns))()
-        c.bind(plan.bindings["plant"], cur, plan.step_size)
+        c.bind(plan.bindings["plant"], cur)
         assert isinstance(c, Component)
-        c.pull()
+        c.get_outputs()
         b = plan.bindings["plant"]
         assert cur[b.offset + b.outputs.index("x")] == plan.parameters["plant"].get("x0", 0.0)
     finally:
@@ -96,11 +96,11 @@ def test_unknown_backend_is_named():
 
 
 @pytest.mark.parametrize("window", [7, 250, 1000])
-def test_streamed_windows_are_the_rows_kept_in_memory(pid, fmu_dir, window):
+def test_streamed_windows_are_the_rows_kept_in_memory(pid, window):
     scen, system = pid
-    whole = Master(system, _cfg(scen, fmu_dir, backend="core"), scen.parameters).run()
+    whole = Master(system, _cfg(scen, backend="core"), scen.parameters).run()
     parts = []
-    cfg = _cfg(scen, fmu_dir, backend="core", window_steps=window,
+    cfg = _cfg(scen, backend="core", window_steps=window,
                on_window=lambda first, rows: parts.append((first, rows.copy())))
     streamed = Master(system, cfg, scen.parameters).run()
     assert streamed.failure is None and streamed.steps == 250 and streamed.data.shape == (0, len(whole.columns))
@@ -113,9 +113,9 @@ def test_recorder_refuses_a_window_without_a_sink():
         Recorder((ctypes.c_double * 2)(), 10, window_steps=5)
 
 
-def test_result_is_read_by_label(pid, fmu_dir):
+def test_result_is_read_by_label(pid):
     scen, system = pid
-    r = Master(system, _cfg(scen, fmu_dir, backend="core"), scen.parameters).run()
+    r = Master(system, _cfg(scen, backend="core"), scen.parameters).run()
     signals = r.signals()
     assert list(signals) == r.columns and "plant.x" in r and "plant.nope" not in r
     assert np.array_equal(signals["controller.u"], r["controller.u"])

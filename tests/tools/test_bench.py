@@ -10,8 +10,6 @@ import pytest
 from orchestrate import bench, scenario
 from orchestrate.cosim import Master, RunConfig
 
-pytestmark = pytest.mark.fmu
-
 
 def test_bench_loop_is_ch2_p2p_sdcarc_with_the_estimator():
     """The default bench loop: ch2-p2p-sdcarc's controller, trajectory and hardware-like stage, plus the
