@@ -1,10 +1,12 @@
 """Component backends behind one protocol: an FMU through raw ctypes, or this project's core in-process.
 
-A backend is created from the component's :class:`Interface` (read once from its modelDescription.xml),
-then goes through the FMI phases (instantiate, set parameters, initialize, terminate, free). ``bind``
-joins it to the exchange: afterwards it exposes the hot-loop calls of :class:`Component`, one Python
-call per component and phase of a step, each reading its inputs from and writing its outputs to the one
-shared exchange row ``cur``.
+A backend is created from the component's :class:`Interface` (read once from its modelDescription.xml;
+for the core backend taken from the core's Block class, :func:`block_interface`), then goes through the
+FMI phases (instantiate, set parameters, initialize, terminate, free). ``bind`` joins it to the one
+shared exchange row ``cur`` and gives it the three verbs of a step: ``set_inputs()`` (the routed values
+of ``cur`` into the component), ``do_step(t, h)``, ``get_outputs()`` (the outputs into ``cur``). Both
+backends build them in the same :meth:`_Backend.bind`; the FMU's FMI calls are checked in one place,
+:func:`checked`.
 """
 from __future__ import annotations
 
