@@ -1,21 +1,23 @@
-"""What one step of the master costs, per backend, for two source trees run in alternation.
+"""What one step of the master costs, per backend, for one source tree or two run in alternation.
 
-``python benchmarks/step_cost.py [--tree A --tree B] [--passes 7] [--stop-time 4]`` runs, in a fresh
-process per tree and pass (the trees in alternation, their order reversed every other pass, so a load
-burst or a drift of the machine's load hits both alike), the
-bench loop (``orchestrate bench``'s default scenario) through the master: ``floor`` (its no-op FMUs),
-``loop`` (FMU backend), ``core`` (core backend), each Gauss–Seidel, and ``loop_jacobi`` / ``core_jacobi``.
-Each row reports the stepping loop's wall time and CPU time (``time.process_time``) in µs per step; the
-summary gives, per tree and row, the median over the passes, the medians of the per-pass ratios
-loop/floor and loop/core, and (two trees) the median over the passes of each row's cost in the second
-tree over its cost in the first, the two taken back to back. A tree is a source checkout; the FMUs are the same for both (``--fmu-dir``,
-default ``dist/fmus``), so only the master's code differs. Without ``--tree`` the current checkout runs.
+``python benchmarks/step_cost.py [--tree A --tree B] [--passes 7] [--stop-time 4]`` runs the bench loop
+(``orchestrate bench``'s default scenario) through the master of each tree: ``floor`` (its no-op FMUs),
+``loop`` (FMU backend), ``core`` (core backend), each Gauss–Seidel, and ``loop_jacobi`` / ``core_jacobi``;
+each pass in a fresh process per tree, the trees in alternation and their order reversed every other
+pass, so that a change of the machine's load hits both alike. A tree is a source checkout; the FMUs are
+the same for both (``--fmu-dir``, default ``dist/fmus``), so only the master's code differs. Without
+``--tree`` the current checkout runs.
+
+Each row is the stepping loop's wall and CPU time (``time.process_time``) in µs per step. The summary
+gives per tree and row the median over the passes and the medians of the per-pass ratios loop/floor and
+loop/core; with two trees, also the median over the passes of each row's cost in the second tree over
+its cost in the first, the two measured back to back.
 """
 from __future__ import annotations
 
 import argparse
+import importlib.machinery
 import json
-import os
 import statistics
 import subprocess
 import sys
@@ -59,6 +61,21 @@ def main() -> int:
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
+        # the tree's packages, not the installed checkout's: an editable install's import finder comes
+        # before the path's, whatever PYTHONPATH says
+        tree = Path.cwd()
+        sys.path.insert(0, str(tree))
+        sys.meta_path.insert(0, importlib.machinery.PathFinder)
+        import fmus
+        import orchestrate
+
+        if not Path(orchestrate.__file__).resolve().is_relative_to(tree):
+            raise SystemExit(f"step_cost: imported {orchestrate.__file__}, not the tree {tree}'s")
+        # the cores' kernels interpreted would make the tree's core backend several times slower
+        interpreted = [k for k in fmus.KERNELS if not any((tree / "fmus").glob(f"{k[:-3]}.*.so"))]
+        if interpreted:
+            raise SystemExit(f"step_cost: {tree}: kernels not compiled ({', '.join(interpreted)}): run "
+                             "'orchestrate build' there")
         with tempfile.TemporaryDirectory(prefix="step_cost_") as tmp:
             print(json.dumps(one_pass(args.fmu_dir.resolve(), args.stop_time, Path(tmp))))
         return 0
@@ -66,10 +83,9 @@ def main() -> int:
     seen: dict[Path, list[dict]] = {t: [] for t in trees}
     for i in range(args.passes):
         for tree in (trees if i % 2 == 0 else trees[::-1]):
-            env = dict(os.environ, PYTHONPATH=str(tree))
             p = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", "--stop-time",
                                 str(args.stop_time), "--fmu-dir", str(args.fmu_dir.resolve())],
-                               capture_output=True, text=True, env=env, cwd=tree)
+                               capture_output=True, text=True, cwd=tree)
             if p.returncode != 0:
                 sys.stderr.write(p.stderr)
                 return 1

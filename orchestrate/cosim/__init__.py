@@ -18,5 +18,5 @@ from orchestrate.cosim.types import ConfigurationError, Result, RunConfig, Signa
 
 __all__ = ["Binding", "Component", "ConfigurationError", "CoreComponent", "FmiLogger", "FmuComponent", "Interface",
            "Interrupted", "Master", "Plan", "RateGrid", "Recorder", "Result", "RunConfig", "Signal", "SimulationError",
-           "block_interface", "build_plan", "extract_fmu", "rate_grid", "extract_ssp", "make_component", "read_interface", "resolve_source",
-           "stopping_on"]
+           "block_interface", "build_plan", "extract_fmu", "rate_grid", "extract_ssp", "make_component", "read_interface",
+           "resolve_source", "stopping_on"]

@@ -348,8 +348,8 @@ class FmuComponent(_Backend):
         return set_inputs
 
     def _stepper(self) -> Callable[[float, float], None]:
-        # noSetFMUStatePriorToCurrentPoint = fmi2True, the prototype's default: do_step(t, h) is then the
-        # checked call itself, without a Python function of ours around it
+        # noSetFMUStatePriorToCurrentPoint = fmi2True as the prototype's default, so that the checked call
+        # takes (t, h) as the master gives them
         step = _STEP(("fmi2DoStep", self.slave.dll), ((1, "c"), (1, "t"), (1, "h"), (1, "no_set_prior", 1)))
         return checked(self.name, "fmi2DoStep", step, self._instance())
 
@@ -399,8 +399,10 @@ class CoreComponent(_Backend):
         # the outputs at t0 from the inputs as they are, as the FMU gives them after initialization
         self.core.outputs()
 
-    # In-process a step costs the cores' arithmetic and little else: the verbs below are plain attribute
-    # stores and reads, the outputs packed into the row by one C call.
+    # In-process a step costs the cores' arithmetic and little else: the verbs below store and read the
+    # cores' port attributes, the outputs packed into the row by one C call. (One C-level update of the
+    # core's ``__dict__`` in place of the ``setattr`` loop measured no faster over a whole step:
+    # docs/decisions.md.)
     def _input_writer(self, names: tuple[str, ...], values: Callable[[], Sequence[float]]) -> Callable[[], None]:
         core = self.core
 

@@ -1,4 +1,5 @@
-"""The backends' shared parts: routed inputs, the checked FMI call, the core backend without any FMU file."""
+"""The three verbs of a step (set_inputs, do_step, get_outputs) of both backends, the routed inputs and the
+checked FMI call they are built from, and the core backend without any FMU file."""
 from __future__ import annotations
 
 import ctypes
@@ -8,9 +9,13 @@ import pytest
 from fmpy.fmi1 import FMICallException
 
 from orchestrate import scenario, ssp
-from orchestrate.cosim import Binding, ConfigurationError, CoreComponent, Master, RunConfig, block_interface, \
-    build_plan
+from orchestrate.cosim import (Binding, ConfigurationError, CoreComponent, FmiLogger, FmuComponent, Master, RunConfig,
+                               block_interface, build_plan, read_interface)
 from orchestrate.cosim.components import checked, routed
+
+H = 1.0 / 2500.0
+#: a small plan around the plant: its command u is twice cur[0]; its x and v are cur[1:3]; cur[3] is another's
+BINDING = Binding(inputs=("u",), outputs=("x", "v"), offset=1, routes=((0, 0, 2.0, 0.0),))
 
 
 def test_routed_values_are_the_sources_with_their_conversions():
@@ -21,7 +26,7 @@ def test_routed_values_are_the_sources_with_their_conversions():
     values = routed(((1, 0, 1.0, 0.0), (0, 2, 2.0, -1.0)), cur)()
     assert values == [5.0, -0.0] and math.copysign(1.0, values[1]) == -1.0
     cur[2] = 4.0  # read as the row is when called
-    assert values != routed(((1, 0, 1.0, 0.0), (0, 2, 2.0, -1.0)), cur)()
+    assert routed(((1, 0, 1.0, 0.0), (0, 2, 2.0, -1.0)), cur)() == [7.0, -0.0]
 
 
 @pytest.mark.parametrize("status", [0, 1])
@@ -48,19 +53,72 @@ def test_a_binding_must_route_each_input_once():
                (ctypes.c_double * 1)())
 
 
-def test_the_core_verbs_set_step_and_get(tmp_path):
-    c = CoreComponent("plant", block_interface("Plant"))
+def _initialized(c):
+    c.instantiate()
     c.set_parameters({"x0": 0.25})
     c.initialize(0.0, 1.0)
-    cur = (ctypes.c_double * 3)(1.5, 0.0, 0.0)  # the command, then the plant's x and v
-    c.bind(Binding(inputs=("u",), outputs=("x", "v"), offset=1, routes=((0, 0, 2.0, 0.0),)), cur)
+    return c
+
+
+def _steps(c, cur, n: int = 5) -> list[list[float]]:
+    """The exchange row after each of ``n`` steps of ``c``: set its inputs, step, get its outputs."""
+    rows = []
+    for k in range(n):
+        c.set_inputs()
+        c.do_step(k * H, H)
+        c.get_outputs()
+        rows.append(list(cur))
+    return rows
+
+
+def test_the_core_verbs_set_the_routed_inputs_step_and_get_the_outputs_into_the_row():
+    c = _initialized(CoreComponent("plant", block_interface("Plant")))
+    cur = (ctypes.c_double * 4)(1.5, 0.0, 0.0, -7.0)
+    c.bind(BINDING, cur)
+    c.get_outputs()
+    assert list(cur) == [1.5, 0.25, 0.0, -7.0]  # x0, at rest; the other component's column untouched
     c.set_inputs()
     assert c.core.u == 3.0
-    c.get_outputs()
-    assert list(cur) == [1.5, 0.25, 0.0]
-    c.do_step(0.0, 0.01)
-    c.get_outputs()
-    assert cur[1] == c.core.x and cur[2] == c.core.v > 0.0
+    rows = _steps(c, cur)
+    assert rows[-1] == [1.5, c.core.x, c.core.v, -7.0] and c.core.v > 0.0
+    assert all(a[1:3] != b[1:3] for a, b in zip(rows, rows[1:]))  # the plant moves at every step
+
+
+def test_the_fmu_verbs_are_the_core_verbs(fmu_dir):
+    core = _initialized(CoreComponent("plant", block_interface("Plant")))
+    fmu = _initialized(FmuComponent("plant", read_interface(fmu_dir / "Plant.fmu"), FmiLogger(False)))
+    try:
+        rows = {}
+        for c in (core, fmu):
+            cur = (ctypes.c_double * 4)(1.5, 0.0, 0.0, -7.0)
+            c.bind(BINDING, cur)
+            c.get_outputs()
+            assert list(cur) == [1.5, 0.25, 0.0, -7.0]
+            rows[c] = _steps(c, cur)
+        assert fmu.slave.getReal([fmu.interface.variables["u"].valueReference]) == [3.0]
+        assert rows[fmu] == rows[core]  # bit for bit
+    finally:
+        fmu.terminate()
+        fmu.free()
+
+
+def test_a_failed_fmi_status_raises_naming_the_call_and_the_component(fmu_dir):
+    c = _initialized(FmuComponent("plant", read_interface(fmu_dir / "Plant.fmu"), FmiLogger(False)))
+    try:
+        cur = (ctypes.c_double * 4)(math.nan, 0.0, 0.0, 0.0)
+        c.bind(BINDING, cur)
+        c.set_inputs()  # taken; the step refuses it (fmi2Discard), its state unchanged
+        with pytest.raises(FMICallException, match=r"fmi2DoStep failed with status 2 \(discard\)") as err:
+            c.do_step(0.0, H)
+        assert (err.value.component, err.value.function, err.value.status) == ("plant", "fmi2DoStep", 2)
+        cur[0] = 1.5  # the same step again, with a finite input: as if the refused one had not been tried
+        core = _initialized(CoreComponent("plant", block_interface("Plant")))
+        core_cur = (ctypes.c_double * 4)(1.5, 0.0, 0.0, 0.0)
+        core.bind(BINDING, core_cur)
+        assert _steps(c, cur, 1) == _steps(core, core_cur, 1)
+    finally:
+        c.terminate()
+        c.free()
 
 
 def test_the_core_backend_runs_without_any_fmu_file(tmp_path):
