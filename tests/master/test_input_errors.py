@@ -73,12 +73,12 @@ def test_horizons_that_are_not_whole_numbers_of_steps(tmp_path, capsys, args, ne
     assert code == 2 and needle in err
 
 
-def _exported(tmp_path: Path) -> Path:
-    return api.export_ssp("ch2-p2p-pid", tmp_path / "good.ssp", stop_time=0.01)
+def _exported(tmp_path: Path, fmu_dir: Path) -> Path:
+    return api.export_ssp("ch2-p2p-pid", tmp_path / "good.ssp", stop_time=0.01, fmu_dir=fmu_dir)
 
 
-def test_corrupt_archives_are_one_message(tmp_path, capsys):
-    good = _exported(tmp_path).read_bytes()
+def test_corrupt_archives_are_one_message(tmp_path, capsys, fmu_dir):
+    good = _exported(tmp_path, fmu_dir).read_bytes()
     info = zipfile.ZipFile(tmp_path / "good.ssp").getinfo("SystemStructure.ssd")
     flipped = bytearray(good)
     flipped[info.header_offset + 30 + len(info.filename) + len(info.extra) + 10] ^= 0xFF
@@ -112,13 +112,13 @@ def test_design_with_a_refused_parameter_is_exit_2(capsys):
     assert code == 2 and "parameter 'sdcarc.k1' = 'abc' is invalid: allowed a finite number" in err
 
 
-def test_exported_parameter_sets_share_one_name(tmp_path):
+def test_exported_parameter_sets_share_one_name(tmp_path, fmu_dir):
     """Every component's bindings are one set name, so that tools that apply one named set (ecos) apply all."""
     from lxml import etree
 
     from orchestrate import ssp
 
-    archive = api.export_ssp("ch2-p2p-dist1v-sdcarc", tmp_path / "x.ssp", stop_time=0.01)
+    archive = api.export_ssp("ch2-p2p-dist1v-sdcarc", tmp_path / "x.ssp", stop_time=0.01, fmu_dir=fmu_dir)
     root = etree.fromstring(zipfile.ZipFile(archive).read("SystemStructure.ssd"))
     names = {ps.get("name") for ps in root.iter(f"{{{ssp.NS['ssv']}}}ParameterSet")}
     assert names == {ssp.PARAMETER_SET}
@@ -126,10 +126,10 @@ def test_exported_parameter_sets_share_one_name(tmp_path):
 
 
 @pytest.mark.parametrize("edit", ["no binary", "wrong identifier"])
-def test_an_fmu_without_its_binary_is_refused_at_load(tmp_path, capsys, edit):
+def test_an_fmu_without_its_binary_is_refused_at_load(tmp_path, capsys, fmu_dir, edit):
     """Missing binaries/linux64/<modelIdentifier>.so (or a modelIdentifier naming no binary): exit 2 before
     anything is instantiated, not a failure at the first FMI call."""
-    src = scenario.fmu_dir() / "Plant.fmu"
+    src = fmu_dir / "Plant.fmu"
     bad = tmp_path / "Bad.fmu"
     with zipfile.ZipFile(src) as zin, zipfile.ZipFile(bad, "w", zipfile.ZIP_DEFLATED) as zout:
         for info in zin.infolist():
@@ -140,7 +140,7 @@ def test_an_fmu_without_its_binary_is_refused_at_load(tmp_path, capsys, edit):
                 data = data.replace(b'modelIdentifier="Plant"', b'modelIdentifier="Plant2"')
             zout.writestr(info, data)
     code, err = cli(capsys, "run", "ch2-p2p-pid", "--replace", f"plant={bad}", "--stop-time", "0.01",
-                    "--out", str(tmp_path / "o"))
+                    "--fmu-dir", str(fmu_dir), "--out", str(tmp_path / "o"))
     ident = "Plant2" if edit == "wrong identifier" else "Plant"
     assert code == 2 and f"has no binary for Linux x86-64 named after its modelIdentifier '{ident}'" in err
     assert not (tmp_path / "o" / "results.csv").exists()
@@ -232,13 +232,13 @@ def test_the_plan_does_not_grow_with_the_rates_ratio():
     assert res.steps == 1000 and peak < 10e6, peak
 
 
-def test_ssp_extraction_writes_only_the_referenced_fmus_within_a_cap(tmp_path, capsys, monkeypatch):
+def test_ssp_extraction_writes_only_the_referenced_fmus_within_a_cap(tmp_path, capsys, monkeypatch, fmu_dir):
     """An .ssp is unpacked member by member: entries the system does not refer to are never written, and an
     archive whose referenced members would write more than MAX_EXTRACTED_BYTES is refused before writing."""
     from orchestrate import ssp
     from orchestrate.cosim import files
 
-    good = _exported(tmp_path)
+    good = _exported(tmp_path, fmu_dir)
     bomb = tmp_path / "bomb.ssp"
     with zipfile.ZipFile(good) as zin, zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as zout:
         for info in zin.infolist():

@@ -320,10 +320,11 @@ def test_a_failed_run_keeps_the_earlier_results_and_says_where_its_own_are(tmp_p
 
 # -- FMU extractions of killed processes -----------------------------------------------------------------
 
-def test_extractions_of_a_killed_process_are_removed_never_a_live_ones(tmp_path, monkeypatch):
+def test_extractions_of_a_killed_process_are_removed_never_a_live_ones(tmp_path, monkeypatch, fmu_dir):
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     monkeypatch.setenv("TMPDIR", str(tmp))
+    monkeypatch.setenv("SARC_FMU_DIR", str(fmu_dir))
     code = ("import os, sys\nfrom orchestrate.cosim import files\nfrom orchestrate.scenario import fmu_dir\n"
             "print(files.extract_fmu(fmu_dir() / 'Plant.fmu'), flush=True)\n"
             "sys.stdin.read() if sys.argv[1] == 'live' else os.kill(os.getpid(), 9)\n")
