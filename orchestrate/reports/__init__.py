@@ -16,14 +16,16 @@ if TYPE_CHECKING:
     from orchestrate.reports.chapter import Chapter
     from orchestrate.scenario import RunOptions, Scenario
 
-__all__ = ["CHAPTERS", "chapter", "generate"]
+__all__ = ["CHAPTERS", "generate", "load"]
 
 #: the chapters' names, each the module ``orchestrate.reports.<name>`` with its ``CHAPTER``; imported on
 #: demand, so that the CLI offers the names without loading the master and matplotlib
 CHAPTERS: tuple[str, ...] = ("ch2", "ch3", "ch4", "ch5")
 
 
-def chapter(name: str) -> Chapter:
+# not named ``chapter``: importing the runner module orchestrate.reports.chapter rebinds that name here
+def load(name: str) -> Chapter:
+    """The chapter ``name`` (one of :data:`CHAPTERS`)."""
     if name not in CHAPTERS:
         raise ScenarioError(f"unknown report {name!r}; known: {', '.join(CHAPTERS)}")
     return importlib.import_module(f"{__name__}.{name}").CHAPTER
@@ -35,4 +37,4 @@ def generate(name: str, out: Path, opts: RunOptions | None = None,
     ``out`` and write its report there; the path of ``report.md``."""
     from orchestrate.reports import chapter as runner
 
-    return runner.generate(chapter(name), out, opts, edit)
+    return runner.generate(load(name), out, opts, edit)

@@ -21,7 +21,7 @@ INDEX_KEYS = [k for k, _ in INDICES]
 
 @pytest.mark.parametrize("name", reports.CHAPTERS)
 def test_a_short_report_holds_every_run_and_every_index(name, tmp_path):
-    ch = reports.chapter(name)
+    ch = reports.load(name)
     # 0.2 s of each run on the in-process cores: the whole chapter in seconds
     md = reports.generate(name, tmp_path, RunOptions(stop_time=0.2, backend="core", plot=name == "ch5"))
     assert md == tmp_path / "report.md"
@@ -102,7 +102,7 @@ def test_runspec_key_and_options_put_its_parameters_over_the_users():
 
 def test_unknown_chapter_is_refused_naming_the_known_ones():
     with pytest.raises(ScenarioError, match=r"unknown report 'ch9'; known: ch2, ch3, ch4, ch5"):
-        reports.chapter("ch9")
+        reports.load("ch9")
 
 
 def test_chapter_refuses_repeated_run_keys_and_runspec_a_short_thesis_row():
