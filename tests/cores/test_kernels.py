@@ -26,18 +26,28 @@ def _interpreted(rel: str, name: str):
 
 @pytest.fixture(scope="module")
 def compiled():
-    import importlib
-
+    """The compiled extensions, loaded from their files and, while the tests run, the modules of their names
+    (pickle finds classes by name): a test run before the first build has imported the kernels from their
+    source already."""
     import fmus
 
-    build.compile_kernels()  # no-op when up to date (make fmus already did it)
-    for rel in fmus.KERNELS:
-        mod = importlib.import_module("fmus." + rel[:-3].replace("/", "."))
-        assert mod.__file__.endswith(".so"), f"{mod.__name__} is not the compiled extension: {mod.__file__}"
-    from fmus.common import filters
-    from fmus.plant import rk4
-
-    return rk4, filters
+    mods, before = {}, {}
+    for rel, path in zip(fmus.KERNELS, build.compile_kernels()):  # no-op when up to date
+        name = "fmus." + rel[:-3].replace("/", ".")
+        spec = importlib.util.spec_from_file_location(name, path)
+        mods[rel] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mods[rel])
+        assert mods[rel].__file__.endswith(".so"), f"{rel} is not the compiled extension: {mods[rel].__file__}"
+        before[name] = sys.modules.get(name)
+        sys.modules[name] = mods[rel]
+    try:
+        yield mods["plant/rk4.py"], mods["common/filters.py"]
+    finally:
+        for name, mod in before.items():
+            if mod is None:
+                sys.modules.pop(name, None)
+            else:
+                sys.modules[name] = mod
 
 
 def test_rk4_kernels_match_the_source_on_random_states(compiled):
