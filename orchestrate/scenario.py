@@ -6,50 +6,70 @@ API (``set``, ``replace``, ``add``, ``connect``) are methods returning a new sce
 :func:`prepare` turns a scenario and the run options into what the master, the export, the bench, the
 soak and the sweeps run (the edited system, the parameter values, the signals, the run settings).
 
-``orchestrate/scenarios/<name>.toml``::
+A scenario file (``orchestrate/scenarios/<name>.toml``; the README's "Scenario files" section has a
+complete example, run as a test)::
 
     description = "..."
     thesis = "S2.5 ..."                 # what the thesis reports for it (informative)
-    system = "systems/p2p_loop.ssd"     # relative to the TOML file
+    system = "systems/p2p_loop.ssd"     # relative to the TOML file; "bundled:systems/p2p_loop.ssd" names
+                                        # a bundled system from anywhere
     stop_time = 40.0
     step_size = 0.0004                  # optional; 1/2500 s by default
+    record = ["plant.z"]                # also written to results.csv (connected signals always are)
     [parameters.controller]             # applied on top of the .ssd's ParameterBindings
     law = "sarc"
     [[signals]]                         # piecewise-constant signals into unconnected inputs
     target = "plant.u_dist"
     times = [0.0, 3.0]
     values = [0.0, 1.0]
-    record = ["plant.z"]                # also written to results.csv (connected signals always are)
     [rates]                             # optional: components stepping at their own rate [Hz] (multi-rate)
     amp = 25000.0                       # an integer multiple or divisor of the base rate 1 / step_size
     [metrics]                           # which signals the indices use (these are the defaults)
     position = "plant.x_meas"
     reference = "trajectory.x_d"
     input = "controller.u"
+
+Top-level keys come before the first table (``[parameters.…]``, ``[[signals]]``, …): in TOML a key
+after a table header belongs to that table.
 """
 from __future__ import annotations
 
 import copy
 import dataclasses
+import fnmatch
+import logging
 import math
-import os
-import tomllib
+import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
-from orchestrate import ssp
-from orchestrate.cosim import ConfigurationError, RateGrid, RunConfig, Signal, rate_grid
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # the same parser, as a package before 3.11
+    import tomli as tomllib
+
+from fmubuild import default_fmu_dir
+from orchestrate import schema, ssp
+from orchestrate.cosim import ConfigurationError, Master, RateGrid, RunConfig, Signal, rate_grid
+from orchestrate.cosim.inputs import InputTable
 from orchestrate.cosim.plan import MAX_STEPS
+from orchestrate.cosim.types import did_you_mean
+from orchestrate.describe import Description, build as build_description
+from orchestrate.schema import Key
+
 
 __all__ = ["Scenario", "ScenarioError", "RunOptions", "Prepared", "load", "names", "prepare", "parse_set",
-           "fmu_dir", "horizon_problems", "SCENARIO_DIR", "DEFAULT_STEP"]
+           "fmu_dir", "horizon_problems", "recorded_columns", "system_path", "SCENARIO_DIR", "DEFAULT_STEP", "BUNDLED", "SCHEMA",
+           "SIGNAL", "SIGNALS"]
+
+log = logging.getLogger("orchestrate")
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 DEFAULT_STEP = 1.0 / 2500.0
-REPO = Path(__file__).resolve().parent.parent
-DEFAULT_FMU_DIR = REPO / "dist" / "fmus"
 DEFAULT_METRICS = {"position": "plant.x_meas", "reference": "trajectory.x_d", "input": "controller.u"}
+#: a scenario file's ``system = "bundled:systems/x.ssd"`` names a system of the bundled scenarios' folder
+BUNDLED = "bundled:"
 
 
 class ScenarioError(ValueError):
@@ -57,8 +77,9 @@ class ScenarioError(ValueError):
 
 
 def fmu_dir() -> Path:
-    """Where this project's built FMUs are: ``$SARC_FMU_DIR``, else ``dist/fmus`` of the checkout."""
-    return Path(os.environ.get("SARC_FMU_DIR", DEFAULT_FMU_DIR))
+    """Where this project's built FMUs are: ``$SARC_FMU_DIR``, else ``dist/fmus`` of a checkout, else the
+    user cache folder an installed package builds them into on first use (:func:`fmubuild.default_fmu_dir`)."""
+    return default_fmu_dir()
 
 
 @dataclass(frozen=True)
@@ -85,7 +106,8 @@ class Scenario:
     parameters: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     signals: tuple[Signal, ...] = ()
     metrics: Mapping[str, str] = field(default_factory=lambda: dict(DEFAULT_METRICS))
-    #: signals written to results.csv besides the connected ones (``component.variable``)
+    #: signals written to results.csv besides the connected ones (``component.variable``, or glob patterns
+    #: such as ``plant.*``)
     record: tuple[str, ...] = ()
     extra: Mapping[str, Any] = field(default_factory=dict)
     #: wiring edits applied by :meth:`system`, in order
@@ -94,6 +116,9 @@ class Scenario:
     rates: Mapping[str, float] = field(default_factory=dict)
     #: component -> where its rate was given (``--rate``, ``s.toml: [rates]``): the words a refusal uses
     rate_labels: Mapping[str, str] = field(default_factory=dict)
+    #: ``component.parameter`` -> where its value in ``parameters`` was given (``s.toml``, ``--set``,
+    #: ``Scenario.set``), as :meth:`describe` shows it; not compared: the same values are the same scenario
+    parameter_labels: Mapping[str, str] = field(default_factory=dict, compare=False)
 
     # -- the system as run ------------------------------------------------------------------------------
     def system(self) -> ssp.SystemStructure:
@@ -106,12 +131,28 @@ class Scenario:
         return self.system_path if self.system_path.suffix == ".ssp" else None
 
     # -- edits --------------------------------------------------------------------------------------------
-    def with_parameters(self, overrides: Mapping[str, Mapping[str, Any]]) -> Scenario:
-        """Parameter values ``{component: {parameter: value}}`` on top of the current ones."""
+    def with_parameters(self, overrides: Mapping[str, Mapping[str, Any]],
+                        label: str = "Scenario.with_parameters") -> Scenario:
+        """Parameter values ``{component: {parameter: value}}`` on top of the current ones; ``label``:
+        where they come from, as :meth:`describe` says."""
         merged = {k: dict(v) for k, v in self.parameters.items()}
+        labels = dict(self.parameter_labels)
         for comp, values in overrides.items():
             merged.setdefault(comp, {}).update(values)
-        return replace(self, parameters=merged)
+            labels.update({f"{comp}.{name}": label for name in values})
+        return replace(self, parameters=merged, parameter_labels=labels)
+
+    def describe(self, options: RunOptions | None = None) -> Description:
+        """What this scenario runs, resolved with ``options`` (an
+        :class:`orchestrate.describe.Description`): the components and their FMU files, every parameter
+        with its effective value, unit, range and where the value comes from (FMU default, the system's
+        bindings, the scenario file, an edit), the connections, signals, rates and recorded columns.
+        Raises :class:`ConfigurationError` as a run would, before anything runs."""
+        opts = options or RunOptions()
+        prep = prepare(self, opts)
+        plan = Master(prep.system, prep.run_config(scheme=opts.scheme, backend=opts.backend), prep.parameters,
+                      ssp_archive=prep.archive).plan()
+        return build_description(self, opts, prep, plan, recorded_columns(self, opts, prep.system, plan.columns))
 
     def set(self, key: str, value: Any) -> Scenario:
         """One value: ``component.parameter`` (a parameter of a component; names may hold dots, e.g.
@@ -123,7 +164,7 @@ class Scenario:
         if not dot or not comp or not param:
             raise ConfigurationError([f"set {key!r}: expected 'component.parameter' or "
                                       "'signal.component.input.times|values.INDEX'"])
-        return self.with_parameters({comp: {param: value}})
+        return self.with_parameters({comp: {param: value}}, "Scenario.set")
 
     def set_many(self, values: Mapping[str, Any]) -> Scenario:
         """:meth:`set` for every ``key: value`` of ``values``."""
@@ -155,7 +196,7 @@ class Scenario:
         """The command line's edits: ``--set`` (parsed by :func:`parse_set`), ``--replace comp=path.fmu``,
         ``--add name=path.fmu``, ``--connect 'a.y->b.u'``, ``--rate comp=HZ``. Every malformed item is
         reported at once."""
-        scen = self.with_parameters(set or {})
+        scen = self.with_parameters(set or {}, "--set")
         problems = []
         for item in rate:
             name, eq, text = item.partition("=")
@@ -221,79 +262,61 @@ def _from_system_file(path: Path) -> Scenario:
                     rate_labels={k: f"{path.name}: osp:StepSizeHint" for k in rates})
 
 
-_TOML_KEYS = {"description", "thesis", "system", "stop_time", "step_size", "parameters", "signals", "metrics",
-              "record", "extra", "rates"}
+def _signal_problems(sig: Mapping[str, Any]) -> list[str]:
+    times, values = sig["times"], sig["values"]
+    out = []
+    if any(b < a for a, b in zip(times, times[1:])):
+        out.append(f"times = {times!r}: must be non-decreasing")
+    if len(values) != len(times):
+        out.append(f"{len(times)} times but {len(values)} values")
+    return out
 
 
-def _is_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+#: one ``[[signals]]`` entry of a scenario or sweep file
+SIGNAL = schema.Table({
+    "target": Key("'component.input'", schema.endpoint, required=True),
+    "times": Key("a non-empty array of finite numbers [s]", schema.array_of(schema.finite, non_empty=True),
+                 required=True),
+    # a non-finite value is allowed: it is how a fault is injected into an input
+    "values": Key("an array of numbers", schema.array_of(schema.is_number), required=True),
+}, check=_signal_problems)
+
+SIGNALS = Key("an array of tables [[signals]] with target, times and values", schema.array_of(schema.table),
+              items=SIGNAL)
+
+#: the keys of a scenario file (the module docstring shows them in use)
+SCHEMA = schema.Table({
+    "description": Key("a string", schema.string),
+    "thesis": Key("a string", schema.string),
+    "system": Key("the path of an .ssd or .ssp file (a string)", lambda v: isinstance(v, str) and bool(v),
+                  required=True),
+    "stop_time": Key("a finite number > 0 [s]", schema.positive, required=True),
+    "step_size": Key("a finite number > 0 [s]", schema.positive),
+    "parameters": Key("tables [parameters.COMPONENT] of name = value", schema.table,
+                      entries=Key("a table [parameters.COMPONENT] of name = value", schema.table,
+                                  entries=Key("a number, boolean or string", schema.scalar))),
+    "signals": SIGNALS,
+    "metrics": Key("a table [metrics] of 'component.variable' strings", schema.table, fields=schema.Table(
+        {k: Key(f"a 'component.variable' string (default {v!r})", schema.endpoint) for k, v in DEFAULT_METRICS.items()})),
+    "record": Key("an array of 'component.variable' strings or glob patterns ('plant.*')",
+                  schema.array_of(schema.endpoint)),
+    "rates": Key("a table [rates] of component = rate [Hz]", schema.table,
+                 entries=Key("a finite rate > 0 Hz, an integer multiple or divisor of the base rate 1 / step_size",
+                             schema.positive)),
+    "extra": Key("a table", schema.table),
+})
 
 
-def _toml_problems(raw: dict, path: Path) -> list[str]:
-    """Every key of a scenario file of the wrong type or value, named with what is allowed."""
-    problems = [f"unknown key '{k}'; allowed: {', '.join(sorted(_TOML_KEYS))}" for k in sorted(set(raw) - _TOML_KEYS)]
-    problems += [f"missing '{k}'" for k in ("system", "stop_time") if k not in raw]
-    for key in ("description", "thesis"):
-        if key in raw and not isinstance(raw[key], str):
-            problems.append(f"'{key}' = {raw[key]!r}: allowed a string")
-    if "system" in raw:
-        system = raw["system"]
-        if not isinstance(system, str) or not system:
-            problems.append(f"'system' = {system!r}: allowed the path of an .ssd or .ssp file (a string)")
-        elif not (path.parent / system).is_file():
-            problems.append(f"'system' = {system!r}: no such file {path.parent / system}")
-    for key in ("stop_time", "step_size"):
-        if key in raw and not (_is_number(raw[key]) and math.isfinite(raw[key]) and raw[key] > 0):
-            problems.append(f"'{key}' = {raw[key]!r}: allowed a finite number > 0 [s]")
-    params = raw.get("parameters", {})
-    if not isinstance(params, dict) or not all(isinstance(v, dict) for v in params.values()):
-        problems.append(f"'parameters' = {params!r}: allowed tables [parameters.COMPONENT] of name = value")
-    else:
-        for comp, values in params.items():
-            for name, value in values.items():
-                if not isinstance(value, (bool, int, float, str)):
-                    problems.append(f"parameters.{comp}.{name} = {value!r}: allowed a number, boolean or string")
-    signals = raw.get("signals", [])
-    if not isinstance(signals, list) or not all(isinstance(s, dict) for s in signals):
-        problems.append("'signals': allowed an array of tables [[signals]] with target, times and values")
-    else:
-        for i, sig in enumerate(signals):
-            where = f"[[signals]] #{i + 1}"
-            if set(sig) != {"target", "times", "values"}:
-                problems.append(f"{where}: keys {sorted(sig)}; allowed exactly target, times, values")
-                continue
-            target, times, values = sig["target"], sig["times"], sig["values"]
-            if not isinstance(target, str) or _endpoint(target) is None:
-                problems.append(f"{where}: target = {target!r}: allowed 'component.input'")
-            if not (isinstance(times, list) and times and all(_is_number(t) and math.isfinite(t) for t in times)):
-                problems.append(f"{where}: times = {times!r}: allowed a non-empty array of finite numbers [s]")
-            elif any(b < a for a, b in zip(times, times[1:])):
-                problems.append(f"{where}: times = {times!r}: must be non-decreasing")
-            # a non-finite value is allowed: it is how a fault is injected into an input
-            if not (isinstance(values, list) and all(_is_number(v) for v in values)):
-                problems.append(f"{where}: values = {values!r}: allowed an array of numbers")
-            elif isinstance(times, list) and len(values) != len(times):
-                problems.append(f"{where}: {len(times)} times but {len(values)} values")
-    metrics = raw.get("metrics", {})
-    if not isinstance(metrics, dict) or not all(isinstance(v, str) and _endpoint(v) for v in metrics.values()):
-        problems.append(f"'metrics' = {metrics!r}: allowed a table of 'component.variable' strings")
-    elif set(metrics) - set(DEFAULT_METRICS):
-        problems.append(f"'metrics': unknown key(s) {sorted(set(metrics) - set(DEFAULT_METRICS))}; allowed: "
-                        f"{', '.join(DEFAULT_METRICS)}")
-    record = raw.get("record", [])
-    if not isinstance(record, list) or not all(isinstance(v, str) and _endpoint(v) for v in record):
-        problems.append(f"'record' = {record!r}: allowed an array of 'component.variable' strings")
-    rates = raw.get("rates", {})
-    if not isinstance(rates, dict):
-        problems.append(f"'rates' = {rates!r}: allowed a table [rates] of component = rate [Hz]")
-    else:
-        for comp, hz in rates.items():
-            if not (_is_number(hz) and math.isfinite(hz) and hz > 0):
-                problems.append(f"rates.{comp} = {hz!r}: allowed a finite rate > 0 Hz, an integer multiple or "
-                                "divisor of the base rate 1 / step_size")
-    if not isinstance(raw.get("extra", {}), dict):
-        problems.append(f"'extra' = {raw['extra']!r}: allowed a table")
-    return problems
+def system_path(toml: Path, system: str) -> Path:
+    """The system file a scenario file ``toml`` names: relative to the file, or with the prefix
+    ``bundled:`` relative to the bundled scenarios' folder (``bundled:systems/p2p_loop.ssd``)."""
+    if system.startswith(BUNDLED):
+        return SCENARIO_DIR / system[len(BUNDLED):]
+    return toml.parent / system
+
+
+def _bundled_systems() -> list[str]:
+    return sorted(f"{BUNDLED}{p.relative_to(SCENARIO_DIR)}" for p in (SCENARIO_DIR / "systems").glob("*.ssd"))
 
 
 def load(name_or_path: str | Path) -> Scenario:
@@ -307,25 +330,38 @@ def load(name_or_path: str | Path) -> Scenario:
     if path.suffix != ".toml":
         path = SCENARIO_DIR / f"{name_or_path}.toml"
     if not path.is_file():
-        raise ScenarioError(f"unknown scenario {str(name_or_path)!r}; known scenarios: {', '.join(names())}")
+        if Path(name_or_path).suffix == ".toml":
+            raise ScenarioError(f"scenario file {path} does not exist")
+        known = names()
+        hint = did_you_mean(str(name_or_path), known)
+        raise ScenarioError(f"unknown scenario {str(name_or_path)!r}{hint} (`orchestrate list` shows the "
+                            f"{len(known)} bundled ones; a file path ends in .toml, .ssd or .ssp)" if hint else
+                            f"unknown scenario {str(name_or_path)!r}; bundled scenarios: {', '.join(known)} "
+                            "(a file path ends in .toml, .ssd or .ssp)")
     try:
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except UnicodeDecodeError as e:
         raise ScenarioError(f"{path}: not a UTF-8 text file ({e.reason} at byte {e.start})") from None
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{path}: {e}") from None
-    problems = _toml_problems(raw, path)
+    problems = schema.problems(raw, SCHEMA)
+    system = raw.get("system")
+    if isinstance(system, str) and system and not system_path(path, system).is_file():
+        problems.append(f"system = {system!r}: no such file {system_path(path, system)}"
+                        + (f" (bundled systems: {', '.join(_bundled_systems())})" if system.startswith(BUNDLED)
+                           else f"; a bundled system is named '{BUNDLED}systems/NAME.ssd'"))
     if problems:
         raise ScenarioError(f"{path}: " + problems[0] if len(problems) == 1 else
                             f"{path}: {len(problems)} problems:\n  - " + "\n  - ".join(problems))
     signals = tuple(Signal(s["target"], tuple(map(float, s["times"])), tuple(map(float, s["values"])))
                     for s in raw.get("signals", []))
-    return Scenario(name=path.stem, description=raw.get("description", ""), system_path=path.parent / raw["system"],
+    labels = {f"{comp}.{name}": path.name for comp, values in raw.get("parameters", {}).items() for name in values}
+    return Scenario(name=path.stem, description=raw.get("description", ""), system_path=system_path(path, raw["system"]),
                     stop_time=float(raw["stop_time"]), step_size=float(raw.get("step_size", DEFAULT_STEP)),
                     thesis=raw.get("thesis", ""), parameters=raw.get("parameters", {}), signals=signals,
                     metrics={**DEFAULT_METRICS, **raw.get("metrics", {})}, record=tuple(raw.get("record", ())),
                     extra=raw.get("extra", {}), rates={k: float(v) for k, v in raw.get("rates", {}).items()},
-                    rate_labels={k: f"{path.name}: [rates]" for k in raw.get("rates", {})})
+                    rate_labels={k: f"{path.name}: [rates]" for k in raw.get("rates", {})}, parameter_labels=labels)
 
 
 # -- the wiring edits: data edits of the system structure ------------------------------------------------
@@ -345,7 +381,8 @@ def _apply_edits(system: ssp.SystemStructure, edits: tuple[Edit, ...]) -> ssp.Sy
         if e.kind in ("replace", "add"):
             what = f"--{e.kind} {e.a}={e.b}"
             if e.kind == "replace" and e.a not in names_:
-                problems.append(f"{what}: no component '{e.a}' (components: {', '.join(sorted(names_))})")
+                problems.append(f"{what}: no component '{e.a}'" + (did_you_mean(e.a, sorted(names_)) or
+                                                                    f" (components: {', '.join(sorted(names_))})"))
             elif e.kind == "add" and e.a in names_:
                 problems.append(f"{what}: a component '{e.a}' already exists")
             elif not Path(e.b).is_file():
@@ -423,9 +460,30 @@ class RunOptions:
     record_rate: float | None = None
     #: where ``record_rate`` was given (the command line says ``--record-rate``): the words a refusal uses
     record_rate_label: str = "record_rate"
+    #: more signals to write to results.csv: ``component.variable`` names or glob patterns (``plant.*``,
+    #: ``*.u``), on top of the default selection (``--record``)
+    record: tuple[str, ...] = ()
+    #: tables driving inputs from time series (``--input-file``; :func:`orchestrate.cosim.inputs.read_inputs`);
+    #: a driven input's connection, if it has one, is replaced by the table
+    inputs: tuple[InputTable, ...] = ()
 
     def __post_init__(self):
         problems = []
+        if isinstance(self.record, str):
+            object.__setattr__(self, "record", (self.record,))
+        object.__setattr__(self, "record", tuple(self.record))
+        if isinstance(self.inputs, InputTable):
+            object.__setattr__(self, "inputs", (self.inputs,))
+        object.__setattr__(self, "inputs", tuple(self.inputs))
+        for pattern in self.record:
+            if not isinstance(pattern, str) or not pattern.strip():
+                problems.append(f"record {pattern!r}: allowed 'component.variable' or a glob pattern such as 'plant.*'")
+        for tab in self.inputs:
+            if not isinstance(tab, InputTable):
+                problems.append(f"inputs: {type(tab).__name__}: allowed InputTable (orchestrate.read_inputs)")
+        if self.inputs and self.engine != "ours":
+            problems.append(f"engine {self.engine!r}: input tables (inputs, --input-file) drive inputs in this master "
+                            "only; allowed engine 'ours'")
         for name, value, allowed in (("scheme", self.scheme, SCHEMES), ("backend", self.backend, BACKENDS),
                                      ("engine", self.engine, ENGINES)):
             if value not in allowed:
@@ -460,12 +518,17 @@ class Prepared:
     record_rate: float | None = None
     rate_labels: tuple[tuple[str, str], ...] = ()
     record_rate_label: str = "record_rate"
+    #: the tables driving inputs (:attr:`RunOptions.inputs`)
+    inputs: tuple[InputTable, ...] = ()
+    #: the system's connections the tables replace (``a.y -> b.u`` strings), in the system's order
+    replaced: tuple[str, ...] = ()
 
     def run_config(self, **kw: Any) -> RunConfig:
         """The master's configuration for this run; ``kw`` sets the other :class:`RunConfig` fields."""
         return RunConfig(stop_time=self.stop_time, step_size=self.step_size, signals=self.signals,
                          fmu_dir=self.fmu_dir, rates=self.rates, record_rate=self.record_rate,
-                         rate_labels=self.rate_labels, record_rate_label=self.record_rate_label, **kw)
+                         rate_labels=self.rate_labels, record_rate_label=self.record_rate_label,
+                         inputs=self.inputs, **kw)
 
     @property
     def record_step(self) -> float:
@@ -491,6 +554,22 @@ def horizon_problems(stop_time: float, step_size: float) -> list[str]:
     return []
 
 
+def recorded_columns(scen: Scenario, opts: RunOptions, system: ssp.SystemStructure | None,
+                     columns: Sequence[str]) -> list[str]:
+    """The columns of ``results.csv`` of ``scen`` run with ``opts`` on ``system`` (as run), among the
+    master's ``columns``: the connected signals, scheduled and driven inputs, index and ``signal_`` columns
+    and the record patterns; every column with ``record_all``, or for a result read back (``system`` None,
+    whose columns are the saved ones). See :meth:`orchestrate.api.SimulationResult.recorded_columns`."""
+    if opts.record_all or system is None:
+        return list(columns)
+    cols = {f"{k.start_element}.{k.start_connector}" for k in system.connections}
+    cols |= {s.target for s in scen.signals} | set(scen.metrics.values())
+    cols |= {c for tab in opts.inputs for c in tab.columns}
+    cols |= {c for c in columns if c.startswith("signal_")}
+    cols |= {c for c in columns if any(fnmatch.fnmatchcase(c, p) for p in scen.record + opts.record)}
+    return [c for c in columns if c in cols]
+
+
 def prepare(scenario: Scenario, opts: RunOptions | None = None) -> Prepared:
     """Resolve ``scenario`` with ``opts``: the edited system, parameter values, signals and run settings.
 
@@ -503,7 +582,7 @@ def prepare(scenario: Scenario, opts: RunOptions | None = None) -> Prepared:
     problems = horizon_problems(stop, step)
     if problems:
         raise ConfigurationError(problems)
-    system = scenario.system()
+    system, replaced = _driven(scenario, scenario.system(), opts.inputs)
     rates = tuple(scenario.rates.items())
     labels = tuple((k, scenario.rate_labels.get(k, "rate")) for k in scenario.rates)
     grid = rate_grid(step, dict(rates), system, round(stop / step), opts.record_rate, dict(labels),
@@ -517,4 +596,40 @@ def prepare(scenario: Scenario, opts: RunOptions | None = None) -> Prepared:
                     signals=scenario.signals, stop_time=stop, step_size=step,
                     fmu_dir=Path(opts.fmu_dir) if opts.fmu_dir is not None else fmu_dir(),
                     archive=scenario.archive, grid=grid, rates=rates, record_rate=opts.record_rate,
-                    rate_labels=labels, record_rate_label=opts.record_rate_label)
+                    rate_labels=labels, record_rate_label=opts.record_rate_label, inputs=opts.inputs,
+                    replaced=replaced)
+
+
+def _driven(scenario: Scenario, system: ssp.SystemStructure,
+            inputs: tuple[InputTable, ...]) -> tuple[ssp.SystemStructure, tuple[str, ...]]:
+    """``system`` without the connections into the inputs the tables drive (the table replaces a connection
+    of the system); a driven input that a ``--connect`` edit or the scenario's ``[[signals]]`` also feed is
+    refused: the user asked for two sources, and neither is to win silently."""
+    if not inputs:
+        return system, ()
+    problems = []
+    connected = {e.b.replace(" ", ""): e.a for e in scenario.edits if e.kind == "connect"}
+    signalled = {s.target for s in scenario.signals}
+    driven = {}
+    for tab in inputs:
+        for target in tab.columns:
+            if target in connected:
+                problems.append(f"{tab.source}: column {target}: '--connect {connected[target]}->{target}' feeds this "
+                                "input too; drop one of them")
+            elif target in signalled:
+                problems.append(f"{tab.source}: column {target}: the scenario's [[signals]] drive this input too; drop "
+                                "one of them")
+            driven.setdefault(target, tab.source)
+    if problems:
+        raise ConfigurationError(problems)
+    s = copy.deepcopy(system)
+    keep, replaced = [], []
+    for k in s.connections:
+        target = f"{k.end_element}.{k.end_connector}"
+        if target in driven:
+            replaced.append(str(k))
+            log.info("%s drives %s in place of its connection %s", driven[target], target, k)
+        else:
+            keep.append(k)
+    s.connections = keep
+    return s, tuple(replaced)

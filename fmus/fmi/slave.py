@@ -24,8 +24,8 @@ _CACHED_REQUESTS = 64
 _SETTABLE = phases.RULES["fmi2SetReal"].allowed
 #: how far (a fraction of the step the clock runs at) a host's time may lie from a point of the FMU's own
 #: clock and still be taken as that point. A host that accumulates t += h in floating point drifts by
-#: rounding only (measured for h = 0.4 ms: 4e-13 s after 2 s, 9e-9 s after 400 s, 1.9e-6 s = 0.5 % of a
-#: step after 10^4 s); anything further is a skipped or repeated interval and is refused
+#: rounding only, far less than this over any run (docs/decisions.md); anything further is a skipped or
+#: repeated interval and is refused
 _CLOCK_TOLERANCE = 0.01
 #: a step size within this many times (|t| + h) of the current one is the same step: a host that passes
 #: the difference of two floating-point time points (libcosim: integer nanoseconds converted at both ends)
@@ -153,7 +153,7 @@ class BlockSlave(Fmi2Slave):
         def put(value, p=p):
             if self._phase in phases.PARAMETERS_OPEN:
                 params[p.name] = value  # checked with all the others at exitInitializationMode
-                self.core._sample = STALE  # the outputs shown in Initialization Mode depend on it
+                self.core.sample = STALE  # the outputs shown in Initialization Mode depend on it
             elif not p.tunable:
                 self._refuse(ParameterError(p.name, value, "no change after initialization (fixed parameter: set it before fmi2ExitInitializationMode)"))
             else:
@@ -171,7 +171,7 @@ class BlockSlave(Fmi2Slave):
             self._refuse(err)
         value = getattr(checked.cfg, p.name.replace(".", "__"))
         self.core.retune(p.name, value)
-        self.core._sample = STALE
+        self.core.sample = STALE
         self._params[p.name] = value
 
     # -- messages and refusals -----------------------------------------------------------------------
@@ -189,7 +189,7 @@ class BlockSlave(Fmi2Slave):
     # -- FMI calls -----------------------------------------------------------------------------------
     # The hot path of a co-simulation: the same fmi2GetReal/fmi2SetReal request (the same value
     # references, in the same order) every step. pythonfmu's own get_real/set_real look every variable
-    # up, test isinstance(var, Real) (for our UnitReal subclass an ABCMeta check, ~0.2 µs) and call a
+    # up, test isinstance(var, Real) (for our UnitReal subclass an ABCMeta check) and call a
     # getter lambda per variable. Here a request made only of ports is resolved once to a C-level
     # attrgetter (get) or one dict update (set) on the core and cached by its value references; anything
     # else (parameters, unknown references) goes through the checked generic path below.
@@ -214,7 +214,7 @@ class BlockSlave(Fmi2Slave):
         return lambda core: list(getter(core))
 
     def get_real(self, vrs):
-        if self.core._sample == STALE:
+        if self.core.sample == STALE:
             self._refresh(vrs)
         key = tuple(vrs)
         fast = self._get_cache.get(key, False)
@@ -236,7 +236,7 @@ class BlockSlave(Fmi2Slave):
         if put is not None and self._settable:
             core = self.core
             put(core, values)
-            core._sample = STALE
+            core.sample = STALE
             if not math.isfinite(sum(values)):
                 self._steady = False
             return
@@ -266,7 +266,7 @@ class BlockSlave(Fmi2Slave):
                 raise
             self._bad_reference(call, vrs, kind, True)
             self._refuse(RuntimeError(f"{call} failed: {type(err).__name__}: {err}"))
-        self.core._sample = STALE
+        self.core.sample = STALE
 
     # -- outputs at the current instant (see the module docstring of fmus.common.contract) -------------
     def _refresh(self, vrs) -> None:
@@ -288,9 +288,9 @@ class BlockSlave(Fmi2Slave):
             except Exception as err:  # noqa: BLE001 - reported to the host
                 self._refuse(RuntimeError(f"fmi2GetReal: the outputs at t = {self._t_next!r} s could not be "
                                           f"computed: {type(err).__name__}: {err}"))
-            core._sample = SAMPLED
+            core.sample = SAMPLED
             return
-        core._sample = HELD
+        core.sample = HELD
 
     def _built(self) -> Block:
         """A core built from the parameters, with the inputs set so far, initialized at t0 and (feed-through,
@@ -307,7 +307,7 @@ class BlockSlave(Fmi2Slave):
             # a non-finite input is refused by the first fmi2DoStep, with its name (state unchanged)
             if self.CORE.FEEDTHROUGH and math.isfinite(sum(self._inputs_of(core))):
                 core.outputs()
-                core._sample = SAMPLED
+                core.sample = SAMPLED
         except ParameterError as err:
             self._refuse(err)
         except Exception as err:  # noqa: BLE001 - reported to the host, never a silent bad instance
@@ -359,7 +359,7 @@ class BlockSlave(Fmi2Slave):
     def enter_initialization_mode(self):
         self._require("fmi2EnterInitializationMode")
         self._enter(Phase.INIT_MODE)
-        self.core._sample = STALE
+        self.core.sample = STALE
 
     @_guarded("fmi2ExitInitializationMode")
     def exit_initialization_mode(self):
@@ -383,7 +383,7 @@ class BlockSlave(Fmi2Slave):
                     (current_time == t or abs(current_time - t) <= _CLOCK_TOLERANCE * h):
                 core = self.core
                 core.step(t, h)
-                core._sample = HELD
+                core.sample = HELD
                 if math.isfinite(sum(self._outputs_of(core))):
                     n = self._n + 1
                     self._n = n
@@ -449,7 +449,7 @@ class BlockSlave(Fmi2Slave):
                                                    "after it")
         h = self._h if same else step_size
         core.step(t, h)  # an exception here: FAILED, see do_step
-        core._sample = HELD
+        core.sample = HELD
         if not math.isfinite(sum(self._outputs_of(core))):
             return self._bad_output(current_time)
         if not same:  # a new step size: n counts from here

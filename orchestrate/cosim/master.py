@@ -105,7 +105,8 @@ class Master:
                 _start(plan, comps, live, at, stop)
                 columns = list(plan.columns)
                 cur = _join(plan, comps, at)
-                recorder = Recorder(cur, plan.n_records + cfg.stop_row, cfg.window_steps, cfg.on_window)
+                recorder = Recorder(cur, plan.n_records + cfg.stop_row, cfg.window_steps, cfg.on_window,
+                                    cfg.on_progress, cfg.progress_rows)
                 watch = Watch(plan, cur, record=recorder)
                 stamps = np.empty(plan.n_steps) if cfg.record_step_times else None
                 at.phase = "fmi2DoStep"
@@ -339,7 +340,7 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
     current, t, rows_done, k_done = None, t0, 0, 0
     # Everything allocated so far (modules, FMU instances, buffers) lives for the whole run: moved out of
     # the collector's view, the cyclic GC's periodic full passes during the loop only scan what the loop
-    # itself allocates (they took ~5 % of a closed-loop step's time otherwise).
+    # itself allocates, not every object of the run.
     gc.freeze()
     try:
         at.cpu0 = time.process_time()
