@@ -400,17 +400,18 @@ class CoreComponent(_Backend):
         self.core.outputs()
 
     # In-process a step costs the cores' arithmetic and little else: the verbs below store and read the
-    # cores' port attributes, the outputs packed into the row by one C call. (One C-level update of the
-    # core's ``__dict__`` in place of the ``setattr`` loop measured no faster over a whole step:
-    # docs/decisions.md.)
+    # cores' port attributes, the outputs packed into the row by one C call.
     def _input_writer(self, names: tuple[str, ...], values: Callable[[], Sequence[float]]) -> Callable[[], None]:
-        core = self.core
-
-        def set_inputs() -> None:
-            for name, value in zip(names, values()):
-                setattr(core, name, value)
-
-        return set_inputs
+        """``set_inputs()``: ``core.a, core.b, … = values()``. The one verb generated as code, for speed: an
+        attribute named at run time is stored by a ``setattr`` call, about 90 ns against a compiled
+        store's 25, and the bench loop sets 20 inputs a step (18 % of the core backend's step;
+        docs/decisions.md). The names are the core's declared ports, checked to be identifiers."""
+        bad = [n for n in names if not n.isidentifier()]
+        if bad:
+            raise ValueError(f"{self.name}: input names {bad} are not Python identifiers")
+        namespace = {"core": self.core, "values": values}
+        exec("def set_inputs():\n    " + ", ".join(f"core.{n}" for n in names) + ", = values()", namespace)
+        return namespace["set_inputs"]
 
     def _stepper(self) -> Callable[[float, float], None]:
         return self.core.step
