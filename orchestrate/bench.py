@@ -484,7 +484,7 @@ def run_bench(scenario: str | None = None, stop_time: float = 20.0, out: Path | 
 
 #: the rows counted, and the two horizons [steps]: their difference cancels start-up, imports, loading
 INSTRUCTION_ROWS = ("floor", "loop", "core")
-INSTRUCTION_STEPS = (250, 750)
+INSTRUCTION_STEPS = (1000, 3000)
 
 
 def instruction_counts(source: str, h: float, noop: SystemStructure, fmu_dir: Path | None,
@@ -492,8 +492,9 @@ def instruction_counts(source: str, h: float, noop: SystemStructure, fmu_dir: Pa
     """Instructions per step of the floor, loop and core rows: each row runs in a child process under
     ``valgrind --tool=cachegrind --cache-sim=no`` for :data:`INSTRUCTION_STEPS` steps and the difference of
     the two totals is divided by the difference of the steps. Valgrind counts user-space instructions of
-    the whole process, so the figure does not move with the machine's load; it is None (with a log line
-    saying why) where valgrind is missing or a child fails."""
+    the whole process, so the figure does not move with the machine's load (the children run with one
+    hash seed, one BLAS thread and no cyclic garbage collection, which would otherwise vary it by up to
+    30 %); it is None (with a log line saying why) where valgrind is missing or a child fails."""
     import shutil
     import subprocess
 
@@ -505,14 +506,15 @@ def instruction_counts(source: str, h: float, noop: SystemStructure, fmu_dir: Pa
         noop_file = Path(tmp) / "noop.json"
         noop_file.write_text(json.dumps({c.name: c.source for c in noop.components}))
         jobs = {}
-        env = dict(os.environ, PYTHONHASHSEED="0")
+        # one hash seed (string hashing decides dict layouts, and so the instructions executed) and one
+        # BLAS thread (idle OpenBLAS threads spin, an amount of work that depends on the scheduling)
+        env = dict(os.environ, PYTHONHASHSEED="0", OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
         for row in INSTRUCTION_ROWS:
             for steps in INSTRUCTION_STEPS:
                 out = Path(tmp) / f"{row}-{steps}.cg"
                 cmd = [valgrind, "--tool=cachegrind", "--cache-sim=no", f"--cachegrind-out-file={out}",
                        sys.executable, "-m", "orchestrate.bench", row, source, f"{steps * h!r}",
                        str(fmu_dir or ""), str(noop_file)]
-                # one hash seed: string hashing decides dict layouts and so the instructions a run executes
                 jobs[(row, steps)] = (out, subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                                             text=True, env=env))
             say(f"instructions: {row} under valgrind")
@@ -538,7 +540,13 @@ def _cachegrind_total(path: Path) -> int | None:
 
 
 def _child(row: str, scenario: str, stop_time: float, fmu_dir: str, noop_file: str) -> None:
-    """One row of :func:`instruction_counts`, run by ``python -m orchestrate.bench``."""
+    """One row of :func:`instruction_counts`, run by ``python -m orchestrate.bench``. The cyclic garbage
+    collector is off: its passes, set off by allocation counts, would fall into one horizon's run and not
+    the other's (millions of instructions, tens of thousands per step of the difference)."""
+    import gc
+
+    gc.collect()
+    gc.disable()
     scen = scenario_mod.load(scenario)
     prep = scenario_mod.prepare(scen, scenario_mod.RunOptions(stop_time=stop_time, fmu_dir=fmu_dir or None))
     cfg = prep.run_config(stop_row=False)
