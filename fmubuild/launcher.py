@@ -2,8 +2,10 @@
 
 pythonfmu's builder writes an FMU whose ``binaries/linux64/<id>.so`` is pythonfmu's prebuilt C++ bridge.
 :func:`add_launcher` replaces it with ours, compiled once per build by :func:`compile_launcher`: pure C
-(``fmi2.c`` the FMI entry points, one line each into ``launcher.c``, the bridge to the Python slave;
-``python.c`` which Python runs it; ``text.c`` URIs, UTF-8 and paths), built with zig's C compiler (PyPI ``ziglang``) for glibc 2.28, so that it loads on every Linux of
+(``fmi2.c`` the FMI entry points, one line each into the core: ``launcher.c`` instances, messages and
+their life cycle, ``values.c`` the get and set calls, ``states.c`` FMU states, all through ``core.h``;
+``python.c`` which Python runs it; ``text.c`` URIs, UTF-8, paths and the resources folder), built with
+zig's C compiler (PyPI ``ziglang``) for glibc 2.28, so that it loads on every Linux of
 the manylinux_2_28 floor (RHEL 8, Ubuntu 20.04, Debian 10 and later) and needs no C++ runtime. It reaches
 Python only through ``dlsym`` (no undefined Python symbol, ``-z defs``): in a Python host it runs the
 slave on the host's interpreter, in any other on the runtime the FMU carries (:mod:`fmubuild.runtime`,
@@ -29,14 +31,16 @@ from fmubuild.runtime import BUNDLED_LIBS, RUNTIME_DIR
 NATIVE = Path(__file__).resolve().parent / "native"
 SOURCE = NATIVE / "launcher.c"
 #: the launcher's C files, compiled into one shared library
-SOURCES = (NATIVE / "text.c", NATIVE / "python.c", SOURCE, NATIVE / "fmi2.c")
+SOURCES = tuple(NATIVE / f for f in ("text.c", "python.c", "launcher.c", "values.c", "states.c", "fmi2.c"))
 PLATFORM_DIR = "binaries/linux64/"
 #: the file of ``resources/`` holding the FMU's GUID, which the launcher compares with the host's ``fmuGUID``
 GUID_FILE = "fmu_guid.txt"
 #: the file of ``resources/`` naming the launch module (``fmus_<tag>.fmi.launch``) the launcher imports
 LAUNCH_FILE = "fmu_launch.txt"
-#: warnings are errors in the launcher's own files
-WARNINGS = ("-Wall", "-Wextra", "-Werror")
+#: every warning the launcher's files are held to (with gcc, the tests' sanitizer build, as with zig's clang),
+#: each an error; -Wformat=2 and -Wformat-truncation check every formatted message
+WARNINGS = ("-Wall", "-Wextra", "-Wformat=2", "-Wformat-truncation", "-Wshadow", "-Wconversion", "-Wcast-qual",
+            "-Wstrict-prototypes", "-Wmissing-prototypes", "-Werror")
 
 __all__ = ["GUID_FILE", "LAUNCH_FILE", "LauncherUnavailable", "SOURCE", "SOURCES", "add_launcher", "compile_command",
            "compile_launcher"]

@@ -20,12 +20,14 @@
  * arrays, strings that are not UTF-8, states and their sizes. Those refusals are logged whatever the
  * logging setting (docs/errors.md, "What the launcher checks").
  *
- * This is the core the entry points of fmi2.c call, one line each (launcher.h). A call takes the GIL
+ * This file holds the core's instances, their messages and their life cycle; values.c its get and set
+ * calls, states.c its FMU states (core.h is what they share). The entry points of fmi2.c call it, one
+ * line each (launcher.h). A call takes the GIL
  * (PyGILState_Ensure) for its duration, so any thread may call, and instances of several FMUs share one
  * interpreter.
  */
 #define _GNU_SOURCE 1
-#include "python.h"
+#include "core.h"
 #include "text.h"
 
 #include <dlfcn.h>
@@ -35,9 +37,6 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <unistd.h>
-
-#include "launcher.h"
 
 #ifndef GUID_FILE /* the file of resources/ where the build records the FMU's GUID (fmubuild.launcher) */
 #error "compile with -DGUID_FILE=..."
@@ -73,34 +72,12 @@ static void start(void)
 
 /* ---- instances ----------------------------------------------------------------------------------- */
 
-static const char *const METHOD[M_COUNT] = {
+const char *const METHOD[M_COUNT] = {
     "setup_experiment", "enter_initialization_mode", "exit_initialization_mode", "terminate", "do_step",
     "_get_fmu_state", "_set_fmu_state", "get_real", "get_integer", "get_boolean", "get_string", "set_real",
     "set_integer", "set_boolean", "set_string"};
 
-
 #define INSTANCE_MAGIC 0x53415243u /* "SARC": tells our instances from NULL, freed or foreign pointers */
-#define STATE_MAGIC 0x53544154u    /* "STAT" */
-
-typedef struct {
-    unsigned magic;
-    char *name;
-    fmi2CallbackFunctions host; /* as given; logger NULL when the host gave none */
-    int logging;                /* debug logging: the slave's messages reach the host */
-    size_t ncategories;
-    char **categories;          /* none: every category */
-    PyObject *kwargs;           /* what the class is called with (again by fmi2Reset) */
-    PyObject *cls, *slave, *queue;
-    PyObject *methods[M_COUNT]; /* the slave's bound methods, looked up once */
-    PyObject *strings;          /* the last fmi2GetString's values, alive until the next one */
-    fmi2Real last_successful_time;
-    fmi2Boolean terminated;     /* a step was discarded: fmi2GetBooleanStatus(fmi2Terminated) */
-} Instance;
-
-typedef struct {
-    unsigned magic;
-    PyObject *value; /* what the slave's _get_fmu_state returned */
-} State;
 
 /* ---- messages ------------------------------------------------------------------------------------ */
 
@@ -122,39 +99,25 @@ static void send(const fmi2CallbackFunctions *host, const char *name, fmi2Status
         fprintf(stderr, "[%s] %s: %s\n", category, name != NULL && name[0] != '\0' ? name : "?", text);
         return;
     }
-    size_t len = strlen(text), pct = 0;
-    for (const char *p = text; *p; p++)
-        pct += *p == '%';
-    if (pct == 0) {
+    if (strchr(text, '%') == NULL) {
         host->logger(host->componentEnvironment, name, status, category, text);
         return;
     }
-    char *escaped = malloc(len + pct + 1);
+    char *escaped = sarc_escape_percent(text);
     if (escaped == NULL) {
         host->logger(host->componentEnvironment, name, status, category, "%s", text);
         return;
     }
-    char *o = escaped;
-    for (const char *p = text; *p; p++) {
-        *o++ = *p;
-        if (*p == '%')
-            *o++ = '%';
-    }
-    *o = '\0';
     host->logger(host->componentEnvironment, name, status, category, escaped);
     free(escaped);
 }
 
-/* The launcher's own line (a refusal), whatever the logging setting; text is freed. NULL text: memory ran
- * out while writing it. */
-static fmi2Status report(const fmi2CallbackFunctions *host, const char *name, fmi2Status status, char *text)
+fmi2Status report(const fmi2CallbackFunctions *host, const char *name, fmi2Status status, char *text)
 {
     send(host, name, status, category_of(status), text != NULL ? text : "out of memory (the message is lost)");
     free(text);
     return status;
 }
-
-#define REFUSE(inst, status, ...) report(&(inst)->host, (inst)->name, status, sarc_format(__VA_ARGS__))
 
 /* A message of the slave, shown while debug logging is on and its category is asked for. */
 static void slave_log(const Instance *inst, fmi2Status status, const char *category, const char *text)
@@ -178,8 +141,7 @@ static const char *text_attr(PyObject *o, const char *name, PyObject **keep)
     return py.PyUnicode_AsUTF8AndSize(*keep, &n);
 }
 
-/* Forwards and empties the slave's log queue (with the GIL, no exception pending). */
-static void drain(Instance *inst)
+void drain(Instance *inst)
 {
     if (inst->queue == NULL)
         return;
@@ -213,32 +175,43 @@ static void drain(Instance *inst)
         py.PyErr_Clear();
 }
 
+/* The repr of the pending Python exception (allocated; NULL when memory ran out), which is cleared. */
+static char *exception_text(void)
+{
+    PyObject *type = NULL, *value = NULL, *tb = NULL;
+    py.PyErr_Fetch(&type, &value, &tb);
+    py.PyErr_NormalizeException(&type, &value, &tb);
+    PyObject *repr = value != NULL ? py.PyObject_Repr(value) : NULL;
+    Py_ssize_t n;
+    const char *text = repr != NULL ? py.PyUnicode_AsUTF8AndSize(repr, &n) : NULL;
+    char *copy = sarc_format("%s", text != NULL ? text : "unknown error");
+    py.PyErr_Clear();
+    PyObject *held[] = {repr, type, value, tb};
+    for (size_t i = 0; i < 4; i++)
+        if (held[i] != NULL)
+            py.Py_DecRef(held[i]);
+    return copy;
+}
+
 /* The pending Python exception as fmi2Fatal: the slave's queued messages first (its own account of the
  * refusal), then pythonfmu's line naming the method and the exception. */
 static fmi2Status python_failure(Instance *inst, const char *what)
 {
     PyObject *type = NULL, *value = NULL, *tb = NULL;
-    py.PyErr_Fetch(&type, &value, &tb);
-    py.PyErr_NormalizeException(&type, &value, &tb);
+    py.PyErr_Fetch(&type, &value, &tb); /* drain runs Python: the exception waits */
     drain(inst);
-    PyObject *repr = value != NULL ? py.PyObject_Repr(value) : NULL;
-    Py_ssize_t n;
-    const char *text = repr != NULL ? py.PyUnicode_AsUTF8AndSize(repr, &n) : NULL;
-    py.PyErr_Clear();
+    py.PyErr_Restore(type, value, tb);
+    char *text = exception_text();
     char *line = sarc_format("Fatal py exception encountered: [%s] %s", what, text != NULL ? text : "unknown error");
     slave_log(inst, fmi2Fatal, "logStatusFatal", line != NULL ? line : "Fatal py exception encountered");
     free(line);
-    PyObject *held[] = {repr, type, value, tb};
-    for (size_t i = 0; i < 4; i++)
-        if (held[i] != NULL)
-            py.Py_DecRef(held[i]);
+    free(text);
     return fmi2Fatal;
 }
 
 /* ---- the core ------------------------------------------------------------------------------------ */
 
-/* The instance behind c, or NULL (and a line on stderr: there is no logger to use) when c is none. */
-static Instance *instance(fmi2Component c, const char *function)
+Instance *instance(fmi2Component c, const char *function)
 {
     Instance *inst = c;
     if (inst == NULL || inst->magic != INSTANCE_MAGIC) {
@@ -249,8 +222,7 @@ static Instance *instance(fmi2Component c, const char *function)
     return inst;
 }
 
-/* An instance able to call Python: its slave exists (a failed fmi2Reset leaves none). */
-static Instance *live(fmi2Component c, const char *function)
+Instance *live(fmi2Component c, const char *function)
 {
     Instance *inst = instance(c, function);
     if (inst != NULL && inst->slave == NULL) {
@@ -261,9 +233,7 @@ static Instance *live(fmi2Component c, const char *function)
     return inst;
 }
 
-/* returns fmi2Error from the calling function, after the line naming the argument */
-/* inst when the pointer argument p (`what`) is given; NULL, after the refusal line, when p is NULL (or inst) */
-static Instance *given(Instance *inst, const char *function, const void *p, const char *what)
+Instance *given(Instance *inst, const char *function, const void *p, const char *what)
 {
     if (inst != NULL && p == NULL) {
         REFUSE(inst, fmi2Error, "%s: %s is NULL", function, what);
@@ -272,7 +242,7 @@ static Instance *given(Instance *inst, const char *function, const void *p, cons
     return inst;
 }
 
-static void clear(PyObject **o)
+void clear(PyObject **o)
 {
     if (*o != NULL)
         py.Py_DecRef(*o);
@@ -288,7 +258,8 @@ static void forget_slave(Instance *inst)
     clear(&inst->slave);
 }
 
-/* The slave of the instance, and its log queue (pythonfmu's _get_log_queue is that attribute). */
+/* The slave of the instance, and its log queue (pythonfmu's _get_log_queue is that attribute). 0 with an
+ * exception set when it has none. */
 static int adopt(Instance *inst, PyObject *slave)
 {
     inst->slave = slave;
@@ -306,9 +277,7 @@ static PyObject *method(Instance *inst, enum method m)
     return inst->methods[m];
 }
 
-/* slave.<m>(the argc arguments) with the GIL held: the result, or NULL with an exception set. The
- * arguments are new references, consumed; a NULL one (its creation failed) has set an exception. */
-static PyObject *call(Instance *inst, enum method m, int argc, PyObject *a, PyObject *b, PyObject *c)
+PyObject *call(Instance *inst, enum method m, int argc, PyObject *a, PyObject *b, PyObject *c)
 {
     PyObject *args[3] = {a, b, c}, *result = NULL;
     int ok = 1;
@@ -328,8 +297,7 @@ static PyObject *call(Instance *inst, enum method m, int argc, PyObject *a, PyOb
     return result;
 }
 
-/* The end of every call into the slave: its result checked, its messages forwarded, the GIL released. */
-static fmi2Status finish(Instance *inst, PyGILState_STATE gil, PyObject *result, enum method m)
+fmi2Status finish(Instance *inst, PyGILState_STATE gil, PyObject *result, enum method m)
 {
     fmi2Status st = fmi2OK;
     if (result == NULL)
@@ -390,354 +358,6 @@ fmi2Status sarc_step(fmi2Component c, fmi2Real t, fmi2Real h)
     return ok ? fmi2OK : fmi2Discard;
 }
 
-static int arrays_given(Instance *inst, const char *function, size_t n, const void *vr, const void *values)
-{
-    if (n == 0 || (vr != NULL && values != NULL))
-        return 1;
-    REFUSE(inst, fmi2Error, "%s: %s is NULL with n = %zu", function,
-           vr == NULL ? "the value reference array vr[]" : "the value array", n);
-    return 0;
-}
-
-/* [vr[0], ..., vr[n-1]] as Python ints, unsigned as FMI's value references are */
-static PyObject *references(const fmi2ValueReference vr[], size_t n)
-{
-    PyObject *list = n <= PY_SSIZE_T_MAX ? py.PyList_New((Py_ssize_t)n) : NULL;
-    for (size_t i = 0; list != NULL && i < n; i++) {
-        PyObject *v = py.PyLong_FromUnsignedLong(vr[i]);
-        if (v == NULL || py.PyList_SetItem(list, (Py_ssize_t)i, v) != 0)
-            clear(&list);
-    }
-    return list;
-}
-
-static PyObject *value_of(enum kind k, const void *values, size_t i)
-{
-    switch (k) {
-    case REAL: return py.PyFloat_FromDouble(((const fmi2Real *)values)[i]);
-    case INTEGER: return py.PyLong_FromLong(((const fmi2Integer *)values)[i]);
-    case BOOLEAN: return py.PyBool_FromLong(((const fmi2Boolean *)values)[i]);
-    default: return py.PyUnicode_FromString(((const fmi2String *)values)[i]);
-    }
-}
-
-fmi2Status sarc_set_values(fmi2Component c, const char *function, enum kind k, const fmi2ValueReference vr[], size_t n,
-                             const void *values)
-{
-    Instance *inst = live(c, function);
-    if (inst == NULL || !arrays_given(inst, function, n, vr, values))
-        return fmi2Error;
-    if (k == STRING) {
-        /* refused before the slave is called, so nothing of the call is applied */
-        for (size_t i = 0; i < n; i++) {
-            const char *s = ((const fmi2String *)values)[i];
-            if (s == NULL)
-                return REFUSE(inst, fmi2Error, "%s: the value of value reference %u (element %zu) is a NULL char*; "
-                              "give a string (\"\" for an empty one)", function, (unsigned)vr[i], i);
-            long at = sarc_utf8_error(s);
-            if (at >= 0)
-                return REFUSE(inst, fmi2Error, "%s: the value of value reference %u (element %zu) is not valid UTF-8 "
-                              "(byte 0x%02X at offset %ld); FMI 2.0 strings are UTF-8", function, (unsigned)vr[i], i,
-                              (unsigned)(unsigned char)s[at], at);
-        }
-    }
-    if (n == 0)
-        return fmi2OK;
-    PyGILState_STATE gil = py.PyGILState_Ensure();
-    PyObject *list = py.PyList_New((Py_ssize_t)n);
-    for (size_t i = 0; list != NULL && i < n; i++) {
-        PyObject *v = value_of(k, values, i);
-        if (v == NULL || py.PyList_SetItem(list, (Py_ssize_t)i, v) != 0)
-            clear(&list);
-    }
-    enum method m = (enum method)(M_SET_REAL + k);
-    return finish(inst, gil, call(inst, m, 2, references(vr, n), list, NULL), m);
-}
-
-/* The slave's answer to a get, stored in out[i]; 0 with an exception set, or -1 (refused in *why) */
-static int store(enum kind k, PyObject *item, void *out, size_t i, char **why, fmi2ValueReference vr)
-{
-    switch (k) {
-    case REAL: {
-        double v = py.PyFloat_AsDouble(item);
-        if (v == -1.0 && py.PyErr_Occurred())
-            return 0;
-        ((fmi2Real *)out)[i] = v;
-        return 1;
-    }
-    case INTEGER: {
-        long v = py.PyLong_AsLong(item);
-        if (v == -1 && py.PyErr_Occurred())
-            return 0;
-        if (v < INT32_MIN || v > INT32_MAX) {
-            *why = sarc_format("the value %ld of value reference %u is outside the range of an fmi2Integer (32 bits)",
-                               v, (unsigned)vr);
-            return -1;
-        }
-        ((fmi2Integer *)out)[i] = (fmi2Integer)v;
-        return 1;
-    }
-    case BOOLEAN: {
-        int v = py.PyObject_IsTrue(item);
-        if (v < 0)
-            return 0;
-        ((fmi2Boolean *)out)[i] = v ? fmi2True : fmi2False;
-        return 1;
-    }
-    default: {
-        Py_ssize_t len;
-        const char *s = py.PyUnicode_AsUTF8AndSize(item, &len);
-        if (s == NULL)
-            return 0;
-        ((fmi2String *)out)[i] = s; /* alive while inst->strings holds the list */
-        return 1;
-    }
-    }
-}
-
-fmi2Status sarc_get_values(fmi2Component c, const char *function, enum kind k, const fmi2ValueReference vr[], size_t n,
-                             void *out)
-{
-    Instance *inst = live(c, function);
-    if (inst == NULL || !arrays_given(inst, function, n, vr, out))
-        return fmi2Error;
-    if (n == 0)
-        return fmi2OK;
-    PyGILState_STATE gil = py.PyGILState_Ensure();
-    enum method m = (enum method)(M_GET_REAL + k);
-    PyObject *r = call(inst, m, 1, references(vr, n), NULL, NULL);
-    if (r == NULL)
-        return finish(inst, gil, NULL, m);
-    Py_ssize_t got = py.PyList_Size(r);
-    char *why = NULL;
-    int ok = 1;
-    if (got != (Py_ssize_t)n) {
-        py.PyErr_Clear();
-        why = got < 0 ? sarc_format("the slave's %s returned no list", METHOD[m])
-                      : sarc_format("the slave's %s returned %zd values for %zu value references", METHOD[m], got, n);
-        ok = -1;
-    }
-    for (size_t i = 0; ok == 1 && i < n; i++)
-        ok = store(k, py.PyList_GetItem(r, (Py_ssize_t)i), out, i, &why, vr[i]);
-    if (ok == 0) {
-        py.Py_DecRef(r);
-        return finish(inst, gil, NULL, m);
-    }
-    if (ok < 0) {
-        py.Py_DecRef(r);
-        drain(inst);
-        py.PyGILState_Release(gil);
-        return REFUSE(inst, fmi2Fatal, "%s: %s", function, why != NULL ? why : "out of memory");
-    }
-    if (k == STRING) {
-        clear(&inst->strings);
-        py.Py_IncRef(r);
-        inst->strings = r;
-    }
-    return finish(inst, gil, r, m);
-}
-
-/* ---- FMU states ---------------------------------------------------------------------------------- */
-
-static State *state_of(Instance *inst, const char *function, fmi2FMUstate s)
-{
-    State *state = s;
-    if (state == NULL || state->magic != STATE_MAGIC) {
-        REFUSE(inst, fmi2Error, "%s: %s FMUstate, not one made by fmi2GetFMUstate or fmi2DeSerializeFMUstate", function,
-               state == NULL ? "a NULL" : "an unknown");
-        return NULL;
-    }
-    return state;
-}
-
-/* value (a new reference) into *s: the state the host passed back is reused (FMI 2.0: a non-NULL *s is a
- * state of this FMU given back to be overwritten), else a new one is made. */
-static fmi2Status keep_state(Instance *inst, const char *function, fmi2FMUstate *s, PyObject *value)
-{
-    State *state = *s;
-    if (state != NULL) {
-        if (state_of(inst, function, state) == NULL) {
-            py.Py_DecRef(value);
-            return fmi2Error;
-        }
-        py.Py_DecRef(state->value);
-    } else if ((state = malloc(sizeof *state)) == NULL) {
-        py.Py_DecRef(value);
-        return REFUSE(inst, fmi2Error, "%s: out of memory for the FMUstate", function);
-    }
-    state->magic = STATE_MAGIC;
-    state->value = value;
-    *s = state;
-    return fmi2OK;
-}
-
-fmi2Status sarc_get_state(fmi2Component c, fmi2FMUstate *s)
-{
-    Instance *inst = given(live(c, "fmi2GetFMUstate"), "fmi2GetFMUstate", s, "the FMUstate pointer");
-    if (inst == NULL)
-        return fmi2Error;
-    if (*s != NULL && state_of(inst, "fmi2GetFMUstate", *s) == NULL)
-        return fmi2Error;
-    PyGILState_STATE gil = py.PyGILState_Ensure();
-    PyObject *value = call(inst, M_GET_STATE, 0, NULL, NULL, NULL);
-    if (value == NULL)
-        return finish(inst, gil, NULL, M_GET_STATE);
-    fmi2Status st = keep_state(inst, "fmi2GetFMUstate", s, value);
-    drain(inst);
-    py.PyGILState_Release(gil);
-    return st;
-}
-
-fmi2Status sarc_set_state(fmi2Component c, fmi2FMUstate s)
-{
-    Instance *inst = live(c, "fmi2SetFMUstate");
-    State *state = inst != NULL ? state_of(inst, "fmi2SetFMUstate", s) : NULL;
-    if (state == NULL)
-        return fmi2Error;
-    PyGILState_STATE gil = py.PyGILState_Ensure();
-    py.Py_IncRef(state->value);
-    return finish(inst, gil, call(inst, M_SET_STATE, 1, state->value, NULL, NULL), M_SET_STATE);
-}
-
-fmi2Status sarc_free_state(fmi2Component c, fmi2FMUstate *s)
-{
-    Instance *inst = instance(c, "fmi2FreeFMUstate");
-    if (inst == NULL)
-        return fmi2Error;
-    if (s == NULL || *s == NULL) /* FMI 2.0: a NULL state is ignored */
-        return fmi2OK;
-    State *state = state_of(inst, "fmi2FreeFMUstate", *s);
-    if (state == NULL)
-        return fmi2Error;
-    PyGILState_STATE gil = py.PyGILState_Ensure();
-    py.Py_DecRef(state->value);
-    py.PyGILState_Release(gil);
-    state->magic = 0;
-    free(state);
-    *s = NULL;
-    return fmi2OK;
-}
-
-/* The state's bytes (class method _fmu_state_to_bytes), a new reference, or NULL with an exception set or,
- * when the slave returned no bytes, *why. With the GIL. */
-static PyObject *state_bytes(Instance *inst, State *state, char **data, size_t *size, char **why)
-{
-    PyObject *f = py.PyObject_GetAttrString(inst->cls, "_fmu_state_to_bytes");
-    PyObject *b = f != NULL ? py.PyObject_CallFunctionObjArgs(f, state->value, NULL) : NULL;
-    if (f != NULL)
-        py.Py_DecRef(f);
-    Py_ssize_t n = 0;
-    if (b != NULL && py.PyBytes_AsStringAndSize(b, data, &n) != 0) {
-        py.PyErr_Clear();
-        *why = sarc_format("the class's _fmu_state_to_bytes returned no bytes");
-        py.Py_DecRef(b);
-        return NULL;
-    }
-    *size = (size_t)n;
-    return b;
-}
-
-fmi2Status sarc_serialized_size(fmi2Component c, fmi2FMUstate s, size_t *size)
-{
-    Instance *inst = given(live(c, "fmi2SerializedFMUstateSize"), "fmi2SerializedFMUstateSize", size, "the size pointer");
-    if (inst == NULL)
-        return fmi2Error;
-    State *state = state_of(inst, "fmi2SerializedFMUstateSize", s);
-    if (state == NULL)
-        return fmi2Error;
-    PyGILState_STATE gil = py.PyGILState_Ensure();
-    char *data, *why = NULL;
-    PyObject *b = state_bytes(inst, state, &data, size, &why);
-    if (b == NULL && why == NULL)
-        return finish(inst, gil, NULL, M_GET_STATE);
-    fmi2Status st = b != NULL ? fmi2OK : fmi2Fatal;
-    if (b != NULL)
-        py.Py_DecRef(b);
-    drain(inst);
-    py.PyGILState_Release(gil);
-    return why == NULL ? st : REFUSE(inst, fmi2Fatal, "fmi2SerializedFMUstateSize: %s", why);
-}
-
-fmi2Status sarc_serialize(fmi2Component c, fmi2FMUstate s, fmi2Byte bytes[], size_t size)
-{
-    Instance *inst = given(live(c, "fmi2SerializeFMUstate"), "fmi2SerializeFMUstate", bytes, "the byte array");
-    if (inst == NULL)
-        return fmi2Error;
-    State *state = state_of(inst, "fmi2SerializeFMUstate", s);
-    if (state == NULL)
-        return fmi2Error;
-    PyGILState_STATE gil = py.PyGILState_Ensure();
-    char *data, *why = NULL;
-    size_t n = 0;
-    PyObject *b = state_bytes(inst, state, &data, &n, &why);
-    if (b == NULL && why == NULL)
-        return finish(inst, gil, NULL, M_GET_STATE);
-    if (b != NULL && n == size)
-        memcpy(bytes, data, n);
-    else if (b != NULL)
-        why = sarc_format("size = %zu bytes, but the state serializes to %zu (the size fmi2SerializedFMUstateSize "
-                          "gives); nothing was written", size, n);
-    if (b != NULL)
-        py.Py_DecRef(b);
-    drain(inst);
-    py.PyGILState_Release(gil);
-    return why == NULL ? fmi2OK : REFUSE(inst, fmi2Error, "fmi2SerializeFMUstate: %s", why);
-}
-
-/* The bytes are offered to the class's state_problem (BlockSlave: header, size, checksum, field encoding)
- * first: bytes that are no state of this FMU are refused with the reason, before a state is made. */
-fmi2Status sarc_deserialize(fmi2Component c, const fmi2Byte bytes[], size_t size, fmi2FMUstate *s)
-{
-    const char *function = "fmi2DeSerializeFMUstate";
-    Instance *inst = given(live(c, function), function, s, "the FMUstate pointer");
-    if (inst == NULL)
-        return fmi2Error;
-    if (bytes == NULL && size > 0)
-        return REFUSE(inst, fmi2Error, "%s: the byte array is NULL with size = %zu", function, size);
-    if (size > (size_t)PY_SSIZE_T_MAX)
-        return REFUSE(inst, fmi2Error, "%s: size = %zu bytes is more than any state (at most %zd)", function, size,
-                      (Py_ssize_t)PY_SSIZE_T_MAX);
-    if (*s != NULL && state_of(inst, function, *s) == NULL)
-        return fmi2Error;
-    PyGILState_STATE gil = py.PyGILState_Ensure();
-    PyObject *data = py.PyBytes_FromStringAndSize(bytes != NULL ? bytes : "", (Py_ssize_t)size);
-    PyObject *check = data != NULL ? py.PyObject_GetAttrString(inst->cls, "state_problem") : NULL;
-    if (data != NULL && check == NULL)
-        py.PyErr_Clear(); /* a class without the check: its _fmu_state_from_bytes decides */
-    PyObject *problem = check != NULL ? py.PyObject_CallFunctionObjArgs(check, data, NULL) : NULL;
-    if (check != NULL)
-        py.Py_DecRef(check);
-    if (check != NULL && problem == NULL) {
-        py.Py_DecRef(data);
-        return finish(inst, gil, NULL, M_SET_STATE);
-    }
-    if (problem != NULL && problem != py.None) {
-        Py_ssize_t len;
-        const char *why = py.PyUnicode_AsUTF8AndSize(problem, &len);
-        char *line = sarc_format("%s: %s", function, why != NULL ? why : "the bytes are no state of this FMU");
-        py.PyErr_Clear();
-        py.Py_DecRef(problem);
-        py.Py_DecRef(data);
-        drain(inst);
-        py.PyGILState_Release(gil);
-        return report(&inst->host, inst->name, fmi2Error, line);
-    }
-    if (problem != NULL)
-        py.Py_DecRef(problem);
-    PyObject *from = data != NULL ? py.PyObject_GetAttrString(inst->cls, "_fmu_state_from_bytes") : NULL;
-    PyObject *value = from != NULL ? py.PyObject_CallFunctionObjArgs(from, data, NULL) : NULL;
-    if (from != NULL)
-        py.Py_DecRef(from);
-    if (data != NULL)
-        py.Py_DecRef(data);
-    if (value == NULL)
-        return finish(inst, gil, NULL, M_SET_STATE);
-    fmi2Status st = keep_state(inst, function, s, value);
-    drain(inst);
-    py.PyGILState_Release(gil);
-    return st;
-}
-
 /* ---- instantiation ------------------------------------------------------------------------------- */
 
 static void free_instance(Instance *inst)
@@ -748,37 +368,6 @@ static void free_instance(Instance *inst)
     inst->magic = 0;
     free(inst->name);
     free(inst);
-}
-
-/* What the slave is made from, in the folder: the script slavemodule.txt names (it must be readable), the
- * GUID the build recorded and the module of launch.py. 0 and *why when the folder is not this FMU's. */
-static int read_resources(const char *folder, char **script, char **guid, char **launch, char **why)
-{
-    *script = sarc_read_line(folder, "slavemodule.txt");
-    if (*script == NULL) {
-        *why = sarc_format("the resources folder %s has no slavemodule.txt (it is not this FMU's resources, or the FMU "
-                           "was not unzipped whole)", folder);
-        return 0;
-    }
-    char *file = sarc_format("%s/%s.py", folder, *script);
-    int readable = file != NULL && access(file, R_OK) == 0;
-    free(file);
-    if (!readable) {
-        *why = sarc_format("the resources folder %s has no readable %s.py, the script slavemodule.txt names (the FMU "
-                           "was not unzipped whole)", folder, *script);
-        return 0;
-    }
-    const char *const files[] = {GUID_FILE, LAUNCH_FILE};
-    char **into[] = {guid, launch};
-    for (size_t i = 0; i < 2; i++) {
-        *into[i] = sarc_read_line(folder, files[i]);
-        if (*into[i] == NULL) {
-            *why = sarc_format("the resources folder %s has no %s (written by the build): the FMU is incomplete or was "
-                               "not built by fmubuild", folder, files[i]);
-            return 0;
-        }
-    }
-    return 1;
 }
 
 /* The folder at the front of sys.path (once), as pythonfmu puts it, so that the script imports. */
@@ -817,19 +406,11 @@ static PyObject *make_slave(Instance *inst, const char *launch, const char *scri
         py.Py_DecRef(result);
     }
     if (slave == NULL && *why == NULL) {
-        PyObject *type = NULL, *value = NULL, *tb = NULL;
-        py.PyErr_Fetch(&type, &value, &tb);
-        py.PyErr_NormalizeException(&type, &value, &tb);
-        PyObject *repr = value != NULL ? py.PyObject_Repr(value) : NULL;
-        Py_ssize_t n;
-        const char *text = repr != NULL ? py.PyUnicode_AsUTF8AndSize(repr, &n) : NULL;
+        char *text = exception_text();
         *why = sarc_format("its launch module %s does not run in this Python: %s. Remedy: check that the FMU was "
                            "unzipped whole and that the host runs Python 3.10 to 3.13", launch,
                            text != NULL ? text : "unknown error");
-        PyObject *held[] = {repr, type, value, tb};
-        for (size_t i = 0; i < 4; i++)
-            if (held[i] != NULL)
-                py.Py_DecRef(held[i]);
+        free(text);
     }
     py.PyErr_Clear();
     if (f != NULL)
@@ -882,10 +463,12 @@ static Instance *new_instance(const char *name, const char *folder, const char *
     } else {
         char *cause = NULL;
         PyObject *slave = make_slave(inst, launch, script, &cause);
-        if (slave == NULL || !adopt(inst, slave) || (inst->cls = py.PyObject_Type(slave)) == NULL) {
-            py.PyErr_Clear();
+        int usable = slave != NULL && adopt(inst, slave) && (inst->cls = py.PyObject_Type(slave)) != NULL;
+        if (slave != NULL && !usable)
+            cause = exception_text();
+        if (!usable)
             *why = sarc_format("%s FMU cannot be instantiated: %s", model, cause != NULL ? cause : "out of memory");
-        } else
+        else
             drain(inst);
         free(cause);
     }
@@ -919,7 +502,7 @@ fmi2Component sarc_instantiate(fmi2String name, fmi2Type type, fmi2String guid, 
                           "(fmuType = fmi2CoSimulation = %d)", (int)type,
                           type == fmi2ModelExchange ? "fmi2ModelExchange" : "no fmi2Type", (int)fmi2CoSimulation);
     else if ((folder = sarc_resource_folder(location, &why)) == NULL ||
-             !read_resources(folder, &script, &recorded, &launch, &why)) {
+             !sarc_read_resources(folder, GUID_FILE, LAUNCH_FILE, &script, &recorded, &launch, &why)) {
         char *line = sarc_format("fmi2Instantiate: %s", why != NULL ? why : "out of memory");
         free(why);
         why = line;

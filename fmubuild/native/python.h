@@ -25,7 +25,7 @@
     X(PyObject_Repr) X(PyTuple_New) X(PyTuple_GetItem) X(PyDict_New) X(PyDict_SetItemString) X(PyUnicode_FromString)    \
     X(PyUnicode_DecodeFSDefault) X(PyUnicode_AsUTF8AndSize) X(PyBytes_FromStringAndSize)            \
     X(PyBytes_AsStringAndSize) X(PyErr_Occurred) X(PyErr_Fetch) X(PyErr_NormalizeException)          \
-    X(PyErr_Clear) X(PyImport_ImportModule) X(PySys_GetObject)
+    X(PyErr_Clear) X(PyErr_Restore) X(PyImport_ImportModule) X(PySys_GetObject)
 
 struct sarc_python {
 #define X(name) __typeof__(&name) name;

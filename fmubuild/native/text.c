@@ -81,6 +81,55 @@ char *sarc_read_line(const char *folder, const char *file)
     return line;
 }
 
+int sarc_read_resources(const char *folder, const char *guid_file, const char *launch_file, char **script,
+                        char **guid, char **launch, char **why)
+{
+    *script = *guid = *launch = NULL;
+    *script = sarc_read_line(folder, "slavemodule.txt");
+    if (*script == NULL) {
+        *why = sarc_format("the resources folder %s has no slavemodule.txt (it is not this FMU's resources, or the FMU "
+                           "was not unzipped whole)", folder);
+        return 0;
+    }
+    char *file = sarc_format("%s/%s.py", folder, *script);
+    int readable = file != NULL && access(file, R_OK) == 0;
+    free(file);
+    if (!readable) {
+        *why = sarc_format("the resources folder %s has no readable %s.py, the script slavemodule.txt names (the FMU "
+                           "was not unzipped whole)", folder, *script);
+        return 0;
+    }
+    const char *const files[] = {guid_file, launch_file};
+    char **into[] = {guid, launch};
+    for (size_t i = 0; i < 2; i++) {
+        *into[i] = sarc_read_line(folder, files[i]);
+        if (*into[i] == NULL) {
+            *why = sarc_format("the resources folder %s has no %s (written by the build): the FMU is incomplete or was "
+                               "not built by fmubuild", folder, files[i]);
+            return 0;
+        }
+    }
+    return 1;
+}
+
+char *sarc_escape_percent(const char *text)
+{
+    size_t len = strlen(text), pct = 0;
+    for (const char *p = text; *p; p++)
+        pct += *p == '%';
+    char *escaped = malloc(len + pct + 1);
+    if (escaped == NULL)
+        return NULL;
+    char *o = escaped;
+    for (const char *p = text; *p; p++) {
+        *o++ = *p;
+        if (*p == '%')
+            *o++ = '%';
+    }
+    *o = '\0';
+    return escaped;
+}
+
 char *sarc_dirname(const char *path)
 {
     const char *slash = strrchr(path, '/');

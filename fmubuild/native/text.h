@@ -1,5 +1,6 @@
 /*
- * The launcher's pure C pieces: formatted strings, UTF-8 checks, the resource URI and file paths.
+ * The launcher's pure C pieces: formatted strings, UTF-8 checks, the resource URI, file paths and the
+ * files of an FMU's resources folder.
  * Every string they return is allocated (malloc) and belongs to the caller; nothing is cut to a buffer.
  * They touch no Python and no FMI state, so tests/native/text_test.c tests them on their own.
  */
@@ -27,6 +28,16 @@ char *sarc_read_line(const char *folder, const char *file);
 /* The folder fmuResourceLocation names. NULL and, in *why, the reason (an allocated message) when it names
  * none, or when memory runs out (*why then NULL). */
 char *sarc_resource_folder(const char *uri, char **why);
+
+/* What the slave is made from, in an FMU's resources folder: *script, the module slavemodule.txt names
+ * (folder/<script>.py must be readable), and the first lines of guid_file and launch_file (written by the
+ * build). 0 and *why (an allocated message, left NULL when memory ran out) when the folder is not an FMU's; the
+ * strings found so far are the caller's to free either way. */
+int sarc_read_resources(const char *folder, const char *guid_file, const char *launch_file, char **script,
+                        char **guid, char **launch, char **why);
+
+/* text with every '%' doubled: a printf format that prints text exactly; NULL when memory runs out */
+char *sarc_escape_percent(const char *text);
 
 /* The directory part of path (everything before the last '/'), or NULL when it has no '/'. */
 char *sarc_dirname(const char *path);

@@ -204,7 +204,7 @@ def debian11_host(work):
     exe = work / "host"
     cc = toolchain.cc()
     cc[cc.index("-target") + 1] = f"x86_64-linux-gnu.{DEBIAN11_GLIBC}"
-    subprocess.run([*cc, "-O1", "-Wall", "-Werror", f"-I{launcher.SOURCE.parent / 'fmi2'}", "-o", str(exe),
+    subprocess.run([*cc, "-O1", *launcher.WARNINGS, f"-I{launcher.NATIVE / 'fmi2'}", "-o", str(exe),
                     str(ROOT / "tests" / "native" / "host.c"), "-ldl"], check=True)
     return exe
 

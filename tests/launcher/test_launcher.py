@@ -1,7 +1,8 @@
 """The native launcher in its parts: the C pieces under a unit test, the launch module, and the FMI edges
 under AddressSanitizer and UndefinedBehaviorSanitizer.
 
-``native/text_test.c`` tests ``fmubuild/native/text.c`` (URIs, UTF-8, paths of any length) on its own.
+``native/text_test.c`` tests ``fmubuild/native/text.c`` (URIs, UTF-8, paths of any length, the files of
+a resources folder, messages holding '%') on its own.
 For the edges, the launcher is compiled once more with ``-fsanitize=address,undefined`` into a copy of
 the Plant FMU and driven by ``native/edge_host.c``, built the same way: NULL pointers where FMI 2.0 forbids
 or allows them, state buffers of the wrong size, states passed back to be overwritten, sizes of 2^63 and
@@ -70,7 +71,7 @@ def sanitized(tmp_path_factory, fmu_dir):
     gcc = _gcc()
     root = tmp_path_factory.mktemp("sanitized")
     host = root / "edge_host"
-    subprocess.run([gcc, *SANITIZE, "-Wall", "-Werror", f"-I{launcher.NATIVE / 'fmi2'}", "-o", str(host),
+    subprocess.run([gcc, *SANITIZE, *launcher.WARNINGS, f"-I{launcher.NATIVE / 'fmi2'}", "-o", str(host),
                     str(NATIVE_TESTS / "edge_host.c"), "-ldl"], check=True)
     d = Path(extract(str(fmu_dir / "Plant.fmu"), str(root / "Plant")))
     md = read_model_description(str(d))

@@ -40,7 +40,7 @@ def fmus(tmp_path_factory):
 @pytest.fixture(scope="module")
 def host(tmp_path_factory):
     exe = tmp_path_factory.mktemp("host") / "host"
-    subprocess.run(["gcc", "-O1", "-Wall", "-Werror", f"-I{launcher.SOURCE.parent / 'fmi2'}", "-o", str(exe),
+    subprocess.run(["gcc", "-O1", *launcher.WARNINGS, f"-I{launcher.NATIVE / 'fmi2'}", "-o", str(exe),
                     str(HOST_SRC), "-ldl"], check=True)
     return exe
 

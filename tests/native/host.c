@@ -158,7 +158,7 @@ int main(int argc, char **argv)
         check(fmus[k].exit_init(fmus[k].c), "fmi2ExitInitializationMode", &fmus[k]);
 
     for (long n = 0; n < nsteps; n++) {
-        double t = n * h;
+        double t = (double)n * h;
         for (int j = 0; j < nitems; j++) {
             Item *it = &items[j];
             if (it->kind == 'c') {

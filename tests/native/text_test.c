@@ -1,6 +1,6 @@
 /*
  * Unit test of the launcher's pure C pieces (fmubuild/native/text.c): UTF-8 checks, the resource URI,
- * paths and lines of any length. Run by tests/launcher/test_launcher.py as `text_test DIR`, DIR an empty scratch
+ * paths and lines of any length, the files of a resources folder, messages with '%' in them. Run by tests/launcher/test_launcher.py as `text_test DIR`, DIR an empty scratch
  * folder; prints one line per failed check and exits 1 when any failed.
  */
 #include "text.h"
@@ -71,8 +71,8 @@ static void uris(const char *dir)
     uri("file:///nonexistent", NULL, "/nonexistent, which does not exist");
     uri("/nonexistent", NULL, "(a plain path, taken as written) does not exist");
 
-    /* a folder of ~3000 bytes (every fixed buffer of old was smaller) is decoded whole; a path beyond the
-     * kernel's PATH_MAX is refused naming it whole, never cut to a prefix that may exist */
+    /* a folder of ~3000 bytes is decoded whole; a path beyond the kernel's PATH_MAX is refused naming it
+     * whole, never cut to a prefix that may exist */
     char *deep = sarc_format("%s", dir);
     for (int i = 0; i < 24; i++) {
         char *next = sarc_format("%s/%0120d", deep, i);
@@ -126,6 +126,67 @@ static void paths(const char *dir)
     free(big);
 }
 
+static void write_file(const char *dir, const char *name, const char *text)
+{
+    char *path = sarc_join(dir, name);
+    FILE *f = fopen(path, "w");
+    fputs(text, f);
+    fclose(f);
+    free(path);
+}
+
+/* sarc_read_resources on dir as it is: expect success, or a refusal whose reason holds `reason` */
+static void resources_case(const char *dir, const char *reason)
+{
+    char *script, *guid, *launch, *why = NULL;
+    int ok = sarc_read_resources(dir, "guid.txt", "launch.txt", &script, &guid, &launch, &why);
+    if (reason == NULL)
+        CHECK(ok && strcmp(script, "model") == 0 && strcmp(guid, "{1234}") == 0 && strcmp(launch, "pkg.launch") == 0
+              && why == NULL, "resources: %d %s %s %s (%s)", ok, script ? script : "NULL", guid ? guid : "NULL",
+              launch ? launch : "NULL", why ? why : "");
+    else
+        CHECK(!ok && why != NULL && strstr(why, reason) != NULL, "resources: %d, reason %.300s, expected '%s'", ok,
+              why ? why : "NULL", reason);
+    free(script), free(guid), free(launch), free(why);
+}
+
+static void resources(const char *scratch)
+{
+    char *dir = sarc_join(scratch, "resources");
+    mkdir(dir, 0700);
+    resources_case(dir, "has no slavemodule.txt (it is not this FMU's resources");
+    write_file(dir, "slavemodule.txt", "model\n");
+    resources_case(dir, "has no readable model.py, the script slavemodule.txt names");
+    write_file(dir, "model.py", "");
+    resources_case(dir, "has no guid.txt (written by the build)");
+    write_file(dir, "guid.txt", "{1234}\r\n");
+    resources_case(dir, "has no launch.txt (written by the build)");
+    write_file(dir, "launch.txt", "pkg.launch\n");
+    resources_case(dir, NULL);
+    free(dir);
+}
+
+static void percent(void)
+{
+    const char *cases[][2] = {{"", ""}, {"no percent", "no percent"}, {"%", "%%"}, {"%s and %d%%", "%%s and %%d%%%%"},
+                              {"100 %", "100 %%"}};
+    for (size_t i = 0; i < sizeof cases / sizeof *cases; i++) {
+        char *got = sarc_escape_percent(cases[i][0]);
+        CHECK(got != NULL && strcmp(got, cases[i][1]) == 0, "escape '%s' -> '%s', expected '%s'", cases[i][0],
+              got ? got : "NULL", cases[i][1]);
+        free(got);
+    }
+    /* the escaped text printed as a format gives the text back: what a printf-style logger does with it */
+    char *escaped = sarc_escape_percent("50 %s of %d");
+    char printed[64];
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wformat-nonliteral"
+    snprintf(printed, sizeof printed, escaped, 0);
+#pragma GCC diagnostic pop
+    CHECK(strcmp(printed, "50 %s of %d") == 0, "printed '%s'", printed);
+    free(escaped);
+}
+
 int main(int argc, char **argv)
 {
     if (argc != 2) {
@@ -135,6 +196,8 @@ int main(int argc, char **argv)
     utf8();
     uris(argv[1]);
     paths(argv[1]);
+    resources(argv[1]);
+    percent();
     printf("%d failures\n", failures);
     return failures != 0;
 }
