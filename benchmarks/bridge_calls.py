@@ -1,8 +1,9 @@
 """Per-call cost of an FMU's native bridge, through raw ctypes (no fmpy wrapper in the timed loop).
 
 ``python benchmarks/bridge_calls.py [FMU_DIR ...]`` (default ``dist/fmus``) times, on each build's
-Trajectory FMU, one ``fmi2GetReal`` of its three outputs and one ``fmi2DoStep`` of 0.4 ms: 15 rounds of
-20 000 calls, the builds in alternation in one process, the least round per call in µs. Give two builds
+Trajectory FMU, one ``fmi2GetReal`` of its three outputs, one ``fmi2SetReal`` of its inputs (to the values
+they have), one ``fmi2DoStep`` of 0.4 ms, and a communication step of a master (set, step, get): 15 rounds
+of 20 000 calls, the builds in alternation in one process, the least round per call in µs. Give two builds
 (e.g. before and after a change of the launcher) to compare them; docs/decisions.md holds the numbers.
 """
 from __future__ import annotations
@@ -46,6 +47,12 @@ class Bench:
         self.n = len(outputs)
         self.vr = (ctypes.c_uint * self.n)(*outputs)
         self.values = (ctypes.c_double * self.n)()
+        inputs = [v.valueReference for v in md.modelVariables if v.causality == "input" and v.type == "Real"]
+        self.n_in = len(inputs)
+        self.vr_in = (ctypes.c_uint * self.n_in)(*inputs)
+        self.inputs = (ctypes.c_double * self.n_in)()
+        if lib.fmi2GetReal(self.c, self.vr_in, self.n_in, self.inputs) != 0:
+            raise RuntimeError(f"{fmu}: fmi2GetReal of the inputs failed")
         lib.fmi2DoStep.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int]
         self.k = 0
 
@@ -54,6 +61,27 @@ class Bench:
         t0 = time.perf_counter()
         for _ in range(CALLS):
             get_real(c, vr, n, values)
+        return (time.perf_counter() - t0) / CALLS * 1e6
+
+    def sets(self) -> float:
+        set_real, c, vr, n, values = self.lib.fmi2SetReal, self.c, self.vr_in, self.n_in, self.inputs
+        t0 = time.perf_counter()
+        for _ in range(CALLS):
+            set_real(c, vr, n, values)
+        return (time.perf_counter() - t0) / CALLS * 1e6
+
+    def cycles(self) -> float:
+        lib, c, k = self.lib, self.c, self.k
+        set_real, do_step, get_real = lib.fmi2SetReal, lib.fmi2DoStep, lib.fmi2GetReal
+        vr_in, n_in, inputs, vr, n, values = self.vr_in, self.n_in, self.inputs, self.vr, self.n, self.values
+        t0 = time.perf_counter()
+        for _ in range(CALLS):
+            set_real(c, vr_in, n_in, inputs)
+            if do_step(c, k * H, H, 1) != 0:
+                raise RuntimeError(f"fmi2DoStep at step {k} failed")
+            get_real(c, vr, n, values)
+            k += 1
+        self.k = k
         return (time.perf_counter() - t0) / CALLS * 1e6
 
     def steps(self) -> float:
@@ -68,15 +96,18 @@ class Bench:
 
 
 def measure(fmu_dirs: list[Path]) -> dict[Path, dict[str, float]]:
-    """µs per call (the least of the rounds: the machine's other load only adds) of fmi2GetReal (3 values)
-    and fmi2DoStep on each of ``fmu_dirs``' Trajectory FMU, the builds measured in alternation."""
+    """µs per call (the least of the rounds: the machine's other load only adds) of fmi2GetReal (3 values),
+    fmi2SetReal, fmi2DoStep and set + step + get on each of ``fmu_dirs``' Trajectory FMU, the builds
+    measured in alternation."""
     with tempfile.TemporaryDirectory(prefix="sarc_bridge_bench_") as tmp:
         benches = {d: Bench(d, Path(tmp, str(i))) for i, d in enumerate(fmu_dirs)}
-        best = {d: {"fmi2GetReal (3 values)": float("inf"), "fmi2DoStep": float("inf")} for d in fmu_dirs}
+        timed = {"fmi2GetReal (3 values)": Bench.gets, "fmi2SetReal (inputs)": Bench.sets, "fmi2DoStep": Bench.steps,
+                 "set + step + get": Bench.cycles}
+        best = {d: dict.fromkeys(timed, float("inf")) for d in fmu_dirs}
         for _ in range(ROUNDS):
             for d, b in benches.items():
-                best[d]["fmi2GetReal (3 values)"] = min(best[d]["fmi2GetReal (3 values)"], b.gets())
-                best[d]["fmi2DoStep"] = min(best[d]["fmi2DoStep"], b.steps())
+                for call, run in timed.items():
+                    best[d][call] = min(best[d][call], run(b))
         for b in benches.values():
             b.lib.fmi2Terminate(b.c)
             b.lib.fmi2FreeInstance(b.c)

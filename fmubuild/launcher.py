@@ -31,7 +31,7 @@ from fmubuild.runtime import BUNDLED_LIBS, RUNTIME_DIR
 NATIVE = Path(__file__).resolve().parent / "native"
 SOURCE = NATIVE / "launcher.c"
 #: the launcher's C files, compiled into one shared library
-SOURCES = tuple(NATIVE / f for f in ("text.c", "python.c", "launcher.c", "values.c", "states.c", "fmi2.c"))
+SOURCES = tuple(NATIVE / f for f in ("text.c", "ports.c", "python.c", "launcher.c", "values.c", "states.c", "fmi2.c"))
 PLATFORM_DIR = "binaries/linux64/"
 #: the file of ``resources/`` holding the FMU's GUID, which the launcher compares with the host's ``fmuGUID``
 GUID_FILE = "fmu_guid.txt"

@@ -9,6 +9,7 @@
 
 #include "python.h" /* first: Python.h sets the feature macros of the C headers */
 #include "launcher.h"
+#include "ports.h"
 
 /* the slave's methods, by enum method */
 extern const char *const METHOD[M_COUNT];
@@ -24,6 +25,8 @@ typedef struct {
     PyObject *cls, *slave, *queue;
     PyObject *methods[M_COUNT]; /* the slave's bound methods, looked up once */
     PyObject *strings;          /* the last fmi2GetString's values, alive until the next one */
+    PyObject *port_owner;       /* the slave's port block (a bytearray), held while ports points into it */
+    sarc_ports ports;           /* its Real ports, served in C while its flags allow (ports.h) */
     fmi2Real last_successful_time;
     fmi2Boolean terminated;     /* a step was discarded: fmi2GetBooleanStatus(fmi2Terminated) */
 } Instance;

@@ -255,16 +255,44 @@ static void forget_slave(Instance *inst)
         clear(&inst->methods[i]);
     clear(&inst->strings);
     clear(&inst->queue);
+    clear(&inst->port_owner);
+    sarc_ports_open(&inst->ports, NULL, 0);
     clear(&inst->slave);
 }
 
-/* The slave of the instance, and its log queue (pythonfmu's _get_log_queue is that attribute). 0 with an
- * exception set when it has none. */
+/* The slave of the instance, its log queue (pythonfmu's _get_log_queue is that attribute) and, when it
+ * shares them (a port_block method, fmus/fmi/ports.py), its ports. 0 with an exception set when it cannot
+ * be used. */
 static int adopt(Instance *inst, PyObject *slave)
 {
     inst->slave = slave;
     inst->queue = py.PyObject_GetAttrString(slave, "log_queue");
-    return inst->queue != NULL;
+    if (inst->queue == NULL)
+        return 0;
+    PyObject *f = py.PyObject_GetAttrString(slave, "port_block");
+    if (f == NULL) { /* a slave that shares no ports: every call goes to it */
+        py.PyErr_Clear();
+        return 1;
+    }
+    PyObject *block = py.PyObject_CallFunctionObjArgs(f, NULL);
+    py.Py_DecRef(f);
+    if (block == NULL)
+        return 0;
+    PyObject *type = py.PyObject_Type(block);
+    int bytearray = type != NULL && type == py.ByteArrayType;
+    char *bytes = bytearray ? py.PyByteArray_AsString(block) : NULL;
+    Py_ssize_t size = bytes != NULL ? py.PyByteArray_Size(block) : -1;
+    if (type != NULL)
+        py.Py_DecRef(type);
+    if (size < 0 || !sarc_ports_open(&inst->ports, (unsigned char *)bytes, (size_t)size)) {
+        py.Py_DecRef(block);
+        if (py.PyErr_Occurred() == NULL)
+            py.PyErr_SetString(*py.RuntimeError, "the slave's port_block() is not a port block of this launcher "
+                               "(fmus.fmi.ports and the launcher's ports.h disagree)");
+        return 0;
+    }
+    inst->port_owner = block; /* its bytes stay where they are while it is held */
+    return 1;
 }
 
 /* A new reference to the slave's method m (looked up once), or NULL with an exception set. */

@@ -116,6 +116,10 @@ static int fill_table(void *lib, char **error)
 #undef X
     py.None = (PyObject *)dlsym(lib, "_Py_NoneStruct");
     missing = missing == NULL && py.None == NULL ? "_Py_NoneStruct" : missing;
+    py.ByteArrayType = (PyObject *)dlsym(lib, "PyByteArray_Type");
+    missing = missing == NULL && py.ByteArrayType == NULL ? "PyByteArray_Type" : missing;
+    py.RuntimeError = (PyObject **)dlsym(lib, "PyExc_RuntimeError");
+    missing = missing == NULL && py.RuntimeError == NULL ? "PyExc_RuntimeError" : missing;
     if (missing != NULL)
         *error = sarc_format("no usable Python runtime: its libpython lacks %s. " REMEDY, missing);
     return missing == NULL;

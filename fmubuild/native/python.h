@@ -25,13 +25,16 @@
     X(PyObject_Repr) X(PyTuple_New) X(PyTuple_GetItem) X(PyDict_New) X(PyDict_SetItemString) X(PyUnicode_FromString)    \
     X(PyUnicode_DecodeFSDefault) X(PyUnicode_AsUTF8AndSize) X(PyBytes_FromStringAndSize)            \
     X(PyBytes_AsStringAndSize) X(PyErr_Occurred) X(PyErr_Fetch) X(PyErr_NormalizeException)          \
-    X(PyErr_Clear) X(PyErr_Restore) X(PyImport_ImportModule) X(PySys_GetObject)
+    X(PyErr_Clear) X(PyErr_Restore) X(PyErr_SetString) X(PyImport_ImportModule) X(PySys_GetObject)          \
+    X(PyByteArray_AsString) X(PyByteArray_Size)
 
 struct sarc_python {
 #define X(name) __typeof__(&name) name;
     SARC_PY_FUNCTIONS(X)
 #undef X
     PyObject *None;
+    PyObject *ByteArrayType; /* &PyByteArray_Type */
+    PyObject **RuntimeError; /* &PyExc_RuntimeError */
 };
 
 /* filled by sarc_python_start() */

@@ -2,6 +2,7 @@
  * The get and set calls of the launcher's core (launcher.h): fmi2Get/fmi2Set of Real, Integer, Boolean and
  * String. The arrays are checked, and fmi2SetString's strings (not NULL, UTF-8) before the slave sees any
  * of them, so a refused call changes nothing; values reach the slave's get_<type>/set_<type> as lists.
+ * Real port values the slave shares (ports.h) are set and got in C while its flags allow it.
  */
 #include "core.h"
 #include "text.h"
@@ -45,6 +46,9 @@ fmi2Status sarc_set_values(fmi2Component c, const char *function, enum kind k, c
     Instance *inst = live(c, function);
     if (inst == NULL || !arrays_given(inst, function, n, vr, values))
         return fmi2Error;
+    /* inputs into the shared port block: the slave takes them at the start of its next call */
+    if (k == REAL && sarc_ports_set(&inst->ports, vr, n, values))
+        return fmi2OK;
     if (k == STRING) {
         /* refused before the slave is called, so nothing of the call is applied */
         for (size_t i = 0; i < n; i++) {
@@ -119,7 +123,7 @@ fmi2Status sarc_get_values(fmi2Component c, const char *function, enum kind k, c
     Instance *inst = live(c, function);
     if (inst == NULL || !arrays_given(inst, function, n, vr, out))
         return fmi2Error;
-    if (n == 0)
+    if (n == 0 || (k == REAL && sarc_ports_get(&inst->ports, vr, n, out)))
         return fmi2OK;
     PyGILState_STATE gil = py.PyGILState_Ensure();
     enum method m = (enum method)((int)M_GET_REAL + (int)k);

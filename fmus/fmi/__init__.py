@@ -8,7 +8,8 @@ An FMU script only says which core it wraps (see ``fmus/plant/plant_fmu.py``)::
 Modules: :mod:`~fmus.fmi.slave` (``BlockSlave``: FMI calls -> core), :mod:`~fmus.fmi.phases` (the call
 sequence as one table), :mod:`~fmus.fmi.variables` (parameters and ports -> FMI variables, units, model
 description), :mod:`~fmus.fmi.fmustate` (FMU state get/set/serialize), :mod:`~fmus.fmi.launch` (what the
-native launcher, ``fmubuild/native/launcher.c``, asks of Python to make the slave).
+native launcher, ``fmubuild/native/launcher.c``, asks of Python to make the slave), :mod:`~fmus.fmi.ports`
+(the Real ports a slave shares with the launcher, so that fmi2GetReal/fmi2SetReal of ports stay in C).
 
 The slave declares one FMI variable per parameter and port of the core (with unit, range and
 description), maps inputs and outputs straight onto the core's attributes, and at

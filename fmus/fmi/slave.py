@@ -14,6 +14,7 @@ from fmus import __version__
 from fmus.common.contract import HELD, SAMPLED, STALE, Block, Param, ParameterError, check_params
 from fmus.fmi import fmustate, phases, variables
 from fmus.fmi.phases import CallSequenceError, Phase
+from fmus.fmi.ports import PortBlock
 
 __all__ = ["BlockSlave"]
 
@@ -53,6 +54,25 @@ def _guarded(call: str):
         entry.__name__, entry.__doc__ = fn.__name__, fn.__doc__
         return entry
     return wrap
+
+
+def _shared(fn):
+    """An FMI entry point of a slave that shares its ports with the launcher (see :mod:`fmus.fmi.ports`): the
+    inputs the launcher set in the block reach the core first, and the ports are in the block after it.
+    (do_step does the same inline.)"""
+    def entry(self, *args, **kwargs):
+        ports = self._ports
+        if ports is None:
+            return fn(self, *args, **kwargs)
+        if ports.view[ports.pending]:
+            self._take_inputs(ports)
+        try:
+            return fn(self, *args, **kwargs)
+        finally:
+            core = self.core
+            ports.publish(self._outputs_of(core), self._inputs_of(core), core._sample == STALE, self._settable)
+    entry.__name__, entry.__doc__ = fn.__name__, fn.__doc__
+    return entry
 
 
 def _tuple_getter(names: tuple[str, ...]):
@@ -127,6 +147,12 @@ class BlockSlave(Fmi2Slave):
         self._port_names = {vr: v.name for vr, v in self.vars.items() if v.name in ports}
         self._port_names_in = {vr: n for vr, n in self._port_names.items() if n in self._in_names}
         self._output_refs = frozenset(vr for vr, n in self._port_names.items() if n in self._out_names)
+        #: the ports shared with the native launcher once it asks (port_block); None: every call is Python's
+        self._ports: PortBlock | None = None
+        refs = {n: vr for vr, n in self._port_names.items()}
+        self._input_refs = tuple(refs[n] for n in self._in_names)
+        self._ordered_output_refs = tuple(refs[n] for n in self._out_names)
+        self._put_inputs = self._port_request(self._input_refs, True) if self._input_refs else lambda core, v: None
 
     # -- call sequence ---------------------------------------------------------------------------------
     def _enter(self, phase: Phase) -> None:
@@ -138,6 +164,22 @@ class BlockSlave(Fmi2Slave):
         why = phases.refusal(call, self._phase)
         if why is not None:
             self._refuse(CallSequenceError(why))
+
+    # -- ports shared with the native launcher (see fmus.fmi.ports) -----------------------------------
+    def port_block(self) -> bytearray:
+        """The memory the launcher serves fmi2GetReal of ports and fmi2SetReal of inputs from, in C, while
+        its flags allow; every FMI entry point (``_shared``) takes the inputs set there first and leaves
+        the ports there at its end."""
+        self._ports = PortBlock(self._input_refs, self._ordered_output_refs)
+        core = self.core
+        self._ports.publish(self._outputs_of(core), self._inputs_of(core), core._sample == STALE, self._settable)
+        return self._ports.block
+
+    def _take_inputs(self, ports: PortBlock) -> None:
+        """The inputs the launcher set in the block, into the core: what set_real does with them."""
+        core = self.core
+        self._put_inputs(core, ports.take_inputs())
+        core._sample = STALE
 
     # -- variable plumbing ---------------------------------------------------------------------------
     def _attr_getter(self, name):
@@ -213,6 +255,7 @@ class BlockSlave(Fmi2Slave):
         getter = operator.attrgetter(*fields)
         return lambda core: list(getter(core))
 
+    @_shared
     def get_real(self, vrs):
         if self.core._sample == STALE:
             self._refresh(vrs)
@@ -226,6 +269,7 @@ class BlockSlave(Fmi2Slave):
             return fast(self.core)
         return self._get(Fmi2Slave.get_real, "fmi2GetReal", "Real", vrs)
 
+    @_shared
     def set_real(self, vrs, values):
         key = tuple(vrs)
         put = self._set_cache.get(key, False)
@@ -329,24 +373,31 @@ class BlockSlave(Fmi2Slave):
             self._bad_reference(call, vrs, kind, False)
             self._refuse(RuntimeError(f"{call} failed: {type(err).__name__}: {err}"))
 
+    @_shared
     def set_integer(self, vrs, values):
         self._set(Fmi2Slave.set_integer, "fmi2SetInteger", "Integer", vrs, values)
 
+    @_shared
     def set_boolean(self, vrs, values):
         self._set(Fmi2Slave.set_boolean, "fmi2SetBoolean", "Boolean", vrs, values)
 
+    @_shared
     def set_string(self, vrs, values):
         self._set(Fmi2Slave.set_string, "fmi2SetString", "String", vrs, values)
 
+    @_shared
     def get_integer(self, vrs):
         return self._get(Fmi2Slave.get_integer, "fmi2GetInteger", "Integer", vrs)
 
+    @_shared
     def get_boolean(self, vrs):
         return self._get(Fmi2Slave.get_boolean, "fmi2GetBoolean", "Boolean", vrs)
 
+    @_shared
     def get_string(self, vrs):
         return self._get(Fmi2Slave.get_string, "fmi2GetString", "String", vrs)
 
+    @_shared
     @_guarded("fmi2SetupExperiment")
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self._require("fmi2SetupExperiment")
@@ -355,12 +406,14 @@ class BlockSlave(Fmi2Slave):
                                     "number"))
         self._t0 = float(start_time)
 
+    @_shared
     @_guarded("fmi2EnterInitializationMode")
     def enter_initialization_mode(self):
         self._require("fmi2EnterInitializationMode")
         self._enter(Phase.INIT_MODE)
         self.core._sample = STALE
 
+    @_shared
     @_guarded("fmi2ExitInitializationMode")
     def exit_initialization_mode(self):
         self._require("fmi2ExitInitializationMode")
@@ -376,6 +429,12 @@ class BlockSlave(Fmi2Slave):
         # 2500 calls a simulated second: while nothing changed since the last fully checked step
         # (``_steady``: stepping, every input set since then finite, first-step advisories logged), only
         # the step size and the communication point are checked before the step, the outputs after it.
+        # With ports shared (port_block) the step is the one call a master's communication step makes
+        # into Python: it takes the inputs the launcher set and leaves the outputs in the block (as
+        # _shared does, inline: this is the hot path).
+        ports = self._ports
+        if ports is not None and ports.view[ports.pending]:
+            self._take_inputs(ports)
         try:
             h, t = self._h, self._t_next
             # a host that forms time as we do (t0 + k h, our master) matches exactly: no arithmetic
@@ -384,18 +443,26 @@ class BlockSlave(Fmi2Slave):
                 core = self.core
                 core.step(t, h)
                 core._sample = HELD
-                if math.isfinite(sum(self._outputs_of(core))):
+                out = self._outputs_of(core)
+                if math.isfinite(sum(out)):
                     n = self._n + 1
                     self._n = n
                     self._t_next = self._t_base + n * h
+                    if ports is not None:
+                        ports.write_step(self._settable, False, False, *out)
                     return True
-                return self._bad_output(current_time)
-            return self._checked_step(current_time, step_size)
+                ok = self._bad_output(current_time)
+            else:
+                ok = self._checked_step(current_time, step_size)
         except Exception as err:  # noqa: BLE001 - Discard and the reason: the instance fails, the host steps on
             self._enter(Phase.FAILED)
             self._steady = False
             self._failure = f"step from t = {current_time!r} s failed: {type(err).__name__}: {err}"
-            return self._discard(current_time, self._failure)
+            ok = self._discard(current_time, self._failure)
+        if ports is not None:
+            core = self.core
+            ports.write_step(self._settable, False, core._sample == STALE, *self._outputs_of(core))
+        return ok
 
     def _checked_step(self, current_time: float, step_size: float) -> bool:
         why = phases.step_refusal(self._phase, self._failure)
@@ -480,6 +547,7 @@ class BlockSlave(Fmi2Slave):
         self._failure = f"the step from t = {current_time!r} s gave output '{bad}' = {getattr(core, bad)!r}"
         return self._discard(current_time, self._failure)
 
+    @_shared
     def terminate(self):
         self._enter(Phase.TERMINATED)
         self._steady = False
@@ -487,12 +555,14 @@ class BlockSlave(Fmi2Slave):
     # -- FMU state (see fmus.fmi.fmustate) --------------------------------------------------------------
     # A state is its bytes from the moment it is taken, so a state kept in memory and one given to
     # fmi2DeSerializeFMUstate are checked alike, by fmi2SetFMUstate.
+    @_shared
     @_guarded("fmi2GetFMUstate")
     def _get_fmu_state(self) -> bytes:
         return fmustate.capture(type(self).__name__, self.CORE, self._phase, self._initialized, self._t0,
                              (self._t_base, self._h, self._n), self._t_next, self._failure, self._params,
                              self.core)
 
+    @_shared
     @_guarded("fmi2SetFMUstate")
     def _set_fmu_state(self, fmu_state: bytes):
         # everything is decoded, checked and built first; the instance changes only once all of it holds

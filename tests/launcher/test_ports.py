@@ -1,0 +1,154 @@
+"""The Real ports an instance shares with the launcher: the block's layout (``fmus.fmi.ports``), its C side
+(``fmubuild/native/ports.c``, unit-tested by ``native/ports_test.c`` under AddressSanitizer and
+UndefinedBehaviorSanitizer), and a slave behind the real C code answering every call as the slave alone.
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import shutil
+import struct
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from fmubuild import launcher
+from fmus.fmi import ports
+from fmus.fmi.slave import BlockSlave
+from fmus.registry import core_class
+
+NATIVE_TESTS = Path(__file__).resolve().parents[1] / "native"
+SANITIZE = ("-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-fno-sanitize-recover=undefined", "-g")
+
+
+def _gcc() -> str:
+    if shutil.which("gcc") is None:
+        pytest.skip("no gcc: the C side of the port block is compiled with it")
+    return "gcc"
+
+
+def test_a_port_block_is_laid_out_as_the_launcher_reads_it():
+    block = ports.PortBlock([7, 3], [11])
+    raw = bytes(block.block)
+    assert struct.unpack_from("=IIII", raw) == (ports.MAGIC, 2, 1, 0) and raw[:4] == b"SARP"
+    assert struct.unpack_from("=3I", raw, 16) == (11, 7, 3)  # outputs first
+    flags = ports.flags_offset(3)
+    assert flags == 32 and len(raw) == flags + 8 + 3 * 8
+    block.publish((3.0,), (1.0, 2.0), stale=False, settable=True)
+    assert block.values() == (3.0, 1.0, 2.0) and block.flags() == (True, False, False)
+    assert block.take_inputs() is None  # nothing set by the launcher
+    struct.pack_into("=d", block.block, flags + 8 + 16, -4.5)  # as ports.c sets input 3
+    block.block[flags + ports.PENDING] = block.block[flags + ports.STALE] = 1
+    assert block.take_inputs() == (1.0, -4.5) and block.flags() == (True, False, True)
+    assert block.take_inputs() is None
+    block.write_step(False, False, False, 5.0)
+    assert block.values() == (5.0, 1.0, -4.5) and block.flags() == (False, False, False)
+    with pytest.raises(BufferError):  # the launcher holds the bytes: they never move
+        block.block.extend(b"x")
+    with pytest.raises(ValueError, match="each value reference once"):
+        ports.PortBlock([1, 2], [2])
+    assert ports.PortBlock([], []).block[:16] == struct.pack("=IIII", ports.MAGIC, 0, 0, 0)
+
+
+def test_the_c_side_of_the_port_block_passes_its_unit_test(tmp_path):
+    block = ports.PortBlock([7, 3], [11, 0])
+    block.publish((0.25, 1e300), (1.5, -2.0), stale=False, settable=True)
+    (tmp_path / "block").write_bytes(block.block)
+    exe = tmp_path / "ports_test"
+    subprocess.run([_gcc(), *SANITIZE, *launcher.WARNINGS, f"-I{launcher.NATIVE}", "-o", str(exe),
+                    str(NATIVE_TESTS / "ports_test.c"), str(launcher.NATIVE / "ports.c"), "-lm"], check=True)
+    done = subprocess.run([str(exe), str(tmp_path / "block")], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and "0 failures" in done.stdout, done.stdout + done.stderr
+
+
+class _Launcher:
+    """What values.c does with a slave's ports, through the real ports.c: fmi2SetReal and fmi2GetReal in C
+    when the block allows, else the slave's own set_real/get_real."""
+
+    def __init__(self, lib: ctypes.CDLL, slave: BlockSlave):
+        self.lib, self.slave = lib, slave
+        block = slave.port_block()
+        self.buffer = (ctypes.c_ubyte * len(block)).from_buffer(block)
+        self.ports = ctypes.create_string_buffer(64)  # sarc_ports: two pointers and two sizes
+        assert lib.sarc_ports_open(self.ports, self.buffer, len(block)) == 1
+        self.in_c = 0
+
+    def set_real(self, vrs, values):
+        n = len(vrs)
+        if self.lib.sarc_ports_set(self.ports, (ctypes.c_uint32 * n)(*vrs), n, (ctypes.c_double * n)(*values)):
+            self.in_c += 1
+        else:
+            self.slave.set_real(vrs, values)
+
+    def get_real(self, vrs):
+        n = len(vrs)
+        out = (ctypes.c_double * n)()
+        if self.lib.sarc_ports_get(self.ports, (ctypes.c_uint32 * n)(*vrs), n, out):
+            self.in_c += 1
+            return list(out)
+        return self.slave.get_real(vrs)
+
+    def __getattr__(self, name):  # every other call goes to the slave, as the launcher's
+        return getattr(self.slave, name)
+
+
+@pytest.fixture(scope="module")
+def ports_lib(tmp_path_factory):
+    lib = tmp_path_factory.mktemp("ports") / "ports.so"
+    subprocess.run([_gcc(), "-shared", "-fPIC", "-O1", *launcher.WARNINGS, f"-I{launcher.NATIVE}", "-o", str(lib),
+                    str(launcher.NATIVE / "ports.c"), "-lm"], check=True)
+    return ctypes.CDLL(str(lib))
+
+
+def _same(a, b) -> bool:
+    return len(a) == len(b) and all(x == y or (math.isnan(x) and math.isnan(y)) for x, y in zip(a, b))
+
+
+def _session(slave, refs, inputs, outputs) -> list:
+    """A co-simulation's calls on one instance, and every value they return: Initialization Mode sets and
+    gets, steps with a get after each set (the feed-through case) and after each step, a state taken and
+    restored, a step refused."""
+    seen = []
+    slave.setup_experiment(0.0)
+    slave.enter_initialization_mode()
+    ins = [refs[n] for n in inputs]
+    outs = [refs[n] for n in outputs]
+    slave.set_real(ins, [0.01 * (i + 1) for i in range(len(ins))])
+    seen.append(slave.get_real(outs))
+    seen.append(slave.get_real(ins[:2]))
+    slave.exit_initialization_mode()
+    seen.append(slave.get_real(outs))
+    state = None
+    for k in range(40):
+        slave.set_real(ins[:1], [0.002 * k])
+        seen.append(slave.get_real(outs))
+        slave.set_real(ins[1:], [0.001 * (k % 7)] * (len(ins) - 1))
+        assert slave.do_step(k * 0.0004, 0.0004)
+        seen.append(slave.get_real(outs + ins))
+        if k == 20:
+            state = slave._get_fmu_state()
+    slave._set_fmu_state(state)
+    seen.append(slave.get_real(outs))
+    assert slave.do_step(21 * 0.0004, 0.0004)
+    seen.append(slave.get_real(outs))
+    slave.set_real(ins[:1], [math.nan])  # not finite: the slave takes it, and refuses the step
+    assert not slave.do_step(22 * 0.0004, 0.0004)
+    seen.append(slave.get_real(outs))
+    slave.terminate()
+    return seen
+
+
+@pytest.mark.parametrize("name", ["Controller", "Plant", "Estimator"])
+def test_a_slave_behind_the_port_block_answers_as_the_slave_alone(ports_lib, name):
+    core = core_class(name)
+    cls = type(name, (BlockSlave,), {"CORE": core})
+    alone, shared = cls(instance_name="alone"), cls(instance_name="shared")
+    refs = {v.name: v.value_reference for v in alone.vars.values()}
+    inputs, outputs = [p.name for p in core.INPUTS], [p.name for p in core.OUTPUTS]
+    behind = _Launcher(ports_lib, shared)
+    expected, got = _session(alone, refs, inputs, outputs), _session(behind, refs, inputs, outputs)
+    assert len(expected) == len(got)
+    for i, (a, b) in enumerate(zip(expected, got)):
+        assert _same(a, b), (i, a, b)
+    assert behind.in_c >= 80  # the sets and the gets after a step stayed in C
