@@ -46,7 +46,7 @@ def test_the_rename_changes_the_package_name_and_module_literals_only():
     out = rename_package(_SAMPLE, "fmus", "fmus_abc")
     tree = ast.parse(out)
     imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
-    assert imported == {"fmus_abc", "fmus_abc.common.block"}
+    assert imported == {"fmus_abc", "fmus_abc.common.contract"}
     assert {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)} == {"fmus_abc", "fmus_abc.plant",
                                                                                     "fmuslike"}
     assert {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)} >= {"fmus_abc"}
