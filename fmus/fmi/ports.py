@@ -53,7 +53,7 @@ def flags_offset(n_ports: int) -> int:
 class PortBlock:
     """The port values of one slave, shared with the launcher (see the module docstring)."""
 
-    __slots__ = ("block", "view", "pending", "write_step", "_flags", "_inputs_at", "_take", "_all")
+    __slots__ = ("block", "view", "pending", "inputs", "write_step", "_flags", "_all")
 
     def __init__(self, input_refs: Sequence[int], output_refs: Sequence[int]):
         refs = tuple(output_refs) + tuple(input_refs)
@@ -68,8 +68,9 @@ class PortBlock:
         self.pending = self._flags + PENDING
         _HEADER.pack_into(self.view, 0, MAGIC, n - n_out, n_out, 0)
         struct.pack_into(f"={n}I", self.view, _HEADER.size, *refs)
-        self._inputs_at = self._flags + 8 + 8 * n_out
-        self._take = struct.Struct(f"={n - n_out}d")
+        #: ``inputs()``: the inputs in the block, as a tuple, in one C call
+        self.inputs = functools.partial(struct.Struct(f"={n - n_out}d").unpack_from, self.view,
+                                        self._flags + 8 + 8 * n_out)
         self._all = struct.Struct(f"=BBB5x{n}d")
         #: ``write_step(settable, False, stale, *outputs)``: the flags and outputs after a call that changes no
         #: input (a step), in one C call
@@ -81,7 +82,7 @@ class PortBlock:
         if not view[self.pending]:
             return None
         view[self.pending] = 0
-        return self._take.unpack_from(view, self._inputs_at)
+        return self.inputs()
 
     def publish(self, outputs: Sequence[float], inputs: Sequence[float], stale: bool, settable: bool) -> None:
         """The slave's outputs and inputs as they are now, and whether the outputs are stale and the inputs
