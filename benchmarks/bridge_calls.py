@@ -22,7 +22,7 @@ ROUNDS, CALLS, H = 15, 20_000, 0.0004
 
 
 class Bench:
-    """One instance of the Trajectory FMU of ``fmu_dir``, initialized, with its two timed loops."""
+    """One instance of the Trajectory FMU of ``fmu_dir``, initialized, with its four timed loops."""
 
     def __init__(self, fmu_dir: Path, tmp: Path):
         fmu = fmu_dir / "Trajectory.fmu"

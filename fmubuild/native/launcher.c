@@ -9,7 +9,9 @@
  * and visible; setup_experiment(start, stop|None, tolerance|None), enter_/exit_initialization_mode(),
  * do_step(t, h) -> bool, terminate(), get_<type>(vrs) -> list, set_<type>(vrs, values),
  * _get_fmu_state(), _set_fmu_state(state), and on the class _fmu_state_to_bytes and
- * _fmu_state_from_bytes; fmi2Reset constructs the class again. The messages the slave queues on its
+ * _fmu_state_from_bytes; fmi2Reset constructs the class again. A slave that has a port_block() method
+ * (ours, fmus/fmi/ports.py) shares its Real ports in a bytearray, from which fmi2SetReal of inputs and
+ * fmi2GetReal of ports are served in C while its flags allow (ports.h); a slave without one gets every call. The messages the slave queues on its
  * log_queue (pythonfmu.logmsg.LogMsg: status, category, msg) go to the host's logger after every call
  * while debug logging is on, filtered by the categories fmi2SetDebugLogging names. A Python exception
  * is fmi2Fatal and the line "Fatal py exception encountered: [<method>] <repr>"; do_step returning False
@@ -22,9 +24,9 @@
  *
  * This file holds the core's instances, their messages and their life cycle; values.c its get and set
  * calls, states.c its FMU states (core.h is what they share). The entry points of fmi2.c call it, one
- * line each (launcher.h). A call takes the GIL
- * (PyGILState_Ensure) for its duration, so any thread may call, and instances of several FMUs share one
- * interpreter.
+ * line each (launcher.h). A call that reaches the slave takes the GIL (PyGILState_Ensure) for its duration,
+ * so any thread may call, and instances of several FMUs share one interpreter; one served from the port
+ * block takes none.
  */
 #define _GNU_SOURCE 1
 #include "core.h"

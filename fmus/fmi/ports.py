@@ -8,15 +8,17 @@ enter the interpreter. Three flags tell the launcher when it must call the slave
 
 * ``settable`` (written by the slave): the slave's phase allows ``fmi2SetReal`` of inputs; otherwise the
   slave refuses the call with its message, so the launcher passes it on.
-* ``pending`` (written by the launcher): inputs were set in the block that the core has not taken yet;
-  the slave takes them (:meth:`PortBlock.take_inputs`) at the start of its next call.
-* ``stale`` (both): the outputs in the block may not be those of the current inputs and parameters (an
-  input or parameter was set since they were computed); a ``fmi2GetReal`` goes to the slave, which
-  computes them as its ``get_real`` does.
+* ``pending`` (set by the launcher): inputs were set in the block that the core has not taken yet; the
+  slave clears it and takes them (:meth:`PortBlock.take_inputs`) at the start of its next call, whichever.
+* ``stale`` (set by the launcher with ``pending``, and by the slave): the outputs in the block may not be
+  those of the current inputs and parameters (an input or parameter was set since they were computed);
+  a ``fmi2GetReal`` goes to the slave, which computes them as its ``get_real`` does.
 
 The launcher takes a request in C only if every value reference in it is a port of the block (an input,
-to set), and a set only if every value is finite; anything else goes to the slave, which refuses or
-handles it as it always has. Layout, in the machine's byte order (``ports.h`` reads the same)::
+to set), and a set only if every value and their sum are finite; anything else goes to the slave, which
+refuses or handles it as it always has. The C side takes no interpreter lock: an instance's block is
+touched only by calls on that instance, which FMI never makes concurrently. Layout, in the machine's
+byte order (``ports.h`` declares the same; ``tests/launcher/test_ports.py`` checks that they agree)::
 
     offset 0   uint32  MAGIC
            4   uint32  number of inputs n_in
@@ -53,7 +55,7 @@ def flags_offset(n_ports: int) -> int:
 class PortBlock:
     """The port values of one slave, shared with the launcher (see the module docstring)."""
 
-    __slots__ = ("block", "view", "pending", "inputs", "write_step", "_flags", "_all")
+    __slots__ = ("block", "view", "pending", "write_step", "_inputs", "_flags", "_all")
 
     def __init__(self, input_refs: Sequence[int], output_refs: Sequence[int]):
         refs = tuple(output_refs) + tuple(input_refs)
@@ -68,8 +70,8 @@ class PortBlock:
         self.pending = self._flags + PENDING
         _HEADER.pack_into(self.view, 0, MAGIC, n - n_out, n_out, 0)
         struct.pack_into(f"={n}I", self.view, _HEADER.size, *refs)
-        #: ``inputs()``: the inputs in the block, as a tuple, in one C call
-        self.inputs = functools.partial(struct.Struct(f"={n - n_out}d").unpack_from, self.view,
+        #: ``_inputs()``: the inputs in the block, as a tuple, in one C call
+        self._inputs = functools.partial(struct.Struct(f"={n - n_out}d").unpack_from, self.view,
                                         self._flags + 8 + 8 * n_out)
         self._all = struct.Struct(f"=BBB5x{n}d")
         #: ``write_step(settable, False, stale, *outputs)``: the flags and outputs after a call that changes no
@@ -82,7 +84,7 @@ class PortBlock:
         if not view[self.pending]:
             return None
         view[self.pending] = 0
-        return self.inputs()
+        return self._inputs()
 
     def publish(self, outputs: Sequence[float], inputs: Sequence[float], stale: bool, settable: bool) -> None:
         """The slave's outputs and inputs as they are now, and whether the outputs are stale and the inputs

@@ -176,11 +176,9 @@ class BlockSlave(Fmi2Slave):
         return self._ports.block
 
     def _take_inputs(self, ports: PortBlock) -> None:
-        """The inputs the launcher set in the block (its pending flag is set), into the core: what set_real
-        does with them."""
-        ports.view[ports.pending] = 0
+        """The inputs the launcher set in the block, into the core: what set_real does with them."""
         core = self.core
-        self._put_inputs(core, ports.inputs())
+        self._put_inputs(core, ports.take_inputs())
         core._sample = STALE
 
     # -- variable plumbing ---------------------------------------------------------------------------
