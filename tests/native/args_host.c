@@ -24,6 +24,7 @@
 
 #include "fmi2Functions.h"
 
+__attribute__((format(printf, 5, 6)))
 static void logger(fmi2ComponentEnvironment env, fmi2String inst, fmi2Status st, fmi2String cat, fmi2String msg,
                    ...)
 {

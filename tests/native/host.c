@@ -48,6 +48,7 @@ typedef struct {
 static Fmu fmus[MAX_FMUS];
 static int nfmus;
 
+__attribute__((format(printf, 5, 6)))
 static void logger(fmi2ComponentEnvironment env, fmi2String inst, fmi2Status st, fmi2String cat,
                    fmi2String msg, ...)
 {
@@ -62,6 +63,7 @@ static void logger(fmi2ComponentEnvironment env, fmi2String inst, fmi2Status st,
 
 static const fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
 
+__attribute__((format(printf, 1, 2)))
 static void die(const char *fmt, ...)
 {
     va_list ap;
