@@ -69,8 +69,7 @@ def _shared(fn):
         try:
             return fn(self, *args, **kwargs)
         finally:
-            core = self.core
-            ports.publish(self._outputs_of(core), self._inputs_of(core), core._sample == STALE, self._settable)
+            self._publish(ports)
     entry.__name__, entry.__doc__ = fn.__name__, fn.__doc__
     return entry
 
@@ -171,9 +170,13 @@ class BlockSlave(Fmi2Slave):
         its flags allow; every FMI entry point (``_shared``) takes the inputs set there first and leaves
         the ports there at its end."""
         self._ports = PortBlock(self._input_refs, self._ordered_output_refs)
-        core = self.core
-        self._ports.publish(self._outputs_of(core), self._inputs_of(core), core._sample == STALE, self._settable)
+        self._publish(self._ports)
         return self._ports.block
+
+    def _publish(self, ports: PortBlock) -> None:
+        """The ports as they are now into the block, and whether they are stale and the inputs settable."""
+        core = self.core
+        ports.publish(self._outputs_of(core), self._inputs_of(core), core._sample == STALE, self._settable)
 
     def _take_inputs(self, ports: PortBlock) -> None:
         """The inputs the launcher set in the block, into the core: what set_real does with them."""
