@@ -26,7 +26,12 @@ def test_a_signal_keeps_the_results_so_far_and_names_the_master(tmp_path, signum
                           "--backend", backend, "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, env={**os.environ, "TMPDIR": str(scratch)})
     try:
-        time.sleep(5.0)  # into the loop, most likely; a signal before it is checked alike (0 rows kept)
+        # the run's folder OUT/.partial-<pid> is made once the plan is checked and the FMUs unpacked; a
+        # moment later the loop runs (a signal before it is checked alike: 0 rows kept)
+        deadline = time.monotonic() + 120
+        while not any(out.glob(".partial-*")) and p.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.0)
         p.send_signal(signum)
         _, err = p.communicate(timeout=60)
     finally:
