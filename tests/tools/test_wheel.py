@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from fmus.registry import FMUS
+
 pytestmark = [pytest.mark.slow, pytest.mark.fmu]
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -78,7 +80,7 @@ def test_pip_install_runs_a_scenario_from_any_folder(built, tmp_path, fmu_dir):
     first = _run([orchestrate, "run", SCENARIO, "--stop-time", STOP, "--out", "out"], cwd=work, env=env)
     assert "building the FMUs into" in first.stderr
     (folder,) = [p for p in (cache / "sarc-fmi" / "fmus").iterdir() if p.is_dir()]  # beside it: its lock file
-    assert sorted(p.name for p in folder.glob("*.fmu")) == sorted(p.name for p in fmu_dir.glob("*.fmu"))
+    assert sorted(p.name for p in folder.glob("*.fmu")) == sorted(f"{name}.fmu" for name in FMUS)
     again = _run([orchestrate, "run", SCENARIO, "--stop-time", STOP, "--out", "again"], cwd=work, env=env)
     assert "building the FMUs" not in again.stderr
 
