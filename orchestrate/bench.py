@@ -47,8 +47,9 @@ log = logging.getLogger("orchestrate")
 BENCH_SCENARIO_DIR = scenario_mod.SCENARIO_DIR / "bench"
 #: the loop the performance targets are stated for: ch2-p2p-sdcarc with the estimator connected
 DEFAULT_SCENARIO = BENCH_SCENARIO_DIR / "ch2-p2p-sdcarc-estimator.toml"
-#: targets of the performance issue, checked (and reported) on the full run only
-TARGETS = {"loop_over_floor": ("<=", 1.5), "libcosim_over_loop": (">=", 5.0), "loop_over_core": (">=", 3.0),
+#: the performance targets, checked (and reported) on the full run only: the FMU path close to the
+#: in-process cores, below the no-op pythonfmu floor, well ahead of libcosim, and a bounded step latency
+TARGETS = {"loop_over_core": ("<=", 1.5), "loop_over_floor": ("<", 1.0), "libcosim_over_loop": (">=", 10.0),
            "p99_us": ("<", 400.0)}
 #: the multi-rate example of the multirate rows, and the simulated time they run [s]
 MULTIRATE_SCENARIO = "ch2-p2p-sdcarc-amp25k"
@@ -262,12 +263,18 @@ def fmpy_plain(system: SystemStructure, parameters: dict, cfg: RunConfig) -> tup
                 c.free()
 
 
+#: runs of each libcosim horizon per pass, the least wall time kept
+LIBCOSIM_RUNS = 2
+
+
 def _libcosim_row(scen, cfg: RunConfig, workdir: Path) -> Row:
     """OSP libcosim on the scenario exported by ``orchestrate export``, if the engine is there.
 
     ``orchestrate.libcosim.run_ssp`` runs libcosim in a child process and reports no timing, so the
     per-step cost is the marginal one: (wall(full horizon) - wall(a tenth of it)) / (steps between),
-    which cancels process start, loading and instantiation. libcosim observes only the signals the
+    which cancels process start, loading and instantiation; each horizon's wall time is the least of
+    :data:`LIBCOSIM_RUNS` runs (a child's start-up varies by tenths of a second, and interference only adds:
+    one run each left the row's spread at ±10–27 %). libcosim observes only the signals the
     metrics use (its cheapest setting; our master records every output). Never an estimate: any
     failure makes the row unavailable with the reason.
     """
@@ -296,16 +303,19 @@ def _libcosim_row(scen, cfg: RunConfig, workdir: Path) -> Row:
     n_short = max(1, n // 10)
     walls = []
     for steps in (n_short, n):
-        t0 = time.perf_counter()
-        try:
-            out = run_ssp(ssp_path, steps * cfg.step_size, cfg.step_size, observed)
-        except Exception as e:  # noqa: BLE001 - report, do not fake
-            row.unavailable = f"run_ssp failed ({type(e).__name__}: {str(e)[:200]})"
-            return row
-        walls.append(time.perf_counter() - t0)
-        if len(out.get("t", ())) != steps + 1:
-            row.unavailable = f"run_ssp returned {len(out.get('t', ()))} samples for {steps} steps"
-            return row
+        best = float("inf")
+        for _ in range(LIBCOSIM_RUNS):
+            t0 = time.perf_counter()
+            try:
+                out = run_ssp(ssp_path, steps * cfg.step_size, cfg.step_size, observed)
+            except Exception as e:  # noqa: BLE001 - report, do not fake
+                row.unavailable = f"run_ssp failed ({type(e).__name__}: {str(e)[:200]})"
+                return row
+            best = min(best, time.perf_counter() - t0)
+            if len(out.get("t", ())) != steps + 1:
+                row.unavailable = f"run_ssp returned {len(out.get('t', ()))} samples for {steps} steps"
+                return row
+        walls.append(best)
     if n == n_short or walls[1] <= walls[0]:
         row.unavailable = f"no marginal cost measurable (walls {walls[0]:.3f} s, {walls[1]:.3f} s)"
         return row
@@ -350,15 +360,19 @@ def _first_difference(a: np.ndarray, b: np.ndarray, columns: list[str]) -> str:
 
 
 def spread(values: list[float]) -> dict:
-    """Median, min, max and the half-range about the median in % (``spread_pct``: every pass lies within
-    ± that of the median) of one quantity over the passes."""
+    """One quantity over the passes: its median, min, max, ``spread_pct`` (half the interquartile range
+    about the median, in % of it: the spread of the middle half of the passes, which one disturbed pass
+    does not move) and ``range_pct`` (the largest distance of a pass from the median, in %: every pass lies
+    within ± that of it)."""
     v = np.asarray([x for x in values if x is not None], dtype=float)
     if v.size == 0:
-        return {"median": None, "min": None, "max": None, "spread_pct": None, "passes": []}
+        return {"median": None, "min": None, "max": None, "spread_pct": None, "range_pct": None, "passes": []}
     med = float(np.median(v))
-    half = float(np.max(np.abs(v - med))) if v.size > 1 else 0.0
+    q1, q3 = np.percentile(v, [25, 75])
+    far = float(np.max(np.abs(v - med)))
     return {"median": med, "min": float(v.min()), "max": float(v.max()),
-            "spread_pct": 100.0 * half / med if med else None, "passes": [float(x) for x in v]}
+            "spread_pct": 100.0 * float(q3 - q1) / 2 / med if med else None,
+            "range_pct": 100.0 * far / med if med else None, "passes": [float(x) for x in v]}
 
 
 #: the ratios the bench reports: name -> (numerator row, denominator row)
@@ -465,7 +479,8 @@ def run_bench(scenario: str | None = None, stop_time: float = 20.0, out: Path | 
     report = {
         "scenario": scen.name, "estimator_connected": estimator, "stop_time_s": stop_time,
         "step_size_s": scen.step_size, "steps": cfg.n_steps, "repeat": repeat,
-        "method": "rows interleaved pass by pass; ratios taken per pass, median and ± half-range over the passes",
+        "method": "rows interleaved pass by pass; ratios taken per pass; median over the passes, ± half the "
+                  "interquartile range (spread_pct), every pass within range_pct of the median",
         "components": [c.name for c in system.components],
         "rows": rows, "ratios": ratios, "ratios_cpu_time": ratios_cpu, "ratios_instructions": ratios_instr,
         "latency_us": latency, "targets": targets,
@@ -581,10 +596,12 @@ def _pm(stat: dict, spec: str) -> str:
 
 
 def table(report: dict) -> str:
-    """The bench table as Markdown (the README shows it): medians over the passes ± their half-range."""
+    """The bench table as Markdown (the README shows it): medians over the passes ± half their
+    interquartile range; for the ratios also the largest distance of a pass from the median."""
     instr = report.get("ratios_instructions")
     lines = [f"scenario {report['scenario']}, {report['stop_time_s']:g} s at {1 / report['step_size_s']:g} Hz "
-             f"({report['steps']} steps), {report['repeat']} passes: medians ± the half-range over the passes",
+             f"({report['steps']} steps), {report['repeat']} passes: medians ± half the interquartile range over "
+             "the passes",
              "", "| row | µs/step (wall) | CPU µs/step | instructions/step | real-time factor | note |",
              "|---|---:|---:|---:|---:|---|"]
     for name, r in report["rows"].items():
@@ -592,15 +609,17 @@ def table(report: dict) -> str:
         ins = r.get("instructions_per_step")
         lines.append(f"| {name} | {_pm(r['wall'], '.1f')} | {_pm(r['cpu'], '.1f')} | "
                      f"{'-' if ins is None else format(ins, ',.0f')} | {_fmt(r['rtf'], '.1f')} | {note} |")
-    lines += ["", "| ratio / latency | wall time | CPU time | instructions | target |", "|---|---:|---:|---:|---|"]
+    lines += ["", "| ratio / latency | wall time | every pass within | CPU time | instructions | target |",
+              "|---|---:|---:|---:|---:|---|"]
     for key, v in report["ratios"].items():
         t = report["targets"].get(key)
         verdict = "" if not t else t["target"] + ("" if t["met"] is None else " met" if t["met"] else " NOT met")
         i = None if not instr else instr.get(key)
-        lines.append(f"| {key} | {_pm(v, '.2f')} | {_pm(report['ratios_cpu_time'].get(key), '.2f')} | "
+        within = "-" if v.get("range_pct") is None else f"± {v['range_pct']:.1f} %"
+        lines.append(f"| {key} | {_pm(v, '.2f')} | {within} | {_pm(report['ratios_cpu_time'].get(key), '.2f')} | "
                      f"{_fmt(i, '.2f')} | {verdict} |")
     lat, t = report["latency_us"], report["targets"]["p99_us"]
-    lines.append(f"| loop step p50 / p99 / max [µs] | {lat['p50']:.1f} / {lat['p99']:.1f} / {lat['max']:.0f} | | | "
+    lines.append(f"| loop step p50 / p99 / max [µs] | {lat['p50']:.1f} / {lat['p99']:.1f} / {lat['max']:.0f} | | | | "
                  f"p99 {t['target']}{' met' if t['met'] else ' NOT met'} |")
     return "\n".join(lines)
 

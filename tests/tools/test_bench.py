@@ -80,17 +80,20 @@ def test_bench_smoke_core_equals_loop(fmu_dir, tmp_path):
     per_pass = [a / b for a, b in zip(rows["loop"]["wall"]["passes"], rows["floor"]["wall"]["passes"])]
     assert r["passes"] == pytest.approx(per_pass) and len(per_pass) == 2
     assert r["median"] == pytest.approx(sum(per_pass) / 2)
-    assert r["spread_pct"] == pytest.approx(100 * abs(per_pass[0] - per_pass[1]) / 2 / r["median"])
+    # two passes: the interquartile range is half their distance, and each lies half of it from the median
+    assert r["spread_pct"] == pytest.approx(100 * abs(per_pass[0] - per_pass[1]) / 4 / r["median"])
+    assert r["range_pct"] == pytest.approx(100 * abs(per_pass[0] - per_pass[1]) / 2 / r["median"])
     assert "± " in p.stdout and "2 passes" in p.stdout
     lat = report["latency_us"]
     assert 0 < lat["p50"] <= lat["p99"] <= lat["max"]
 
 
-def test_spread_is_the_half_range_about_the_median():
-    s = bench.spread([1.0, 1.1, 0.95, None])
-    assert s["median"] == 1.0 and s["min"] == 0.95 and s["max"] == 1.1
-    assert s["spread_pct"] == pytest.approx(10.0) and s["passes"] == [1.0, 1.1, 0.95]
-    assert bench.spread([2.0])["spread_pct"] == 0.0
+def test_spread_is_half_the_interquartile_range_and_range_the_farthest_pass():
+    s = bench.spread([1.0, 1.1, 0.95, None, 1.02, 0.99])
+    assert s["median"] == 1.0 and s["min"] == 0.95 and s["max"] == 1.1 and s["passes"] == [1.0, 1.1, 0.95, 1.02, 0.99]
+    assert s["spread_pct"] == pytest.approx(100 * (1.02 - 0.99) / 2)  # one disturbed pass (1.1) does not move it
+    assert s["range_pct"] == pytest.approx(10.0)
+    assert bench.spread([2.0])["spread_pct"] == 0.0 and bench.spread([2.0])["range_pct"] == 0.0
     assert bench.spread([None])["median"] is None
 
 
