@@ -11,17 +11,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-static int failures;
-
-#define CHECK(cond, ...)                                                                            \
-    do {                                                                                            \
-        if (!(cond)) {                                                                              \
-            failures++;                                                                             \
-            printf("FAIL %s:%d: ", __FILE__, __LINE__);                                             \
-            printf(__VA_ARGS__);                                                                    \
-            putchar('\n');                                                                          \
-        }                                                                                           \
-    } while (0)
+#include "check.h"
 
 static unsigned char *read_block(const char *path, size_t *size)
 {

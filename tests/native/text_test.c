@@ -10,17 +10,7 @@
 #include <string.h>
 #include <sys/stat.h>
 
-static int failures;
-
-#define CHECK(cond, ...)                                                                            \
-    do {                                                                                            \
-        if (!(cond)) {                                                                              \
-            failures++;                                                                             \
-            printf("FAIL %s:%d: ", __FILE__, __LINE__);                                             \
-            printf(__VA_ARGS__);                                                                    \
-            putchar('\n');                                                                          \
-        }                                                                                           \
-    } while (0)
+#include "check.h"
 
 static void utf8(void)
 {
