@@ -60,8 +60,8 @@ def test_a_streamed_run_gives_the_in_memory_numbers_and_file(tmp_path, monkeypat
 @pytest.mark.parametrize("stream", [False, True], ids=["in memory", "streamed"])
 def test_a_run_read_back_from_its_csv_is_the_run_in_memory_bit_for_bit(tmp_path, monkeypatch, stream):
     """Every double of results.csv is written as the shortest text that reads back as itself: the file parsed
-    by numpy (Python's float) and by pandas gives the time and every signal of the run exactly, for a run
-    saved from memory and one streamed to disk as it goes."""
+    by numpy (Python's float) and by pandas (its round-trip parser) gives the time and every signal of the
+    run exactly, for a run saved from memory and one streamed to disk as it goes."""
     import pandas as pd
 
     scen = "ch3-steplike-mass-a"
@@ -75,7 +75,7 @@ def test_a_run_read_back_from_its_csv_is_the_run_in_memory_bit_for_bit(tmp_path,
     header = path.read_text().splitlines()[0].split(",")
     assert header[0] == "time" and header[1:] == kept.recorded_columns() and len(header) > 20
     rows = np.loadtxt(path, delimiter=",", skiprows=1)
-    frame = pd.read_csv(path)
+    frame = pd.read_csv(path, float_precision="round_trip")  # pandas 3's default; 2.x parses faster, inexactly
     assert np.array_equal(rows[:, 0], kept.time) and np.array_equal(frame["time"].to_numpy(), kept.time)
     for j, name in enumerate(header[1:], start=1):
         assert np.array_equal(rows[:, j], kept[name]) and np.array_equal(frame[name].to_numpy(), kept[name]), name
