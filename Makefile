@@ -22,7 +22,8 @@ run: fmus
 
 test: fmus amp ecos debian11
 	$(BIN)/pytest -q
-	$(MAKE) --no-print-directory test-py310
+	@if command -v $(PYTHON_LOW) >/dev/null 2>&1; then $(MAKE) --no-print-directory test-py310; \
+	else echo "warning: no Python 3.10 ($(PYTHON_LOW) not found): the tier at pyproject.toml's lower bounds is skipped; set PYTHON_LOW=/path/to/python3.10"; fi
 
 # the quick tier (no FMU built or loaded by the tests) on 3.10, then one scenario on the FMUs, read back
 test-py310: $(STAMP_LOW) fmus
