@@ -3,9 +3,10 @@
 The command line is a thin layer over the Python API (orchestrate.api) and tools. Every subcommand is
 one function ``(args) -> exit status`` registered with :func:`command`: its docstring is the
 subcommand's description (plain text: help shows it as written), ``example`` its epilog, and the
-argument groups it names add its options; the global flags (``--debug``) are accepted before and after
-the subcommand. Errors a user can fix (:data:`orchestrate.errors.USER_ERRORS`: unknown scenario, bad parameter, malformed
-system or sweep spec) are printed as one message naming what is wrong, with exit status 2; a run that
+argument groups it names add its options; the global flags (``--debug``, ``--quiet``) are accepted
+before and after the subcommand. Errors a user can fix (:data:`orchestrate.errors.USER_ERRORS`: unknown
+scenario, bad parameter, malformed system or sweep spec, a missing extra) are printed as one message
+naming what is wrong, with exit status 2; a run that
 fails midway keeps its results, writes ``failure.json`` and exits with status 1. SIGINT and SIGTERM stop
 a run between two steps: its results so far and a ``failure.json`` ("interrupted at t = …") are written
 and the exit status is 130 or 143 (128 + the signal); any other command unwinds (cleanup runs) with the
