@@ -87,7 +87,7 @@ def build_on_first_use(folder: Path) -> bool:
         except runtime.RuntimeUnavailable:
             carried = ("; without the Python runtime that hosts without Python need: `orchestrate build --runtime` "
                        "adds it")
-        log.warning("building the FMUs into %s (once for this version of sarc-fmi, about 2 minutes; "
+        log.warning("building the FMUs into %s (once for this version of sarc-fmi, seconds to minutes; "
                     "$%s names another folder%s)", folder, FMU_DIR_VARIABLE, carried)
         with tempfile.TemporaryDirectory(prefix=f".{folder.name}.", dir=folder.parent) as tmp:
             try:
