@@ -77,7 +77,7 @@ log = logging.getLogger("orchestrate")
 SWEEP_DIR = Path(__file__).resolve().parent / "sweeps"
 METRICS = ("eM_um", "eF_um", "L2e_um", "L2u_V", "Cu", "steps", "wall_s", "us_per_step")
 FIXED = ("run_id", "status", "error")
-#: how ``sweep --backend`` names the executors (:data:`orchestrate.runs.EXECUTORS`)
+#: how ``sweep --executor`` names the executors (:data:`orchestrate.runs.EXECUTORS`)
 POOLS = ("dask", "processes")
 
 
@@ -345,7 +345,7 @@ def _columns(spec: Spec) -> list[str]:
 # -- the sweep: its jobs -----------------------------------------------------------------------------------
 
 def _executor(pool: str, workers: int | None, scheduler: str | None) -> Executor:
-    """The executor of ``sweep --backend`` (:data:`POOLS`), checked before anything runs: a pool of
+    """The executor of ``sweep --executor`` (:data:`POOLS`), checked before anything runs: a pool of
     processes, or a Dask cluster (local, or the one at ``scheduler``)."""
     if pool not in POOLS:
         raise SweepError(f"sweep executor {pool!r}: allowed {', '.join(POOLS)}")
