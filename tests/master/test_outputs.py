@@ -302,7 +302,7 @@ def test_a_killed_run_leaves_the_earlier_results_as_they_were(tmp_path, capsys):
     assert not list(out.glob(".partial-*"))
 
 
-def test_a_failed_run_keeps_the_earlier_results_and_says_where_its_own_are(tmp_path, capsys):
+def test_a_failed_run_keeps_the_earlier_results_and_says_where_its_own_are(tmp_path, capsys, fmu_dir):
     out = tmp_path / "o"
     assert cli(capsys, "run", "ch2-p2p-pid", "--backend", "core", "--stop-time", "0.4", "--out", str(out))[0] == 0
     def files():
@@ -318,7 +318,7 @@ def test_a_failed_run_keeps_the_earlier_results_and_says_where_its_own_are(tmp_p
     toml = tmp_path / "nan.toml"
     toml.write_text('system = "bundled:systems/ch2_stage.ssd"\nstop_time = 0.4\n[[signals]]\ntarget = '
                     '"plant.u_dist"\ntimes = [0.0, 0.1]\nvalues = [0.0, nan]\n')
-    code, err = cli(capsys, "run", str(toml), "--backend", "fmu", "--out", str(out))
+    code, err = cli(capsys, "run", str(toml), "--backend", "fmu", "--fmu-dir", str(fmu_dir), "--out", str(out))
     assert code == 1
     assert f"failure.json kept in {out / 'failed'}/ (the earlier run's results in {out}/ are unchanged)" in err
     assert files() == before

@@ -116,7 +116,7 @@ def test_refusals_before_the_run_say_what_to_do(tmp_path, capsys, args, needle):
 def test_did_you_mean_prefers_the_selected_law(capsys, tmp_path):
     code, _, err = run_cli(capsys, "run", "ch2-p2p-sdcarc", "--backend", "core", "--set", "controller.k1=900")
     assert code == 2 and "did you mean 'sdcarc.k1'" in err
-    code, _, err = run_cli(capsys, "run", "ch2-p2p-sdcarc", "--set", "controller.pid.Kp=2e5")
+    code, _, err = run_cli(capsys, "run", "ch2-p2p-sdcarc", "--backend", "core", "--set", "controller.pid.Kp=2e5")
     assert code == 2 and "'controller.sdcarc.k1'" not in err and "used only when law = 'pid'" in err
 
 
@@ -126,8 +126,8 @@ def test_unknown_scenario_suggests_the_nearest(capsys):
     assert "ch5-lugre-set2" not in err  # not the list of all of them
 
 
-def test_a_replaced_fmu_with_other_parameters_lists_them_once(capsys):
-    fmu = scenario.fmu_dir() / "Controller.fmu"
+def test_a_replaced_fmu_with_other_parameters_lists_them_once(capsys, fmu_dir):
+    fmu = fmu_dir / "Controller.fmu"
     code, _, err = run_cli(capsys, "run", "ch2-p2p-pid", "--backend", "core", "--replace", f"plant={fmu}")
     assert code == 2
     assert len(re.findall(r"Controller has \d+ parameters", err)) == 1 and "sdcarc.k1" not in err
