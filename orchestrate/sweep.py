@@ -349,12 +349,11 @@ def _executor(pool: str, workers: int | None, scheduler: str | None) -> Executor
     processes, or a Dask cluster (local, or the one at ``scheduler``)."""
     if pool not in POOLS:
         raise SweepError(f"sweep executor {pool!r}: allowed {', '.join(POOLS)}")
-    if workers is not None and workers < 1:
-        raise SweepError(f"--workers = {workers}: must be >= 1")
+    kind = "processes" if pool == "processes" and scheduler is None else "dask"
+    executor = Executor(kind, (os.cpu_count() or 1) if workers is None else workers, scheduler, label="sweep")
     if scheduler is not None:
         check_scheduler(scheduler)
-    kind = "processes" if pool == "processes" and scheduler is None else "dask"
-    return Executor(kind, workers or os.cpu_count() or 1, scheduler, label="sweep")
+    return executor
 
 
 def _resumed_configuration(spec: Spec, out: Path, fmu: Path, fresh: bool) -> dict:

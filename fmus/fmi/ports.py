@@ -80,10 +80,12 @@ class PortBlock:
 
     def take_inputs(self) -> tuple[float, ...] | None:
         """The inputs the launcher set since the last call, or None when it set none."""
-        view = self.view
-        if not view[self.pending]:
-            return None
-        view[self.pending] = 0
+        return self.take() if self.view[self.pending] else None
+
+    def take(self) -> tuple[float, ...]:
+        """The inputs in the block, the pending flag cleared: :meth:`take_inputs` for a caller that has seen
+        the flag set (the slave's entry points read it inline, the one check of the hot path)."""
+        self.view[self.pending] = 0
         return self._inputs()
 
     def publish(self, outputs: Sequence[float], inputs: Sequence[float], stale: bool, settable: bool) -> None:

@@ -179,9 +179,10 @@ class BlockSlave(Fmi2Slave):
         ports.publish(self._outputs_of(core), self._inputs_of(core), core.sample == STALE, self._settable)
 
     def _take_inputs(self, ports: PortBlock) -> None:
-        """The inputs the launcher set in the block, into the core: what set_real does with them."""
+        """The inputs the launcher set in the block, into the core (what set_real does with them); the
+        caller has seen the pending flag set."""
         core = self.core
-        self._put_inputs(core, ports.take_inputs())
+        self._put_inputs(core, ports.take())
         core.sample = STALE
 
     # -- variable plumbing ---------------------------------------------------------------------------

@@ -106,14 +106,15 @@ def test_cachegrind_summary_is_read(tmp_path):
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed (apt-get install valgrind)")
 def test_instruction_counts_are_marginal_per_step(fmu_dir, tmp_path):
-    """Under valgrind, each row's instructions per step: the in-process core costs less than the loop, and
-    a second count gives the same figure within 1 %. (The floor's no-op FMUs cross FMI through pythonfmu's
-    own binary, which costs more per call than this project's launcher: the loop may count fewer.)"""
+    """Under valgrind, each row's instructions per step: the in-process core costs less than the loop and
+    than the no-op floor (the FMI calls alone), and a second count gives the same figure within 1 %. (The
+    floor's no-op FMUs cross FMI through pythonfmu's own binary, which costs more per call than this
+    project's launcher: the loop may count fewer.)"""
     scen = scenario.load("ch2-p2p-pid")
     noop = bench.build_noop_fmus(scen.system(), fmu_dir, tmp_path / "noop")
     first = bench.instruction_counts("ch2-p2p-pid", scen.step_size, noop, fmu_dir)
     assert all(v is not None and v > 0 for v in first.values()), first
-    assert first["core"] < first["loop"]
+    assert first["core"] < first["loop"] and first["core"] < first["floor"]  # FMI calls cost more than the cores
     again = bench.instruction_counts("ch2-p2p-pid", scen.step_size, noop, fmu_dir)
     for row, v in first.items():
         assert again[row] == pytest.approx(v, rel=0.01)

@@ -19,7 +19,7 @@ def test_a_sweep_leaves_no_scratch_folder(tmp_path, executor):
     spec.write_text('scenario = "ch2-p2p-pid"\nstop_time = 0.05\n[grid]\n"plant.m" = [2.0, 3.0]\n')
     scratch = tmp_path / "tmp"
     scratch.mkdir()
-    p = subprocess.run([sys.executable, "-m", "orchestrate.cli", "sweep", str(spec), "--workers", "2", "--backend",
+    p = subprocess.run([sys.executable, "-m", "orchestrate.cli", "sweep", str(spec), "--workers", "2", "--executor",
                         executor, "--out", str(tmp_path / "o"), "--no-progress"], capture_output=True, text=True,
                        timeout=180, env={**os.environ, "TMPDIR": str(scratch)})
     assert p.returncode == 0, p.stderr[-2000:]
@@ -33,7 +33,7 @@ def test_a_sweep_stops_within_two_seconds(tmp_path, executor):
     spec.write_text('scenario = "ch2-p2p-pid"\nstop_time = 30.0\n[grid]\n"plant.m" = [1.5, 2.0, 2.5, 3.0, 3.5]\n')
     scratch = tmp_path / "tmp"
     scratch.mkdir()
-    p = subprocess.Popen([sys.executable, "-m", "orchestrate.cli", "sweep", str(spec), "--workers", "2", "--backend",
+    p = subprocess.Popen([sys.executable, "-m", "orchestrate.cli", "sweep", str(spec), "--workers", "2", "--executor",
                           executor, "--out", str(tmp_path / "o"), "--no-progress"], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, env={**os.environ, "TMPDIR": str(scratch)})
     try:
