@@ -417,8 +417,7 @@ def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None,
 def _planned(scen: Scenario, prep, opts: RunOptions) -> tuple[Master, Plan]:
     """This master for the run and its checked plan, with the record patterns checked against its columns
     (raises ConfigurationError listing every problem)."""
-    master = Master(prep.system, prep.run_config(scheme=opts.scheme, backend=opts.backend), prep.parameters,
-                    ssp_archive=prep.archive)
+    master = prep.master(scheme=opts.scheme, backend=opts.backend)
     plan = master.plan()
     problems = record_problems(scen, opts, plan.columns)
     if problems:

@@ -150,8 +150,7 @@ class Scenario:
         Raises :class:`ConfigurationError` as a run would, before anything runs."""
         opts = options or RunOptions()
         prep = prepare(self, opts)
-        plan = Master(prep.system, prep.run_config(scheme=opts.scheme, backend=opts.backend), prep.parameters,
-                      ssp_archive=prep.archive).plan()
+        plan = prep.master(scheme=opts.scheme, backend=opts.backend).plan()
         return build_description(self, opts, prep, plan, recorded_columns(self, opts, prep.system, plan.columns))
 
     def set(self, key: str, value: Any) -> Scenario:
@@ -529,6 +528,10 @@ class Prepared:
                          fmu_dir=self.fmu_dir, rates=self.rates, record_rate=self.record_rate,
                          rate_labels=self.rate_labels, record_rate_label=self.record_rate_label,
                          inputs=self.inputs, **kw)
+
+    def master(self, **kw: Any) -> Master:
+        """The master of this run (its system, parameters and archive), configured by :meth:`run_config`."""
+        return Master(self.system, self.run_config(**kw), self.parameters, ssp_archive=self.archive)
 
     @property
     def record_step(self) -> float:

@@ -40,7 +40,6 @@ def rss_mb() -> float:
 def soak(scenario_name: str = "ch2-p2p-pid", sim_time: float = 3600.0, window: float = 60.0,
          fmu_dir: Path | None = None, backend: str = "fmu", progress=None) -> dict:
     from orchestrate import scenario as scenario_mod
-    from orchestrate.cosim import Master
 
     scen = scenario_mod.load(scenario_name)
     prep = scenario_mod.prepare(scen, scenario_mod.RunOptions(stop_time=sim_time, fmu_dir=fmu_dir))
@@ -62,8 +61,7 @@ def soak(scenario_name: str = "ch2-p2p-pid", sim_time: float = 3600.0, window: f
         if progress is not None:
             progress(windows[-1])
 
-    cfg = prep.run_config(backend=backend, window_steps=per_window, on_window=on_window, stop_row=False)
-    master = Master(prep.system, cfg, prep.parameters, ssp_archive=prep.archive)
+    master = prep.master(backend=backend, window_steps=per_window, on_window=on_window, stop_row=False)
     plan = master.plan()
     start = plan.start_time
     pos, ref = plan.column(scen.metrics["position"]), plan.column(scen.metrics["reference"])

@@ -61,7 +61,7 @@ else:  # the same parser, as a package before 3.11
 
 from orchestrate import api, plots, schema
 from orchestrate import scenario as scenario_mod
-from orchestrate.cosim import Master, Signal
+from orchestrate.cosim import Signal
 from orchestrate.outputs import check_folder, locked, write_text, writing_to
 from orchestrate.errors import USER_ERRORS
 from orchestrate.extras import require
@@ -223,8 +223,7 @@ def check_names(spec: Spec, fmu_dir: Path) -> None:
     scen = _with_signals(api.load(spec.scenario), spec.signals)
     prep = scenario_mod.prepare(scen, scenario_mod.RunOptions(stop_time=spec.stop_time, backend=spec.backend,
                                                               fmu_dir=fmu_dir))
-    plan = Master(prep.system, prep.run_config(backend=spec.backend), prep.parameters,
-                  ssp_archive=prep.archive).plan()
+    plan = prep.master(backend=spec.backend).plan()
     signals = {s.target: s for s in scen.signals}
     problems = []
     for table, keys in (("grid", spec.grid), ("random", spec.random)):

@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from orchestrate import api, plots
-from orchestrate.cosim import ConfigurationError, Master, Signal
+from orchestrate.cosim import ConfigurationError, Signal
 from orchestrate.errors import USER_ERRORS
 from orchestrate.extras import require
 from orchestrate import scenario as scenario_mod
@@ -497,7 +497,7 @@ def _check_runnable(spec: TuningSpec, fmu_dir: str | Path | None) -> str | None:
         raise ConfigurationError([f"tune --fmu-dir {fmu_dir}: no such folder (it holds the FMUs the trials run)"])
     prep = scenario_mod.prepare(spec.scenario, scenario_mod.RunOptions(
         stop_time=spec.stop_time, backend=spec.backend, fmu_dir=Path(fmu_dir) if fmu_dir else None))
-    Master(prep.system, prep.run_config(backend=spec.backend), prep.parameters, ssp_archive=prep.archive).plan()
+    prep.master(backend=spec.backend).plan()
     return None if fmu_dir is None else str(fmu_dir)
 
 
