@@ -27,7 +27,7 @@ from orchestrate.cosim.files import extract_fmu
 if TYPE_CHECKING:
     from fmpy.model_description import ScalarVariable
 
-__all__ = ["Binding", "Component", "CoreComponent", "FmiLogger", "FmuComponent", "Interface", "Route",
+__all__ = ["Binding", "Component", "call_error", "CoreComponent", "FmiLogger", "FmuComponent", "Interface", "Route",
            "block_interface", "checked", "make_component", "read_interface", "routed"]
 
 log = logging.getLogger("orchestrate")
@@ -237,20 +237,26 @@ _STEP = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes
 FMI2_WARNING = 1
 
 
-def checked(component: str, call: str, function: Callable[..., int], *args: object) -> Callable[..., None]:
-    """``function`` bound to ``args``, its status checked as fmpy checks every call it makes: a status
-    above fmi2Warning raises fmpy's ``FMICallException`` naming ``call`` and the status, with its
-    ``component`` attribute set. The one place the hot loop's FMI statuses are checked."""
+def call_error(component: str, call: str, status: int) -> Exception:
+    """The error of a failed FMI call (a status above fmi2Warning), as fmpy raises it: its
+    ``FMICallException`` naming ``call`` and the status, with the ``component`` attribute set."""
     from fmpy.fmi1 import FMICallException
 
+    error = FMICallException(call, status)
+    error.component = component
+    return error
+
+
+def checked(component: str, call: str, function: Callable[..., int], *args: object) -> Callable[..., None]:
+    """``function`` bound to ``args``, its status checked as fmpy checks every call it makes
+    (:func:`call_error`). The one place the Python loop's FMI statuses are checked; the compiled loop
+    (:mod:`orchestrate.cosim.compiled`) checks them in C and raises :func:`call_error` too."""
     bound = partial(function, *args)
 
     def checked_call(*more: object) -> None:
         status = bound(*more)
         if status > FMI2_WARNING:
-            error = FMICallException(call, status)
-            error.component = component
-            raise error
+            raise call_error(component, call, status)
 
     return checked_call
 

@@ -14,15 +14,18 @@ Python's default Ctrl-C handler; SIGTERM keeps whatever the embedding program ch
 """
 from __future__ import annotations
 
+import ctypes
 import signal
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["Interrupted", "pending", "run_scope", "stopping_on"]
+__all__ = ["Interrupted", "pending", "pending_flag", "run_scope", "stopping_on"]
 
 #: signals received while a run is in progress, oldest first; the master's loop reads it at every step
 pending: list[int] = []
+#: 1 while :data:`pending` is not empty: what the compiled loop (:mod:`orchestrate.cosim.compiled`) reads
+pending_flag = ctypes.c_int32(0)
 _runs = [0]
 
 
@@ -46,6 +49,7 @@ class Interrupted(Exception):
 def _handler(signum: int, frame: object) -> None:
     if _runs[0]:
         pending.append(signum)
+        pending_flag.value = 1
     else:
         raise Interrupted(signum)
 
@@ -76,6 +80,7 @@ def run_scope() -> Iterator[list[int]]:
     before = signal.signal(signal.SIGINT, _handler) if own else None
     if _runs[0] == 0:
         pending.clear()
+        pending_flag.value = 0
     _runs[0] += 1
     try:
         yield pending

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from orchestrate.cosim import compiled
 from orchestrate.cosim.components import Component, FmiLogger, make_component
 from orchestrate.cosim.divergence import Divergence, DivergenceError, Watch
 from orchestrate.cosim.interrupt import Interrupted, run_scope
@@ -110,7 +111,7 @@ class Master:
                 watch = Watch(plan, cur, record=recorder)
                 stamps = np.empty(plan.n_steps) if cfg.record_step_times else None
                 at.phase = "fmi2DoStep"
-                _loop(plan, comps, cur, recorder, watch, stamps, at, cfg.stop_row, stop)
+                _loop(plan, comps, cur, recorder, watch, stamps, at, cfg, stop)
             except (ConfigurationError, SSPError):
                 raise
             except Exception as e:  # noqa: BLE001 - every runtime failure becomes a recorded failure
@@ -305,8 +306,8 @@ def _phases(plan: Plan, comps: Mapping[str, Component]) -> tuple[int, dict[int, 
 
 
 def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorder: Recorder, watch: Watch,
-          stamps: np.ndarray | None, at: _Progress, stop_row: bool, stop: list[int]) -> None:
-    """Grid instants 0 .. n-1 of the plan, then (``stop_row``) the row at the stop time; ``at`` is left at
+          stamps: np.ndarray | None, at: _Progress, cfg: RunConfig, stop: list[int]) -> None:
+    """Grid instants 0 .. n-1 of the plan, then (``cfg.stop_row``) the row at the stop time; ``at`` is left at
     the failing instant and component on an exception. A signal recorded in ``stop`` ends the loop before
     the next instant. A single-rate plan has one phase, every component due at every instant.
 
@@ -318,6 +319,12 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
     (``second``), the row is recorded, they step (``post``). A component stepping at every grid instant
     gets its outputs right after its step (all of them, single-rate).
 
+    The instants run in stretches between the instants this function handles itself: a signal event (its
+    values enter the row before the instant's calls), a divergence scan and a hand-on of the record (after
+    the instant's calls). A stretch runs in the stepper :func:`_stepper` chooses: the compiled loop when
+    every component is an FMU (:mod:`orchestrate.cosim.compiled`), else :class:`_PythonSteps`, the
+    reference, which makes the same calls in Python.
+
     The divergence check (``watch``) reads every grid instant's exchange row, taken where the record takes
     one: in the record itself, or (rows at another rate than the grid's) in its own ring, copied there;
     it scans them every ``SCAN_ROWS`` instants, before a window of the record is handed on, and at the
@@ -325,19 +332,16 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
     """
     t0, h, n, every = plan.start_time, plan.step_size, plan.n_steps, plan.record_every
     period, phases = _phases(plan, comps)
-    gcd, multirate, single = math.gcd, period > 1, phases[1]
+    steps = _stepper(plan, comps, cfg, period, phases, cur, recorder, watch, stamps, stop)
     rec = recorder.rows
-    record = rec is not None
     base, flush_at = recorder.base, recorder.flush_at
-    # the check's own ring, when it does not read the record in place (rows at another rate than the grid's)
     ring, ring_base, scan_at = watch.rows, watch.base, watch.scan_at
-    copy = ring is not None
     if not watch.active:  # no outputs, no signals: nothing to check
         scan_at = -1
     clock = time.perf_counter
     ev_iter = iter(plan.events)
     next_ev, ev_values = next(ev_iter, (n, ()))
-    current, t, rows_done, k_done = None, t0, 0, 0
+    k, current, t, rows_done, k_done = 0, None, t0, 0, 0
     # Everything allocated so far (modules, FMU instances, buffers) lives for the whole run: moved out of
     # the collector's view, the cyclic GC's periodic full passes during the loop only scan what the loop
     # itself allocates, not every object of the run.
@@ -345,76 +349,127 @@ def _loop(plan: Plan, comps: Mapping[str, Component], cur: ctypes.Array, recorde
     try:
         at.cpu0 = time.process_time()
         at.loop0 = clock()
-        for k in range(n):
+        while k < n:
             t = t0 + k * h
             if stop:
-                current = None
                 raise Interrupted(stop[0])
             if k == next_ev:
                 for j, v in ev_values:
                     cur[j] = v
                 next_ev, ev_values = next(ev_iter, (n, ()))
-            publish, load, first, second, post = phases[gcd(k, period)] if multirate else single
-            for current, get in publish:
-                get()
-            for current, put in load:
-                put()
-            for current, put, step, hc, get in first:
-                if put is not None:
-                    put()
-                step(t, hc)
-                if get is not None:
-                    get()
-            for current, put in second:
-                put()
-            if record and k % every == 0:
-                rec[k // every - base] = cur
-            if copy:
-                ring[k - ring_base] = cur
-            for current, _, step, hc, get in post:
-                step(t, hc)
-                if get is not None:
-                    get()
-            # a row counts once every step of its instant is done: a failing step keeps the rows before it
-            rows_done = k // every + 1
-            k_done = k + 1
+            # the stretch ends before the next event, or after the instant a scan or a hand-on follows
+            end = max(k + 1, min(next_ev, (flush_at - 1) * every + 1, scan_at if scan_at > k else n))
+            steps.run(k, end, base, ring_base)
+            k = k_done = end
+            t = t0 + (k - 1) * h
+            rows_done = (k - 1) // every + 1  # a row counts once every step of its instant is done
             if k_done == scan_at:
-                current = None
                 ring_base, scan_at = watch.scan(k_done)
             if rows_done == flush_at:
-                current = None
                 if scan_at >= 0:  # the rows handed on are checked ones
                     ring_base, scan_at = watch.scan(k_done)
                 base, flush_at = recorder.flush(rows_done)
             if stamps is not None:
-                stamps[k] = clock()
+                stamps[k - 1] = clock()
         at.loop1 = clock()
         at.cpu1 = time.process_time()
         at.t = t0 + n * h
-        for current, fn in phases[gcd(n, period)][0]:  # every step has ended at the stop time
+        for current, fn in phases[math.gcd(n, period)][0]:  # every step has ended at the stop time
             fn()
         at.steps = rows_done
-        if stop_row:
+        if cfg.stop_row:
             # the feed-through components' outputs at T from their inputs at T, without a step (FMI lets
             # inputs be set and outputs read after the last step)
             for current in plan.feedthrough:
                 comps[current].sample()
             current = None
-            if record:
+            if rec is not None:
                 rec[rows_done - base] = cur
-            if copy:
+            if ring is not None:
                 ring[n - ring_base] = cur
             rows_done += 1
+        current = None
         if scan_at >= 0:
-            current = None
-            watch.scan(n + 1 if stop_row else n)
+            watch.scan(n + 1 if cfg.stop_row else n)
     except BaseException:
+        if steps.failed_at is not None:  # within a stretch: at its failing instant and component
+            k_done, current = steps.failed_at
+            t, rows_done = t0 + k_done * h, -(-k_done // every)
         at.component, at.t = current, t
         at.steps = rows_done
         raise
     finally:
         at.rows, at.ticks = rows_done, k_done
         gc.unfreeze()
+
+
+class _PythonSteps:
+    """The reference stepper: the instants [k_begin, k_end) through the components' verbs, in Python."""
+
+    def __init__(self, plan: Plan, period: int, phases: dict, cur: ctypes.Array, recorder: Recorder,
+                 watch: Watch, stamps: np.ndarray | None, stop: list[int]):
+        self.plan, self.period, self.phases, self.cur = plan, period, phases, cur
+        self.rec, self.ring, self.stamps, self.stop = recorder.rows, watch.rows, stamps, stop
+        #: (grid instant, component) of the call that raised, or of the signal (component None)
+        self.failed_at: tuple[int, str | None] | None = None
+
+    def run(self, k_begin: int, k_end: int, base: int, ring_base: int) -> None:
+        plan, cur, stop, stamps, rec, ring = self.plan, self.cur, self.stop, self.stamps, self.rec, self.ring
+        t0, h, every, period = plan.start_time, plan.step_size, plan.record_every, self.period
+        phases, single, gcd, clock = self.phases, self.phases[1], math.gcd, time.perf_counter
+        multirate, record, copy = period > 1, rec is not None, ring is not None
+        k, current = k_begin, None
+        try:
+            for k in range(k_begin, k_end):
+                current = None
+                if stop:
+                    raise Interrupted(stop[0])
+                t = t0 + k * h
+                publish, load, first, second, post = phases[gcd(k, period)] if multirate else single
+                for current, get in publish:
+                    get()
+                for current, put in load:
+                    put()
+                for current, put, step, hc, get in first:
+                    if put is not None:
+                        put()
+                    step(t, hc)
+                    if get is not None:
+                        get()
+                for current, put in second:
+                    put()
+                if record and k % every == 0:
+                    rec[k // every - base] = cur
+                if copy:
+                    ring[k - ring_base] = cur
+                for current, _, step, hc, get in post:
+                    step(t, hc)
+                    if get is not None:
+                        get()
+                if stamps is not None:
+                    stamps[k] = clock()
+        except BaseException:
+            self.failed_at = (k, current)
+            raise
+
+
+def _stepper(plan: Plan, comps: Mapping[str, Component], cfg: RunConfig, period: int, phases: dict,
+             cur: ctypes.Array, recorder: Recorder, watch: Watch, stamps: np.ndarray | None, stop: list[int]):
+    """The stepper of this run: ``cfg.loop`` 'python' the reference; 'compiled' the compiled loop (a
+    :class:`~orchestrate.cosim.types.ConfigurationError` if a component is not an FMU, or the loop cannot
+    be built here); 'auto' the compiled loop where it can run, else the reference."""
+    if cfg.loop == "python":
+        return _PythonSteps(plan, period, phases, cur, recorder, watch, stamps, stop)
+    reason = compiled.unsupported(comps.values())
+    if reason is None:
+        try:
+            return compiled.Steps(plan, comps, period, phases, cur, recorder, watch, stamps)
+        except compiled.LoopUnavailable as e:
+            reason = str(e)
+    if cfg.loop == "compiled":
+        raise ConfigurationError([f"loop = 'compiled': {reason}"])
+    log.debug("the reference loop runs: %s", reason)
+    return _PythonSteps(plan, period, phases, cur, recorder, watch, stamps, stop)
 
 
 def _teardown(live: list[Component]) -> None:

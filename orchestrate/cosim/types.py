@@ -12,7 +12,7 @@ from typing import TextIO
 import numpy as np
 
 __all__ = ["ConfigurationError", "OutputError", "SimulationError", "Signal", "RunConfig", "Result", "WindowSink",
-           "ProgressSink", "PROGRESS_ROWS", "close_matches", "did_you_mean", "write_rows"]
+           "ProgressSink", "PROGRESS_ROWS", "LOOPS", "close_matches", "did_you_mean", "write_rows"]
 
 #: ``on_window(first_row_index, rows)``: receives every full window of a streamed run, then the last one
 WindowSink = Callable[[int, np.ndarray], None]
@@ -130,6 +130,10 @@ class Signal:
         return 0.0 if i < 0 else self.values[i]
 
 
+#: the values of :attr:`RunConfig.loop`
+LOOPS = ("auto", "compiled", "python")
+
+
 @dataclass(frozen=True)
 class RunConfig:
     stop_time: float
@@ -167,6 +171,9 @@ class RunConfig:
     #: hears the number of rows done every ``progress_rows`` rows (a progress bar; never during a step)
     on_progress: ProgressSink | None = None
     progress_rows: int = PROGRESS_ROWS
+    #: the stepping loop: 'compiled' (the plan's FMI calls from compiled code: every component an FMU),
+    #: 'python' (the reference, the same calls from Python), 'auto' (compiled where it can run)
+    loop: str = "auto"
 
     def __post_init__(self) -> None:
         problems = []
@@ -178,6 +185,8 @@ class RunConfig:
             problems.append(f"scheme = {self.scheme!r}: allowed 'gauss-seidel' or 'jacobi'")
         if self.backend not in ("fmu", "core"):
             problems.append(f"backend = {self.backend!r}: allowed 'fmu' or 'core'")
+        if self.loop not in LOOPS:
+            problems.append(f"loop = {self.loop!r}: allowed {', '.join(map(repr, LOOPS))}")
         if self.window_steps < 0 or (self.window_steps > 0) != (self.on_window is not None):
             problems.append("window_steps > 0 and on_window go together (streaming); window_steps = "
                             f"{self.window_steps!r}")
