@@ -417,7 +417,7 @@ def simulate(scenario: Scenario | str | Path, options: RunOptions | None = None,
 def _planned(scen: Scenario, prep, opts: RunOptions) -> tuple[Master, Plan]:
     """This master for the run and its checked plan, with the record patterns checked against its columns
     (raises ConfigurationError listing every problem)."""
-    master = prep.master(scheme=opts.scheme, backend=opts.backend)
+    master = prep.master(scheme=opts.scheme, backend=opts.backend, loop=opts.loop)
     plan = master.plan()
     problems = record_problems(scen, opts, plan.columns)
     if problems:

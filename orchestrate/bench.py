@@ -5,7 +5,10 @@ One process, one run, the same FMU files for every row:
 * ``floor``: no-op pythonfmu FMUs with the same inputs, outputs and output dependencies as the loop's
   components (generated and built at bench time), with the same wiring and signals, stepped by our
   master: what the FMI calls alone cost;
-* ``loop``: the scenario's closed loop through our master (FMU backend);
+* ``loop``: the scenario's closed loop through our master (FMU backend), stepped by its compiled loop
+  (:mod:`orchestrate.cosim.compiled`), as every run of FMUs is by default;
+* ``python_loop``: the same, stepped by the master's Python reference loop (``--loop python``); its
+  recorded numbers must equal ``loop``'s bit for bit, which is asserted;
 * ``fmpy_plain``: the same loop, same order, driven through fmpy's ``FMU2Slave.setReal/getReal/doStep``
   calls as a user script would (Python lists in, lists out, every output recorded);
 * ``core``: the same loop in-process on the core objects (the master's core backend); its recorded
@@ -377,8 +380,9 @@ def spread(values: list[float]) -> dict:
 
 #: the ratios the bench reports: name -> (numerator row, denominator row)
 RATIOS = {"loop_over_floor": ("loop", "floor"), "libcosim_over_loop": ("libcosim", "loop"),
-          "loop_over_core": ("loop", "core"), "plain_over_loop": ("fmpy_plain", "loop")}
-ROW_ORDER = ("floor", "loop", "fmpy_plain", "core", "libcosim", "multirate", "all_25k")
+          "loop_over_core": ("loop", "core"), "plain_over_loop": ("fmpy_plain", "loop"),
+          "python_loop_over_loop": ("python_loop", "loop")}
+ROW_ORDER = ("floor", "loop", "python_loop", "fmpy_plain", "core", "libcosim", "multirate", "all_25k")
 
 
 def _pass(system, prep, cfg, noop, scen, tmp, stop_time, fmu_dir) -> dict[str, Row]:
@@ -386,7 +390,10 @@ def _pass(system, prep, cfg, noop, scen, tmp, stop_time, fmu_dir) -> dict[str, R
     name = scen.name
     rows = [
         _master_row("floor", "no-op pythonfmu FMUs, same interfaces and wiring, our master", noop, {}, cfg),
-        _master_row("loop", f"{name} through our master (FMU backend)", system, prep.parameters, cfg),
+        _master_row("loop", f"{name} through our master (FMU backend, compiled loop)", system, prep.parameters,
+                    replace(cfg, loop="compiled")),
+        _master_row("python_loop", f"{name} through our master (FMU backend, Python reference loop)", system,
+                    prep.parameters, replace(cfg, loop="python")),
     ]
     loop_s, cpu_s, plain_data = fmpy_plain(system, prep.parameters, replace(cfg, record_step_times=False))
     plain = _timed(Row("fmpy_plain", "the same loop through fmpy's FMU2Slave setReal/getReal/doStep"),
@@ -399,9 +406,11 @@ def _pass(system, prep, cfg, noop, scen, tmp, stop_time, fmu_dir) -> dict[str, R
     rows.append(_libcosim_row(scen, cfg, tmp))
     rows += _multirate_rows(min(stop_time, MULTIRATE_STOP), fmu_dir)
     out = {r.name: r for r in rows}
-    loop, core = out["loop"].result, out["core"].result
-    if not np.array_equal(loop.data, core.data, equal_nan=True):
-        raise BenchError("core and loop rows differ: " + _first_difference(loop.data, core.data, loop.columns))
+    loop = out["loop"].result
+    for other in ("core", "python_loop"):
+        data = out[other].result.data
+        if not np.array_equal(loop.data, data, equal_nan=True):
+            raise BenchError(f"{other} and loop rows differ: " + _first_difference(loop.data, data, loop.columns))
     return out
 
 
@@ -484,7 +493,7 @@ def run_bench(scenario: str | None = None, stop_time: float = 20.0, out: Path | 
         "components": [c.name for c in system.components],
         "rows": rows, "ratios": ratios, "ratios_cpu_time": ratios_cpu, "ratios_instructions": ratios_instr,
         "latency_us": latency, "targets": targets,
-        "core_equals_loop": True, "fmpy_plain_equals_loop": plain_equal,
+        "core_equals_loop": True, "python_loop_equals_loop": True, "fmpy_plain_equals_loop": plain_equal,
         "python": sys.version.split()[0], "machine": _machine(),
         "multirate_stop_time_s": min(stop_time, MULTIRATE_STOP),
     }
@@ -498,7 +507,7 @@ def run_bench(scenario: str | None = None, stop_time: float = 20.0, out: Path | 
 # -- instruction counts: valgrind, two horizons, the marginal count per step --------------------------
 
 #: the rows counted, and the two horizons [steps]: their difference cancels start-up, imports, loading
-INSTRUCTION_ROWS = ("floor", "loop", "core")
+INSTRUCTION_ROWS = ("floor", "loop", "python_loop", "core")
 INSTRUCTION_STEPS = (1000, 3000)
 
 
@@ -573,6 +582,8 @@ def _child(row: str, scenario: str, stop_time: float, fmu_dir: str, noop_file: s
         parameters = {}
     elif row == "core":
         cfg = replace(cfg, backend="core")
+    elif row == "python_loop":
+        cfg = replace(cfg, loop="python")
     result = Master(system, cfg, parameters).run()
     if result.failure is not None:
         raise BenchError(f"{row}: the run failed: {result.failure['message']}")

@@ -105,6 +105,9 @@ def _stepping(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scheme", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
                    help="stepping order (default gauss-seidel: no extra delay from controller to plant)")
     _backend(p)
+    p.add_argument("--loop", choices=("auto", "compiled", "python"), default="auto",
+                   help="this master's stepping loop: compiled when every component is an FMU (auto, the default), "
+                        "compiled (refused otherwise), or python (the reference loop, the same calls from Python)")
     p.add_argument("--engine", choices=("ours", "libcosim", "ecos", "omsimulator"), default="ours",
                    help="this master (default), or OSP libcosim or ecos (both Jacobi) or OMSimulator (Gauss-Seidel) "
                         "on the exported SSP")
@@ -159,7 +162,7 @@ def _edited(args) -> api.Scenario:
 
 def _options(args, out: Path | None) -> RunOptions:
     """The run options of the command line; a command that does not offer an option runs its default."""
-    given = {f: getattr(args, f) for f in ("stop_time", "step_size", "scheme", "backend", "engine", "fmu_dir",
+    given = {f: getattr(args, f) for f in ("stop_time", "step_size", "scheme", "backend", "loop", "engine", "fmu_dir",
                                            "record_all", "record_rate") if getattr(args, f, None) is not None}
     return RunOptions(out=out, record_rate_label="--record-rate", record=tuple(getattr(args, "record", ())),
                       inputs=_input_tables(args), **given)

@@ -54,7 +54,7 @@ from orchestrate import schema, ssp
 from orchestrate.cosim import ConfigurationError, Master, RateGrid, RunConfig, Signal, rate_grid
 from orchestrate.cosim.inputs import InputTable
 from orchestrate.cosim.plan import MAX_STEPS
-from orchestrate.cosim.types import did_you_mean
+from orchestrate.cosim.types import LOOPS, did_you_mean
 from orchestrate.describe import Description, build as build_description
 from orchestrate.schema import Key
 
@@ -150,7 +150,7 @@ class Scenario:
         Raises :class:`ConfigurationError` as a run would, before anything runs."""
         opts = options or RunOptions()
         prep = prepare(self, opts)
-        plan = prep.master(scheme=opts.scheme, backend=opts.backend).plan()
+        plan = prep.master(scheme=opts.scheme, backend=opts.backend, loop=opts.loop).plan()
         return build_description(self, opts, prep, plan, recorded_columns(self, opts, prep.system, plan.columns))
 
     def set(self, key: str, value: Any) -> Scenario:
@@ -444,6 +444,9 @@ class RunOptions:
     scheme: str = "gauss-seidel"
     #: "fmu" (the FMUs through raw FMI calls) or "core" (the same cores in-process)
     backend: str = "fmu"
+    #: the master's stepping loop: "auto" (compiled when every component is an FMU), "compiled" or
+    #: "python" (the reference); :attr:`orchestrate.cosim.RunConfig.loop`
+    loop: str = "auto"
     #: "ours" (this master), or "libcosim" / "ecos" / "omsimulator" (the scenario exported to SSP and run by
     #: that SSP tool)
     engine: str = "ours"
@@ -484,16 +487,16 @@ class RunOptions:
             problems.append(f"engine {self.engine!r}: input tables (inputs, --input-file) drive inputs in this master "
                             "only; allowed engine 'ours'")
         for name, value, allowed in (("scheme", self.scheme, SCHEMES), ("backend", self.backend, BACKENDS),
-                                     ("engine", self.engine, ENGINES)):
+                                     ("engine", self.engine, ENGINES), ("loop", self.loop, LOOPS)):
             if value not in allowed:
                 problems.append(f"{name} = {value!r}: allowed {', '.join(map(repr, allowed))}")
         for name in ("stop_time", "step_size"):
             value = getattr(self, name)
             if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 problems.append(f"{name} = {value!r}: allowed a finite number > 0 s")
-        if self.engine != "ours" and (self.scheme != "gauss-seidel" or self.backend != "fmu"):
+        if self.engine != "ours" and (self.scheme != "gauss-seidel" or self.backend != "fmu" or self.loop != "auto"):
             problems.append(f"engine {self.engine!r} runs the exported FMUs with the tool's own (Jacobi) "
-                            "algorithm; scheme and backend do not apply")
+                            "algorithm; scheme, backend and loop do not apply")
         if problems:
             raise ConfigurationError(problems)
 

@@ -114,7 +114,8 @@ def library() -> ctypes.PyDLL:
 def unsupported(components: Iterable[object]) -> str | None:
     """Why the compiled loop cannot step these components (a component not an FMU), or None."""
     others = [c.name for c in components if not isinstance(c, FmuComponent)]
-    return f"components {others} are not FMUs (the compiled loop calls FMUs only)" if others else None
+    return (f"the compiled loop steps FMUs only, and {', '.join(others)} run in-process (backend 'core'); "
+            "allowed with backend 'fmu'") if others else None
 
 
 def _array(ctype, values) -> ctypes.Array:

@@ -33,7 +33,8 @@ def test_fatal_mid_run_writes_partial_results_and_failure(fmu_dir, tmp_path, mon
 
     monkeypatch.setattr(master_mod.FmuComponent, "bind", failing_bind)
     with pytest.raises(SimulationError) as err:
-        simulate("ch2-p2p-pid", stop_time=0.1, fmu_dir=fmu_dir, out=tmp_path, plot=False)
+        # the patch replaces a Python verb, which only the reference loop calls
+        simulate("ch2-p2p-pid", stop_time=0.1, fmu_dir=fmu_dir, out=tmp_path, plot=False, loop="python")
     assert not err.value.result.ok and err.value.component == "controller"
     f = json.loads((tmp_path / "failure.json").read_text())
     assert f["component"] == "controller" and f["call"] == "fmi2DoStep"

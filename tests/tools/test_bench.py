@@ -59,10 +59,10 @@ def test_bench_smoke_core_equals_loop(fmu_dir, tmp_path):
     report = json.loads((tmp_path / "b" / "bench.json").read_text())
     assert report["scenario"] == scenario.load(expected).name and report["steps"] == 500
     assert report["estimator_connected"] is True
-    assert report["core_equals_loop"] is True
+    assert report["core_equals_loop"] is True and report["python_loop_equals_loop"] is True
     # the plain fmpy loop drives the same FMUs in the same order: the same numbers as well
     assert report["fmpy_plain_equals_loop"] is True
-    for name in ("floor", "loop", "fmpy_plain", "core"):
+    for name in ("floor", "loop", "python_loop", "fmpy_plain", "core"):
         row = report["rows"][name]
         assert row["steps"] == 500 and row["us_per_step"] > 0 and row["rtf"] > 0
         assert f"| {name} |" in p.stdout
@@ -74,7 +74,8 @@ def test_bench_smoke_core_equals_loop(fmu_dir, tmp_path):
         row = report["rows"][name]
         assert (row["us_per_step"] > 0 and row["steps"] == 500) if row["us_per_step"] is not None else \
             "make amp" in row["unavailable"]
-    assert set(report["ratios"]) == {"loop_over_floor", "libcosim_over_loop", "loop_over_core", "plain_over_loop"}
+    assert set(report["ratios"]) == {"loop_over_floor", "libcosim_over_loop", "loop_over_core", "plain_over_loop",
+                                     "python_loop_over_loop"}
     # each ratio is taken within a pass: the median of the per-pass ratios, with the passes' spread
     rows, r = report["rows"], report["ratios"]["loop_over_floor"]
     per_pass = [a / b for a, b in zip(rows["loop"]["wall"]["passes"], rows["floor"]["wall"]["passes"])]
@@ -115,6 +116,7 @@ def test_instruction_counts_are_marginal_per_step(fmu_dir, tmp_path):
     first = bench.instruction_counts("ch2-p2p-pid", scen.step_size, noop, fmu_dir)
     assert all(v is not None and v > 0 for v in first.values()), first
     assert first["core"] < first["loop"] and first["core"] < first["floor"]  # FMI calls cost more than the cores
+    assert first["loop"] < first["python_loop"]  # the compiled loop makes the same calls with less around them
     again = bench.instruction_counts("ch2-p2p-pid", scen.step_size, noop, fmu_dir)
     for row, v in first.items():
         assert again[row] == pytest.approx(v, rel=0.01)
