@@ -5,6 +5,8 @@ One process, one run, the same FMU files for every row:
 * ``floor``: no-op pythonfmu FMUs with the same inputs, outputs and output dependencies as the loop's
   components (generated and built at bench time), with the same wiring and signals, stepped by our
   master: what the FMI calls alone cost;
+* ``python_floor``: the same no-op FMUs stepped by the master's Python reference loop (the floor as the
+  master measured it before it had a compiled loop);
 * ``loop``: the scenario's closed loop through our master (FMU backend), stepped by its compiled loop
   (:mod:`orchestrate.cosim.compiled`), as every run of FMUs is by default;
 * ``python_loop``: the same, stepped by the master's Python reference loop (``--loop python``); its
@@ -381,15 +383,18 @@ def spread(values: list[float]) -> dict:
 #: the ratios the bench reports: name -> (numerator row, denominator row)
 RATIOS = {"loop_over_floor": ("loop", "floor"), "libcosim_over_loop": ("libcosim", "loop"),
           "loop_over_core": ("loop", "core"), "plain_over_loop": ("fmpy_plain", "loop"),
-          "python_loop_over_loop": ("python_loop", "loop")}
-ROW_ORDER = ("floor", "loop", "python_loop", "fmpy_plain", "core", "libcosim", "multirate", "all_25k")
+          "python_loop_over_loop": ("python_loop", "loop"), "loop_over_python_floor": ("loop", "python_floor")}
+ROW_ORDER = ("floor", "python_floor", "loop", "python_loop", "fmpy_plain", "core", "libcosim", "multirate", "all_25k")
 
 
 def _pass(system, prep, cfg, noop, scen, tmp, stop_time, fmu_dir) -> dict[str, Row]:
     """One pass: every row once, in ROW_ORDER's sequence, the loop and core rows checked bit for bit."""
     name = scen.name
     rows = [
-        _master_row("floor", "no-op pythonfmu FMUs, same interfaces and wiring, our master", noop, {}, cfg),
+        _master_row("floor", "no-op pythonfmu FMUs, same interfaces and wiring, our master (compiled loop)", noop, {},
+                    replace(cfg, loop="compiled")),
+        _master_row("python_floor", "the same no-op FMUs, our master's Python reference loop", noop, {},
+                    replace(cfg, loop="python")),
         _master_row("loop", f"{name} through our master (FMU backend, compiled loop)", system, prep.parameters,
                     replace(cfg, loop="compiled")),
         _master_row("python_loop", f"{name} through our master (FMU backend, Python reference loop)", system,

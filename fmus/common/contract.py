@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 from collections import namedtuple
+import keyword
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -44,10 +45,33 @@ from typing import Any, ClassVar
 from fmus.common import state
 
 __all__ = ["Block", "Family", "HELD", "Param", "ParameterError", "Port", "SAMPLED", "STALE", "bounded", "box",
-           "check_families", "check_params"]
+           "check_families", "check_params", "port_writer"]
 
 #: values of ``Block.sample`` (see the module docstring)
 STALE, SAMPLED, HELD = 0, 1, 2
+
+
+def port_writer(names: Sequence[str], block: object = None, values: Any = None):
+    """``write(block, values)``: ``block.a, block.b, … = values`` for the attribute names ``names``, as one
+    straight-line function; given ``block`` and ``values`` (a function of no argument), ``write()`` doing
+    ``block.a, block.b, … = values()``.
+
+    Generated code, for speed: hosts set every input every step, and an attribute named at run time is
+    stored by ``setattr`` (about 90 ns) or a ``__dict__`` update (about 0.2 µs for two), a compiled store
+    in about 25 ns. The names are checked to be identifiers, so the code is the stores and nothing else."""
+    names = tuple(names)
+    bad = [n for n in names if not (isinstance(n, str) and n.isidentifier() and not keyword.iskeyword(n))]
+    if bad:
+        raise ValueError(f"port names {bad} are not Python identifiers")
+    bound = block is not None
+    if not names:
+        return (lambda: None) if bound else (lambda block, values: None)
+    stores = ", ".join(f"block.{n}" for n in names) + ","
+    source = f"def write():\n    {stores} = values()\n" if bound else \
+        f"def write(block, values):\n    {stores} = values\n"
+    namespace: dict[str, Any] = {"block": block, "values": values} if bound else {}
+    exec(source, namespace)  # noqa: S102 - the names are checked identifiers (above)
+    return namespace["write"]
 
 
 #: the range of fmi2Integer (32 bits): the bound of every integer parameter without a tighter one

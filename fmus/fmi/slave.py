@@ -11,7 +11,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
 from fmus import __version__
-from fmus.common.contract import HELD, SAMPLED, STALE, Block, Param, ParameterError, check_params
+from fmus.common.contract import HELD, SAMPLED, STALE, Block, Param, ParameterError, check_params, port_writer
 from fmus.fmi import fmustate, phases, variables
 from fmus.fmi.phases import CallSequenceError, Phase
 from fmus.fmi.ports import PortBlock
@@ -252,7 +252,7 @@ class BlockSlave(Fmi2Slave):
                     for name, value in zip(fields, values):
                         setattr(core, name, value)
                 return put
-            return lambda core, values: core.__dict__.update(zip(fields, values))
+            return port_writer(fields)
         if len(fields) == 1:
             name = fields[0]
             return lambda core: [getattr(core, name)]

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
+from fmus.common.contract import port_writer
 from fmus.registry import core_class
 from orchestrate.cosim.files import extract_fmu
 
@@ -408,16 +409,13 @@ class CoreComponent(_Backend):
     # In-process a step costs the cores' arithmetic and little else: the verbs below store and read the
     # cores' port attributes, the outputs packed into the row by one C call.
     def _input_writer(self, names: tuple[str, ...], values: Callable[[], Sequence[float]]) -> Callable[[], None]:
-        """``set_inputs()``: ``core.a, core.b, … = values()``. The one verb generated as code, for speed: an
-        attribute named at run time is stored by a ``setattr`` call, about 90 ns against a compiled
-        store's 25, and the bench loop sets 20 inputs a step (18 % of the core backend's step;
-        docs/decisions.md). The names are the core's declared ports, checked to be identifiers."""
-        bad = [n for n in names if not n.isidentifier()]
-        if bad:
-            raise ValueError(f"{self.name}: input names {bad} are not Python identifiers")
-        namespace = {"core": self.core, "values": values}
-        exec("def set_inputs():\n    " + ", ".join(f"core.{n}" for n in names) + ", = values()", namespace)
-        return namespace["set_inputs"]
+        """``set_inputs()``: ``core.a, core.b, … = values()``, generated as straight-line stores
+        (:func:`fmus.common.contract.port_writer`): the bench loop sets 20 inputs a step, and ``setattr``
+        stores cost 18 % of the core backend's step (docs/decisions.md)."""
+        try:
+            return port_writer(names, self.core, values)
+        except ValueError as e:
+            raise ValueError(f"{self.name}: {e}") from None
 
     def _stepper(self) -> Callable[[float, float], None]:
         return self.core.step

@@ -62,7 +62,7 @@ def test_bench_smoke_core_equals_loop(fmu_dir, tmp_path):
     assert report["core_equals_loop"] is True and report["python_loop_equals_loop"] is True
     # the plain fmpy loop drives the same FMUs in the same order: the same numbers as well
     assert report["fmpy_plain_equals_loop"] is True
-    for name in ("floor", "loop", "python_loop", "fmpy_plain", "core"):
+    for name in ("floor", "python_floor", "loop", "python_loop", "fmpy_plain", "core"):
         row = report["rows"][name]
         assert row["steps"] == 500 and row["us_per_step"] > 0 and row["rtf"] > 0
         assert f"| {name} |" in p.stdout
@@ -75,7 +75,7 @@ def test_bench_smoke_core_equals_loop(fmu_dir, tmp_path):
         assert (row["us_per_step"] > 0 and row["steps"] == 500) if row["us_per_step"] is not None else \
             "make amp" in row["unavailable"]
     assert set(report["ratios"]) == {"loop_over_floor", "libcosim_over_loop", "loop_over_core", "plain_over_loop",
-                                     "python_loop_over_loop"}
+                                     "python_loop_over_loop", "loop_over_python_floor"}
     # each ratio is taken within a pass: the median of the per-pass ratios, with the passes' spread
     rows, r = report["rows"], report["ratios"]["loop_over_floor"]
     per_pass = [a / b for a, b in zip(rows["loop"]["wall"]["passes"], rows["floor"]["wall"]["passes"])]
