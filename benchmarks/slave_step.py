@@ -35,20 +35,25 @@ def bench_loop() -> dict[str, bool]:
 
 def measure(name: str, steps: int, repeat: int, inputs_set: bool = True) -> tuple[float, float]:
     """(do_step, core.step) of FMU ``name`` in µs per step; ``inputs_set``: its inputs are set every step."""
+    from fmus.fmi.ports import PENDING, flags_offset
     from fmus.fmi.slave import BlockSlave
     from fmus.registry import core_class
 
     cls = type(name, (BlockSlave,), {"CORE": core_class(name)})
     slaves = [cls(instance_name=f"{name}{i}") for i in range(2)]
+    blocks = []
     for s in slaves:
-        s.port_block()
+        blocks.append(s.port_block())
         s.setup_experiment(0.0, None, None)
         s.enter_initialization_mode()
         s.exit_initialization_mode()
     slave, alone = slaves
-    ports, core, k = slave._ports, alone.core, [0, 0]  # noqa: SLF001 - the block the launcher holds
-    # an FMU whose inputs are not set: its flag is not touched (a byte of its own stands in)
-    view, pending = (ports.view, ports.pending) if inputs_set else (memoryview(bytearray(1)), 0)
+    core, k = alone.core, [0, 0]
+    # the pending flag of the block the launcher holds, as ports.c finds it; for an FMU whose inputs are
+    # not set, untouched (a byte of its own stands in)
+    n_ports = len(cls.CORE.INPUTS) + len(cls.CORE.OUTPUTS)
+    view, pending = (memoryview(blocks[0]), flags_offset(n_ports) + PENDING) if inputs_set else \
+        (memoryview(bytearray(1)), 0)
 
     def fmi_step():
         view[pending] = 1

@@ -70,6 +70,15 @@ def test_single_rate_runs_are_the_reference_loops(fmu_dir, name, scheme):
     assert ref.failure is None and ref.steps == 2500 and len(ref.time) == 2501
 
 
+@pytest.mark.parametrize("name", api.scenarios())
+def test_every_bundled_scenario_is_the_reference_loops(fmu_dir, request, name):
+    """Each bundled scenario over its first 0.2 s (its controller's start, signals from t = 0); the
+    amplifier scenario's CoilAmp comes from qfmu (``make amp``)."""
+    fmus = request.getfixturevalue("amp_fmus") if name == "ch2-p2p-sdcarc-amp25k" else fmu_dir
+    ref, _ = _both(_prepared(name, fmus, 0.2))
+    assert ref.failure is None
+
+
 def test_scheduled_signals_enter_at_the_same_instants(fmu_dir):
     """ch2-p2p-dist1v-sdcarc: a disturbance step scheduled into the plant's input."""
     ref, _ = _both(_prepared("ch2-p2p-dist1v-sdcarc", fmu_dir, 2.0))
