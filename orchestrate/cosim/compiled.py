@@ -16,7 +16,6 @@ the build folder (:func:`fmubuild.work_dir`), named by the hash of its source, a
 from __future__ import annotations
 
 import ctypes
-import functools
 import hashlib
 import logging
 import os
@@ -93,9 +92,26 @@ def _compile(out: Path) -> None:
             os.unlink(tmp)
 
 
-@functools.lru_cache(maxsize=None)
+#: the loaded library, or why it cannot be had (built and tried once per process)
+_LIBRARY: dict[str, ctypes.PyDLL | LoopUnavailable] = {}
+
+
 def library() -> ctypes.PyDLL:
-    """The compiled loop, built on first use; :class:`LoopUnavailable` when it cannot be."""
+    """The compiled loop, built on first use; :class:`LoopUnavailable` when it cannot be (said once per
+    process in the log: runs that could use it step in the Python loop)."""
+    if "lib" not in _LIBRARY:
+        try:
+            _LIBRARY["lib"] = _load()
+        except LoopUnavailable as e:
+            log.warning("the compiled loop is unavailable, runs step in the Python loop: %s", e)
+            _LIBRARY["lib"] = e
+    lib = _LIBRARY["lib"]
+    if isinstance(lib, LoopUnavailable):
+        raise lib
+    return lib
+
+
+def _load() -> ctypes.PyDLL:
     if sys.platform != "linux" or platform.machine() != "x86_64":
         raise LoopUnavailable(f"the compiled loop is built for x86-64 Linux, not {sys.platform} {platform.machine()}")
     from fmubuild import work_dir
@@ -105,7 +121,10 @@ def library() -> ctypes.PyDLL:
     if not path.is_file():
         log.debug("compiling the master's loop into %s", path)
         _compile(path)
-    lib = ctypes.PyDLL(str(path))
+    try:
+        lib = ctypes.PyDLL(str(path))
+    except OSError as e:
+        raise LoopUnavailable(f"{path} does not load: {e}") from None
     lib.sarc_loop_run.argtypes = [ctypes.POINTER(_Loop), ctypes.c_int64, ctypes.c_int64]
     lib.sarc_loop_run.restype = ctypes.c_int
     return lib

@@ -181,3 +181,25 @@ def test_auto_runs_the_compiled_loop_on_fmus_and_the_reference_in_process(fmu_di
     assert prep.master().run().failure is None and calls
     calls.clear()
     assert prep.master(backend="core").run().failure is None and not calls
+
+
+def test_without_a_compiler_auto_steps_in_python_and_says_so_once(fmu_dir, tmp_path, monkeypatch, caplog):
+    import fmubuild
+    from fmubuild import toolchain
+
+    def no_zig():
+        raise toolchain.ToolchainUnavailable("the ziglang package is not installed")
+
+    monkeypatch.setattr(compiled, "_LIBRARY", {})  # this process has not tried to load it yet
+    monkeypatch.setattr(fmubuild, "work_dir", lambda name: tmp_path / name)  # where nothing is built
+    monkeypatch.setattr(toolchain, "cc", no_zig)
+    prep = _prepared("ch2-p2p-pid", fmu_dir, 0.1)
+    with caplog.at_level("WARNING", logger="orchestrate"):
+        first = prep.master().run()
+        second = prep.master().run()
+    assert first.failure is None and second.failure is None
+    said = [r.getMessage() for r in caplog.records if "compiled loop is unavailable" in r.getMessage()]
+    assert said == ["the compiled loop is unavailable, runs step in the Python loop: the ziglang package is "
+                    "not installed"]
+    with pytest.raises(ConfigurationError, match="loop = 'compiled': the ziglang package is not installed"):
+        prep.master(loop="compiled").run()
