@@ -71,6 +71,23 @@ def pytest_collection_modifyitems(items):
             item.add_marker(pytest.mark.fmu)
 
 
+#: qfmu's own environment (``make amp``): it pins old numpy and scipy
+QFMU = Path(__file__).resolve().parents[1] / ".venv-qfmu" / "bin"
+
+
+@pytest.fixture(scope="session")
+def amp_fmu_dir(fmu_dir):
+    """The session's FMUs with qfmu's CoilAmp.fmu beside them (the amp25k scenario's amplifier); skips
+    without ``.venv-qfmu``."""
+    if not (QFMU / "python").exists():
+        pytest.skip("no .venv-qfmu: run `make amp`")
+    if not (fmu_dir / "CoilAmp.fmu").exists():
+        subprocess.run([str(QFMU / "python"), str(Path(__file__).resolve().parents[1] / "tools" / "current_amp.py"),
+                        "--model", "coil", "--dest", str(fmu_dir / "CoilAmp.fmu")],
+                       check=True, capture_output=True, text=True)
+    return fmu_dir
+
+
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory):
     """All FMUs, built once per test session into a temporary folder (second-tier tests; marked ``fmu`` by

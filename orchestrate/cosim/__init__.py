@@ -5,7 +5,8 @@ step, terminate and free.
 archives), ``components`` (the component protocol and its FMU and core backends), ``checks`` (every
 configuration problem at once), ``plan`` (order, exchange layout, recorded columns, signal events),
 ``recorder`` (in memory or streamed in windows), ``interrupt`` (SIGINT/SIGTERM stop a run between steps),
-``master`` (the loop).
+``master`` (the loop, and its Python stepper), ``compiled`` (the compiled stepper of a plan of FMUs, over
+``loop.c``).
 """
 from orchestrate.cosim.components import (Binding, Component, CoreComponent, FmiLogger, FmuComponent, Interface,
                                            block_interface, make_component, read_interface)

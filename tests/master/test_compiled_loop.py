@@ -8,32 +8,18 @@ import dataclasses
 import math
 import os
 import signal
-import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from orchestrate import api, scenario
-from orchestrate.cosim import ConfigurationError, Master, RunConfig, Signal, compiled
-from orchestrate.cosim.inputs import InputTable
+from orchestrate.cosim import ConfigurationError, RunConfig, Signal, compiled
 
 pytestmark = pytest.mark.fmu
 
 ROOT = Path(__file__).resolve().parents[2]
-QFMU = ROOT / ".venv-qfmu" / "bin"
 BENCH = ROOT / "orchestrate" / "scenarios" / "bench" / "ch2-p2p-sdcarc-estimator.toml"
-
-
-@pytest.fixture(scope="module")
-def amp_fmus(fmu_dir):
-    """The session's FMUs with qfmu's CoilAmp.fmu beside them (the amp25k scenario's amplifier)."""
-    if not (QFMU / "python").exists():
-        pytest.skip("no .venv-qfmu: run `make amp`")
-    if not (fmu_dir / "CoilAmp.fmu").exists():
-        subprocess.run([str(QFMU / "python"), str(ROOT / "tools" / "current_amp.py"), "--model", "coil", "--dest",
-                        str(fmu_dir / "CoilAmp.fmu")], check=True, capture_output=True, text=True)
-    return fmu_dir
 
 
 def _bits(a: np.ndarray) -> np.ndarray:
@@ -74,7 +60,7 @@ def test_single_rate_runs_are_the_reference_loops(fmu_dir, name, scheme):
 def test_every_bundled_scenario_is_the_reference_loops(fmu_dir, request, name):
     """Each bundled scenario over its first 0.2 s (its controller's start, signals from t = 0); the
     amplifier scenario's CoilAmp comes from qfmu (``make amp``)."""
-    fmus = request.getfixturevalue("amp_fmus") if name == "ch2-p2p-sdcarc-amp25k" else fmu_dir
+    fmus = request.getfixturevalue("amp_fmu_dir") if name == "ch2-p2p-sdcarc-amp25k" else fmu_dir
     ref, _ = _both(_prepared(name, fmus, 0.2))
     assert ref.failure is None
 
@@ -98,10 +84,10 @@ def test_routes_with_a_conversion_compute_as_the_python_loop(fmu_dir):
 
 
 @pytest.mark.parametrize("record_rate", [None, 250.0])
-def test_multirate_with_a_third_party_fmu(amp_fmus, record_rate):
+def test_multirate_with_a_third_party_fmu(amp_fmu_dir, record_rate):
     """ch2-p2p-sdcarc-amp25k: qfmu's CoilAmp at 25 kHz under a 2.5 kHz loop, recorded at the grid's rate
     or at a tenth of the base rate (the divergence check then reads its own ring)."""
-    ref, _ = _both(_prepared("ch2-p2p-sdcarc-amp25k", amp_fmus, 0.5, record_rate=record_rate))
+    ref, _ = _both(_prepared("ch2-p2p-sdcarc-amp25k", amp_fmu_dir, 0.5, record_rate=record_rate))
     assert ref.failure is None
 
 
@@ -144,10 +130,10 @@ def test_a_refused_step_fails_at_the_same_instant_with_the_same_rows(fmu_dir):
     assert ref.failure is not None and ref.failure["time_s"] == pytest.approx(0.1), ref.failure
 
 
-def test_a_diverging_run_stops_at_the_same_verdict(amp_fmus, tmp_path):
+def test_a_diverging_run_stops_at_the_same_verdict(amp_fmu_dir, tmp_path):
     """CoilAmp at the base rate diverges: both loops stop at the same scan, naming the amplifier."""
     scen = api.load("ch2-p2p-sdcarc-amp25k").with_rate("amp", 2500.0)
-    ref, _ = _both(_prepared(scen, amp_fmus, 1.0))
+    ref, _ = _both(_prepared(scen, amp_fmu_dir, 1.0))
     assert ref.failure["component"] == "amp" and ref.failure["divergence"]["kind"] == "growth"
 
 

@@ -43,17 +43,6 @@ def loop_fmus(tmp_path_factory):
     return d
 
 
-@pytest.fixture(scope="module")
-def amp_fmu_dir(fmu_dir):
-    """The session's FMUs with CoilAmp.fmu beside them (the amp25k scenario's amplifier)."""
-    if not (QFMU / "python").exists():
-        pytest.skip("no .venv-qfmu: run `make amp`")
-    if not (fmu_dir / "CoilAmp.fmu").exists():
-        subprocess.run([str(QFMU / "python"), str(ROOT / "tools" / "current_amp.py"), "--model", "coil", "--dest",
-                        str(fmu_dir / "CoilAmp.fmu")], check=True, capture_output=True, text=True)
-    return fmu_dir
-
-
 def _system(d: Path) -> ssp.SystemStructure:
     return ssp.SystemStructure("loop", [ssp.Component("g", str(d / "Gain.fmu")), ssp.Component("a", str(d / "CurrentAmp.fmu"))],
                                [ssp.Connection("a", "y1", "g", "u2"), ssp.Connection("g", "y1", "a", "u1")])
