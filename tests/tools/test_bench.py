@@ -108,9 +108,10 @@ def test_cachegrind_summary_is_read(tmp_path):
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed (apt-get install valgrind)")
 def test_instruction_counts_are_marginal_per_step(fmu_dir, tmp_path):
     """Under valgrind, each row's instructions per step: the in-process core costs less than the loop and
-    than the no-op floor (the FMI calls alone), and a second count gives the same figure within 1 %. (The
-    floor's no-op FMUs cross FMI through pythonfmu's own binary, which costs more per call than this
-    project's launcher: the loop may count fewer.)"""
+    than the no-op floor (the FMI calls alone), the compiled loop less than the Python loop, and a second
+    count gives the same figure within 1 % (the floor's within 3 %). (The floor's no-op FMUs cross FMI
+    through pythonfmu's own binary, which costs more per call than this project's launcher: the loop may
+    count fewer.)"""
     scen = scenario.load("ch2-p2p-pid")
     noop = bench.build_noop_fmus(scen.system(), fmu_dir, tmp_path / "noop")
     first = bench.instruction_counts("ch2-p2p-pid", scen.step_size, noop, fmu_dir)
@@ -119,7 +120,9 @@ def test_instruction_counts_are_marginal_per_step(fmu_dir, tmp_path):
     assert first["loop"] < first["python_loop"]  # the compiled loop makes the same calls with less around them
     again = bench.instruction_counts("ch2-p2p-pid", scen.step_size, noop, fmu_dir)
     for row, v in first.items():
-        assert again[row] == pytest.approx(v, rel=0.01)
+        # the floor's no-op FMUs run pythonfmu's own binary, whose count moves between processes by up to
+        # 2 % (this project's rows: under 0.1 %)
+        assert again[row] == pytest.approx(v, rel=0.03 if row == "floor" else 0.01), row
 
 
 from fmus.controller.block import Controller  # noqa: E402
