@@ -77,9 +77,12 @@ def _compile(out: Path) -> None:
         cc = toolchain.cc()
     except toolchain.ToolchainUnavailable as e:
         raise LoopUnavailable(str(e)) from None
-    out.parent.mkdir(parents=True, exist_ok=True)
-    # built beside its final name and renamed: two processes building at once each install a whole library
-    fd, tmp = tempfile.mkstemp(suffix=".so", dir=out.parent)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        # built beside its final name and renamed: two processes building at once each install a whole library
+        fd, tmp = tempfile.mkstemp(suffix=".so", dir=out.parent)
+    except OSError as e:
+        raise LoopUnavailable(f"cannot write the compiled loop into {out.parent}: {e}") from None
     os.close(fd)
     cmd = [*cc, "-shared", "-fPIC", "-O2", "-g0", "-s", *WARNINGS, "-o", tmp, str(SOURCE)]
     try:

@@ -189,3 +189,16 @@ def test_without_a_compiler_auto_steps_in_python_and_says_so_once(fmu_dir, tmp_p
                     "not installed"]
     with pytest.raises(ConfigurationError, match="loop = 'compiled': the ziglang package is not installed"):
         prep.master(loop="compiled").run()
+
+
+def test_a_build_folder_that_cannot_be_written_is_said_not_raised(fmu_dir, tmp_path, monkeypatch, caplog):
+    import fmubuild
+
+    blocked = tmp_path / "file"
+    blocked.write_text("")  # a file where the folder would be
+    monkeypatch.setattr(compiled, "_LIBRARY", {})
+    monkeypatch.setattr(fmubuild, "work_dir", lambda name: blocked / name)
+    with caplog.at_level("WARNING", logger="orchestrate"):
+        res = _prepared("ch2-p2p-pid", fmu_dir, 0.1).master().run()
+    assert res.failure is None
+    assert any("cannot write the compiled loop into" in r.getMessage() for r in caplog.records)
