@@ -276,15 +276,15 @@ def _libcosim_row(scen, cfg: RunConfig, workdir: Path) -> Row:
     """OSP libcosim on the scenario exported by ``orchestrate export``, if the engine is there.
 
     ``orchestrate.libcosim.run_ssp`` runs libcosim in a child process and reports no timing, so the
-    per-step cost is the marginal one: (wall(full horizon) - wall(a tenth of it)) / (steps between),
-    which cancels process start, loading and instantiation; each horizon's wall time is the least of
-    :data:`LIBCOSIM_RUNS` runs (a child's start-up varies by tenths of a second, and interference only adds:
-    one run each left the row's spread at ±10–27 %). libcosim observes only the signals the
-    metrics use (its cheapest setting; our master records every output). Never an estimate: any
-    failure makes the row unavailable with the reason.
+    per-step cost is the marginal one: (wall(full horizon) - wall(a tenth of it)) / (steps between) of
+    its ``simulate_until`` call, timed in the child (``simulate_s``), which cancels initialization and
+    leaves out the child's start, loading and instantiation; each horizon's time is the least of
+    :data:`LIBCOSIM_RUNS` runs (interference only adds). libcosim observes only the signals the metrics
+    use (its cheapest setting; our master records every output). Never an estimate: any failure makes
+    the row unavailable with the reason.
     """
     row = Row("libcosim", "the exported .ssp in OSP libcosim (orchestrate.libcosim.run_ssp, marginal "
-              "cost between a 1/10 and a full horizon)")
+              "cost of simulate_until between a 1/10 and a full horizon)")
     try:
         import libcosimpy  # noqa: F401
     except Exception as e:  # noqa: BLE001 - any import failure makes the row unavailable
@@ -310,13 +310,12 @@ def _libcosim_row(scen, cfg: RunConfig, workdir: Path) -> Row:
     for steps in (n_short, n):
         best = float("inf")
         for _ in range(LIBCOSIM_RUNS):
-            t0 = time.perf_counter()
             try:
                 out = run_ssp(ssp_path, steps * cfg.step_size, cfg.step_size, observed)
             except Exception as e:  # noqa: BLE001 - report, do not fake
                 row.unavailable = f"run_ssp failed ({type(e).__name__}: {str(e)[:200]})"
                 return row
-            best = min(best, time.perf_counter() - t0)
+            best = min(best, float(out["simulate_s"]))
             if len(out.get("t", ())) != steps + 1:
                 row.unavailable = f"run_ssp returned {len(out.get('t', ()))} samples for {steps} steps"
                 return row

@@ -36,6 +36,7 @@ Times are integers in nanoseconds inside libcosim; ``step_size`` must be a whole
 from __future__ import annotations
 
 import ctypes
+import time
 from pathlib import Path
 
 import numpy as np
@@ -97,7 +98,8 @@ def run_ssp_inprocess(ssp_path: str | Path, stop_time: float, step_size: float,
     """Simulate ``ssp_path`` (.ssp archive, .ssd file or a directory holding SystemStructure.ssd).
 
     Returns ``"t"`` (s) and ``"<component>.<variable>"`` for each requested real signal, sampled at
-    t_k = k step_size, k = 0..N with N = stop_time / step_size (row 0 holds the initialized values).
+    t_k = k step_size, k = 0..N with N = stop_time / step_size (row 0 holds the initialized values), and
+    ``"simulate_s"``: the wall time of libcosim's ``simulate_until`` (its initialization and the steps).
     Raises ``ValueError`` for a bad time argument or an unknown component/variable, and
     :class:`LibcosimError` when libcosim fails.
     """
@@ -134,13 +136,15 @@ def run_ssp_inprocess(ssp_path: str | Path, stop_time: float, step_size: float,
             raise LibcosimError(f"cannot observe {comp}.{var}: {_last_error()}")
         refs.append((f"{comp}.{var}", slaves[comp], vr))
 
+    started = time.perf_counter()
     if not execution.simulate_until(n * h_ns):
         raise LibcosimError(f"simulation of {path.name} failed: {_last_error()}")
+    simulate_s = time.perf_counter() - started
     status = execution.status()
     if status.error_code != 0:
         raise LibcosimError(f"simulation of {path.name} ended with error: {_last_error()}")
 
-    out: dict[str, np.ndarray] = {"t": np.arange(n + 1) * h_ns / NS}
+    out: dict[str, np.ndarray] = {"t": np.arange(n + 1) * h_ns / NS, "simulate_s": np.array(simulate_s)}
     grid = np.arange(n + 1) * h_ns
     for key, slave, vr in refs:
         t, v = _real_samples(observer, slave, vr, n + 1)
