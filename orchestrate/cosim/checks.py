@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 
 from fmus.common.contract import ParameterError
 from fmus.registry import FMUS, core_class
+from orchestrate.cosim import compiled
 from orchestrate.cosim.components import Interface, block_interface, read_interface
 from orchestrate.cosim.files import extract_fmu, resolve_source
 from orchestrate.cosim.interrupt import Interrupted
@@ -97,6 +98,7 @@ def check(system: SystemStructure, config: RunConfig, overrides: Mapping[str, Ma
             elif target in driven:
                 problems.append(f"{what}: another table ({driven[target]}) drives this input too; drop one of them")
             driven.setdefault(target, tab.source)
+    problems.extend(compiled.problems(config, [c.name for c in system.components]))
     if problems:
         raise ConfigurationError(problems)
     return comps

@@ -23,15 +23,15 @@ import platform
 import subprocess
 import sys
 import tempfile
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from orchestrate.cosim.components import FmuComponent, call_error
+from orchestrate.cosim.components import FmuComponent, call_error, converts
 from orchestrate.cosim.interrupt import Interrupted, pending, pending_flag
 
-__all__ = ["LoopUnavailable", "SOURCE", "Steps", "library", "unsupported"]
+__all__ = ["LoopUnavailable", "SOURCE", "Steps", "library", "problems"]
 
 log = logging.getLogger("orchestrate")
 
@@ -133,11 +133,20 @@ def _load() -> ctypes.PyDLL:
     return lib
 
 
-def unsupported(components: Iterable[object]) -> str | None:
-    """Why the compiled loop cannot step these components (a component not an FMU), or None."""
-    others = [c.name for c in components if not isinstance(c, FmuComponent)]
-    return (f"the compiled loop steps FMUs only, and {', '.join(others)} run in-process (backend 'core'); "
-            "allowed with backend 'fmu'") if others else None
+def problems(config, names: Sequence[str]) -> list[str]:
+    """Why ``loop = 'compiled'`` cannot step the components ``names`` of a run of ``config`` (empty when it
+    can, or when the loop asked for is another): every component must be an FMU (backend 'fmu'), and the
+    library must build here."""
+    if config.loop != "compiled":
+        return []
+    if config.backend != "fmu":
+        return [f"loop = 'compiled': the compiled loop steps FMUs only, and {', '.join(names)} run in-process "
+                f"(backend {config.backend!r}); allowed with backend 'fmu'"]
+    try:
+        library()
+    except LoopUnavailable as e:
+        return [f"loop = 'compiled': {e}"]
+    return []
 
 
 def _array(ctype, values) -> ctypes.Array:
@@ -180,16 +189,14 @@ class Steps:
         op_array = _array(_Op, [_Op(k, u, hc) for k, u, hc in ops])
         start_array, divisor_array = _array(ctypes.c_int64, starts), _array(ctypes.c_int64, divisors)
         self.keep += [units, op_array, start_array, divisor_array]
-        self.recorder, self.watch = recorder, watch
         self.loop = _Loop(units=units, ops=op_array, phase_start=start_array, divisors=divisor_array,
                           n_phases=len(divisors), period=period,
                           cur=ctypes.cast(cur, _DOUBLE_P), width=len(cur), t0=plan.start_time, h=plan.step_size,
                           every=plan.record_every,
-                          rec=_pointer(recorder.data) if recorder.rows is not None else _DOUBLE_P(),
-                          ring=_pointer(watch.data) if watch.rows is not None else _DOUBLE_P(),
-                          stamps=_pointer(stamps), stop=ctypes.pointer(pending_flag))
+                          # NULL for a record with no column and for a ring the check does not keep
+                          rec=_pointer(recorder.data), ring=_pointer(watch.data), stamps=_pointer(stamps),
+                          stop=ctypes.pointer(pending_flag))
         self.loop_ref = ctypes.byref(self.loop)
-        self.comps = comps
         #: (grid instant, component) of the call that failed, or of the signal (component None)
         self.failed_at: tuple[int, str | None] | None = None
 
@@ -200,8 +207,7 @@ class Steps:
         in_col = _array(ctypes.c_int64, [j for _, j, _, _ in routes])
         factor = _array(ctypes.c_double, [f for _, _, f, _ in routes])
         offset = _array(ctypes.c_double, [o for _, _, _, o in routes])
-        # as orchestrate.cosim.components.routed: an unconverted value is the source's, bit for bit
-        converted = _array(ctypes.c_uint8, [0 if (f == 1.0 and o == 0.0) else 1 for _, _, f, o in routes])
+        converted = _array(ctypes.c_uint8, [converts(f, o) for _, _, f, o in routes])
         values = _array(ctypes.c_double, [0.0] * len(binding.inputs))
         out_vr = _array(ctypes.c_uint, [refs[n].valueReference for n in binding.outputs])
         self.keep += [in_vr, in_col, factor, offset, converted, values, out_vr]

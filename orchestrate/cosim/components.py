@@ -28,7 +28,7 @@ from orchestrate.cosim.files import extract_fmu
 if TYPE_CHECKING:
     from fmpy.model_description import ScalarVariable
 
-__all__ = ["Binding", "Component", "call_error", "CoreComponent", "FmiLogger", "FmuComponent", "Interface", "Route",
+__all__ = ["Binding", "Component", "call_error", "converts", "CoreComponent", "FmiLogger", "FmuComponent", "Interface", "Route",
            "block_interface", "checked", "make_component", "read_interface", "routed"]
 
 log = logging.getLogger("orchestrate")
@@ -168,6 +168,12 @@ def _nothing() -> None:
     """The verb of a component that has no inputs (or no outputs) to exchange."""
 
 
+def converts(factor: float, offset: float) -> bool:
+    """Whether a route computes ``x * factor + offset``; otherwise its value is the source's, bit for bit
+    (``-0.0 * 1.0 + 0.0`` would be ``+0.0``). The compiled loop follows the same rule."""
+    return not (factor == 1.0 and offset == 0.0)
+
+
 def routed(routes: tuple[Route, ...], cur: ctypes.Array) -> Callable[[], Sequence[float]]:
     """``values()``: the routed inputs ``cur[j] * factor + offset``, in input order, as they are in ``cur``
     now. They are gathered by one C-level ``itemgetter``; only the routes with a conversion compute one
@@ -178,7 +184,7 @@ def routed(routes: tuple[Route, ...], cur: ctypes.Array) -> Callable[[], Sequenc
         gather = partial(operator.itemgetter(slice(columns[0], columns[0] + 1)), cur)
     else:
         gather = partial(operator.itemgetter(*columns), cur) if columns else tuple
-    converted = [(i, f, o) for i, (_, _, f, o) in enumerate(routes) if not (f == 1.0 and o == 0.0)]
+    converted = [(i, f, o) for i, (_, _, f, o) in enumerate(routes) if converts(f, o)]
     if not converted:
         return gather
 

@@ -130,7 +130,7 @@ int sarc_loop_run(Loop *loop, int64_t k_begin, int64_t k_end)
         int64_t p = phase_of(loop, k);
         for (int64_t o = loop->phase_start[p]; o < loop->phase_start[p + 1]; o++) {
             const Op *op = &loop->ops[o];
-            const Unit *u = &loop->units[op->unit];
+            const Unit *u = op->kind == OP_RECORD ? NULL : &loop->units[op->unit]; /* a record has no unit */
             int status = 0;
             switch (op->kind) {
             case OP_GET:

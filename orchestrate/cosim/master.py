@@ -408,21 +408,20 @@ class _PythonSteps:
 
     def __init__(self, plan: Plan, period: int, phases: dict, cur: ctypes.Array, recorder: Recorder,
                  watch: Watch, stamps: np.ndarray | None, stop: list[int]):
-        self.plan, self.period, self.phases, self.cur = plan, period, phases, cur
-        self.rec, self.ring, self.stamps, self.stop = recorder.rows, watch.rows, stamps, stop
+        # what every stretch reads, gathered once: a run driven by an input table has a stretch per instant
+        self.fixed = (plan.start_time, plan.step_size, plan.record_every, period, phases, phases[1], period > 1,
+                      cur, recorder.rows, recorder.rows is not None, watch.rows, watch.rows is not None, stamps, stop)
         #: (grid instant, component) of the call that raised, or of the signal (component None)
         self.failed_at: tuple[int, str | None] | None = None
 
     def run(self, k_begin: int, k_end: int, base: int, ring_base: int) -> None:
-        plan, cur, stop, stamps, rec, ring = self.plan, self.cur, self.stop, self.stamps, self.rec, self.ring
-        t0, h, every, period = plan.start_time, plan.step_size, plan.record_every, self.period
-        phases, single, gcd, clock = self.phases, self.phases[1], math.gcd, time.perf_counter
-        multirate, record, copy = period > 1, rec is not None, ring is not None
+        t0, h, every, period, phases, single, multirate, cur, rec, record, ring, copy, stamps, stop = self.fixed
+        gcd, clock = math.gcd, time.perf_counter
         k, current = k_begin, None
         try:
             for k in range(k_begin, k_end):
-                current = None
                 if stop:
+                    current = None
                     raise Interrupted(stop[0])
                 t = t0 + k * h
                 publish, load, first, second, post = phases[gcd(k, period)] if multirate else single
@@ -455,20 +454,14 @@ class _PythonSteps:
 
 def _stepper(plan: Plan, comps: Mapping[str, Component], cfg: RunConfig, period: int, phases: dict,
              cur: ctypes.Array, recorder: Recorder, watch: Watch, stamps: np.ndarray | None, stop: list[int]):
-    """The stepper of this run: ``cfg.loop`` 'python' the reference; 'compiled' the compiled loop (a
-    :class:`~orchestrate.cosim.types.ConfigurationError` if a component is not an FMU, or the loop cannot
-    be built here); 'auto' the compiled loop where it can run, else the reference."""
-    if cfg.loop == "python":
-        return _PythonSteps(plan, period, phases, cur, recorder, watch, stamps, stop)
-    reason = compiled.unsupported(comps.values())
-    if reason is None:
+    """The stepper of this run: the compiled loop for FMUs (backend 'fmu') unless ``cfg.loop`` is 'python',
+    else the reference. 'compiled' where it cannot run was refused with the plan's problems
+    (:func:`orchestrate.cosim.compiled.problems`); 'auto' there steps in Python."""
+    if cfg.loop != "python" and cfg.backend == "fmu":
         try:
             return compiled.Steps(plan, comps, period, phases, cur, recorder, watch, stamps)
-        except compiled.LoopUnavailable as e:
-            reason = str(e)
-    if cfg.loop == "compiled":
-        raise ConfigurationError([f"loop = 'compiled': {reason}"])
-    log.debug("the reference loop runs: %s", reason)
+        except compiled.LoopUnavailable as e:  # said once in the log, by compiled.library
+            log.debug("the reference loop runs: %s", e)
     return _PythonSteps(plan, period, phases, cur, recorder, watch, stamps, stop)
 
 
