@@ -14,6 +14,7 @@ import pytest
 
 from fmubuild import build
 from fmus.registry import FMUS
+from helpers import run_fmpy
 
 ROOT = Path(build.PACKAGE).parent
 
@@ -77,20 +78,6 @@ def test_any_sequence_of_fmus_in_one_process_runs_each_fmus_own_code(fmu_dir, va
 
 # ---- a clear line when an FMU cannot run -------------------------------------------------------------
 
-_INSTANTIATE = """
-import sys
-from fmpy import read_model_description
-from fmpy.fmi2 import FMU2Slave
-md = read_model_description(sys.argv[1])
-s = FMU2Slave(guid=md.guid, unzipDirectory=sys.argv[1], modelIdentifier=md.coSimulation.modelIdentifier,
-              instanceName="broken")
-try:
-    s.instantiate(loggingOn=False)
-except Exception as exc:
-    print("instantiate raised:", exc)
-"""
-
-
 @pytest.mark.fmu
 def test_an_fmu_that_cannot_load_its_code_says_why_with_logging_off(fmu_dir, tmp_path):
     from fmpy import extract
@@ -98,10 +85,9 @@ def test_an_fmu_that_cannot_load_its_code_says_why_with_logging_off(fmu_dir, tmp
     root = Path(extract(str(fmu_dir / "Plant.fmu"), str(tmp_path / "Plant")))
     (model,) = root.glob("resources/fmus_*/plant/model.py")
     model.unlink()
-    p = subprocess.run([sys.executable, "-I", "-c", _INSTANTIATE, str(root)], capture_output=True, text=True,
-                       timeout=300)
-    fatal = [line for line in p.stdout.splitlines() if line.startswith("[FATAL]")]
-    assert len(fatal) == 1, p.stdout + p.stderr
+    out = run_fmpy(root, fmu_dir / "Plant.fmu", {})  # fmi2Instantiate with loggingOn = fmi2False
+    fatal = [message for status, _, message in out["log"] if status == 4]
+    assert len(fatal) == 1, out
     assert "Plant FMU cannot be instantiated" in fatal[0] and "ImportError" in fatal[0]
     assert "plant" in fatal[0] and "Remedy:" in fatal[0]
-    assert "instantiate raised:" in p.stdout
+    assert out["instance"] is False

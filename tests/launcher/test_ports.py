@@ -24,6 +24,7 @@ from fmubuild import launcher
 from fmus.fmi import ports
 from fmus.fmi.slave import BlockSlave
 from fmus.registry import FMUS, core_class
+from helpers import run_fmpy
 
 NATIVE_TESTS = Path(__file__).resolve().parents[1] / "native"
 SANITIZE = ("-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-fno-sanitize-recover=undefined", "-g")
@@ -292,22 +293,6 @@ def test_instances_stepped_in_threads_of_their_own_give_what_they_give_in_turn(f
     assert together == alone and alone[0] != alone[1]
 
 
-_INSTANTIATE = '''
-import sys
-from fmpy import read_model_description
-from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
-md = read_model_description(sys.argv[1])
-cb = fmi2CallbackFunctions()
-cb.logger = fmi2CallbackLoggerTYPE(lambda env, inst, status, cat, msg: print(status, msg.decode()))
-s = FMU2Slave(guid=md.guid, unzipDirectory=sys.argv[1], instanceName="x",
-              modelIdentifier=md.coSimulation.modelIdentifier)
-try:
-    s.instantiate(callbacks=cb)
-except Exception as err:
-    print("refused:", err)
-'''
-
-
 @pytest.mark.fmu
 def test_a_slave_whose_block_the_launcher_cannot_read_is_refused_with_the_reason(fmu_dir, tmp_path):
     unzipped = Path(extract(str(fmu_dir / "Trajectory.fmu"), str(tmp_path / "fmu")))
@@ -315,9 +300,8 @@ def test_a_slave_whose_block_the_launcher_cannot_read_is_refused_with_the_reason
     text = module.read_text()
     assert "MAGIC = 0x50524153\n" in text
     module.write_text(text.replace("MAGIC = 0x50524153\n", "MAGIC = 0x50524154\n"))  # another layout's
-    done = subprocess.run([sys.executable, "-c", _INSTANTIATE, str(unzipped)], capture_output=True, text=True,
-                          timeout=120)
-    assert done.returncode == 0, done.stderr
-    assert "4 Trajectory FMU cannot be instantiated: RuntimeError(\"the slave's port_block() is not a port block of " \
-           "this launcher (fmus.fmi.ports and the launcher's ports.h disagree)\")" in done.stdout, done.stdout
-    assert "refused:" in done.stdout
+    done = run_fmpy(unzipped, fmu_dir / "Trajectory.fmu", {})
+    assert [4, "Trajectory FMU cannot be instantiated: RuntimeError(\"the slave's port_block() is not a port block "
+            "of this launcher (fmus.fmi.ports and the launcher's ports.h disagree)\")"] in \
+        [[status, message] for status, _, message in done["log"]], done
+    assert done["instance"] is False

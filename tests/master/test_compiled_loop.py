@@ -155,6 +155,8 @@ def test_compiled_is_refused_where_it_cannot_run(fmu_dir):
     with pytest.raises(ConfigurationError, match=r"loop = 'compiled': the compiled loop steps FMUs only, and "
                                                  r"trajectory, controller, plant run in-process"):
         prep.master(loop="compiled", backend="core").run()
+    with pytest.raises(ConfigurationError, match="the compiled loop steps FMUs only"):  # with the plan's problems
+        prep.master(loop="compiled", backend="core").plan()
     with pytest.raises(ConfigurationError, match=r"loop = 'fast': allowed 'auto', 'compiled', 'python'"):
         RunConfig(stop_time=1.0, loop="fast")
 

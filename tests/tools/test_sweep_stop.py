@@ -7,21 +7,29 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
+
+def _sweep(tmp_path, executor: str, spec_text: str) -> tuple[list[str], dict[str, str], Path]:
+    """The command line of a sweep of ``spec_text`` on ``executor``, its environment (a scratch TMPDIR of
+    its own) and that scratch folder."""
+    spec = tmp_path / "s.toml"
+    spec.write_text(spec_text)
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    argv = [sys.executable, "-m", "orchestrate.cli", "sweep", str(spec), "--workers", "2", "--executor", executor,
+            "--out", str(tmp_path / "o"), "--no-progress"]
+    return argv, {**os.environ, "TMPDIR": str(scratch)}, scratch
 
 
 @pytest.mark.fmu
 @pytest.mark.parametrize("executor", ["dask", "processes"])
 def test_a_sweep_leaves_no_scratch_folder(tmp_path, executor):
-    spec = tmp_path / "s.toml"
-    spec.write_text('scenario = "ch2-p2p-pid"\nstop_time = 0.05\n[grid]\n"plant.m" = [2.0, 3.0]\n')
-    scratch = tmp_path / "tmp"
-    scratch.mkdir()
-    p = subprocess.run([sys.executable, "-m", "orchestrate.cli", "sweep", str(spec), "--workers", "2", "--executor",
-                        executor, "--out", str(tmp_path / "o"), "--no-progress"], capture_output=True, text=True,
-                       timeout=180, env={**os.environ, "TMPDIR": str(scratch)})
+    argv, env, scratch = _sweep(tmp_path, executor, 'scenario = "ch2-p2p-pid"\nstop_time = 0.05\n[grid]\n'
+                                                    '"plant.m" = [2.0, 3.0]\n')
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=180, env=env)
     assert p.returncode == 0, p.stderr[-2000:]
     assert list(scratch.iterdir()) == []  # no dask-scratch-space, no worker's FMU extraction
 
@@ -29,13 +37,9 @@ def test_a_sweep_leaves_no_scratch_folder(tmp_path, executor):
 @pytest.mark.fmu
 @pytest.mark.parametrize("executor", ["dask", "processes"])
 def test_a_sweep_stops_within_two_seconds(tmp_path, executor):
-    spec = tmp_path / "s.toml"
-    spec.write_text('scenario = "ch2-p2p-pid"\nstop_time = 30.0\n[grid]\n"plant.m" = [1.5, 2.0, 2.5, 3.0, 3.5]\n')
-    scratch = tmp_path / "tmp"
-    scratch.mkdir()
-    p = subprocess.Popen([sys.executable, "-m", "orchestrate.cli", "sweep", str(spec), "--workers", "2", "--executor",
-                          executor, "--out", str(tmp_path / "o"), "--no-progress"], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, env={**os.environ, "TMPDIR": str(scratch)})
+    argv, env, scratch = _sweep(tmp_path, executor, 'scenario = "ch2-p2p-pid"\nstop_time = 30.0\n[grid]\n'
+                                                    '"plant.m" = [1.5, 2.0, 2.5, 3.0, 3.5]\n')
+    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and not any(scratch.rglob("sarc_fmus_*")):  # a worker is running
